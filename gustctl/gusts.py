@@ -1,0 +1,363 @@
+"""Non-deforming transverse gust profiles and their chord-weighted averages.
+
+A gust is a frozen pattern of vertical velocity that the wing flies through at
+speed ``U``. With chordwise station ``x = b (1 - cos theta0)`` and gust
+coordinate ``s = (U t - x) / W`` (spec Eq. 13)::
+
+    u_z(theta0, t) = -V_max * shape(s)   for 0 <= s <= 1, else 0,   V_max = GR * U
+
+so the leading edge meets the gust front at ``t = 0`` and the trailing edge leaves
+it at ``t_exit = (c + W)/U``. The minus sign is the paper's: positive ``GR``
+raises the effective angle of attack.
+
+The plant needs only two chord-weighted averages, functions of time alone::
+
+    G(t)     = (1/pi) int_0^pi u_z(theta0, t)       (1 - cos theta0) dtheta0   [m/s]
+    G_dot(t) = (1/pi) int_0^pi du_z/dt(theta0, t)   (1 - cos theta0) dtheta0   [m/s^2]
+
+The integrand is smooth between the chord stations where ``s`` crosses a
+breakpoint of the shape (0, 1 and any interior kinks), so the integral is split
+there and each piece is done by Gauss-Legendre quadrature: exact to round-off.
+
+A new profile subclasses :class:`GustProfile` and implements ``shape``,
+``shape_slope`` and (if it has interior kinks) ``interior_breakpoints``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import Any, Sequence
+
+import numpy as np
+
+from .params import check_range
+
+__all__ = [
+    "GustProfile", "SineSquaredGust", "TopHatGust", "OneMinusCosineGust", "TabulatedGust",
+    "NoGust", "GUSTS", "make_gust",
+]
+
+
+class GustProfile(ABC):
+    """Base class of gust profiles.
+
+    Parameters
+    ----------
+    gust_ratio : float
+        ``GR = V_max / U`` [-]. Negative values give a downward gust, zero no gust.
+    width : float
+        Gust width ``W`` [m], > 0.
+
+    Notes
+    -----
+    A subclass must provide
+
+    1. ``shape(s)``: the dimensionless profile on ``0 <= s <= 1`` (vectorised; it is
+       only called there). It must vanish at ``s = 0`` and ``s = 1`` so that the
+       velocity field is continuous;
+    2. ``shape_slope(s)``: ``d shape / ds`` (continuous, so that ``G_dot`` is);
+    3. ``interior_breakpoints``: the ``s`` values in (0, 1) where shape or slope
+       is not smooth (default: none);
+    4. optionally ``oscillations``: about how many half-waves the shape has, used
+       to choose the number of quadrature nodes.
+    """
+
+    name: str = "gust"
+    oscillations: float = 1.0
+
+    def __init__(self, gust_ratio: float, width: float) -> None:
+        self.gust_ratio = check_range("gust_ratio", gust_ratio)
+        self.width = check_range("gust_width", width, gt=0, unit="m")
+
+    # ---- to implement -----------------------------------------------------
+    @abstractmethod
+    def shape(self, s: np.ndarray) -> np.ndarray:
+        """Dimensionless gust shape on ``0 <= s <= 1``."""
+
+    @abstractmethod
+    def shape_slope(self, s: np.ndarray) -> np.ndarray:
+        """``d shape / d s`` on ``0 <= s <= 1``."""
+
+    @property
+    def interior_breakpoints(self) -> Sequence[float]:
+        """Values of ``s`` in (0, 1) where the shape is not smooth."""
+        return ()
+
+    # ---- provided ---------------------------------------------------------
+    def settings(self) -> dict[str, Any]:
+        """JSON-ready description of the gust (for trajectories' ``meta``)."""
+        return {"profile": self.name, "gust_ratio": self.gust_ratio, "width_m": self.width}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.settings().items() if k != "profile")
+        return f"{type(self).__name__}({args})"
+
+    def velocity(self, x: np.ndarray, t: np.ndarray, speed: float) -> np.ndarray:
+        """Vertical gust velocity ``u_z`` [m/s] at chord station ``x`` [m] and time ``t`` [s]."""
+        s = (speed * np.asarray(t, float) - np.asarray(x, float)) / self.width
+        inside = (s >= 0.0) & (s <= 1.0)
+        sc = np.clip(s, 0.0, 1.0)
+        return np.where(inside, -self.gust_ratio * speed * self.shape(sc), 0.0)
+
+    def velocity_rate(self, x: np.ndarray, t: np.ndarray, speed: float) -> np.ndarray:
+        """``du_z/dt`` [m/s^2] at chord station ``x`` [m] and time ``t`` [s] (frozen gust)."""
+        s = (speed * np.asarray(t, float) - np.asarray(x, float)) / self.width
+        inside = (s >= 0.0) & (s <= 1.0)
+        sc = np.clip(s, 0.0, 1.0)
+        return np.where(inside, -self.gust_ratio * speed * self.shape_slope(sc) * speed / self.width, 0.0)
+
+    def quadrature_nodes(self, chord: float) -> int:
+        """Gauss-Legendre nodes per smooth piece: enough for round-off at this width."""
+        waves = self.oscillations * chord / self.width
+        return int(min(200, 24 + math.ceil(6.0 * waves)))
+
+    def chord_averages(self, t: np.ndarray, chord: float, speed: float) -> tuple[np.ndarray, np.ndarray]:
+        """Chord-weighted averages ``G(t)`` [m/s] and ``G_dot(t)`` [m/s^2] (spec, Eqs. 8-9).
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+        chord, speed : float
+            Chord ``c`` [m] and surge speed ``U`` [m/s].
+
+        Returns
+        -------
+        G, G_dot : ndarray
+            Same shape as ``t``.
+        """
+        t = np.asarray(t, dtype=float)
+        shape = t.shape
+        t = t.ravel()
+        b = 0.5 * chord
+        if self.gust_ratio == 0.0:
+            z = np.zeros(shape)
+            return z, z.copy()
+        s_breaks = np.array([0.0, *self.interior_breakpoints, 1.0])
+        # Chord stations where s crosses a breakpoint: x = U t - s_i W, inside (0, c).
+        x_breaks = speed * t[:, None] - s_breaks[None, :] * self.width
+        x_breaks = np.clip(x_breaks, 0.0, chord)
+        theta_breaks = np.arccos(np.clip(1.0 - x_breaks / b, -1.0, 1.0))
+        edges = np.concatenate([np.zeros((t.size, 1)), theta_breaks, np.full((t.size, 1), math.pi)], axis=1)
+        edges.sort(axis=1)
+        lo, hi = edges[:, :-1], edges[:, 1:]                     # (M, P) pieces
+        n = self.quadrature_nodes(chord)
+        nodes, weights = np.polynomial.legendre.leggauss(n)
+        half = 0.5 * (hi - lo)
+        th = (0.5 * (hi + lo))[..., None] + half[..., None] * nodes   # (M, P, n)
+        w = half[..., None] * weights                                   # (M, P, n)
+        x = b * (1.0 - np.cos(th))
+        s = (speed * t[:, None, None] - x) / self.width
+        # Each piece lies wholly inside or outside the gust; decide at its midpoint
+        # so that round-off at an edge cannot flip a node.
+        s_mid = (speed * t[:, None] - b * (1.0 - np.cos(0.5 * (lo + hi)))) / self.width
+        inside = ((s_mid >= 0.0) & (s_mid <= 1.0) & (hi > lo))[..., None]
+        sc = np.clip(s, 0.0, 1.0)
+        weight = (1.0 - np.cos(th)) * w / math.pi
+        vmax = self.gust_ratio * speed
+        G = -vmax * np.sum(np.where(inside, self.shape(sc), 0.0) * weight, axis=(1, 2))
+        G_dot = -vmax * (speed / self.width) * np.sum(
+            np.where(inside, self.shape_slope(sc), 0.0) * weight, axis=(1, 2))
+        return G.reshape(shape), G_dot.reshape(shape)
+
+
+class NoGust(GustProfile):
+    """Uniform flow: ``u_z = 0`` everywhere."""
+
+    name = "none"
+
+    def __init__(self, gust_ratio: float = 0.0, width: float = 1.0) -> None:
+        super().__init__(0.0, width)
+
+    def shape(self, s):
+        return np.zeros_like(s)
+
+    def shape_slope(self, s):
+        return np.zeros_like(s)
+
+    def settings(self):
+        return {"profile": self.name, "gust_ratio": 0.0, "width_m": self.width}
+
+
+class SineSquaredGust(GustProfile):
+    """The paper's sine-squared gust, ``shape(s) = sin^2(pi s)`` (spec Eq. 13). The default."""
+
+    name = "sine-squared"
+
+    def shape(self, s):
+        return np.sin(np.pi * s) ** 2
+
+    def shape_slope(self, s):
+        return np.pi * np.sin(2.0 * np.pi * s)
+
+
+class OneMinusCosineGust(SineSquaredGust):
+    """The certification "1-cosine" gust, ``(1 - cos(pi x / H))/2`` over ``0 <= x <= 2H``.
+
+    It is the sine-squared shape by identity (``(1 - cos 2 pi s)/2 = sin^2 pi s``);
+    it is parameterised here the way gust specifications write it, by the gust
+    gradient distance ``H`` [m] (half the width), for users who think in those terms.
+
+    Parameters
+    ----------
+    gust_ratio : float
+        Peak gust velocity over ``U``.
+    width : float, optional
+        Gust width ``W = 2H`` [m]. Give either ``width`` or ``gradient_distance``.
+    gradient_distance : float, optional
+        ``H`` [m].
+    """
+
+    name = "1-cosine"
+
+    def __init__(self, gust_ratio: float, width: float | None = None, *,
+                 gradient_distance: float | None = None) -> None:
+        if (width is None) == (gradient_distance is None):
+            raise ValueError("give exactly one of width or gradient_distance for a 1-cosine gust")
+        if width is None:
+            width = 2.0 * check_range("gradient_distance", gradient_distance, gt=0, unit="m")
+        super().__init__(gust_ratio, width)
+
+    @property
+    def gradient_distance(self) -> float:
+        """``H = W / 2`` [m]."""
+        return 0.5 * self.width
+
+
+class TopHatGust(GustProfile):
+    """A top-hat gust whose edges are smoothed by sine-squared ramps.
+
+    ``shape`` rises from 0 to 1 over the first fraction ``edge`` of the width,
+    stays at 1, and falls over the last ``edge``; the ramps are
+    ``sin^2(pi s / (2 edge))``, so the velocity and its slope are continuous.
+
+    Parameters
+    ----------
+    gust_ratio : float
+    width : float
+        Total width ``W`` [m], ramps included.
+    edge : float, optional
+        Ramp length as a fraction of ``W``, in (0, 0.5]. Default 0.1.
+    """
+
+    name = "top-hat"
+
+    def __init__(self, gust_ratio: float, width: float, edge: float = 0.1) -> None:
+        super().__init__(gust_ratio, width)
+        self.edge = check_range("edge", edge, gt=0, le=0.5)
+        self.oscillations = 0.5 / self.edge
+
+    @property
+    def interior_breakpoints(self):
+        return tuple(sorted({self.edge, 1.0 - self.edge}))
+
+    def shape(self, s):
+        e = self.edge
+        r = np.minimum(s, 1.0 - s) / e
+        return np.where(r < 1.0, np.sin(0.5 * np.pi * np.minimum(r, 1.0)) ** 2, 1.0)
+
+    def shape_slope(self, s):
+        e = self.edge
+        r = np.minimum(s, 1.0 - s) / e
+        sign = np.where(s <= 0.5, 1.0, -1.0)
+        return np.where(r < 1.0, sign * (0.5 * np.pi / e) * np.sin(np.pi * np.minimum(r, 1.0)), 0.0)
+
+    def settings(self):
+        return {**super().settings(), "edge": self.edge}
+
+
+class TabulatedGust(GustProfile):
+    """A gust from user arrays (e.g. a measured profile), interpolated by PCHIP.
+
+    Parameters
+    ----------
+    position : array_like
+        Gust coordinate ``s`` in [0, 1] (fraction of the width from the front),
+        strictly increasing, starting at 0 and ending at 1.
+    shape : array_like
+        Profile values at ``position``, normalised so that ``u_z = -GR U shape``.
+        Must be 0 at both ends (a jump at a gust edge has no finite ``G_dot``).
+    gust_ratio : float
+    width : float
+        Gust width ``W`` [m].
+
+    Notes
+    -----
+    The interpolant is the shape-preserving piecewise-cubic Hermite (PCHIP), which
+    is C1, so ``G`` and ``G_dot`` are continuous; every knot is a breakpoint of the
+    chord integral, so the averages are exact for the interpolant.
+    """
+
+    name = "tabulated"
+
+    def __init__(self, position: Sequence[float], shape: Sequence[float], gust_ratio: float,
+                 width: float) -> None:
+        from scipy.interpolate import PchipInterpolator
+
+        super().__init__(gust_ratio, width)
+        s = np.asarray(position, dtype=float)
+        f = np.asarray(shape, dtype=float)
+        if s.ndim != 1 or f.shape != s.shape or s.size < 3:
+            raise ValueError("position and shape must be 1-D arrays of equal length >= 3, "
+                             f"got shapes {s.shape} and {f.shape}")
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(f))):
+            raise ValueError("position and shape must be finite")
+        if s[0] != 0.0 or s[-1] != 1.0 or np.any(np.diff(s) <= 0):
+            raise ValueError("position must increase strictly from 0 to 1 (fraction of the gust width)")
+        if abs(f[0]) > 1e-12 or abs(f[-1]) > 1e-12:
+            raise ValueError(f"shape must be 0 at both gust edges, got {f[0]!r} and {f[-1]!r}")
+        self.position = s
+        self.values = f
+        self._interp = PchipInterpolator(s, f)
+        self._slope = self._interp.derivative()
+        self.oscillations = 1.0
+
+    @property
+    def interior_breakpoints(self):
+        return tuple(self.position[1:-1])
+
+    def quadrature_nodes(self, chord: float) -> int:
+        # Pieces are short (one knot interval each): a cubic in s is smooth in theta0.
+        return int(min(64, 12 + math.ceil(2.0 * chord / self.width)))
+
+    def shape(self, s):
+        return self._interp(s)
+
+    def shape_slope(self, s):
+        return self._slope(s)
+
+    def settings(self):
+        return {**super().settings(), "position": self.position.tolist(), "shape": self.values.tolist()}
+
+
+GUSTS = {
+    "sine-squared": SineSquaredGust,
+    "top-hat": TopHatGust,
+    "1-cosine": OneMinusCosineGust,
+    "none": NoGust,
+}
+
+
+def make_gust(profile: str = "sine-squared", gust_ratio: float = 1.25, width: float = 0.3,
+              **options: Any) -> GustProfile:
+    """Build a gust by profile name.
+
+    Parameters
+    ----------
+    profile : {"sine-squared", "top-hat", "1-cosine", "none"}
+    gust_ratio : float
+        ``GR`` [-].
+    width : float
+        Gust width [m].
+    **options
+        Profile options (``edge`` for ``top-hat``).
+    """
+    try:
+        cls = GUSTS[profile]
+    except KeyError:
+        raise ValueError(f"unknown gust profile {profile!r}; valid: {', '.join(GUSTS)}"
+                         " (tabulated profiles are built with TabulatedGust)") from None
+    if cls is NoGust:
+        return NoGust(width=width)
+    return cls(gust_ratio, width, **options)

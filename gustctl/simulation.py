@@ -1,0 +1,256 @@
+"""Fixed-step 4th-order Runge-Kutta simulation of the mGK plant.
+
+This is the one integrator of gustctl: the optimal-control solvers discretise
+the problem with the same scheme (:func:`rk4_run` with ``store_stages=True``),
+so a control found by them reproduces its cost exactly when simulated.
+
+Discretisation
+--------------
+The grid has ``N`` equal steps ``h`` on ``[t0, tf]``. An open-loop control is a
+sequence of ``N`` values held constant over each step (zero-order hold), the
+natural input of a sampled actuator and of a direct transcription. A feedback
+law ``u = law(t, x)`` is evaluated at every Runge-Kutta stage (continuous
+feedback), which keeps the scheme 4th-order for smooth closed loops. The cost
+``J = 1/2 int (C_L - C_L,ref)^2 dt`` is integrated as an extra state by the same
+stages, so it is 4th-order accurate for the held control too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .params import check_range
+from .plant import Plant, mgk_terms
+from .trajectory import Trajectory
+
+__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "RK4Result", "DEFAULT_STEPS"]
+
+DEFAULT_STEPS = 1000
+
+ControlLaw = Callable[[float, np.ndarray], float]
+
+
+@dataclass(frozen=True)
+class TimeGrid:
+    """A uniform time grid with the gust averages tabulated where RK4 needs them.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N + 1,)
+        Nodes [s].
+    G, G_dot : ndarray, shape (N + 1,)
+        Gust averages at the nodes [m/s], [m/s^2].
+    G_mid, G_dot_mid : ndarray, shape (N,)
+        Gust averages at the step midpoints.
+    """
+
+    t: np.ndarray
+    G: np.ndarray
+    G_dot: np.ndarray
+    G_mid: np.ndarray
+    G_dot_mid: np.ndarray
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps ``N``."""
+        return self.t.size - 1
+
+    @property
+    def h(self) -> float:
+        """Step length [s]."""
+        return float(self.t[1] - self.t[0])
+
+    @property
+    def t_mid(self) -> np.ndarray:
+        """Step midpoints [s]."""
+        return 0.5 * (self.t[:-1] + self.t[1:])
+
+
+def check_steps(n_steps: Any) -> int:
+    """Validate a step count: an integer >= 2."""
+    if isinstance(n_steps, bool) or not float(n_steps).is_integer():
+        raise ValueError(f"n_steps must be an integer >= 2, got {n_steps!r}")
+    n = int(n_steps)
+    if n < 2:
+        raise ValueError(f"n_steps must be an integer >= 2, got {n_steps!r}")
+    return n
+
+
+def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = None,
+              tf: float | None = None) -> TimeGrid:
+    """The grid on the plant's horizon ``[0, t_exit + 5 tau1]`` (or ``[t0, tf]``) with ``N`` steps."""
+    n = check_steps(n_steps)
+    h0, h1 = plant.horizon
+    t0 = h0 if t0 is None else check_range("t0", t0)
+    tf = h1 if tf is None else check_range("tf", tf, gt=t0)
+    t = np.linspace(t0, tf, n + 1)
+    G, Gd = plant.gust_averages(t)
+    t_mid = 0.5 * (t[:-1] + t[1:])
+    Gm, Gdm = plant.gust_averages(t_mid)
+    for a in (t, G, Gd, Gm, Gdm):
+        a.flags.writeable = False
+    return TimeGrid(t, G, Gd, Gm, Gdm)
+
+
+@dataclass
+class RK4Result:
+    """Raw output of :func:`rk4_run`.
+
+    ``x`` (N+1, 3) states; ``u`` (N+1,) node commands; ``cl``, ``alpha_eff``
+    (N+1,) at the nodes; ``cost`` [s]; ``stages`` (N, 4, 3) stage states and
+    ``stage_u`` (N, 4) stage commands when requested.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    cl: np.ndarray
+    alpha_eff: np.ndarray
+    cost: float
+    stages: np.ndarray | None = None
+    stage_u: np.ndarray | None = None
+
+
+def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence[float] | None = None,
+            law: ControlLaw | None = None, store_stages: bool = False) -> RK4Result:
+    """Integrate the plant with classical RK4 on ``grid``.
+
+    Parameters
+    ----------
+    plant : Plant
+    grid : TimeGrid
+    x0 : sequence of 3 floats
+        Initial state ``[theta, theta_dot, q]``.
+    u_steps : sequence of N floats, optional
+        Held pitch acceleration per step [rad/s^2]. Default zero.
+    law : callable ``law(t, x) -> u``, optional
+        Continuous feedback evaluated at every stage; excludes ``u_steps``.
+    store_stages : bool
+        Keep the stage states (for derivative computations of the solvers).
+
+    Returns
+    -------
+    RK4Result
+    """
+    c = plant.coefficients
+    n = grid.n_steps
+    h = grid.h
+    if law is not None and u_steps is not None:
+        raise ValueError("give either u_steps or law, not both")
+    if u_steps is None:
+        u_seq = [0.0] * n
+    else:
+        u_arr = np.asarray(u_steps, dtype=float)
+        if u_arr.shape != (n,):
+            raise ValueError(f"u_steps must have one value per step, shape ({n},), got {u_arr.shape}")
+        if not np.all(np.isfinite(u_arr)):
+            raise ValueError("u_steps must be finite")
+        u_seq = u_arr.tolist()
+    Gn, Gdn = grid.G.tolist(), grid.G_dot.tolist()
+    Gm, Gdm = grid.G_mid.tolist(), grid.G_dot_mid.tolist()
+    tt = grid.t.tolist()
+    ref = plant.cl_ref
+    X = np.empty((n + 1, 3))
+    U = np.empty(n + 1)
+    CL = np.empty(n + 1)
+    AL = np.empty(n + 1)
+    stages = np.empty((n, 4, 3)) if store_stages else None
+    stage_u = np.empty((n, 4)) if store_stages else None
+    th, thd, q = (float(v) for v in x0)
+    X[0] = (th, thd, q)
+    cost = 0.0
+    half = 0.5 * h
+    terms = mgk_terms
+    for k in range(n):
+        t0 = tt[k]
+        if law is None:
+            u1 = u2 = u3 = u4 = u_seq[k]
+            r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
+        else:
+            u1 = float(law(t0, np.array((th, thd, q))))
+            r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
+        U[k] = u1
+        CL[k] = r1.cl
+        AL[k] = r1.alpha_eff
+        a2, b2, c2 = th + half * r1.theta_rate, thd + half * u1, q + half * r1.q_rate
+        if law is not None:
+            u2 = float(law(t0 + half, np.array((a2, b2, c2))))
+        r2 = terms(c, a2, b2, c2, u2, Gm[k], Gdm[k], math)
+        a3, b3, c3 = th + half * r2.theta_rate, thd + half * u2, q + half * r2.q_rate
+        if law is not None:
+            u3 = float(law(t0 + half, np.array((a3, b3, c3))))
+        r3 = terms(c, a3, b3, c3, u3, Gm[k], Gdm[k], math)
+        a4, b4, c4 = th + h * r3.theta_rate, thd + h * u3, q + h * r3.q_rate
+        if law is not None:
+            u4 = float(law(tt[k + 1], np.array((a4, b4, c4))))
+        r4 = terms(c, a4, b4, c4, u4, Gn[k + 1], Gdn[k + 1], math)
+        e1, e2, e3, e4 = r1.cl - ref, r2.cl - ref, r3.cl - ref, r4.cl - ref
+        cost += h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
+        if store_stages:
+            stages[k] = ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
+            stage_u[k] = (u1, u2, u3, u4)
+        sixth = h / 6.0
+        th += sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
+        thd += sixth * (u1 + 2.0 * (u2 + u3) + u4)
+        q += sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+        if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
+            raise FloatingPointError(f"simulation diverged at t = {tt[k + 1]:.6g} s (step {k + 1} of {n})")
+        X[k + 1] = (th, thd, q)
+    u_last = u_seq[-1] if law is None else float(law(tt[n], X[n].copy()))
+    rN = terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
+    U[n], CL[n], AL[n] = u_last, rN.cl, rN.alpha_eff
+    return RK4Result(X, U, CL, AL, cost, stages, stage_u)
+
+
+def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str, Any] | None = None
+                    ) -> Trajectory:
+    """Wrap an :class:`RK4Result` as a :class:`~gustctl.trajectory.Trajectory`."""
+    x = run.x
+    target = plant.terminal_target
+    info = {"params": plant.params.to_dict(), "provenance": dict(plant.params.provenance),
+            "gust": plant.gust.settings(), "grid": {"t0": float(grid.t[0]), "tf": float(grid.t[-1]),
+                                                    "n_steps": grid.n_steps, "scheme": "rk4"},
+            "t_exit": plant.t_exit, "convective_time_s": plant.params.convective_time}
+    if meta:
+        info.update(meta)
+    return Trajectory(t=grid.t.copy(), t_star=plant.t_star(grid.t), u=run.u, theta=x[:, 0].copy(),
+                      theta_dot=x[:, 1].copy(), q=x[:, 2].copy(), cl=run.cl, alpha_eff=run.alpha_eff,
+                      cost=run.cost, cl_ref=plant.cl_ref,
+                      terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info)
+
+
+def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, *,
+             n_steps: int = DEFAULT_STEPS, grid: TimeGrid | None = None,
+             x0: Sequence[float] | None = None, meta: dict[str, Any] | None = None) -> Trajectory:
+    """Simulate a gust encounter from the reference state.
+
+    Parameters
+    ----------
+    plant : Plant
+    control : None, array of N floats, or callable ``law(t, x) -> u``
+        ``None``: no pitching (``u = 0``). An array: held pitch acceleration per
+        step [rad/s^2]. A callable: continuous state feedback, evaluated at every
+        Runge-Kutta stage.
+    n_steps : int
+        Steps on the horizon ``[0, t_exit + 5 tau1]`` (ignored if ``grid`` given).
+    grid : TimeGrid, optional
+        A precomputed grid (reuse it across runs of the same case).
+    x0 : sequence of 3 floats, optional
+        Initial state; default the reference state.
+    meta : dict, optional
+        Extra entries for the trajectory's ``meta`` (e.g. the controller).
+
+    Returns
+    -------
+    Trajectory
+    """
+    grid = grid if grid is not None else time_grid(plant, n_steps)
+    x0 = plant.reference_state if x0 is None else np.asarray(x0, float)
+    if callable(control):
+        run = rk4_run(plant, grid, x0, law=control)
+    else:
+        run = rk4_run(plant, grid, x0, u_steps=control)
+    return make_trajectory(plant, grid, run, meta)

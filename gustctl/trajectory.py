@@ -1,0 +1,190 @@
+"""The one trajectory type of gustctl, and its JSON / NPZ forms.
+
+Used alike by the CLI, the study cache and the reports.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Trajectory", "ARRAY_FIELDS", "write_json_atomic"]
+
+#: Arrays sampled on the time grid, with their units.
+ARRAY_FIELDS: dict[str, str] = {
+    "t": "s",
+    "t_star": "chords (convective time U t / c)",
+    "u": "rad/s^2 (pitch acceleration; the value held from t[k] to t[k+1])",
+    "theta": "rad",
+    "theta_dot": "rad/s",
+    "q": "- (GK separation variable)",
+    "cl": "- (lift coefficient, added mass included)",
+    "alpha_eff": "rad",
+}
+
+
+@dataclass
+class Trajectory:
+    """A simulated gust encounter on a time grid of ``N + 1`` nodes.
+
+    Attributes
+    ----------
+    t : ndarray
+        Time [s].
+    t_star : ndarray
+        Convective time ``U t / c`` [chords].
+    u : ndarray
+        Pitch acceleration [rad/s^2]; ``u[k]`` is the command at ``t[k]`` (for
+        sampled or open-loop controls, the value held over ``[t[k], t[k+1])``;
+        the last entry repeats the last held value).
+    theta, theta_dot, q : ndarray
+        States [rad], [rad/s], [-].
+    cl : ndarray
+        Lift coefficient ``C_L(x[k], u[k])`` [-].
+    alpha_eff : ndarray
+        Effective angle of attack [rad].
+    cost : float
+        ``J = 1/2 int (C_L - C_L,ref)^2 dt`` [s], integrated to 4th order inside
+        each step alongside the states.
+    cl_ref : float
+        Reference lift coefficient.
+    terminal_error : ndarray
+        ``[theta(tf) - theta_ref, theta_dot(tf)]`` [rad, rad/s].
+    meta : dict
+        Every parameter used (model, gust, grid, controller), JSON-ready.
+    """
+
+    t: np.ndarray
+    t_star: np.ndarray
+    u: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    q: np.ndarray
+    cl: np.ndarray
+    alpha_eff: np.ndarray
+    cost: float
+    cl_ref: float
+    terminal_error: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def states(self) -> np.ndarray:
+        """States as an ``(N + 1, 3)`` array ``[theta, theta_dot, q]``."""
+        return np.column_stack([self.theta, self.theta_dot, self.q])
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps ``N`` of the grid."""
+        return self.t.size - 1
+
+    @property
+    def lift_error(self) -> np.ndarray:
+        """``C_L - C_L,ref`` on the grid."""
+        return self.cl - self.cl_ref
+
+    def summary(self) -> dict[str, float]:
+        """Headline numbers: peak/min ``C_L``, cost and terminal errors."""
+        return {
+            "cl_max": float(np.max(self.cl)),
+            "cl_min": float(np.min(self.cl)),
+            "cost": float(self.cost),
+            "theta_error_rad": float(self.terminal_error[0]),
+            "theta_dot_error_rad_s": float(self.terminal_error[1]),
+        }
+
+    # ---- serialisation ------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (lists of floats, SI units, radians)."""
+        d: dict[str, Any] = {k: np.asarray(getattr(self, k), float).tolist() for k in ARRAY_FIELDS}
+        d["cost"] = float(self.cost)
+        d["cl_ref"] = float(self.cl_ref)
+        d["terminal_error"] = [float(v) for v in self.terminal_error]
+        d["units"] = dict(ARRAY_FIELDS, cost="s", terminal_error="[rad, rad/s]")
+        d["meta"] = _jsonable(self.meta)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Trajectory":
+        """Inverse of :meth:`to_dict`."""
+        missing = [k for k in (*ARRAY_FIELDS, "cost", "cl_ref", "terminal_error") if k not in d]
+        if missing:
+            raise ValueError(f"trajectory is missing field(s): {', '.join(missing)}")
+        arrays = {k: np.asarray(d[k], dtype=float) for k in ARRAY_FIELDS}
+        return cls(**arrays, cost=float(d["cost"]), cl_ref=float(d["cl_ref"]),
+                   terminal_error=np.asarray(d["terminal_error"], float), meta=dict(d.get("meta", {})))
+
+    def to_json(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> None:
+        """Write the JSON form atomically (``extra`` keys are added at top level)."""
+        d = self.to_dict()
+        if extra:
+            d.update(_jsonable(extra))
+        write_json_atomic(path, d)
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike) -> "Trajectory":
+        """Read a trajectory written by :meth:`to_json`."""
+        with open(path, encoding="utf-8") as fh:
+            return cls.from_dict(json.load(fh))
+
+    def to_npz(self, path: str | os.PathLike) -> None:
+        """Write arrays and a JSON header into one ``.npz`` file."""
+        head = json.dumps({"cost": float(self.cost), "cl_ref": float(self.cl_ref),
+                           "terminal_error": [float(v) for v in self.terminal_error],
+                           "meta": _jsonable(self.meta)})
+        path = Path(path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        os.close(fd)
+        with open(tmp, "wb") as fh:
+            np.savez(fh, header=np.array(head), **{k: np.asarray(getattr(self, k), float)
+                                                     for k in ARRAY_FIELDS})
+        os.replace(tmp, path)
+
+    @classmethod
+    def from_npz(cls, path: str | os.PathLike) -> "Trajectory":
+        """Read a trajectory written by :meth:`to_npz`."""
+        with np.load(path, allow_pickle=False) as z:
+            head = json.loads(str(z["header"]))
+            return cls.from_dict({**head, **{k: z[k] for k in ARRAY_FIELDS}})
+
+
+def _jsonable(obj: Any) -> Any:
+    """Convert NumPy scalars/arrays (recursively) to plain Python for JSON."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    return obj
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(_jsonable(data), fh, allow_nan=False)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
