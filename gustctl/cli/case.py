@@ -1,0 +1,86 @@
+"""Case options shared by ``simulate``, ``optimize`` and friends."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any
+
+from ..gusts import GUSTS, make_gust
+from ..params import PRESETS, preset
+from ..plant import Plant
+from ..simulation import DEFAULT_STEPS
+from . import UsageError
+
+__all__ = ["add_case_options", "plant_from_args", "print_summary"]
+
+
+def _number(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return x
+
+
+def _steps(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}") from None
+    if n < 2:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}")
+    return n
+
+
+def add_case_options(parser: argparse.ArgumentParser) -> None:
+    """Add ``--preset --gust-ratio --gust-width --pitch-axis --gust --steps``."""
+    g = parser.add_argument_group("case")
+    g.add_argument("--preset", default="xu2022", choices=sorted(PRESETS),
+                   help="parameter preset (default: %(default)s)")
+    g.add_argument("--gust-ratio", type=_number, default=1.25, metavar="GR",
+                   help="gust ratio V_max/U; negative for a downward gust, 0 for none (default: %(default)s)")
+    g.add_argument("--gust-width", type=_number, default=3.0, metavar="W",
+                   help="gust width in chords, > 0 (default: %(default)s)")
+    g.add_argument("--pitch-axis", type=_number, default=0.25, metavar="XC",
+                   help="pitch axis in chords from the leading edge (default: %(default)s)")
+    g.add_argument("--gust", default="sine-squared", choices=[k for k in GUSTS if k != "none"],
+                   help="gust profile (default: %(default)s)")
+    g.add_argument("--steps", type=_steps, default=DEFAULT_STEPS, metavar="N",
+                   help="RK4 steps on [0, t_exit + 5 tau1], integer >= 2 (default: %(default)s)")
+
+
+def plant_from_args(args: argparse.Namespace) -> Plant:
+    """Build the plant; bad values raise :class:`UsageError` naming the option."""
+    if not args.gust_width > 0:
+        raise UsageError(f"--gust-width must be > 0 chords, got {args.gust_width:g}")
+    try:
+        params = preset(args.preset, pitch_axis=args.pitch_axis)
+    except ValueError as exc:
+        raise UsageError(f"--pitch-axis: {exc}") from None
+    try:
+        gust = make_gust(args.gust, gust_ratio=args.gust_ratio, width=args.gust_width * params.chord)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return Plant(params, gust)
+
+
+def case_meta(args: argparse.Namespace) -> dict[str, Any]:
+    """The case options as given on the command line (chords), for ``meta``."""
+    return {"case": {"preset": args.preset, "gust_ratio": args.gust_ratio,
+                     "gust_width_chords": args.gust_width, "pitch_axis_chords": args.pitch_axis,
+                     "gust": args.gust, "steps": args.steps}}
+
+
+def print_summary(traj, title: str, file=sys.stdout) -> None:
+    """The short human summary: peak and minimum C_L, J, terminal errors."""
+    s = traj.summary()
+    print(title, file=file)
+    print(f"  C_L peak       {s['cl_max']:.6g}  (C_L,ref = {traj.cl_ref:g})", file=file)
+    print(f"  C_L minimum    {s['cl_min']:.6g}", file=file)
+    print(f"  J              {s['cost']:.6g} s   (1/2 int (C_L - C_L,ref)^2 dt)", file=file)
+    print(f"  theta(tf) - theta_ref   {s['theta_error_rad']:.3e} rad", file=file)
+    print(f"  theta_dot(tf)           {s['theta_dot_error_rad_s']:.3e} rad/s", file=file)
