@@ -107,6 +107,17 @@ class GustProfile(ABC):
         sc = np.clip(s, 0.0, 1.0)
         return np.where(inside, -self.gust_ratio * speed * self.shape_slope(sc) * speed / self.width, 0.0)
 
+    def event_times(self, chord: float, speed: float) -> np.ndarray:
+        """Times [s] when a breakpoint of the shape is at the leading or trailing edge.
+
+        Between these instants ``G`` and ``G_dot`` are smooth functions of time
+        (every kink of the integrand moves smoothly inside the chord); at them they
+        are not (the chord measure is singular at the edges). A time grid with
+        nodes at these instants keeps RK4 4th-order accurate.
+        """
+        s = np.array([0.0, *self.interior_breakpoints, 1.0])
+        return np.unique(np.concatenate([s * self.width / speed, (s * self.width + chord) / speed]))
+
     def quadrature_nodes(self, chord: float) -> int:
         """Gauss-Legendre nodes per smooth piece: enough for round-off at this width."""
         waves = self.oscillations * chord / self.width
@@ -175,6 +186,9 @@ class NoGust(GustProfile):
 
     def shape_slope(self, s):
         return np.zeros_like(s)
+
+    def event_times(self, chord, speed):
+        return np.empty(0)
 
     def settings(self):
         return {"profile": self.name, "gust_ratio": 0.0, "width_m": self.width}

@@ -6,7 +6,8 @@ so a control found by them reproduces its cost exactly when simulated.
 
 Discretisation
 --------------
-The grid has ``N`` equal steps ``h`` on ``[t0, tf]``. An open-loop control is a
+The grid has ``N`` steps on ``[t0, tf]``, piecewise uniform with nodes at the gust
+events (see :class:`TimeGrid`). An open-loop control is a
 sequence of ``N`` values held constant over each step (zero-order hold), the
 natural input of a sampled actuator and of a direct transcription. A feedback
 law ``u = law(t, x)`` is evaluated at every Runge-Kutta stage (continuous
@@ -36,12 +37,21 @@ ControlLaw = Callable[[float, np.ndarray], float]
 
 @dataclass(frozen=True)
 class TimeGrid:
-    """A uniform time grid with the gust averages tabulated where RK4 needs them.
+    """A time grid with the gust averages tabulated where RK4 needs them.
+
+    The grid is piecewise uniform: its nodes include every gust event inside
+    the horizon (the instants a gust breakpoint crosses the leading or trailing
+    edge, :meth:`GustProfile.event_times`), where ``G`` and ``G_dot`` are not
+    smooth, and the ``N`` steps are shared among the pieces in proportion to
+    their length. Without this, RK4 steps straddling those instants lose two
+    orders of accuracy.
 
     Attributes
     ----------
     t : ndarray, shape (N + 1,)
         Nodes [s].
+    dt : ndarray, shape (N,)
+        Step lengths ``t[k+1] - t[k]`` [s].
     G, G_dot : ndarray, shape (N + 1,)
         Gust averages at the nodes [m/s], [m/s^2].
     G_mid, G_dot_mid : ndarray, shape (N,)
@@ -49,6 +59,7 @@ class TimeGrid:
     """
 
     t: np.ndarray
+    dt: np.ndarray
     G: np.ndarray
     G_dot: np.ndarray
     G_mid: np.ndarray
@@ -60,14 +71,17 @@ class TimeGrid:
         return self.t.size - 1
 
     @property
-    def h(self) -> float:
-        """Step length [s]."""
-        return float(self.t[1] - self.t[0])
-
-    @property
     def t_mid(self) -> np.ndarray:
         """Step midpoints [s]."""
         return 0.5 * (self.t[:-1] + self.t[1:])
+
+    @property
+    def h(self) -> float:
+        """The step length [s], for a uniform grid only (see :attr:`dt`)."""
+        if np.ptp(self.dt) > 1e-12 * self.dt[0]:
+            raise AttributeError("TimeGrid.h: this grid is piecewise uniform (nodes at the gust events); "
+                                 "use TimeGrid.dt, the per-step lengths")
+        return float(self.dt[0])
 
 
 def check_steps(n_steps: Any) -> int:
@@ -80,20 +94,80 @@ def check_steps(n_steps: Any) -> int:
     return n
 
 
+def _share_steps(lengths: np.ndarray, n: int) -> np.ndarray:
+    """Split ``n`` steps among pieces of the given lengths: at least one each,
+    proportional otherwise (largest remainders), so that steps are near-equal."""
+    ideal = n * lengths / lengths.sum()
+    counts = np.maximum(1, np.floor(ideal).astype(int))
+    while counts.sum() < n:
+        counts[np.argmax(ideal - counts)] += 1
+    while counts.sum() > n:
+        ok = np.flatnonzero(counts > 1)
+        counts[ok[np.argmin((ideal - counts)[ok])]] -= 1
+    return counts
+
+
+GRIDS = ("graded", "aligned", "uniform")
+
+
 def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = None,
-              tf: float | None = None) -> TimeGrid:
-    """The grid on the plant's horizon ``[0, t_exit + 5 tau1]`` (or ``[t0, tf]``) with ``N`` steps."""
+              tf: float | None = None, *, spacing: str = "graded") -> TimeGrid:
+    """The grid of ``N`` steps on the plant's horizon ``[0, t_exit + 5 tau1]`` (or ``[t0, tf]``).
+
+    Parameters
+    ----------
+    plant : Plant
+    n_steps : int
+        Number of steps ``N`` (>= 2).
+    t0, tf : float, optional
+        Horizon [s]; default :attr:`Plant.horizon`.
+    spacing : {"graded", "aligned", "uniform"}
+        ``"graded"`` (default): nodes at the gust events and, within each piece
+        between events, steps graded towards both ends as
+        ``t = a + L (tau - sin(2 pi tau)/(2 pi))`` for uniform ``tau`` (steps shrink
+        like ``tau^2`` at an event); ``"aligned"``: nodes at the events, uniform
+        within pieces; ``"uniform"``: equal steps. If ``N`` is smaller than the
+        number of pieces the grid is uniform.
+
+    Notes
+    -----
+    Where a gust edge leaves the trailing edge, ``G_dot`` behaves like
+    ``(t_e - t)^(3/2)`` (the chord measure ``d theta0 = dx / (b sin theta0)`` is
+    singular there), a property of the model, not of the quadrature. RK4 on a
+    uniform or merely aligned grid then converges at order 2.5; the cubic grading
+    restores 4th order (``tests/test_simulation.py``). Sampled-data controllers
+    with a fixed sample rate want ``"uniform"``.
+    """
+    if spacing not in GRIDS:
+        raise ValueError(f"spacing must be one of {', '.join(GRIDS)}, got {spacing!r}")
     n = check_steps(n_steps)
     h0, h1 = plant.horizon
     t0 = h0 if t0 is None else check_range("t0", t0)
     tf = h1 if tf is None else check_range("tf", tf, gt=t0)
-    t = np.linspace(t0, tf, n + 1)
+    span = tf - t0
+    events = (plant.gust.event_times(plant.params.chord, plant.params.speed) if spacing != "uniform"
+              else np.empty(0))
+    inner = [e for e in np.sort(events) if t0 + 1e-9 * span < e < tf - 1e-9 * span]
+    edges = np.array([t0, *inner, tf])
+    lengths = np.diff(edges)
+    if lengths.size > n:
+        edges, lengths = np.array([t0, tf]), np.array([span])
+    counts = _share_steps(lengths, n)
+    graded = spacing == "graded" and lengths.size < n
+    pieces = []
+    for a, b, m in zip(edges[:-1], edges[1:], counts):
+        tau = np.linspace(0.0, 1.0, m + 1)[:-1]
+        if graded:
+            tau = tau - np.sin(2.0 * math.pi * tau) / (2.0 * math.pi)
+        pieces.append(a + (b - a) * tau)
+    t = np.concatenate([*pieces, [tf]])
+    dt = np.diff(t)
     G, Gd = plant.gust_averages(t)
     t_mid = 0.5 * (t[:-1] + t[1:])
     Gm, Gdm = plant.gust_averages(t_mid)
-    for a in (t, G, Gd, Gm, Gdm):
+    for a in (t, dt, G, Gd, Gm, Gdm):
         a.flags.writeable = False
-    return TimeGrid(t, G, Gd, Gm, Gdm)
+    return TimeGrid(t, dt, G, Gd, Gm, Gdm)
 
 
 @dataclass
@@ -137,7 +211,6 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     """
     c = plant.coefficients
     n = grid.n_steps
-    h = grid.h
     if law is not None and u_steps is not None:
         raise ValueError("give either u_steps or law, not both")
     if u_steps is None:
@@ -152,6 +225,7 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     Gn, Gdn = grid.G.tolist(), grid.G_dot.tolist()
     Gm, Gdm = grid.G_mid.tolist(), grid.G_dot_mid.tolist()
     tt = grid.t.tolist()
+    steps = grid.dt.tolist()
     ref = plant.cl_ref
     X = np.empty((n + 1, 3))
     U = np.empty(n + 1)
@@ -162,43 +236,48 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     th, thd, q = (float(v) for v in x0)
     X[0] = (th, thd, q)
     cost = 0.0
-    half = 0.5 * h
     terms = mgk_terms
-    for k in range(n):
-        t0 = tt[k]
-        if law is None:
-            u1 = u2 = u3 = u4 = u_seq[k]
-            r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
-        else:
-            u1 = float(law(t0, np.array((th, thd, q))))
-            r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
-        U[k] = u1
-        CL[k] = r1.cl
-        AL[k] = r1.alpha_eff
-        a2, b2, c2 = th + half * r1.theta_rate, thd + half * u1, q + half * r1.q_rate
-        if law is not None:
-            u2 = float(law(t0 + half, np.array((a2, b2, c2))))
-        r2 = terms(c, a2, b2, c2, u2, Gm[k], Gdm[k], math)
-        a3, b3, c3 = th + half * r2.theta_rate, thd + half * u2, q + half * r2.q_rate
-        if law is not None:
-            u3 = float(law(t0 + half, np.array((a3, b3, c3))))
-        r3 = terms(c, a3, b3, c3, u3, Gm[k], Gdm[k], math)
-        a4, b4, c4 = th + h * r3.theta_rate, thd + h * u3, q + h * r3.q_rate
-        if law is not None:
-            u4 = float(law(tt[k + 1], np.array((a4, b4, c4))))
-        r4 = terms(c, a4, b4, c4, u4, Gn[k + 1], Gdn[k + 1], math)
-        e1, e2, e3, e4 = r1.cl - ref, r2.cl - ref, r3.cl - ref, r4.cl - ref
-        cost += h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
-        if store_stages:
-            stages[k] = ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
-            stage_u[k] = (u1, u2, u3, u4)
-        sixth = h / 6.0
-        th += sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
-        thd += sixth * (u1 + 2.0 * (u2 + u3) + u4)
-        q += sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
-        if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
-            raise FloatingPointError(f"simulation diverged at t = {tt[k + 1]:.6g} s (step {k + 1} of {n})")
-        X[k + 1] = (th, thd, q)
+    k = 0
+    try:
+        for k in range(n):
+            t0 = tt[k]
+            h = steps[k]
+            half = 0.5 * h
+            if law is None:
+                u1 = u2 = u3 = u4 = u_seq[k]
+                r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
+            else:
+                u1 = float(law(t0, np.array((th, thd, q))))
+                r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
+            U[k] = u1
+            CL[k] = r1.cl
+            AL[k] = r1.alpha_eff
+            a2, b2, c2 = th + half * r1.theta_rate, thd + half * u1, q + half * r1.q_rate
+            if law is not None:
+                u2 = float(law(t0 + half, np.array((a2, b2, c2))))
+            r2 = terms(c, a2, b2, c2, u2, Gm[k], Gdm[k], math)
+            a3, b3, c3 = th + half * r2.theta_rate, thd + half * u2, q + half * r2.q_rate
+            if law is not None:
+                u3 = float(law(t0 + half, np.array((a3, b3, c3))))
+            r3 = terms(c, a3, b3, c3, u3, Gm[k], Gdm[k], math)
+            a4, b4, c4 = th + h * r3.theta_rate, thd + h * u3, q + h * r3.q_rate
+            if law is not None:
+                u4 = float(law(tt[k + 1], np.array((a4, b4, c4))))
+            r4 = terms(c, a4, b4, c4, u4, Gn[k + 1], Gdn[k + 1], math)
+            e1, e2, e3, e4 = r1.cl - ref, r2.cl - ref, r3.cl - ref, r4.cl - ref
+            cost += h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
+            if store_stages:
+                stages[k] = ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
+                stage_u[k] = (u1, u2, u3, u4)
+            sixth = h / 6.0
+            th += sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
+            thd += sixth * (u1 + 2.0 * (u2 + u3) + u4)
+            q += sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+            if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
+                raise FloatingPointError(f"simulation diverged at t = {tt[k + 1]:.6g} s (step {k + 1} of {n})")
+            X[k + 1] = (th, thd, q)
+    except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
+        raise FloatingPointError(f"simulation diverged at t = {tt[k]:.6g} s (step {k + 1} of {n}): {exc}") from None
     u_last = u_seq[-1] if law is None else float(law(tt[n], X[n].copy()))
     rN = terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
     U[n], CL[n], AL[n] = u_last, rN.cl, rN.alpha_eff

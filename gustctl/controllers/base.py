@@ -1,0 +1,245 @@
+"""The :class:`Controller` base class: what a gustctl controller (built-in or plugin) implements."""
+
+from __future__ import annotations
+
+import inspect
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = ["Controller", "ControllerError", "ClosedLoopDiverged", "SENSOR_NAMES"]
+
+#: The sensor channels, in the order of the measurement vector ``y``.
+SENSOR_NAMES = ("cl", "theta", "theta_dot")
+
+
+class ControllerError(RuntimeError):
+    """A controller was misused (e.g. commanded before ``setup``) or returned a bad command."""
+
+
+class ClosedLoopDiverged(FloatingPointError):
+    """The closed loop blew up (non-finite or runaway command or state).
+
+    Attributes
+    ----------
+    t : float
+        Time of detection [s].
+    runs : ndarray
+        Indices of the diverged runs (batch simulations), ``[0]`` for a single run.
+    """
+
+    def __init__(self, message: str, t: float = math.nan, runs: Any = (0,)) -> None:
+        super().__init__(message)
+        self.t = float(t)
+        self.runs = np.atleast_1d(np.asarray(runs, dtype=int))
+
+
+class Controller:
+    """Base class of gustctl controllers (the pitch-acceleration command of a gust encounter).
+
+    A controller is built from keyword *settings* (its tuning), is *set up* for a case (the plant
+    and the time grid: this is where an optimal-control problem is solved or a gain computed),
+    is *reset* before each run, and then maps sensor measurements to the pitch acceleration
+    ``u = theta_ddot`` [rad/s^2] that the actuator holds until the next sample.
+    :func:`gustctl.closedloop.simulate_closed_loop` drives it; the public methods below do the
+    bookkeeping (checks, shapes, state) and call the underscore hooks a subclass provides.
+
+    A subclass (built-in or plugin, see :mod:`gustctl.controllers.registry`) implements:
+
+    1. Class attributes ``name`` (the registry name, lower case, no spaces or ``:,=``) and
+       ``description`` (one line, shown by ``gustctl controllers``).
+    2. ``__init__(self, *, setting=default, ...)``: keyword-only settings, each stored unchanged
+       (after validation) as an attribute of the same name, and nothing else, as in
+       scikit-learn estimators. :meth:`get_settings` reads them back through the signature, so
+       ``type(c)(**c.get_settings())`` is an identical, not-yet-set-up controller. Settings
+       are numbers, strings, booleans or ``None`` (they are written to JSON and parsed from
+       ``name:key=value,...`` specs).
+    3. ``_setup(self, plant, grid, sensors)``: the design step, run once per case. ``plant`` is
+       a :class:`gustctl.plant.Plant`, ``grid`` the :class:`gustctl.simulation.TimeGrid` of the
+       run, ``sensors`` the :class:`gustctl.closedloop.Sensors` (noise levels, and the sample
+       rate: ``sensors.sample_period`` [s], ``None`` in continuous mode). A feedback design may
+       use the model (``plant.params``, ``plant.linearize()``, the added-mass gain
+       ``plant.params.added_mass_gain``) and the sensor specification, but **not** the gust:
+       only the ``optimal`` planner reads ``plant.gust``. Store results in attributes ending
+       in ``_`` (``gain_``, ``estimator_``). Optional; default does nothing.
+    4. ``_reset(self, n_runs)``: clear the run state (estimates, last command) for ``n_runs``
+       simultaneous runs (batch simulations stack independent runs along axis 0). Optional.
+    5. ``_command(self, t, y)``: the control law, called at each sample instant ``t`` [s] with
+       the measurements ``y``, an array of shape ``(n_runs, 3)`` whose columns are ``C_L`` [-],
+       ``theta`` [rad], ``theta_dot`` [rad/s] (:data:`SENSOR_NAMES`), possibly noisy. ``C_L`` is
+       measured while the previous command is still held, so it contains its added-mass term
+       ``D u_prev``. Return the new commands, shape ``(n_runs,)`` [rad/s^2]. The law never sees
+       the true state, the time of gust entry or the gust itself.
+    6. Optionally, a continuous (every Runge-Kutta stage, noise-free) mode: set
+       ``supports_continuous = True`` and implement ``_command_continuous(self, t, cl_free,
+       theta, theta_dot) -> float`` (Python floats, one run). Here ``cl_free`` is the lift
+       *without* the added-mass term of the command being computed, ``C_L = cl_free + D u``;
+       the law closes that algebraic loop itself (``D`` is known from setup). Optionally also
+       ``closed_loop_rate(self) -> float``, an estimate of the fastest closed-loop eigenvalue
+       magnitude [1/s] the law creates, so the simulator can sub-step RK4.
+    7. Optionally, an open-loop plan: set ``open_loop = True`` and implement ``_plan(self)``
+       returning the held command per step of the setup grid, shape ``(N,)``. The simulator
+       then plays it with a zero-order hold on that same grid and feeds no measurements.
+
+    The declared exception to "measurements only" is the ``optimal`` controller, which sets
+    ``uses_gust_foreknowledge = True``: it is a planner with perfect foreknowledge of the gust
+    (as in the paper), the yardstick the feedback laws are compared with, not a feedback law.
+    """
+
+    #: Registry name.
+    name: ClassVar[str] = ""
+    #: One-line description.
+    description: ClassVar[str] = ""
+    #: Whether :meth:`command_continuous` is available (law at every RK4 stage, no noise).
+    supports_continuous: ClassVar[bool] = False
+    #: Whether the controller plays a precomputed plan (see :meth:`plan`).
+    open_loop: ClassVar[bool] = False
+    #: Whether the design reads the true gust (only the ``optimal`` planner does).
+    uses_gust_foreknowledge: ClassVar[bool] = False
+
+    # ---- settings ------------------------------------------------------------------
+    @classmethod
+    def setting_names(cls) -> tuple[str, ...]:
+        """Names of the keyword settings accepted by ``__init__``."""
+        sig = inspect.signature(cls.__init__)
+        names = []
+        for p in list(sig.parameters.values())[1:]:
+            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                raise TypeError(f"controller {cls.__name__}: __init__ must list its settings "
+                                f"explicitly (no *args/**kwargs), found {p}")
+            names.append(p.name)
+        return tuple(names)
+
+    @classmethod
+    def default_settings(cls) -> dict[str, Any]:
+        """The settings' defaults, from the signature of ``__init__``."""
+        sig = inspect.signature(cls.__init__)
+        return {p.name: (None if p.default is p.empty else p.default)
+                for p in list(sig.parameters.values())[1:]}
+
+    def get_settings(self) -> dict[str, Any]:
+        """The tuning, as given at construction: ``{name: value}``."""
+        return {k: getattr(self, k) for k in self.setting_names()}
+
+    def clone(self) -> "Controller":
+        """A new, not-yet-set-up controller with the same settings."""
+        return type(self)(**self.get_settings())
+
+    def spec(self) -> str:
+        """The ``name:key=value,...`` form of this controller (parsed by ``make_controller``)."""
+        items = ",".join(f"{k}={v}" for k, v in self.get_settings().items())
+        return f"{self.name}:{items}" if items else self.name
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_settings().items())
+        return f"{type(self).__name__}({args})"
+
+    # ---- lifecycle -----------------------------------------------------------------
+    @property
+    def is_setup(self) -> bool:
+        """Whether :meth:`setup` has run."""
+        return getattr(self, "_setup_done", False)
+
+    def setup(self, plant, grid, sensors=None) -> "Controller":
+        """Design the controller for a case; returns ``self``.
+
+        Parameters
+        ----------
+        plant : gustctl.plant.Plant
+        grid : gustctl.simulation.TimeGrid
+            The grid of the run (the plan of an open-loop controller lives on it).
+        sensors : gustctl.closedloop.Sensors, optional
+            Sensor specification; default noise-free, continuous.
+        """
+        if sensors is None:
+            from ..closedloop import Sensors
+            sensors = Sensors()
+        self.plant_ = plant
+        self.grid_ = grid
+        self.sensors_ = sensors
+        self.added_mass_gain_ = float(plant.params.added_mass_gain)
+        self._setup(plant, grid, sensors)
+        self._setup_done = True
+        self.reset()
+        return self
+
+    def reset(self, n_runs: int = 1) -> None:
+        """Clear the run state for ``n_runs`` simultaneous runs (integer >= 1)."""
+        if isinstance(n_runs, bool) or int(n_runs) != n_runs or n_runs < 1:
+            raise ValueError(f"n_runs must be an integer >= 1, got {n_runs!r}")
+        self.n_runs_ = int(n_runs)
+        self._reset(self.n_runs_)
+
+    def command(self, t: float, y) -> np.ndarray:
+        """The sampled control law: new held command(s) from the measurements.
+
+        Parameters
+        ----------
+        t : float
+            Sample time [s].
+        y : array_like, shape (n_runs, 3) or (3,)
+            Measured ``[C_L, theta, theta_dot]`` [-, rad, rad/s] per run.
+
+        Returns
+        -------
+        ndarray, shape (n_runs,)
+            Pitch acceleration to hold [rad/s^2].
+        """
+        self._require_setup()
+        y = np.asarray(y, dtype=float)
+        if y.ndim == 1:
+            y = y[None, :]
+        if y.shape != (self.n_runs_, 3):
+            raise ValueError(f"controller {self.name!r}: measurements must have shape "
+                             f"({self.n_runs_}, 3) [C_L, theta, theta_dot], got {y.shape}")
+        u = np.asarray(self._command(float(t), y), dtype=float).reshape(-1)
+        if u.shape != (self.n_runs_,):
+            raise ControllerError(f"controller {self.name!r} returned shape {u.shape}, "
+                                  f"expected ({self.n_runs_},)")
+        return u
+
+    def command_continuous(self, t: float, cl_free: float, theta: float, theta_dot: float) -> float:
+        """The continuous law (every RK4 stage, one run, no noise); see item 6 of the class notes."""
+        if not self.supports_continuous:
+            raise ControllerError(f"controller {self.name!r} has no continuous mode; "
+                                  "give the sensors a sample rate")
+        self._require_setup()
+        return float(self._command_continuous(t, cl_free, theta, theta_dot))
+
+    def plan(self) -> np.ndarray:
+        """The open-loop plan on the setup grid, shape ``(N,)`` [rad/s^2] (``open_loop`` only)."""
+        if not self.open_loop:
+            raise ControllerError(f"controller {self.name!r} is a feedback law, it has no plan")
+        self._require_setup()
+        u = np.asarray(self._plan(), dtype=float)
+        n = self.grid_.n_steps
+        if u.shape != (n,) or not np.all(np.isfinite(u)):
+            raise ControllerError(f"controller {self.name!r}: plan must be {n} finite values, "
+                                  f"got shape {u.shape}")
+        return u
+
+    def closed_loop_rate(self) -> float | None:
+        """Fastest closed-loop eigenvalue magnitude [1/s] of the continuous law, if known."""
+        return None
+
+    # ---- hooks ---------------------------------------------------------------------
+    def _setup(self, plant, grid, sensors) -> None:
+        pass
+
+    def _reset(self, n_runs: int) -> None:
+        pass
+
+    def _command(self, t: float, y: np.ndarray) -> np.ndarray:
+        raise NotImplementedError(f"controller {type(self).__name__} must implement _command(t, y)")
+
+    def _command_continuous(self, t, cl_free, theta, theta_dot) -> float:
+        raise NotImplementedError
+
+    def _plan(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def _require_setup(self) -> None:
+        if not self.is_setup:
+            raise ControllerError(f"controller {self.name!r} must be set up first: "
+                                  "call setup(plant, grid, sensors)")

@@ -1,0 +1,80 @@
+"""Controllers that do not feed back: ``none`` (no pitching) and the ``optimal`` planner."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..params import check_range
+from .base import Controller
+
+__all__ = ["NoControl", "OptimalController"]
+
+
+class NoControl(Controller):
+    """The uncontrolled wing: ``u = 0`` (held at the reference pitch)."""
+
+    name = "none"
+    description = "no pitching: the uncontrolled wing (u = 0)"
+    supports_continuous = True
+
+    def __init__(self) -> None:
+        pass
+
+    def _command(self, t, y):
+        return np.zeros(y.shape[0])
+
+    def _command_continuous(self, t, cl_free, theta, theta_dot):
+        return 0.0
+
+    def closed_loop_rate(self):
+        return 0.0
+
+
+class OptimalController(Controller):
+    """The optimal pitching manoeuvre of the case, played open loop (spec Section IV).
+
+    This is the declared exception to "feedback from measurements only": ``setup`` solves the
+    optimal-control problem with the true gust (perfect foreknowledge, as in the paper), and the
+    resulting held command per step is replayed with a zero-order hold on the same grid, which
+    reproduces the optimum exactly. Measurements are ignored. It is the yardstick the feedback
+    controllers are compared with.
+
+    Parameters
+    ----------
+    method : str
+        Solver of :func:`gustctl.optimal.solve_optimal` (default ``"auto"``: its default).
+    tol : float
+        Stopping tolerance, > 0 (default 5e-8, the paper's).
+
+    Attributes
+    ----------
+    result_ : gustctl.optimal.OptimalResult
+        The solution found by ``setup``.
+    """
+
+    name = "optimal"
+    description = "optimal pitching (solved with perfect gust foreknowledge), played open loop"
+    open_loop = True
+    uses_gust_foreknowledge = True
+
+    def __init__(self, *, method: str = "auto", tol: float = 5e-8) -> None:
+        self.method = str(method)
+        self.tol = check_range("tol", tol, gt=0)
+
+    def _setup(self, plant, grid, sensors):
+        from ..optimal import solve_optimal       # lazy: the OCP machinery is heavy
+
+        kwargs = {"tol": self.tol}
+        if self.method != "auto":
+            kwargs["method"] = self.method
+        self.result_ = solve_optimal(plant, grid, **kwargs)
+        self.u_steps_ = np.asarray(self.result_.u_steps, dtype=float)
+
+    def _plan(self):
+        return self.u_steps_
+
+    def _command(self, t, y):
+        # The held plan value of the step containing t (so the law also works when sampled).
+        g = self.grid_
+        k = int(np.clip(np.floor((t - g.t[0]) / g.h + 1e-9), 0, g.n_steps - 1))
+        return np.full(y.shape[0], self.u_steps_[k])

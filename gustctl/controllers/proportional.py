@@ -1,0 +1,181 @@
+"""Proportional output feedback of lift, ``u = -K (C_L - C_L,ref)`` (paper Eq. 28)."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..params import check_range
+from .base import Controller
+
+__all__ = ["ProportionalController", "GainSweep", "gain_sweep"]
+
+_MODES = ("solved", "naive")
+
+
+class ProportionalController(Controller):
+    """Proportional output feedback of the lift coefficient (paper Eq. 28).
+
+    ``u = -K (C_L - C_L,ref)``, with ``C_L`` measured. Wherever the pitch axis is off mid-chord
+    the lift contains the added-mass term ``D u`` (``D = -pi a b^2/U^2``, spec last section),
+    so the law is an algebraic loop in ``u``:
+
+    * continuous, noise-free mode: solved exactly, ``u = -K (C_L,free - C_L,ref) / (1 + K D)``
+      with ``C_L,free = C_L - D u`` (the lift is affine in ``u`` at a given state, and
+      ``alpha_eff`` does not depend on ``u``);
+    * sampled, ``mode="solved"`` (default): the measurement is taken while the previous command
+      ``u_{k-1}`` is held, so ``u_k = -K (C_L,meas,k - D u_{k-1} - C_L,ref) / (1 + K D)``,
+      which behaves like the continuous law;
+    * sampled, ``mode="naive"``: ``u_k = -K (C_L,meas,k - C_L,ref)``, what a naive experiment
+      does. It feeds back ``-K D u_{k-1}`` and diverges once ``K D > 1`` (K above ~10 for the
+      preset at quarter chord); ``setup`` warns and the simulator raises
+      :class:`~gustctl.controllers.base.ClosedLoopDiverged` when it happens.
+
+    Parameters
+    ----------
+    gain : float
+        ``K`` [rad/s^2 per unit C_L], >= 0. Default 500 (the paper's Fig. 8 converges from
+        about there).
+    mode : {"solved", "naive"}
+        Sampled law (the continuous law is always the exact solution).
+
+    Attributes
+    ----------
+    effective_gain_ : float
+        ``K / (1 + K D)`` [rad/s^2], the gain on ``C_L,free`` of the solved law.
+    """
+
+    name = "proportional"
+    description = "proportional lift feedback u = -K (C_L - C_L,ref) (paper Eq. 28), added-mass loop solved"
+    supports_continuous = True
+
+    def __init__(self, *, gain: float = 500.0, mode: str = "solved") -> None:
+        self.gain = check_range("gain", gain, ge=0, unit="rad/s^2")
+        if mode not in _MODES:
+            raise ValueError(f"mode must be one of {', '.join(_MODES)}, got {mode!r}")
+        self.mode = mode
+
+    def _setup(self, plant, grid, sensors):
+        K, D = self.gain, self.added_mass_gain_
+        if 1.0 + K * D <= 0.0:
+            raise ValueError(f"gain {K:g} makes 1 + K D = {1 + K * D:g} <= 0 (D = {D:g} s^2/rad)")
+        self.cl_ref_ = float(plant.cl_ref)
+        self.effective_gain_ = K / (1.0 + K * D)
+        self.loop_gain_ = K * D
+        if self.mode == "naive" and sensors.sample_rate is not None and abs(K * D) > 1.0:
+            warnings.warn(f"proportional:mode=naive with K D = {K * D:.3g} > 1: the sampled "
+                          "added-mass loop diverges (use mode=solved)", RuntimeWarning, stacklevel=3)
+
+    def _reset(self, n_runs):
+        self.u_prev_ = np.zeros(n_runs)
+
+    def _command(self, t, y):
+        K, D, ref = self.gain, self.added_mass_gain_, self.cl_ref_
+        if self.mode == "naive":
+            u = -K * (y[:, 0] - ref)
+        else:
+            u = -K * (y[:, 0] - D * self.u_prev_ - ref) / (1.0 + K * D)
+        self.u_prev_ = u
+        return u
+
+    def _command_continuous(self, t, cl_free, theta, theta_dot):
+        return -self.effective_gain_ * (cl_free - self.cl_ref_)
+
+    def closed_loop_rate(self) -> float:
+        """Largest |eigenvalue| [1/s] of the linearised continuous closed loop, times 1.5.
+
+        The factor covers the variation of the lift slope along a gust encounter.
+        """
+        A, B, C, _ = self.plant_.linear_matrices()
+        A_cl = A - self.effective_gain_ * np.outer(B[:, 0], C[0])
+        return 1.5 * float(np.max(np.abs(np.linalg.eigvals(A_cl))))
+
+
+@dataclass
+class GainSweep:
+    """Result of :func:`gain_sweep`.
+
+    Attributes
+    ----------
+    gains : ndarray
+        ``K`` values [rad/s^2].
+    trajectories : list of Trajectory
+    lift_rms : ndarray
+        RMS of ``C_L - C_L,ref`` over the horizon, per gain.
+    cost : ndarray
+        ``J`` [s] per gain.
+    u_distance : ndarray or None
+        ``||u_K - u*|| / ||u*||`` per gain when ``u_ref`` was given (discrete L2 over the grid,
+        ``u_K`` averaged over each step so that it compares with the held ``u*``).
+    """
+
+    gains: np.ndarray
+    trajectories: list
+    lift_rms: np.ndarray
+    cost: np.ndarray
+    u_distance: np.ndarray | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def converged_gain(self, tol: float = 0.05) -> float | None:
+        """Smallest swept K from which every larger K has ``u_distance <= tol`` (None if none)."""
+        if self.u_distance is None:
+            raise ValueError("no u_ref was given to gain_sweep")
+        order = np.argsort(self.gains)
+        g, d = self.gains[order], self.u_distance[order]
+        ok = d <= tol
+        if not ok[-1]:
+            return None
+        i = len(ok) - 1
+        while i > 0 and ok[i - 1]:
+            i -= 1
+        return float(g[i])
+
+
+def step_average(u_nodes: np.ndarray) -> np.ndarray:
+    """Average of node commands over each step, shape (N,): comparable with held commands."""
+    u_nodes = np.asarray(u_nodes, float)
+    return 0.5 * (u_nodes[:-1] + u_nodes[1:])
+
+
+def gain_sweep(plant, gains: Sequence[float], grid=None, *, n_steps: int = 1000, sensors=None,
+               mode: str = "solved", u_ref: Sequence[float] | None = None) -> GainSweep:
+    """Proportional feedback for a sweep of gains (paper Fig. 8).
+
+    Parameters
+    ----------
+    plant : Plant
+    gains : sequence of float
+        ``K`` values [rad/s^2].
+    grid : TimeGrid, optional
+        Default the plant's horizon with ``n_steps`` steps.
+    sensors : Sensors, optional
+        Default continuous and noise-free (the paper's setting).
+    mode : {"solved", "naive"}
+        Sampled law of :class:`ProportionalController`.
+    u_ref : sequence of N floats, optional
+        A reference control per step (the optimal ``u*`` held per step) [rad/s^2].
+
+    Returns
+    -------
+    GainSweep
+    """
+    from ..closedloop import simulate_closed_loop
+    from ..simulation import time_grid
+
+    grid = grid if grid is not None else time_grid(plant, n_steps)
+    gains = np.asarray(gains, dtype=float)
+    trajs = [simulate_closed_loop(plant, ProportionalController(gain=float(K), mode=mode), grid,
+                                  sensors=sensors) for K in gains]
+    lift_rms = np.array([float(np.sqrt(np.mean(tr.lift_error ** 2))) for tr in trajs])
+    cost = np.array([tr.cost for tr in trajs])
+    dist = None
+    if u_ref is not None:
+        u_ref = np.asarray(u_ref, float)
+        if u_ref.shape != (grid.n_steps,):
+            raise ValueError(f"u_ref must have one value per step, shape ({grid.n_steps},), got {u_ref.shape}")
+        nref = float(np.linalg.norm(u_ref))
+        dist = np.array([float(np.linalg.norm(step_average(tr.u) - u_ref)) / nref for tr in trajs])
+    return GainSweep(gains, trajs, lift_rms, cost, dist, meta={"mode": mode})

@@ -1,0 +1,19 @@
+import numpy as np
+import pytest
+
+import gustctl as g
+
+
+@pytest.fixture(scope="session")
+def params():
+    return g.xu2022()
+
+
+def paper_plant(gust_ratio=1.25, width_chords=3.0, pitch_axis=0.25, profile="sine-squared", **opts):
+    p = g.xu2022(pitch_axis=pitch_axis)
+    return g.Plant(p, g.make_gust(profile, gust_ratio=gust_ratio, width=width_chords * p.chord, **opts))
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20221)
