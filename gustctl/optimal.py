@@ -377,3 +377,409 @@ class DiscreteProblem:
         dx[1:] = sol[(7 * np.arange(n - 1)[:, None] + 4 + np.arange(3))]
         dr = np.einsum("kia,ka->ki", Cx, dx) + Cu * du[:, None]
         return du, dr, sol[7 * n:]
+
+
+# ---------------------------------------------------------------------------
+# Solvers
+# ---------------------------------------------------------------------------
+@dataclass
+class _Iterate:
+    """One evaluated control: the forward solve, derivatives, co-states and stopping values."""
+
+    u: np.ndarray
+    run: RK4Result
+    d: StepDerivatives
+    grad: np.ndarray
+    psi_u: np.ndarray
+    psi: np.ndarray
+    stop: dict[str, float]
+
+    @property
+    def cost(self) -> float:
+        return float(self.run.cost)
+
+
+def _evaluate(problem: DiscreteProblem, u: np.ndarray, run: RK4Result | None = None) -> _Iterate:
+    """Alg. I steps 1-2 and the stopping quantities of step 4 at the control ``u``."""
+    run = problem.rollout(u) if run is None else run
+    d = problem.derivatives(run)
+    _, grad = problem.costates(d)
+    psi_u = problem.influence(d)
+    psi = problem.psi(run)
+    return _Iterate(u, run, d, grad, psi_u, psi, problem.stopping_values(grad, psi_u, psi))
+
+
+def _try_rollout(problem: DiscreteProblem, u: np.ndarray) -> RK4Result | None:
+    """Forward solve, or ``None`` if the trial control makes the simulation diverge."""
+    try:
+        return problem.rollout(u)
+    except (FloatingPointError, OverflowError, ValueError):
+        return None
+
+
+def _record(history: list, it: int, x: _Iterate, **extra: Any) -> None:
+    history.append({"iteration": it, "J": x.cost, "psi_norm": x.stop["psi_norm"],
+                    "projected_gradient": x.stop["projected_gradient"], **extra})
+
+
+def _converged(x: _Iterate, tol: float) -> bool:
+    return x.stop["psi_norm"] <= tol and x.stop["projected_gradient"] <= tol
+
+
+def bryson_ho(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL,
+              max_iter: int = 2000, eps: float = 1.0, conjugate: bool = True,
+              armijo: float = 1e-4) -> tuple[np.ndarray, bool, list[dict[str, Any]]]:
+    """Bryson & Ho's gradient method, the paper's Alg. I, on the discrete problem.
+
+    Each iteration is the paper's:
+
+    1. forward state solve with the current ``u`` (Eq. 16);
+    2. co-states backward from ``lambda(t_f) = 0`` (Eq. 17) and the influence
+       co-states ``R`` (Eq. 20) -- here their exact discrete versions, so that
+       ``H_u dt`` is the exact gradient of the discrete cost;
+    3. the integrals ``I_psipsi``, ``I_psiJ``, ``I_JJ`` (Eq. 21);
+    4. stop when ``|psi|`` and ``I_JJ - I_psiJ I_psipsi^-1 I_psiJ`` are below
+       ``tol`` (evaluated with ``Xi = 1``: :meth:`DiscreteProblem.stopping_values`);
+    5. ``nu = -I_psipsi^-1 (delta_psi + I_psiJ)`` with ``delta_psi = -eps psi``
+       (Eq. 22), and ``delta_u = -Xi^-1 (H_u + (lambda + R nu)^T f_u)^T``
+       (Eq. 23 with the spec's correction: ``df/du``, not ``dL/du``).
+
+    Step control (what Alg. I leaves to the implementer; a plain fixed step
+    oscillates or diverges here):
+
+    * ``Xi`` is a constant ``xi`` (the paper's weight, scalar control), and ``xi``
+      is chosen at every iteration by a line search: first the minimiser of the
+      Gauss-Newton model of ``J`` along ``delta_u`` (one linearised forward pass,
+      :meth:`DiscreteProblem.linear_response`), then Armijo backtracking on the
+      true ``J`` (on ``J + rho |psi|_1`` while ``|psi| > tol``). A step is only
+      accepted if it lowers that value, so ``J`` decreases monotonically once
+      the constraint is met -- from the first iteration with the paper's
+      ``u0 = 0``, which is feasible. (A time-varying ``Xi(t)`` scaled by the
+      Gauss-Newton diagonal was tried and converges *slower*: it over-weights
+      the end of the horizon.)
+    * ``eps = 1`` by default: ``psi`` is affine in the discrete control (exact
+      double-integrator kinematics), so the requested correction is achieved
+      exactly and no schedule ``eps < 1`` is needed; smaller values are allowed.
+    * ``conjugate=True`` (default) combines successive Eq. (23) directions by
+      Polak-Ribiere+ (the conjugate-gradient extension of the Bryson-Ho method,
+      Lasdon, Mitter & Warren 1967), restarting with the plain Eq. (23)
+      direction every 100 iterations or when a combined direction is not a
+      descent direction. On the pitch-acceleration problem, whose Hessian is an
+      ill-conditioned smoothing operator, plain steepest descent needs
+      thousands of iterations for the paper's tolerance; CG needs tens.
+      ``conjugate=False`` gives the literal method.
+
+    Parameters
+    ----------
+    problem : DiscreteProblem
+    u0 : ndarray, shape (N,)
+        Initial guess [rad/s^2].
+    tol : float
+        Tolerance on ``|psi|`` [rad, rad/s] and on the projected-gradient norm [s^5/rad^2].
+    max_iter : int
+    eps : float
+        Requested fraction of the constraint violation to remove per step, ``0 < eps <= 1``.
+    conjugate : bool
+    armijo : float
+        Sufficient-decrease constant of the line search.
+
+    Returns
+    -------
+    u : ndarray, converged : bool, history : list of dict
+    """
+    if not 0.0 < eps <= 1.0:
+        raise ValueError(f"eps must be in (0, 1], got {eps!r}")
+    x = _evaluate(problem, np.array(u0, dtype=float))
+    dt = problem.dt
+    history: list[dict[str, Any]] = []
+    d_prev = g_prev = None
+    since_restart = 0
+    converged = False
+    for it in range(max_iter + 1):
+        if _converged(x, tol):
+            converged = True
+            _record(history, it, x, step=0.0)
+            break
+        if it == max_iter:
+            _record(history, it, x, step=0.0)
+            break
+        # Step 3 (Eq. 21) with Xi = 1: continuous co-state quantities are discrete ones / dt.
+        Fu = x.psi_u / dt[:, None]                    # R^T f_u  (t_k)
+        Hu = x.grad / dt                              # H_u = L_u + lambda^T f_u  (t_k)
+        I_pp = (Fu * dt[:, None]).T @ Fu
+        I_pJ = (Fu * dt[:, None]).T @ Hu
+        # Step 5 (Eqs. 22-23). nu is split into the part that projects H_u on the
+        # constraint's tangent space and the part that requests delta_psi; because
+        # psi is affine in u the latter achieves delta_psi exactly at full length,
+        # so only the tangent part is scaled by the line search (xi^-1 = alpha).
+        nu_J = -np.linalg.solve(I_pp, I_pJ)
+        nu_psi = -np.linalg.solve(I_pp, -eps * x.psi)
+        nu = nu_J + nu_psi                            # Eq. (22)
+        g_proj = Hu + Fu @ nu_J                       # projected H_u (Xi = 1)
+        correction = -Fu @ nu_psi                     # the delta_psi = -eps psi part of Eq. (23)
+        direction = -g_proj
+        if conjugate and d_prev is not None and since_restart < 100:
+            beta = max(0.0, float(dt @ (g_proj * (g_proj - g_prev))) / float(dt @ (g_prev * g_prev)))
+            combined = direction + beta * d_prev
+            if x.grad @ combined < 0.0:
+                direction = combined
+                since_restart += 1
+            else:
+                since_restart = 0
+        else:
+            since_restart = 0
+        # Line search on xi: the minimiser of the Gauss-Newton model along the
+        # direction (one linearised forward pass), then backtracking.
+        slope = float(x.grad @ direction)
+        dr = problem.linear_response(x.d, direction)
+        curv = float(np.sum(dr * dr))
+        alpha = -slope / curv if curv > 0.0 and slope < 0.0 else 1.0
+        feasible = x.stop["psi_norm"] <= tol
+        rho = 0.0 if feasible else 2.0 * float(np.max(np.abs(nu))) + 1.0
+        merit0 = x.cost + rho * float(np.sum(np.abs(x.psi)))
+        accepted = None
+        for _ in range(40):
+            u_try = x.u + alpha * direction + correction
+            run = _try_rollout(problem, u_try)
+            if run is not None:
+                merit = run.cost + rho * float(np.sum(np.abs(problem.psi(run))))
+                if merit < merit0 and merit <= merit0 + armijo * alpha * min(slope, 0.0):
+                    accepted = run
+                    break
+            alpha *= 0.5
+        _record(history, it, x, step=alpha if accepted is not None else 0.0)
+        if accepted is None:             # no decrease possible: round-off level
+            break
+        d_prev, g_prev = direction, g_proj
+        x = _evaluate(problem, u_try, accepted)
+    problem.last = x
+    return x.u, converged, history
+
+
+def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL, max_iter: int = 50,
+           mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6, armijo: float = 1e-4
+           ) -> tuple[np.ndarray, bool, list[dict[str, Any]]]:
+    """Gauss-Newton SQP with Levenberg regularisation and a banded KKT solve.
+
+    Why this method: the cost is a sum of squares of the stage lift errors,
+    ``J = 1/2 |r(u)|^2``, and at the optimum those residuals are small (the
+    optimal manoeuvre holds ``C_L`` nearly at ``C_L,ref``), so the Gauss-Newton
+    Hessian ``(dr/du)^T (dr/du)`` is nearly the exact one and the iteration
+    converges nearly quadratically (4-6 iterations here) without the second
+    derivatives of the model, which :mod:`gustctl.plant` does not provide.
+    The terminal constraint is affine in ``u``, so the linearised constraint is
+    exact and every full step is feasible.
+
+    Why a banded solve: each step is an equality-constrained LQ problem over
+    the states and controls of all stages (:meth:`DiscreteProblem.gauss_newton_step`).
+    Kept in stage-wise form (``x`` not eliminated), its KKT matrix has
+    bandwidth 6, and one LU with partial pivoting of the ``(7N + 2)``-square
+    banded matrix costs ``O(N)`` flops *inside LAPACK*, vectorised assembly
+    included (about 2-3 ms at N = 1000). A Riccati recursion does the same
+    ``O(N)`` work but as a Python loop over 3x3 blocks with the terminal
+    constraint carried by extra influence columns -- several times slower
+    here -- and the condensed (dense ``N x N``) Gauss-Newton system costs
+    ``O(N^3)``.
+
+    Robustness: the control Hessian is ``Cu^T Cu + mu dt`` per step. With the
+    pitch axis at mid-chord the added-mass feed-through ``D`` vanishes and
+    ``Cu`` is only what the RK4 stages give (``O(dt^2)``), so the problem is
+    nearly singular (the continuous problem's infimum needs impulsive pitch
+    acceleration at ``t_f``). The Levenberg term ``mu dt`` (``mu`` [s^5/rad^2...]
+    adapted: divided by 10 after a full step, multiplied by 10 after a
+    backtracked one) and an Armijo line search on ``J + rho |psi|_1`` (``rho``
+    above the multipliers) keep every step a descent step.
+
+    Parameters
+    ----------
+    problem : DiscreteProblem
+    u0 : ndarray, shape (N,)
+        Initial guess [rad/s^2].
+    tol : float
+        Tolerance on ``|psi|`` and on the projected-gradient norm (same test as :func:`bryson_ho`).
+    max_iter : int
+    mu0, mu_min, mu_max : float
+        Initial, smallest and largest Levenberg weight.
+    armijo : float
+        Sufficient-decrease constant.
+
+    Returns
+    -------
+    u : ndarray, converged : bool, history : list of dict
+    """
+    x = _evaluate(problem, np.array(u0, dtype=float))
+    history: list[dict[str, Any]] = []
+    mu = mu0
+    converged = False
+    for it in range(max_iter + 1):
+        if _converged(x, tol):
+            converged = True
+            _record(history, it, x, step=0.0, mu=mu)
+            break
+        if it == max_iter:
+            _record(history, it, x, step=0.0, mu=mu)
+            break
+        accepted = None
+        for _attempt in range(8):
+            du, dr, nu = problem.gauss_newton_step(x.d, x.psi, mu)
+            if not np.all(np.isfinite(du)):
+                mu = min(mu * 100.0, mu_max)
+                continue
+            slope = float(x.grad @ du)
+            rho = 2.0 * float(np.max(np.abs(nu))) + 1.0
+            l1 = float(np.sum(np.abs(x.psi)))
+            merit0 = x.cost + rho * l1
+            dmerit = slope - rho * l1                 # directional derivative of the l1 merit
+            alpha = 1.0
+            for _ in range(30):
+                run = _try_rollout(problem, x.u + alpha * du)
+                if run is not None:
+                    merit = run.cost + rho * float(np.sum(np.abs(problem.psi(run))))
+                    if merit < merit0 and merit <= merit0 + armijo * alpha * min(dmerit, 0.0):
+                        accepted = run
+                        break
+                alpha *= 0.5
+            if accepted is not None:
+                break
+            mu = min(mu * 100.0, mu_max)
+        _record(history, it, x, step=alpha if accepted is not None else 0.0, mu=mu)
+        if accepted is None:
+            break
+        mu = max(mu / 10.0, mu_min) if alpha == 1.0 else min(mu * 10.0, mu_max)
+        x = _evaluate(problem, x.u + alpha * du, accepted)
+    problem.last = x
+    return x.u, converged, history
+
+
+#: Solver registry: name -> function ``(problem, u0, *, tol, max_iter) -> (u, converged, history)``.
+METHODS: dict[str, Callable[..., tuple[np.ndarray, bool, list]]] = {
+    "bryson-ho": bryson_ho,
+    "newton": newton,
+}
+
+_DEFAULT_MAX_ITER = {"bryson-ho": 2000, "newton": 50}
+
+
+@dataclass
+class OptimalResult:
+    """An optimal open-loop manoeuvre and how it was found.
+
+    Attributes
+    ----------
+    u_steps : ndarray, shape (N,)
+        Pitch acceleration held on each step [rad/s^2].
+    trajectory : Trajectory
+        The manoeuvre simulated on the same grid (``meta['controller']`` is
+        ``{'name': 'optimal', 'method': ...}``); ``trajectory.cost`` is ``J`` [s].
+    method : str
+    iterations : int
+        Iterations performed (control updates).
+    converged : bool
+        Whether the stopping test was met within ``max_iter``.
+    wall_s : float
+        Wall-clock time of the solve [s].
+    stopping : dict
+        Final stopping values: ``psi_norm`` [rad, rad/s], ``projected_gradient``
+        (``I_JJ - I_psiJ I_psipsi^-1 I_psiJ``) [s^5/rad^2], ``I_JJ``, ``tol``.
+    history : list of dict
+        Per iteration: ``iteration``, ``J``, ``psi_norm``, ``projected_gradient``,
+        ``step`` (accepted step length), and ``mu`` for ``newton``.
+    """
+
+    u_steps: np.ndarray
+    trajectory: Trajectory
+    method: str
+    iterations: int
+    converged: bool
+    wall_s: float
+    stopping: dict[str, float]
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def cost(self) -> float:
+        """``J*`` [s]."""
+        return float(self.trajectory.cost)
+
+    def solver_info(self) -> dict[str, Any]:
+        """JSON-ready summary: method, iterations, converged, wall_s, final stopping values."""
+        return {"method": self.method, "iterations": self.iterations, "converged": bool(self.converged),
+                "wall_s": self.wall_s, "cost": self.cost, **{k: float(v) for k, v in self.stopping.items()}}
+
+
+def _method_name(method: Any) -> str:
+    key = str(method).strip().lower().replace("_", "-")
+    if key not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    return key
+
+
+def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
+                  method: str = "newton", tol: float = DEFAULT_TOL, max_iter: int | None = None,
+                  u0: np.ndarray | None = None) -> OptimalResult:
+    """Optimal pitch acceleration for a gust encounter (spec, Section IV).
+
+    Parameters
+    ----------
+    plant : Plant
+    grid : TimeGrid, optional
+        The discretisation; default ``time_grid(plant, n_steps)``.
+    n_steps : int
+        Steps ``N`` when ``grid`` is not given.
+    method : {"newton", "bryson-ho"}
+        Solver (see :data:`METHODS`).
+    tol : float
+        Stopping tolerance on ``|psi|`` and ``I_JJ - I_psiJ I_psipsi^-1 I_psiJ``;
+        the paper's 5e-8 by default.
+    max_iter : int, optional
+        Iteration limit; default 50 for ``newton``, 2000 for ``bryson-ho``.
+    u0 : array of N floats, optional
+        Initial guess [rad/s^2]; default zero (the paper's).
+
+    Returns
+    -------
+    OptimalResult
+
+    Raises
+    ------
+    ValueError
+        On a bad argument, naming it.
+    """
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant must be a gustctl Plant, got {type(plant).__name__}")
+    name = _method_name(method)
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError):
+        raise ValueError(f"tol must be a positive number, got {tol!r}") from None
+    if not (math.isfinite(tol) and tol > 0.0):
+        raise ValueError(f"tol must be a positive number, got {tol!r}")
+    if max_iter is None:
+        max_iter = _DEFAULT_MAX_ITER[name]
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    if grid is None:
+        try:
+            grid = time_grid(plant, n_steps)
+        except ValueError as exc:
+            raise ValueError(f"n_steps: {exc}") from None
+    elif not isinstance(grid, TimeGrid):
+        raise ValueError(f"grid must be a TimeGrid, got {type(grid).__name__}")
+    n = grid.n_steps
+    if u0 is None:
+        u_init = np.zeros(n)
+    else:
+        u_init = np.asarray(u0, dtype=float)
+        if u_init.shape != (n,) or not np.all(np.isfinite(u_init)):
+            raise ValueError(f"u0 must be {n} finite values (one per step), got shape {u_init.shape}")
+    problem = DiscreteProblem(plant, grid)
+    t0 = time.perf_counter()
+    u, converged, history = METHODS[name](problem, u_init, tol=tol, max_iter=int(max_iter))
+    wall = time.perf_counter() - t0
+    last = problem.last
+    stopping = {**last.stop, "tol": tol}
+    traj = make_trajectory(plant, grid, last.run,
+                           meta={"controller": {"name": "optimal", "method": name},
+                                 "solver": {"method": name, "iterations": len(history) - 1,
+                                            "converged": bool(converged), "tol": tol}})
+    return OptimalResult(u_steps=np.array(u), trajectory=traj, method=name, iterations=len(history) - 1,
+                         converged=bool(converged), wall_s=wall, stopping=stopping, history=history)
