@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         traj.to_json(args.json, extra={"solver": solver})
     else:
         print_summary(traj, f"gustctl optimize: GR {plant.gust.gust_ratio:g}, W {args.gust_width:g}c, "
-                      f"x_C {args.pitch_axis:g}c, {plant.gust.name}, {args.steps} steps")
+                      f"x_C {args.pitch_axis:g}c, {plant.gust.name}, {args.steps} steps", file=sys.stdout)
         print(f"  solver         {res.method}: {res.iterations} iterations, "
               f"{'converged' if res.converged else 'NOT converged'}, {res.wall_s:.3g} s, "
               f"|psi| {res.stopping['psi_norm']:.2e}, "
