@@ -42,7 +42,8 @@ class OptimalController(Controller):
     Parameters
     ----------
     method : str
-        Solver of :func:`gustctl.optimal.solve_optimal` (default ``"auto"``: its default).
+        Solver of :func:`gustctl.optimal.solve_optimal`: ``"newton"`` or ``"bryson-ho"``
+        (default ``"auto"``: the solver's own default).
     tol : float
         Stopping tolerance, > 0 (default 5e-8, the paper's).
 
@@ -76,5 +77,6 @@ class OptimalController(Controller):
     def _command(self, t, y):
         # The held plan value of the step containing t (so the law also works when sampled).
         g = self.grid_
-        k = int(np.clip(np.floor((t - g.t[0]) / g.h + 1e-9), 0, g.n_steps - 1))
+        k = int(np.clip(np.searchsorted(g.t, t + 1e-12 * (g.t[-1] - g.t[0]), side="right") - 1,
+                        0, g.n_steps - 1))
         return np.full(y.shape[0], self.u_steps_[k])

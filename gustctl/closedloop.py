@@ -1,0 +1,557 @@
+"""The closed loop: sensors, a controller and the mGK plant.
+
+A controller (:class:`gustctl.controllers.Controller`) sees only the time and the sensor
+measurements ``y = [C_L, theta, theta_dot]`` (lift from a balance, pitch angle and rate from
+encoders), never the gust or the true state. Three modes, chosen from the sensors and the
+controller:
+
+* **sampled** (a sample rate, or any noise): every ``1/sample_rate`` the sensors are read while
+  the previous command is still held, so the measured ``C_L`` contains its added-mass term
+  ``D u_{k-1}``; seeded Gaussian noise is added; the controller's new command is held
+  (zero-order hold) until the next sample. Between samples the plant is integrated open loop by
+  :func:`gustctl.simulation.rk4_run`, piece by piece.
+* **continuous** (no sample rate, no noise, and the controller ``supports_continuous``): the law
+  is evaluated at every Runge-Kutta stage and closes the added-mass algebraic loop exactly.
+  High gains make the loop stiff (at ``x_C = 0.5c``, ``K = 1000`` puts a closed-loop pole near
+  ``-1900 /s``, beyond RK4's stability limit at ``h = 4 ms``), so the step is sub-divided
+  automatically until ``h |lambda| <= 1`` for the fastest closed-loop eigenvalue the controller
+  reports (:meth:`~gustctl.controllers.Controller.closed_loop_rate`). The trajectory is
+  returned on the caller's grid; the cost is integrated on the fine one.
+* **open loop** (the controller has a plan, e.g. ``optimal``): the plan is played with a
+  zero-order hold on the grid it was designed on, which reproduces an optimum exactly.
+
+Sample instants are the integration nodes at or just after ``t0 + j / sample_rate``: exact when
+the sample period is a multiple of the grid step (otherwise the jitter, below one step, is
+recorded in ``meta["sensors"]["max_sample_jitter_s"]``); a sample period shorter than the grid
+step sub-divides the integration step.
+
+:func:`simulate_batch` runs many noisy runs (different seeds) at once, vectorised across runs
+with NumPy: the same sampled loop, the same model equations (:func:`gustctl.plant.mgk_terms` on
+arrays) and the same RK4 formula as :func:`~gustctl.simulation.rk4_run`, one run per array
+element; a run with seed ``s`` equals ``simulate_closed_loop`` with ``Sensors(seed=s)`` to
+round-off (tested).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .controllers.base import ClosedLoopDiverged, Controller, SENSOR_NAMES
+from .params import check_range
+from .plant import Plant, mgk_terms
+from .simulation import DEFAULT_STEPS, RK4Result, TimeGrid, make_trajectory, rk4_run, time_grid
+from .trajectory import Trajectory
+
+__all__ = ["Sensors", "simulate_closed_loop", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
+           "U_LIMIT", "THETA_LIMIT"]
+
+#: A command beyond this magnitude [rad/s^2] is a divergence (the optimum needs ~10).
+U_LIMIT = 1e5
+#: A pitch excursion beyond this from theta_ref [rad] is a divergence (the wing has flipped).
+THETA_LIMIT = 0.5 * math.pi
+#: Continuous mode sub-steps RK4 until h * (fastest closed-loop rate) <= this.
+STIFF_STEP = 1.0
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """The sensors of the wing: lift balance and pitch encoders.
+
+    Parameters
+    ----------
+    noise_cl : float
+        Standard deviation of the Gaussian noise on ``C_L`` [-], >= 0.
+    noise_theta : float
+        Standard deviation on ``theta`` [rad], >= 0.
+    noise_theta_dot : float
+        Standard deviation on ``theta_dot`` [rad/s], >= 0.
+    sample_rate : float or None
+        Sampling rate [Hz], > 0. ``None``: continuous when possible (no noise and a controller
+        that supports it), otherwise one sample per grid step.
+    seed : int
+        Seed of the noise generator (``numpy.random.default_rng``), >= 0.
+
+    Notes
+    -----
+    Noise is white, independent between channels and samples: sample ``j`` of a run with seed
+    ``s`` uses row ``j`` of ``default_rng(s).standard_normal((n_samples, 3))``, scaled.
+    """
+
+    noise_cl: float = 0.0
+    noise_theta: float = 0.0
+    noise_theta_dot: float = 0.0
+    sample_rate: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        set_("noise_cl", check_range("noise_cl", self.noise_cl, ge=0))
+        set_("noise_theta", check_range("noise_theta", self.noise_theta, ge=0, unit="rad"))
+        set_("noise_theta_dot", check_range("noise_theta_dot", self.noise_theta_dot, ge=0, unit="rad/s"))
+        if self.sample_rate is not None:
+            set_("sample_rate", check_range("sample_rate", self.sample_rate, gt=0, unit="Hz"))
+        if isinstance(self.seed, bool) or not float(self.seed).is_integer() or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        set_("seed", int(self.seed))
+
+    @property
+    def noise_std(self) -> np.ndarray:
+        """``[noise_cl, noise_theta, noise_theta_dot]``."""
+        return np.array([self.noise_cl, self.noise_theta, self.noise_theta_dot])
+
+    @property
+    def noisy(self) -> bool:
+        """Whether any channel has noise."""
+        return bool(np.any(self.noise_std > 0))
+
+    @property
+    def sample_period(self) -> float | None:
+        """``1 / sample_rate`` [s], ``None`` in continuous mode."""
+        return None if self.sample_rate is None else 1.0 / self.sample_rate
+
+    def replace(self, **changes: Any) -> "Sensors":
+        """A copy with fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready settings."""
+        return dataclasses.asdict(self)
+
+    def noise(self, n_samples: int, seed: int | None = None) -> np.ndarray:
+        """The noise sequence of a run, shape ``(n_samples, 3)``."""
+        std = self.noise_std
+        if not np.any(std > 0):
+            return np.zeros((n_samples, 3))
+        rng = np.random.default_rng(self.seed if seed is None else seed)
+        return rng.standard_normal((n_samples, 3)) * std
+
+
+# ---- run planning ----------------------------------------------------------------------
+@dataclass
+class _RunPlan:
+    mode: str                   # "continuous" | "sampled" | "open-loop"
+    grid: TimeGrid              # integration grid: the caller's, refined and/or with sample nodes
+    out: np.ndarray             # integration-node index of each caller-grid node
+    samples: np.ndarray         # integration-node index of each sample instant
+    sample_period: float | None
+    design_sensors: "Sensors"
+
+    @property
+    def substeps(self) -> float:
+        """Mean integration steps per caller-grid step."""
+        return self.grid.n_steps / (self.out.size - 1)
+
+    def meta(self, sensors: Sensors) -> dict[str, Any]:
+        return {**sensors.to_dict(), "mode": self.mode, "sample_period_s": self.sample_period,
+                "n_samples": int(self.samples.size), "integration_steps": int(self.grid.n_steps)}
+
+
+def _is_uniform(grid: TimeGrid) -> bool:
+    return bool(np.ptp(grid.dt) <= 1e-12 * grid.dt[0])
+
+
+def _mean_step(grid: TimeGrid) -> float:
+    return float(grid.t[-1] - grid.t[0]) / grid.n_steps
+
+
+def _internal_grid(plant: Plant, grid: TimeGrid, n_sub=1, extra: np.ndarray | None = None
+                   ) -> tuple[TimeGrid, np.ndarray]:
+    """Sub-divide step ``k`` of ``grid`` into ``n_sub[k]`` equal steps and add ``extra`` nodes.
+
+    Returns the integration grid and the index of each node of ``grid`` in it.
+    """
+    n = grid.n_steps
+    counts = np.broadcast_to(np.asarray(n_sub, dtype=int), (n,))
+    if np.all(counts == 1) and (extra is None or extra.size == 0):
+        return grid, np.arange(n + 1)
+    start = np.concatenate([[0], np.cumsum(counts)])
+    step = np.repeat(np.arange(n), counts)
+    frac = (np.arange(start[-1]) - start[step]) / counts[step]
+    nodes = np.concatenate([grid.t[step] + grid.dt[step] * frac, grid.t[-1:]])
+    nodes[start] = grid.t                      # caller nodes bitwise unchanged
+    if extra is not None and extra.size:
+        tol = 1e-9 * float(np.min(np.diff(nodes)))
+        pos = np.clip(np.searchsorted(nodes, extra), 1, nodes.size - 1)
+        near = np.minimum(np.abs(nodes[pos] - extra), np.abs(nodes[pos - 1] - extra))
+        nodes = np.union1d(nodes, extra[near > tol])
+    out = np.searchsorted(nodes, grid.t)
+    G, Gd = plant.gust_averages(nodes)
+    mid = 0.5 * (nodes[:-1] + nodes[1:])
+    Gm, Gdm = plant.gust_averages(mid)
+    arrays = (nodes, np.diff(nodes), G, Gd, Gm, Gdm)
+    for arr in arrays:
+        arr.flags.writeable = False
+    return TimeGrid(*arrays), out
+
+
+def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sensors,
+              substeps: int | None, *, batch: bool = False) -> _RunPlan:
+    if controller.open_loop:
+        mode = "open-loop"
+    elif (sensors.sample_rate is None and not sensors.noisy and controller.supports_continuous
+          and not batch):
+        mode = "continuous"
+    else:
+        mode = "sampled"
+    design = sensors
+    if mode == "sampled" and sensors.sample_rate is None:
+        design = sensors.replace(sample_rate=1.0 / _mean_step(grid))
+    if not (controller.is_setup and controller.plant_ is plant and controller.grid_ is grid
+            and controller.sensors_ == design):
+        controller.setup(plant, grid, design)
+    if mode == "open-loop":
+        return _RunPlan(mode, grid, np.arange(grid.n_steps + 1), np.array([0]), None, design)
+    if mode == "continuous":
+        if substeps is None:
+            rate = controller.closed_loop_rate() or 0.0
+            n_sub = np.maximum(1, np.ceil(grid.dt * rate / STIFF_STEP - 1e-9)).astype(int)
+        else:
+            n_sub = substeps
+        fine, out = _internal_grid(plant, grid, n_sub)
+        return _RunPlan(mode, fine, out, np.array([0]), None, design)
+    period = design.sample_period
+    t0, tf = float(grid.t[0]), float(grid.t[-1])
+    instants = t0 + period * np.arange(int(math.floor((tf - t0) / period + 1e-9)) + 1)
+    instants = instants[instants < tf - 1e-9 * period]     # a sample at tf commands nothing
+    fine, out = _internal_grid(plant, grid, 1 if substeps is None else substeps, instants)
+    pos = np.clip(np.searchsorted(fine.t, instants), 1, fine.n_steps)
+    samples = np.where(np.abs(fine.t[pos - 1] - instants) <= np.abs(fine.t[pos] - instants), pos - 1, pos)
+    return _RunPlan(mode, fine, out, samples, period, design)
+
+
+def _check_substeps(substeps: Any) -> int | None:
+    if substeps is None:
+        return None
+    if isinstance(substeps, bool) or not float(substeps).is_integer() or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    return int(substeps)
+
+
+def _controller_meta(controller: Controller) -> dict[str, Any]:
+    return {"name": controller.name, "settings": controller.get_settings(), "spec": controller.spec(),
+            "uses_gust_foreknowledge": controller.uses_gust_foreknowledge}
+
+
+def _subgrid(grid: TimeGrid, i: int, j: int) -> TimeGrid:
+    return TimeGrid(grid.t[i:j + 1], grid.dt[i:j], grid.G[i:j + 1], grid.G_dot[i:j + 1],
+                    grid.G_mid[i:j], grid.G_dot_mid[i:j])
+
+
+def _diverged(name: str, t: float, why: str, runs=(0,)) -> ClosedLoopDiverged:
+    return ClosedLoopDiverged(f"closed loop with controller {name!r} diverged at t = {t:.6g} s: {why}",
+                              t, runs)
+
+
+# ---- single run ------------------------------------------------------------------------
+def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeGrid | None = None, *,
+                         n_steps: int = DEFAULT_STEPS, sensors: Sensors | None = None,
+                         x0: Sequence[float] | None = None, substeps: int | None = None,
+                         meta: dict[str, Any] | None = None) -> Trajectory:
+    """Simulate a gust encounter under a controller.
+
+    Parameters
+    ----------
+    plant : Plant
+    controller : Controller or str
+        A controller instance, or a spec for :func:`gustctl.controllers.make_controller`
+        (``"proportional:gain=500"``). It is set up for this case unless it already is, for this
+        plant, grid and sensors.
+    grid : TimeGrid, optional
+        Output (and design) grid; default the plant's horizon with ``n_steps`` steps.
+    sensors : Sensors, optional
+        Default noise-free with no sample rate (continuous when the controller supports it).
+    x0 : sequence of 3 floats, optional
+        Initial state; default the reference state.
+    substeps : int, optional
+        Integration steps per grid step; default automatic (module notes).
+    meta : dict, optional
+        Extra ``meta`` entries.
+
+    Returns
+    -------
+    Trajectory
+        On ``grid``; ``u[k]`` is the command at ``t[k]`` (the held value in sampled mode);
+        ``meta["controller"]`` and ``meta["sensors"]`` record the settings.
+
+    Raises
+    ------
+    ClosedLoopDiverged
+        If a command exceeds :data:`U_LIMIT`, the pitch leaves ``theta_ref +- THETA_LIMIT``, or a
+        value becomes non-finite (e.g. the naive sampled law with ``K D > 1``).
+    """
+    from .controllers.registry import make_controller
+
+    controller = make_controller(controller)
+    grid = grid if grid is not None else time_grid(plant, n_steps)
+    sensors = sensors if sensors is not None else Sensors()
+    plan = _plan_run(plant, controller, grid, sensors, _check_substeps(substeps))
+    x0 = plant.reference_state if x0 is None else np.asarray(x0, float)
+    if plan.mode == "open-loop":
+        run = rk4_run(plant, grid, x0, u_steps=controller.plan())
+    elif plan.mode == "continuous":
+        run = _run_continuous(plant, controller, plan, x0)
+    else:
+        run = _run_sampled(plant, controller, plan, x0, sensors.noise(plan.samples.size))
+    if plan.grid is not grid:
+        o = plan.out
+        run = RK4Result(run.x[o], run.u[o], run.cl[o], run.alpha_eff[o], run.cost)
+    info = {"controller": _controller_meta(controller), "sensors": plan.meta(sensors)}
+    if meta:
+        info.update(meta)
+    return make_trajectory(plant, grid, run, info)
+
+
+def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0) -> RK4Result:
+    g = plan.grid
+    c = plant.coefficients
+    n = g.n_steps
+    # Gust averages at the stage times, keyed exactly as rk4_run forms them (t, t + dt/2).
+    tt, steps = g.t.tolist(), g.dt.tolist()
+    table = dict(zip(tt, zip(g.G.tolist(), g.G_dot.tolist())))
+    table.update(zip([a + 0.5 * h for a, h in zip(tt, steps)], zip(g.G_mid.tolist(), g.G_dot_mid.tolist())))
+
+    def gust_at(t):
+        try:
+            return table[t]
+        except KeyError:                     # not a stage time of this grid: evaluate
+            G, Gd = plant.gust_averages(t)
+            return float(G), float(Gd)
+
+    command = controller._command_continuous     # hot path: checks were done by setup
+    name, theta_ref = controller.name, plant.params.theta_ref
+
+    def law(t, x):
+        G, Gd = gust_at(t)
+        th, thd = float(x[0]), float(x[1])
+        cl_free = mgk_terms(c, th, thd, float(x[2]), 0.0, G, Gd, math).cl
+        u = command(t, cl_free, th, thd)
+        if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT):
+            raise _diverged(name, t, f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad")
+        return u
+
+    controller.reset(1)
+    try:
+        return rk4_run(plant, g, x0, law=law)
+    except ClosedLoopDiverged:
+        raise
+    except FloatingPointError as exc:
+        raise _diverged(name, math.nan, str(exc)) from None
+
+
+def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise) -> RK4Result:
+    g = plan.grid
+    c = plant.coefficients
+    n = g.n_steps
+    X = np.empty((n + 1, 3))
+    U = np.empty(n + 1)
+    CL = np.empty(n + 1)
+    AL = np.empty(n + 1)
+    cost = 0.0
+    x = np.array(x0, dtype=float)
+    X[0] = x
+    u_prev = 0.0
+    theta_ref = plant.params.theta_ref
+    bounds = [*plan.samples.tolist(), n]
+    controller.reset(1)
+    y = np.empty((1, 3))
+    for j in range(plan.samples.size):
+        i, i_next = bounds[j], bounds[j + 1]
+        t = float(g.t[i])
+        y[0, 0] = mgk_terms(c, x[0], x[1], x[2], u_prev, float(g.G[i]), float(g.G_dot[i]), math).cl
+        y[0, 1:] = x[:2]
+        y += noise[j]
+        u = float(controller.command(t, y)[0])
+        if not (abs(u) <= U_LIMIT and abs(x[0] - theta_ref) <= THETA_LIMIT):
+            raise _diverged(controller.name, t, f"u = {u:.3g} rad/s^2, theta = {x[0]:.3g} rad "
+                            f"(sample {j + 1} of {plan.samples.size})")
+        try:
+            run = rk4_run(plant, _subgrid(g, i, i_next), x, u_steps=[u] * (i_next - i))
+        except FloatingPointError as exc:
+            raise _diverged(controller.name, t, str(exc)) from None
+        X[i + 1:i_next + 1] = run.x[1:]
+        U[i:i_next], CL[i:i_next], AL[i:i_next] = run.u[:-1], run.cl[:-1], run.alpha_eff[:-1]
+        cost += run.cost
+        x = run.x[-1].copy()
+        u_prev = u
+    r = mgk_terms(c, x[0], x[1], x[2], u_prev, float(g.G[n]), float(g.G_dot[n]), math)
+    U[n], CL[n], AL[n] = u_prev, r.cl, r.alpha_eff
+    return RK4Result(X, U, CL, AL, cost)
+
+
+# ---- many runs -------------------------------------------------------------------------
+@dataclass
+class BatchResult:
+    """Many closed-loop runs of one case, one row per run (seed).
+
+    Attributes
+    ----------
+    t, t_star : ndarray, shape (N + 1,)
+        Time [s] and convective time [chords].
+    theta, theta_dot, q, u, cl, alpha_eff : ndarray, shape (M, N + 1)
+        As in :class:`~gustctl.trajectory.Trajectory`, per run.
+    cost : ndarray, shape (M,)
+        ``J`` [s] per run.
+    seeds : ndarray, shape (M,)
+    diverged : ndarray of bool, shape (M,)
+        Runs flagged as diverged (``on_divergence="flag"``); their rows are NaN from the
+        divergence on and their cost is NaN.
+    cl_ref : float
+    meta : dict
+    """
+
+    t: np.ndarray
+    t_star: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    q: np.ndarray
+    u: np.ndarray
+    cl: np.ndarray
+    alpha_eff: np.ndarray
+    cost: np.ndarray
+    seeds: np.ndarray
+    diverged: np.ndarray
+    cl_ref: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_runs(self) -> int:
+        """Number of runs ``M``."""
+        return int(self.seeds.size)
+
+    def lift_rms(self) -> np.ndarray:
+        """RMS of ``C_L - C_L,ref`` over the grid, per run."""
+        return np.sqrt(np.mean((self.cl - self.cl_ref) ** 2, axis=1))
+
+    def trajectory(self, i: int, plant: Plant) -> Trajectory:
+        """Run ``i`` as a :class:`~gustctl.trajectory.Trajectory`."""
+        x = np.column_stack([self.theta[i], self.theta_dot[i], self.q[i]])
+        run = RK4Result(x, self.u[i].copy(), self.cl[i].copy(), self.alpha_eff[i].copy(),
+                        float(self.cost[i]))
+        grid = time_grid(plant, self.t.size - 1, float(self.t[0]), float(self.t[-1]))
+        meta = dict(self.meta)
+        meta["sensors"] = {**meta["sensors"], "seed": int(self.seeds[i])}
+        return make_trajectory(plant, grid, run, meta)
+
+
+def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[int] | int,
+                   grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
+                   sensors: Sensors | None = None, x0: Sequence[float] | None = None,
+                   substeps: int | None = None, on_divergence: str = "raise") -> BatchResult:
+    """Many noisy closed-loop runs of one case at once, one per seed, vectorised across runs.
+
+    Parameters
+    ----------
+    plant : Plant
+    controller : Controller or str
+        Its law must handle ``n_runs`` rows at once (the :class:`Controller` contract).
+    seeds : sequence of int, or int
+        One seed per run (an int ``M`` means ``range(M)``). ``sensors.seed`` is ignored.
+    grid, n_steps, sensors, x0, substeps
+        As in :func:`simulate_closed_loop`. The batch is always sampled: with no sample rate
+        the sensors are read once per grid step (even without noise).
+    on_divergence : {"raise", "flag"}
+        ``"raise"``: :class:`ClosedLoopDiverged` naming the runs. ``"flag"``: the runs are
+        marked in ``diverged`` and stop (NaN rows from then on); the others go on.
+
+    Returns
+    -------
+    BatchResult
+    """
+    from .controllers.registry import make_controller
+
+    if on_divergence not in ("raise", "flag"):
+        raise ValueError(f"on_divergence must be 'raise' or 'flag', got {on_divergence!r}")
+    seeds = np.arange(seeds) if np.ndim(seeds) == 0 else np.asarray(seeds, dtype=int)
+    M = int(seeds.size)
+    if M < 1:
+        raise ValueError("seeds must hold at least one seed")
+    controller = make_controller(controller)
+    grid = grid if grid is not None else time_grid(plant, n_steps)
+    sensors = sensors if sensors is not None else Sensors()
+    plan = _plan_run(plant, controller, grid, sensors, _check_substeps(substeps), batch=True)
+    g = plan.grid
+    out_of = np.full(g.n_steps + 1, -1)
+    out_of[plan.out] = np.arange(plan.out.size)      # caller-grid index of an integration node
+    n_out = grid.n_steps
+    c = plant.coefficients
+    x = np.tile(plant.reference_state if x0 is None else np.asarray(x0, float), (M, 1))
+    th, thd, q = x[:, 0].copy(), x[:, 1].copy(), x[:, 2].copy()
+    out = {k: np.empty((M, n_out + 1)) for k in ("theta", "theta_dot", "q", "u", "cl", "alpha_eff")}
+    cost = np.zeros(M)
+    alive = np.ones(M, bool)
+    dead_from = np.full(M, n_out + 1)
+    theta_ref = plant.params.theta_ref
+    if plan.mode == "open-loop":
+        u_plan = controller.plan()                        # open loop: integrated on the caller's grid
+        samples = np.arange(g.n_steps)
+        noise = np.zeros((g.n_steps, M, 3))
+    else:
+        samples = plan.samples
+        noise = np.stack([sensors.noise(samples.size, int(sd)) for sd in seeds], axis=1)
+        controller.reset(M)
+    bounds = [*samples.tolist(), g.n_steps]
+    G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (g.G, g.G_dot, g.G_mid, g.G_dot_mid, g.t, g.dt))
+    out_of = out_of.tolist()
+    u_prev = np.zeros(M)
+    y = np.empty((M, 3))
+    ref = plant.cl_ref
+    for j in range(samples.size):
+        i, i_next = bounds[j], bounds[j + 1]
+        if plan.mode == "open-loop":
+            u = np.full(M, u_plan[i])
+        else:
+            y[:, 0] = mgk_terms(c, th, thd, q, u_prev, G[i], Gd[i], np).cl
+            y[:, 1], y[:, 2] = th, thd
+            y += noise[j]
+            u = controller.command(tt[i], y)
+        bad = alive & ~((np.abs(u) <= U_LIMIT) & (np.abs(th - theta_ref) <= THETA_LIMIT)
+                        & np.isfinite(q))
+        if bad.any():
+            if on_divergence == "raise":
+                raise _diverged(controller.name, tt[i], f"{int(bad.sum())} of {M} runs "
+                                f"(first: seed {int(seeds[bad][0])})", np.flatnonzero(bad))
+            alive &= ~bad
+            dead_from[bad] = int(np.searchsorted(plan.out, i))   # first caller node not trusted
+            th[bad], thd[bad], q[bad] = x[bad, 0], x[bad, 1], x[bad, 2]
+            u = np.where(bad | ~alive, 0.0, u)
+        u = np.where(alive, u, 0.0)
+        for k in range(i, i_next):
+            h = steps[k]
+            half, sixth, twelfth = 0.5 * h, h / 6.0, h / 12.0
+            r1 = mgk_terms(c, th, thd, q, u, G[k], Gd[k], np)
+            ko = out_of[k]
+            if ko >= 0:
+                out["theta"][:, ko], out["theta_dot"][:, ko], out["q"][:, ko] = th, thd, q
+                out["u"][:, ko], out["cl"][:, ko], out["alpha_eff"][:, ko] = u, r1.cl, r1.alpha_eff
+            # The RK4 stages of simulation.rk4_run, on arrays (one run per element).
+            a2, b2, c2 = th + half * r1.theta_rate, thd + half * u, q + half * r1.q_rate
+            r2 = mgk_terms(c, a2, b2, c2, u, Gm[k], Gdm[k], np)
+            a3, b3, c3 = th + half * r2.theta_rate, thd + half * u, q + half * r2.q_rate
+            r3 = mgk_terms(c, a3, b3, c3, u, Gm[k], Gdm[k], np)
+            a4, b4, c4 = th + h * r3.theta_rate, thd + h * u, q + h * r3.q_rate
+            r4 = mgk_terms(c, a4, b4, c4, u, G[k + 1], Gd[k + 1], np)
+            e1, e2, e3, e4 = r1.cl - ref, r2.cl - ref, r3.cl - ref, r4.cl - ref
+            cost += twelfth * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
+            th = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
+            thd = thd + sixth * (u + 2.0 * (u + u) + u)
+            q = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+        u_prev = u
+    r = mgk_terms(c, th, thd, q, u_prev, G[-1], Gd[-1], np)
+    out["theta"][:, -1], out["theta_dot"][:, -1], out["q"][:, -1] = th, thd, q
+    out["u"][:, -1], out["cl"][:, -1], out["alpha_eff"][:, -1] = u_prev, r.cl, r.alpha_eff
+    diverged = ~alive
+    if diverged.any():
+        cols = np.arange(n_out + 1)
+        for arr in out.values():
+            arr[cols[None, :] >= dead_from[:, None]] = np.nan
+        cost[diverged] = np.nan
+    meta = {"controller": _controller_meta(controller), "sensors": plan.meta(sensors),
+            "params": plant.params.to_dict(), "gust": plant.gust.settings(),
+            "grid": {"t0": float(grid.t[0]), "tf": float(grid.t[-1]), "n_steps": n_out, "scheme": "rk4"}}
+    return BatchResult(grid.t.copy(), plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
+                       cl_ref=plant.cl_ref, meta=meta, **out)

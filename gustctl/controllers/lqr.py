@@ -1,0 +1,214 @@
+"""LQR on the linearised mGK error dynamics, with a Kalman estimator of a gust-disturbance state."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from ..params import check_range
+from .base import Controller
+
+__all__ = ["LQRController"]
+
+_DISTURBANCES = ("ramp", "walk")
+
+
+class LQRController(Controller):
+    """Linear-quadratic regulator of lift with a Kalman filter that estimates the gust's effect.
+
+    The design is sampled (``dlqr`` and a discrete Kalman filter at the sensors' sample period
+    ``T``, zero-order hold); with no sample rate given the simulator samples once per grid step.
+
+    **Model.** :meth:`gustctl.plant.Plant.linearize` gives the error dynamics at the reference
+    ``[theta_ref, 0, q_ref]``: states ``dx = [dtheta, dtheta_dot, dq]``, inputs
+    ``[u, G, G_dot]``, outputs ``[dC_L, dtheta, dtheta_dot]``. The gust is unknown to the
+    controller, so it is modelled as a disturbance ``w`` entering through the ``G`` (and
+    ``G_dot``) columns, i.e. through ``alpha_eff``:
+
+    * ``disturbance="ramp"`` (default): ``w = [G, G_dot]``, ``dG/dt = G_dot`` and ``G_dot`` a
+      random walk (spectral density ``gust_intensity**2``). A smooth gust is locally a ramp, so
+      the estimate leads the lift instead of lagging it;
+    * ``disturbance="walk"``: ``w = G``, a random walk (intensity ``gust_intensity`` [m/s^1.5]).
+
+    The disturbance state also absorbs what the linear model gets wrong about a large gust (the
+    separation curve ``q0`` is strongly nonlinear), which is why a linear design still works.
+
+    **Estimator.** A :class:`filterpy.kalman.KalmanFilter` on the augmented model ``[dx, w]``
+    discretised exactly (matrix exponential) over ``T``. Measurement noise covariance from the
+    sensors' standard deviations (floored at ``1e-4`` on ``C_L``, ``1e-5`` rad, ``1e-4`` rad/s so
+    that it stays positive definite without noise); process noise ``model_noise**2 T`` on the
+    plant states plus the disturbance intensity. The lift measurement, taken while the previous
+    command is held, has its known added-mass part ``D u_{k-1}`` removed before the update. The
+    filter starts at the reference with a small covariance (the wing starts in still air). Its
+    covariance recursion does not depend on the data, so one filterpy filter serves every run of
+    a batch; the state update ``x += K (z - H x)`` is applied to each run.
+
+    **Regulator.** ``control.dlqr`` on the augmented model, where for the design only the
+    disturbance decays with time scale ``disturbance_timescale`` (an undamped random walk is not
+    stabilisable; a slow decay keeps the Riccati equation well posed and yields a feedforward
+    gain on the estimated gust). Stage cost, summed over samples::
+
+        q_cl (dC_L)^2 + q_theta dtheta^2 + q_theta_dot dtheta_dot^2 + r u^2,
+        dC_L = C_cl dx + D_w w + D u   (the lift while u is held, added mass included),
+
+    i.e. ``Q = q_cl C^T C + diag(q_theta, q_theta_dot, 0, ...)``, ``R = r + q_cl D^2`` and the
+    cross term ``N = q_cl C^T D``. ``q_theta`` lets the wing hold the pitch offset that cancels a
+    gust and brings it back to ``theta_ref`` afterwards. The command is ``u_k = -K [dx, w]_est``.
+
+    Parameters
+    ----------
+    q_cl : float
+        Weight on the lift error squared [1/(C_L)^2], > 0. Default 1e4.
+    q_theta : float
+        Weight on the pitch error squared [1/rad^2], >= 0. Default 1.
+    q_theta_dot : float
+        Weight on the pitch rate squared [s^2/rad^2], >= 0. Default 0.1.
+    r : float
+        Weight on the pitch acceleration squared [s^4/rad^2], > 0. Default 1.
+    disturbance : {"ramp", "walk"}
+        Gust-disturbance model of the estimator. Default ``"ramp"``.
+    gust_intensity : float
+        Intensity of the disturbance random walk, > 0: ``G_dot`` for ``"ramp"`` [m/s^2.5],
+        ``G`` for ``"walk"`` [m/s^1.5]. Default 2.
+    model_noise : float
+        Process-noise intensity on the plant states (model error) [state units/s^0.5], >= 0.
+        Default 1e-3.
+    disturbance_timescale : float
+        Decay time [s] of the disturbance in the regulator design only, > 0. Default 5.
+
+    Attributes
+    ----------
+    gain_ : ndarray, shape (n,)
+        LQR gain on the augmented state.
+    estimator_ : filterpy.kalman.KalmanFilter
+        The filter holding the covariance recursion (reset per run).
+    closed_loop_poles_ : ndarray
+        Discrete closed-loop eigenvalues of the regulator design.
+    """
+
+    name = "lqr"
+    description = "LQR on the linearised error dynamics + Kalman filter with a gust-disturbance state"
+
+    def __init__(self, *, q_cl: float = 1e4, q_theta: float = 1.0, q_theta_dot: float = 0.1,
+                 r: float = 1.0, disturbance: str = "ramp", gust_intensity: float = 2.0,
+                 model_noise: float = 1e-3, disturbance_timescale: float = 5.0) -> None:
+        self.q_cl = check_range("q_cl", q_cl, gt=0)
+        self.q_theta = check_range("q_theta", q_theta, ge=0)
+        self.q_theta_dot = check_range("q_theta_dot", q_theta_dot, ge=0)
+        self.r = check_range("r", r, gt=0)
+        if disturbance not in _DISTURBANCES:
+            raise ValueError(f"disturbance must be one of {', '.join(_DISTURBANCES)}, got {disturbance!r}")
+        self.disturbance = disturbance
+        self.gust_intensity = check_range("gust_intensity", gust_intensity, gt=0)
+        self.model_noise = check_range("model_noise", model_noise, ge=0)
+        self.disturbance_timescale = check_range("disturbance_timescale", disturbance_timescale,
+                                                 gt=0, unit="s")
+
+    # ---- design ------------------------------------------------------------------
+    def _augmented(self, A, B, decay: float):
+        """Continuous augmented ``(A_aug, B_u_aug)`` with disturbance decay rate ``decay`` [1/s]."""
+        if self.disturbance == "walk":
+            Aw = np.array([[-decay]])
+            Ex = B[:, [1]]
+        else:
+            Aw = np.array([[-decay, 1.0], [0.0, -decay]])
+            Ex = B[:, 1:3]
+        nw = Aw.shape[0]
+        Aa = np.block([[A, Ex], [np.zeros((nw, 3)), Aw]])
+        Ba = np.concatenate([B[:, 0], np.zeros(nw)])[:, None]
+        return Aa, Ba
+
+    @staticmethod
+    def _zoh(Aa, Ba, T):
+        n = Aa.shape[0]
+        M = np.zeros((n + 1, n + 1))
+        M[:n, :n], M[:n, n:] = Aa, Ba
+        E = scipy.linalg.expm(M * T)
+        return E[:n, :n], E[:n, n:]
+
+    def _setup(self, plant, grid, sensors):
+        import control
+
+        T = sensors.sample_period
+        if T is None:
+            raise ValueError("the lqr controller is sampled: give the sensors a sample rate")
+        A, B, C, Dm = plant.linear_matrices()
+        D = float(Dm[0, 0])
+        nw = 1 if self.disturbance == "walk" else 2
+        n = 3 + nw
+        Cz = np.concatenate([C[0], Dm[0, 1:1 + nw]])          # lift row on [dx, w]
+        # Regulator on the design model (slowly decaying disturbance).
+        Ad_reg, Bd_reg = self._zoh(*self._augmented(A, B, 1.0 / self.disturbance_timescale), T)
+        Q = self.q_cl * np.outer(Cz, Cz)
+        Q[0, 0] += self.q_theta
+        Q[1, 1] += self.q_theta_dot
+        R = np.array([[self.r + self.q_cl * D * D]])
+        N = self.q_cl * Cz[:, None] * D
+        K, _, poles = control.dlqr(Ad_reg, Bd_reg, Q, R, N)
+        self.gain_ = np.asarray(K, float).reshape(n)
+        self.closed_loop_poles_ = np.asarray(poles)
+        # Estimator on the random-walk model.
+        from filterpy.kalman import KalmanFilter
+
+        Aa, Ba = self._augmented(A, B, 0.0)
+        self.F_, self.B_ = self._zoh(Aa, Ba, T)
+        H = np.zeros((3, n))
+        H[0] = Cz
+        H[1, 0] = H[2, 1] = 1.0
+        self.H_ = H
+        std = np.maximum(sensors.noise_std, [1e-4, 1e-5, 1e-4])
+        self.R_ = np.diag(std ** 2)
+        Qc = np.zeros((n, n))
+        Qc[:3, :3] = np.eye(3) * self.model_noise ** 2
+        Qc[n - 1, n - 1] = self.gust_intensity ** 2
+        self.Q_ = _discrete_noise(Aa, Qc, T)
+        self.P0_ = np.diag([1e-8, 1e-8, 1e-8] + [1e-8] * nw)
+        self.cl_ref_ = float(plant.cl_ref)
+        self.theta_ref_ = float(plant.params.theta_ref)
+        self._kf_class = KalmanFilter
+
+    def _reset(self, n_runs):
+        n = self.gain_.size
+        kf = self._kf_class(dim_x=n, dim_z=3, dim_u=1)
+        kf.F, kf.B, kf.H, kf.R, kf.Q = self.F_, self.B_, self.H_, self.R_, self.Q_
+        kf.P = self.P0_.copy()
+        self.estimator_ = kf
+        self.x_est_ = np.zeros((n_runs, n))
+        self.u_prev_ = np.zeros(n_runs)
+        self._zero_z = np.zeros(3)
+
+    # ---- law ---------------------------------------------------------------------
+    def _command(self, t, y):
+        D = self.added_mass_gain_
+        z = np.empty_like(y)
+        z[:, 0] = y[:, 0] - self.cl_ref_ - D * self.u_prev_   # known added-mass part removed
+        z[:, 1] = y[:, 1] - self.theta_ref_
+        z[:, 2] = y[:, 2]
+        kf = self.estimator_
+        kf.x = np.zeros((self.gain_.size, 1))
+        kf.update(self._zero_z)                 # covariance and gain of this sample (data-free)
+        X = self.x_est_
+        X += (z - X @ self.H_.T) @ kf.K.T
+        u = -(X @ self.gain_)
+        self.x_est_ = X @ self.F_.T + u[:, None] * self.B_[:, 0]
+        kf.predict(u=np.zeros((1, 1)))
+        self.u_prev_ = u
+        return u
+
+    @property
+    def estimate_(self) -> np.ndarray:
+        """Predicted augmented state per run, ``[dtheta, dtheta_dot, dq, w...]``."""
+        return self.x_est_.copy()
+
+
+def _discrete_noise(Ac: np.ndarray, Qc: np.ndarray, T: float) -> np.ndarray:
+    """Discrete process-noise covariance of ``dx = Ac x dt + dW``, ``E dW dW^T = Qc dt`` (Van Loan)."""
+    n = Ac.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -Ac
+    M[:n, n:] = Qc
+    M[n:, n:] = Ac.T
+    E = scipy.linalg.expm(M * T)
+    F = E[n:, n:].T
+    Qd = F @ E[:n, n:]
+    return 0.5 * (Qd + Qd.T)

@@ -1,0 +1,219 @@
+"""Controller registry: built-ins plus plugins advertised under the ``gustctl.controllers`` entry point.
+
+A third-party package makes a controller available by subclassing
+:class:`~gustctl.controllers.base.Controller` and declaring, in its ``pyproject.toml``::
+
+    [project.entry-points."gustctl.controllers"]
+    mylaw = "mypackage.control:MyLaw"
+
+The entry-point name is the registry name. Plugins are loaded on first use of the registry; a
+plugin that fails to import, is not a ``Controller`` subclass, or would shadow a built-in is
+skipped with a :class:`PluginLoadWarning` naming it, and listed by :func:`load_errors`; the
+other controllers stay available. Setting the environment variable
+``GUSTCTL_DISABLE_PLUGIN_AUTOLOAD=1`` turns entry-point loading off (built-ins and controllers
+added with :func:`register_controller` remain).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import math
+import os
+import re
+import warnings
+from typing import Any
+
+from .base import Controller
+from .checks import check_controller
+from .lqr import LQRController
+from .open_loop import NoControl, OptimalController
+from .proportional import ProportionalController
+
+__all__ = ["ENTRY_POINT_GROUP", "DISABLE_ENV", "BUILTINS", "PluginLoadWarning", "available_controllers",
+           "get_controller", "parse_controller_spec", "make_controller", "register_controller",
+           "load_errors", "reload_plugins", "check_controller"]
+
+ENTRY_POINT_GROUP = "gustctl.controllers"
+DISABLE_ENV = "GUSTCTL_DISABLE_PLUGIN_AUTOLOAD"
+
+#: The built-in controllers, by name.
+BUILTINS: dict[str, type[Controller]] = {
+    cls.name: cls for cls in (NoControl, OptimalController, ProportionalController, LQRController)
+}
+
+_NAME = re.compile(r"^[a-z][a-z0-9_.\-]*$")
+
+
+class PluginLoadWarning(RuntimeWarning):
+    """A controller plugin could not be loaded (it is skipped, the others stay available)."""
+
+
+_plugins: dict[str, type[Controller]] | None = None
+_errors: dict[str, str] = {}
+_registered: dict[str, type[Controller]] = {}
+
+
+def _autoload_disabled() -> bool:
+    return os.environ.get(DISABLE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def _load_plugins() -> dict[str, type[Controller]]:
+    global _plugins
+    if _plugins is not None:
+        return _plugins
+    plugins: dict[str, type[Controller]] = {}
+    _errors.clear()
+    if not _autoload_disabled():
+        for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+            try:
+                if ep.name in BUILTINS:
+                    raise ValueError(f"the name is taken by a built-in controller")
+                if not _NAME.match(ep.name):
+                    raise ValueError("names are lower case letters, digits, '_', '-', '.'")
+                if ep.name in plugins:
+                    raise ValueError(f"the name is also advertised by {plugins[ep.name].__module__}")
+                obj = ep.load()
+                if not (isinstance(obj, type) and issubclass(obj, Controller)):
+                    raise TypeError(f"{ep.value} is not a gustctl Controller subclass")
+            except Exception as exc:  # noqa: BLE001 (a broken plugin must not break the others)
+                dist = getattr(ep, "dist", None)
+                where = f" (from {dist.name})" if dist is not None and getattr(dist, "name", None) else ""
+                msg = f"{type(exc).__name__}: {exc}"
+                _errors[ep.name] = f"{ep.value}{where}: {msg}"
+                warnings.warn(f"gustctl controller plugin {ep.name!r}{where} failed to load: {msg}",
+                              PluginLoadWarning, stacklevel=3)
+                continue
+            plugins[ep.name] = obj
+    _plugins = plugins
+    return plugins
+
+
+def reload_plugins() -> dict[str, str]:
+    """Scan the entry points again (e.g. after installing a plugin); returns :func:`load_errors`."""
+    global _plugins
+    _plugins = None
+    _load_plugins()
+    return load_errors()
+
+
+def load_errors() -> dict[str, str]:
+    """Plugins that failed to load: ``{entry-point name: "module:attr (from dist): error"}``."""
+    _load_plugins()
+    return dict(_errors)
+
+
+def register_controller(cls: type[Controller], name: str | None = None) -> type[Controller]:
+    """Add a controller class to the registry at run time (usable as a class decorator)."""
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
+        raise TypeError(f"{cls!r} is not a Controller subclass")
+    name = name or cls.name
+    if not name or not _NAME.match(name):
+        raise ValueError(f"invalid controller name {name!r}: lower case letters, digits, '_', '-', '.'")
+    if name in BUILTINS:
+        raise ValueError(f"{name!r} is a built-in controller")
+    _registered[name] = cls
+    return cls
+
+
+def available_controllers() -> dict[str, type[Controller]]:
+    """All controllers: ``{name: class}``, built-ins first, then plugins, then registered ones."""
+    return {**BUILTINS, **_load_plugins(), **_registered}
+
+
+def get_controller(name: str) -> type[Controller]:
+    """The controller class registered under ``name``; ``ValueError`` lists the valid names."""
+    table = available_controllers()
+    key = str(name).strip().lower()
+    if key not in table:
+        hint = ""
+        if key in _errors:
+            hint = f" (plugin {key!r} failed to load: {_errors[key]})"
+        raise ValueError(f"unknown controller {name!r}{hint}; valid: {', '.join(table)}")
+    return table[key]
+
+
+def _parse_value(text: str) -> Any:
+    t = text.strip()
+    low = t.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    if low == "none":
+        return None
+    try:
+        return int(t)
+    except ValueError:
+        pass
+    try:
+        x = float(t)
+    except ValueError:
+        return t
+    return x if math.isfinite(x) else t
+
+
+def parse_controller_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """Split ``"name:key=value,key=value"`` into the name and a settings dict.
+
+    Values that read as integers, floats, booleans (``true``/``false``) or ``none`` are converted;
+    anything else stays a string. ``ValueError`` on a malformed spec.
+
+    Examples
+    --------
+    >>> parse_controller_spec("proportional:gain=500,mode=naive")
+    ('proportional', {'gain': 500, 'mode': 'naive'})
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"controller spec must be a non-empty string 'name[:key=value,...]', got {spec!r}")
+    name, _, rest = spec.strip().partition(":")
+    name = name.strip().lower()
+    if not name:
+        raise ValueError(f"controller spec {spec!r} has no name")
+    settings: dict[str, Any] = {}
+    if rest.strip():
+        for item in rest.split(","):
+            key, eq, value = item.partition("=")
+            key = key.strip()
+            if not eq or not key or not value.strip():
+                raise ValueError(f"controller spec {spec!r}: expected key=value, got {item.strip()!r}")
+            if key in settings:
+                raise ValueError(f"controller spec {spec!r}: setting {key!r} given twice")
+            settings[key] = _parse_value(value)
+    return name, settings
+
+
+def make_controller(spec: str | Controller | type[Controller], **settings: Any) -> Controller:
+    """A controller from a spec, a name plus keyword settings, a class, or an instance.
+
+    Parameters
+    ----------
+    spec : str, Controller subclass or Controller
+        ``"proportional:gain=500"``, ``"lqr"``, a class, or an instance (returned as is).
+    **settings
+        More settings (override those of the spec).
+
+    Raises
+    ------
+    ValueError
+        Unknown controller (listing the valid names), unknown setting (listing the valid ones),
+        or a bad setting value.
+    """
+    if isinstance(spec, Controller):
+        if settings:
+            raise ValueError("settings cannot be applied to a controller instance; use clone()")
+        return spec
+    if isinstance(spec, type) and issubclass(spec, Controller):
+        cls, given = spec, {}
+    else:
+        name, given = parse_controller_spec(spec)
+        cls = get_controller(name)
+    given.update(settings)
+    valid = cls.setting_names()
+    unknown = [k for k in given if k not in valid]
+    if unknown:
+        raise ValueError(f"unknown setting(s) {', '.join(map(repr, unknown))} for controller "
+                         f"{cls.name!r}; valid: {', '.join(valid) if valid else '(none)'}")
+    try:
+        return cls(**given)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"controller {cls.name!r}: {exc}") from None
