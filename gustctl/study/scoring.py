@@ -1,0 +1,103 @@
+"""Scores of a controlled encounter against the case's optimum and the uncontrolled wing.
+
+Pure functions of trajectories; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from ..trajectory import Trajectory
+
+__all__ = ["METRICS", "score", "aggregate", "TERMINAL_TOL"]
+
+#: Terminal errors below these count as meeting the constraints [rad, rad/s].
+TERMINAL_TOL = (1e-6, 1e-6)
+
+#: Metric name -> (description, unit); the columns of a study's table, in order.
+METRICS: dict[str, tuple[str, str]] = {
+    "cost": ("J = 1/2 int (C_L - C_L,ref)^2 dt", "s"),
+    "cost_ratio": ("J / J*", "-"),
+    "efficiency": ("(J0 - J) / (J0 - J*): 1 optimal, 0 no better than no control", "-"),
+    "peak_lift_error": ("max |C_L - C_L,ref|", "-"),
+    "rms_u": ("RMS pitch acceleration", "rad/s^2"),
+    "peak_u": ("max |u|", "rad/s^2"),
+    "peak_pitch": ("max |theta - theta_ref|", "rad"),
+    "terminal_theta_error": ("theta(tf) - theta_ref", "rad"),
+    "terminal_theta_dot_error": ("theta_dot(tf)", "rad/s"),
+    "u_distance": ("||u - u*|| / ||u*|| (L2 in time)", "-"),
+}
+
+#: Metrics where smaller magnitude is better (the rest: efficiency, larger is better).
+LOWER_IS_BETTER = {k for k in METRICS if k != "efficiency"}
+
+
+def _l2(t: np.ndarray, u: np.ndarray) -> float:
+    """L2 norm in time of a held sequence: u[k] over [t[k], t[k+1])."""
+    dt = np.diff(t)
+    return math.sqrt(float(np.sum(dt * u[:-1] ** 2)))
+
+
+def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory) -> dict[str, float]:
+    """The metrics of :data:`METRICS` for one run.
+
+    Parameters
+    ----------
+    traj : Trajectory
+        The controlled run.
+    optimum : Trajectory
+        The case's optimal manoeuvre (cost ``J*``).
+    baseline : Trajectory
+        The uncontrolled run (cost ``J0``).
+
+    Returns
+    -------
+    dict
+        Metric name -> value; also ``meets_terminal_constraints`` (bool) and
+        ``below_optimum_by_constraint_violation`` (bool: ``J < J*`` only because the
+        terminal constraints are not met, never an improvement on the optimum).
+    """
+    if traj.t.shape != optimum.t.shape or not np.allclose(traj.t, optimum.t, rtol=0, atol=1e-12):
+        raise ValueError("trajectory and optimum must share the time grid")
+    j, j_opt, j0 = float(traj.cost), float(optimum.cost), float(baseline.cost)
+    theta_ref = float(traj.theta[0])          # every run starts at the reference state
+    u_star = _l2(optimum.t, optimum.u)
+    te = np.asarray(traj.terminal_error, float)
+    meets = bool(abs(te[0]) <= TERMINAL_TOL[0] and abs(te[1]) <= TERMINAL_TOL[1])
+    denom = j0 - j_opt
+    return {
+        "cost": j,
+        "cost_ratio": j / j_opt if j_opt > 0 else math.nan,
+        "efficiency": (j0 - j) / denom if denom > 0 else math.nan,
+        "peak_lift_error": float(np.max(np.abs(traj.cl - traj.cl_ref))),
+        "rms_u": _l2(traj.t, traj.u) / math.sqrt(traj.t[-1] - traj.t[0]),
+        "peak_u": float(np.max(np.abs(traj.u))),
+        "peak_pitch": float(np.max(np.abs(traj.theta - theta_ref))),
+        "terminal_theta_error": float(te[0]),
+        "terminal_theta_dot_error": float(te[1]),
+        "u_distance": _l2(traj.t, traj.u - optimum.u) / u_star if u_star > 0 else math.nan,
+        "meets_terminal_constraints": meets,
+        "below_optimum_by_constraint_violation": bool(j < j_opt and not meets),
+    }
+
+
+def aggregate(scores: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """Mean and sample standard deviation over seeds of each metric.
+
+    Returns ``{metric: mean, metric + "_std": std, "n_seeds": n, ...}``; boolean flags
+    are combined with ``all`` (meets constraints) and ``any`` (below optimum).
+    """
+    rows = list(scores)
+    if not rows:
+        raise ValueError("nothing to aggregate")
+    out: dict[str, Any] = {"n_seeds": len(rows)}
+    for k in METRICS:
+        vals = np.array([r[k] for r in rows], dtype=float)
+        out[k] = float(np.mean(vals))
+        out[k + "_std"] = float(np.std(vals, ddof=1)) if len(rows) > 1 else 0.0
+    out["meets_terminal_constraints"] = all(r["meets_terminal_constraints"] for r in rows)
+    out["below_optimum_by_constraint_violation"] = any(r["below_optimum_by_constraint_violation"] for r in rows)
+    return out

@@ -1,0 +1,393 @@
+"""Study files: a declarative description of cases, controllers and report.
+
+A study is a TOML file (see ``studies/*.toml``)::
+
+    name = "gain-sweep"                 # required
+    description = "..."                 # optional
+    preset = "xu2022"                   # parameter preset (default xu2022)
+    steps = 1000                        # RK4 steps per encounter (default 1000)
+
+    [overrides]                         # optional: any MGKParams field, SI units / radians
+    tau1 = 0.4
+
+    [optimal]                           # how the reference optimum J* is computed
+    method = "newton"                   # or "bryson-ho"
+    tol = 5e-8
+
+    [[controllers]]                     # scored against the optimum (none and optimal always are)
+    name = "proportional"               # a registered controller
+    label = "P"                         # optional; a list-valued setting makes one label per value
+    gain = [10, 100, 1000]              # settings; any list expands into a sweep
+    mode = "solved"
+
+    [[cases]]                           # one or more groups, each a Cartesian product
+    label = "pitch axis"
+    gust_ratios = [0.5]                 # GR
+    gust_widths = [3.0]                 # chords
+    pitch_axes = [0.0, 0.25, 0.5]       # chords from the leading edge
+    gusts = ["sine-squared"]            # profile names
+    noise = [0.0]                       # std of the C_L sensor noise
+    noise_theta = 0.0                   # std of the theta encoder noise [rad]
+    noise_theta_dot = 0.0               # [rad/s]
+    sample_rate = 0                     # Hz; 0 = continuous where possible
+    seeds = [0]                         # noise seeds (several: mean and spread are reported)
+    controllers = ["P"]                 # labels or names to run here (default: all)
+
+    [report]
+    figures = ["open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise"]
+
+Validation happens on load and raises :class:`StudyError`, whose message names
+the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["StudyError", "StudySpec", "CaseSpec", "ControllerSpec", "load_study", "parse_study", "FIGURES"]
+
+#: Figure kinds a study may ask its report for.
+FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift")
+
+_TOP_KEYS = {"name", "description", "preset", "steps", "overrides", "optimal", "controllers", "cases", "report"}
+_CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise", "noise_theta",
+              "noise_theta_dot", "sample_rate", "seeds", "controllers"}
+_OPTIMAL_KEYS = {"method", "tol", "max_iter"}
+
+
+class StudyError(ValueError):
+    """An invalid study file; the message names the file, the key and what was expected."""
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One controller of a study, with fixed settings (after sweep expansion).
+
+    Attributes
+    ----------
+    label : str
+        Name in tables and figures (unique within the study).
+    name : str
+        Registry name.
+    settings : dict
+        Keyword settings.
+    sweep : dict
+        The swept settings and their values for this label (e.g. ``{"gain": 100}``).
+    group : str
+        The label of the ``[[controllers]]`` entry it came from.
+    """
+
+    label: str
+    name: str
+    settings: dict[str, Any] = field(default_factory=dict)
+    sweep: dict[str, Any] = field(default_factory=dict)
+    group: str = ""
+
+    @property
+    def spec(self) -> str:
+        """The ``name:key=value,...`` form."""
+        items = ",".join(f"{k}={v}" for k, v in sorted(self.settings.items()))
+        return f"{self.name}:{items}" if items else self.name
+
+
+@dataclass(frozen=True)
+class CaseSpec:
+    """One physical case and sensor set-up.
+
+    Widths and pitch axes in chords; ``sample_rate`` in Hz or ``None`` (continuous).
+    """
+
+    group: str
+    gust_ratio: float
+    gust_width: float
+    pitch_axis: float
+    gust: str
+    noise: float
+    noise_theta: float
+    noise_theta_dot: float
+    sample_rate: float | None
+    seed: int
+    controllers: tuple[str, ...]
+
+    @property
+    def plant_key(self) -> tuple:
+        """What determines the plant (and so the optimum and the uncontrolled run)."""
+        return (self.gust_ratio, self.gust_width, self.pitch_axis, self.gust)
+
+    @property
+    def case_id(self) -> str:
+        """A readable id of the physical case (without sensors)."""
+        return f"GR{self.gust_ratio:g}_W{self.gust_width:g}c_xC{self.pitch_axis:g}c_{self.gust}"
+
+    @property
+    def sensor_id(self) -> str:
+        """A readable id of the sensor set-up (without the seed)."""
+        rate = "cont" if self.sample_rate is None else f"{self.sample_rate:g}Hz"
+        return f"noise{self.noise:g}_{rate}"
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """A validated study.
+
+    Attributes
+    ----------
+    name, description : str
+    path : Path or None
+        The file it was read from.
+    preset : str
+    overrides : dict
+    steps : int
+    optimal : dict
+        ``method``, ``tol``, ``max_iter`` for the reference optimum.
+    controllers : tuple of ControllerSpec
+        Expanded (one per swept value).
+    cases : tuple of CaseSpec
+        Expanded (one per grid point and seed).
+    figures : tuple of str
+    raw : dict
+        The parsed TOML, for provenance.
+    """
+
+    name: str
+    description: str
+    path: Path | None
+    preset: str
+    overrides: dict[str, Any]
+    steps: int
+    optimal: dict[str, Any]
+    controllers: tuple[ControllerSpec, ...]
+    cases: tuple[CaseSpec, ...]
+    figures: tuple[str, ...]
+    raw: dict[str, Any]
+
+    def controller(self, label: str) -> ControllerSpec:
+        """The controller with this label."""
+        for c in self.controllers:
+            if c.label == label:
+                return c
+        raise KeyError(label)
+
+
+class _Checker:
+    """Small helpers that raise StudyError naming file and key."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str, expected: str, got: Any) -> None:
+        raise StudyError(f"{self.source}: {key}: expected {expected}, got {got!r}")
+
+    def number(self, key: str, v: Any, *, gt: float | None = None, ge: float | None = None) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            self.fail(key, "a finite number", v)
+        if gt is not None and not v > gt:
+            self.fail(key, f"a number > {gt:g}", v)
+        if ge is not None and not v >= ge:
+            self.fail(key, f"a number >= {ge:g}", v)
+        return float(v)
+
+    def integer(self, key: str, v: Any, *, ge: int = 0) -> int:
+        if isinstance(v, bool) or not isinstance(v, int) or v < ge:
+            self.fail(key, f"an integer >= {ge}", v)
+        return int(v)
+
+    def string(self, key: str, v: Any) -> str:
+        if not isinstance(v, str) or not v.strip():
+            self.fail(key, "a non-empty string", v)
+        return v
+
+    def number_list(self, key: str, v: Any, **bounds) -> list[float]:
+        if not isinstance(v, list):
+            v = [v]
+        if not v:
+            self.fail(key, "a non-empty list of numbers", v)
+        return [self.number(f"{key}[{i}]", x, **bounds) for i, x in enumerate(v)]
+
+    def string_list(self, key: str, v: Any) -> list[str]:
+        if not isinstance(v, list):
+            v = [v]
+        if not v:
+            self.fail(key, "a non-empty list of strings", v)
+        return [self.string(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+    def table(self, key: str, v: Any) -> dict:
+        if not isinstance(v, dict):
+            self.fail(key, "a table", v)
+        return v
+
+    def unknown(self, key: str, d: dict, allowed: set[str]) -> None:
+        extra = sorted(set(d) - allowed)
+        if extra:
+            raise StudyError(f"{self.source}: {key}{'.' if key else ''}{extra[0]}: unknown key; "
+                             f"expected one of {', '.join(sorted(allowed))}")
+
+
+def load_study(path: str | Path) -> StudySpec:
+    """Read and validate a study file.
+
+    Raises
+    ------
+    StudyError
+        If the file is missing, is not valid TOML, or fails validation.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot read study file: {exc.strerror or exc}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    return parse_study(raw, source=str(path), path=path)
+
+
+def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | None = None) -> StudySpec:
+    """Validate a parsed study (a dict as from TOML) and expand its grids and sweeps."""
+    from ..controllers.registry import available_controllers
+    from ..gusts import GUSTS
+    from ..optimal import METHODS
+    from ..params import PRESETS, preset
+
+    ck = _Checker(source)
+    ck.table("", raw)
+    ck.unknown("", raw, _TOP_KEYS)
+    if "name" not in raw:
+        raise StudyError(f"{source}: name: missing; expected a non-empty string naming the study")
+    name = ck.string("name", raw["name"])
+    description = raw.get("description", "")
+    if not isinstance(description, str):
+        ck.fail("description", "a string", description)
+    preset_name = raw.get("preset", "xu2022")
+    if preset_name not in PRESETS:
+        ck.fail("preset", f"one of {', '.join(sorted(PRESETS))}", preset_name)
+    overrides = dict(ck.table("overrides", raw.get("overrides", {})))
+    try:
+        preset(preset_name, **overrides)
+    except ValueError as exc:
+        raise StudyError(f"{source}: overrides: {exc}") from None
+    steps = ck.integer("steps", raw.get("steps", 1000), ge=2)
+
+    opt = dict(ck.table("optimal", raw.get("optimal", {})))
+    ck.unknown("optimal", opt, _OPTIMAL_KEYS)
+    optimal = {"method": opt.get("method", "newton"), "tol": opt.get("tol", 5e-8),
+               "max_iter": opt.get("max_iter")}
+    if optimal["method"] not in METHODS:
+        ck.fail("optimal.method", f"one of {', '.join(METHODS)}", optimal["method"])
+    ck.number("optimal.tol", optimal["tol"], gt=0)
+    if optimal["max_iter"] is not None:
+        ck.integer("optimal.max_iter", optimal["max_iter"], ge=1)
+
+    registry = available_controllers()
+    controllers: list[ControllerSpec] = []
+    entries = raw.get("controllers", [])
+    if not isinstance(entries, list):
+        ck.fail("controllers", "an array of tables [[controllers]]", entries)
+    for i, entry in enumerate(entries):
+        key = f"controllers[{i}]"
+        ck.table(key, entry)
+        if "name" not in entry:
+            raise StudyError(f"{source}: {key}.name: missing; expected one of {', '.join(sorted(registry))}")
+        cname = ck.string(f"{key}.name", entry["name"])
+        if cname not in registry:
+            ck.fail(f"{key}.name", f"a registered controller ({', '.join(sorted(registry))})", cname)
+        cls = registry[cname]
+        settings = {k: v for k, v in entry.items() if k not in ("name", "label")}
+        valid = set(cls.setting_names())
+        for k in settings:
+            if k not in valid:
+                raise StudyError(f"{source}: {key}.{k}: unknown setting of controller {cname!r}; "
+                                 f"expected one of {', '.join(sorted(valid)) or '(none)'}")
+        group_label = entry.get("label", cname)
+        ck.string(f"{key}.label", group_label)
+        swept = {k: v for k, v in settings.items() if isinstance(v, list)}
+        fixed = {k: v for k, v in settings.items() if not isinstance(v, list)}
+        for k, v in swept.items():
+            if not v:
+                ck.fail(f"{key}.{k}", "a non-empty list (a sweep)", v)
+        combos = list(itertools.product(*swept.values())) if swept else [()]
+        for combo in combos:
+            sweep = dict(zip(swept, combo))
+            label = group_label if not sweep else group_label + " " + " ".join(
+                f"{k}={v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else f"{k}={v}"
+                for k, v in sweep.items())
+            spec = ControllerSpec(label=label, name=cname, settings={**fixed, **sweep}, sweep=sweep,
+                                  group=group_label)
+            try:
+                cls(**spec.settings)
+            except (TypeError, ValueError) as exc:
+                raise StudyError(f"{source}: {key}: invalid settings for {cname!r}: {exc}") from None
+            controllers.append(spec)
+    labels = [c.label for c in controllers]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise StudyError(f"{source}: controllers: labels must be unique, {dup[0]!r} appears twice "
+                         "(give each entry a distinct label)")
+    reserved = {"none", "optimal"} & set(labels)
+    if reserved:
+        raise StudyError(f"{source}: controllers: {sorted(reserved)[0]!r} is always computed as the baseline; "
+                         "do not list it (or give it another label)")
+
+    groups = raw.get("cases")
+    if not isinstance(groups, list) or not groups:
+        raise StudyError(f"{source}: cases: expected one or more [[cases]] tables, got {groups!r}")
+    known = set(labels) | {c.group for c in controllers}
+    cases: list[CaseSpec] = []
+    for i, grp in enumerate(groups):
+        key = f"cases[{i}]"
+        ck.table(key, grp)
+        ck.unknown(key, grp, _CASE_KEYS)
+        glabel = ck.string(f"{key}.label", grp.get("label", f"group {i + 1}"))
+        grs = ck.number_list(f"{key}.gust_ratios", grp.get("gust_ratios", [1.25]))
+        widths = ck.number_list(f"{key}.gust_widths", grp.get("gust_widths", [3.0]), gt=0)
+        axes = ck.number_list(f"{key}.pitch_axes", grp.get("pitch_axes", [0.25]))
+        gusts = ck.string_list(f"{key}.gusts", grp.get("gusts", ["sine-squared"]))
+        for j, gname in enumerate(gusts):
+            if gname not in GUSTS or gname == "none":
+                ck.fail(f"{key}.gusts[{j}]", f"one of {', '.join(k for k in GUSTS if k != 'none')}", gname)
+        noises = ck.number_list(f"{key}.noise", grp.get("noise", [0.0]), ge=0)
+        n_theta = ck.number(f"{key}.noise_theta", grp.get("noise_theta", 0.0), ge=0)
+        n_theta_dot = ck.number(f"{key}.noise_theta_dot", grp.get("noise_theta_dot", 0.0), ge=0)
+        rate = ck.number(f"{key}.sample_rate", grp.get("sample_rate", 0.0), ge=0)
+        seeds_raw = grp.get("seeds", [0])
+        seeds_raw = seeds_raw if isinstance(seeds_raw, list) else [seeds_raw]
+        if not seeds_raw:
+            ck.fail(f"{key}.seeds", "a non-empty list of integers >= 0", seeds_raw)
+        seeds = [ck.integer(f"{key}.seeds[{j}]", s) for j, s in enumerate(seeds_raw)]
+        chosen = grp.get("controllers")
+        if chosen is None:
+            run_labels = tuple(labels)
+        elif chosen == []:
+            run_labels = ()              # only the references: uncontrolled and optimal
+        else:
+            chosen = ck.string_list(f"{key}.controllers", chosen)
+            for j, lab in enumerate(chosen):
+                if lab not in known:
+                    ck.fail(f"{key}.controllers[{j}]", f"a controller label ({', '.join(labels) or 'none defined'})",
+                            lab)
+            run_labels = tuple(c.label for c in controllers if c.label in chosen or c.group in chosen)
+        for gr, w, xc, gname, noise, seed in itertools.product(grs, widths, axes, gusts, noises, seeds):
+            try:
+                preset(preset_name, **{**overrides, "pitch_axis": xc})
+            except ValueError as exc:
+                raise StudyError(f"{source}: {key}.pitch_axes: {exc}") from None
+            cases.append(CaseSpec(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
+                                  noise=noise, noise_theta=n_theta, noise_theta_dot=n_theta_dot,
+                                  sample_rate=None if rate == 0 else rate, seed=seed,
+                                  controllers=run_labels))
+
+    rep = dict(ck.table("report", raw.get("report", {})))
+    ck.unknown("report", rep, {"figures"})
+    figures = ck.string_list("report.figures", rep.get("figures", ["lift"])) if "figures" in rep else ["lift"]
+    for j, fig in enumerate(figures):
+        if fig not in FIGURES:
+            ck.fail(f"report.figures[{j}]", f"one of {', '.join(FIGURES)}", fig)
+    return StudySpec(name=name, description=description, path=path, preset=preset_name,
+                     overrides=overrides, steps=steps, optimal=optimal, controllers=tuple(controllers),
+                     cases=tuple(cases), figures=tuple(figures), raw=raw)
