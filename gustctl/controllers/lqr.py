@@ -58,7 +58,7 @@ class LQRController(Controller):
     Parameters
     ----------
     q_cl : float
-        Weight on the lift error squared [1/(C_L)^2], > 0. Default 1e4.
+        Weight on the lift error squared [1/(C_L)^2], > 0. Default 1e5.
     q_theta : float
         Weight on the pitch error squared [1/rad^2], >= 0. Default 1.
     q_theta_dot : float
@@ -69,10 +69,12 @@ class LQRController(Controller):
         Gust-disturbance model of the estimator. Default ``"ramp"``.
     gust_intensity : float
         Intensity of the disturbance random walk, > 0: ``G_dot`` for ``"ramp"`` [m/s^2.5],
-        ``G`` for ``"walk"`` [m/s^1.5]. Default 2.
+        ``G`` for ``"walk"`` [m/s^1.5]. Default 0.1: the trade-off between
+        following the gust (larger) and rejecting lift-sensor noise (smaller); tuned on
+        GR = 0.5, W = 3c with ``noise_cl = 0.01`` (``studies/noise_lqr_vs_proportional.py``).
     model_noise : float
         Process-noise intensity on the plant states (model error) [state units/s^0.5], >= 0.
-        Default 1e-3.
+        Default 1e-4.
     disturbance_timescale : float
         Decay time [s] of the disturbance in the regulator design only, > 0. Default 5.
 
@@ -89,9 +91,9 @@ class LQRController(Controller):
     name = "lqr"
     description = "LQR on the linearised error dynamics + Kalman filter with a gust-disturbance state"
 
-    def __init__(self, *, q_cl: float = 1e4, q_theta: float = 1.0, q_theta_dot: float = 0.1,
-                 r: float = 1.0, disturbance: str = "ramp", gust_intensity: float = 2.0,
-                 model_noise: float = 1e-3, disturbance_timescale: float = 5.0) -> None:
+    def __init__(self, *, q_cl: float = 1e5, q_theta: float = 1.0, q_theta_dot: float = 0.1,
+                 r: float = 1.0, disturbance: str = "ramp", gust_intensity: float = 0.1,
+                 model_noise: float = 1e-4, disturbance_timescale: float = 5.0) -> None:
         self.q_cl = check_range("q_cl", q_cl, gt=0)
         self.q_theta = check_range("q_theta", q_theta, ge=0)
         self.q_theta_dot = check_range("q_theta_dot", q_theta_dot, ge=0)
