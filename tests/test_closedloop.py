@@ -1,0 +1,155 @@
+"""Tests of gustctl.closedloop: sensors, sampled and continuous loops, accuracy, batches."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import gustctl as g
+from gustctl.closedloop import ClosedLoopDiverged, Sensors, simulate_batch, simulate_closed_loop
+from gustctl.controllers import Controller, ProportionalController
+from gustctl.simulation import time_grid
+
+
+def plant(gust_ratio=0.5, width_chords=3.0, pitch_axis=0.25):
+    p = g.xu2022(pitch_axis=pitch_axis)
+    return g.Plant(p, g.make_gust("sine-squared", gust_ratio=gust_ratio, width=width_chords * p.chord))
+
+
+class Recorder(Controller):
+    """Proportional law that records what it is fed."""
+
+    name = "recorder"
+    description = "records measurements"
+
+    def __init__(self, *, gain=5.0):
+        self.gain = gain
+
+    def _setup(self, plant, grid, sensors):
+        self.log_ = []
+
+    def _command(self, t, y):
+        u = -self.gain * (y[:, 0] - 0.39) + 0.1 * np.sin(7 * t)
+        self.log_.append((t, y.copy(), u.copy()))
+        return u
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"noise_cl": -1}, "noise_cl must be >= 0"),
+    ({"sample_rate": 0}, "sample_rate must be > 0 Hz"),
+    ({"seed": 1.5}, "seed must be an integer"),
+    ({"noise_theta": math.nan}, "noise_theta"),
+])
+def test_sensors_validate_at_construction(kwargs, words):
+    with pytest.raises(ValueError, match=words):
+        Sensors(**kwargs)
+
+
+def test_sampled_loop_holds_commands_and_measures_lift_with_the_held_command():
+    pl = plant()
+    grid = time_grid(pl, 400, spacing="uniform")
+    rate = 1.0 / (3.0 * (grid.t[1] - grid.t[0]))              # one sample every 3 grid steps
+    c = Recorder()
+    tr = simulate_closed_loop(pl, c, grid, sensors=Sensors(sample_rate=rate))
+    ts = np.array([e[0] for e in c.log_])
+    np.testing.assert_allclose(np.diff(ts), 1.0 / rate, rtol=1e-9)
+    # zero-order hold: u only changes at the sample instants
+    changes = np.flatnonzero(np.diff(tr.u[:-1]) != 0) + 1
+    assert set(np.round(tr.t[changes], 9)) <= set(np.round(ts, 9))
+    # the lift is measured while the previous command is held: C_L(x_k, u_{k-1})
+    u_prev = 0.0
+    for t, y, u in c.log_[:20]:
+        k = int(np.argmin(np.abs(tr.t - t)))
+        x = tr.states[k]
+        assert y[0, 0] == pytest.approx(float(pl.lift(x, u_prev, t)), abs=1e-12)
+        assert y[0, 1] == pytest.approx(x[0], abs=1e-14) and y[0, 2] == pytest.approx(x[1], abs=1e-14)
+        u_prev = float(u[0])
+    meta = tr.meta["sensors"]
+    assert meta["mode"] == "sampled" and meta["sample_rate"] == pytest.approx(rate)
+    assert tr.meta["controller"] == {"name": "recorder", "settings": {"gain": 5.0}, "spec": "recorder:gain=5.0",
+                                     "uses_gust_foreknowledge": False}
+
+
+def test_sample_instants_off_the_grid_are_added_as_nodes():
+    pl = plant()
+    grid = time_grid(pl, 300)                                  # graded: not commensurate with 70 Hz
+    c = Recorder()
+    tr = simulate_closed_loop(pl, c, grid, sensors=Sensors(sample_rate=70.0))
+    ts = np.array([e[0] for e in c.log_])
+    np.testing.assert_allclose(ts, np.arange(ts.size) / 70.0, atol=1e-12)
+    assert tr.t.size == 301 and np.array_equal(tr.t, grid.t)
+    assert tr.meta["sensors"]["integration_steps"] > 300
+
+
+def reference_solution(pl, K, t_eval):
+    """The continuous loop u = -K (y0 - C_L,ref)/(1 + K D), integrated by Radau at tight tolerance."""
+    D = pl.params.added_mass_gain
+
+    def rhs(t, x):
+        G, Gd = pl.gust_averages(t)
+        y0 = float(pl.lift(x, 0.0, G=float(G), G_dot=float(Gd)))
+        u = -K * (y0 - pl.cl_ref) / (1.0 + K * D)
+        return pl.dynamics(x, u, G=float(G), G_dot=float(Gd))
+
+    sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), pl.reference_state, method="Radau", t_eval=t_eval,
+                    rtol=1e-10, atol=1e-12)
+    assert sol.success
+    return sol.y.T
+
+
+@pytest.mark.parametrize("pitch_axis", [0.25, 0.5])
+def test_high_gain_continuous_loop_matches_an_implicit_reference(pitch_axis):
+    pl = plant(0.5, 3.0, pitch_axis)
+    grid = time_grid(pl, 1000)
+    K = 1000.0
+    tr = simulate_closed_loop(pl, ProportionalController(gain=K), grid)
+    ref = reference_solution(pl, K, grid.t[::20])
+    err = np.max(np.abs(tr.states[::20] - ref), axis=0)
+    assert np.all(err < [1e-6, 1e-5, 1e-6]), err
+    # the lift, C_L = y0 + D u with u from the solved loop, is resolved far below its error (~1e-3)
+    D = pl.params.added_mass_gain
+    y0 = np.array([float(pl.lift(x, 0.0, t)) for x, t in zip(ref, grid.t[::20])])
+    cl_ref = y0 - K * D * (y0 - pl.cl_ref) / (1 + K * D)
+    assert np.max(np.abs(tr.cl[::20] - cl_ref)) < 1e-6
+    if pitch_axis == 0.5:
+        # D = 0: the closed-loop pole near -1900/s needs sub-steps; without them RK4 blows up
+        assert tr.meta["sensors"]["integration_steps"] > 3 * grid.n_steps
+        with pytest.raises(ClosedLoopDiverged):
+            simulate_closed_loop(pl, ProportionalController(gain=K), grid, substeps=1)
+
+
+def test_batch_equals_single_runs_with_the_same_seeds():
+    pl = plant()
+    grid = time_grid(pl, 300, spacing="uniform")
+    sensors = Sensors(noise_cl=0.01, noise_theta=1e-4, noise_theta_dot=1e-3, sample_rate=300 / pl.horizon[1])
+    for spec in ("proportional:gain=500", "lqr", "optimal"):
+        b = simulate_batch(pl, spec, [4, 9], grid, sensors=sensors)
+        for i, seed in enumerate([4, 9]):
+            tr = simulate_closed_loop(pl, spec, grid, sensors=sensors.replace(seed=seed))
+            np.testing.assert_allclose(b.cl[i], tr.cl, rtol=0, atol=1e-11, err_msg=spec)
+            np.testing.assert_allclose(b.u[i], tr.u, rtol=0, atol=1e-9, err_msg=spec)
+            assert b.cost[i] == pytest.approx(tr.cost, rel=1e-9)
+        back = b.trajectory(1, pl)
+        assert back.meta["sensors"]["seed"] == 9 and np.array_equal(back.cl, b.cl[1])
+    assert not np.array_equal(b.cl[0], b.cl[1]) or spec == "optimal"
+
+
+def test_noise_is_seeded_and_reaches_the_lift():
+    pl = plant()
+    grid = time_grid(pl, 300, spacing="uniform")
+    s = Sensors(noise_cl=0.02, sample_rate=300 / pl.horizon[1], seed=1)
+    a = simulate_closed_loop(pl, "proportional:gain=500", grid, sensors=s)
+    b = simulate_closed_loop(pl, "proportional:gain=500", grid, sensors=s)
+    c = simulate_closed_loop(pl, "proportional:gain=500", grid, sensors=s.replace(seed=2))
+    assert np.array_equal(a.cl, b.cl) and not np.array_equal(a.cl, c.cl)
+    assert a.meta["sensors"]["noise_cl"] == 0.02 and a.meta["sensors"]["seed"] == 1
+
+
+def test_divergence_is_raised_not_returned_as_nan():
+    pl = plant()
+    with pytest.warns(RuntimeWarning):
+        with pytest.raises(ClosedLoopDiverged) as info:
+            simulate_closed_loop(pl, "proportional:gain=100,mode=naive", n_steps=200,
+                                 sensors=Sensors(sample_rate=100.0))
+    assert 0 < info.value.t < 1.0
