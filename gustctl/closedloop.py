@@ -159,6 +159,9 @@ def _mean_step(grid: TimeGrid) -> float:
     return float(grid.t[-1] - grid.t[0]) / grid.n_steps
 
 
+_REFINED: dict[tuple, tuple] = {}     # recent integration grids: the gust quadrature is the costly part
+
+
 def _internal_grid(plant: Plant, grid: TimeGrid, n_sub=1, extra: np.ndarray | None = None
                    ) -> tuple[TimeGrid, np.ndarray]:
     """Sub-divide step ``k`` of ``grid`` into ``n_sub[k]`` equal steps and add ``extra`` nodes.
@@ -169,6 +172,19 @@ def _internal_grid(plant: Plant, grid: TimeGrid, n_sub=1, extra: np.ndarray | No
     counts = np.broadcast_to(np.asarray(n_sub, dtype=int), (n,))
     if np.all(counts == 1) and (extra is None or extra.size == 0):
         return grid, np.arange(n + 1)
+    key = (id(plant), id(grid), counts.tobytes(), None if extra is None else extra.tobytes())
+    hit = _REFINED.get(key)
+    if hit is not None and hit[0] is plant and hit[1] is grid:
+        return hit[2], hit[3]
+    fine, out = _build_internal_grid(plant, grid, counts, extra)
+    if len(_REFINED) >= 8:
+        _REFINED.pop(next(iter(_REFINED)))
+    _REFINED[key] = (plant, grid, fine, out)
+    return fine, out
+
+
+def _build_internal_grid(plant, grid, counts, extra):
+    n = grid.n_steps
     start = np.concatenate([[0], np.cumsum(counts)])
     step = np.repeat(np.arange(n), counts)
     frac = (np.arange(start[-1]) - start[step]) / counts[step]
@@ -315,22 +331,18 @@ def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0) ->
     table = dict(zip(tt, zip(g.G.tolist(), g.G_dot.tolist())))
     table.update(zip([a + 0.5 * h for a, h in zip(tt, steps)], zip(g.G_mid.tolist(), g.G_dot_mid.tolist())))
 
-    def gust_at(t):
-        try:
-            return table[t]
-        except KeyError:                     # not a stage time of this grid: evaluate
-            G, Gd = plant.gust_averages(t)
-            return float(G), float(Gd)
-
     command = controller._command_continuous     # hot path: checks were done by setup
     name, theta_ref = controller.name, plant.params.theta_ref
+    terms = mgk_terms
 
     def law(t, x):
-        G, Gd = gust_at(t)
-        th, thd = float(x[0]), float(x[1])
-        cl_free = mgk_terms(c, th, thd, float(x[2]), 0.0, G, Gd, math).cl
-        u = command(t, cl_free, th, thd)
-        if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT):
+        th, thd, q = x.tolist()
+        try:
+            G, Gd = table[t]
+        except KeyError:                     # not a stage time of this grid: evaluate
+            G, Gd = (float(v) for v in plant.gust_averages(t))
+        u = command(t, terms(c, th, thd, q, 0.0, G, Gd, math).cl, th, thd)
+        if not (-U_LIMIT <= u <= U_LIMIT and -THETA_LIMIT <= th - theta_ref <= THETA_LIMIT):
             raise _diverged(name, t, f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad")
         return u
 
