@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Trajectory", "ARRAY_FIELDS", "write_json_atomic"]
+__all__ = ["Trajectory", "ARRAY_FIELDS", "write_json_atomic", "write_text_atomic", "json_text"]
 
 #: Arrays sampled on the time grid, with their units.
 ARRAY_FIELDS: dict[str, str] = {
@@ -155,13 +155,16 @@ class Trajectory:
 
 
 def _jsonable(obj: Any) -> Any:
-    """Convert NumPy scalars/arrays (recursively) to plain Python for JSON."""
+    """Convert NumPy scalars/arrays (recursively) to plain Python for JSON; non-finite -> None."""
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    if isinstance(obj, list) and obj and all(type(v) is float for v in obj):
+        # Fast path for the long float arrays of a trajectory.
+        return obj if math.isfinite(sum(obj)) else [v if math.isfinite(v) else None for v in obj]
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
     if isinstance(obj, (np.floating, float)):
         v = float(obj)
         return v if math.isfinite(v) else None
@@ -172,15 +175,19 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
+def json_text(data: Any) -> str:
+    """Strict JSON text of ``data`` (NumPy values converted, non-finite numbers as null)."""
+    return json.dumps(_jsonable(data), allow_nan=False) + "\n"
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(_jsonable(data), fh, allow_nan=False)
-            fh.write("\n")
+            fh.write(text)
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -188,3 +195,8 @@ def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (see :func:`write_text_atomic`)."""
+    write_text_atomic(path, json_text(data))

@@ -44,11 +44,12 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from .. import __version__
-from ..trajectory import Trajectory, write_json_atomic
+from ..trajectory import Trajectory, json_text, write_json_atomic, write_text_atomic
 from .scoring import METRICS, aggregate, score
 from .spec import CaseSpec, StudySpec
 
-__all__ = ["Task", "StudyResult", "plan_tasks", "execute_task", "run_study", "EXECUTORS", "CACHE_SCHEMA"]
+__all__ = ["Task", "StudyResult", "plan_tasks", "execute_task", "execute_chunk", "run_study", "EXECUTORS",
+           "CACHE_SCHEMA"]
 
 #: Bumped when the meaning of a cached trajectory changes.
 CACHE_SCHEMA = 1
@@ -138,8 +139,10 @@ def execute_task(kind: str, payload: dict[str, Any]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``{"ok": True, "trajectory": <Trajectory.to_dict()>, "wall_s": s}`` or
-        ``{"ok": False, "error": "Type: message", "traceback": str, "wall_s": s}``.
+        ``{"ok": True, "trajectory": Trajectory, "text": its JSON file, "wall_s": s}`` or
+        ``{"ok": False, "error": "Type: message", "traceback": str, "wall_s": s}``. The JSON
+        text is made here, in the worker, so that the process collecting results only
+        writes bytes.
     """
     t0 = time.perf_counter()
     try:
@@ -174,7 +177,9 @@ def execute_task(kind: str, payload: dict[str, Any]) -> dict[str, Any]:
             traj = simulate_closed_loop(plant, ctrl, grid, sensors=sensors, meta=meta)
         else:
             raise ValueError(f"unknown task kind {kind!r}")
-        return {"ok": True, "trajectory": traj.to_dict(), "wall_s": time.perf_counter() - t0}
+        wall = time.perf_counter() - t0
+        text = json_text({**traj.to_dict(), "task_key": Task(kind, payload).key, "task_wall_s": wall})
+        return {"ok": True, "trajectory": traj, "text": text, "wall_s": wall}
     except Exception as exc:  # noqa: BLE001 - recorded per case, the study goes on
         return {"ok": False, "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(),
                 "wall_s": time.perf_counter() - t0}
@@ -209,6 +214,20 @@ class _Progress:
             self.stream.flush()
 
 
+def execute_chunk(items: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """:func:`execute_task` over several tasks (one round trip to a worker)."""
+    return [execute_task(kind, payload) for kind, payload in items]
+
+
+def _chunks(tasks: list[Task], workers: int) -> list[list[Task]]:
+    """Split tasks into chunks: about 6 per worker, so that the load balances while the
+    per-round-trip overhead of the pool or the Dask scheduler stays small."""
+    size = max(1, len(tasks) // (6 * workers))
+    # Deal tasks round-robin so that slow optimum solves spread over the chunks.
+    n_chunks = -(-len(tasks) // size)
+    return [tasks[i::n_chunks] for i in range(n_chunks)]
+
+
 def _run_serial(tasks: list[Task], on_result: Callable[[Task, dict], None]) -> None:
     for t in tasks:
         on_result(t, execute_task(t.kind, t.payload))
@@ -216,12 +235,14 @@ def _run_serial(tasks: list[Task], on_result: Callable[[Task, dict], None]) -> N
 
 def _run_pool(tasks: list[Task], jobs: int, on_result: Callable[[Task, dict], None]) -> None:
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        pending = {pool.submit(execute_task, t.kind, t.payload): t for t in tasks}
+        pending = {pool.submit(execute_chunk, [(t.kind, t.payload) for t in chunk]): chunk
+                   for chunk in _chunks(tasks, jobs)}
         try:
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
-                    on_result(pending.pop(fut), fut.result())
+                    for task, res in zip(pending.pop(fut), fut.result()):
+                        on_result(task, res)
         except BaseException:
             for fut in pending:
                 fut.cancel()
@@ -241,13 +262,16 @@ def _run_dask(tasks: list[Task], jobs: int, scheduler: str | None, on_result) ->
                                dashboard_address=None)
         client = Client(cluster)
     try:
+        workers = max(1, len(client.scheduler_info().get("workers", {})) or jobs)
         futures = {}
-        for t in tasks:
-            futures[client.submit(execute_task, t.kind, t.payload, key=f"gustctl-{t.kind}-{t.key}",
-                                  pure=False)] = t
+        for chunk in _chunks(tasks, workers):
+            key = "gustctl-" + hashlib.sha256("".join(t.key for t in chunk).encode()).hexdigest()[:16]
+            futures[client.submit(execute_chunk, [(t.kind, t.payload) for t in chunk], key=key,
+                                  pure=False)] = chunk
         try:
             for fut in as_completed(list(futures)):
-                on_result(futures[fut], fut.result())
+                for task, res in zip(futures[fut], fut.result()):
+                    on_result(task, res)
         except BaseException:
             client.cancel(list(futures))
             raise
@@ -331,17 +355,20 @@ def run_study(study: StudySpec, out_dir: str | Path, *, jobs: int | None = None,
     out = Path(out_dir)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
     if study.path is not None:
-        _write_text_atomic(out / "study.toml", Path(study.path).read_text(encoding="utf-8"))
+        write_text_atomic(out / "study.toml", Path(study.path).read_text(encoding="utf-8"))
 
     tasks, rows = plan_tasks(study)
     todo = [t for t in tasks if not _trajectory_path(out, t.key).exists()]
     errors: dict[str, dict[str, Any]] = {}
     bar = _Progress(len(todo), progress)
 
+    _traj_cache.clear()
+
     def on_result(task: Task, result: dict[str, Any]) -> None:
         if result["ok"]:
-            write_json_atomic(_trajectory_path(out, task.key), {**result["trajectory"], "task_key": task.key,
-                                                                "task_wall_s": result["wall_s"]})
+            path = _trajectory_path(out, task.key)
+            write_text_atomic(path, result["text"])
+            _traj_cache[path] = result["trajectory"]
         else:
             errors[task.key] = {"task": task.key, "kind": task.kind, "payload": task.payload,
                                 "error": result["error"], "traceback": result["traceback"]}
@@ -386,7 +413,6 @@ def _load(out: Path, key: str) -> Trajectory:
 
 def _score_rows(out: Path, rows: list[dict[str, Any]], errors: dict[str, dict[str, Any]]):
     """Score every row from the stored trajectories; aggregate seeds."""
-    _traj_cache.clear()
     groups: dict[tuple, list[dict[str, Any]]] = {}
     failures: list[dict[str, Any]] = []
     for row in rows:
@@ -424,12 +450,6 @@ def _score_rows(out: Path, rows: list[dict[str, Any]], errors: dict[str, dict[st
             seen.add(k)
             unique_failures.append(f)
     return table, unique_failures
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def _provenance(study: StudySpec) -> dict[str, Any]:
@@ -470,7 +490,7 @@ def _write_results(study: StudySpec, result: StudyResult, executor: str, jobs: i
         w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in CSV_COLUMNS})
     for f in result.failures:
         w.writerow({**{k: f.get(k, "") for k in CSV_COLUMNS}, "status": f"failed ({f['failed']}): {f['error']}"})
-    _write_text_atomic(out / "results.csv", buf.getvalue())
+    write_text_atomic(out / "results.csv", buf.getvalue())
 
 
 def default_out_dir(study: StudySpec, root: str | Path = "reports") -> Path:
