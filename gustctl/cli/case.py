@@ -75,8 +75,9 @@ def case_meta(args: argparse.Namespace) -> dict[str, Any]:
                      "gust": args.gust, "steps": args.steps}}
 
 
-def print_summary(traj, title: str, file=sys.stdout) -> None:
-    """The short human summary: peak and minimum C_L, J, terminal errors."""
+def print_summary(traj, title: str, file=None) -> None:
+    """The short human summary: peak and minimum C_L, J, terminal errors (to ``file``, default stdout)."""
+    file = sys.stdout if file is None else file   # looked up per call: sys.stdout may be replaced
     s = traj.summary()
     print(title, file=file)
     print(f"  C_L peak       {s['cl_max']:.6g}  (C_L,ref = {traj.cl_ref:g})", file=file)
