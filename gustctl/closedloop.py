@@ -41,7 +41,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .controllers.base import ClosedLoopDiverged, Controller, SENSOR_NAMES
+from .controllers.base import ClosedLoopDiverged, Controller
 from .params import check_range
 from .plant import Plant, mgk_terms
 from .simulation import DEFAULT_STEPS, RK4Result, TimeGrid, make_trajectory, rk4_run, time_grid
@@ -325,7 +325,6 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
 def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0) -> RK4Result:
     g = plan.grid
     c = plant.coefficients
-    n = g.n_steps
     # Gust averages at the stage times, keyed exactly as rk4_run forms them (t, t + dt/2).
     tt, steps = g.t.tolist(), g.dt.tolist()
     table = dict(zip(tt, zip(g.G.tolist(), g.G_dot.tolist())))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from typing import Any
 
@@ -12,28 +11,9 @@ from ..params import PRESETS, preset
 from ..plant import Plant
 from ..simulation import DEFAULT_STEPS
 from . import UsageError
+from .types import integer, number
 
 __all__ = ["add_case_options", "plant_from_args", "print_summary"]
-
-
-def _number(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(x):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return x
-
-
-def _steps(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}") from None
-    if n < 2:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 2, got {text!r}")
-    return n
 
 
 def add_case_options(parser: argparse.ArgumentParser) -> None:
@@ -41,15 +21,15 @@ def add_case_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("case")
     g.add_argument("--preset", default="xu2022", choices=sorted(PRESETS),
                    help="parameter preset (default: %(default)s)")
-    g.add_argument("--gust-ratio", type=_number, default=1.25, metavar="GR",
+    g.add_argument("--gust-ratio", type=number(), default=1.25, metavar="GR",
                    help="gust ratio V_max/U; negative for a downward gust, 0 for none (default: %(default)s)")
-    g.add_argument("--gust-width", type=_number, default=3.0, metavar="W",
+    g.add_argument("--gust-width", type=number(), default=3.0, metavar="W",
                    help="gust width in chords, > 0 (default: %(default)s)")
-    g.add_argument("--pitch-axis", type=_number, default=0.25, metavar="XC",
+    g.add_argument("--pitch-axis", type=number(), default=0.25, metavar="XC",
                    help="pitch axis in chords from the leading edge (default: %(default)s)")
     g.add_argument("--gust", default="sine-squared", choices=[k for k in GUSTS if k != "none"],
                    help="gust profile (default: %(default)s)")
-    g.add_argument("--steps", type=_steps, default=DEFAULT_STEPS, metavar="N",
+    g.add_argument("--steps", type=integer(ge=2), default=DEFAULT_STEPS, metavar="N",
                    help="RK4 steps on [0, t_exit + 5 tau1], integer >= 2 (default: %(default)s)")
 
 

@@ -7,51 +7,24 @@ import warnings
 from typing import Any
 
 from . import UsageError
+from .types import integer, number
 
 __all__ = ["add_sensor_options", "sensors_from_args", "simulate_with_controller"]
-
-
-def _nonneg(text: str) -> float:
-    from .case import _number
-
-    x = _number(text)
-    if x < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return x
-
-
-def _positive(text: str) -> float:
-    from .case import _number
-
-    x = _number(text)
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0 Hz, got {text!r}")
-    return x
-
-
-def _seed(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return n
 
 
 def add_sensor_options(parser: argparse.ArgumentParser) -> None:
     """Add ``--noise --noise-theta --noise-theta-dot --sample-rate --seed``."""
     g = parser.add_argument_group("sensors (closed loop)")
-    g.add_argument("--noise", type=_nonneg, default=0.0, metavar="SIGMA_CL",
+    g.add_argument("--noise", type=number(ge=0), default=0.0, metavar="SIGMA_CL",
                    help="standard deviation of the Gaussian noise on the measured C_L (default: %(default)s)")
-    g.add_argument("--noise-theta", type=_nonneg, default=0.0, metavar="RAD",
+    g.add_argument("--noise-theta", type=number(ge=0, unit="rad"), default=0.0, metavar="RAD",
                    help="noise standard deviation of the pitch encoder [rad] (default: %(default)s)")
-    g.add_argument("--noise-theta-dot", type=_nonneg, default=0.0, metavar="RAD_S",
+    g.add_argument("--noise-theta-dot", type=number(ge=0, unit="rad/s"), default=0.0, metavar="RAD_S",
                    help="noise standard deviation of the pitch-rate signal [rad/s] (default: %(default)s)")
-    g.add_argument("--sample-rate", type=_positive, default=None, metavar="HZ",
+    g.add_argument("--sample-rate", type=number(gt=0, unit="Hz"), default=None, metavar="HZ",
                    help="sensor sample rate [Hz], zero-order hold between samples; default continuous "
                         "when noise-free and supported, else one sample per grid step")
-    g.add_argument("--seed", type=_seed, default=0, metavar="N",
+    g.add_argument("--seed", type=integer(ge=0), default=0, metavar="N",
                    help="seed of the sensor noise (default: %(default)s)")
 
 

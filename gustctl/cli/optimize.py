@@ -3,35 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 from ..optimal import DEFAULT_TOL, METHODS, solve_optimal
 from ..simulation import time_grid
 from . import EXIT_NOT_CONVERGED, EXIT_OK, UsageError
+from .types import integer, number
 from .case import add_case_options, case_meta, plant_from_args, print_summary
 
 __all__ = ["add_parser", "run"]
-
-
-def _tol(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
-    return x
-
-
-def _max_iter(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return n
 
 
 def add_parser(sub) -> None:
@@ -44,9 +24,9 @@ def add_parser(sub) -> None:
     add_case_options(p)
     p.add_argument("--method", default="newton", choices=list(METHODS),
                    help="solver: the paper's Bryson-Ho gradient method or Gauss-Newton SQP")
-    p.add_argument("--tol", type=_tol, default=DEFAULT_TOL,
+    p.add_argument("--tol", type=number(gt=0), default=DEFAULT_TOL,
                    help="stopping tolerance on |psi| and I_JJ - I_psiJ I_psipsi^-1 I_psiJ")
-    p.add_argument("--max-iter", type=_max_iter, default=None, metavar="N",
+    p.add_argument("--max-iter", type=integer(ge=1), default=None, metavar="N",
                    help="iteration limit (default: 50 for newton, 2000 for bryson-ho)")
     p.add_argument("--json", metavar="PATH",
                    help="write the optimal trajectory and a 'solver' object as one JSON object to PATH")

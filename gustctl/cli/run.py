@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from . import EXIT_FAILURE, UsageError
+from .types import integer
 
 __all__ = ["add_parser", "run", "shipped_studies"]
 
@@ -16,16 +17,6 @@ def shipped_studies() -> list[Path]:
     """The study files shipped in the project's ``studies/`` folder."""
     here = Path(__file__).resolve().parents[2] / "studies"
     return sorted(here.glob("*.toml")) if here.is_dir() else []
-
-
-def _jobs(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return n
 
 
 def add_parser(sub) -> None:
@@ -37,7 +28,7 @@ def add_parser(sub) -> None:
     p.add_argument("study", nargs="?", metavar="STUDY.toml", help="the study file")
     p.add_argument("--list", action="store_true", help="list the shipped studies and exit")
     p.add_argument("--out", metavar="DIR", help="results directory (default: reports/<study name>)")
-    p.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+    p.add_argument("--jobs", type=integer(ge=1), default=None, metavar="N",
                    help=f"worker processes (default: the machine's cores, {os.cpu_count()})")
     p.add_argument("--executor", choices=("local", "dask"), default="local",
                    help="local process pool (default) or a Dask LocalCluster")

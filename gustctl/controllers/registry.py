@@ -67,7 +67,7 @@ def _load_plugins() -> dict[str, type[Controller]]:
         for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
             try:
                 if ep.name in BUILTINS:
-                    raise ValueError(f"the name is taken by a built-in controller")
+                    raise ValueError("the name is taken by a built-in controller")
                 if not _NAME.match(ep.name):
                     raise ValueError("names are lower case letters, digits, '_', '-', '.'")
                 if ep.name in plugins:
