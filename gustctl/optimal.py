@@ -136,6 +136,8 @@ class DiscreteProblem:
         self._G_dot = np.column_stack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]])
         self._sqrt_w = np.sqrt(self.dt[:, None] * _STAGE_WEIGHTS / 6.0)   # (N, 4)
         self._influence: np.ndarray | None = None
+        #: The last iterate a solver evaluated (set by :func:`bryson_ho` / :func:`newton`).
+        self.last: Any = None
 
     # ---- evaluation -----------------------------------------------------------
     def rollout(self, u: np.ndarray) -> RK4Result:
@@ -248,7 +250,7 @@ class DiscreteProblem:
         return np.einsum("kia,ka->ki", d.Cx, dx) + d.Cu * du[:, None]
 
     def gauss_newton_diagonal(self, d: StepDerivatives) -> np.ndarray:
-        """Diagonal of the Gauss-Newton Hessian ``(dr/du)^T (dr/du)``, shape (N,) [s^6/rad^2].
+        """Diagonal of the Gauss-Newton Hessian ``(dr/du)^T (dr/du)``, shape (N,) [s^5/rad^2].
 
         ``diag_k = |Cu_k|^2 + B_k^T S_{k+1} B_k`` with the backward
         Lyapunov recursion ``S_k = Cx_k^T Cx_k + A_k^T S_{k+1} A_k``, ``S_N = 0``
@@ -585,7 +587,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     pitch axis at mid-chord the added-mass feed-through ``D`` vanishes and
     ``Cu`` is only what the RK4 stages give (``O(dt^2)``), so the problem is
     nearly singular (the continuous problem's infimum needs impulsive pitch
-    acceleration at ``t_f``). The Levenberg term ``mu dt`` (``mu`` [s^5/rad^2...]
+    acceleration at ``t_f``). The Levenberg term ``mu dt`` (``mu`` [s^4/rad^2],
     adapted: divided by 10 after a full step, multiplied by 10 after a
     backtracked one) and an Armijo line search on ``J + rho |psi|_1`` (``rho``
     above the multipliers) keep every step a descent step.
