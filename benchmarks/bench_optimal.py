@@ -6,7 +6,8 @@ at GR = 0.5, W = 3c) with ``newton`` and ``bryson-ho``, then compares, in the sa
 * CasADi + IPOPT: direct multiple shooting on the *same* RK4/ZOH discretisation (the RK4
   step is built from :func:`gustctl.plant.mgk_terms` with ``xp=casadi``, so no second copy
   of the model), exact Hessian; build time reported separately, solve time compared.
-* python-control ``control.optimal.solve_optimal_trajectory`` (collocation) at small N.
+* python-control ``control.optimal.solve_optimal_trajectory`` (collocation) at small N
+  (slow: about 11 min at N = 40 on 2 cores; ``--skip-pc`` leaves it out).
 
 Usage::
 
