@@ -131,7 +131,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--pc-steps", type=int, default=40)
+    ap.add_argument("--pc-steps", type=int, default=20,
+                    help="collocation intervals for python-control (its SLSQP solve is slow: ~10 min at 40)")
     ap.add_argument("--skip-pc", action="store_true")
     args = ap.parse_args(argv)
     print(f"gustctl optimal-control benchmark: N = {args.steps}, {args.repeats} repeats (medians)\n")
@@ -180,9 +181,14 @@ def main(argv=None):
             return
         tpc = time.perf_counter() - t0
         upc = np.asarray(res.inputs).ravel()
-        Jpc = rk4_run(pl, gridn, pl.reference_state, u_steps=upc[:-1]).cost
-        print(f"python-control collocation, N = {n}: {tpc:.2f} s, success {res.success}, "
-              f"J (its u replayed on the RK4/ZOH grid) = {Jpc:.4e}")
+        tpts = np.asarray(gridn.t)
+        # Collocation's control is piecewise linear between its nodes (and often zig-zags from
+        # node to node): replay it as such on a fine grid, not as a held value per step.
+        Jpc = simulate(pl, lambda t, x: float(np.interp(t, tpts, upc)), grid=time_grid(pl, 4000)).cost
+        Jzoh = rk4_run(pl, gridn, pl.reference_state, u_steps=upc[:-1]).cost
+        print(f"python-control collocation, N = {n}: {tpc:.2f} s, success {res.success}, own cost "
+              f"{float(res.cost):.4e}; J of its u replayed (piecewise linear, 4000 RK4 steps) = {Jpc:.4e}, "
+              f"(held per step on its own grid) = {Jzoh:.4e}")
         print(f"  newton on the same N: {tn_s * 1e3:.1f} ms, J* = {rn_s.cost:.4e}; time ratio newton / "
               f"python-control = {tn_s / tpc:.2e}")
 
