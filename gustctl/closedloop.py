@@ -44,7 +44,7 @@ import numpy as np
 from .controllers.base import ClosedLoopDiverged, Controller
 from .params import check_range
 from .plant import Plant, mgk_terms
-from .simulation import DEFAULT_STEPS, RK4Result, TimeGrid, make_trajectory, rk4_run, time_grid
+from .simulation import DEFAULT_STEPS, RK4Result, TimeGrid, make_trajectory, rk4_held_step, rk4_run, time_grid
 from .trajectory import Trajectory
 
 __all__ = ["Sensors", "simulate_closed_loop", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
@@ -532,25 +532,14 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
             u = np.where(bad | ~alive, 0.0, u)
         u = np.where(alive, u, 0.0)
         for k in range(i, i_next):
-            h = steps[k]
-            half, sixth, twelfth = 0.5 * h, h / 6.0, h / 12.0
-            r1 = mgk_terms(c, th, thd, q, u, G[k], Gd[k], np)
+            th_new, thd_new, q_new, dcost, r1, _ = rk4_held_step(
+                c, th, thd, q, u, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, np)
             ko = out_of[k]
             if ko >= 0:
                 out["theta"][:, ko], out["theta_dot"][:, ko], out["q"][:, ko] = th, thd, q
                 out["u"][:, ko], out["cl"][:, ko], out["alpha_eff"][:, ko] = u, r1.cl, r1.alpha_eff
-            # The RK4 stages of simulation.rk4_run, on arrays (one run per element).
-            a2, b2, c2 = th + half * r1.theta_rate, thd + half * u, q + half * r1.q_rate
-            r2 = mgk_terms(c, a2, b2, c2, u, Gm[k], Gdm[k], np)
-            a3, b3, c3 = th + half * r2.theta_rate, thd + half * u, q + half * r2.q_rate
-            r3 = mgk_terms(c, a3, b3, c3, u, Gm[k], Gdm[k], np)
-            a4, b4, c4 = th + h * r3.theta_rate, thd + h * u, q + h * r3.q_rate
-            r4 = mgk_terms(c, a4, b4, c4, u, G[k + 1], Gd[k + 1], np)
-            e1, e2, e3, e4 = r1.cl - ref, r2.cl - ref, r3.cl - ref, r4.cl - ref
-            cost += twelfth * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
-            th = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
-            thd = thd + sixth * (u + 2.0 * (u + u) + u)
-            q = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+            cost += dcost
+            th, thd, q = th_new, thd_new, q_new
         u_prev = u
     r = mgk_terms(c, th, thd, q, u_prev, G[-1], Gd[-1], np)
     out["theta"][:, -1], out["theta_dot"][:, -1], out["q"][:, -1] = th, thd, q

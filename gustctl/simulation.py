@@ -28,7 +28,7 @@ from .params import check_range
 from .plant import Plant, mgk_terms
 from .trajectory import Trajectory
 
-__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "RK4Result", "DEFAULT_STEPS"]
+__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_held_step", "RK4Result", "DEFAULT_STEPS"]
 
 DEFAULT_STEPS = 1000
 
@@ -188,6 +188,63 @@ class RK4Result:
     stage_u: np.ndarray | None = None
 
 
+def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=math):
+    """One classical RK4 step of length ``h`` [s] with the command ``u`` held.
+
+    Works on Python floats (``xp=math``, the fast path of :func:`rk4_run`) and on
+    NumPy arrays (``xp=numpy``: many runs at once, as in batch simulations). ``G0``,
+    ``Gm``, ``G1`` (and the ``Gd``) are the gust averages at the start, midpoint
+    and end of the step.
+
+    Returns
+    -------
+    theta, theta_dot, q : the state after the step
+    cost_increment : ``h/12 (e1^2 + 2 e2^2 + 2 e3^2 + e4^2)``, ``e_i = C_L - C_L,ref`` at the stages
+    first : :class:`~gustctl.plant.MGKTerms` at the start of the step
+    stages : the four stage states ``((theta, theta_dot, q), ...)``
+    """
+    half = 0.5 * h
+    r1 = mgk_terms(c, th, thd, q, u, G0, Gd0, xp)
+    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u, q + half * r1.q_rate
+    r2 = mgk_terms(c, a2, b2, c2, u, Gm, Gdm, xp)
+    a3, b3, c3 = th + half * r2.theta_rate, thd + half * u, q + half * r2.q_rate
+    r3 = mgk_terms(c, a3, b3, c3, u, Gm, Gdm, xp)
+    a4, b4, c4 = th + h * r3.theta_rate, thd + h * u, q + h * r3.q_rate
+    r4 = mgk_terms(c, a4, b4, c4, u, G1, Gd1, xp)
+    e1, e2, e3, e4 = r1.cl - cl_ref, r2.cl - cl_ref, r3.cl - cl_ref, r4.cl - cl_ref
+    dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
+    sixth = h / 6.0
+    th_new = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
+    thd_new = thd + h * u
+    q_new = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+    return th_new, thd_new, q_new, dcost, r1, ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
+
+
+def _rk4_law_step(c, law, t0, t1, th, thd, q, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
+    """One RK4 step from ``t0`` to ``t1 = t0 + h`` [s] with the feedback ``law(t, x)`` evaluated at
+    every stage (Python floats; the stage times are ``t0``, ``t0 + h/2`` twice and ``t1`` exactly)."""
+    half = 0.5 * h
+    u1 = float(law(t0, np.array((th, thd, q))))
+    r1 = mgk_terms(c, th, thd, q, u1, G0, Gd0, math)
+    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u1, q + half * r1.q_rate
+    u2 = float(law(t0 + half, np.array((a2, b2, c2))))
+    r2 = mgk_terms(c, a2, b2, c2, u2, Gm, Gdm, math)
+    a3, b3, c3 = th + half * r2.theta_rate, thd + half * u2, q + half * r2.q_rate
+    u3 = float(law(t0 + half, np.array((a3, b3, c3))))
+    r3 = mgk_terms(c, a3, b3, c3, u3, Gm, Gdm, math)
+    a4, b4, c4 = th + h * r3.theta_rate, thd + h * u3, q + h * r3.q_rate
+    u4 = float(law(t1, np.array((a4, b4, c4))))
+    r4 = mgk_terms(c, a4, b4, c4, u4, G1, Gd1, math)
+    e1, e2, e3, e4 = r1.cl - cl_ref, r2.cl - cl_ref, r3.cl - cl_ref, r4.cl - cl_ref
+    dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
+    sixth = h / 6.0
+    th_new = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
+    thd_new = thd + sixth * (u1 + 2.0 * (u2 + u3) + u4)
+    q_new = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+    stages = ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
+    return th_new, thd_new, q_new, dcost, r1, stages, (u1, u2, u3, u4)
+
+
 def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence[float] | None = None,
             law: ControlLaw | None = None, store_stages: bool = False) -> RK4Result:
     """Integrate the plant with classical RK4 on ``grid``.
@@ -236,50 +293,31 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     th, thd, q = (float(v) for v in x0)
     X[0] = (th, thd, q)
     cost = 0.0
-    terms = mgk_terms
     k = 0
     try:
         for k in range(n):
-            t0 = tt[k]
             h = steps[k]
-            half = 0.5 * h
             if law is None:
-                u1 = u2 = u3 = u4 = u_seq[k]
-                r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
+                u = u_seq[k]
+                th1, thd1, q1, dcost, r1, stage = rk4_held_step(
+                    c, th, thd, q, u, h, Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref, math)
+                stage_cmd = (u, u, u, u)
             else:
-                u1 = float(law(t0, np.array((th, thd, q))))
-                r1 = terms(c, th, thd, q, u1, Gn[k], Gdn[k], math)
-            U[k] = u1
-            CL[k] = r1.cl
-            AL[k] = r1.alpha_eff
-            a2, b2, c2 = th + half * r1.theta_rate, thd + half * u1, q + half * r1.q_rate
-            if law is not None:
-                u2 = float(law(t0 + half, np.array((a2, b2, c2))))
-            r2 = terms(c, a2, b2, c2, u2, Gm[k], Gdm[k], math)
-            a3, b3, c3 = th + half * r2.theta_rate, thd + half * u2, q + half * r2.q_rate
-            if law is not None:
-                u3 = float(law(t0 + half, np.array((a3, b3, c3))))
-            r3 = terms(c, a3, b3, c3, u3, Gm[k], Gdm[k], math)
-            a4, b4, c4 = th + h * r3.theta_rate, thd + h * u3, q + h * r3.q_rate
-            if law is not None:
-                u4 = float(law(tt[k + 1], np.array((a4, b4, c4))))
-            r4 = terms(c, a4, b4, c4, u4, Gn[k + 1], Gdn[k + 1], math)
-            e1, e2, e3, e4 = r1.cl - ref, r2.cl - ref, r3.cl - ref, r4.cl - ref
-            cost += h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
+                th1, thd1, q1, dcost, r1, stage, stage_cmd = _rk4_law_step(
+                    c, law, tt[k], tt[k + 1], th, thd, q, h, Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref)
+            U[k], CL[k], AL[k] = stage_cmd[0], r1.cl, r1.alpha_eff
+            cost += dcost
             if store_stages:
-                stages[k] = ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
-                stage_u[k] = (u1, u2, u3, u4)
-            sixth = h / 6.0
-            th += sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
-            thd += sixth * (u1 + 2.0 * (u2 + u3) + u4)
-            q += sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+                stages[k] = stage
+                stage_u[k] = stage_cmd
+            th, thd, q = th1, thd1, q1
             if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
                 raise FloatingPointError(f"simulation diverged at t = {tt[k + 1]:.6g} s (step {k + 1} of {n})")
             X[k + 1] = (th, thd, q)
     except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
         raise FloatingPointError(f"simulation diverged at t = {tt[k]:.6g} s (step {k + 1} of {n}): {exc}") from None
     u_last = u_seq[-1] if law is None else float(law(tt[n], X[n].copy()))
-    rN = terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
+    rN = mgk_terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
     U[n], CL[n], AL[n] = u_last, rN.cl, rN.alpha_eff
     return RK4Result(X, U, CL, AL, cost, stages, stage_u)
 
