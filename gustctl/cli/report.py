@@ -1,0 +1,33 @@
+"""``gustctl report``: regenerate a study's HTML and PDF report from its stored results."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import UsageError
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("report", help="rewrite index.html and report.pdf of a results directory",
+                       description="Regenerate the report of a study run (index.html and report.pdf in "
+                       "RESULTS_DIR) from its results.json and stored trajectories. Nothing is recomputed. "
+                       "Exit status: 0 written, 2 not a results directory.")
+    p.add_argument("results_dir", metavar="RESULTS_DIR", help="a directory written by `gustctl run`")
+    p.add_argument("--serial", action="store_true",
+                   help="write the HTML and the PDF one after the other (default: in parallel where possible)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..report import ReportError, write_report
+
+    timings: dict[str, float] = {}
+    try:
+        html_path, pdf_path = write_report(args.results_dir, parallel=False if args.serial else None,
+                                           timings=timings)
+    except ReportError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"gustctl report: wrote {html_path} and {pdf_path} in {timings.get('total', 0.0):.1f} s")
+    return 0

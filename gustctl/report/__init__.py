@@ -1,0 +1,144 @@
+"""Comparison reports of a study: a self-contained HTML page and a PDF.
+
+:func:`write_report` reads a results directory written by
+:func:`gustctl.study.run_study` (``results.json`` and the stored trajectories)
+and writes ``index.html`` and ``report.pdf`` beside them. Nothing is
+recomputed: the report shows the stored scores and draws the stored
+trajectories, so ``gustctl report RESULTS_DIR`` can regenerate it at any time.
+
+Modules
+-------
+results
+    Reading a results directory (:func:`load_results`).
+tables
+    Score tables per case with the best values marked; parameter and run tables.
+figures
+    The figure kinds a study may ask for (paper Figs. 2-8, gain sweeps, noise, lift).
+html, pdf
+    The two writers.
+"""
+
+from __future__ import annotations
+
+import gc
+import io
+import os
+import time
+from pathlib import Path
+
+from .results import ReportError, StudyResults, load_results
+
+__all__ = ["write_report", "load_results", "ReportError", "StudyResults", "HTML_NAME", "PDF_NAME"]
+
+HTML_NAME, PDF_NAME = "index.html", "report.pdf"
+#: Resolution of the figures embedded in the HTML [dpi].
+HTML_DPI = 120
+
+
+def write_report(results_dir: str | Path, *, parallel: bool | None = None,
+                 timings: dict[str, float] | None = None) -> tuple[Path, Path]:
+    """Write ``index.html`` and ``report.pdf`` into a results directory.
+
+    Parameters
+    ----------
+    results_dir : path
+        A directory written by :func:`gustctl.study.run_study`.
+    parallel : bool, optional
+        Write the PDF in a forked child process while this one writes the HTML
+        (the two renderings are independent and each takes about a second for the
+        paper study). Default: where ``fork`` is available and this process runs no
+        other threads; otherwise one after the other.
+    timings : dict, optional
+        Filled with the seconds spent per stage (``load``, ``figures``, ``html``,
+        ``pdf`` - the last two overlap when run in parallel - and ``total``).
+
+    Returns
+    -------
+    html_path, pdf_path : Path
+
+    Raises
+    ------
+    ReportError
+        If ``results_dir`` is not a readable results directory (the message names it).
+    """
+    import matplotlib
+
+    from ..trajectory import write_text_atomic
+    from .figures import STYLE, build_figures, content_bbox, controller_colors
+    from .html import render_html
+    from .pdf import write_pdf
+    from .tables import score_tables
+
+    t_start = time.perf_counter()
+    timings = timings if timings is not None else {}
+    results = load_results(results_dir)
+    out = Path(results_dir)
+    html_path, pdf_path = out / HTML_NAME, out / PDF_NAME
+    with matplotlib.rc_context(STYLE):
+        tables = score_tables(results)
+        colors = controller_colors(results)
+        timings["load"] = time.perf_counter() - t_start
+        blocks = build_figures(results)
+        timings["figures"] = time.perf_counter() - t_start - timings["load"]
+
+        def html_job() -> None:
+            t0 = time.perf_counter()
+            pngs = {}
+            for b in blocks:
+                if b.figure is not None:
+                    buf = io.BytesIO()
+                    b.figure.savefig(buf, format="png", dpi=HTML_DPI, bbox_inches=content_bbox(b.content_height),
+                                     metadata={"Software": None}, pil_kwargs={"compress_level": 1})
+                    data = buf.getvalue()
+                    pngs[b.key] = (data, *_png_size(data))
+            write_text_atomic(html_path, render_html(results, tables, blocks, pngs, colors))
+            _make_readable(html_path)
+            timings["html"] = time.perf_counter() - t0
+
+        def pdf_job() -> None:
+            t0 = time.perf_counter()
+            write_pdf(results, tables, blocks, colors, pdf_path)
+            timings["pdf"] = time.perf_counter() - t0
+
+        if parallel is None:
+            parallel = _can_fork()
+        if parallel:
+            import multiprocessing
+
+            t0 = time.perf_counter()
+            child = multiprocessing.get_context("fork").Process(target=pdf_job, name="gustctl-report-pdf")
+            gc.freeze()                     # keep the collector from touching (and so copying) shared pages
+            try:
+                child.start()
+                html_job()
+                child.join()
+            finally:
+                gc.unfreeze()
+            timings["pdf"] = time.perf_counter() - t0      # child start to finish (overlaps html)
+            if child.exitcode != 0:          # the child failed: write the PDF here, where errors surface
+                pdf_job()
+        else:
+            html_job()
+            pdf_job()
+    timings["total"] = time.perf_counter() - t_start
+    return html_path, pdf_path
+
+
+def _can_fork() -> bool:
+    """Whether forking is safe here: POSIX ``fork`` and no other threads (whose locks a child could inherit)."""
+    import multiprocessing
+    import threading
+
+    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+
+
+def _make_readable(path: Path) -> None:
+    """Give a written file the usual permissions (temporary files are created private)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
+def _png_size(data: bytes) -> tuple[int, int]:
+    """Width and height of a PNG from its IHDR chunk."""
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
