@@ -554,7 +554,9 @@ def _gain_sweep(ctx: _Context) -> list[FigureBlock]:
         traced = order[:3]
         notes: list[str] = []
         if len(order) > 3:
-            notes.append(f"time histories of {len(order) - 3} further cases are not drawn (their scores are)")
+            more = len(order) - 3
+            notes.append(f"time histories of {more} further case{'s' if more > 1 else ''} "
+                         f"{'are' if more > 1 else 'is'} not drawn (the scores are)")
         nt = len(traced)
         if nt == 1:                            # (a) lift and (b) u side by side, scores below
             height = 5.4
@@ -694,7 +696,8 @@ def _noise(ctx: _Context) -> list[FigureBlock]:
     keys = list(setups)
     notes: list[str] = []
     if len(keys) > 3:
-        notes.append(f"{len(keys) - 3} further cases are not drawn (their scores are in the tables)")
+        more = len(keys) - 3
+        notes.append(f"{more} further case{'s' if more > 1 else ''} not drawn (the scores are in the tables)")
         keys = keys[:3]
     height = min(2.6 * len(keys) + 0.3, 6.4)
     fig, gs = _new_figure(height, len(keys), 4)
@@ -724,7 +727,7 @@ def _noise(ctx: _Context) -> list[FigureBlock]:
                 ax.axhline(opt_row[m], color=OPTIMAL_COLOR, ls="--", lw=0.9)
             if logx:
                 ax.set_xscale("log")
-                _log_axis(ax.xaxis)
+            _value_ticks(ax.xaxis, all_noise)
             ax.set_xlabel(r"$C_L$ sensor noise $\sigma$ [-]")
             ax.set_ylabel(ylabel)
         rate = f", sampled at {k[1]:g} Hz" if k[1] else ""
@@ -759,6 +762,30 @@ def _noise(ctx: _Context) -> list[FigureBlock]:
     return [FigureBlock("noise", title, caption, fig, height, notes)]
 
 
+def _panel_title(c: CaseInfo, default_gust: str, t) -> str:
+    """``GR 0.5, W = 3c, x_C = 0.25c`` with the profile if unusual and a second line for noisy sensors."""
+    title = f"GR {c.gust_ratio:g}, W = {c.gust_width:g}c, x_C = {c.pitch_axis:g}c"
+    if c.gust != default_gust:
+        title += f", {c.gust}"
+    rows = [r for r in t.rows if r["controller"] not in REFERENCES]
+    if rows and (rows[0].get("noise") or rows[0].get("sample_rate")):
+        noise, rate = rows[0].get("noise") or 0.0, rows[0].get("sample_rate")
+        title += "\n" + ", ".join(x for x in (f"noise σ = {noise:g}" if noise else "",
+                                              f"{rate:g} Hz" if rate else "") if x)
+    return title
+
+
+def _value_ticks(axis, values: list[float]) -> None:
+    """Ticks at exactly the given values, labelled ``%g`` (a few swept levels)."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    if len(values) > 8:
+        return
+    axis.set_major_locator(FixedLocator(values))
+    axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    axis.set_minor_locator(NullLocator())
+
+
 def _lift(ctx: _Context) -> list[FigureBlock]:
     title = "Lift of each controller"
     seen, panels = set(), []
@@ -776,8 +803,8 @@ def _lift(ctx: _Context) -> list[FigureBlock]:
     case_of = {c.case: c for c in ctx.cases}
     for n, chunk in enumerate(chunks):
         rows, cols = _grid_shape(len(chunk))
-        height = min(2.35 * rows + 0.2, 6.4)
-        fig, gs = _new_figure(height, rows, cols)
+        height = min(2.5 * rows + 0.2, 6.4)
+        fig, gs = _new_figure(height, rows, cols, hspace=0.85)
         axes = _axes_grid(fig, gs, rows, cols).ravel()
         notes: list[str] = []
         handles: dict[str, Any] = {}
@@ -810,8 +837,7 @@ def _lift(ctx: _Context) -> list[FigureBlock]:
             r, col = divmod(list(axes).index(ax), cols)
             _decorate(ax, c.gust_width, r"$C_L$ [-]" if col == 0 else "", xlabel=r == rows - 1 or
                       list(axes).index(ax) + cols >= len(chunk), t_end=_t_end(trajs))
-            sens = f"; {t.sensors}" if t.sensors and "noise-free, continuous" not in t.sensors else ""
-            ax.set_title(mpl_text(f"{c.title.replace(', sine-squared', '')}{sens}"), fontsize=8)
+            ax.set_title(mpl_text(_panel_title(c, ctx.gust, t)), fontsize=8)
         for ax in axes[len(chunk):]:
             ax.set_visible(False)
         hs = list(handles.values()) + [Line2D([], [], color="0.35", ls=":", lw=0.9,
@@ -834,13 +860,14 @@ def _thin_ticks(fig) -> None:
     Each tick is several artists; with matplotlib's defaults the ticks cost more to
     draw than the data.
     """
-    from matplotlib.ticker import LogLocator, MaxNLocator
+    from matplotlib.ticker import AutoLocator, LogLocator, MaxNLocator
 
     for ax in fig.axes:
         for axis, n in ((ax.xaxis, 6), (ax.yaxis, 5)):
             if axis.get_scale() == "log":
-                axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
-            else:
+                if isinstance(axis.get_minor_locator(), LogLocator):
+                    axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
+            elif isinstance(axis.get_major_locator(), AutoLocator):      # not ticks a builder chose
                 axis.set_major_locator(MaxNLocator(nbins=n, steps=[1, 2, 2.5, 5, 10]))
 
 

@@ -24,7 +24,7 @@ _CSS = """
 * { box-sizing: border-box; }
 body { margin: 0; color: var(--fg); background: #fff; line-height: 1.45;
        font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; }
-main { max-width: 1240px; margin: 0 auto; padding: 1.2rem 1.5rem 3rem; }
+main { max-width: 1320px; margin: 0 auto; padding: 1.2rem 1.4rem 3rem; }
 h1 { font-size: 1.7rem; margin: 0.2rem 0 0.3rem; overflow-wrap: anywhere; }
 h2 { font-size: 1.3rem; margin: 2.2rem 0 0.6rem; padding-bottom: 0.2rem; border-bottom: 2px solid var(--rule); }
 h3 { font-size: 1.08rem; margin: 1.6rem 0 0.4rem; }
@@ -39,6 +39,7 @@ nav a { margin-right: 1.1rem; }
 a { color: #0b57a4; }
 .scroll { overflow-x: auto; margin: 0.3rem 0 0.6rem; }
 table { border-collapse: collapse; font-size: 0.86rem; }
+table.scores { font-size: 0.83rem; }
 th, td { padding: 0.22rem 0.45rem; border-bottom: 1px solid var(--rule); vertical-align: top; text-align: left; }
 thead th { border-bottom: 2px solid #9aa5b1; vertical-align: bottom; background: #f6f8fa; }
 td.num, th.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
@@ -99,8 +100,6 @@ def _score_table(t: ScoreTable, colors: dict[str, Any], idx: int) -> str:
         if c.key == "terminal_theta_dot_error":
             head.append("<th scope='col' title='θ(tf) = θref and θ̇(tf) = 0 to 1e-6'>terminal<br>"
                         "constraints</th>")
-    if t.seeded:
-        head.append("<th class='num' scope='col'>seeds</th>")
     body = []
     for i, row in enumerate(t.rows):
         label = row["controller"]
@@ -117,10 +116,8 @@ def _score_table(t: ScoreTable, colors: dict[str, Any], idx: int) -> str:
                 met = row.get("meets_terminal_constraints")
                 cells.append(f"<td class='{'met' if met else 'missed'}'>"
                              f"{'met' if met else 'missed' if met is not None else '—'}</td>")
-        if t.seeded:
-            cells.append(f"<td class='num'>{_e(row['n_seeds'])}</td>")
         body.append(f"<tr class='{cls}' data-controller='{_e(label)}'>{''.join(cells)}</tr>")
-    sens = f" <span class='muted'>· {_e(t.sensors)}</span>" if t.sensors else ""
+    sens = "".join(f" <span class='muted'>· {_e(x)}</span>" for x in (t.sensors, t.seeds_note) if x)
     return (f"<h4 id='scores-{idx}'>{_e(t.title)}{sens}</h4>"
             f"<div class='scroll'><table class='scores' data-case='{_e(t.case)}' data-group='{_e(t.group)}'>"
             f"<thead><tr>{''.join(head)}</tr></thead><tbody>{''.join(body)}</tbody></table></div>")

@@ -243,7 +243,7 @@ class _Flow:
             self.y += head_h
             self._hline(MARGIN_X, MARGIN_X + table_w, self.y, lw=0.9, color="0.4")
 
-        caption = t.title + (f"  ·  {t.sensors}" if t.sensors else "")
+        caption = "  ·  ".join(x for x in (t.title, t.sensors, t.seeds_note) if x)
         n_lines = 2 if t.seeded else 1
         row_h = line * n_lines + 0.04
         self.need(0.3 + head_h + min(len(rows), 4) * row_h)
@@ -294,8 +294,6 @@ def _score_cells(t: ScoreTable) -> tuple[list[list[str]], list[list[_Cell]], lis
         header.append([c.text_label, f"[{c.unit}]"] if c.unit else [c.text_label])
         if c.key == "terminal_theta_dot_error":
             header.append(["terminal", "constraints"])
-    if t.seeded:
-        header.append(["seeds"])
     rows = []
     for i, row in enumerate(t.rows):
         cells = [_Cell(row["controller"])]
@@ -306,8 +304,6 @@ def _score_cells(t: ScoreTable) -> tuple[list[list[str]], list[list[_Cell]], lis
             if c.key == "terminal_theta_dot_error":
                 met = row.get("meets_terminal_constraints")
                 cells.append(_Cell("met" if met else "missed" if met is not None else "—"))
-        if t.seeded:
-            cells.append(_Cell(str(row["n_seeds"])))
         rows.append(cells)
     align = ["left"] + ["left" if h == ["terminal", "constraints"] else "right" for h in header[1:]]
     return header, rows, align

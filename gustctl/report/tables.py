@@ -164,6 +164,14 @@ class ScoreTable:
         std = _format_std(row.get(key + "_std", 0.0)) if row["n_seeds"] > 1 else None
         return main, std
 
+    @property
+    def seeds_note(self) -> str:
+        """``mean ± std over 5 seeds`` for tables with noisy rows, else ""."""
+        counts = sorted({r["n_seeds"] for r in self.rows if r["n_seeds"] > 1})
+        if not counts:
+            return ""
+        return f"mean ± std over {'/'.join(str(n) for n in counts)} seeds"
+
     def is_reference(self, i: int) -> bool:
         return self.rows[i]["controller"] in REFERENCES
 

@@ -1,0 +1,306 @@
+"""Reports: HTML in headless Chromium, PDF read back with pypdf, regeneration without recomputing."""
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from gustctl.cli import main
+from gustctl.report import ReportError, load_results, write_report
+from gustctl.report.results import StudyResults
+from gustctl.report.tables import format_value, score_tables
+from gustctl.study import load_study, run_study
+from gustctl.study import runner as runner_mod
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+NAME = "<script>alert(1)</script> study"
+LABEL = "P &<>"
+ERROR = "RuntimeError: plugin <b>exploded</b> & died"
+STUDY = f'''
+name = "{NAME}"
+description = "Report test: <i>not italic</i> & friends"
+steps = 200
+
+[[controllers]]
+name = "proportional"
+label = "{LABEL}"
+gain = [10.0, 500.0]
+
+[[cases]]
+label = "grid"
+gust_ratios = [0.5, 1.0]
+gust_widths = [3.0]
+
+[[cases]]
+label = "axes"
+gust_ratios = [0.5]
+gust_widths = [3.0]
+pitch_axes = [0.0, 0.5]
+controllers = []
+
+[[cases]]
+label = "noisy"
+gust_ratios = [0.5]
+gust_widths = [3.0]
+noise = [0.01, 0.02]
+sample_rate = 200.0
+seeds = [0, 1]
+controllers = ["{LABEL}"]
+
+[report]
+figures = ["open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift"]
+'''
+N_FIGURES = 8           # one block per figure kind above (the lift figure has 6 panels, one page)
+# (group, case, controllers) of every score table, in order.
+TABLES = [
+    ("grid", "GR0.5_W3c_xC0.25c_sine-squared", ["none", "optimal", f"{LABEL} gain=10", f"{LABEL} gain=500"]),
+    ("grid", "GR1_W3c_xC0.25c_sine-squared", ["none", "optimal", f"{LABEL} gain=500"]),   # gain=10 failed
+    ("axes", "GR0.5_W3c_xC0c_sine-squared", ["none", "optimal"]),
+    ("axes", "GR0.5_W3c_xC0.5c_sine-squared", ["none", "optimal"]),
+    ("noisy", "GR0.5_W3c_xC0.25c_sine-squared", ["none", "optimal", f"{LABEL} gain=10", f"{LABEL} gain=500"]),
+    ("noisy", "GR0.5_W3c_xC0.25c_sine-squared", ["none", "optimal", f"{LABEL} gain=10", f"{LABEL} gain=500"]),
+]
+
+
+@pytest.fixture(scope="module")
+def results_dir(tmp_path_factory):
+    """The test study run once (serially), with one task made to fail, report included."""
+    tmp = tmp_path_factory.mktemp("report")
+    path = tmp / "study.toml"
+    path.write_text(textwrap.dedent(STUDY))
+    real = runner_mod.execute_task
+
+    def execute(kind, payload):
+        if kind == "controller" and payload["gust_ratio"] == 1.0 and payload["settings"]["gain"] == 10.0:
+            return {"ok": False, "error": ERROR, "traceback": "", "wall_s": 0.0}
+        return real(kind, payload)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runner_mod, "execute_task", execute)
+        res = run_study(load_study(path), tmp / "out", jobs=1)
+    assert len(res.failures) == 1
+    return tmp / "out"
+
+
+def _digest(folder: Path) -> dict[str, tuple[str, int]]:
+    return {p.name: (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns)
+            for p in sorted(folder.iterdir())}
+
+
+# ---- tables: best marks and flags -----------------------------------------------------------
+def _row(label, n_seeds=1, below=False, **metrics):
+    """A score row as load_results returns it (only the four metrics of _results)."""
+    row = {"group": "g", "case": "c", "gust_ratio": 0.5, "gust_width": 3.0, "pitch_axis": 0.25,
+           "gust": "sine-squared", "noise": 0.0, "sample_rate": None, "controller": label, "trajectories": ["k"],
+           "optimum": "o", "baseline": "b", "n_seeds": n_seeds, "below_optimum_by_constraint_violation": below,
+           "meets_terminal_constraints": not below}
+    values = {"cost": 1.0, "cost_ratio": 2.0, "efficiency": 0.5, "peak_lift_error": 0.1, **metrics}
+    for k, v in values.items():
+        row[k], row[k + "_std"] = v, 0.0
+    return row
+
+
+def _results(rows):
+    metrics = {k: {"description": k, "unit": "-"} for k in ("cost", "cost_ratio", "efficiency", "peak_lift_error")}
+    return StudyResults(path=Path("."), study={"name": "t", "controllers": []}, run={}, metrics=metrics, rows=rows,
+                        failures=[])
+
+
+def test_best_marks_skip_rows_below_the_optimum_by_constraint_violation():
+    rows = [_row("none", cost=10.0, cost_ratio=10.0, efficiency=0.0, peak_lift_error=1.0),
+            _row("optimal", cost=1.0, cost_ratio=1.0, efficiency=1.0, peak_lift_error=0.05),
+            _row("cheat", cost=0.5, cost_ratio=0.5, efficiency=1.01, peak_lift_error=0.01, below=True),
+            _row("honest", cost=2.0, cost_ratio=2.0, efficiency=0.9, peak_lift_error=0.02),
+            _row("poor", cost=5.0, cost_ratio=5.0, efficiency=0.5, peak_lift_error=0.5)]
+    (t,) = score_tables(_results(rows))
+    labels = [r["controller"] for r in t.rows]
+    best = {k: {labels[i] for i in v} for k, v in t.best.items()}
+    # The flagged row has the lowest J and the highest efficiency but is never best on them ...
+    assert best["cost"] == best["cost_ratio"] == best["efficiency"] == {"honest"}
+    # ... while its other scores compete normally; the references stay out with >= 2 compared rows.
+    assert best["peak_lift_error"] == {"cheat"}
+    assert t.flagged == {labels.index("cheat")}
+
+
+def test_reference_only_tables_are_not_marked_and_seeds_show_spread():
+    (t,) = score_tables(_results([_row("none", cost=10.0), _row("optimal", cost=1.0)]))
+    assert t.best == {}
+    row = _row("P", cost=0.25, n_seeds=5)
+    row["cost_std"] = 0.0123
+    (t,) = score_tables(_results([_row("none"), _row("optimal"), row]))
+    assert t.seeded and t.cell(2, "cost") == ("0.25", "± 0.012")
+    assert format_value(float("nan")) == "—" and format_value(None) == "—" and format_value(3.14159e-7) == "3.142e-07"
+
+
+# ---- the HTML file itself ---------------------------------------------------------------------
+def test_run_writes_both_formats(results_dir):
+    assert (results_dir / "index.html").stat().st_size > 10_000
+    assert (results_dir / "report.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_html_is_self_contained_and_escapes_user_strings(results_dir):
+    text = (results_dir / "index.html").read_text(encoding="utf-8")
+    refs = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", text)
+    assert refs and all(r.startswith(("data:", "#")) for r in refs), "only inline data and in-page links"
+    assert "<script" not in text.lower() and "<link" not in text.lower() and "@import" not in text
+    assert "url(" not in text and "http://" not in text and "https://" not in text
+    assert "<script>alert(1)</script>" not in text
+    assert "&lt;script&gt;alert(1)&lt;/script&gt; study" in text
+    assert "P &amp;&lt;&gt; gain=10" in text and "P &<>" not in text
+    assert "<i>not italic</i>" not in text and "<b>exploded</b>" not in text
+    assert "plugin &lt;b&gt;exploded&lt;/b&gt; &amp; died" in text
+
+
+# ---- the HTML in a real browser -----------------------------------------------------------------
+def _chromium():
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    if not os.path.exists(CHROMIUM):
+        pytest.skip(f"{CHROMIUM} not found (Debian package chromium; .ci/run installs it)")
+    return sync_api
+
+
+def test_html_in_headless_chromium(results_dir, tmp_path):
+    sync_api = _chromium()
+    errors, dialogs, external = [], [], []
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1366, "height": 768})      # a laptop screen
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+
+            def route(r):
+                if r.request.url.startswith(("file:", "data:")):
+                    r.continue_()
+                else:
+                    external.append(r.request.url)
+                    r.abort()
+
+            page.route("**/*", route)
+            page.goto((results_dir / "index.html").resolve().as_uri())
+            page.wait_for_load_state("load")
+
+            images = page.evaluate("Array.from(document.images).map(i => [i.complete, i.naturalWidth, "
+                                   "i.naturalHeight, i.getBoundingClientRect().width])")
+            tables = page.evaluate("""Array.from(document.querySelectorAll('table.scores')).map(t => ({
+                group: t.dataset.group, case: t.dataset.case,
+                rows: Array.from(t.querySelectorAll('tbody tr')).map(r => r.querySelector('th').innerText.trim()),
+                best: t.querySelectorAll('td.best').length}))""")
+            heading = page.inner_text("h1")
+            failures = page.inner_text("#failures")
+            scripts = page.evaluate("document.scripts.length")
+            page_width = page.evaluate("document.documentElement.scrollWidth")
+            shot = tmp_path / "report.png"
+            page.screenshot(path=str(shot), full_page=True)
+        finally:
+            browser.close()
+    assert errors == [] and external == []
+    assert dialogs == [] and scripts == 0, "the study name must not run as a script"
+    assert heading == NAME, "the injected markup is shown as text"
+    assert ERROR.split(": ", 1)[1] in failures and "GR1_W3c" in failures
+    assert len(images) == N_FIGURES
+    assert all(ok and w > 0 and h > 0 and shown > 0 for ok, w, h, shown in images)
+    assert [(t["group"], t["case"], t["rows"]) for t in tables] == TABLES
+    assert tables[0]["best"] > 0 and tables[2]["best"] == 0      # reference-only tables carry no marks
+    assert page_width <= 1366, "wide tables scroll inside their box, not the page"
+    assert shot.stat().st_size > 50_000
+
+
+# ---- the PDF ---------------------------------------------------------------------------------------
+def _pdf_pages(path: Path) -> list[str]:
+    pypdf = pytest.importorskip("pypdf", reason="pypdf is not installed")
+    reader = pypdf.PdfReader(str(path))
+    return [p.extract_text() or "" for p in reader.pages], reader
+
+
+def test_pdf_pages_numbers_scores_and_vector_figures(results_dir):
+    texts, reader = _pdf_pages(results_dir / "report.pdf")
+    n = len(texts)
+    for i, text in enumerate(texts, 1):
+        assert f"page {i} of {n}" in text
+    # One page per figure group, the last N_FIGURES pages, in the study's order.
+    fig_pages = [i for i, text in enumerate(texts) if re.search(r"Figure \d+: ", text)]
+    assert fig_pages == list(range(n - N_FIGURES, n))
+    for k, i in enumerate(fig_pages, 1):
+        assert f"Figure {k}: " in texts[i]
+        assert not list(reader.pages[i].images), "figures are vector graphics, not embedded images"
+    tables_text = " ".join(texts[: n - N_FIGURES])
+    assert NAME in texts[0] and "0.382" in texts[0]                       # study and parameters up front
+    data = json.loads((results_dir / "results.json").read_text())
+    assert len(data["rows"]) == sum(len(t[2]) for t in TABLES) - 2   # the 2nd noisy table repeats the references
+    for row in data["rows"]:
+        for key in ("cost", "terminal_theta_error", "peak_lift_error"):
+            assert format_value(row[key]) in tables_text, (row["controller"], key)
+        if row["n_seeds"] > 1:
+            assert f"± {row['cost_std']:.2g}" in tables_text
+    assert "exploded" in tables_text
+
+
+# ---- regeneration without recomputing ------------------------------------------------------
+def _forbid_computing(monkeypatch):
+    import gustctl.closedloop
+    import gustctl.optimal
+    import gustctl.simulation
+
+    def boom(*a, **k):
+        raise AssertionError("the report must not compute anything")
+
+    monkeypatch.setattr(runner_mod, "execute_task", boom)
+    monkeypatch.setattr(gustctl.simulation, "simulate", boom)
+    monkeypatch.setattr(gustctl.optimal, "solve_optimal", boom)
+    monkeypatch.setattr(gustctl.closedloop, "simulate_closed_loop", boom)
+
+
+def test_cli_report_regenerates_from_stored_results(results_dir, tmp_path, monkeypatch, capsys):
+    copy = tmp_path / "copy"
+    shutil.copytree(results_dir, copy)
+    (copy / "index.html").unlink()
+    (copy / "report.pdf").unlink()
+    before = _digest(copy / "trajectories")
+    results_before = (copy / "results.json").read_bytes()
+    _forbid_computing(monkeypatch)
+    assert main(["report", str(copy), "--serial"]) == 0
+    assert "index.html" in capsys.readouterr().out
+    assert _digest(copy / "trajectories") == before
+    assert (copy / "results.json").read_bytes() == results_before
+    texts, _ = _pdf_pages(copy / "report.pdf")
+    original, _ = _pdf_pages(results_dir / "report.pdf")
+    assert len(texts) == len(original)
+    assert "&lt;script&gt;" in (copy / "index.html").read_text(encoding="utf-8")
+
+
+def test_missing_trajectory_is_noted_not_fatal(results_dir, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(results_dir, copy)
+    key = load_results(copy).rows[0]["baseline"]
+    (copy / "trajectories" / f"{key}.json").unlink()
+    html_path, pdf_path = write_report(copy, parallel=False)
+    assert f"trajectory {key} could not be read" in html_path.read_text(encoding="utf-8")
+    assert pdf_path.stat().st_size > 0
+
+
+def test_cli_report_errors_name_the_directory(tmp_path, capsys):
+    missing = tmp_path / "nowhere"
+    assert main(["report", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and err.count("\n") == 1
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["report", str(empty)]) == 2
+    assert "no results.json" in capsys.readouterr().err
+    (empty / "results.json").write_text("{not json")
+    assert main(["report", str(empty)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    (empty / "results.json").write_text(json.dumps({"study": {}, "run": {}, "metrics": {}, "rows": [{}],
+                                                    "failures": []}))
+    with pytest.raises(ReportError, match=r"rows\[0\]: missing"):
+        write_report(empty)
