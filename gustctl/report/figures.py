@@ -50,7 +50,6 @@ NONE_COLOR, OPTIMAL_COLOR = "tab:blue", "black"
 _PALETTE = ("tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
             "tab:cyan", "tab:gray")
 _SWEEP_MAPS = ("plasma", "winter", "copper", "spring")
-_AXIS_COLORS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666")
 _MAX_PANELS = 12
 
 
@@ -330,8 +329,8 @@ def _optimal_cl(ctx: _Context) -> list[FigureBlock]:
         notes.append(f"only the first four of {len(sel)} gust widths are drawn")
         sel = sel[:4]
     height = 5.4
-    fig, gs = _new_figure(height, 2, len(sel), hspace=0.62, height_ratios=[1.5, 1.0])
-    axes = _axes_grid(fig, gs, 2, len(sel))
+    fig, gs = _new_figure(height, 2, len(sel), hspace=0.38, height_ratios=[1.5, 1.0])
+    axes = _axes_grid(fig, gs, 2, len(sel), sharex_col=True)
     for j, c in enumerate(sel):
         tr0, tr1 = ctx.traj(c.baseline, notes), ctx.traj(c.optimum, notes)
         top, zoom = axes[0, j], axes[1, j]
@@ -343,7 +342,7 @@ def _optimal_cl(ctx: _Context) -> list[FigureBlock]:
         _ref_line(top, ctx.cl_ref, label=True)
         zoom.axhline(0.0, color="0.35", lw=0.9, ls=":")
         end = _t_end([tr0, tr1])
-        _decorate(top, c.gust_width, r"$C_L$ [-]" if j == 0 else "", t_end=end)
+        _decorate(top, c.gust_width, r"$C_L$ [-]" if j == 0 else "", xlabel=False, t_end=end)
         _decorate(zoom, c.gust_width, r"$C_L - C_{L,\mathrm{ref}}$ [-]" if j == 0 else "", t_end=end)
         top.set_title(f"({'abcd'[j]}) W = {c.gust_width:g}c, GR = {c.gust_ratio:g}")
         zoom.set_title("optimal manoeuvre, magnified")
@@ -373,11 +372,14 @@ def _clip_spikes(ax, series: list[tuple[str, np.ndarray, np.ndarray]], what: str
     ax.set_ylim(lo - pad, hi + pad)
     clipped = []
     for label, t, y in series:
-        if not y.size:
+        out = np.flatnonzero((y > hi + pad) | (y < lo - pad))
+        if not out.size:
             continue
-        k = int(np.argmax(np.abs(np.nan_to_num(y))))
-        if y[k] > hi + pad or y[k] < lo - pad:
-            clipped.append(f"{label}: {what} reaches {y[k]:.4g} {unit} at t* = {t[k]:.3g}")
+        k = out[np.argmax(np.abs(y[out]))]
+        steps = np.diff(t)[np.minimum(out, t.size - 2)]
+        clipped.append(f"{label}: {out.size} sample{'s' if out.size > 1 else ''} off the axis, up to "
+                       f"{what} = {y[k]:.4g} {unit} at t* = {t[k]:.3g}, on grid steps as short as "
+                       f"Δt* = {steps.min():.1g}")
     return ("the axis is zoomed past isolated spikes (" + "; ".join(clipped) + ")") if clipped else None
 
 
@@ -456,6 +458,15 @@ def _states(ctx: _Context) -> list[FigureBlock]:
     return [FigureBlock("states", title, caption, fig, height, notes)]
 
 
+def _pitch_axis_colors(axes: list[float]) -> dict[float, Any]:
+    """Pitch axes are ordered (leading edge to mid-chord): a sequential map, dark to light."""
+    import matplotlib
+
+    cmap = matplotlib.colormaps["plasma"]
+    n = max(len(axes) - 1, 1)
+    return {xc: cmap(0.78 * i / n) for i, xc in enumerate(axes)}
+
+
 def _pitch_axis(ctx: _Context) -> list[FigureBlock]:
     title = "Optimal manoeuvres about different pitch axes (cf. paper Fig. 7)"
     combos: dict[tuple, list[CaseInfo]] = {}
@@ -470,7 +481,7 @@ def _pitch_axis(ctx: _Context) -> list[FigureBlock]:
         notes.append(f"{len(keys) - 4} further gust cases with several pitch axes are not drawn")
         keys = keys[:4]
     all_axes = sorted({c.pitch_axis for k in keys for c in combos[k]})
-    colors = {xc: _AXIS_COLORS[i % len(_AXIS_COLORS)] for i, xc in enumerate(all_axes)}
+    colors = _pitch_axis_colors(all_axes)
     if len(keys) == 1:                         # one gust case: u and theta side by side
         height = 3.4
         fig, gs = _new_figure(height, 1, 2)
@@ -551,7 +562,8 @@ def _gain_sweep(ctx: _Context) -> list[FigureBlock]:
         case_of = {c.case: c for c in ctx.cases}
         order = sorted(setups, key=lambda s: (not math.isclose(case_of[s[0]].gust_ratio, 0.5),
                                               not math.isclose(case_of[s[0]].gust_width, 3.0), s[1]))
-        traced = order[:3]
+        traced = sorted(order[:3], key=lambda s: (case_of[s[0]].gust_ratio, case_of[s[0]].gust_width, s[1]))
+        order = traced + order[3:]
         notes: list[str] = []
         if len(order) > 3:
             more = len(order) - 3

@@ -63,7 +63,7 @@ table.params td:first-child, table.params td:nth-child(3) { white-space: nowrap;
 figure { margin: 1.2rem 0 2rem; }
 figure img { display: block; max-width: 100%; height: auto; }
 figcaption { font-size: 0.9rem; color: #333; max-width: 68rem; margin-top: 0.3rem; }
-.note { color: var(--bad); font-size: 0.88rem; }
+.note { color: #7a4f00; font-size: 0.88rem; }
 footer { margin-top: 3rem; font-size: 0.82rem; color: var(--muted); border-top: 1px solid var(--rule);
          padding-top: 0.6rem; }
 """
@@ -124,7 +124,7 @@ def _score_table(t: ScoreTable, colors: dict[str, Any], idx: int) -> str:
 
 
 def _figure(block: FigureBlock, png: tuple[bytes, int, int] | None, number: int) -> str:
-    notes = "".join(f"<p class='note'>{_e(n)}</p>" for n in block.notes)
+    notes = "".join(f"<p class='note'>Note: {_e(n)}</p>" for n in block.notes)
     img = ""
     if png is not None:
         data, w, h = png

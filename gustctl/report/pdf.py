@@ -376,12 +376,11 @@ def _figure_page(block: FigureBlock, number: int, header: str):
              fontsize=13, weight="bold", va="baseline")
     y = TITLE_HEIGHT + min(height, _H - TITLE_HEIGHT - FOOT_HEIGHT) + 0.25   # inches from the top
     chars = int((_W - 2 * MARGIN_X) / _width("abcdefghij klmnopqrstuvwxyz", 9) * 27)
-    lines = textwrap.wrap(block.caption, chars) if block.caption else []
+    lines = [(line, "0.15") for line in (textwrap.wrap(block.caption, chars) if block.caption else [])]
     for note in block.notes:
-        lines += textwrap.wrap(f"Note: {note}", chars)
-    for k, line in enumerate(lines):
-        fig.text(MARGIN_X / _W, 1 - (y + 0.16 * k) / _H, mpl_text(line), fontsize=9, va="baseline",
-                 color="0.15" if not line.startswith("Note:") else "#b3261e")
+        lines += [(line, "#7a4f00") for line in textwrap.wrap(f"Note: {note}", chars)]
+    for k, (line, color) in enumerate(lines):
+        fig.text(MARGIN_X / _W, 1 - (y + 0.16 * k) / _H, mpl_text(line), fontsize=9, va="baseline", color=color)
     return fig
 
 
