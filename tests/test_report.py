@@ -304,3 +304,18 @@ def test_cli_report_errors_name_the_directory(tmp_path, capsys):
                                                     "failures": []}))
     with pytest.raises(ReportError, match=r"rows\[0\]: missing"):
         write_report(empty)
+
+
+def test_parallel_pdf_failure_surfaces_in_the_caller(results_dir, tmp_path, monkeypatch):
+    import gustctl.report.pdf as pdf_mod
+
+    copy = tmp_path / "copy"
+    shutil.copytree(results_dir, copy)
+
+    def broken(*a, **k):
+        raise RuntimeError("pdf writer broke")
+
+    monkeypatch.setattr(pdf_mod, "write_pdf", broken)       # inherited by the forked child, which fails
+    with pytest.raises(RuntimeError, match="pdf writer broke"):
+        write_report(copy, parallel=True)
+    assert (copy / "index.html").exists()
