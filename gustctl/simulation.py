@@ -110,6 +110,19 @@ def _share_steps(lengths: np.ndarray, n: int) -> np.ndarray:
 GRIDS = ("graded", "aligned", "uniform")
 
 
+def _grade(tau: np.ndarray, at_start: bool, at_end: bool) -> np.ndarray:
+    """Map uniform ``tau`` in [0, 1] so that steps shrink like ``tau`` (quadratic grading)
+    towards the ends that are gust events: smoothstep ``3 tau^2 - 2 tau^3`` for both ends,
+    ``tau^2`` or ``tau (2 - tau)`` for one."""
+    if at_start and at_end:
+        return tau * tau * (3.0 - 2.0 * tau)
+    if at_start:
+        return tau * tau
+    if at_end:
+        return tau * (2.0 - tau)
+    return tau
+
+
 def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = None,
               tf: float | None = None, *, spacing: str = "graded") -> TimeGrid:
     """The grid of ``N`` steps on the plant's horizon ``[0, t_exit + 5 tau1]`` (or ``[t0, tf]``).
@@ -123,20 +136,22 @@ def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = Non
         Horizon [s]; default :attr:`Plant.horizon`.
     spacing : {"graded", "aligned", "uniform"}
         ``"graded"`` (default): nodes at the gust events and, within each piece
-        between events, steps graded towards both ends as
-        ``t = a + L (tau - sin(2 pi tau)/(2 pi))`` for uniform ``tau`` (steps shrink
-        like ``tau^2`` at an event); ``"aligned"``: nodes at the events, uniform
-        within pieces; ``"uniform"``: equal steps. If ``N`` is smaller than the
-        number of pieces the grid is uniform.
+        between events, steps graded quadratically towards the ends that are events
+        (``t = a + L g(tau)`` for uniform ``tau`` with ``g = 3 tau^2 - 2 tau^3``, or
+        ``tau^2`` / ``tau (2 - tau)`` when only one end is an event: the step next to an
+        event is about ``3 L / m^2`` for ``m`` steps in the piece, the largest 1.5 to 2
+        times the uniform step); ``"aligned"``: nodes at the events, uniform within
+        pieces; ``"uniform"``: equal steps. If ``N`` is smaller than the number of
+        pieces the grid is uniform.
 
     Notes
     -----
     Where a gust edge leaves the trailing edge, ``G_dot`` behaves like
     ``(t_e - t)^(3/2)`` (the chord measure ``d theta0 = dx / (b sin theta0)`` is
     singular there), a property of the model, not of the quadrature. RK4 on a
-    uniform or merely aligned grid then converges at order 2.5; the cubic grading
-    restores 4th order (``tests/test_simulation.py``). Sampled-data controllers
-    with a fixed sample rate want ``"uniform"``.
+    uniform or merely aligned grid then converges at order 2.5; quadratic grading
+    (mesh exponent 2, the smallest that suits a ``t^(3/2)`` singularity for a
+    4th-order method) restores 4th order (``tests/test_simulation.py``).
     """
     if spacing not in GRIDS:
         raise ValueError(f"spacing must be one of {', '.join(GRIDS)}, got {spacing!r}")
@@ -154,11 +169,12 @@ def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = Non
         edges, lengths = np.array([t0, tf]), np.array([span])
     counts = _share_steps(lengths, n)
     graded = spacing == "graded" and lengths.size < n
+    is_event = lambda t: bool(np.any(np.abs(events - t) <= 1e-9 * span))  # noqa: E731
     pieces = []
     for a, b, m in zip(edges[:-1], edges[1:], counts):
         tau = np.linspace(0.0, 1.0, m + 1)[:-1]
         if graded:
-            tau = tau - np.sin(2.0 * math.pi * tau) / (2.0 * math.pi)
+            tau = _grade(tau, is_event(a), is_event(b))
         pieces.append(a + (b - a) * tau)
     t = np.concatenate([*pieces, [tf]])
     dt = np.diff(t)
