@@ -144,6 +144,7 @@ class Trajectory:
         with open(tmp, "wb") as fh:
             np.savez(fh, header=np.array(head), **{k: np.asarray(getattr(self, k), float)
                                                      for k in ARRAY_FIELDS})
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
 
     @classmethod
@@ -180,6 +181,15 @@ def json_text(data: Any) -> str:
     return json.dumps(_jsonable(data), allow_nan=False) + "\n"
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _current_umask()
+
+
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
     path = Path(path)
@@ -188,6 +198,7 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o666 & ~_UMASK)        # mkstemp makes 0600; give the file normal permissions
         os.replace(tmp, path)
     except BaseException:
         try:

@@ -51,8 +51,9 @@ from .spec import CaseSpec, StudySpec
 __all__ = ["Task", "StudyResult", "plan_tasks", "execute_task", "execute_chunk", "run_study", "EXECUTORS",
            "CACHE_SCHEMA"]
 
-#: Bumped when the meaning of a cached trajectory changes.
-CACHE_SCHEMA = 1
+#: Part of every task key: bump it whenever a change to the numerics (grid, integrator,
+#: solvers, controllers) changes what a task computes, so that old caches are not reused.
+CACHE_SCHEMA = 2
 EXECUTORS = ("local", "dask")
 
 
