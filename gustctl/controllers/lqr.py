@@ -71,7 +71,7 @@ class LQRController(Controller):
         Intensity of the disturbance random walk, > 0: ``G_dot`` for ``"ramp"`` [m/s^2.5],
         ``G`` for ``"walk"`` [m/s^1.5]. Default 0.1: the trade-off between
         following the gust (larger) and rejecting lift-sensor noise (smaller); tuned on
-        GR = 0.5, W = 3c with ``noise_cl = 0.01`` (``studies/noise_lqr_vs_proportional.py``).
+        GR = 0.5, W = 3c with ``noise_cl = 0.01`` (see ``studies/noise.toml``).
     model_noise : float
         Process-noise intensity on the plant states (model error) [state units/s^0.5], >= 0.
         Default 1e-4.

@@ -1,0 +1,57 @@
+"""Run a study (cached) and export its report figures as PNG files.
+
+The paper's figures come from the same machinery as everything else: the study
+runner computes (or takes from its cache) every trajectory, and the report's
+figure builders draw them. This script only saves those figures one by one:
+
+    python studies/export_figures.py                      # studies/paper.toml -> reports/figures/paper_*.png
+    python studies/export_figures.py studies/noise.toml   # -> reports/figures/noise_*.png
+    python studies/export_figures.py STUDY.toml --out DIR --figures FIGDIR
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def export(study_path: Path, out: Path | None, figures_dir: Path) -> list[Path]:
+    """Run the study into ``out`` (default ``reports/<name>``) and save its figures."""
+    from gustctl.plotting import save, use_agg
+
+    use_agg()
+    from gustctl.report.figures import build_figures
+    from gustctl.report.results import load_results
+    from gustctl.study import default_out_dir, load_study, run_study
+
+    spec = load_study(study_path)
+    out = out or default_out_dir(spec, ROOT / "reports")
+    result = run_study(spec, out, report=False)
+    if not result.ok:
+        print(f"warning: {len(result.failures)} case(s) failed; see {out / 'results.json'}")
+    written = []
+    for block in build_figures(load_results(out)):
+        if block.figure is None:
+            print(f"skipped {block.key}: {'; '.join(block.notes)}")
+            continue
+        path = figures_dir / f"{spec.name}_{block.key}.png"
+        save(block.figure, path)
+        written.append(path)
+        print(f"wrote {path}  ({block.title})")
+    return written
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("study", nargs="?", default=str(ROOT / "studies" / "paper.toml"), help="study file")
+    ap.add_argument("--out", type=Path, help="results directory (default: reports/<study name>)")
+    ap.add_argument("--figures", type=Path, default=ROOT / "reports" / "figures", help="where the PNGs go")
+    args = ap.parse_args()
+    args.figures.mkdir(parents=True, exist_ok=True)
+    export(Path(args.study), args.out, args.figures)
+
+
+if __name__ == "__main__":
+    main()
