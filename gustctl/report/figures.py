@@ -676,11 +676,31 @@ def _gain_sweep(ctx: _Context) -> list[FigureBlock]:
                    "(c)-(e) scores against the optimum: efficiency (1 = optimal, 0 = no better than no control), "
                    "J/J* and the distance of u from the optimal u*. Open markers: J below J* only because the "
                    "run misses the terminal constraints θ(tf) = θ_ref, θ̇(tf) = 0 - not an improvement on the "
-                   "optimum.")
+                   "optimum." + _within_caption(setups, labels, value, case_of, key))
         suffix = "" if len(sweeps) == 1 else f"-{n}"
         t = title if len(sweeps) == 1 else f"{title}: {group}"
         blocks.append(FigureBlock(f"gain_sweep{suffix}", t, caption, fig, height, notes))
     return blocks
+
+
+#: The distance ||u - u*|| / ||u*|| below which a swept controller "reaches" the optimum.
+WITHIN = 0.05
+
+
+def _within_caption(setups, labels, value, case_of, key) -> str:
+    """Sentence naming, per case, the smallest swept value from which ||u - u*||/||u*|| <= 5 %."""
+    parts = []
+    for s, rows in setups.items():
+        by_label = {str(r["controller"]): r for r in rows}
+        pts = sorted((value[lab], by_label[lab]["u_distance"]) for lab in labels if lab in by_label)
+        first = None
+        for i, (v, _) in enumerate(pts):
+            if all(d <= WITHIN for _, d in pts[i:]):
+                first = v
+                break
+        name = case_of[s[0]].title.split(", x_C")[0] + ("" if not s[1] else f", σ = {s[1]:g}")
+        parts.append(f"{name}: from {key} = {first:g}" if first is not None else f"{name}: not reached")
+    return f" u within {WITHIN:.0%} of u* (and staying there): " + "; ".join(parts) + "."
 
 
 def _sweep_label(controller: str, key: str) -> str:
