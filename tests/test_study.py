@@ -227,3 +227,24 @@ def test_cli_run_list_and_errors(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.toml" in err and "cases" in err
     assert main(["run"]) == 2
+
+
+def test_progress_bar_only_on_a_terminal():
+    import io
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    quiet = io.StringIO()
+    bar = runner_mod._Progress(3, stream=quiet)
+    bar.update(True)
+    bar.close()
+    assert quiet.getvalue() == ""
+    tty = Tty()
+    bar = runner_mod._Progress(3, stream=tty)
+    bar.update(True)
+    bar.update(False)
+    bar.close()
+    out = tty.getvalue()
+    assert "2/3 done, 1 failed" in out and "s left" in out and out.endswith("\n")
