@@ -253,11 +253,6 @@ def _controller_meta(controller: Controller) -> dict[str, Any]:
             "uses_gust_foreknowledge": controller.uses_gust_foreknowledge}
 
 
-def _subgrid(grid: TimeGrid, i: int, j: int) -> TimeGrid:
-    return TimeGrid(grid.t[i:j + 1], grid.dt[i:j], grid.G[i:j + 1], grid.G_dot[i:j + 1],
-                    grid.G_mid[i:j], grid.G_dot_mid[i:j])
-
-
 def _diverged(name: str, t: float, why: str, runs=(0,)) -> ClosedLoopDiverged:
     return ClosedLoopDiverged(f"closed loop with controller {name!r} diverged at t = {t:.6g} s: {why}",
                               t, runs)
@@ -363,33 +358,39 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
     CL = np.empty(n + 1)
     AL = np.empty(n + 1)
     cost = 0.0
-    x = np.array(x0, dtype=float)
-    X[0] = x
+    th, thd, q = (float(v) for v in x0)
+    X[0] = (th, thd, q)
     u_prev = 0.0
     theta_ref = plant.params.theta_ref
+    ref = plant.cl_ref
     bounds = [*plan.samples.tolist(), n]
+    G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (g.G, g.G_dot, g.G_mid, g.G_dot_mid, g.t, g.dt))
     controller.reset(1)
     y = np.empty((1, 3))
     for j in range(plan.samples.size):
         i, i_next = bounds[j], bounds[j + 1]
-        t = float(g.t[i])
-        y[0, 0] = mgk_terms(c, x[0], x[1], x[2], u_prev, float(g.G[i]), float(g.G_dot[i]), math).cl
-        y[0, 1:] = x[:2]
+        t = tt[i]
+        # C_L is measured while the previous command is still held (added mass D u_prev).
+        y[0] = (mgk_terms(c, th, thd, q, u_prev, G[i], Gd[i], math).cl, th, thd)
         y += noise[j]
         u = float(controller.command(t, y)[0])
-        if not (abs(u) <= U_LIMIT and abs(x[0] - theta_ref) <= THETA_LIMIT):
-            raise _diverged(controller.name, t, f"u = {u:.3g} rad/s^2, theta = {x[0]:.3g} rad "
+        if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT):
+            raise _diverged(controller.name, t, f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad "
                             f"(sample {j + 1} of {plan.samples.size})")
         try:
-            run = rk4_run(plant, _subgrid(g, i, i_next), x, u_steps=[u] * (i_next - i))
-        except FloatingPointError as exc:
-            raise _diverged(controller.name, t, str(exc)) from None
-        X[i + 1:i_next + 1] = run.x[1:]
-        U[i:i_next], CL[i:i_next], AL[i:i_next] = run.u[:-1], run.cl[:-1], run.alpha_eff[:-1]
-        cost += run.cost
-        x = run.x[-1].copy()
+            for k in range(i, i_next):            # zero-order hold until the next sample
+                th1, thd1, q1, dcost, r1, _ = rk4_held_step(
+                    c, th, thd, q, u, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, math)
+                U[k], CL[k], AL[k] = u, r1.cl, r1.alpha_eff
+                cost += dcost
+                th, thd, q = th1, thd1, q1
+                X[k + 1] = (th, thd, q)
+        except (OverflowError, ValueError) as exc:
+            raise _diverged(controller.name, t, f"simulation diverged: {exc}") from None
+        if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
+            raise _diverged(controller.name, t, "simulation diverged (non-finite state)")
         u_prev = u
-    r = mgk_terms(c, x[0], x[1], x[2], u_prev, float(g.G[n]), float(g.G_dot[n]), math)
+    r = mgk_terms(c, th, thd, q, u_prev, G[n], Gd[n], math)
     U[n], CL[n], AL[n] = u_prev, r.cl, r.alpha_eff
     return RK4Result(X, U, CL, AL, cost)
 
