@@ -29,7 +29,7 @@ A study is a TOML file (see ``studies/*.toml``)::
     noise = [0.0]                       # std of the C_L sensor noise
     noise_theta = 0.0                   # std of the theta encoder noise [rad]
     noise_theta_dot = 0.0               # [rad/s]
-    sample_rate = 0                     # Hz; 0 = continuous where possible
+    sample_rate = 0                     # Hz; 0 = continuous when noise-free, else one sample per grid step
     seeds = [0]                         # noise seeds (several: mean and spread are reported)
     controllers = ["P"]                 # labels or names to run here (default: all)
 
