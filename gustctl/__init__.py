@@ -14,7 +14,7 @@ from importlib import import_module as _import_module
 from .gusts import (GUSTS, GustProfile, NoGust, OneMinusCosineGust, SineSquaredGust, TabulatedGust,
                     TopHatGust, make_gust)
 from .params import MGKParams, preset, xu2022
-from .plant import Plant
+from .plant import Plant, case_plant
 from .simulation import TimeGrid, simulate, time_grid
 from .trajectory import Trajectory
 
@@ -31,7 +31,7 @@ _LAZY = {
 }
 
 __all__ = [
-    "MGKParams", "xu2022", "preset", "Plant", "GustProfile", "SineSquaredGust", "TopHatGust",
+    "MGKParams", "xu2022", "preset", "Plant", "case_plant", "GustProfile", "SineSquaredGust", "TopHatGust",
     "OneMinusCosineGust", "TabulatedGust", "NoGust", "GUSTS", "make_gust", "simulate", "time_grid",
     "TimeGrid", "Trajectory", "__version__", *_LAZY,
 ]

@@ -25,10 +25,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .gusts import GustProfile, NoGust
-from .params import MGKParams
+from .gusts import GustProfile, NoGust, make_gust
+from .params import MGKParams, preset
 
-__all__ = ["Plant", "MGKTerms", "MGKJacobians", "mgk_terms", "mgk_jacobians"]
+__all__ = ["Plant", "case_plant", "MGKTerms", "MGKJacobians", "mgk_terms", "mgk_jacobians"]
 
 
 class MGKTerms(NamedTuple):
@@ -279,3 +279,32 @@ class Plant:
 
         return control.nlsys(updfcn, outfcn, inputs=["u"], outputs=["cl", "theta", "theta_dot"],
                              states=["theta", "theta_dot", "q"], name=name)
+
+
+def case_plant(gust_ratio: float = 1.25, gust_width: float = 3.0, pitch_axis: float = 0.25,
+               gust: str = "sine-squared", *, preset_name: str = "xu2022",
+               overrides: dict[str, Any] | None = None, **gust_options: Any) -> Plant:
+    """A plant for a case given the way papers and studies state it.
+
+    Parameters
+    ----------
+    gust_ratio : float
+        ``GR = V_max / U`` [-].
+    gust_width : float
+        Gust width in **chords**.
+    pitch_axis : float
+        Pitch-axis position in **chords** from the leading edge.
+    gust : str
+        Profile name (see :data:`gustctl.gusts.GUSTS`).
+    preset_name : str
+        Parameter preset; ``overrides`` are applied to it.
+    **gust_options
+        Profile options (``edge`` for ``top-hat``).
+
+    Raises
+    ------
+    ValueError
+        For a bad value, naming it (widths are checked in metres by the gust).
+    """
+    params = preset(preset_name, **{**(overrides or {}), "pitch_axis": pitch_axis})
+    return Plant(params, make_gust(gust, gust_ratio=gust_ratio, width=gust_width * params.chord, **gust_options))

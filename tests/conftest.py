@@ -10,8 +10,7 @@ def params():
 
 
 def paper_plant(gust_ratio=1.25, width_chords=3.0, pitch_axis=0.25, profile="sine-squared", **opts):
-    p = g.xu2022(pitch_axis=pitch_axis)
-    return g.Plant(p, g.make_gust(profile, gust_ratio=gust_ratio, width=width_chords * p.chord, **opts))
+    return g.case_plant(gust_ratio, width_chords, pitch_axis, profile, **opts)
 
 
 @pytest.fixture

@@ -6,9 +6,9 @@ import argparse
 import sys
 from typing import Any
 
-from ..gusts import GUSTS, make_gust
-from ..params import PRESETS, preset
-from ..plant import Plant
+from ..gusts import GUSTS
+from ..params import PRESETS
+from ..plant import Plant, case_plant
 from ..simulation import DEFAULT_STEPS
 from . import UsageError
 from .types import integer, number
@@ -38,14 +38,9 @@ def plant_from_args(args: argparse.Namespace) -> Plant:
     if not args.gust_width > 0:
         raise UsageError(f"--gust-width must be > 0 chords, got {args.gust_width:g}")
     try:
-        params = preset(args.preset, pitch_axis=args.pitch_axis)
-    except ValueError as exc:
-        raise UsageError(f"--pitch-axis: {exc}") from None
-    try:
-        gust = make_gust(args.gust, gust_ratio=args.gust_ratio, width=args.gust_width * params.chord)
+        return case_plant(args.gust_ratio, args.gust_width, args.pitch_axis, args.gust, preset_name=args.preset)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    return Plant(params, gust)
 
 
 def case_meta(args: argparse.Namespace) -> dict[str, Any]:

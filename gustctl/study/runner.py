@@ -125,13 +125,10 @@ def plan_tasks(study: StudySpec) -> tuple[list[Task], list[dict[str, Any]]]:
 
 
 def _build_plant(p: dict[str, Any]):
-    from ..gusts import make_gust
-    from ..params import preset
-    from ..plant import Plant
+    from ..plant import case_plant
 
-    params = preset(p["preset"], **{**p["overrides"], "pitch_axis": p["pitch_axis_chords"]})
-    gust = make_gust(p["gust"], gust_ratio=p["gust_ratio"], width=p["gust_width_chords"] * params.chord)
-    return Plant(params, gust)
+    return case_plant(p["gust_ratio"], p["gust_width_chords"], p["pitch_axis_chords"], p["gust"],
+                      preset_name=p["preset"], overrides=p["overrides"])
 
 
 def execute_task(kind: str, payload: dict[str, Any]) -> dict[str, Any]:
