@@ -8,27 +8,18 @@ closed loop at K = 1000 <= 3x open loop; 1000 noisy closed-loop runs < 10 s.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from _common import median_time as _median_time
 
-import gustctl as g  # noqa: E402
-from gustctl.closedloop import Sensors, simulate_batch, simulate_closed_loop  # noqa: E402
-from gustctl.controllers import ProportionalController  # noqa: E402
-from gustctl.simulation import simulate, time_grid  # noqa: E402
+import gustctl as g
+from gustctl.closedloop import Sensors, simulate_batch, simulate_closed_loop
+from gustctl.controllers import ProportionalController
+from gustctl.simulation import simulate, time_grid
 
 
 def median_time(fn, repeat):
-    fn()                                         # warm-up
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return _median_time(fn, repeat, warmup=True)[0]
 
 
 def main(argv=None) -> int:
@@ -36,8 +27,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--steps", type=int, default=1000)
     args = ap.parse_args(argv)
-    p = g.xu2022()
-    pl = g.Plant(p, g.make_gust("sine-squared", gust_ratio=0.5, width=3 * p.chord))
+    pl = g.case_plant(0.5, 3.0, 0.25)
     grid = time_grid(pl, args.steps)
     ctrl = ProportionalController(gain=1000.0)
     t_open = median_time(lambda: simulate(pl, grid=grid), args.repeat)
@@ -47,8 +37,7 @@ def main(argv=None) -> int:
     t_open_u = median_time(lambda: simulate(pl, grid=ugrid), args.repeat)
     sampled = Sensors(noise_cl=0.01, sample_rate=rate)
     t_samp = median_time(lambda: simulate_closed_loop(pl, ctrl, ugrid, sensors=sampled), args.repeat)
-    p5 = g.xu2022(pitch_axis=0.5)
-    pl5 = g.Plant(p5, g.make_gust("sine-squared", gust_ratio=0.5, width=3 * p5.chord))
+    pl5 = g.case_plant(0.5, 3.0, 0.5)
     grid5 = time_grid(pl5, args.steps)
     t_open5 = median_time(lambda: simulate(pl5, grid=grid5), args.repeat)
     t_cont5 = median_time(lambda: simulate_closed_loop(pl5, ProportionalController(gain=1000.0), grid5),

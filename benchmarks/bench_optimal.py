@@ -19,36 +19,22 @@ CasADi is an optional extra: ``pip install -e .[bench]`` (or ``pip install casad
 from __future__ import annotations
 
 import argparse
-import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from _common import median_time
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import gustctl as g  # noqa: E402
-from gustctl.optimal import solve_optimal  # noqa: E402
-from gustctl.plant import mgk_terms  # noqa: E402
-from gustctl.simulation import rk4_run, simulate, time_grid  # noqa: E402
+import gustctl as g
+from gustctl.optimal import solve_optimal
+from gustctl.plant import mgk_terms
+from gustctl.simulation import rk4_run, simulate, time_grid
 
 CASES = ([(gr, w, 0.25) for w in (1.0, 3.0, 5.0) for gr in (0.25, 0.5, 0.75, 1.0, 1.25)]
          + [(0.5, 3.0, 0.0), (0.5, 3.0, 0.5)])
 
 
 def case_plant(gr, w, xc):
-    p = g.xu2022(pitch_axis=xc)
-    return g.Plant(p, g.make_gust("sine-squared", gust_ratio=gr, width=w * p.chord))
-
-
-def median_time(fn, repeats):
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+    return g.case_plant(gr, w, xc)
 
 
 # ---- CasADi + IPOPT, multiple shooting on the same RK4/ZOH grid -----------------------------

@@ -12,10 +12,9 @@ and the largest Jacobian mismatch against complex step at random states.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
+from _common import median_time as _median_time
 from scipy.integrate import solve_ivp
 
 import gustctl as g
@@ -23,8 +22,7 @@ from gustctl.plant import mgk_terms
 
 
 def plant(gr, w, xc):
-    p = g.xu2022(pitch_axis=xc)
-    return g.Plant(p, g.SineSquaredGust(gr, w * p.chord))
+    return g.case_plant(gr, w, xc)
 
 
 def orders(pl, spacing, ns=(250, 500, 1000, 2000)):
@@ -35,12 +33,7 @@ def orders(pl, spacing, ns=(250, 500, 1000, 2000)):
 
 
 def median_time(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    return _median_time(fn, repeats)[0]
 
 
 def jacobian_mismatch(n_points=300, seed=1):
