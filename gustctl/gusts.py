@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .params import check_range
+from .validation import check_range
 
 __all__ = [
     "GustProfile", "SineSquaredGust", "TopHatGust", "OneMinusCosineGust", "TabulatedGust",

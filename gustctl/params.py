@@ -13,38 +13,9 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Mapping
 
-__all__ = ["MGKParams", "xu2022", "PRESETS", "preset", "check_finite", "check_range"]
+from .validation import check_finite, check_range
 
-
-def check_finite(name: str, value: Any) -> float:
-    """Return ``value`` as a float, or raise ``ValueError`` naming ``name``."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return x
-
-
-def check_range(name: str, value: Any, *, gt: float | None = None, ge: float | None = None,
-                lt: float | None = None, le: float | None = None, unit: str = "") -> float:
-    """Validate a finite scalar against open/closed bounds.
-
-    Raises ``ValueError`` with a message naming the field, the bad value and
-    the allowed range, e.g. ``"tau1 must be > 0 s, got -1.0"``.
-    """
-    x = check_finite(name, value)
-    u = f" {unit}" if unit else ""
-    if gt is not None and not x > gt:
-        raise ValueError(f"{name} must be > {gt:g}{u}, got {value!r}")
-    if ge is not None and not x >= ge:
-        raise ValueError(f"{name} must be >= {ge:g}{u}, got {value!r}")
-    if lt is not None and not x < lt:
-        raise ValueError(f"{name} must be < {lt:g}{u}, got {value!r}")
-    if le is not None and not x <= le:
-        raise ValueError(f"{name} must be <= {le:g}{u}, got {value!r}")
-    return x
+__all__ = ["MGKParams", "xu2022", "PRESETS", "preset"]
 
 
 @dataclass(frozen=True)

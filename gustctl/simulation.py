@@ -24,7 +24,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .params import check_range
+from .validation import check_range
 from .plant import Plant, mgk_terms
 from .trajectory import Trajectory
 

@@ -6,16 +6,15 @@ Used alike by the CLI, the study cache and the reports.
 from __future__ import annotations
 
 import json
-import math
 import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Trajectory", "ARRAY_FIELDS", "write_json_atomic", "write_text_atomic", "json_text"]
+from .fileio import atomic_path, jsonable, write_json_atomic
+
+__all__ = ["Trajectory", "ARRAY_FIELDS"]
 
 #: Arrays sampled on the time grid, with their units.
 ARRAY_FIELDS: dict[str, str] = {
@@ -107,7 +106,7 @@ class Trajectory:
         d["cl_ref"] = float(self.cl_ref)
         d["terminal_error"] = [float(v) for v in self.terminal_error]
         d["units"] = dict(ARRAY_FIELDS, cost="s", terminal_error="[rad, rad/s]")
-        d["meta"] = _jsonable(self.meta)
+        d["meta"] = jsonable(self.meta)
         return d
 
     @classmethod
@@ -124,7 +123,7 @@ class Trajectory:
         """Write the JSON form atomically (``extra`` keys are added at top level)."""
         d = self.to_dict()
         if extra:
-            d.update(_jsonable(extra))
+            d.update(jsonable(extra))
         write_json_atomic(path, d)
 
     @classmethod
@@ -137,15 +136,10 @@ class Trajectory:
         """Write arrays and a JSON header into one ``.npz`` file."""
         head = json.dumps({"cost": float(self.cost), "cl_ref": float(self.cl_ref),
                            "terminal_error": [float(v) for v in self.terminal_error],
-                           "meta": _jsonable(self.meta)})
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        with open(tmp, "wb") as fh:
+                           "meta": jsonable(self.meta)})
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, header=np.array(head), **{k: np.asarray(getattr(self, k), float)
                                                      for k in ARRAY_FIELDS})
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, path)
 
     @classmethod
     def from_npz(cls, path: str | os.PathLike) -> "Trajectory":
@@ -153,61 +147,3 @@ class Trajectory:
         with np.load(path, allow_pickle=False) as z:
             head = json.loads(str(z["header"]))
             return cls.from_dict({**head, **{k: z[k] for k in ARRAY_FIELDS}})
-
-
-def _jsonable(obj: Any) -> Any:
-    """Convert NumPy scalars/arrays (recursively) to plain Python for JSON; non-finite -> None."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
-        obj = obj.tolist()
-    if isinstance(obj, list) and obj and all(type(v) is float for v in obj):
-        # Fast path for the long float arrays of a trajectory.
-        return obj if math.isfinite(sum(obj)) else [v if math.isfinite(v) else None for v in obj]
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    return obj
-
-
-def json_text(data: Any) -> str:
-    """Strict JSON text of ``data`` (NumPy values converted, non-finite numbers as null)."""
-    return json.dumps(_jsonable(data), allow_nan=False) + "\n"
-
-
-def _current_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _current_umask()
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o666 & ~_UMASK)        # mkstemp makes 0600; give the file normal permissions
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (see :func:`write_text_atomic`)."""
-    write_text_atomic(path, json_text(data))

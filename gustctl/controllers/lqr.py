@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from ..params import check_range
+from ..validation import check_range
 from .base import Controller
 
 __all__ = ["LQRController"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..params import check_range
+from ..validation import check_range
 from .base import Controller
 
 __all__ = ["NoControl", "OptimalController"]

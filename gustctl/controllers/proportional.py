@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..params import check_range
+from ..validation import check_range
 from .base import Controller
 
 __all__ = ["ProportionalController", "GainSweep", "gain_sweep"]

@@ -63,7 +63,7 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
     """
     import matplotlib
 
-    from ..trajectory import write_text_atomic
+    from ..fileio import write_text_atomic
     from .figures import STYLE, build_figures, content_bbox, controller_colors
     from .html import render_html
     from .pdf import write_pdf

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from .. import __version__
+from ..fileio import atomic_path
 from .figures import FOOT_HEIGHT, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock, mpl_text
 from .results import StudyResults
 from .tables import SCORE_LEGEND_TEXT, J_COLUMNS, ScoreTable, controller_rows, parameter_rows, run_rows
@@ -399,17 +400,11 @@ def write_pdf(results: StudyResults, tables: list[ScoreTable], blocks: list[Figu
     fig_pages = [_figure_page(b, n, header) for n, b in enumerate(blocks, 1)]
     pages = text_pages + fig_pages
     total = len(pages)
-    tmp = path.with_name(path.name + ".tmp")
     now = _dt.datetime.now(_dt.timezone.utc)
     meta = {"Title": f"{results.name}: gustctl study report", "Creator": f"gustctl {__version__}",
             "Subject": "gust-encounter study: scores against the optimum and figures", "CreationDate": now}
-    try:
-        with PdfPages(tmp, metadata=meta) as pdf:
-            for i, fig in enumerate(pages, 1):
-                fig.text(0.5, 0.25 / _H, f"page {i} of {total}", ha="center", fontsize=8, color="0.35")
-                pdf.savefig(fig)
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(path) as tmp, PdfPages(tmp, metadata=meta) as pdf:
+        for i, fig in enumerate(pages, 1):
+            fig.text(0.5, 0.25 / _H, f"page {i} of {total}", ha="center", fontsize=8, color="0.35")
+            pdf.savefig(fig)
     return total

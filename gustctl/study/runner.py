@@ -44,7 +44,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from .. import __version__
-from ..trajectory import Trajectory, json_text, write_json_atomic, write_text_atomic
+from ..fileio import json_text, write_json_atomic, write_text_atomic
+from ..trajectory import Trajectory
 from .scoring import METRICS, aggregate, score
 from .spec import CaseSpec, StudySpec
 

@@ -1,0 +1,137 @@
+"""One way to write files: atomically, through symlinks, refusing what is not a regular file.
+
+Every file gustctl writes (trajectories, study results, the cache, HTML and PDF reports) goes
+through :func:`atomic_path`: the content is written to a uniquely named temporary file in the
+target's folder and moved over the target with ``os.replace``, so a reader never sees half a
+file and two writers never share a temporary name. A symlink is written through (its target is
+replaced, the link kept); a target that exists but is not a regular file (a device such as
+``/dev/full``, a FIFO, a folder) is refused with :class:`OutputPathError` instead of being
+replaced by a regular file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import stat
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+__all__ = ["OutputPathError", "atomic_path", "write_text_atomic", "write_json_atomic", "json_text",
+           "jsonable", "resolve_output_path"]
+
+
+class OutputPathError(ValueError):
+    """A path cannot be written: not a regular file, its folder missing or not writable."""
+
+
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _current_umask()
+
+
+def resolve_output_path(path: str | os.PathLike, *, make_parents: bool = True) -> Path:
+    """The real file to write for ``path``, checked before any work is done.
+
+    Follows symlinks; refuses an existing target that is not a regular file and a parent that
+    is not a folder (one-line :class:`OutputPathError` naming the path). With ``make_parents``
+    missing folders are created.
+    """
+    raw = Path(path)
+    real = Path(os.path.realpath(raw))
+    try:
+        st = os.stat(real)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise OutputPathError(f"cannot write {str(raw)!r}: {exc.strerror}") from None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+        raise OutputPathError(f"cannot write {str(raw)!r}: it is {kind}")
+    parent = real.parent
+    if parent.exists() and not parent.is_dir():
+        raise OutputPathError(f"cannot write {str(raw)!r}: {str(parent)!r} is not a folder")
+    if not parent.exists():
+        if not make_parents:
+            raise OutputPathError(f"cannot write {str(raw)!r}: folder {str(parent)!r} does not exist")
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputPathError(f"cannot write {str(raw)!r}: cannot create {str(parent)!r}: "
+                                  f"{exc.strerror or exc}") from None
+    if not os.access(parent, os.W_OK):
+        raise OutputPathError(f"cannot write {str(raw)!r}: folder {str(parent)!r} is not writable")
+    return real
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Context manager yielding a unique temporary path; on success it replaces ``path``.
+
+    ``with atomic_path("report.pdf") as tmp: figure.savefig(tmp)``. On an exception the
+    temporary file is removed and ``path`` is untouched. Permissions follow the umask (as for
+    ``open``), not ``mkstemp``'s 0600.
+    """
+    real = resolve_output_path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=real.parent, prefix=f".{real.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OutputPathError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~_UMASK)
+        os.replace(tmp, real)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+
+
+def jsonable(obj: Any) -> Any:
+    """Convert NumPy scalars/arrays (recursively) to plain Python for JSON; non-finite -> None."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    if isinstance(obj, list) and obj and all(type(v) is float for v in obj):
+        # Fast path for the long float arrays of a trajectory.
+        return obj if math.isfinite(sum(obj)) else [v if math.isfinite(v) else None for v in obj]
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def json_text(data: Any) -> str:
+    """Strict JSON text of ``data`` (NumPy values converted, non-finite numbers as null)."""
+    return json.dumps(jsonable(data), allow_nan=False) + "\n"
+
+
+def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (see :func:`atomic_path`)."""
+    write_text_atomic(path, json_text(data))

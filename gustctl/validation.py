@@ -1,0 +1,120 @@
+"""One set of value checks for the whole package: finite numbers, ranges, integers and choices.
+
+Every check returns the cleaned value or raises the caller's error type (``ValueError`` by
+default; the CLI passes ``argparse.ArgumentTypeError``, the study loader its ``StudyError``)
+with one line naming the field, the bad value and what is allowed, e.g.
+``"tau1 must be > 0 s, got -1.0"``. Booleans are never numbers here: ``gain=True`` is refused,
+not read as 1.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+__all__ = ["check_finite", "check_range", "check_integer", "check_choice", "check_bool"]
+
+#: Integers above this are refused by :func:`check_integer` unless a tighter ``le`` is given:
+#: beyond it a count cannot be anything but a typo (and would exhaust memory or loop for ever).
+MAX_INT = 2 ** 53
+
+
+def _bounds_text(gt, ge, lt, le, unit: str) -> str:
+    u = f" {unit}" if unit else ""
+    parts = []
+    if gt is not None:
+        parts.append(f"> {gt:g}")
+    if ge is not None:
+        parts.append(f">= {ge:g}")
+    if lt is not None:
+        parts.append(f"< {lt:g}")
+    if le is not None:
+        parts.append(f"<= {le:g}")
+    return " and ".join(parts) + u
+
+
+def check_finite(name: str, value: Any, *, error: type[Exception] = ValueError) -> float:
+    """Return ``value`` as a finite float, or raise ``error`` naming ``name``.
+
+    Strings that spell a number are accepted (``"0.5"``); booleans are not.
+    """
+    if isinstance(value, bool):
+        raise error(f"{name} must be a finite number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise error(f"{name} must be a finite number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise error(f"{name} must be a finite number, got {value!r}")
+    return x
+
+
+def check_range(name: str, value: Any, *, gt: float | None = None, ge: float | None = None,
+                lt: float | None = None, le: float | None = None, unit: str = "",
+                error: type[Exception] = ValueError) -> float:
+    """Validate a finite scalar against open (``gt``, ``lt``) and closed (``ge``, ``le``) bounds.
+
+    Returns the value as a float. The message names the field, the allowed range with its
+    ``unit`` and the bad value: ``"tau1 must be > 0 s, got -1.0"``.
+    """
+    x = check_finite(name, value, error=error)
+    ok = ((gt is None or x > gt) and (ge is None or x >= ge) and (lt is None or x < lt)
+          and (le is None or x <= le))
+    if not ok:
+        raise error(f"{name} must be {_bounds_text(gt, ge, lt, le, unit)}, got {value!r}")
+    return x
+
+
+def check_integer(name: str, value: Any, *, ge: int | None = None, le: int | None = None,
+                  error: type[Exception] = ValueError) -> int:
+    """Validate an integer (``3``, ``3.0`` or ``"3"``; not ``True``, ``2.5`` or ``1e30``).
+
+    Values above :data:`MAX_INT` are refused even without ``le``.
+    """
+    text = _bounds_text(None, ge, None, le, "")
+    msg = f"{name} must be an integer{' ' + text if text else ''}, got {value!r}"
+    if isinstance(value, bool):
+        raise error(msg)
+    if isinstance(value, str):
+        value = value.strip()
+        try:
+            value = int(value)
+        except ValueError:
+            pass
+    if isinstance(value, int):
+        n = value
+    else:
+        try:
+            x = float(value)
+        except (TypeError, ValueError, OverflowError):
+            raise error(msg) from None
+        if not (math.isfinite(x) and x.is_integer()):
+            raise error(msg)
+        n = int(x)
+    if abs(n) > MAX_INT or (ge is not None and n < ge) or (le is not None and n > le):
+        raise error(msg)
+    return n
+
+
+def check_choice(name: str, value: Any, choices: Iterable[str], *,
+                 error: type[Exception] = ValueError) -> str:
+    """Validate that ``value`` is one of ``choices``; the message lists them."""
+    options = tuple(choices)
+    if value not in options:
+        raise error(f"{name} must be one of {', '.join(map(str, options))}, got {value!r}")
+    return value
+
+
+_TRUE = ("true", "1", "yes", "on")
+_FALSE = ("false", "0", "no", "off")
+
+
+def check_bool(name: str, value: Any, *, error: type[Exception] = ValueError) -> bool:
+    """Validate a boolean: ``True``/``False`` or one of the words true/false, yes/no, on/off, 1/0."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+        return value.strip().lower() in _TRUE
+    if isinstance(value, int) and value in (0, 1):
+        return bool(value)
+    raise error(f"{name} must be true or false, got {value!r}")
