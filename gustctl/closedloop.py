@@ -41,7 +41,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .controllers.base import ClosedLoopDiverged, Controller
+from .controllers.base import Controller
+from .errors import ClosedLoopDiverged
 from .validation import check_range
 from .plant import Plant, mgk_terms
 from .simulation import DEFAULT_STEPS, RK4Result, TimeGrid, make_trajectory, rk4_held_step, rk4_run, time_grid

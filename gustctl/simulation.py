@@ -24,9 +24,10 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .validation import check_range
+from .errors import SimulationDiverged
 from .plant import Plant, mgk_terms
 from .trajectory import Trajectory
+from .validation import check_range
 
 __all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_held_step", "RK4Result", "DEFAULT_STEPS"]
 
@@ -328,10 +329,10 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
                 stage_u[k] = stage_cmd
             th, thd, q = th1, thd1, q1
             if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
-                raise FloatingPointError(f"simulation diverged at t = {tt[k + 1]:.6g} s (step {k + 1} of {n})")
+                raise SimulationDiverged(f"simulation diverged at t = {tt[k + 1]:.6g} s (step {k + 1} of {n})", tt[k + 1])
             X[k + 1] = (th, thd, q)
     except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
-        raise FloatingPointError(f"simulation diverged at t = {tt[k]:.6g} s (step {k + 1} of {n}): {exc}") from None
+        raise SimulationDiverged(f"simulation diverged at t = {tt[k]:.6g} s (step {k + 1} of {n}): {exc}", tt[k]) from None
     u_last = u_seq[-1] if law is None else float(law(tt[n], X[n].copy()))
     rN = mgk_terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
     U[n], CL[n], AL[n] = u_last, rN.cl, rN.alpha_eff

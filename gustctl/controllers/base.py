@@ -8,6 +8,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..errors import ClosedLoopDiverged
+
 __all__ = ["Controller", "ControllerError", "ClosedLoopDiverged", "SENSOR_NAMES"]
 
 #: The sensor channels, in the order of the measurement vector ``y``.
@@ -16,23 +18,6 @@ SENSOR_NAMES = ("cl", "theta", "theta_dot")
 
 class ControllerError(RuntimeError):
     """A controller was misused (e.g. commanded before ``setup``) or returned a bad command."""
-
-
-class ClosedLoopDiverged(FloatingPointError):
-    """The closed loop blew up (non-finite or runaway command or state).
-
-    Attributes
-    ----------
-    t : float
-        Time of detection [s].
-    runs : ndarray
-        Indices of the diverged runs (batch simulations), ``[0]`` for a single run.
-    """
-
-    def __init__(self, message: str, t: float = math.nan, runs: Any = (0,)) -> None:
-        super().__init__(message)
-        self.t = float(t)
-        self.runs = np.atleast_1d(np.asarray(runs, dtype=int))
 
 
 class Controller:
