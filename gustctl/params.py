@@ -46,7 +46,7 @@ class MGKParams:
         Reference lift coefficient [-].
     pitch_axis : float
         Pitch-axis position ``x_C`` in **chords** from the leading edge
-        (0 = leading edge, 0.25 = quarter chord, 0.5 = mid-chord).
+        (0 = leading edge, 0.25 = quarter chord, 0.5 = mid-chord), in [0, 1]: on the chord.
     provenance : mapping
         Where each value comes from (free text per field name).
 
@@ -80,8 +80,10 @@ class MGKParams:
         set_("tau2", check_range("tau2", self.tau2, ge=0, unit="s"))
         set_("sigma", check_range("sigma", self.sigma, gt=0, unit="rad"))
         set_("q_ref", check_range("q_ref", self.q_ref, gt=0, le=1))
-        for name in ("a1", "a2", "alpha0", "theta_ref", "cl_ref", "pitch_axis"):
+        for name in ("a1", "a2", "alpha0", "theta_ref", "cl_ref"):
             set_(name, check_finite(name, getattr(self, name)))
+        set_("pitch_axis", check_range("pitch_axis", self.pitch_axis, ge=0, le=1,
+                                       unit="chords from the leading edge"))
         set_("provenance", MappingProxyType(dict(self.provenance)))
 
     # ---- derived geometry -------------------------------------------------

@@ -33,17 +33,72 @@ def test_simulate_writes_json(tmp_path):
     (["--gust-width", "-1"], "--gust-width must be > 0 chords, got -1"),
     (["--gust-width", "nan"], "--gust-width"),
     (["--steps", "1"], "--steps"),
+    (["--steps", "99999999999999999999999"], "--steps"),
+    (["--steps", "2.5"], "--steps"),
     (["--gust-ratio", "abc"], "--gust-ratio"),
+    (["--pitch-axis", "5"], "--pitch-axis must be >= 0 and <= 1"),
+    (["--pitch-axis", "-3"], "--pitch-axis"),
     (["--gust", "square"], "--gust"),
     (["--controller", "warp-drive"], "warp-drive"),
+    (["--controller", "proportional:gain=true"], "gain"),
+    (["--controller", "proportional:gain=yes"], "gain"),
+    (["--noise-cl", "0.01"], "--noise-cl: controller 'none' reads no sensors"),
+    (["--controller", "optimal", "--sample-rate", "100"], "--sample-rate: controller 'optimal' reads no"),
+    (["--json", "/dev/full"], "--json: cannot write '/dev/full': it is not a regular file"),
 ])
-def test_bad_values_exit_2_with_one_line(argv, words):
-    proc = subprocess.run([sys.executable, "-m", "gustctl", "simulate", *argv], capture_output=True, text=True)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
+def test_bad_values_exit_2_with_one_line(argv, words, capsys):
+    assert main(["simulate", *argv]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
     assert words in lines[0]
-    assert "Traceback" not in proc.stderr
+
+
+def test_usage_errors_from_a_subprocess_have_no_traceback():
+    proc = subprocess.run([sys.executable, "-m", "gustctl", "simulate", "--gust-width", "-1"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == ["gustctl simulate: error: --gust-width must be > 0 chords, got -1"]
+
+
+@pytest.mark.parametrize("make", ["folder", "fifo", "under_a_file"])
+def test_json_target_that_is_not_a_regular_file_is_refused_and_left_alone(tmp_path, make, capsys):
+    import os
+    import stat
+    target = tmp_path / "out.json"
+    if make == "folder":
+        target.mkdir()
+    elif make == "fifo":
+        os.mkfifo(target)
+    else:
+        (tmp_path / "file").write_text("x")
+        target = tmp_path / "file" / "out.json"
+    assert main(["simulate", "--steps", "200", "--json", str(target)]) == 2
+    assert "--json: cannot write" in capsys.readouterr().err
+    if make == "fifo":
+        assert stat.S_ISFIFO(os.stat(target).st_mode)
+    if make == "folder":
+        assert target.is_dir()
+
+
+def test_json_through_a_symlink_keeps_the_link(tmp_path):
+    real = tmp_path / "real.json"
+    real.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(real)
+    assert main(["simulate", "--steps", "200", "--json", str(link)]) == 0
+    assert link.is_symlink()
+    assert json.loads(real.read_text())["cost"] > 0
+
+
+def test_every_help_states_the_exit_codes():
+    from gustctl.cli import EXIT_CODES, build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name, command in sub.choices.items():
+        text = " ".join(command.format_help().split())
+        for status in EXIT_CODES:
+            assert f"{status} " in text.split("exit status:")[1], (name, status)
 
 
 def test_help_on_every_command():

@@ -2,23 +2,42 @@
 
 Each sub-command lives in its own module of this package and provides
 ``add_parser(subparsers)`` (which registers it and sets ``func``). Conventions:
-``--help`` everywhere; bad values exit with status 2 and one line on stderr
-naming the option and the allowed range; no tracebacks for user errors.
+``--help`` everywhere; errors are one line on stderr, never a traceback (set
+``GUSTCTL_DEBUG=1`` to see one), with the exit status of :data:`EXIT_CODES`.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import signal
 import sys
+import traceback
 from typing import Sequence
 
-__all__ = ["main", "UsageError", "Parser"]
+import numpy as np
+
+from ..errors import NumericalError
+
+__all__ = ["main", "UsageError", "Parser", "EXIT_CODES"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("simulate", "optimize", "controllers", "run", "report")
 
-EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_NOT_CONVERGED = 0, 1, 2, 3
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_NUMERICAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+#: Kept for callers of the first release: the numerical-failure status.
+EXIT_NOT_CONVERGED = EXIT_NUMERICAL
+
+#: The exit statuses of every command, as ``--help`` states them.
+EXIT_CODES = {
+    EXIT_OK: "ok",
+    EXIT_FAILURE: "some study cases failed (the rest completed; failures are in the results)",
+    EXIT_USAGE: "bad input: one line on stderr names the value",
+    EXIT_NUMERICAL: "numerical failure: a diverged simulation or an unconverged optimum",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C or SIGTERM); finished work is kept",
+}
+EXIT_CODES_HELP = "exit status: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()) + "."
 
 
 class UsageError(Exception):
@@ -48,27 +67,65 @@ def build_parser() -> Parser:
                 continue            # command not built yet
             raise
         module.add_parser(sub)
+    parser.epilog = EXIT_CODES_HELP
+    for command in sub.choices.values():
+        if not command.epilog:
+            command.epilog = EXIT_CODES_HELP
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gustctl`` console script; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:               # --help, --version, or a bad option (already printed)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    name = f"gustctl {args.command}"
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:
-        print(f"gustctl {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return _fail(name, exc, EXIT_USAGE)
+    except (NumericalError, np.linalg.LinAlgError, OverflowError, ZeroDivisionError, MemoryError) as exc:
+        return _fail(name, exc, EXIT_NUMERICAL)
+    except (ValueError, OSError) as exc:    # bad values, unwritable paths (OutputPathError is a ValueError)
+        if isinstance(exc, BrokenPipeError):
+            return EXIT_FAILURE
+        return _fail(name, exc, EXIT_USAGE)
     except KeyboardInterrupt:
-        print(f"gustctl {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        return EXIT_FAILURE
+        print(f"{name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:                # a bug: one line, and the traceback on request
+        return _fail(name, exc, EXIT_FAILURE, internal=True)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
+
+def _terminate(signum, frame) -> None:
+    """SIGTERM ends a command as Ctrl-C does: finished work is kept, exit status 130."""
+    raise KeyboardInterrupt
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+        text = f"{text}: {exc.filename}"
+    return text
+
+
+def _fail(name: str, exc: BaseException, status: int, *, internal: bool = False) -> int:
+    if os.environ.get("GUSTCTL_DEBUG"):
+        traceback.print_exception(exc)
+    if internal:
+        print(f"{name}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              "(please report it; GUSTCTL_DEBUG=1 shows the traceback)", file=sys.stderr)
+    else:
+        print(f"{name}: error: {_one_line(exc)}", file=sys.stderr)
+    return status
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

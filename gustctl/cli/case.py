@@ -40,7 +40,10 @@ def plant_from_args(args: argparse.Namespace) -> Plant:
     try:
         return case_plant(args.gust_ratio, args.gust_width, args.pitch_axis, args.gust, preset_name=args.preset)
     except ValueError as exc:
-        raise UsageError(str(exc)) from None
+        message = str(exc)
+        if message.startswith("pitch_axis "):
+            message = "--pitch-axis " + message.removeprefix("pitch_axis ")
+        raise UsageError(message) from None
 
 
 def case_meta(args: argparse.Namespace) -> dict[str, Any]:

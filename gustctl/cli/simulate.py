@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from ..simulation import simulate, time_grid
+from ..fileio import resolve_output_path
+from ..simulation import time_grid
 from . import UsageError
 from .case import add_case_options, case_meta, plant_from_args, print_summary
 
@@ -19,31 +20,35 @@ def add_parser(sub) -> None:
     add_case_options(p)
     p.add_argument("--controller", default="none", metavar="SPEC",
                    help="controller: a registered name with optional key=value settings, "
-                        "e.g. none, optimal, proportional:gain=500 (see `gustctl controllers`)")
-    p.add_argument("--json", metavar="PATH", help="write the trajectory as one JSON object to PATH")
-    try:
-        from .closed_loop_options import add_sensor_options
-    except ModuleNotFoundError:
-        pass
-    else:
-        add_sensor_options(p)
+                        "e.g. none, optimal, proportional:gain=500 (see `gustctl controllers --settings`)")
+    p.add_argument("--json", metavar="PATH", help="write the trajectory as one JSON object to PATH "
+                   "(a regular file; a symlink is written through)")
+    from .closed_loop import add_sensor_options     # after the case options in --help
+
+    add_sensor_options(p)
     p.set_defaults(func=run)
 
 
+def json_target(args: argparse.Namespace):
+    """Check ``--json`` before any work is done: a path that cannot be written fails at once."""
+    if args.json is None:
+        return None
+    try:
+        return resolve_output_path(args.json)
+    except ValueError as exc:
+        raise UsageError(f"--json: {exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
+    from .closed_loop import simulate_with_controller
+
+    target = json_target(args)
     plant = plant_from_args(args)
     grid = time_grid(plant, args.steps)
     meta = case_meta(args)
-    if args.controller.strip().lower() == "none":
-        traj = simulate(plant, grid=grid, meta={**meta, "controller": {"name": "none"}})
-    else:
-        try:
-            from .closed_loop_options import simulate_with_controller
-        except ModuleNotFoundError:
-            raise UsageError(f"--controller: unknown controller {args.controller!r}; valid: none") from None
-        traj = simulate_with_controller(plant, grid, args, meta)
-    if args.json:
-        traj.to_json(args.json)
+    traj = simulate_with_controller(plant, grid, args, meta)
+    if target is not None:
+        traj.to_json(target)
     else:
         print_summary(traj, f"gustctl simulate: GR {plant.gust.gust_ratio:g}, W {args.gust_width:g}c, "
                       f"x_C {args.pitch_axis:g}c, {plant.gust.name}, controller {args.controller}, "

@@ -1,48 +1,59 @@
-"""argparse value types: each error says the allowed range and the bad text."""
+"""argparse value types, built on :mod:`gustctl.validation`: each error names the allowed range
+and the bad text (argparse prefixes the option)."""
 
 from __future__ import annotations
 
 import argparse
-import math
 from typing import Callable
 
-__all__ = ["number", "integer"]
+from ..validation import check_integer, check_range
+
+__all__ = ["number", "integer", "number_pair"]
 
 
-def number(*, gt: float | None = None, ge: float | None = None, unit: str = "") -> Callable[[str], float]:
-    """A finite float, optionally ``> gt`` or ``>= ge`` (``unit`` is named in the message)."""
-    u = f" {unit}" if unit else ""
-    if gt is not None:
-        expected = f"a number > {gt:g}{u}"
-    elif ge is not None:
-        expected = f"a number >= {ge:g}{u}"
-    else:
-        expected = f"a finite number{u}"
+def _argparse_error(check, text: str, **bounds):
+    """Run a :mod:`gustctl.validation` check; its message without the field name (argparse
+    names the option): ``argument --steps: must be an integer >= 2, got 'x'``."""
+    try:
+        return check("value", text, **bounds)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("value ")) from None
+
+
+def number(*, gt: float | None = None, ge: float | None = None, le: float | None = None,
+           unit: str = "") -> Callable[[str], float]:
+    """A finite float within the given bounds (``unit`` is named in the message)."""
 
     def parse(text: str) -> float:
-        try:
-            x = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
-        if not math.isfinite(x) or (gt is not None and not x > gt) or (ge is not None and not x >= ge):
-            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
-        return x
+        return _argparse_error(check_range, text, gt=gt, ge=ge, le=le, unit=unit)
 
     parse.__name__ = "number"
     return parse
 
 
-def integer(*, ge: int) -> Callable[[str], int]:
-    """An integer ``>= ge``."""
+def integer(*, ge: int, le: int | None = None) -> Callable[[str], int]:
+    """An integer in ``[ge, le]``."""
 
     def parse(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {ge}, got {text!r}") from None
-        if n < ge:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {ge}, got {text!r}")
-        return n
+        return _argparse_error(check_integer, text, ge=ge, le=le)
 
     parse.__name__ = "integer"
+    return parse
+
+
+def number_pair(*, ge: float | None = None, unit: str = "", allow_single: bool = False
+                ) -> Callable[[str], tuple[float, float]]:
+    """Two comma-separated finite numbers (``"1e-3,0.01"``); with ``allow_single`` one number
+    stands for both."""
+
+    def parse(text: str) -> tuple[float, float]:
+        parts = [p for p in text.split(",")]
+        if len(parts) == 1 and allow_single:
+            parts = parts * 2
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError(f"expected two numbers separated by a comma, got {text!r}")
+        a, b = (_argparse_error(check_range, p, ge=ge, unit=unit) for p in parts)
+        return a, b
+
+    parse.__name__ = "number pair"
     return parse
