@@ -11,8 +11,8 @@ use (``gustctl.solve_optimal`` imports :mod:`gustctl.optimal`, and so on).
 
 from importlib import import_module as _import_module
 
-from .gusts import (GUSTS, GustProfile, NoGust, OneMinusCosineGust, SineSquaredGust, TabulatedGust,
-                    TopHatGust, make_gust)
+from .gusts import (GUSTS, GustProfile, NoGust, SineSquaredGust, TabulatedGust, TopHatGust, TurbulentGust,
+                    make_gust)
 from .params import MGKParams, preset, xu2022
 from .plant import Plant, case_plant
 from .simulation import TimeGrid, simulate, time_grid
@@ -32,7 +32,7 @@ _LAZY = {
 
 __all__ = [
     "MGKParams", "xu2022", "preset", "Plant", "case_plant", "GustProfile", "SineSquaredGust", "TopHatGust",
-    "OneMinusCosineGust", "TabulatedGust", "NoGust", "GUSTS", "make_gust", "simulate", "time_grid",
+    "TurbulentGust", "TabulatedGust", "NoGust", "GUSTS", "make_gust", "simulate", "time_grid",
     "TimeGrid", "Trajectory", "__version__", *_LAZY,
 ]
 

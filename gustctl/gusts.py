@@ -34,8 +34,8 @@ import numpy as np
 from .validation import check_range
 
 __all__ = [
-    "GustProfile", "SineSquaredGust", "TopHatGust", "OneMinusCosineGust", "TabulatedGust",
-    "NoGust", "GUSTS", "make_gust",
+    "GustProfile", "SineSquaredGust", "TopHatGust", "TurbulentGust", "TabulatedGust",
+    "NoGust", "GUSTS", "TURBULENCE", "make_gust", "parse_gust_spec", "gust_options", "gust_spec",
 ]
 
 
@@ -206,39 +206,6 @@ class SineSquaredGust(GustProfile):
         return np.pi * np.sin(2.0 * np.pi * s)
 
 
-class OneMinusCosineGust(SineSquaredGust):
-    """The certification "1-cosine" gust, ``(1 - cos(pi x / H))/2`` over ``0 <= x <= 2H``.
-
-    It is the sine-squared shape by identity (``(1 - cos 2 pi s)/2 = sin^2 pi s``);
-    it is parameterised here the way gust specifications write it, by the gust
-    gradient distance ``H`` [m] (half the width), for users who think in those terms.
-
-    Parameters
-    ----------
-    gust_ratio : float
-        Peak gust velocity over ``U``.
-    width : float, optional
-        Gust width ``W = 2H`` [m]. Give either ``width`` or ``gradient_distance``.
-    gradient_distance : float, optional
-        ``H`` [m].
-    """
-
-    name = "1-cosine"
-
-    def __init__(self, gust_ratio: float, width: float | None = None, *,
-                 gradient_distance: float | None = None) -> None:
-        if (width is None) == (gradient_distance is None):
-            raise ValueError("give exactly one of width or gradient_distance for a 1-cosine gust")
-        if width is None:
-            width = 2.0 * check_range("gradient_distance", gradient_distance, gt=0, unit="m")
-        super().__init__(gust_ratio, width)
-
-    @property
-    def gradient_distance(self) -> float:
-        """``H = W / 2`` [m]."""
-        return 0.5 * self.width
-
-
 class TopHatGust(GustProfile):
     """A top-hat gust whose edges are smoothed by sine-squared ramps.
 
@@ -345,33 +312,174 @@ class TabulatedGust(GustProfile):
         return {**super().settings(), "position": self.position.tolist(), "shape": self.values.tolist()}
 
 
+class TurbulentGust(GustProfile):
+    """Frozen turbulence (:mod:`gustctl.turbulence`) on top of a discrete gust.
+
+    ``u_z = u_z,base + w``: the discrete profile ``base`` with the case's gust ratio and width
+    (``gust_ratio = 0`` for turbulence alone), plus a seeded von Karman or Dryden field. The
+    width also fixes the time window (``t_exit = (c + W)/U``), as for any gust.
+
+    Parameters
+    ----------
+    gust_ratio : float
+        ``GR`` of the discrete gust [-].
+    width : float
+        Width ``W`` of the discrete gust [m], > 0.
+    spectrum : {"von-karman", "dryden"}
+    intensity : float
+        ``sigma_w / U`` [-].
+    length_scale : float
+        Turbulence length scale ``L`` [chords].
+    seed : int
+        Seed of the realisation.
+    cutoff : float
+        Shortest resolved wavelength [chords].
+    base : str
+        Discrete profile under the turbulence (a name of :data:`GUSTS` without options).
+    """
+
+    name = "turbulence"
+
+    def __init__(self, gust_ratio: float, width: float, *, spectrum: str = "von-karman",
+                 intensity: float = 0.1, length_scale: float = 4.0, seed: int = 0, cutoff: float = 0.25,
+                 base: str = "sine-squared") -> None:
+        from .turbulence import FrozenTurbulence
+
+        super().__init__(gust_ratio, width)
+        if base not in GUSTS or GUSTS[base] is TurbulentGust or base in TURBULENCE:
+            valid = [k for k, v in GUSTS.items() if k not in TURBULENCE]
+            raise ValueError(f"base must be one of {', '.join(valid)}, got {base!r}")
+        self.base = make_gust(base, gust_ratio, width)
+        self.field = FrozenTurbulence(spectrum, intensity, length_scale, seed, cutoff)
+        self.name = spectrum
+        self.oscillations = self.base.oscillations
+
+    def shape(self, s):
+        return self.base.shape(s)
+
+    def shape_slope(self, s):
+        return self.base.shape_slope(s)
+
+    @property
+    def interior_breakpoints(self):
+        return self.base.interior_breakpoints
+
+    def event_times(self, chord, speed):
+        return self.base.event_times(chord, speed)
+
+    def chord_averages(self, t, chord, speed):
+        G, G_dot = self.base.chord_averages(t, chord, speed)
+        Gt, Gt_dot = self.field.chord_averages(t, chord, speed)
+        return G + Gt, G_dot + Gt_dot
+
+    def velocity(self, x, t, speed):
+        raise NotImplementedError("TurbulentGust.velocity needs the chord; use "
+                                  "gust.field.velocity(U t - x, chord, speed) plus gust.base.velocity")
+
+    def settings(self):
+        field = self.field.settings()
+        return {**self.base.settings(), **field, "profile": self.name, "base": self.base.name}
+
+
 GUSTS = {
     "sine-squared": SineSquaredGust,
     "top-hat": TopHatGust,
-    "1-cosine": OneMinusCosineGust,
+    "von-karman": TurbulentGust,
+    "dryden": TurbulentGust,
     "none": NoGust,
 }
+#: Profiles that are frozen turbulence; the name is the spectrum.
+TURBULENCE = ("von-karman", "dryden")
+
+#: Why a profile name is not there (said when someone asks for it).
+_REMOVED = {"1-cosine": "the 1-cosine gust is the sine-squared shape by identity "
+                        "((1 - cos 2 pi s)/2 = sin^2 pi s): use sine-squared with W = 2 H"}
+
+
+def gust_options(profile: str) -> dict[str, Any]:
+    """The options a profile takes (name -> default), from its constructor's signature."""
+    import inspect
+
+    cls = GUSTS[profile]
+    params = list(inspect.signature(cls.__init__).parameters.values())[3:]
+    return {p.name: p.default for p in params
+            if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and not (p.name == "spectrum")}
+
+
+def parse_gust_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """Split ``"name:key=value,key=value"`` into the profile name and its options.
+
+    Numbers are parsed as numbers, other values kept as text; unknown profiles and options get
+    a ``ValueError`` listing the valid ones (``"top-hat:edge=0.3"``,
+    ``"von-karman:intensity=0.1,length_scale=4,seed=3"``).
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"a gust is a profile name with optional options, e.g. top-hat:edge=0.3; got {spec!r}")
+    name, _, rest = spec.strip().partition(":")
+    name = name.strip()
+    if name not in GUSTS:
+        why = f" ({_REMOVED[name]})" if name in _REMOVED else ""
+        raise ValueError(f"unknown gust profile {name!r}; valid: {', '.join(GUSTS)}{why}")
+    valid = gust_options(name)
+    options: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in rest.split(","))):
+        key, eq, value = item.partition("=")
+        key, value = key.strip(), value.strip()
+        if not eq or not key or not value:
+            raise ValueError(f"gust {name!r}: options are key=value, got {item!r}")
+        if key not in valid:
+            listed = ", ".join(valid) if valid else "none"
+            raise ValueError(f"gust {name!r} has no option {key!r}; valid: {listed}")
+        if key in options:
+            raise ValueError(f"gust {name!r}: option {key!r} given twice")
+        try:
+            number = float(value)
+        except ValueError:
+            options[key] = value
+        else:
+            options[key] = int(number) if key == "seed" and number.is_integer() else number
+    return name, options
+
+
+def gust_spec(gust: GustProfile) -> str:
+    """The ``name:key=value`` spec of a gust built by :func:`make_gust` (its options only)."""
+    settings = gust.settings()
+    options = gust_options(settings["profile"]) if settings["profile"] in GUSTS else {}
+    names = {"length_scale": "length_scale_chords", "cutoff": "cutoff_chords"}
+    parts = [f"{k}={settings[names.get(k, k)]:g}" if isinstance(settings[names.get(k, k)], float)
+             else f"{k}={settings[names.get(k, k)]}" for k in options if names.get(k, k) in settings]
+    return settings["profile"] + (":" + ",".join(parts) if parts else "")
 
 
 def make_gust(profile: str = "sine-squared", gust_ratio: float = 1.25, width: float = 0.3,
               **options: Any) -> GustProfile:
-    """Build a gust by profile name.
+    """Build a gust by profile name or spec.
 
     Parameters
     ----------
-    profile : {"sine-squared", "top-hat", "1-cosine", "none"}
+    profile : str
+        A name of :data:`GUSTS` (``"sine-squared"``, ``"top-hat"``, ``"von-karman"``,
+        ``"dryden"``, ``"none"``), optionally with options: ``"top-hat:edge=0.3"``,
+        ``"von-karman:intensity=0.1,length_scale=4,seed=3"`` (see :func:`parse_gust_spec`).
     gust_ratio : float
         ``GR`` [-].
     width : float
         Gust width [m].
     **options
-        Profile options (``edge`` for ``top-hat``).
+        More profile options (given twice, in the spec and here, is an error).
     """
-    try:
-        cls = GUSTS[profile]
-    except KeyError:
-        raise ValueError(f"unknown gust profile {profile!r}; valid: {', '.join(GUSTS)}"
-                         " (tabulated profiles are built with TabulatedGust)") from None
+    name, spec_options = parse_gust_spec(profile)
+    twice = sorted(set(spec_options) & set(options))
+    if twice:
+        raise ValueError(f"gust {name!r}: option(s) {', '.join(twice)} given twice")
+    unknown = sorted(set(options) - set(gust_options(name)))
+    if unknown:
+        valid = ", ".join(gust_options(name)) or "none"
+        raise ValueError(f"gust {name!r} has no option {unknown[0]!r}; valid: {valid}")
+    options = {**spec_options, **options}
+    cls = GUSTS[name]
     if cls is NoGust:
         return NoGust(width=width)
+    if cls is TurbulentGust:
+        return TurbulentGust(gust_ratio, width, spectrum=name, **options)
     return cls(gust_ratio, width, **options)

@@ -7,6 +7,7 @@ import pytest
 from scipy.integrate import quad
 
 import gustctl as g
+from gustctl import gusts
 
 C, U = 0.1, 0.2
 B = C / 2
@@ -39,7 +40,6 @@ GUSTS = [
     g.SineSquaredGust(0.5, 1 * C),
     g.SineSquaredGust(-0.75, 0.4 * C),
     g.TopHatGust(1.0, 2 * C, edge=0.2),
-    g.OneMinusCosineGust(1.0, gradient_distance=1.5 * C),
     g.TabulatedGust(np.linspace(0, 1, 9), np.sin(np.pi * np.linspace(0, 1, 9)) ** 3, 0.8, 2 * C),
 ]
 
@@ -92,11 +92,32 @@ def test_outside_the_gust_is_zero():
     np.testing.assert_array_equal(Gd, 0.0)
 
 
-def test_one_minus_cosine_is_sine_squared():
-    t = np.linspace(0, 2.5, 37)
-    a = g.OneMinusCosineGust(0.9, gradient_distance=1.5 * C).chord_averages(t, C, U)
-    b = g.SineSquaredGust(0.9, 3 * C).chord_averages(t, C, U)
-    np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+def test_gust_specs_name_their_options_and_change_the_result():
+    assert gusts.parse_gust_spec("top-hat:edge=0.3") == ("top-hat", {"edge": 0.3})
+    t = np.linspace(0.1, 2.5, 37)
+    narrow = g.make_gust("top-hat:edge=0.3", 1.0, 2 * C).chord_averages(t, C, U)
+    default = g.make_gust("top-hat", 1.0, 2 * C).chord_averages(t, C, U)
+    np.testing.assert_array_equal(narrow[0], g.TopHatGust(1.0, 2 * C, edge=0.3).chord_averages(t, C, U)[0])
+    assert np.max(np.abs(narrow[0] - default[0])) > 1e-3
+    with pytest.raises(ValueError, match="no option 'edg'; valid: edge"):
+        g.make_gust("top-hat:edg=0.3", 1.0, 0.3)
+    with pytest.raises(ValueError, match="sine-squared shape by identity"):
+        g.make_gust("1-cosine", 1.0, 0.3)
+    with pytest.raises(ValueError, match="given twice"):
+        g.make_gust("top-hat:edge=0.3", 1.0, 0.3, edge=0.2)
+
+
+def test_turbulent_gust_adds_the_field_to_its_discrete_base():
+    t = np.linspace(0, 4, 41)
+    gust = g.make_gust("dryden:intensity=0.05,length_scale=2,seed=5,base=top-hat", 0.5, 2 * C)
+    G, Gd = gust.chord_averages(t, C, U)
+    Gb, Gdb = g.TopHatGust(0.5, 2 * C).chord_averages(t, C, U)
+    Gt, Gdt = gust.field.chord_averages(t, C, U)
+    np.testing.assert_allclose(G, Gb + Gt, rtol=0, atol=1e-16)
+    np.testing.assert_allclose(Gd, Gdb + Gdt, rtol=0, atol=1e-15)
+    assert np.std(Gt) > 0.01 * 0.05 * U
+    assert gusts.gust_spec(gust) == "dryden:intensity=0.05,length_scale=2,seed=5,cutoff=0.25,base=top-hat"
+    np.testing.assert_array_equal(gust.event_times(C, U), g.TopHatGust(0.5, 2 * C).event_times(C, U))
 
 
 def test_tabulated_reproduces_smooth_profile():

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-from ..gusts import GUSTS
+from ..gusts import GUSTS, gust_options, parse_gust_spec
 from ..params import PRESETS
 from ..plant import Plant, case_plant
 from ..simulation import DEFAULT_STEPS
@@ -26,9 +26,14 @@ def add_case_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--gust-width", type=number(), default=3.0, metavar="W",
                    help="gust width in chords, > 0 (default: %(default)s)")
     g.add_argument("--pitch-axis", type=number(), default=0.25, metavar="XC",
-                   help="pitch axis in chords from the leading edge (default: %(default)s)")
-    g.add_argument("--gust", default="sine-squared", choices=[k for k in GUSTS if k != "none"],
-                   help="gust profile (default: %(default)s)")
+                   help="pitch axis in chords from the leading edge, in [0, 1] (default: %(default)s)")
+    g.add_argument("--gust", default="sine-squared", metavar="PROFILE[:KEY=VALUE,...]",
+                   help="gust profile with options: " + "; ".join(
+                       name + (" (" + ", ".join(f"{k}={v}" for k, v in gust_options(name).items()) + ")"
+                               if gust_options(name) else "")
+                       for name in GUSTS if name != "none")
+                   + ". Turbulence length_scale and cutoff in chords, intensity = sigma_w/U "
+                     "(default: %(default)s)")
     g.add_argument("--steps", type=integer(ge=2), default=DEFAULT_STEPS, metavar="N",
                    help="RK4 steps on [0, t_exit + 5 tau1], integer >= 2 (default: %(default)s)")
 
@@ -38,11 +43,17 @@ def plant_from_args(args: argparse.Namespace) -> Plant:
     if not args.gust_width > 0:
         raise UsageError(f"--gust-width must be > 0 chords, got {args.gust_width:g}")
     try:
+        profile, _ = parse_gust_spec(args.gust)
+    except ValueError as exc:
+        raise UsageError(f"--gust: {exc}") from None
+    try:
         return case_plant(args.gust_ratio, args.gust_width, args.pitch_axis, args.gust, preset_name=args.preset)
     except ValueError as exc:
         message = str(exc)
         if message.startswith("pitch_axis "):
             message = "--pitch-axis " + message.removeprefix("pitch_axis ")
+        elif message.split(" ", 1)[0] in (*gust_options(profile), "spectrum"):
+            message = f"--gust {args.gust}: {message}"
         raise UsageError(message) from None
 
 
