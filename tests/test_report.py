@@ -140,6 +140,15 @@ def test_reference_only_tables_are_not_marked_and_seeds_show_spread():
     assert format_value(float("nan")) == "—" and format_value(None) == "—" and format_value(3.14159e-7) == "3.142e-07"
 
 
+# ---- figure registry ----------------------------------------------------------------------------
+def test_every_study_figure_kind_has_a_builder_and_no_builder_is_extra():
+    from gustctl.report.figures import BUILDERS
+    from gustctl.study.spec import FIGURES
+
+    assert list(BUILDERS) == list(FIGURES)
+    assert all(callable(b) for b in BUILDERS.values())
+
+
 # ---- the HTML file itself ---------------------------------------------------------------------
 def test_run_writes_both_formats(results_dir):
     assert (results_dir / "index.html").stat().st_size > 10_000

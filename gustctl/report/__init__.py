@@ -13,7 +13,8 @@ results
 tables
     Score tables per case with the best values marked; parameter and run tables.
 figures
-    The figure kinds a study may ask for (paper Figs. 2-8, gain sweeps, noise, lift).
+    A package, one module per figure family (encounter, pitch axis, sweeps, noise, lift)
+    plus layout and context; its ``BUILDERS`` are keyed by :data:`gustctl.study.spec.FIGURES`.
 html, pdf
     The two writers.
 """

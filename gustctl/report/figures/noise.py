@@ -1,0 +1,105 @@
+"""Noise figure: controllers scored against the level of C_L sensor noise.
+
+Rows of a noisy set-up hold the mean over its seeds; error bars are one standard
+deviation. The noise-free optimum is the yardstick (dashed).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..results import REFERENCES
+from .context import FigureContext
+from .layout import (OPTIMAL_COLOR, FigureBlock, axes_grid, decorate, empty, gust_handles, label, legend_right,
+                     new_figure, ref_line, t_end, value_ticks)
+
+__all__ = ["noise"]
+
+
+def noise(ctx: FigureContext) -> list[FigureBlock]:
+    """Scores against the C_L sensor noise, one row per noisy set-up (first three), and the lift at the highest level."""
+    title = "Scores versus sensor noise"
+    labels = [lab for lab in ctx.results.controller_labels if lab not in REFERENCES]
+    setups: dict[tuple, dict[str, list[dict]]] = {}
+    refs: dict[str, dict[str, dict]] = {}
+    for row in ctx.results.rows:
+        if row["controller"] in REFERENCES:
+            refs.setdefault(row["case"], {})[row["controller"]] = row
+        else:
+            setups.setdefault((row["case"], row.get("sample_rate")), {}).setdefault(row["controller"], []).append(row)
+    setups = {k: v for k, v in setups.items()
+              if any(len({r.get("noise") or 0.0 for r in rs}) > 1 or any((r.get("noise") or 0) > 0 for r in rs)
+                     for rs in v.values())}
+    if not setups:
+        return [empty("noise", title, "no controller is run with sensor noise")]
+    case_of = {c.case: c for c in ctx.cases}
+    keys = list(setups)
+    notes: list[str] = []
+    if len(keys) > 3:
+        more = len(keys) - 3
+        notes.append(f"{more} further case{'s' if more > 1 else ''} not drawn (the scores are in the tables)")
+        keys = keys[:3]
+    height = min(2.6 * len(keys) + 0.3, 6.4)
+    fig, gs = new_figure(height, len(keys), 4)
+    axes = axes_grid(fig, gs, len(keys), 4)
+    metrics = [("efficiency", "efficiency [-]"), ("peak_lift_error", r"max $|C_L-C_{L,\mathrm{ref}}|$ [-]"),
+               ("rms_u", r"RMS $u$ [rad/s$^2$]")]
+    from matplotlib.lines import Line2D
+
+    handles: dict[str, Any] = {}
+    for i, k in enumerate(keys):
+        c = case_of[k[0]]
+        per_ctrl = setups[k]
+        all_noise = sorted({float(r.get("noise") or 0.0) for rs in per_ctrl.values() for r in rs})
+        logx = all_noise[0] > 0 and all_noise[-1] / all_noise[0] >= 5
+        opt_row = refs.get(k[0], {}).get("optimal")
+        for ax, (m, ylabel) in zip(axes[i, :3], metrics):
+            for lab in labels:
+                rs = sorted(per_ctrl.get(lab, []), key=lambda r: r.get("noise") or 0.0)
+                pts = [(float(r.get("noise") or 0.0), r[m], r.get(m + "_std", 0.0)) for r in rs
+                       if math.isfinite(r[m])]
+                if not pts:
+                    continue
+                x, y, e = (np.array(v) for v in zip(*pts))
+                ax.errorbar(x, y, yerr=e, color=ctx.colors[lab], marker="o", ms=4, capsize=3, lw=1.3)
+                handles.setdefault(lab, Line2D([], [], color=ctx.colors[lab], marker="o", ms=4, label=label(lab)))
+            if opt_row is not None and math.isfinite(opt_row[m]):
+                ax.axhline(opt_row[m], color=OPTIMAL_COLOR, ls="--", lw=0.9)
+            if logx:
+                ax.set_xscale("log")
+            value_ticks(ax.xaxis, all_noise)
+            ax.set_xlabel(r"$C_L$ sensor noise $\sigma$ [-]")
+            ax.set_ylabel(ylabel)
+        rate = f", sampled at {k[1]:g} Hz" if k[1] else ""
+        axes[i, 0].set_title(f"{c.title}{rate}")
+        # Lift at the highest noise level, first seed.
+        ax = axes[i, 3]
+        sigma = all_noise[-1]
+        trajs = []
+        for lab in labels:
+            rs = [r for r in per_ctrl.get(lab, []) if float(r.get("noise") or 0.0) == sigma]
+            if rs:
+                tr = ctx.traj(rs[0]["trajectories"][0], notes)
+                trajs.append(tr)
+                if tr is not None:
+                    ax.plot(tr.t_star, tr.cl, color=ctx.colors[lab], lw=1.0)
+        if opt_row is not None:
+            tr = ctx.traj(c.optimum, notes)
+            trajs.append(tr)
+            if tr is not None:
+                ax.plot(tr.t_star, tr.cl, color=OPTIMAL_COLOR, lw=1.0, ls="--")
+        ref_line(ax, ctx.cl_ref)
+        decorate(ax, c.gust_width, r"$C_L$ [-]", t_end=t_end(trajs))
+        seed = next((r["seeds"][0] for rs in per_ctrl.values() for r in rs if r.get("seeds")), 0)
+        ax.set_title(f"lift at σ = {sigma:g} (seed {seed})")
+    hs = list(handles.values()) + [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9,
+                                          label="optimum (noise-free)")] + gust_handles()
+    legend_right(axes[0, 3], hs)
+    caption = ("Mean over the seeds with error bars of one standard deviation, against the standard deviation of "
+               "the C_L sensor noise: efficiency (1 = optimal, 0 = no better than no control), peak lift error, "
+               "RMS pitch acceleration; dashed: the noise-free optimum. Right: the lift of each controller at the "
+               "highest noise level (true lift, not the measurement).")
+    return [FigureBlock("noise", title, caption, fig, height, notes)]
