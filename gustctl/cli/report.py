@@ -12,8 +12,10 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub) -> None:
     p = sub.add_parser("report", help="rewrite index.html and report.pdf of a results directory",
                        description="Regenerate the report of a study run (index.html and report.pdf in "
-                       "RESULTS_DIR) from its results.json and stored trajectories. Nothing is recomputed. "
-                       "Exit status: 0 written, 2 not a results directory.")
+                       "RESULTS_DIR) from its results.json and stored trajectories. Nothing is recomputed; "
+                       "several reports of one directory may run at once. Exit status: 0 written; 2 bad input "
+                       "(no such directory, no results.json, an unreadable or corrupt results.json, an output "
+                       "file that cannot be written), with one line on stderr; 130 interrupted.")
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="a directory written by `gustctl run`")
     p.add_argument("--serial", action="store_true",
                    help="write the HTML and the PDF one after the other (default: in parallel where possible)")
@@ -21,13 +23,16 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..fileio import OutputPathError
     from ..report import ReportError, write_report
 
     timings: dict[str, float] = {}
     try:
         html_path, pdf_path = write_report(args.results_dir, parallel=False if args.serial else None,
                                            timings=timings)
-    except ReportError as exc:
+    except (ReportError, OutputPathError) as exc:
         raise UsageError(str(exc)) from None
+    except OSError as exc:                      # e.g. the disk filled up while writing
+        raise UsageError(f"{args.results_dir}: cannot write the report: {exc.strerror or exc}") from None
     print(f"gustctl report: wrote {html_path} and {pdf_path} in {timings.get('total', 0.0):.1f} s")
     return 0

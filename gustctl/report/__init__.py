@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import gc
 import io
-import os
 import time
 from pathlib import Path
 
@@ -61,10 +60,18 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
     ------
     ReportError
         If ``results_dir`` is not a readable results directory (the message names it).
+    gustctl.fileio.OutputPathError
+        If ``index.html`` or ``report.pdf`` cannot be written there (checked before drawing).
+
+    Notes
+    -----
+    Every file is written under a unique temporary name and moved into place
+    (:func:`gustctl.fileio.atomic_path`), so two reports of one folder written at
+    once both succeed and a reader never sees half a file.
     """
     import matplotlib
 
-    from ..fileio import write_text_atomic
+    from ..fileio import resolve_output_path, write_text_atomic
     from .figures import STYLE, build_figures, content_bbox, controller_colors
     from .html import render_html
     from .pdf import write_pdf
@@ -75,6 +82,8 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
     results = load_results(results_dir)
     out = Path(results_dir)
     html_path, pdf_path = out / HTML_NAME, out / PDF_NAME
+    for path in (html_path, pdf_path):      # an unwritable output fails now, before a second of drawing
+        resolve_output_path(path, make_parents=False)
     with matplotlib.rc_context(STYLE):
         tables = score_tables(results)
         colors = controller_colors(results)
@@ -85,7 +94,7 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
         def html_job() -> None:
             t0 = time.perf_counter()
             pngs = {}
-            for b in blocks:
+            for b in blocks:                # PNGs are embedded, never written as files
                 if b.figure is not None:
                     buf = io.BytesIO()
                     b.figure.savefig(buf, format="png", dpi=HTML_DPI, bbox_inches=content_bbox(b.content_height),
@@ -93,7 +102,6 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
                     data = buf.getvalue()
                     pngs[b.key] = (data, *_png_size(data))
             write_text_atomic(html_path, render_html(results, tables, blocks, pngs, colors))
-            _make_readable(html_path)
             timings["html"] = time.perf_counter() - t0
 
         def pdf_job() -> None:
@@ -107,7 +115,8 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
             import multiprocessing
 
             t0 = time.perf_counter()
-            child = multiprocessing.get_context("fork").Process(target=pdf_job, name="gustctl-report-pdf")
+            child = multiprocessing.get_context("fork").Process(target=_quietly, args=(pdf_job,),
+                                                                 name="gustctl-report-pdf")
             gc.freeze()                     # keep the collector from touching (and so copying) shared pages
             try:
                 child.start()
@@ -115,6 +124,9 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
                 child.join()
             finally:
                 gc.unfreeze()
+                if child.is_alive():        # interrupted or failed here: do not leave the child writing
+                    child.terminate()
+                    child.join()
             timings["pdf"] = time.perf_counter() - t0      # child start to finish (overlaps html)
             if child.exitcode != 0:          # the child failed: write the PDF here, where errors surface
                 pdf_job()
@@ -133,11 +145,12 @@ def _can_fork() -> bool:
     return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
 
 
-def _make_readable(path: Path) -> None:
-    """Give a written file the usual permissions (temporary files are created private)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
+def _quietly(job) -> None:
+    """Run ``job`` in the forked child; on failure exit 1 without a traceback (the parent redoes the job)."""
+    try:
+        job()
+    except BaseException:  # noqa: BLE001 - the parent repeats the job and reports the error once
+        raise SystemExit(1) from None
 
 
 def _png_size(data: bytes) -> tuple[int, int]:
