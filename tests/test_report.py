@@ -2,9 +2,11 @@
 
 import hashlib
 import json
+import multiprocessing
 import os
 import re
 import shutil
+import sys
 import textwrap
 from pathlib import Path
 
@@ -71,8 +73,12 @@ TABLES = [
 
 
 @pytest.fixture(scope="module")
-def results_dir(tmp_path_factory):
-    """The test study run once (serially), with one task made to fail, report included."""
+def stored(tmp_path_factory):
+    """The test study run once (serially, no report), with one task made to fail.
+
+    Returns the results directory with one stored trajectory removed afterwards, so
+    that the report must note it instead of failing.
+    """
     tmp = tmp_path_factory.mktemp("report")
     path = tmp / "study.toml"
     path.write_text(textwrap.dedent(STUDY))
@@ -85,9 +91,62 @@ def results_dir(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(runner_mod, "execute_task", execute)
-        res = run_study(load_study(path), tmp / "out", jobs=1)
+        res = run_study(load_study(path), tmp / "out", jobs=1, report=False)
     assert len(res.failures) == 1
+    shutil.copytree(tmp / "out", tmp / "complete")          # kept whole, for the run-with-report test
     return tmp / "out"
+
+
+@pytest.fixture(scope="module")
+def regenerated(stored):
+    """The one rendering of the module: two ``gustctl report`` runs on the stored folder at once."""
+    return _Regeneration(stored)
+
+
+@pytest.fixture(scope="module")
+def results_dir(regenerated):
+    """The results directory with its report (index.html and report.pdf)."""
+    return regenerated.folder
+
+
+class _Regeneration:
+    """Two ``gustctl report FOLDER`` runs at once (one serial, one writing its PDF in parallel).
+
+    Forked from this process (no second import of numpy and matplotlib); computing is
+    forbidden in the children, so a report that tried to recompute would fail.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        keys = [row["baseline"] for row in load_results(folder).rows]
+        self.missing = next(k for k in keys if (folder / "trajectories" / f"{k}.json").exists())
+        (folder / "trajectories" / f"{self.missing}.json").unlink()
+        self.trajectories = _digest(folder / "trajectories")
+        self.results_json = (folder / "results.json").read_bytes()
+        ctx = multiprocessing.get_context("fork")
+        self.logs = [folder.parent / f"regen{i}" for i in range(2)]
+        argvs = [["report", str(folder), "--serial"], ["report", str(folder)]]
+        children = [ctx.Process(target=_report_child, args=(argv, log)) for argv, log in zip(argvs, self.logs)]
+        for child in children:
+            child.start()
+        for child in children:
+            child.join(timeout=300)
+        self.codes = [child.exitcode for child in children]
+        self.outs = [log.with_suffix(".out").read_text() for log in self.logs]
+        self.errs = [log.with_suffix(".err").read_text() for log in self.logs]
+
+
+def _report_child(argv: list[str], log: Path) -> None:
+    """``gustctl ARGV`` in a forked child, stdout and stderr to ``LOG.out`` and ``LOG.err``, nothing computed."""
+    for fd, name in ((1, ".out"), (2, ".err")):
+        os.dup2(os.open(log.with_suffix(name), os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
+    sys.stdout, sys.stderr = open(1, "w", closefd=False), open(2, "w", closefd=False)
+    with pytest.MonkeyPatch.context() as mp:
+        _forbid_computing(mp)
+        code = main(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    raise SystemExit(code)
 
 
 def _digest(folder: Path) -> dict[str, tuple[str, int]]:
@@ -155,6 +214,17 @@ def test_run_writes_both_formats(results_dir):
     assert (results_dir / "report.pdf").read_bytes().startswith(b"%PDF")
 
 
+def test_a_run_writes_its_report_into_its_folder(stored, monkeypatch):
+    import gustctl.report
+
+    folder = stored.parent / "complete"
+    calls = []
+    monkeypatch.setattr(gustctl.report, "write_report", lambda out: calls.append(Path(out)))
+    res = run_study(load_study(stored.parent / "study.toml"), folder, jobs=1)
+    assert res.cached > 0, "the stored trajectories are reused"
+    assert calls == [folder]
+
+
 def test_html_is_self_contained_and_escapes_user_strings(results_dir):
     text = (results_dir / "index.html").read_text(encoding="utf-8")
     refs = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", text)
@@ -208,8 +278,8 @@ def test_html_in_headless_chromium(results_dir, tmp_path):
             failures = page.inner_text("#failures")
             scripts = page.evaluate("document.scripts.length")
             page_width = page.evaluate("document.documentElement.scrollWidth")
-            shot = tmp_path / "report.png"
-            page.screenshot(path=str(shot), full_page=True)
+            shot = tmp_path / "report.jpg"
+            page.screenshot(path=str(shot), full_page=True, type="jpeg", quality=60)   # JPEG: a third of the time
         finally:
             browser.close()
     assert errors == [] and external == []
@@ -226,9 +296,17 @@ def test_html_in_headless_chromium(results_dir, tmp_path):
 
 # ---- the PDF ---------------------------------------------------------------------------------------
 def _pdf_pages(path: Path) -> list[str]:
+    """Page texts and the reader of a PDF (read once per file version)."""
     pypdf = pytest.importorskip("pypdf", reason="pypdf is not installed")
-    reader = pypdf.PdfReader(str(path))
-    return [p.extract_text() or "" for p in reader.pages], reader
+    st = path.stat()
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _PDF_CACHE:
+        reader = pypdf.PdfReader(str(path))
+        _PDF_CACHE[key] = ([p.extract_text() or "" for p in reader.pages], reader)
+    return _PDF_CACHE[key]
+
+
+_PDF_CACHE: dict[tuple, tuple[list[str], object]] = {}
 
 
 def test_pdf_pages_numbers_scores_and_vector_figures(results_dir):
@@ -269,62 +347,109 @@ def _forbid_computing(monkeypatch):
     monkeypatch.setattr(gustctl.closedloop, "simulate_closed_loop", boom)
 
 
-def test_cli_report_regenerates_from_stored_results(results_dir, tmp_path, monkeypatch, capsys):
-    copy = tmp_path / "copy"
-    shutil.copytree(results_dir, copy)
-    (copy / "index.html").unlink()
-    (copy / "report.pdf").unlink()
-    before = _digest(copy / "trajectories")
-    results_before = (copy / "results.json").read_bytes()
-    _forbid_computing(monkeypatch)
-    assert main(["report", str(copy), "--serial"]) == 0
-    assert "index.html" in capsys.readouterr().out
-    assert _digest(copy / "trajectories") == before
-    assert (copy / "results.json").read_bytes() == results_before
-    texts, _ = _pdf_pages(copy / "report.pdf")
-    original, _ = _pdf_pages(results_dir / "report.pdf")
-    assert len(texts) == len(original)
-    assert "&lt;script&gt;" in (copy / "index.html").read_text(encoding="utf-8")
+def test_two_reports_of_one_folder_at_once_both_succeed(regenerated):
+    assert regenerated.codes == [0, 0]
+    assert regenerated.errs == ["", ""]
+    for out in regenerated.outs:
+        assert out.count("\n") == 1 and "index.html" in out and "report.pdf" in out
+    folder = regenerated.folder
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == [], "no temporary file left"
+    assert (folder / "index.html").read_text(encoding="utf-8").rstrip().endswith("</html>")
+    texts, _ = _pdf_pages(folder / "report.pdf")
+    assert f"page {len(texts)} of {len(texts)}" in texts[-1]
 
 
-def test_missing_trajectory_is_noted_not_fatal(results_dir, tmp_path):
-    copy = tmp_path / "copy"
-    shutil.copytree(results_dir, copy)
-    key = load_results(copy).rows[0]["baseline"]
-    (copy / "trajectories" / f"{key}.json").unlink()
-    html_path, pdf_path = write_report(copy, parallel=False)
-    assert f"trajectory {key} could not be read" in html_path.read_text(encoding="utf-8")
-    assert pdf_path.stat().st_size > 0
+def test_cli_report_regenerates_from_stored_results(regenerated):
+    # The children ran with every solver and simulator replaced by one that raises.
+    import matplotlib
+
+    from gustctl.report.figures import STYLE, controller_colors
+    from gustctl.report.pdf import _text_pages
+
+    folder = regenerated.folder
+    assert _digest(folder / "trajectories") == regenerated.trajectories
+    assert (folder / "results.json").read_bytes() == regenerated.results_json
+    texts, _ = _pdf_pages(folder / "report.pdf")
+    results = load_results(folder)
+    with matplotlib.rc_context(STYLE):         # the text pages the layout makes, plus one per figure
+        n_text = len(_text_pages(results, score_tables(results), controller_colors(results)))
+    assert len(texts) == n_text + N_FIGURES
+    assert "&lt;script&gt;" in (folder / "index.html").read_text(encoding="utf-8")
+
+
+def test_missing_trajectory_is_noted_not_fatal(regenerated):
+    key = regenerated.missing
+    assert f"trajectory {key} could not be read" in (regenerated.folder / "index.html").read_text(encoding="utf-8")
+    assert (regenerated.folder / "report.pdf").stat().st_size > 0
+
+
+def _one_error_line(capsys) -> str:
+    captured = capsys.readouterr()
+    assert captured.err.startswith("gustctl report: error: ") and captured.err.count("\n") == 1, captured.err
+    assert captured.out == ""
+    return captured.err
 
 
 def test_cli_report_errors_name_the_directory(tmp_path, capsys):
     missing = tmp_path / "nowhere"
     assert main(["report", str(missing)]) == 2
-    err = capsys.readouterr().err
-    assert str(missing) in err and err.count("\n") == 1
+    assert str(missing) in _one_error_line(capsys)
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main(["report", str(empty)]) == 2
-    assert "no results.json" in capsys.readouterr().err
+    assert "no results.json" in _one_error_line(capsys)
     (empty / "results.json").write_text("{not json")
     assert main(["report", str(empty)]) == 2
-    assert "not valid JSON" in capsys.readouterr().err
+    assert "not valid JSON" in _one_error_line(capsys)
+    (empty / "results.json").write_bytes(b'{"study": "\xff\xfe"}')           # not UTF-8
+    assert main(["report", str(empty)]) == 2
+    assert "results.json" in _one_error_line(capsys)
+    (empty / "results.json").unlink()
+    (empty / "results.json").mkdir()                                          # unreadable
+    assert main(["report", str(empty)]) == 2
+    assert "cannot read" in _one_error_line(capsys)
+    (empty / "results.json").rmdir()
     (empty / "results.json").write_text(json.dumps({"study": {}, "run": {}, "metrics": {}, "rows": [{}],
                                                     "failures": []}))
     with pytest.raises(ReportError, match=r"rows\[0\]: missing"):
         write_report(empty)
+    assert main(["report", str(empty)]) == 2
+    assert "rows[0]: missing" in _one_error_line(capsys)
 
 
-def test_parallel_pdf_failure_surfaces_in_the_caller(results_dir, tmp_path, monkeypatch):
+def test_cli_report_unwritable_output_is_one_line_and_writes_nothing(results_dir, tmp_path, capsys, monkeypatch):
+    import gustctl.report.figures as figures_mod
+
+    copy = tmp_path / "copy"
+    shutil.copytree(results_dir, copy)
+    (copy / "report.pdf").unlink()
+    (copy / "report.pdf").mkdir()                      # the PDF cannot be written there
+    html_before = (copy / "index.html").stat().st_mtime_ns
+
+    def no_drawing(results):
+        raise AssertionError("an unwritable output must fail before drawing")
+
+    monkeypatch.setattr(figures_mod, "build_figures", no_drawing)
+    assert main(["report", str(copy)]) == 2
+    err = _one_error_line(capsys)
+    assert "report.pdf" in err and "folder" in err
+    assert (copy / "index.html").stat().st_mtime_ns == html_before
+
+
+def test_parallel_pdf_failure_surfaces_in_the_caller(results_dir, tmp_path, monkeypatch, capfd):
+    import gustctl.report.figures as figures_mod
     import gustctl.report.pdf as pdf_mod
 
     copy = tmp_path / "copy"
     shutil.copytree(results_dir, copy)
+    (copy / "index.html").unlink()
 
     def broken(*a, **k):
         raise RuntimeError("pdf writer broke")
 
+    monkeypatch.setattr(figures_mod, "build_figures", lambda results: [])   # the path under test needs no figures
     monkeypatch.setattr(pdf_mod, "write_pdf", broken)       # inherited by the forked child, which fails
     with pytest.raises(RuntimeError, match="pdf writer broke"):
         write_report(copy, parallel=True)
     assert (copy / "index.html").exists()
+    assert "Traceback" not in capfd.readouterr().err, "the failed child is silent; the caller reports it once"
