@@ -2,7 +2,8 @@
 
 Every time axis is convective time ``t* = U t / c`` [chords]; the gust region
 (leading-edge entry ``t* = 0`` to leading-edge exit ``t* = W/c``) is shaded and
-the trailing-edge exit ``t* = 1 + W/c`` is a dashed line (spec, "Figures").
+the trailing-edge exit ``t* = 1 + W/c`` is a dashed line (``docs/problem.md``,
+"Units and conventions").
 """
 
 from __future__ import annotations
