@@ -38,12 +38,22 @@ def gust_ratio_colors(gust_ratios: Iterable[float]):
 
 
 def save(fig, path) -> None:
-    """Save a figure (creating the folder) at 150 dpi and close it."""
+    """Save a figure (creating the folder) at 150 dpi and close it.
+
+    The file is written under a unique temporary name and moved into place
+    (:func:`gustctl.fileio.atomic_path`), so two processes saving the same figure
+    at once both succeed and nobody reads half an image. The format follows the
+    extension of ``path`` (PNG when it has none).
+    """
     from pathlib import Path
 
     import matplotlib.pyplot as plt
 
+    from .fileio import atomic_path
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=150, bbox_inches="tight")
+    fmt = path.suffix[1:].lower() or "png"
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=fmt, dpi=150, bbox_inches="tight")
     plt.close(fig)

@@ -453,3 +453,19 @@ def test_parallel_pdf_failure_surfaces_in_the_caller(results_dir, tmp_path, monk
         write_report(copy, parallel=True)
     assert (copy / "index.html").exists()
     assert "Traceback" not in capfd.readouterr().err, "the failed child is silent; the caller reports it once"
+
+
+def test_saved_figures_are_written_atomically_in_their_format(tmp_path):
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    from gustctl.plotting import save
+
+    matplotlib.use("Agg")
+    fig = Figure(figsize=(2, 1))
+    fig.add_subplot().plot([0, 1], [1, 0])
+    save(fig, tmp_path / "a" / "fig.png")
+    save(fig, tmp_path / "a" / "fig.pdf")
+    assert (tmp_path / "a" / "fig.png").read_bytes().startswith(b"\x89PNG")
+    assert (tmp_path / "a" / "fig.pdf").read_bytes().startswith(b"%PDF")
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["fig.pdf", "fig.png"], "no temporary left"
