@@ -417,6 +417,20 @@ def test_cli_report_errors_name_the_directory(tmp_path, capsys):
     assert "rows[0]: missing" in _one_error_line(capsys)
 
 
+def test_cli_report_malformed_results_content_is_one_line(results_dir, tmp_path, capsys):
+    data = json.loads((results_dir / "results.json").read_text())
+    for damage, expected in ((lambda d: d["rows"][0].update(gust_ratio="strong"), "could not convert"),
+                             (lambda d: d["study"]["controllers"][0].pop("label"), "KeyError")):
+        folder = tmp_path / expected.replace(" ", "_")
+        folder.mkdir()
+        bad = json.loads(json.dumps(data))
+        damage(bad)
+        (folder / "results.json").write_text(json.dumps(bad))
+        assert main(["report", str(folder)]) == 2
+        err = _one_error_line(capsys)
+        assert "results.json: malformed content" in err and expected in err
+
+
 def test_cli_report_unwritable_output_is_one_line_and_writes_nothing(results_dir, tmp_path, capsys, monkeypatch):
     import gustctl.report.figures as figures_mod
 

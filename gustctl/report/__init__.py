@@ -85,8 +85,12 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
     for path in (html_path, pdf_path):      # an unwritable output fails now, before a second of drawing
         resolve_output_path(path, make_parents=False)
     with matplotlib.rc_context(STYLE):
-        tables = score_tables(results)
-        colors = controller_colors(results)
+        try:                                # what every page reads from results.json: bad content fails here
+            results.cases()
+            tables = score_tables(results)
+            colors = controller_colors(results)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ReportError(f"{out / 'results.json'}: malformed content ({type(exc).__name__}: {exc})") from None
         timings["load"] = time.perf_counter() - t_start
         blocks = build_figures(results)
         timings["figures"] = time.perf_counter() - t_start - timings["load"]
