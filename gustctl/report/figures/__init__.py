@@ -54,10 +54,10 @@ _BY_NAME: dict[str, Callable[[FigureContext], list[FigureBlock]]] = {
     "open_loop": open_loop, "optimal_cl": optimal_cl, "optimal_u": optimal_u, "states": states,
     "pitch_axis": pitch_axis, "gain_sweep": gain_sweep, "noise": noise, "lift": lift,
 }
-#: Figure kind -> builder, keyed by :data:`gustctl.study.spec.FIGURES` in its order (a kind without a
-#: builder is left out, so it is reported as unknown in the figure's place; the tests require none is).
-BUILDERS: dict[str, Callable[[FigureContext], list[FigureBlock]]] = {
-    kind: _BY_NAME[kind] for kind in FIGURES if kind in _BY_NAME}
+#: Figure kind -> builder, in the order of :data:`gustctl.study.spec.FIGURES` (the one list of kinds;
+#: the tests require exactly its kinds here, none missing and none extra).
+BUILDERS: dict[str, Callable[[FigureContext], list[FigureBlock]]] = dict(
+    sorted(_BY_NAME.items(), key=lambda item: FIGURES.index(item[0]) if item[0] in FIGURES else len(FIGURES)))
 
 
 def build_figures(results: StudyResults) -> list[FigureBlock]:
