@@ -23,9 +23,10 @@ __version__ = "0.1.0"
 #: Public names loaded lazily, from the module that defines them.
 _LAZY = {
     "solve_optimal": "optimal", "OptimalResult": "optimal",
-    "simulate_closed_loop": "closedloop", "simulate_batch": "closedloop", "Sensors": "closedloop",
+    "simulate_closed_loop": "closedloop", "simulate_batch": "closedloop", "gain_sweep": "closedloop",
+    "Sensors": "sensors",
     "Controller": "controllers", "make_controller": "controllers", "available_controllers": "controllers",
-    "check_controller": "controllers", "gain_sweep": "controllers",
+    "check_controller": "testing", "controller_checks": "testing",
     "load_study": "study", "run_study": "study",
     "write_report": "report",
 }

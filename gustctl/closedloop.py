@@ -34,7 +34,6 @@ round-off (tested).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -42,14 +41,16 @@ from typing import Any, Sequence
 import numpy as np
 
 from .controllers.base import Controller
+from .controllers.proportional import ProportionalController
+from .controllers.registry import make_controller
 from .errors import ClosedLoopDiverged
-from .validation import check_range
 from .plant import Plant, mgk_terms
+from .sensors import Sensors
 from .simulation import DEFAULT_STEPS, RK4Result, TimeGrid, make_trajectory, rk4_held_step, rk4_run, time_grid
 from .trajectory import Trajectory
 
 __all__ = ["Sensors", "simulate_closed_loop", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
-           "U_LIMIT", "THETA_LIMIT"]
+           "gain_sweep", "GainSweep", "step_average", "U_LIMIT", "THETA_LIMIT"]
 
 #: A command beyond this magnitude [rad/s^2] is a divergence (the optimum needs ~10).
 U_LIMIT = 1e5
@@ -57,79 +58,6 @@ U_LIMIT = 1e5
 THETA_LIMIT = 0.5 * math.pi
 #: Continuous mode sub-steps RK4 until h * (fastest closed-loop rate) <= this.
 STIFF_STEP = 1.0
-
-
-@dataclass(frozen=True)
-class Sensors:
-    """The sensors of the wing: lift balance and pitch encoders.
-
-    Parameters
-    ----------
-    noise_cl : float
-        Standard deviation of the Gaussian noise on ``C_L`` [-], >= 0.
-    noise_theta : float
-        Standard deviation on ``theta`` [rad], >= 0.
-    noise_theta_dot : float
-        Standard deviation on ``theta_dot`` [rad/s], >= 0.
-    sample_rate : float or None
-        Sampling rate [Hz], > 0. ``None``: continuous when possible (no noise and a controller
-        that supports it), otherwise one sample per grid step.
-    seed : int
-        Seed of the noise generator (``numpy.random.default_rng``), >= 0.
-
-    Notes
-    -----
-    Noise is white, independent between channels and samples: sample ``j`` of a run with seed
-    ``s`` uses row ``j`` of ``default_rng(s).standard_normal((n_samples, 3))``, scaled.
-    """
-
-    noise_cl: float = 0.0
-    noise_theta: float = 0.0
-    noise_theta_dot: float = 0.0
-    sample_rate: float | None = None
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        set_("noise_cl", check_range("noise_cl", self.noise_cl, ge=0))
-        set_("noise_theta", check_range("noise_theta", self.noise_theta, ge=0, unit="rad"))
-        set_("noise_theta_dot", check_range("noise_theta_dot", self.noise_theta_dot, ge=0, unit="rad/s"))
-        if self.sample_rate is not None:
-            set_("sample_rate", check_range("sample_rate", self.sample_rate, gt=0, unit="Hz"))
-        if isinstance(self.seed, bool) or not float(self.seed).is_integer() or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-        set_("seed", int(self.seed))
-
-    @property
-    def noise_std(self) -> np.ndarray:
-        """``[noise_cl, noise_theta, noise_theta_dot]``."""
-        return np.array([self.noise_cl, self.noise_theta, self.noise_theta_dot])
-
-    @property
-    def noisy(self) -> bool:
-        """Whether any channel has noise."""
-        return bool(np.any(self.noise_std > 0))
-
-    @property
-    def sample_period(self) -> float | None:
-        """``1 / sample_rate`` [s], ``None`` in continuous mode."""
-        return None if self.sample_rate is None else 1.0 / self.sample_rate
-
-    def replace(self, **changes: Any) -> "Sensors":
-        """A copy with fields changed (validated again)."""
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready settings."""
-        return dataclasses.asdict(self)
-
-    def noise(self, n_samples: int, seed: int | None = None) -> np.ndarray:
-        """The noise sequence of a run, shape ``(n_samples, 3)``."""
-        std = self.noise_std
-        if not np.any(std > 0):
-            return np.zeros((n_samples, 3))
-        rng = np.random.default_rng(self.seed if seed is None else seed)
-        return rng.standard_normal((n_samples, 3)) * std
 
 
 # ---- run planning ----------------------------------------------------------------------
@@ -296,8 +224,6 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
         If a command exceeds :data:`U_LIMIT`, the pitch leaves ``theta_ref +- THETA_LIMIT``, or a
         value becomes non-finite (e.g. the naive sampled law with ``K D > 1``).
     """
-    from .controllers.registry import make_controller
-
     controller = make_controller(controller)
     grid = grid if grid is not None else time_grid(plant, n_steps)
     sensors = sensors if sensors is not None else Sensors()
@@ -475,8 +401,6 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     -------
     BatchResult
     """
-    from .controllers.registry import make_controller
-
     if on_divergence not in ("raise", "flag"):
         raise ValueError(f"on_divergence must be 'raise' or 'flag', got {on_divergence!r}")
     seeds = np.arange(seeds) if np.ndim(seeds) == 0 else np.asarray(seeds, dtype=int)
@@ -557,3 +481,96 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
             "grid": {"t0": float(grid.t[0]), "tf": float(grid.t[-1]), "n_steps": n_out, "scheme": "rk4"}}
     return BatchResult(grid.t.copy(), plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
                        cl_ref=plant.cl_ref, meta=meta, **out)
+
+
+# ---- gain sweep ------------------------------------------------------------------------
+@dataclass
+class GainSweep:
+    """Result of :func:`gain_sweep`.
+
+    Attributes
+    ----------
+    gains : ndarray
+        ``K`` values [rad/s^2].
+    trajectories : list of Trajectory
+    lift_rms : ndarray
+        RMS of ``C_L - C_L,ref`` over the horizon, per gain [-].
+    cost : ndarray
+        ``J`` [s] per gain.
+    u_distance : ndarray or None
+        ``||u_K - u*|| / ||u*||`` per gain when ``u_ref`` was given (discrete L2 over the grid,
+        ``u_K`` averaged over each step so that it compares with the held ``u*``).
+    meta : dict
+        The sampled-law ``mode``.
+    """
+
+    gains: np.ndarray
+    trajectories: list
+    lift_rms: np.ndarray
+    cost: np.ndarray
+    u_distance: np.ndarray | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def converged_gain(self, tol: float = 0.05) -> float | None:
+        """Smallest swept K from which every larger K has ``u_distance <= tol`` (None if none)."""
+        if self.u_distance is None:
+            raise ValueError("no u_ref was given to gain_sweep")
+        order = np.argsort(self.gains)
+        g, d = self.gains[order], self.u_distance[order]
+        ok = d <= tol
+        if not ok[-1]:
+            return None
+        i = len(ok) - 1
+        while i > 0 and ok[i - 1]:
+            i -= 1
+        return float(g[i])
+
+    def __repr__(self) -> str:
+        gains = ", ".join(f"{k:g}" for k in self.gains)
+        return (f"GainSweep({self.gains.size} gains [{gains}], lift_rms {np.min(self.lift_rms):.3g}.."
+                f"{np.max(self.lift_rms):.3g}, mode {self.meta.get('mode')!r})")
+
+
+def step_average(u_nodes: np.ndarray) -> np.ndarray:
+    """Average of node commands over each step, shape (N,): comparable with held commands."""
+    u_nodes = np.asarray(u_nodes, float)
+    return 0.5 * (u_nodes[:-1] + u_nodes[1:])
+
+
+def gain_sweep(plant: Plant, gains: Sequence[float], grid: TimeGrid | None = None, *,
+               n_steps: int = DEFAULT_STEPS, sensors: Sensors | None = None, mode: str = "solved",
+               u_ref: Sequence[float] | None = None) -> GainSweep:
+    """Proportional feedback for a sweep of gains (paper Fig. 8).
+
+    Parameters
+    ----------
+    plant : Plant
+    gains : sequence of float
+        ``K`` values [rad/s^2].
+    grid : TimeGrid, optional
+        Default the plant's horizon with ``n_steps`` steps.
+    sensors : Sensors, optional
+        Default continuous and noise-free (the paper's setting).
+    mode : {"solved", "naive"}
+        Sampled law of :class:`~gustctl.controllers.ProportionalController`.
+    u_ref : sequence of N floats, optional
+        A reference control per step (the optimal ``u*`` held per step) [rad/s^2].
+
+    Returns
+    -------
+    GainSweep
+    """
+    grid = grid if grid is not None else time_grid(plant, n_steps)
+    gains = np.asarray(gains, dtype=float)
+    trajs = [simulate_closed_loop(plant, ProportionalController(gain=float(K), mode=mode), grid,
+                                  sensors=sensors) for K in gains]
+    lift_rms = np.array([float(np.sqrt(np.mean(tr.lift_error ** 2))) for tr in trajs])
+    cost = np.array([tr.cost for tr in trajs])
+    dist = None
+    if u_ref is not None:
+        u_ref = np.asarray(u_ref, float)
+        if u_ref.shape != (grid.n_steps,):
+            raise ValueError(f"u_ref must have one value per step, shape ({grid.n_steps},), got {u_ref.shape}")
+        nref = float(np.linalg.norm(u_ref))
+        dist = np.array([float(np.linalg.norm(step_average(tr.u) - u_ref)) / nref for tr in trajs])
+    return GainSweep(gains, trajs, lift_rms, cost, dist, meta={"mode": mode})

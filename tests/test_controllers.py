@@ -10,12 +10,13 @@ import pytest
 
 import gustctl as g
 from gustctl import cli
-from gustctl.closedloop import ClosedLoopDiverged, Sensors, simulate_batch, simulate_closed_loop
+from gustctl.closedloop import ClosedLoopDiverged, Sensors, gain_sweep, simulate_batch, simulate_closed_loop
 from gustctl.controllers import (BUILTINS, DISABLE_ENV, Controller, ControllerError, LQRController,
                                  PluginLoadWarning, ProportionalController, available_controllers,
-                                 check_controller, gain_sweep, get_controller, load_errors,
-                                 make_controller, parse_controller_spec, reload_plugins)
+                                 get_controller, load_errors, make_controller, parse_controller_spec,
+                                 reload_plugins)
 from gustctl.simulation import simulate, time_grid
+from gustctl.testing import check_controller, controller_checks
 
 PLUGIN_SRC = Path(__file__).parent / "plugin_pkg"
 
@@ -32,6 +33,11 @@ def test_check_controller_passes_on_every_builtin(name):
     assert len(report) > 10 and all(result == "ok" for _, result in report)
 
 
+@pytest.mark.parametrize("name, check", controller_checks(ProportionalController, settings={"gain": 50.0}))
+def test_controller_checks_run_one_at_a_time(name, check):
+    check()
+
+
 def test_check_controller_catches_a_bad_controller():
     class Sloppy(Controller):
         name = "sloppy"
@@ -43,8 +49,22 @@ def test_check_controller_catches_a_bad_controller():
         def _command(self, t, y):
             return np.zeros(y.shape[0])
 
-    with pytest.raises(AttributeError):
+    with pytest.raises(AssertionError, match=r"check_controller\(Sloppy\): check 'settings are stored "
+                       r"unchanged as attributes' failed: .*missing: gain") as info:
         check_controller(Sloppy)
+    assert "AttributeError" not in str(info.value)
+    # Run one at a time, the checks that do not read the settings back still pass.
+    failed = []
+    for name, check in controller_checks(Sloppy):
+        try:
+            check()
+        except AssertionError as exc:
+            assert f"check {name!r} failed" in str(exc)
+            failed.append(name)
+    assert failed == ["settings are stored unchanged as attributes", "settings are JSON-ready",
+                      "clone round-trips settings", "setup returns self and keeps settings",
+                      "sampled closed loop is finite and names the controller",
+                      "noisy closed loop is reproducible for a seed"]
 
     class WrongShape(Controller):
         name = "wrongshape"
@@ -56,7 +76,8 @@ def test_check_controller_catches_a_bad_controller():
         def _command(self, t, y):
             return np.zeros(2)
 
-    with pytest.raises(ControllerError, match="shape"):
+    with pytest.raises(AssertionError, match=r"check 'command returns \(n_runs,\) finite values' failed: "
+                       r"ControllerError: .*returned shape \(2,\)"):
         check_controller(WrongShape)
 
 

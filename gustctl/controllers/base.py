@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import inspect
-import math
-from typing import Any, ClassVar
+import re
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
 from ..errors import ClosedLoopDiverged
+from ..sensors import Sensors
+from ..validation import check_bool, check_finite, check_integer
 
-__all__ = ["Controller", "ControllerError", "ClosedLoopDiverged", "SENSOR_NAMES"]
+__all__ = ["Controller", "ControllerError", "ClosedLoopDiverged", "SENSOR_NAMES", "SettingInfo"]
 
 #: The sensor channels, in the order of the measurement vector ``y``.
 SENSOR_NAMES = ("cl", "theta", "theta_dot")
@@ -18,6 +20,45 @@ SENSOR_NAMES = ("cl", "theta", "theta_dot")
 
 class ControllerError(RuntimeError):
     """A controller was misused (e.g. commanded before ``setup``) or returned a bad command."""
+
+
+class SettingInfo(NamedTuple):
+    """One row of :meth:`Controller.describe_settings`."""
+
+    name: str          #: keyword of ``__init__``
+    default: Any       #: default value (``None`` if there is none)
+    unit: str          #: unit, ``""`` when dimensionless or not a number
+    allowed: str       #: allowed values: a range (``">= 0"``) or a list of choices, ``""`` if unstated
+    description: str   #: first sentence of its numpydoc entry
+
+
+_PARAM_LINE = re.compile(r"^(\w+)\s*:\s*(.*)$")
+_BOUND = re.compile(r"(?:^|[\s,(])((?:>=|<=|>|<)\s*-?[\d.]+(?:e-?\d+)?)")
+
+
+def _numpydoc_parameters(doc: str) -> dict[str, tuple[str, str]]:
+    """``{name: (type spec, description)}`` from the ``Parameters`` section of a numpydoc string."""
+    lines = inspect.cleandoc(doc or "").splitlines()
+    out: dict[str, tuple[str, str]] = {}
+    try:
+        start = next(i for i, ln in enumerate(lines[:-1])
+                     if ln.strip() == "Parameters" and set(lines[i + 1].strip()) == {"-"}) + 2
+    except StopIteration:
+        return out
+    name = None
+    for ln in lines[start:]:
+        if ln and not ln[0].isspace():
+            if ln.strip() and set(ln.strip()) == {"-"}:        # underline of the next section
+                break
+            m = _PARAM_LINE.match(ln.strip())
+            if m is None:
+                break
+            name = m.group(1)
+            out[name] = (m.group(2).strip(), "")
+        elif name is not None and ln.strip():
+            spec, text = out[name]
+            out[name] = (spec, f"{text} {ln.strip()}".strip())
+    return out
 
 
 class Controller:
@@ -39,10 +80,12 @@ class Controller:
        scikit-learn estimators. :meth:`get_settings` reads them back through the signature, so
        ``type(c)(**c.get_settings())`` is an identical, not-yet-set-up controller. Settings
        are numbers, strings, booleans or ``None`` (they are written to JSON and parsed from
-       ``name:key=value,...`` specs).
+       ``name:key=value,...`` specs). Document each in the numpydoc ``Parameters`` section
+       with its unit in brackets and its range (``gain : float`` / ``K [rad/s^2], >= 0``):
+       :meth:`describe_settings` reads them from there for ``gustctl controllers --settings``.
     3. ``_setup(self, plant, grid, sensors)``: the design step, run once per case. ``plant`` is
        a :class:`gustctl.plant.Plant`, ``grid`` the :class:`gustctl.simulation.TimeGrid` of the
-       run, ``sensors`` the :class:`gustctl.closedloop.Sensors` (noise levels, and the sample
+       run, ``sensors`` the :class:`gustctl.sensors.Sensors` (noise levels, and the sample
        rate: ``sensors.sample_period`` [s], ``None`` in continuous mode). A feedback design may
        use the model (``plant.params``, ``plant.linearize()``, the added-mass gain
        ``plant.params.added_mass_gain``) and the sensor specification, but **not** the gust:
@@ -103,6 +146,47 @@ class Controller:
         return {p.name: (None if p.default is p.empty else p.default)
                 for p in list(sig.parameters.values())[1:]}
 
+    @classmethod
+    def describe_settings(cls) -> list[SettingInfo]:
+        """Each setting for users: name, default, unit, allowed values and a short description.
+
+        The default comes from the signature of ``__init__``; unit (the first ``[...]``),
+        allowed values (``{"a", "b"}`` in the type, or a bound such as ``>= 0`` in the text)
+        and description from the class's numpydoc ``Parameters`` section. A subclass may
+        override this for settings its docstring cannot describe this way.
+        """
+        docs = _numpydoc_parameters(cls.__doc__ or "")
+        rows = []
+        for name, default in cls.default_settings().items():
+            spec, text = docs.get(name, ("", ""))
+            unit = re.search(r"\[([^\]]*)\]", text)
+            choices = re.search(r"\{([^}]*)\}", spec)
+            if choices:
+                allowed = ", ".join(c.strip().strip("\"'") for c in choices.group(1).split(","))
+            else:
+                allowed = " and ".join(m.replace(" ", "") for m in _BOUND.findall(text.split(". ")[0]))
+            first = re.split(r"(?<=\.)\s", text, maxsplit=1)[0] if text else ""
+            rows.append(SettingInfo(name, default, unit.group(1) if unit else "", allowed, first))
+        return rows
+
+    @classmethod
+    def check_setting_types(cls, settings: dict[str, Any]) -> dict[str, Any]:
+        """Refuse values whose type cannot be the setting's (``gain=true``, ``gain=yes``).
+
+        A setting whose default is a number must be given a number, one whose default is a
+        boolean a boolean (or true/false, yes/no, on/off). Returns the settings, with booleans
+        given as words converted; the controller's ``__init__`` checks ranges.
+        """
+        defaults = cls.default_settings()
+        out = dict(settings)
+        for key, value in settings.items():
+            default = defaults.get(key)
+            if isinstance(default, bool):
+                out[key] = check_bool(key, value)
+            elif isinstance(default, (int, float)) and value is not None:
+                check_finite(key, value)
+        return out
+
     def get_settings(self) -> dict[str, Any]:
         """The tuning, as given at construction: ``{name: value}``."""
         return {k: getattr(self, k) for k in self.setting_names()}
@@ -134,11 +218,10 @@ class Controller:
         plant : gustctl.plant.Plant
         grid : gustctl.simulation.TimeGrid
             The grid of the run (the plan of an open-loop controller lives on it).
-        sensors : gustctl.closedloop.Sensors, optional
+        sensors : gustctl.sensors.Sensors, optional
             Sensor specification; default noise-free, continuous.
         """
         if sensors is None:
-            from ..closedloop import Sensors
             sensors = Sensors()
         self.plant_ = plant
         self.grid_ = grid
@@ -151,9 +234,7 @@ class Controller:
 
     def reset(self, n_runs: int = 1) -> None:
         """Clear the run state for ``n_runs`` simultaneous runs (integer >= 1)."""
-        if isinstance(n_runs, bool) or int(n_runs) != n_runs or n_runs < 1:
-            raise ValueError(f"n_runs must be an integer >= 1, got {n_runs!r}")
-        self.n_runs_ = int(n_runs)
+        self.n_runs_ = check_integer("n_runs", n_runs, ge=1)
         self._reset(self.n_runs_)
 
     def command(self, t: float, y) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from ..validation import check_range
+from ..validation import check_choice, check_range
 from .base import Controller
 
 __all__ = ["LQRController"]
@@ -68,8 +68,8 @@ class LQRController(Controller):
     disturbance : {"ramp", "walk"}
         Gust-disturbance model of the estimator. Default ``"ramp"``.
     gust_intensity : float
-        Intensity of the disturbance random walk, > 0: ``G_dot`` for ``"ramp"`` [m/s^2.5],
-        ``G`` for ``"walk"`` [m/s^1.5]. Default 0.1: the trade-off between
+        Intensity of the disturbance random walk [m/s^2.5 for "ramp", m/s^1.5 for "walk"], > 0:
+        of ``G_dot`` for ``"ramp"``, of ``G`` for ``"walk"``. Default 0.1: the trade-off between
         following the gust (larger) and rejecting lift-sensor noise (smaller); tuned on
         GR = 0.5, W = 3c with ``noise_cl = 0.01`` (see ``studies/noise.toml``).
     model_noise : float
@@ -98,9 +98,7 @@ class LQRController(Controller):
         self.q_theta = check_range("q_theta", q_theta, ge=0)
         self.q_theta_dot = check_range("q_theta_dot", q_theta_dot, ge=0)
         self.r = check_range("r", r, gt=0)
-        if disturbance not in _DISTURBANCES:
-            raise ValueError(f"disturbance must be one of {', '.join(_DISTURBANCES)}, got {disturbance!r}")
-        self.disturbance = disturbance
+        self.disturbance = check_choice("disturbance", disturbance, _DISTURBANCES)
         self.gust_intensity = check_range("gust_intensity", gust_intensity, gt=0)
         self.model_noise = check_range("model_noise", model_noise, ge=0)
         self.disturbance_timescale = check_range("disturbance_timescale", disturbance_timescale,

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
-from typing import Any, Sequence
 
 import numpy as np
 
-from ..validation import check_range
+from ..validation import check_choice, check_range
 from .base import Controller
 
-__all__ = ["ProportionalController", "GainSweep", "gain_sweep"]
+__all__ = ["ProportionalController"]
 
 _MODES = ("solved", "naive")
 
@@ -54,9 +52,7 @@ class ProportionalController(Controller):
 
     def __init__(self, *, gain: float = 500.0, mode: str = "solved") -> None:
         self.gain = check_range("gain", gain, ge=0, unit="rad/s^2")
-        if mode not in _MODES:
-            raise ValueError(f"mode must be one of {', '.join(_MODES)}, got {mode!r}")
-        self.mode = mode
+        self.mode = check_choice("mode", mode, _MODES)
 
     def _setup(self, plant, grid, sensors):
         K, D = self.gain, self.added_mass_gain_
@@ -92,90 +88,3 @@ class ProportionalController(Controller):
         A, B, C, _ = self.plant_.linear_matrices()
         A_cl = A - self.effective_gain_ * np.outer(B[:, 0], C[0])
         return 1.5 * float(np.max(np.abs(np.linalg.eigvals(A_cl))))
-
-
-@dataclass
-class GainSweep:
-    """Result of :func:`gain_sweep`.
-
-    Attributes
-    ----------
-    gains : ndarray
-        ``K`` values [rad/s^2].
-    trajectories : list of Trajectory
-    lift_rms : ndarray
-        RMS of ``C_L - C_L,ref`` over the horizon, per gain.
-    cost : ndarray
-        ``J`` [s] per gain.
-    u_distance : ndarray or None
-        ``||u_K - u*|| / ||u*||`` per gain when ``u_ref`` was given (discrete L2 over the grid,
-        ``u_K`` averaged over each step so that it compares with the held ``u*``).
-    """
-
-    gains: np.ndarray
-    trajectories: list
-    lift_rms: np.ndarray
-    cost: np.ndarray
-    u_distance: np.ndarray | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def converged_gain(self, tol: float = 0.05) -> float | None:
-        """Smallest swept K from which every larger K has ``u_distance <= tol`` (None if none)."""
-        if self.u_distance is None:
-            raise ValueError("no u_ref was given to gain_sweep")
-        order = np.argsort(self.gains)
-        g, d = self.gains[order], self.u_distance[order]
-        ok = d <= tol
-        if not ok[-1]:
-            return None
-        i = len(ok) - 1
-        while i > 0 and ok[i - 1]:
-            i -= 1
-        return float(g[i])
-
-
-def step_average(u_nodes: np.ndarray) -> np.ndarray:
-    """Average of node commands over each step, shape (N,): comparable with held commands."""
-    u_nodes = np.asarray(u_nodes, float)
-    return 0.5 * (u_nodes[:-1] + u_nodes[1:])
-
-
-def gain_sweep(plant, gains: Sequence[float], grid=None, *, n_steps: int = 1000, sensors=None,
-               mode: str = "solved", u_ref: Sequence[float] | None = None) -> GainSweep:
-    """Proportional feedback for a sweep of gains (paper Fig. 8).
-
-    Parameters
-    ----------
-    plant : Plant
-    gains : sequence of float
-        ``K`` values [rad/s^2].
-    grid : TimeGrid, optional
-        Default the plant's horizon with ``n_steps`` steps.
-    sensors : Sensors, optional
-        Default continuous and noise-free (the paper's setting).
-    mode : {"solved", "naive"}
-        Sampled law of :class:`ProportionalController`.
-    u_ref : sequence of N floats, optional
-        A reference control per step (the optimal ``u*`` held per step) [rad/s^2].
-
-    Returns
-    -------
-    GainSweep
-    """
-    from ..closedloop import simulate_closed_loop
-    from ..simulation import time_grid
-
-    grid = grid if grid is not None else time_grid(plant, n_steps)
-    gains = np.asarray(gains, dtype=float)
-    trajs = [simulate_closed_loop(plant, ProportionalController(gain=float(K), mode=mode), grid,
-                                  sensors=sensors) for K in gains]
-    lift_rms = np.array([float(np.sqrt(np.mean(tr.lift_error ** 2))) for tr in trajs])
-    cost = np.array([tr.cost for tr in trajs])
-    dist = None
-    if u_ref is not None:
-        u_ref = np.asarray(u_ref, float)
-        if u_ref.shape != (grid.n_steps,):
-            raise ValueError(f"u_ref must have one value per step, shape ({grid.n_steps},), got {u_ref.shape}")
-        nref = float(np.linalg.norm(u_ref))
-        dist = np.array([float(np.linalg.norm(step_average(tr.u) - u_ref)) / nref for tr in trajs])
-    return GainSweep(gains, trajs, lift_rms, cost, dist, meta={"mode": mode})

@@ -24,14 +24,13 @@ import warnings
 from typing import Any
 
 from .base import Controller
-from .checks import check_controller
 from .lqr import LQRController
 from .open_loop import NoControl, OptimalController
 from .proportional import ProportionalController
 
 __all__ = ["ENTRY_POINT_GROUP", "DISABLE_ENV", "BUILTINS", "PluginLoadWarning", "available_controllers",
            "get_controller", "parse_controller_spec", "make_controller", "register_controller",
-           "load_errors", "reload_plugins", "check_controller"]
+           "load_errors", "reload_plugins"]
 
 ENTRY_POINT_GROUP = "gustctl.controllers"
 DISABLE_ENV = "GUSTCTL_DISABLE_PLUGIN_AUTOLOAD"
@@ -135,9 +134,9 @@ def get_controller(name: str) -> type[Controller]:
 def _parse_value(text: str) -> Any:
     t = text.strip()
     low = t.lower()
-    if low in ("true", "yes", "on"):
+    if low == "true":
         return True
-    if low in ("false", "no", "off"):
+    if low == "false":
         return False
     if low == "none":
         return None
@@ -156,7 +155,8 @@ def parse_controller_spec(spec: str) -> tuple[str, dict[str, Any]]:
     """Split ``"name:key=value,key=value"`` into the name and a settings dict.
 
     Values that read as integers, floats, booleans (``true``/``false``) or ``none`` are converted;
-    anything else stays a string. ``ValueError`` on a malformed spec.
+    anything else stays a string (``make_controller`` then refuses a word or a boolean given to
+    a numeric setting). ``ValueError`` on a malformed spec.
 
     Examples
     --------
@@ -214,6 +214,6 @@ def make_controller(spec: str | Controller | type[Controller], **settings: Any) 
         raise ValueError(f"unknown setting(s) {', '.join(map(repr, unknown))} for controller "
                          f"{cls.name!r}; valid: {', '.join(valid) if valid else '(none)'}")
     try:
-        return cls(**given)
+        return cls(**cls.check_setting_types(given))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"controller {cls.name!r}: {exc}") from None
