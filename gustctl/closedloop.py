@@ -8,8 +8,8 @@ controller:
 * **sampled** (a sample rate, or any noise): every ``1/sample_rate`` the sensors are read while
   the previous command is still held, so the measured ``C_L`` contains its added-mass term
   ``D u_{k-1}``; seeded Gaussian noise is added; the controller's new command is held
-  (zero-order hold) until the next sample. Between samples the plant is integrated open loop by
-  :func:`gustctl.simulation.rk4_run`, piece by piece.
+  (zero-order hold) until the next sample. The plant is integrated by
+  :func:`gustctl.simulation.rk4_sampled`, the one held-command RK4 loop.
 * **continuous** (no sample rate, no noise, and the controller ``supports_continuous``): the law
   is evaluated at every Runge-Kutta stage and closes the added-mass algebraic loop exactly.
   High gains make the loop stiff (at ``x_C = 0.5c``, ``K = 1000`` puts a closed-loop pole near
@@ -20,14 +20,14 @@ controller:
 * **open loop** (the controller has a plan, e.g. ``optimal``): the plan is played with a
   zero-order hold on the grid it was designed on, which reproduces an optimum exactly.
 
-Sample instants are the integration nodes at or just after ``t0 + j / sample_rate``: exact when
-the sample period is a multiple of the grid step (otherwise the jitter, below one step, is
-recorded in ``meta["sensors"]["max_sample_jitter_s"]``); a sample period shorter than the grid
-step sub-divides the integration step.
+Sample instants ``t0 + j / sample_rate`` are integration nodes: where the caller's grid has no
+node there, one is added (so a sample period shorter than the grid step sub-divides it), and the
+trajectory is recorded on the caller's nodes. The sample rate must give one sample period within
+the horizon, and no run integrates more than :data:`~gustctl.simulation.MAX_STEPS` steps.
 
 :func:`simulate_batch` runs many noisy runs (different seeds) at once, vectorised across runs
-with NumPy: the same sampled loop, the same model equations (:func:`gustctl.plant.mgk_terms` on
-arrays) and the same RK4 formula as :func:`~gustctl.simulation.rk4_run`, one run per array
+with NumPy: the same loop (:func:`~gustctl.simulation.rk4_sampled`), the same model equations
+(:func:`gustctl.plant.mgk_terms` on arrays) and the same RK4 formula, one run per array
 element; a run with seed ``s`` equals ``simulate_closed_loop`` with ``Sensors(seed=s)`` to
 round-off (tested).
 """
@@ -46,8 +46,10 @@ from .controllers.registry import make_controller
 from .errors import ClosedLoopDiverged
 from .plant import Plant, mgk_terms
 from .sensors import Sensors
-from .simulation import DEFAULT_STEPS, RK4Result, TimeGrid, make_trajectory, rk4_held_step, rk4_run, time_grid
+from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, make_trajectory, rk4_run,
+                         rk4_sampled, run_meta, time_grid)
 from .trajectory import Trajectory
+from .validation import check_choice, check_integer
 
 __all__ = ["Sensors", "simulate_closed_loop", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
            "gain_sweep", "GainSweep", "step_average", "U_LIMIT", "THETA_LIMIT"]
@@ -68,20 +70,18 @@ class _RunPlan:
     out: np.ndarray             # integration-node index of each caller-grid node
     samples: np.ndarray         # integration-node index of each sample instant
     sample_period: float | None
-    design_sensors: "Sensors"
+    design_sensors: Sensors
 
     @property
-    def substeps(self) -> float:
-        """Mean integration steps per caller-grid step."""
-        return self.grid.n_steps / (self.out.size - 1)
+    def keep(self) -> np.ndarray:
+        """Which integration nodes are caller-grid nodes."""
+        keep = np.zeros(self.grid.n_steps + 1, bool)
+        keep[self.out] = True
+        return keep
 
     def meta(self, sensors: Sensors) -> dict[str, Any]:
         return {**sensors.to_dict(), "mode": self.mode, "sample_period_s": self.sample_period,
                 "n_samples": int(self.samples.size), "integration_steps": int(self.grid.n_steps)}
-
-
-def _is_uniform(grid: TimeGrid) -> bool:
-    return bool(np.ptp(grid.dt) <= 1e-12 * grid.dt[0])
 
 
 def _mean_step(grid: TimeGrid) -> float:
@@ -105,15 +105,6 @@ def _internal_grid(plant: Plant, grid: TimeGrid, n_sub=1, extra: np.ndarray | No
     hit = _REFINED.get(key)
     if hit is not None and hit[0] is plant and hit[1] is grid:
         return hit[2], hit[3]
-    fine, out = _build_internal_grid(plant, grid, counts, extra)
-    if len(_REFINED) >= 8:
-        _REFINED.pop(next(iter(_REFINED)))
-    _REFINED[key] = (plant, grid, fine, out)
-    return fine, out
-
-
-def _build_internal_grid(plant, grid, counts, extra):
-    n = grid.n_steps
     start = np.concatenate([[0], np.cumsum(counts)])
     step = np.repeat(np.arange(n), counts)
     frac = (np.arange(start[-1]) - start[step]) / counts[step]
@@ -124,14 +115,11 @@ def _build_internal_grid(plant, grid, counts, extra):
         pos = np.clip(np.searchsorted(nodes, extra), 1, nodes.size - 1)
         near = np.minimum(np.abs(nodes[pos] - extra), np.abs(nodes[pos - 1] - extra))
         nodes = np.union1d(nodes, extra[near > tol])
-    out = np.searchsorted(nodes, grid.t)
-    G, Gd = plant.gust_averages(nodes)
-    mid = 0.5 * (nodes[:-1] + nodes[1:])
-    Gm, Gdm = plant.gust_averages(mid)
-    arrays = (nodes, np.diff(nodes), G, Gd, Gm, Gdm)
-    for arr in arrays:
-        arr.flags.writeable = False
-    return TimeGrid(*arrays), out
+    fine, out = TimeGrid.from_nodes(plant, nodes), np.searchsorted(nodes, grid.t)
+    if len(_REFINED) >= 8:
+        _REFINED.pop(next(iter(_REFINED)))
+    _REFINED[key] = (plant, grid, fine, out)
+    return fine, out
 
 
 def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sensors,
@@ -143,26 +131,47 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
         mode = "continuous"
     else:
         mode = "sampled"
+    n = grid.n_steps
+    t0, tf = float(grid.t[0]), float(grid.t[-1])
+    span = tf - t0
+    if substeps is not None and n * substeps > MAX_STEPS:
+        raise ValueError(f"substeps = {substeps} on {n} steps makes {n * substeps} integration steps, "
+                         f"more than the cap of {MAX_STEPS}; use substeps <= {max(1, MAX_STEPS // n)}")
     design = sensors
     if mode == "sampled" and sensors.sample_rate is None:
         design = sensors.replace(sample_rate=1.0 / _mean_step(grid))
+    if design.sample_rate is not None and mode == "sampled":
+        rate = design.sample_rate
+        if rate * span < 1.0 - 1e-12:
+            raise ValueError(f"sample_rate must be >= {1.0 / span:.6g} Hz (one sample period within the "
+                             f"{span:.6g} s horizon), got {sensors.sample_rate!r}")
+        if rate * span + n * (substeps or 1) > MAX_STEPS:
+            most = (MAX_STEPS - n * (substeps or 1)) / span
+            raise ValueError(f"sample_rate = {rate:g} Hz gives {int(rate * span)} samples on the {span:.6g} s "
+                             f"horizon, more integration steps than the cap of {MAX_STEPS}; "
+                             f"use sample_rate <= {most:.4g} Hz")
     if not (controller.is_setup and controller.plant_ is plant and controller.grid_ is grid
             and controller.sensors_ == design):
         controller.setup(plant, grid, design)
     if mode == "open-loop":
-        return _RunPlan(mode, grid, np.arange(grid.n_steps + 1), np.array([0]), None, design)
+        return _RunPlan(mode, grid, np.arange(n + 1), np.array([0]), None, design)
     if mode == "continuous":
         if substeps is None:
             rate = controller.closed_loop_rate() or 0.0
             n_sub = np.maximum(1, np.ceil(grid.dt * rate / STIFF_STEP - 1e-9)).astype(int)
+            if n_sub.sum() > MAX_STEPS:
+                raise ValueError(
+                    f"controller {controller.spec()!r} makes the continuous loop stiff (fastest closed-loop "
+                    f"rate {rate:.3g} /s): RK4 would need {int(n_sub.sum())} integration steps, more than "
+                    f"the cap of {MAX_STEPS}; give the sensors a sample rate (e.g. sample_rate = "
+                    f"{max(1.0, round(n / span)):g} Hz) or lower the gain")
         else:
             n_sub = substeps
         fine, out = _internal_grid(plant, grid, n_sub)
         return _RunPlan(mode, fine, out, np.array([0]), None, design)
     period = design.sample_period
-    t0, tf = float(grid.t[0]), float(grid.t[-1])
-    instants = t0 + period * np.arange(int(math.floor((tf - t0) / period + 1e-9)) + 1)
-    instants = instants[instants < tf - 1e-9 * period]     # a sample at tf commands nothing
+    instants = t0 + period * np.arange(int(math.floor(span / period + 1e-9)) + 1)
+    instants = instants[instants < tf - 1e-9 * span]     # a sample at tf commands nothing
     fine, out = _internal_grid(plant, grid, 1 if substeps is None else substeps, instants)
     pos = np.clip(np.searchsorted(fine.t, instants), 1, fine.n_steps)
     samples = np.where(np.abs(fine.t[pos - 1] - instants) <= np.abs(fine.t[pos] - instants), pos - 1, pos)
@@ -170,11 +179,7 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
 
 
 def _check_substeps(substeps: Any) -> int | None:
-    if substeps is None:
-        return None
-    if isinstance(substeps, bool) or not float(substeps).is_integer() or substeps < 1:
-        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-    return int(substeps)
+    return None if substeps is None else check_integer("substeps", substeps, ge=1, le=MAX_STEPS)
 
 
 def _controller_meta(controller: Controller) -> dict[str, Any]:
@@ -220,6 +225,10 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
 
     Raises
     ------
+    ValueError
+        For a bad input, and when the run would need more than :data:`~gustctl.simulation.MAX_STEPS`
+        integration steps (a stiff continuous loop, a very high sample rate) or a sample rate
+        gives no sample period within the horizon.
     ClosedLoopDiverged
         If a command exceeds :data:`U_LIMIT`, the pitch leaves ``theta_ref +- THETA_LIMIT``, or a
         value becomes non-finite (e.g. the naive sampled law with ``K D > 1``).
@@ -233,11 +242,11 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
         run = rk4_run(plant, grid, x0, u_steps=controller.plan())
     elif plan.mode == "continuous":
         run = _run_continuous(plant, controller, plan, x0)
+        if plan.grid is not grid:
+            o = plan.out
+            run = RK4Result(run.x[o], run.u[o], run.cl[o], run.alpha_eff[o], run.cost)
     else:
         run = _run_sampled(plant, controller, plan, x0, sensors.noise(plan.samples.size))
-    if plan.grid is not grid:
-        o = plan.out
-        run = RK4Result(run.x[o], run.u[o], run.cl[o], run.alpha_eff[o], run.cost)
     info = {"controller": _controller_meta(controller), "sensors": plan.meta(sensors)}
     if meta:
         info.update(meta)
@@ -273,53 +282,32 @@ def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0) ->
     except ClosedLoopDiverged:
         raise
     except FloatingPointError as exc:
-        raise _diverged(name, math.nan, str(exc)) from None
+        raise _diverged(name, getattr(exc, "t", math.nan), str(exc)) from None
 
 
 def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise) -> RK4Result:
+    """The sampled loop on the integration grid, recorded on the caller's nodes."""
     g = plan.grid
     c = plant.coefficients
-    n = g.n_steps
-    X = np.empty((n + 1, 3))
-    U = np.empty(n + 1)
-    CL = np.empty(n + 1)
-    AL = np.empty(n + 1)
-    cost = 0.0
-    th, thd, q = (float(v) for v in x0)
-    X[0] = (th, thd, q)
-    u_prev = 0.0
     theta_ref = plant.params.theta_ref
-    ref = plant.cl_ref
-    bounds = [*plan.samples.tolist(), n]
-    G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (g.G, g.G_dot, g.G_mid, g.G_dot_mid, g.t, g.dt))
+    G, Gd, tt = g.G.tolist(), g.G_dot.tolist(), g.t.tolist()
+    n_samples = plan.samples.size
+    name = controller.name
     controller.reset(1)
     y = np.empty((1, 3))
-    for j in range(plan.samples.size):
-        i, i_next = bounds[j], bounds[j + 1]
-        t = tt[i]
+
+    def command(j, k, th, thd, q, u_prev):
         # C_L is measured while the previous command is still held (added mass D u_prev).
-        y[0] = (mgk_terms(c, th, thd, q, u_prev, G[i], Gd[i], math).cl, th, thd)
-        y += noise[j]
-        u = float(controller.command(t, y)[0])
-        if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT):
-            raise _diverged(controller.name, t, f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad "
-                            f"(sample {j + 1} of {plan.samples.size})")
-        try:
-            for k in range(i, i_next):            # zero-order hold until the next sample
-                th1, thd1, q1, dcost, r1, _ = rk4_held_step(
-                    c, th, thd, q, u, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, math)
-                U[k], CL[k], AL[k] = u, r1.cl, r1.alpha_eff
-                cost += dcost
-                th, thd, q = th1, thd1, q1
-                X[k + 1] = (th, thd, q)
-        except (OverflowError, ValueError) as exc:
-            raise _diverged(controller.name, t, f"simulation diverged: {exc}") from None
-        if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
-            raise _diverged(controller.name, t, "simulation diverged (non-finite state)")
-        u_prev = u
-    r = mgk_terms(c, th, thd, q, u_prev, G[n], Gd[n], math)
-    U[n], CL[n], AL[n] = u_prev, r.cl, r.alpha_eff
-    return RK4Result(X, U, CL, AL, cost)
+        y[0] = (mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], math).cl, th, thd)
+        y[0] += noise[j]
+        u = float(controller.command(tt[k], y)[0])
+        if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT and math.isfinite(q)):
+            raise _diverged(name, tt[k], f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad, q = {q:.3g} "
+                            f"(sample {j + 1} of {n_samples})")
+        return u, th, thd, q
+
+    return rk4_sampled(plant, g, tuple(float(v) for v in x0), plan.samples.tolist(), command,
+                       keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why))
 
 
 # ---- many runs -------------------------------------------------------------------------
@@ -341,6 +329,10 @@ class BatchResult:
         divergence on and their cost is NaN.
     cl_ref : float
     meta : dict
+    grid : TimeGrid
+        The caller's grid the runs are recorded on.
+    plant : Plant
+        The plant of the runs.
     """
 
     t: np.ndarray
@@ -356,6 +348,8 @@ class BatchResult:
     diverged: np.ndarray
     cl_ref: float
     meta: dict[str, Any] = field(default_factory=dict)
+    grid: TimeGrid | None = None
+    plant: Plant | None = None
 
     @property
     def n_runs(self) -> int:
@@ -366,15 +360,32 @@ class BatchResult:
         """RMS of ``C_L - C_L,ref`` over the grid, per run."""
         return np.sqrt(np.mean((self.cl - self.cl_ref) ** 2, axis=1))
 
-    def trajectory(self, i: int, plant: Plant) -> Trajectory:
-        """Run ``i`` as a :class:`~gustctl.trajectory.Trajectory`."""
+    def trajectory(self, i: int, plant: Plant | None = None) -> Trajectory:
+        """Run ``i`` as a :class:`~gustctl.trajectory.Trajectory`, on the batch's own grid.
+
+        ``plant`` defaults to the batch's; a diverged run is refused (``ValueError``).
+        """
+        i = check_integer("i", i, ge=-self.n_runs, le=self.n_runs - 1)
+        plant = plant if plant is not None else self.plant
+        if plant is None or self.grid is None:
+            raise ValueError("this BatchResult has no plant or grid; pass plant= ")
+        if self.diverged[i]:
+            raise ValueError(f"run {i} (seed {int(self.seeds[i])}) diverged; it has no trajectory")
         x = np.column_stack([self.theta[i], self.theta_dot[i], self.q[i]])
         run = RK4Result(x, self.u[i].copy(), self.cl[i].copy(), self.alpha_eff[i].copy(),
                         float(self.cost[i]))
-        grid = time_grid(plant, self.t.size - 1, float(self.t[0]), float(self.t[-1]))
-        meta = dict(self.meta)
+        meta = {k: v for k, v in self.meta.items() if k in ("controller", "sensors")}
         meta["sensors"] = {**meta["sensors"], "seed": int(self.seeds[i])}
-        return make_trajectory(plant, grid, run, meta)
+        return make_trajectory(plant, self.grid, run, meta)
+
+    def __repr__(self) -> str:
+        ctrl = self.meta.get("controller", {}).get("spec", "?")
+        mode = self.meta.get("sensors", {}).get("mode", "?")
+        ok = self.cost[~self.diverged]
+        cost = (f"J {np.mean(ok):.4g} s (min {np.min(ok):.4g}, max {np.max(ok):.4g})" if ok.size
+                else "no finite J")
+        return (f"BatchResult({self.n_runs} runs x {self.t.size} nodes on [{self.t[0]:g}, {self.t[-1]:g}] s, "
+                f"controller {ctrl!r}, {mode}, {cost}, {int(self.diverged.sum())} diverged)")
 
 
 def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[int] | int,
@@ -401,9 +412,11 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     -------
     BatchResult
     """
-    if on_divergence not in ("raise", "flag"):
-        raise ValueError(f"on_divergence must be 'raise' or 'flag', got {on_divergence!r}")
-    seeds = np.arange(seeds) if np.ndim(seeds) == 0 else np.asarray(seeds, dtype=int)
+    check_choice("on_divergence", on_divergence, ("raise", "flag"))
+    if np.ndim(seeds) == 0:
+        seeds = np.arange(check_integer("seeds", seeds, ge=1, le=MAX_STEPS))
+    else:
+        seeds = np.array([check_integer("seed", s, ge=0) for s in np.ravel(seeds)], dtype=int)
     M = int(seeds.size)
     if M < 1:
         raise ValueError("seeds must hold at least one seed")
@@ -412,75 +425,72 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     sensors = sensors if sensors is not None else Sensors()
     plan = _plan_run(plant, controller, grid, sensors, _check_substeps(substeps), batch=True)
     g = plan.grid
-    out_of = np.full(g.n_steps + 1, -1)
-    out_of[plan.out] = np.arange(plan.out.size)      # caller-grid index of an integration node
-    n_out = grid.n_steps
     c = plant.coefficients
-    x = np.tile(plant.reference_state if x0 is None else np.asarray(x0, float), (M, 1))
-    th, thd, q = x[:, 0].copy(), x[:, 1].copy(), x[:, 2].copy()
-    out = {k: np.empty((M, n_out + 1)) for k in ("theta", "theta_dot", "q", "u", "cl", "alpha_eff")}
-    cost = np.zeros(M)
+    x_init = np.asarray(plant.reference_state if x0 is None else x0, float)
     alive = np.ones(M, bool)
-    dead_from = np.full(M, n_out + 1)
+    dead_from = np.full(M, grid.n_steps + 1)
     theta_ref = plant.params.theta_ref
+    G, Gd, tt = g.G.tolist(), g.G_dot.tolist(), g.t.tolist()
+    name = controller.name
     if plan.mode == "open-loop":
-        u_plan = controller.plan()                        # open loop: integrated on the caller's grid
+        u_plan = controller.plan()                    # open loop: integrated on the caller's grid
         samples = np.arange(g.n_steps)
-        noise = np.zeros((g.n_steps, M, 3))
     else:
         samples = plan.samples
         noise = np.stack([sensors.noise(samples.size, int(sd)) for sd in seeds], axis=1)
         controller.reset(M)
-    bounds = [*samples.tolist(), g.n_steps]
-    G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (g.G, g.G_dot, g.G_mid, g.G_dot_mid, g.t, g.dt))
-    out_of = out_of.tolist()
-    u_prev = np.zeros(M)
     y = np.empty((M, 3))
-    ref = plant.cl_ref
-    for j in range(samples.size):
-        i, i_next = bounds[j], bounds[j + 1]
+
+    def flag(bad: np.ndarray, k: int, t: float) -> None:
+        if on_divergence == "raise":
+            raise _diverged(name, t, f"{int(bad.sum())} of {M} runs (first: seed {int(seeds[bad][0])})",
+                            np.flatnonzero(bad))
+        alive[bad] = False
+        dead_from[bad] = np.minimum(dead_from[bad], int(np.searchsorted(plan.out, k)))
+
+    def command(j, k, th, thd, q, u_prev):
         if plan.mode == "open-loop":
-            u = np.full(M, u_plan[i])
+            u = np.full(M, u_plan[j])
         else:
-            y[:, 0] = mgk_terms(c, th, thd, q, u_prev, G[i], Gd[i], np).cl
+            with np.errstate(all="ignore"):
+                y[:, 0] = mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], np).cl
             y[:, 1], y[:, 2] = th, thd
-            y += noise[j]
-            u = controller.command(tt[i], y)
-        bad = alive & ~((np.abs(u) <= U_LIMIT) & (np.abs(th - theta_ref) <= THETA_LIMIT)
-                        & np.isfinite(q))
+            y[:] += noise[j]
+            u = controller.command(tt[k], y)
+        with np.errstate(invalid="ignore"):
+            bad = alive & ~((np.abs(u) <= U_LIMIT) & (np.abs(th - theta_ref) <= THETA_LIMIT)
+                            & np.isfinite(q) & np.isfinite(thd))
         if bad.any():
-            if on_divergence == "raise":
-                raise _diverged(controller.name, tt[i], f"{int(bad.sum())} of {M} runs "
-                                f"(first: seed {int(seeds[bad][0])})", np.flatnonzero(bad))
-            alive &= ~bad
-            dead_from[bad] = int(np.searchsorted(plan.out, i))   # first caller node not trusted
-            th[bad], thd[bad], q[bad] = x[bad, 0], x[bad, 1], x[bad, 2]
-            u = np.where(bad | ~alive, 0.0, u)
-        u = np.where(alive, u, 0.0)
-        for k in range(i, i_next):
-            th_new, thd_new, q_new, dcost, r1, _ = rk4_held_step(
-                c, th, thd, q, u, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, np)
-            ko = out_of[k]
-            if ko >= 0:
-                out["theta"][:, ko], out["theta_dot"][:, ko], out["q"][:, ko] = th, thd, q
-                out["u"][:, ko], out["cl"][:, ko], out["alpha_eff"][:, ko] = u, r1.cl, r1.alpha_eff
-            cost += dcost
-            th, thd, q = th_new, thd_new, q_new
-        u_prev = u
-    r = mgk_terms(c, th, thd, q, u_prev, G[-1], Gd[-1], np)
-    out["theta"][:, -1], out["theta_dot"][:, -1], out["q"][:, -1] = th, thd, q
-    out["u"][:, -1], out["cl"][:, -1], out["alpha_eff"][:, -1] = u_prev, r.cl, r.alpha_eff
+            flag(bad, k, tt[k])
+            th, thd, q = (np.where(bad, x_init[m], v) for m, v in enumerate((th, thd, q)))
+        return np.where(alive, u, 0.0), th, thd, q
+
+    start = tuple(np.full(M, v) for v in x_init)
+    with np.errstate(over="ignore", invalid="ignore"):
+        run = rk4_sampled(plant, g, start, samples.tolist(), command, xp=np, keep=plan.keep, check=False)
+    out = {"theta": run.x[:, :, 0].T, "theta_dot": run.x[:, :, 1].T, "q": run.x[:, :, 2].T,
+           "u": run.u.T, "cl": run.cl.T, "alpha_eff": run.alpha_eff.T}
+    cost = np.array(run.cost, dtype=float)
+    # A run that blew up after its last sample: non-finite, or q out of range.
+    q = out["q"]
+    with np.errstate(invalid="ignore"):
+        sane = (np.isfinite(run.x).all(axis=2).T & np.isfinite(out["cl"])
+                & (q >= Q_LIMITS[0]) & (q <= Q_LIMITS[1]))
+    late = alive & ~(sane.all(axis=1) & np.isfinite(cost))
+    if late.any():
+        first = np.where(sane[late].all(axis=1), grid.n_steps, np.argmin(sane[late], axis=1))
+        flag(late, int(plan.out[int(np.min(first))]), float(grid.t[int(np.min(first))]))
+        dead_from[late] = np.minimum(dead_from[late], first)
     diverged = ~alive
     if diverged.any():
-        cols = np.arange(n_out + 1)
+        cols = np.arange(grid.n_steps + 1)
         for arr in out.values():
             arr[cols[None, :] >= dead_from[:, None]] = np.nan
         cost[diverged] = np.nan
-    meta = {"controller": _controller_meta(controller), "sensors": plan.meta(sensors),
-            "params": plant.params.to_dict(), "gust": plant.gust.settings(),
-            "grid": {"t0": float(grid.t[0]), "tf": float(grid.t[-1]), "n_steps": n_out, "scheme": "rk4"}}
+    meta = {**run_meta(plant, grid), "controller": _controller_meta(controller), "sensors": plan.meta(sensors)}
     return BatchResult(grid.t.copy(), plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
-                       cl_ref=plant.cl_ref, meta=meta, **out)
+                       cl_ref=plant.cl_ref, meta=meta, grid=grid, plant=plant,
+                       **{k: np.ascontiguousarray(v) for k, v in out.items()})
 
 
 # ---- gain sweep ------------------------------------------------------------------------

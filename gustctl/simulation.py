@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -27,11 +28,21 @@ import numpy as np
 from .errors import SimulationDiverged
 from .plant import Plant, mgk_terms
 from .trajectory import Trajectory
-from .validation import check_range
+from .validation import check_choice, check_integer, check_range
 
-__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_held_step", "RK4Result", "DEFAULT_STEPS"]
+__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_sampled", "rk4_held_step", "RK4Result",
+           "make_trajectory", "run_meta", "check_steps", "check_stable_step", "DEFAULT_STEPS", "MAX_STEPS",
+           "RK4_STABILITY", "Q_LIMITS"]
 
 DEFAULT_STEPS = 1000
+#: Most steps of one integration grid (caller's grid or a closed loop's refined one): beyond it a
+#: run takes minutes and gigabytes, and is a mistake (a typo, or a stiff loop to be sampled).
+MAX_STEPS = 10 ** 6
+#: Real-axis stability limit of classical RK4: ``|R(z)| <= 1`` for real ``z`` in ``[-2.785, 0]``.
+RK4_STABILITY = 2.785
+#: A separation variable ``q`` outside this range is a blown-up run: the model keeps ``q``
+#: between its initial value and ``q0`` in ``(0, 1]``.
+Q_LIMITS = (-1.0, 2.0)
 
 ControlLaw = Callable[[float, np.ndarray], float]
 
@@ -66,10 +77,39 @@ class TimeGrid:
     G_mid: np.ndarray
     G_dot_mid: np.ndarray
 
+    @classmethod
+    def from_nodes(cls, plant: Plant, nodes: Any) -> "TimeGrid":
+        """The grid with the given nodes [s] (strictly increasing, at least two, at most
+        :data:`MAX_STEPS` steps), with ``plant``'s gust averages tabulated; arrays read-only."""
+        t = np.array(nodes, dtype=float).reshape(-1)
+        if t.size < 2 or t.size - 1 > MAX_STEPS:
+            raise ValueError(f"a time grid needs 2 to {MAX_STEPS + 1} nodes, got {t.size}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError("time grid nodes must be finite")
+        dt = np.diff(t)
+        if not np.all(dt > 0):
+            raise ValueError(f"time grid nodes must increase strictly; step {int(np.argmin(dt))} is {dt.min():g} s")
+        G, Gd = plant.gust_averages(t)
+        Gm, Gdm = plant.gust_averages(0.5 * (t[:-1] + t[1:]))
+        arrays = [np.array(a, dtype=float) for a in (t, dt, G, Gd, Gm, Gdm)]
+        for a in arrays:
+            a.flags.writeable = False
+        return cls(*arrays)
+
     @property
     def n_steps(self) -> int:
         """Number of steps ``N``."""
         return self.t.size - 1
+
+    @cached_property
+    def max_step(self) -> float:
+        """The longest step [s]."""
+        return float(np.max(self.dt))
+
+    def __repr__(self) -> str:
+        lo, hi = float(np.min(self.dt)), self.max_step
+        steps = f"dt {lo:.3g} s" if hi - lo <= 1e-12 * hi else f"dt {lo:.3g}..{hi:.3g} s"
+        return f"TimeGrid({self.n_steps} steps on [{self.t[0]:g}, {self.t[-1]:g}] s, {steps})"
 
     @property
     def t_mid(self) -> np.ndarray:
@@ -85,14 +125,34 @@ class TimeGrid:
         return float(self.dt[0])
 
 
-def check_steps(n_steps: Any) -> int:
-    """Validate a step count: an integer >= 2."""
-    if isinstance(n_steps, bool) or not float(n_steps).is_integer():
-        raise ValueError(f"n_steps must be an integer >= 2, got {n_steps!r}")
-    n = int(n_steps)
-    if n < 2:
-        raise ValueError(f"n_steps must be an integer >= 2, got {n_steps!r}")
-    return n
+def check_steps(n_steps: Any, name: str = "n_steps") -> int:
+    """Validate a step count: an integer from 2 to :data:`MAX_STEPS`."""
+    return check_integer(name, n_steps, ge=2, le=MAX_STEPS)
+
+
+def check_stable_step(plant: Plant, grid: TimeGrid) -> None:
+    """Refuse a grid whose longest step is beyond RK4's stability limit for the plant.
+
+    With the command given, the only state the right-hand side feeds back is ``q``:
+    ``dq/dt = (q0(alpha_eff - tau2 alpha_eff_dot) - q) / tau1``, and neither ``alpha_eff`` nor
+    ``alpha_eff_dot`` (the ``tau2`` term: ``theta_dot``, ``G``, ``G_dot`` and ``u``) depends on
+    ``q``. The Jacobian is lower triangular with eigenvalues ``0, 0, -1/tau1``, so RK4 is stable
+    for ``h <= 2.785 tau1`` (:data:`RK4_STABILITY`; 1.06 s for the preset), whatever ``tau2``.
+    Beyond it ``q`` grows without bound and the cost with it.
+
+    Raises
+    ------
+    ValueError
+        Naming the longest step, the limit and the number of steps needed.
+    """
+    tau1 = plant.params.tau1
+    limit = RK4_STABILITY * tau1
+    h = grid.max_step
+    if h > limit:
+        need = int(math.ceil(grid.n_steps * h / limit * 1.01))
+        raise ValueError(f"n_steps = {grid.n_steps} gives steps up to {h:.3g} s on this {grid.t[-1] - grid.t[0]:.4g} s "
+                         f"horizon, beyond RK4's stability limit 2.785 tau1 = {limit:.3g} s (tau1 = {tau1:g} s): "
+                         f"use at least {need} steps")
 
 
 def _share_steps(lengths: np.ndarray, n: int) -> np.ndarray:
@@ -154,8 +214,7 @@ def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = Non
     (mesh exponent 2, the smallest that suits a ``t^(3/2)`` singularity for a
     4th-order method) restores 4th order (``tests/test_simulation.py``).
     """
-    if spacing not in GRIDS:
-        raise ValueError(f"spacing must be one of {', '.join(GRIDS)}, got {spacing!r}")
+    check_choice("spacing", spacing, GRIDS)
     n = check_steps(n_steps)
     h0, h1 = plant.horizon
     t0 = h0 if t0 is None else check_range("t0", t0)
@@ -177,32 +236,30 @@ def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = Non
         if graded:
             tau = _grade(tau, is_event(a), is_event(b))
         pieces.append(a + (b - a) * tau)
-    t = np.concatenate([*pieces, [tf]])
-    dt = np.diff(t)
-    G, Gd = plant.gust_averages(t)
-    t_mid = 0.5 * (t[:-1] + t[1:])
-    Gm, Gdm = plant.gust_averages(t_mid)
-    for a in (t, dt, G, Gd, Gm, Gdm):
-        a.flags.writeable = False
-    return TimeGrid(t, dt, G, Gd, Gm, Gdm)
+    return TimeGrid.from_nodes(plant, np.concatenate([*pieces, [tf]]))
 
 
 @dataclass
 class RK4Result:
-    """Raw output of :func:`rk4_run`.
+    """Raw output of :func:`rk4_run` and :func:`rk4_sampled`.
 
     ``x`` (N+1, 3) states; ``u`` (N+1,) node commands; ``cl``, ``alpha_eff``
     (N+1,) at the nodes; ``cost`` [s]; ``stages`` (N, 4, 3) stage states and
-    ``stage_u`` (N, 4) stage commands when requested.
+    ``stage_u`` (N, 4) stage commands when requested. Runs on arrays (``xp=numpy``)
+    have one more trailing axis, the run: ``x`` (N+1, M, 3), ``u`` (N+1, M), ``cost`` (M,).
     """
 
     x: np.ndarray
     u: np.ndarray
     cl: np.ndarray
     alpha_eff: np.ndarray
-    cost: float
+    cost: Any
     stages: np.ndarray | None = None
     stage_u: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        cost = f"{self.cost:.6g}" if np.ndim(self.cost) == 0 else f"array of {np.size(self.cost)}"
+        return f"RK4Result(x {self.x.shape}, cost {cost} s, stages {'kept' if self.stages is not None else 'not kept'})"
 
 
 def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=math):
@@ -262,6 +319,134 @@ def _rk4_law_step(c, law, t0, t1, th, thd, q, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_r
     return th_new, thd_new, q_new, dcost, r1, stages, (u1, u2, u3, u4)
 
 
+def _diverged(t: float, why: str) -> SimulationDiverged:
+    return SimulationDiverged(f"simulation diverged at t = {t:.6g} s: {why}", t)
+
+
+def _check_finite_run(t: np.ndarray, run: RK4Result, diverged: Callable[[float, str], Exception]) -> None:
+    """Raise ``diverged(t, why)`` at the first node whose state or lift is non-finite or whose
+    ``q`` is outside :data:`Q_LIMITS`, or if the cost is not finite (one vectorised pass)."""
+    x = run.x
+    q = x[:, 2]
+    bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(run.cl) & (q >= Q_LIMITS[0]) & (q <= Q_LIMITS[1]))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise diverged(float(t[k]), f"state [theta, theta_dot, q] = {np.array2string(x[k], precision=4)} "
+                       f"at node {k} of {x.shape[0] - 1} (q must stay within {Q_LIMITS})")
+    if not math.isfinite(float(run.cost)):
+        raise diverged(float(t[-1]), f"the cost J = {run.cost} is not finite")
+
+
+def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequence[int],
+                command: Sequence[Any] | Callable, *, xp=math, keep: Sequence[bool] | None = None,
+                store_stages: bool = False, check: bool = True,
+                diverged: Callable[[float, str], Exception] = _diverged) -> RK4Result:
+    """Integrate with classical RK4 on ``grid``, the command held from each sample to the next.
+
+    The one loop of every held-command run: open-loop controls (a sample per step), sampled
+    feedback (:mod:`gustctl.closedloop`) and batches of runs.
+
+    Parameters
+    ----------
+    plant : Plant
+    grid : TimeGrid
+        Integration grid, ``N`` steps.
+    x0 : sequence of 3
+        Initial ``[theta, theta_dot, q]``: floats (``xp=math``), or arrays of ``M`` runs
+        (``xp=numpy``).
+    starts : sequence of int
+        Node index where each held command starts, increasing, ``starts[0] == 0``; the last is
+        held to ``t_N``.
+    command : sequence or callable
+        The commands [rad/s^2], one per sample, or ``command(j, k, theta, theta_dot, q, u_prev)
+        -> (u, theta, theta_dot, q)`` called at sample ``j`` (node ``k``) with the state and the
+        command held so far (``0`` at the first sample): the feedback law. It may also replace
+        the state (a batch restarts a diverged run) and raise to stop the run.
+    xp : module
+        ``math`` (floats, the fast path) or ``numpy`` (arrays of runs).
+    keep : sequence of N+1 bool, optional
+        The nodes to record (default all; the last node always is): a closed loop integrated
+        on a refined grid records only the caller's nodes.
+    store_stages : bool
+        Keep the stage states and commands (for the optimal-control derivatives).
+    check : bool
+        Raise ``diverged`` on a non-finite or runaway state or cost (float runs only).
+    diverged : callable ``(t, why) -> Exception``
+        Builds the exception raised when the run blows up; default :class:`SimulationDiverged`.
+
+    Returns
+    -------
+    RK4Result
+        At the recorded nodes; ``u[k]`` is the command held from node ``k`` (the last repeats
+        the last held value).
+    """
+    c = plant.coefficients
+    n = grid.n_steps
+    starts = [int(k) for k in starts]
+    if not starts or starts[0] != 0 or any(b <= a for a, b in zip(starts, starts[1:])) or starts[-1] >= n:
+        raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
+    check_stable_step(plant, grid)
+    seq = None if callable(command) else list(command)
+    if seq is not None and len(seq) != len(starts):
+        raise ValueError(f"command must have one value per sample ({len(starts)}), got {len(seq)}")
+    G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid,
+                                                      grid.t, grid.dt))
+    ref = plant.cl_ref
+    bounds = [*starts, n]
+    keep_list = None if keep is None else [bool(v) for v in keep]
+    TH, THD, Q, U, CL, AL = [], [], [], [], [], []
+    stages: list | None = [] if store_stages else None
+    stage_u: list | None = [] if store_stages else None
+    th, thd, q = x0
+    u = 0.0 * th
+    cost = 0.0 * th
+    for j in range(len(starts)):
+        i, i_next = bounds[j], bounds[j + 1]
+        if seq is not None:
+            u = seq[j]
+        else:
+            u, th, thd, q = command(j, i, th, thd, q, u)
+        k = i
+        try:
+            for k in range(i, i_next):
+                th1, thd1, q1, dcost, r1, stage = rk4_held_step(
+                    c, th, thd, q, u, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, xp)
+                if keep_list is None or keep_list[k]:
+                    TH.append(th)
+                    THD.append(thd)
+                    Q.append(q)
+                    U.append(u)
+                    CL.append(r1.cl)
+                    AL.append(r1.alpha_eff)
+                if stages is not None:
+                    stages.append(stage)
+                    stage_u.append(u)
+                cost += dcost
+                th, thd, q = th1, thd1, q1
+        except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
+            raise diverged(tt[k], f"step {k + 1} of {n}: {exc}") from None
+    try:
+        r = mgk_terms(c, th, thd, q, u, G[n], Gd[n], xp)
+    except (OverflowError, ValueError) as exc:
+        raise diverged(tt[n], f"at the last node: {exc}") from None
+    TH.append(th)
+    THD.append(thd)
+    Q.append(q)
+    U.append(u)
+    CL.append(r.cl)
+    AL.append(r.alpha_eff)
+    x = np.stack([np.array(TH, dtype=float), np.array(THD, dtype=float), np.array(Q, dtype=float)], axis=-1)
+    run = RK4Result(x, np.array(U, dtype=float), np.array(CL, dtype=float), np.array(AL, dtype=float),
+                    float(cost) if xp is math else np.asarray(cost, dtype=float))
+    if store_stages:
+        run.stages = np.array(stages, dtype=float)
+        run.stage_u = np.repeat(np.array(stage_u, dtype=float)[:, None], 4, axis=1)
+    if check and xp is math:
+        t_rec = grid.t if keep_list is None else np.append(grid.t[:-1][np.asarray(keep_list[:n], bool)], tt[n])
+        _check_finite_run(t_rec, run, diverged)
+    return run
+
+
 def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence[float] | None = None,
             law: ControlLaw | None = None, store_stages: bool = False) -> RK4Result:
     """Integrate the plant with classical RK4 on ``grid``.
@@ -282,72 +467,93 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     Returns
     -------
     RK4Result
+
+    Raises
+    ------
+    ValueError
+        If a step is beyond RK4's stability limit (:func:`check_stable_step`), or ``u_steps``
+        has the wrong shape or non-finite values.
+    SimulationDiverged
+        If a state, the lift or the cost becomes non-finite, or ``q`` leaves :data:`Q_LIMITS`.
     """
-    c = plant.coefficients
     n = grid.n_steps
     if law is not None and u_steps is not None:
         raise ValueError("give either u_steps or law, not both")
-    if u_steps is None:
-        u_seq = [0.0] * n
-    else:
-        u_arr = np.asarray(u_steps, dtype=float)
-        if u_arr.shape != (n,):
-            raise ValueError(f"u_steps must have one value per step, shape ({n},), got {u_arr.shape}")
-        if not np.all(np.isfinite(u_arr)):
-            raise ValueError("u_steps must be finite")
-        u_seq = u_arr.tolist()
+    x0 = tuple(float(v) for v in x0)
+    if law is None:
+        if u_steps is None:
+            u_seq = [0.0] * n
+        else:
+            u_arr = np.asarray(u_steps, dtype=float)
+            if u_arr.shape != (n,):
+                raise ValueError(f"u_steps must have one value per step, shape ({n},), got {u_arr.shape}")
+            if not np.all(np.isfinite(u_arr)):
+                raise ValueError("u_steps must be finite")
+            u_seq = u_arr.tolist()
+        return rk4_sampled(plant, grid, x0, range(n), u_seq, store_stages=store_stages)
+    check_stable_step(plant, grid)
+    c = plant.coefficients
     Gn, Gdn = grid.G.tolist(), grid.G_dot.tolist()
     Gm, Gdm = grid.G_mid.tolist(), grid.G_dot_mid.tolist()
     tt = grid.t.tolist()
     steps = grid.dt.tolist()
     ref = plant.cl_ref
-    X = np.empty((n + 1, 3))
-    U = np.empty(n + 1)
-    CL = np.empty(n + 1)
-    AL = np.empty(n + 1)
-    stages = np.empty((n, 4, 3)) if store_stages else None
-    stage_u = np.empty((n, 4)) if store_stages else None
-    th, thd, q = (float(v) for v in x0)
-    X[0] = (th, thd, q)
+    TH, THD, Q, U, CL, AL = [], [], [], [], [], []
+    stages: list | None = [] if store_stages else None
+    stage_u: list | None = [] if store_stages else None
+    th, thd, q = x0
     cost = 0.0
     k = 0
     try:
         for k in range(n):
-            h = steps[k]
-            if law is None:
-                u = u_seq[k]
-                th1, thd1, q1, dcost, r1, stage = rk4_held_step(
-                    c, th, thd, q, u, h, Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref, math)
-                stage_cmd = (u, u, u, u)
-            else:
-                th1, thd1, q1, dcost, r1, stage, stage_cmd = _rk4_law_step(
-                    c, law, tt[k], tt[k + 1], th, thd, q, h, Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref)
-            U[k], CL[k], AL[k] = stage_cmd[0], r1.cl, r1.alpha_eff
+            th1, thd1, q1, dcost, r1, stage, stage_cmd = _rk4_law_step(
+                c, law, tt[k], tt[k + 1], th, thd, q, steps[k], Gn[k], Gdn[k], Gm[k], Gdm[k],
+                Gn[k + 1], Gdn[k + 1], ref)
+            TH.append(th)
+            THD.append(thd)
+            Q.append(q)
+            U.append(stage_cmd[0])
+            CL.append(r1.cl)
+            AL.append(r1.alpha_eff)
+            if stages is not None:
+                stages.append(stage)
+                stage_u.append(stage_cmd)
             cost += dcost
-            if store_stages:
-                stages[k] = stage
-                stage_u[k] = stage_cmd
             th, thd, q = th1, thd1, q1
-            if not (math.isfinite(th) and math.isfinite(thd) and math.isfinite(q)):
-                raise SimulationDiverged(f"simulation diverged at t = {tt[k + 1]:.6g} s (step {k + 1} of {n})", tt[k + 1])
-            X[k + 1] = (th, thd, q)
+        u_last = float(law(tt[n], np.array((th, thd, q))))
+        rN = mgk_terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
     except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
-        raise SimulationDiverged(f"simulation diverged at t = {tt[k]:.6g} s (step {k + 1} of {n}): {exc}", tt[k]) from None
-    u_last = u_seq[-1] if law is None else float(law(tt[n], X[n].copy()))
-    rN = mgk_terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
-    U[n], CL[n], AL[n] = u_last, rN.cl, rN.alpha_eff
-    return RK4Result(X, U, CL, AL, cost, stages, stage_u)
+        raise _diverged(tt[k], f"step {k + 1} of {n}: {exc}") from None
+    TH.append(th)
+    THD.append(thd)
+    Q.append(q)
+    U.append(u_last)
+    CL.append(rN.cl)
+    AL.append(rN.alpha_eff)
+    run = RK4Result(np.column_stack([TH, THD, Q]), np.array(U), np.array(CL), np.array(AL), cost)
+    if store_stages:
+        run.stages = np.array(stages, dtype=float)
+        run.stage_u = np.array(stage_u, dtype=float)
+    _check_finite_run(grid.t, run, _diverged)
+    return run
+
+
+def run_meta(plant: Plant, grid: TimeGrid) -> dict[str, Any]:
+    """The ``meta`` every trajectory (and batch) records: model, provenance, gust, grid, key times."""
+    return {"params": plant.params.to_dict(), "provenance": dict(plant.params.provenance),
+            "gust": plant.gust.settings(), "grid": {"t0": float(grid.t[0]), "tf": float(grid.t[-1]),
+                                                    "n_steps": grid.n_steps, "scheme": "rk4"},
+            "t_exit": plant.t_exit, "convective_time_s": plant.params.convective_time}
 
 
 def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str, Any] | None = None
                     ) -> Trajectory:
-    """Wrap an :class:`RK4Result` as a :class:`~gustctl.trajectory.Trajectory`."""
+    """Wrap an :class:`RK4Result` on ``grid`` as a :class:`~gustctl.trajectory.Trajectory`."""
     x = run.x
+    if x.shape != (grid.n_steps + 1, 3):
+        raise ValueError(f"run has states of shape {x.shape}, the grid needs ({grid.n_steps + 1}, 3)")
     target = plant.terminal_target
-    info = {"params": plant.params.to_dict(), "provenance": dict(plant.params.provenance),
-            "gust": plant.gust.settings(), "grid": {"t0": float(grid.t[0]), "tf": float(grid.t[-1]),
-                                                    "n_steps": grid.n_steps, "scheme": "rk4"},
-            "t_exit": plant.t_exit, "convective_time_s": plant.params.convective_time}
+    info = run_meta(plant, grid)
     if meta:
         info.update(meta)
     return Trajectory(t=grid.t.copy(), t_star=plant.t_star(grid.t), u=run.u, theta=x[:, 0].copy(),

@@ -130,9 +130,12 @@ def test_batch_equals_single_runs_with_the_same_seeds():
             np.testing.assert_allclose(b.cl[i], tr.cl, rtol=0, atol=1e-11, err_msg=spec)
             np.testing.assert_allclose(b.u[i], tr.u, rtol=0, atol=1e-9, err_msg=spec)
             assert b.cost[i] == pytest.approx(tr.cost, rel=1e-9)
-        back = b.trajectory(1, pl)
+        back = b.trajectory(1)                 # the batch keeps its grid and plant
         assert back.meta["sensors"]["seed"] == 9 and np.array_equal(back.cl, b.cl[1])
-    assert not np.array_equal(b.cl[0], b.cl[1]) or spec == "optimal"
+        assert np.array_equal(back.t, grid.t) and np.array_equal(back.t, b.t) and back.cost == b.cost[1]
+        assert back.meta["grid"]["n_steps"] == 300 and back.meta["controller"]["name"] == spec.split(":")[0]
+        # Noise reaches a feedback law, so the two seeds differ; the open-loop plan ignores it.
+        assert np.array_equal(b.cl[0], b.cl[1]) == (spec == "optimal"), spec
 
 
 def test_noise_is_seeded_and_reaches_the_lift():
