@@ -73,6 +73,14 @@ class Trajectory:
     terminal_error: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        ctrl = self.meta.get("controller", {})
+        name = ctrl.get("spec") or ctrl.get("name") or "none"
+        cl = np.asarray(self.cl, float)
+        head = (f"Trajectory({self.n_steps} steps on [{self.t[0]:g}, {self.t[-1]:g}] s, J = {self.cost:.6g} s, "
+                f"C_L {np.min(cl):.4g}..{np.max(cl):.4g} (ref {self.cl_ref:g}), controller {name!r})")
+        return head
+
     @property
     def states(self) -> np.ndarray:
         """States as an ``(N + 1, 3)`` array ``[theta, theta_dot, q]``."""

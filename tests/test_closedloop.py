@@ -156,3 +156,15 @@ def test_divergence_is_raised_not_returned_as_nan():
             simulate_closed_loop(pl, "proportional:gain=100,mode=naive", n_steps=200,
                                  sensors=Sensors(sample_rate=100.0))
     assert 0 < info.value.t < 1.0
+
+
+def test_results_print_in_a_few_lines_without_arrays():
+    pl = plant()
+    grid = time_grid(pl, 300, spacing="uniform")
+    b = simulate_batch(pl, "proportional:gain=500", 3, grid, sensors=Sensors(noise_cl=0.01))
+    tr = b.trajectory(0)
+    for text, words in ((repr(b), ("3 runs x 301 nodes", "proportional", "0 diverged")),
+                        (repr(tr), ("300 steps", f"J = {tr.cost:.6g} s", "proportional")),
+                        (repr(grid), ("300 steps", "dt 0.013 s"))):
+        assert len(text) < 200 and "\n" not in text and "[[" not in text and "array" not in text, text
+        assert all(w in text for w in words), text
