@@ -168,3 +168,27 @@ def test_results_print_in_a_few_lines_without_arrays():
                         (repr(grid), ("300 steps", "dt 0.013 s"))):
         assert len(text) < 200 and "\n" not in text and "[[" not in text and "array" not in text, text
         assert all(w in text for w in words), text
+
+
+def test_sample_rates_without_a_sample_or_beyond_the_step_cap_are_refused():
+    pl = plant()
+    grid = time_grid(pl, 100)
+    least = 1.0 / pl.horizon[1]
+    for rate in (2e-10, 1e-12, 0.9 * least):
+        with pytest.raises(ValueError, match=rf"sample_rate must be >= {least:.6g} Hz .*got {rate!r}"):
+            simulate_closed_loop(pl, "proportional", grid, sensors=Sensors(sample_rate=rate))
+        with pytest.raises(ValueError, match="sample_rate must be >="):
+            simulate_batch(pl, "proportional", 2, grid, sensors=Sensors(sample_rate=rate))
+    one = simulate_closed_loop(pl, "proportional", grid, sensors=Sensors(sample_rate=least))
+    assert one.meta["sensors"]["n_samples"] == 1 and np.all(one.u == one.u[0]) and np.isfinite(one.cost)
+    with pytest.raises(ValueError, match=r"sample_rate = 1e\+09 Hz .*cap of 1000000; use sample_rate <="):
+        simulate_closed_loop(pl, "proportional", grid, sensors=Sensors(sample_rate=1e9))
+
+
+def test_a_stiff_continuous_loop_beyond_the_step_cap_is_refused_naming_the_gain():
+    pl = plant(pitch_axis=0.5)
+    with pytest.raises(ValueError, match=r"'proportional:gain=1000000.0,mode=solved' makes the continuous loop "
+                                         r"stiff.*cap of 1000000; give the sensors a sample rate"):
+        simulate_closed_loop(pl, "proportional:gain=1e6", n_steps=200)
+    with pytest.raises(ValueError, match=r"substeps = 10000 on 200 steps .*use substeps <= 5000"):
+        simulate_closed_loop(pl, "proportional", n_steps=200, substeps=10_000)

@@ -116,6 +116,36 @@ def test_make_controller_errors_list_the_valid_choices():
         make_controller("proportional:mode=fast")
 
 
+@pytest.mark.parametrize("spec, words", [
+    ("proportional:gain=true", "gain must be a finite number, got True"),
+    ("proportional:gain=yes", "gain must be a finite number, got 'yes'"),
+    ("lqr:q_cl=on", "q_cl must be a finite number, got 'on'"),
+    ("saturated:gain=false", "gain must be a finite number, got False"),
+])
+def test_numeric_settings_refuse_booleans_and_words(spec, words, plugin_installed):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reload_plugins()
+    with pytest.raises(ValueError, match=words):
+        make_controller(spec)
+
+
+@pytest.mark.parametrize("name", list(BUILTINS))
+def test_every_builtin_describes_its_settings(name):
+    cls = get_controller(name)
+    rows = cls.describe_settings()
+    assert [r.name for r in rows] == list(cls.setting_names())
+    assert {r.name: r.default for r in rows} == cls.default_settings()
+    for r in rows:
+        assert r.allowed and r.description, r
+    if name == "proportional":
+        assert [tuple(r[:4]) for r in rows] == [("gain", 500.0, "rad/s^2 per unit C_L", ">= 0"),
+                                                ("mode", "solved", "", "solved, naive")]
+    if name == "lqr":
+        units = {r.name: r.unit for r in rows}
+        assert units["disturbance_timescale"] == "s" and units["q_theta"] == "1/rad^2"
+
+
 def test_settings_roundtrip_through_spec_and_json():
     c = make_controller("lqr:q_cl=100,r=0.5", disturbance="walk")
     assert c.get_settings()["q_cl"] == 100 and c.get_settings()["disturbance"] == "walk"

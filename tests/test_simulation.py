@@ -1,12 +1,14 @@
 """RK4 simulation: 4th-order convergence, agreement with an adaptive integrator, Trajectory I/O."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 import gustctl as g
+import gustctl.errors
 from gustctl.simulation import rk4_run, time_grid
 
 from conftest import paper_plant
@@ -136,3 +138,29 @@ def test_trajectory_json_and_npz_round_trip(tmp_path):
     back = g.Trajectory.from_npz(tmp_path / "t.npz")
     np.testing.assert_array_equal(back.q, tr.q)
     assert back.meta["grid"]["n_steps"] == 100
+
+
+def test_a_step_beyond_rk4_stability_is_refused_naming_the_steps_needed():
+    # A 300-chord gust: on 200 graded steps the longest step exceeds 2.785 tau1 (RK4's limit on
+    # the q equation); the message says how many steps are needed, and that many run stably.
+    plant = paper_plant(0.5, 300.0)
+    with pytest.raises(ValueError, match=r"beyond RK4's stability limit 2.785 tau1 = 1.06 s.*use at least (\d+) steps") as info:
+        g.simulate(plant, n_steps=200)
+    need = int(re.search(r"at least (\d+) steps", str(info.value)).group(1))
+    assert 200 < need < 400
+    coarse, fine = g.simulate(plant, n_steps=need), g.simulate(plant, n_steps=1000)
+    assert coarse.cost == pytest.approx(fine.cost, rel=0.05)
+    assert np.all((coarse.q > 0) & (coarse.q <= 1))
+
+
+def test_non_finite_cost_raises_instead_of_returning():
+    with pytest.raises(g.errors.SimulationDiverged, match="cost J = inf"):
+        g.simulate(paper_plant(1e300, 3.0), n_steps=100)
+    with pytest.raises(g.errors.SimulationDiverged, match="q must stay within"):
+        rk4_run(paper_plant(), time_grid(paper_plant(), 100), [0.1, 0.0, 5.0])
+
+
+@pytest.mark.parametrize("n_steps", [1_000_000_000, 12345678901234567890123, 2.5, True, "many"])
+def test_step_counts_are_capped_and_checked_up_front(n_steps):
+    with pytest.raises(ValueError, match=r"n_steps must be an integer >= 2 and <= 1e\+06"):
+        time_grid(paper_plant(), n_steps)

@@ -32,6 +32,7 @@ class SettingInfo(NamedTuple):
     description: str   #: first sentence of its numpydoc entry
 
 
+_KIND = {bool: "true, false", int: "number", float: "number", str: "text"}
 _PARAM_LINE = re.compile(r"^(\w+)\s*:\s*(.*)$")
 _BOUND = re.compile(r"(?:^|[\s,(])((?:>=|<=|>|<)\s*-?[\d.]+(?:e-?\d+)?)")
 
@@ -151,9 +152,10 @@ class Controller:
         """Each setting for users: name, default, unit, allowed values and a short description.
 
         The default comes from the signature of ``__init__``; unit (the first ``[...]``),
-        allowed values (``{"a", "b"}`` in the type, or a bound such as ``>= 0`` in the text)
-        and description from the class's numpydoc ``Parameters`` section. A subclass may
-        override this for settings its docstring cannot describe this way.
+        allowed values (``{"a", "b"}`` in the type, or a bound such as ``>= 0`` in the text;
+        otherwise the kind of the default: ``"number"``, ``"true, false"``, ``"text"``) and
+        description from the class's numpydoc ``Parameters`` section. A subclass may override
+        this for settings its docstring cannot describe this way.
         """
         docs = _numpydoc_parameters(cls.__doc__ or "")
         rows = []
@@ -164,7 +166,9 @@ class Controller:
             if choices:
                 allowed = ", ".join(c.strip().strip("\"'") for c in choices.group(1).split(","))
             else:
-                allowed = " and ".join(m.replace(" ", "") for m in _BOUND.findall(text.split(". ")[0]))
+                allowed = " and ".join(re.sub(r"\s+", " ", m) for m in _BOUND.findall(text.split(". ")[0]))
+            if not allowed:
+                allowed = _KIND.get(type(default), "")
             first = re.split(r"(?<=\.)\s", text, maxsplit=1)[0] if text else ""
             rows.append(SettingInfo(name, default, unit.group(1) if unit else "", allowed, first))
         return rows

@@ -12,7 +12,15 @@ from gustctl.controllers import Controller
 
 
 class SaturatedProportional(Controller):
-    """Proportional lift feedback whose command saturates at +-limit (sampled only)."""
+    """Proportional lift feedback whose command saturates at +-limit (sampled only).
+
+    Parameters
+    ----------
+    gain : float
+        ``K`` [rad/s^2 per unit C_L], >= 0.
+    limit : float
+        Actuator bound on ``|u|`` [rad/s^2], > 0.
+    """
 
     name = "saturated"
     description = "proportional lift feedback with actuator saturation (demo plugin)"
