@@ -7,9 +7,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import gustctl as g
+from gustctl.plant import mgk_terms
 from gustctl.closedloop import ClosedLoopDiverged, Sensors, simulate_batch, simulate_closed_loop
 from gustctl.controllers import Controller, ProportionalController
 from gustctl.simulation import time_grid
+
+from test_simulation import tabulated_gust
 
 
 def plant(gust_ratio=0.5, width_chords=3.0, pitch_axis=0.25):
@@ -85,12 +88,14 @@ def test_sample_instants_off_the_grid_are_added_as_nodes():
 def reference_solution(pl, K, t_eval):
     """The continuous loop u = -K (y0 - C_L,ref)/(1 + K D), integrated by Radau at tight tolerance."""
     D = pl.params.added_mass_gain
+    c = pl.coefficients
+    gust = tabulated_gust(pl, t_eval[0], t_eval[-1])
 
     def rhs(t, x):
-        G, Gd = pl.gust_averages(t)
-        y0 = float(pl.lift(x, 0.0, G=float(G), G_dot=float(Gd)))
-        u = -K * (y0 - pl.cl_ref) / (1.0 + K * D)
-        return pl.dynamics(x, u, G=float(G), G_dot=float(Gd))
+        G, Gd = gust(t)
+        u = -K * (mgk_terms(c, x[0], x[1], x[2], 0.0, G, Gd, math).cl - pl.cl_ref) / (1.0 + K * D)
+        r = mgk_terms(c, x[0], x[1], x[2], u, G, Gd, math)
+        return [r.theta_rate, u, r.q_rate]
 
     sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), pl.reference_state, method="Radau", t_eval=t_eval,
                     rtol=1e-10, atol=1e-12)

@@ -315,12 +315,29 @@ def test_lqr_regulates_lift_and_rejects_noise_better_than_high_gain_proportional
     assert rms["lqr"] < rms["proportional:gain=500"] / 3
 
 
-def test_lqr_design_is_stable_and_documented():
+def test_lqr_design_is_stable_and_its_settings_shape_the_estimator():
     pl = plant()
-    c = LQRController().setup(pl, time_grid(pl, 200), Sensors(sample_rate=100.0))
+    grid = time_grid(pl, 200)
+    sensors = Sensors(sample_rate=100.0)
+    c = LQRController().setup(pl, grid, sensors)
     assert np.all(np.abs(c.closed_loop_poles_) < 1)
-    assert c.gain_.shape == (5,) and c.estimator_.dim_x == 5
-    for word in ("disturbance", "Kalman", "dlqr", "q_cl", "gust_intensity"):
-        assert word in LQRController.__doc__
+    assert c.gain_.shape == (5,) and c.estimator_.dim_x == 5            # ramp: [dx, G, G_dot]
+    walk = LQRController(disturbance="walk").setup(pl, grid, sensors)
+    assert walk.gain_.shape == (4,) and walk.estimator_.dim_x == 4      # walk: [dx, G]
+    assert np.all(np.abs(walk.closed_loop_poles_) < 1)
+
+    def lift_gain(ctrl):
+        """Steady Kalman gain from the lift measurement to the disturbance estimate."""
+        ctrl.reset(1)
+        for i in range(400):
+            ctrl.command(0.01 * i, [[pl.cl_ref, pl.params.theta_ref, 0.0]])
+        return abs(ctrl.estimator_.K[-1, 0])
+
+    # A larger gust intensity trusts the lift sensor more: the estimate follows it faster.
+    slow, fast = (lift_gain(LQRController(gust_intensity=v).setup(pl, grid, sensors)) for v in (0.01, 1.0))
+    assert fast > 1.5 * slow > 0
+    # Larger lift weight: a stiffer regulator, larger gain on the pitch error.
+    soft, stiff = (abs(LQRController(q_cl=v).setup(pl, grid, sensors).gain_[0]) for v in (1e3, 1e6))
+    assert stiff > soft
     with pytest.raises(ValueError, match="sampled"):
         LQRController().setup(pl, time_grid(pl, 200), Sensors())

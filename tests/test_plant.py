@@ -59,6 +59,7 @@ def test_jacobians_match_complex_step(pitch_axis, gust_ratio, width, rng):
             worst = max(worst, err)
             assert err < 1e-13, (t, x, u, a, b)
     assert inside >= 10        # most points really are in the gust
+    assert 0.0 <= worst < 1e-13 and np.isfinite(worst)
 
 
 def test_jacobians_vectorised_match_pointwise(rng):

@@ -6,6 +6,7 @@ import re
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.interpolate import CubicSpline
 
 import gustctl as g
 import gustctl.errors
@@ -15,7 +16,8 @@ from conftest import paper_plant
 
 
 def observed_orders(plant, ns, control=None):
-    fine = g.simulate(plant, control, grid=time_grid(plant, 32 * ns[-1]))
+    # 8x the finest step: the reference's error is 8^4 times below the finest run's.
+    fine = g.simulate(plant, control, grid=time_grid(plant, 8 * ns[-1]))
     errs = []
     for n in ns:
         tr = g.simulate(plant, control, grid=time_grid(plant, n))
@@ -33,7 +35,7 @@ def test_rk4_converges_at_fourth_order_on_gust_problem(gust_ratio, width, pitch_
 def test_uniform_grid_loses_order_at_trailing_edge_event():
     # Documented property: G_dot ~ (t_e - t)^(3/2) at the trailing-edge exit; uniform RK4 gets ~2.5.
     plant = paper_plant(1.25, 3.0)
-    fine = g.simulate(plant, grid=time_grid(plant, 64000))
+    fine = g.simulate(plant, grid=time_grid(plant, 16000))       # graded: ~1e-16 off, far below aligned
     e = [np.max(np.abs(g.simulate(plant, grid=time_grid(plant, n, spacing="aligned")).states[-1]
                        - fine.states[-1])) for n in (500, 1000, 2000)]
     orders = np.log2(np.array(e[:-1]) / np.array(e[1:]))
@@ -47,16 +49,52 @@ def test_feedback_law_converges_at_fourth_order():
     assert np.all(orders > 3.8), (orders, errs)
 
 
+def tabulated_gust(plant, t0, tf):
+    """``gust(t) -> (G, G_dot)`` from cubic splines between the gust events (error < 1e-10).
+
+    Each spline spans one smooth piece, so the interpolant is as smooth as the gust there and
+    an adaptive integrator takes the steps the dynamics need; the exact quadrature at each of
+    its calls would cost far more than the integration.
+    """
+    events = plant.gust.event_times(plant.params.chord, plant.params.speed)
+    edges = np.union1d([t0, tf], events[(events > t0) & (events < tf)])
+    pieces = []
+    tau = np.linspace(0.0, 1.0, 2001)
+    for a, b in zip(edges[:-1], edges[1:]):
+        t = a + (b - a) * tau * tau * (3.0 - 2.0 * tau)     # finer towards the events (G_dot ~ |t_e - t|^1.5)
+        G, Gd = plant.gust_averages(t)
+        pieces.append((CubicSpline(t, G), CubicSpline(t, Gd)))
+
+    def gust(t):
+        i = min(max(int(np.searchsorted(edges, t, side="right")) - 1, 0), len(pieces) - 1)
+        return float(pieces[i][0](t)), float(pieces[i][1](t))
+
+    return gust
+
+
+@pytest.mark.parametrize("gust_ratio, width, pitch_axis", [(1.25, 3.0, 0.25), (0.75, 1.0, 0.5)])
+def test_tabulated_gust_matches_the_quadrature(gust_ratio, width, pitch_axis):
+    plant = paper_plant(gust_ratio, width, pitch_axis)
+    t = np.linspace(*plant.horizon, 997)
+    gust = tabulated_gust(plant, *plant.horizon)
+    G, Gd = plant.gust_averages(t)
+    approx = np.array([gust(x) for x in t])
+    assert np.max(np.abs(approx[:, 0] - G)) < 1e-11 and np.max(np.abs(approx[:, 1] - Gd)) < 1e-10
+
+
 @pytest.mark.parametrize("gust_ratio, width, pitch_axis", [(1.25, 3.0, 0.25), (0.75, 1.0, 0.5)])
 def test_rk4_agrees_with_adaptive_solve_ivp(gust_ratio, width, pitch_axis):
+    # 200 steps: RK4's error (~1e-8) is far above DOP853's and the tabulated gust's, and a wrong
+    # stage time, held value or cost weight would show at 1e-4 or more.
     plant = paper_plant(gust_ratio, width, pitch_axis)
-    grid = time_grid(plant, 1000)
+    grid = time_grid(plant, 200)
     u_steps = 3.0 * np.sin(2 * np.pi * grid.t[:-1] / grid.t[-1])     # a held, non-trivial control
     tr = g.simulate(plant, u_steps, grid=grid)
     ref_cl = plant.cl_ref
+    gust = tabulated_gust(plant, *plant.horizon)
 
     def rhs(t, y, k):
-        G, Gd = (float(v) for v in plant.gust_averages(t))
+        G, Gd = gust(t)
         r = plant.terms(y[:3], u_steps[k], G=G, G_dot=Gd)
         return [r.theta_rate, r.theta_dot_rate, r.q_rate, 0.5 * (r.cl - ref_cl) ** 2]
 
@@ -65,8 +103,8 @@ def test_rk4_agrees_with_adaptive_solve_ivp(gust_ratio, width, pitch_axis):
         sol = solve_ivp(rhs, (grid.t[k], grid.t[k + 1]), y, args=(k,), method="DOP853",
                         rtol=1e-12, atol=1e-14)
         y = sol.y[:, -1]
-    np.testing.assert_allclose(tr.states[-1], y[:3], rtol=0, atol=1e-9)
-    assert tr.cost == pytest.approx(y[3], rel=1e-8)
+    np.testing.assert_allclose(tr.states[-1], y[:3], rtol=0, atol=2e-7)
+    assert tr.cost == pytest.approx(y[3], rel=3e-7)
 
 
 def test_grid_has_nodes_at_gust_events_and_right_horizon(params):
