@@ -490,7 +490,7 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     meta = {**run_meta(plant, grid), "controller": _controller_meta(controller), "sensors": plan.meta(sensors)}
     return BatchResult(grid.t.copy(), plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
                        cl_ref=plant.cl_ref, meta=meta, grid=grid, plant=plant,
-                       **{k: np.ascontiguousarray(v) for k, v in out.items()})
+                       **out)
 
 
 # ---- gain sweep ------------------------------------------------------------------------

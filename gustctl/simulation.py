@@ -382,9 +382,13 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     """
     c = plant.coefficients
     n = grid.n_steps
-    starts = [int(k) for k in starts]
-    if not starts or starts[0] != 0 or any(b <= a for a, b in zip(starts, starts[1:])) or starts[-1] >= n:
-        raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
+    if isinstance(starts, range) and starts.start == 0 and starts.step == 1 and starts.stop == n:
+        starts = list(starts)                                  # one sample per step: valid
+    else:
+        s_arr = np.asarray(starts, dtype=int).reshape(-1)
+        if not s_arr.size or s_arr[0] != 0 or np.any(np.diff(s_arr) <= 0) or s_arr[-1] >= n:
+            raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
+        starts = s_arr.tolist()
     check_stable_step(plant, grid)
     seq = None if callable(command) else list(command)
     if seq is not None and len(seq) != len(starts):
@@ -395,11 +399,14 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     bounds = [*starts, n]
     keep_list = None if keep is None else [bool(v) for v in keep]
     TH, THD, Q, U, CL, AL = [], [], [], [], [], []
-    stages: list | None = [] if store_stages else None
-    stage_u: list | None = [] if store_stages else None
+    add_th, add_thd, add_q, add_u, add_cl, add_al = (v.append for v in (TH, THD, Q, U, CL, AL))
+    record_all = keep_list is None
+    stages: list = []
+    stage_u: list = []
     th, thd, q = x0
     u = 0.0 * th
     cost = 0.0 * th
+    step = rk4_held_step
     for j in range(len(starts)):
         i, i_next = bounds[j], bounds[j + 1]
         if seq is not None:
@@ -409,16 +416,16 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
         k = i
         try:
             for k in range(i, i_next):
-                th1, thd1, q1, dcost, r1, stage = rk4_held_step(
+                th1, thd1, q1, dcost, r1, stage = step(
                     c, th, thd, q, u, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, xp)
-                if keep_list is None or keep_list[k]:
-                    TH.append(th)
-                    THD.append(thd)
-                    Q.append(q)
-                    U.append(u)
-                    CL.append(r1.cl)
-                    AL.append(r1.alpha_eff)
-                if stages is not None:
+                if record_all or keep_list[k]:
+                    add_th(th)
+                    add_thd(thd)
+                    add_q(q)
+                    add_u(u)
+                    add_cl(r1.cl)
+                    add_al(r1.alpha_eff)
+                if store_stages:
                     stages.append(stage)
                     stage_u.append(u)
                 cost += dcost
@@ -429,12 +436,12 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
         r = mgk_terms(c, th, thd, q, u, G[n], Gd[n], xp)
     except (OverflowError, ValueError) as exc:
         raise diverged(tt[n], f"at the last node: {exc}") from None
-    TH.append(th)
-    THD.append(thd)
-    Q.append(q)
-    U.append(u)
-    CL.append(r.cl)
-    AL.append(r.alpha_eff)
+    add_th(th)
+    add_thd(thd)
+    add_q(q)
+    add_u(u)
+    add_cl(r.cl)
+    add_al(r.alpha_eff)
     x = np.stack([np.array(TH, dtype=float), np.array(THD, dtype=float), np.array(Q, dtype=float)], axis=-1)
     run = RK4Result(x, np.array(U, dtype=float), np.array(CL, dtype=float), np.array(AL, dtype=float),
                     float(cost) if xp is math else np.asarray(cost, dtype=float))
