@@ -13,8 +13,9 @@ import sys
 from _common import median_time as _median_time
 
 import gustctl as g
-from gustctl.closedloop import Sensors, simulate_batch, simulate_closed_loop
+from gustctl.closedloop import simulate_batch, simulate_closed_loop
 from gustctl.controllers import ProportionalController
+from gustctl.sensors import Sensors
 from gustctl.simulation import simulate, time_grid
 
 

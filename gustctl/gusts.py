@@ -2,7 +2,7 @@
 
 A gust is a frozen pattern of vertical velocity that the wing flies through at
 speed ``U``. With chordwise station ``x = b (1 - cos theta0)`` and gust
-coordinate ``s = (U t - x) / W`` (spec Eq. 13)::
+coordinate ``s = (U t - x) / W`` (docs/problem.md, Eq. 13)::
 
     u_z(theta0, t) = -V_max * shape(s)   for 0 <= s <= 1, else 0,   V_max = GR * U
 
@@ -124,7 +124,7 @@ class GustProfile(ABC):
         return int(min(200, 24 + math.ceil(6.0 * waves)))
 
     def chord_averages(self, t: np.ndarray, chord: float, speed: float) -> tuple[np.ndarray, np.ndarray]:
-        """Chord-weighted averages ``G(t)`` [m/s] and ``G_dot(t)`` [m/s^2] (spec, Eqs. 8-9).
+        """Chord-weighted averages ``G(t)`` [m/s] and ``G_dot(t)`` [m/s^2] (docs/problem.md, Eqs. 8-9).
 
         Parameters
         ----------
@@ -195,7 +195,7 @@ class NoGust(GustProfile):
 
 
 class SineSquaredGust(GustProfile):
-    """The paper's sine-squared gust, ``shape(s) = sin^2(pi s)`` (spec Eq. 13). The default."""
+    """The paper's sine-squared gust, ``shape(s) = sin^2(pi s)`` (docs/problem.md, Eq. 13). The default."""
 
     name = "sine-squared"
 

@@ -1,7 +1,7 @@
 """The modified Goman-Khrabrov (mGK) plant: a pitching wing in a transverse gust.
 
 State ``x = [theta, theta_dot, q]`` (rad, rad/s, -), input ``u = theta_ddot``
-(rad/s^2), output ``C_L`` (spec, Eqs. 8-12)::
+(rad/s^2), output ``C_L`` (docs/problem.md, Eqs. 8-12)::
 
     alpha_eff     = ( U sin(theta) - G cos(theta) + k theta_dot ) / U
     alpha_eff_dot = ( U theta_dot cos(theta) + G theta_dot sin(theta) - G_dot cos(theta) + k u ) / U
@@ -75,7 +75,7 @@ class _Coefficients:
 
 
 def mgk_terms(c: _Coefficients, theta, theta_dot, q, u, G, G_dot, xp=np) -> MGKTerms:
-    """Right-hand side, lift and effective angle of attack (spec Eqs. 8-12).
+    """Right-hand side, lift and effective angle of attack (docs/problem.md, Eqs. 8-12).
 
     ``xp`` is the math namespace: ``math`` for Python floats, ``numpy`` (or any
     module with ``sin``, ``cos``, ``exp`` that accepts complex numbers) for arrays.
@@ -93,7 +93,7 @@ def mgk_terms(c: _Coefficients, theta, theta_dot, q, u, G, G_dot, xp=np) -> MGKT
 
 
 def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:
-    """Analytic df/dx, df/du, dC_L/dx, dC_L/du (the corrected Appendix, spec typos 1, 3, 4)."""
+    """Analytic df/dx, df/du, dC_L/dx, dC_L/du (the Appendix with the typos listed in docs/problem.md corrected)."""
     theta, theta_dot, q, u, G, G_dot = np.broadcast_arrays(
         *(np.asarray(v, dtype=float) for v in (theta, theta_dot, q, u, G, G_dot)))
     r = mgk_terms(c, theta, theta_dot, q, u, G, G_dot, xp=np)
@@ -163,7 +163,7 @@ class Plant:
 
     @property
     def horizon(self) -> tuple[float, float]:
-        """``(t0, tf) = (0, t_exit + 5 tau1)`` [s] (spec, Section IV)."""
+        """``(t0, tf) = (0, t_exit + 5 tau1)`` [s] (docs/problem.md, Section IV)."""
         return 0.0, self.t_exit + 5.0 * self.params.tau1
 
     def t_star(self, t):
@@ -173,7 +173,7 @@ class Plant:
     # ---- reference ----------------------------------------------------------
     @property
     def reference_state(self) -> np.ndarray:
-        """``x_ref = [theta_ref, 0, q_ref]`` (spec Eq. 24)."""
+        """``x_ref = [theta_ref, 0, q_ref]`` (docs/problem.md, Eq. 24)."""
         p = self.params
         return np.array([p.theta_ref, 0.0, p.q_ref])
 
@@ -184,7 +184,7 @@ class Plant:
 
     @property
     def terminal_target(self) -> np.ndarray:
-        """Constrained terminal values ``[theta_ref, 0]`` (spec Eq. 27)."""
+        """Constrained terminal values ``[theta_ref, 0]`` (docs/problem.md, Eq. 27)."""
         return np.array([self.params.theta_ref, 0.0])
 
     # ---- model ----------------------------------------------------------------
@@ -214,11 +214,11 @@ class Plant:
         return self.terms(x, u, t, G=G, G_dot=G_dot).cl
 
     def alpha_eff(self, x, t=None, *, G=None, G_dot=None):
-        """Effective angle of attack [rad] (spec Eq. 8)."""
+        """Effective angle of attack [rad] (docs/problem.md, Eq. 8)."""
         return self.terms(x, 0.0, t, G=G, G_dot=G_dot).alpha_eff
 
     def alpha_eff_dot(self, x, u=0.0, t=None, *, G=None, G_dot=None):
-        """Rate of the effective angle of attack [rad/s] (spec Eq. 9)."""
+        """Rate of the effective angle of attack [rad/s] (docs/problem.md, Eq. 9)."""
         return self.terms(x, u, t, G=G, G_dot=G_dot).alpha_eff_dot
 
     def jacobians(self, x, u=0.0, t=None, *, G=None, G_dot=None) -> MGKJacobians:

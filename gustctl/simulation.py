@@ -192,7 +192,7 @@ def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = Non
     ----------
     plant : Plant
     n_steps : int
-        Number of steps ``N`` (>= 2).
+        Number of steps ``N``, 2 to :data:`MAX_STEPS`.
     t0, tf : float, optional
         Horizon [s]; default :attr:`Plant.horizon`.
     spacing : {"graded", "aligned", "uniform"}
@@ -593,6 +593,14 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
     Returns
     -------
     Trajectory
+
+    Raises
+    ------
+    ValueError
+        For a bad input, or a grid step beyond RK4's stability limit (:func:`check_stable_step`).
+    SimulationDiverged
+        If the state, the lift or the cost becomes non-finite or runs away (``q`` outside
+        :data:`Q_LIMITS`): a diverged run is never returned.
     """
     grid = grid if grid is not None else time_grid(plant, n_steps)
     x0 = plant.reference_state if x0 is None else np.asarray(x0, float)

@@ -18,7 +18,7 @@ class ProportionalController(Controller):
     """Proportional output feedback of the lift coefficient (paper Eq. 28).
 
     ``u = -K (C_L - C_L,ref)``, with ``C_L`` measured. Wherever the pitch axis is off mid-chord
-    the lift contains the added-mass term ``D u`` (``D = -pi a b^2/U^2``, spec last section),
+    the lift contains the added-mass term ``D u`` (``D = -pi a b^2/U^2``, docs/problem.md, last section),
     so the law is an algebraic loop in ``u``:
 
     * continuous, noise-free mode: solved exactly, ``u = -K (C_L,free - C_L,ref) / (1 + K D)``
