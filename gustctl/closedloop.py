@@ -157,14 +157,17 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
         return _RunPlan(mode, grid, np.arange(n + 1), np.array([0]), None, design)
     if mode == "continuous":
         if substeps is None:
-            rate = controller.closed_loop_rate() or 0.0
-            n_sub = np.maximum(1, np.ceil(grid.dt * rate / STIFF_STEP - 1e-9)).astype(int)
-            if n_sub.sum() > MAX_STEPS:
+            rate = float(controller.closed_loop_rate() or 0.0)
+            with np.errstate(all="ignore"):
+                need = np.maximum(1.0, np.ceil(grid.dt * rate / STIFF_STEP - 1e-9))
+            total = float(np.sum(need))
+            if not total <= MAX_STEPS:          # also NaN or inf
                 raise ValueError(
                     f"controller {controller.spec()!r} makes the continuous loop stiff (fastest closed-loop "
-                    f"rate {rate:.3g} /s): RK4 would need {int(n_sub.sum())} integration steps, more than "
+                    f"rate {rate:.3g} /s): RK4 would need {total:.3g} integration steps, more than "
                     f"the cap of {MAX_STEPS}; give the sensors a sample rate (e.g. sample_rate = "
                     f"{max(1.0, round(n / span)):g} Hz) or lower the gain")
+            n_sub = need.astype(int)
         else:
             n_sub = substeps
         fine, out = _internal_grid(plant, grid, n_sub)

@@ -193,7 +193,9 @@ def test_sample_rates_without_a_sample_or_beyond_the_step_cap_are_refused():
 def test_a_stiff_continuous_loop_beyond_the_step_cap_is_refused_naming_the_gain():
     pl = plant(pitch_axis=0.5)
     with pytest.raises(ValueError, match=r"'proportional:gain=1000000.0,mode=solved' makes the continuous loop "
-                                         r"stiff.*cap of 1000000; give the sensors a sample rate"):
+                                         r"stiff.*more than the cap of 1000000; give the sensors a sample rate"):
         simulate_closed_loop(pl, "proportional:gain=1e6", n_steps=200)
+    with pytest.raises(ValueError, match=r"gain=1e\+300.*needs? 7.9e\+300|gain=1e\+300.*stiff"):
+        simulate_closed_loop(pl, "proportional:gain=1e300", n_steps=200)   # no overflow into a negative count
     with pytest.raises(ValueError, match=r"substeps = 10000 on 200 steps .*use substeps <= 5000"):
         simulate_closed_loop(pl, "proportional", n_steps=200, substeps=10_000)
