@@ -46,18 +46,20 @@ from .controllers.registry import make_controller
 from .errors import ClosedLoopDiverged
 from .plant import Plant, mgk_terms
 from .sensors import Sensors
-from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, make_trajectory, rk4_run,
-                         rk4_sampled, run_meta, time_grid)
+from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state, make_trajectory,
+                         rk4_run, rk4_sampled, run_meta, time_grid)
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer
 
 __all__ = ["Sensors", "simulate_closed_loop", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
-           "gain_sweep", "GainSweep", "step_average", "U_LIMIT", "THETA_LIMIT"]
+           "gain_sweep", "GainSweep", "step_average", "U_LIMIT", "THETA_LIMIT", "MAX_BATCH_NODES"]
 
 #: A command beyond this magnitude [rad/s^2] is a divergence (the optimum needs ~10).
 U_LIMIT = 1e5
 #: A pitch excursion beyond this from theta_ref [rad] is a divergence (the wing has flipped).
 THETA_LIMIT = 0.5 * math.pi
+#: Most runs x integration nodes of one batch (its arrays take about 80 bytes each).
+MAX_BATCH_NODES = 10 ** 7
 #: Continuous mode sub-steps RK4 until h * (fastest closed-loop rate) <= this.
 STIFF_STEP = 1.0
 
@@ -240,7 +242,7 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
     grid = grid if grid is not None else time_grid(plant, n_steps)
     sensors = sensors if sensors is not None else Sensors()
     plan = _plan_run(plant, controller, grid, sensors, _check_substeps(substeps))
-    x0 = plant.reference_state if x0 is None else np.asarray(x0, float)
+    x0 = plant.reference_state if x0 is None else check_state(x0)
     if plan.mode == "open-loop":
         run = rk4_run(plant, grid, x0, u_steps=controller.plan())
     elif plan.mode == "continuous":
@@ -403,7 +405,8 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     controller : Controller or str
         Its law must handle ``n_runs`` rows at once (the :class:`Controller` contract).
     seeds : sequence of int, or int
-        One seed per run (an int ``M`` means ``range(M)``). ``sensors.seed`` is ignored.
+        One seed per run (an int ``M`` means ``range(M)``). ``sensors.seed`` is ignored. Runs
+        times integration steps may not exceed :data:`MAX_BATCH_NODES` (``ValueError``).
     grid, n_steps, sensors, x0, substeps
         As in :func:`simulate_closed_loop`. The batch is always sampled: with no sample rate
         the sensors are read once per grid step (even without noise).
@@ -428,8 +431,12 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     sensors = sensors if sensors is not None else Sensors()
     plan = _plan_run(plant, controller, grid, sensors, _check_substeps(substeps), batch=True)
     g = plan.grid
+    if M * (g.n_steps + 1) > MAX_BATCH_NODES:
+        raise ValueError(f"{M} runs x {g.n_steps} integration steps is more than the batch cap of "
+                         f"{MAX_BATCH_NODES:.0e} run-steps (memory); use at most "
+                         f"{max(1, MAX_BATCH_NODES // (g.n_steps + 1))} seeds per batch")
     c = plant.coefficients
-    x_init = np.asarray(plant.reference_state if x0 is None else x0, float)
+    x_init = plant.reference_state if x0 is None else check_state(x0)
     alive = np.ones(M, bool)
     dead_from = np.full(M, grid.n_steps + 1)
     theta_ref = plant.params.theta_ref

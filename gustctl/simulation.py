@@ -31,7 +31,7 @@ from .trajectory import Trajectory
 from .validation import check_choice, check_integer, check_range
 
 __all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_sampled", "rk4_held_step", "RK4Result",
-           "make_trajectory", "run_meta", "check_steps", "check_stable_step", "DEFAULT_STEPS", "MAX_STEPS",
+           "make_trajectory", "run_meta", "check_steps", "check_stable_step", "check_state", "DEFAULT_STEPS", "MAX_STEPS",
            "RK4_STABILITY", "Q_LIMITS"]
 
 DEFAULT_STEPS = 1000
@@ -319,6 +319,17 @@ def _rk4_law_step(c, law, t0, t1, th, thd, q, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_r
     return th_new, thd_new, q_new, dcost, r1, stages, (u1, u2, u3, u4)
 
 
+def check_state(x0: Any, name: str = "x0") -> np.ndarray:
+    """Validate an initial state: three finite numbers ``[theta, theta_dot, q]``."""
+    try:
+        x = np.asarray(x0, dtype=float) if not isinstance(x0, (str, bytes)) else np.array([])
+    except (TypeError, ValueError):
+        x = np.array([])
+    if x.shape != (3,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"{name} must be 3 finite numbers [theta, theta_dot, q], got {x0!r}")
+    return x
+
+
 def _diverged(t: float, why: str) -> SimulationDiverged:
     return SimulationDiverged(f"simulation diverged at t = {t:.6g} s: {why}", t)
 
@@ -486,7 +497,7 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     n = grid.n_steps
     if law is not None and u_steps is not None:
         raise ValueError("give either u_steps or law, not both")
-    x0 = tuple(float(v) for v in x0)
+    x0 = tuple(check_state(x0).tolist())
     if law is None:
         if u_steps is None:
             u_seq = [0.0] * n
@@ -603,7 +614,7 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
         :data:`Q_LIMITS`): a diverged run is never returned.
     """
     grid = grid if grid is not None else time_grid(plant, n_steps)
-    x0 = plant.reference_state if x0 is None else np.asarray(x0, float)
+    x0 = plant.reference_state if x0 is None else check_state(x0)
     if callable(control):
         run = rk4_run(plant, grid, x0, law=control)
     else:

@@ -199,3 +199,14 @@ def test_a_stiff_continuous_loop_beyond_the_step_cap_is_refused_naming_the_gain(
         simulate_closed_loop(pl, "proportional:gain=1e300", n_steps=200)   # no overflow into a negative count
     with pytest.raises(ValueError, match=r"substeps = 10000 on 200 steps .*use substeps <= 5000"):
         simulate_closed_loop(pl, "proportional", n_steps=200, substeps=10_000)
+
+
+def test_bad_initial_states_and_oversized_batches_are_refused_up_front():
+    pl = plant()
+    for x0 in ([0.1, 0.0], [0.1, math.nan, 0.9], "abc"):
+        with pytest.raises(ValueError, match="x0 must be 3 finite numbers"):
+            simulate_closed_loop(pl, "proportional", n_steps=50, x0=x0)
+        with pytest.raises(ValueError, match="x0 must be 3 finite numbers"):
+            g.simulate(pl, n_steps=50, x0=x0)
+    with pytest.raises(ValueError, match=r"100000 runs x \d+ integration steps .*batch cap of 1e\+07 .*use at most \d+ seeds"):
+        simulate_batch(pl, "proportional", 100_000, n_steps=200)
