@@ -158,8 +158,11 @@ def test_u_steps_validation():
 
 def test_divergence_is_reported_not_nan():
     plant = paper_plant()
-    with pytest.raises(FloatingPointError, match="diverged"):
+    with np.errstate(over="ignore"), pytest.raises(g.errors.SimulationDiverged, match=r"diverged at t = 0 s"):
         g.simulate(plant, lambda t, x: 1e200 * x[1] + 1e300, n_steps=50)
+    # Open loop: a command that overflows the pitch angle is a divergence, not a result.
+    with pytest.raises(g.errors.SimulationDiverged, match="diverged at t ="):
+        g.simulate(plant, np.full(50, 1e300), n_steps=50)
 
 
 def test_trajectory_json_and_npz_round_trip(tmp_path):
