@@ -462,21 +462,19 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         if plan.mode == "open-loop":
             u = np.full(M, u_plan[j])
         else:
-            with np.errstate(all="ignore"):
-                y[:, 0] = mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], np).cl
+            y[:, 0] = mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], np).cl
             y[:, 1], y[:, 2] = th, thd
             y[:] += noise[j]
             u = controller.command(tt[k], y)
-        with np.errstate(invalid="ignore"):
-            bad = alive & ~((np.abs(u) <= U_LIMIT) & (np.abs(th - theta_ref) <= THETA_LIMIT)
-                            & np.isfinite(q) & np.isfinite(thd))
+        bad = alive & ~((np.abs(u) <= U_LIMIT) & (np.abs(th - theta_ref) <= THETA_LIMIT)
+                        & np.isfinite(q) & np.isfinite(thd))
         if bad.any():
             flag(bad, k, tt[k])
             th, thd, q = (np.where(bad, x_init[m], v) for m, v in enumerate((th, thd, q)))
         return np.where(alive, u, 0.0), th, thd, q
 
     start = tuple(np.full(M, v) for v in x_init)
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore"):     # runs that blow up are flagged by command
         run = rk4_sampled(plant, g, start, samples.tolist(), command, xp=np, keep=plan.keep, check=False)
     out = {"theta": run.x[:, :, 0].T, "theta_dot": run.x[:, :, 1].T, "q": run.x[:, :, 2].T,
            "u": run.u.T, "cl": run.cl.T, "alpha_eff": run.alpha_eff.T}
