@@ -14,6 +14,11 @@ law ``u = law(t, x)`` is evaluated at every Runge-Kutta stage (continuous
 feedback), which keeps the scheme 4th-order for smooth closed loops. The cost
 ``J = 1/2 int (C_L - C_L,ref)^2 dt`` is integrated as an extra state by the same
 stages, so it is 4th-order accurate for the held control too.
+
+Every held-command run (open loop, sampled feedback, batches of runs on NumPy arrays) goes
+through one loop, :func:`rk4_sampled`; :func:`rk4_run` adds the continuous-feedback loop. Both
+refuse a grid step beyond RK4's stability limit (:func:`check_stable_step`) and raise
+:class:`~gustctl.errors.SimulationDiverged` rather than return a blown-up run.
 """
 
 from __future__ import annotations
