@@ -7,9 +7,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import gustctl as g
+from gustctl.plant import mgk_terms
 from gustctl.closedloop import ClosedLoopDiverged, Sensors, simulate_batch, simulate_closed_loop
 from gustctl.controllers import Controller, ProportionalController
 from gustctl.simulation import time_grid
+
+from test_simulation import tabulated_gust
 
 
 def plant(gust_ratio=0.5, width_chords=3.0, pitch_axis=0.25):
@@ -85,12 +88,14 @@ def test_sample_instants_off_the_grid_are_added_as_nodes():
 def reference_solution(pl, K, t_eval):
     """The continuous loop u = -K (y0 - C_L,ref)/(1 + K D), integrated by Radau at tight tolerance."""
     D = pl.params.added_mass_gain
+    c = pl.coefficients
+    gust = tabulated_gust(pl, t_eval[0], t_eval[-1])
 
     def rhs(t, x):
-        G, Gd = pl.gust_averages(t)
-        y0 = float(pl.lift(x, 0.0, G=float(G), G_dot=float(Gd)))
-        u = -K * (y0 - pl.cl_ref) / (1.0 + K * D)
-        return pl.dynamics(x, u, G=float(G), G_dot=float(Gd))
+        G, Gd = gust(t)
+        u = -K * (mgk_terms(c, x[0], x[1], x[2], 0.0, G, Gd, math).cl - pl.cl_ref) / (1.0 + K * D)
+        r = mgk_terms(c, x[0], x[1], x[2], u, G, Gd, math)
+        return [r.theta_rate, u, r.q_rate]
 
     sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), pl.reference_state, method="Radau", t_eval=t_eval,
                     rtol=1e-10, atol=1e-12)
@@ -130,9 +135,12 @@ def test_batch_equals_single_runs_with_the_same_seeds():
             np.testing.assert_allclose(b.cl[i], tr.cl, rtol=0, atol=1e-11, err_msg=spec)
             np.testing.assert_allclose(b.u[i], tr.u, rtol=0, atol=1e-9, err_msg=spec)
             assert b.cost[i] == pytest.approx(tr.cost, rel=1e-9)
-        back = b.trajectory(1, pl)
+        back = b.trajectory(1)                 # the batch keeps its grid and plant
         assert back.meta["sensors"]["seed"] == 9 and np.array_equal(back.cl, b.cl[1])
-    assert not np.array_equal(b.cl[0], b.cl[1]) or spec == "optimal"
+        assert np.array_equal(back.t, grid.t) and np.array_equal(back.t, b.t) and back.cost == b.cost[1]
+        assert back.meta["grid"]["n_steps"] == 300 and back.meta["controller"]["name"] == spec.split(":")[0]
+        # Noise reaches a feedback law, so the two seeds differ; the open-loop plan ignores it.
+        assert np.array_equal(b.cl[0], b.cl[1]) == (spec == "optimal"), spec
 
 
 def test_noise_is_seeded_and_reaches_the_lift():
@@ -153,3 +161,52 @@ def test_divergence_is_raised_not_returned_as_nan():
             simulate_closed_loop(pl, "proportional:gain=100,mode=naive", n_steps=200,
                                  sensors=Sensors(sample_rate=100.0))
     assert 0 < info.value.t < 1.0
+
+
+def test_results_print_in_a_few_lines_without_arrays():
+    pl = plant()
+    grid = time_grid(pl, 300, spacing="uniform")
+    b = simulate_batch(pl, "proportional:gain=500", 3, grid, sensors=Sensors(noise_cl=0.01))
+    tr = b.trajectory(0)
+    for text, words in ((repr(b), ("3 runs x 301 nodes", "proportional", "0 diverged")),
+                        (repr(tr), ("300 steps", f"J = {tr.cost:.6g} s", "proportional")),
+                        (repr(grid), ("300 steps", "dt 0.013 s"))):
+        assert len(text) < 200 and "\n" not in text and "[[" not in text and "array" not in text, text
+        assert all(w in text for w in words), text
+
+
+def test_sample_rates_without_a_sample_or_beyond_the_step_cap_are_refused():
+    pl = plant()
+    grid = time_grid(pl, 100)
+    least = 1.0 / pl.horizon[1]
+    for rate in (2e-10, 1e-12, 0.9 * least):
+        with pytest.raises(ValueError, match=rf"sample_rate must be >= {least:.6g} Hz .*got {rate!r}"):
+            simulate_closed_loop(pl, "proportional", grid, sensors=Sensors(sample_rate=rate))
+        with pytest.raises(ValueError, match="sample_rate must be >="):
+            simulate_batch(pl, "proportional", 2, grid, sensors=Sensors(sample_rate=rate))
+    one = simulate_closed_loop(pl, "proportional", grid, sensors=Sensors(sample_rate=least))
+    assert one.meta["sensors"]["n_samples"] == 1 and np.all(one.u == one.u[0]) and np.isfinite(one.cost)
+    with pytest.raises(ValueError, match=r"sample_rate = 1e\+09 Hz .*cap of 1000000; use sample_rate <="):
+        simulate_closed_loop(pl, "proportional", grid, sensors=Sensors(sample_rate=1e9))
+
+
+def test_a_stiff_continuous_loop_beyond_the_step_cap_is_refused_naming_the_gain():
+    pl = plant(pitch_axis=0.5)
+    with pytest.raises(ValueError, match=r"'proportional:gain=1000000.0,mode=solved' makes the continuous loop "
+                                         r"stiff.*more than the cap of 1000000; give the sensors a sample rate"):
+        simulate_closed_loop(pl, "proportional:gain=1e6", n_steps=200)
+    with pytest.raises(ValueError, match=r"gain=1e\+300.*needs? 7.9e\+300|gain=1e\+300.*stiff"):
+        simulate_closed_loop(pl, "proportional:gain=1e300", n_steps=200)   # no overflow into a negative count
+    with pytest.raises(ValueError, match=r"substeps = 10000 on 200 steps .*use substeps <= 5000"):
+        simulate_closed_loop(pl, "proportional", n_steps=200, substeps=10_000)
+
+
+def test_bad_initial_states_and_oversized_batches_are_refused_up_front():
+    pl = plant()
+    for x0 in ([0.1, 0.0], [0.1, math.nan, 0.9], "abc"):
+        with pytest.raises(ValueError, match="x0 must be 3 finite numbers"):
+            simulate_closed_loop(pl, "proportional", n_steps=50, x0=x0)
+        with pytest.raises(ValueError, match="x0 must be 3 finite numbers"):
+            g.simulate(pl, n_steps=50, x0=x0)
+    with pytest.raises(ValueError, match=r"100000 runs x \d+ integration steps .*batch cap of 1e\+07 .*use at most \d+ seeds"):
+        simulate_batch(pl, "proportional", 100_000, n_steps=200)

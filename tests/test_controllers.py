@@ -10,12 +10,13 @@ import pytest
 
 import gustctl as g
 from gustctl import cli
-from gustctl.closedloop import ClosedLoopDiverged, Sensors, simulate_batch, simulate_closed_loop
+from gustctl.closedloop import ClosedLoopDiverged, Sensors, gain_sweep, simulate_batch, simulate_closed_loop
 from gustctl.controllers import (BUILTINS, DISABLE_ENV, Controller, ControllerError, LQRController,
                                  PluginLoadWarning, ProportionalController, available_controllers,
-                                 check_controller, gain_sweep, get_controller, load_errors,
-                                 make_controller, parse_controller_spec, reload_plugins)
+                                 get_controller, load_errors, make_controller, parse_controller_spec,
+                                 reload_plugins)
 from gustctl.simulation import simulate, time_grid
+from gustctl.testing import check_controller, controller_checks
 
 PLUGIN_SRC = Path(__file__).parent / "plugin_pkg"
 
@@ -32,6 +33,11 @@ def test_check_controller_passes_on_every_builtin(name):
     assert len(report) > 10 and all(result == "ok" for _, result in report)
 
 
+@pytest.mark.parametrize("name, check", controller_checks(ProportionalController, settings={"gain": 50.0}))
+def test_controller_checks_run_one_at_a_time(name, check):
+    check()
+
+
 def test_check_controller_catches_a_bad_controller():
     class Sloppy(Controller):
         name = "sloppy"
@@ -43,8 +49,22 @@ def test_check_controller_catches_a_bad_controller():
         def _command(self, t, y):
             return np.zeros(y.shape[0])
 
-    with pytest.raises(AttributeError):
+    with pytest.raises(AssertionError, match=r"check_controller\(Sloppy\): check 'settings are stored "
+                       r"unchanged as attributes' failed: .*missing: gain") as info:
         check_controller(Sloppy)
+    assert "AttributeError" not in str(info.value)
+    # Run one at a time, the checks that do not read the settings back still pass.
+    failed = []
+    for name, check in controller_checks(Sloppy):
+        try:
+            check()
+        except AssertionError as exc:
+            assert f"check {name!r} failed" in str(exc)
+            failed.append(name)
+    assert failed == ["settings are stored unchanged as attributes", "settings are JSON-ready",
+                      "clone round-trips settings", "setup returns self and keeps settings",
+                      "sampled closed loop is finite and names the controller",
+                      "noisy closed loop is reproducible for a seed"]
 
     class WrongShape(Controller):
         name = "wrongshape"
@@ -56,7 +76,8 @@ def test_check_controller_catches_a_bad_controller():
         def _command(self, t, y):
             return np.zeros(2)
 
-    with pytest.raises(ControllerError, match="shape"):
+    with pytest.raises(AssertionError, match=r"check 'command returns \(n_runs,\) finite values' failed: "
+                       r"ControllerError: .*returned shape \(2,\)"):
         check_controller(WrongShape)
 
 
@@ -93,6 +114,36 @@ def test_make_controller_errors_list_the_valid_choices():
         make_controller("proportional", gain=-1)
     with pytest.raises(ValueError, match="mode must be one of solved, naive"):
         make_controller("proportional:mode=fast")
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("proportional:gain=true", "gain must be a finite number, got True"),
+    ("proportional:gain=yes", "gain must be a finite number, got 'yes'"),
+    ("lqr:q_cl=on", "q_cl must be a finite number, got 'on'"),
+    ("saturated:gain=false", "gain must be a finite number, got False"),
+])
+def test_numeric_settings_refuse_booleans_and_words(spec, words, plugin_installed):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reload_plugins()
+    with pytest.raises(ValueError, match=words):
+        make_controller(spec)
+
+
+@pytest.mark.parametrize("name", list(BUILTINS))
+def test_every_builtin_describes_its_settings(name):
+    cls = get_controller(name)
+    rows = cls.describe_settings()
+    assert [r.name for r in rows] == list(cls.setting_names())
+    assert {r.name: r.default for r in rows} == cls.default_settings()
+    for r in rows:
+        assert r.allowed and r.description, r
+    if name == "proportional":
+        assert [tuple(r[:4]) for r in rows] == [("gain", 500.0, "rad/s^2 per unit C_L", ">= 0"),
+                                                ("mode", "solved", "", "solved, naive")]
+    if name == "lqr":
+        units = {r.name: r.unit for r in rows}
+        assert units["disturbance_timescale"] == "s" and units["q_theta"] == "1/rad^2"
 
 
 def test_settings_roundtrip_through_spec_and_json():
@@ -264,12 +315,29 @@ def test_lqr_regulates_lift_and_rejects_noise_better_than_high_gain_proportional
     assert rms["lqr"] < rms["proportional:gain=500"] / 3
 
 
-def test_lqr_design_is_stable_and_documented():
+def test_lqr_design_is_stable_and_its_settings_shape_the_estimator():
     pl = plant()
-    c = LQRController().setup(pl, time_grid(pl, 200), Sensors(sample_rate=100.0))
+    grid = time_grid(pl, 200)
+    sensors = Sensors(sample_rate=100.0)
+    c = LQRController().setup(pl, grid, sensors)
     assert np.all(np.abs(c.closed_loop_poles_) < 1)
-    assert c.gain_.shape == (5,) and c.estimator_.dim_x == 5
-    for word in ("disturbance", "Kalman", "dlqr", "q_cl", "gust_intensity"):
-        assert word in LQRController.__doc__
+    assert c.gain_.shape == (5,) and c.estimator_.dim_x == 5            # ramp: [dx, G, G_dot]
+    walk = LQRController(disturbance="walk").setup(pl, grid, sensors)
+    assert walk.gain_.shape == (4,) and walk.estimator_.dim_x == 4      # walk: [dx, G]
+    assert np.all(np.abs(walk.closed_loop_poles_) < 1)
+
+    def lift_gain(ctrl):
+        """Steady Kalman gain from the lift measurement to the disturbance estimate."""
+        ctrl.reset(1)
+        for i in range(400):
+            ctrl.command(0.01 * i, [[pl.cl_ref, pl.params.theta_ref, 0.0]])
+        return abs(ctrl.estimator_.K[-1, 0])
+
+    # A larger gust intensity trusts the lift sensor more: the estimate follows it faster.
+    slow, fast = (lift_gain(LQRController(gust_intensity=v).setup(pl, grid, sensors)) for v in (0.01, 1.0))
+    assert fast > 1.5 * slow > 0
+    # Larger lift weight: a stiffer regulator, larger gain on the pitch error.
+    soft, stiff = (abs(LQRController(q_cl=v).setup(pl, grid, sensors).gain_[0]) for v in (1e3, 1e6))
+    assert stiff > soft
     with pytest.raises(ValueError, match="sampled"):
         LQRController().setup(pl, time_grid(pl, 200), Sensors())
