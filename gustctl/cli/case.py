@@ -9,7 +9,7 @@ from typing import Any
 from ..gusts import GUSTS, gust_options, parse_gust_spec
 from ..params import PRESETS
 from ..plant import Plant, case_plant
-from ..simulation import DEFAULT_STEPS
+from ..simulation import DEFAULT_STEPS, MAX_STEPS
 from . import UsageError
 from .types import integer, number
 
@@ -34,8 +34,8 @@ def add_case_options(parser: argparse.ArgumentParser) -> None:
                        for name in GUSTS if name != "none")
                    + ". Turbulence length_scale and cutoff in chords, intensity = sigma_w/U "
                      "(default: %(default)s)")
-    g.add_argument("--steps", type=integer(ge=2), default=DEFAULT_STEPS, metavar="N",
-                   help="RK4 steps on [0, t_exit + 5 tau1], integer >= 2 (default: %(default)s)")
+    g.add_argument("--steps", type=integer(ge=2, le=MAX_STEPS), default=DEFAULT_STEPS, metavar="N",
+                   help=f"RK4 steps on [0, t_exit + 5 tau1], integer in [2, {MAX_STEPS}] (default: %(default)s)")
 
 
 def plant_from_args(args: argparse.Namespace) -> Plant:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import warnings
 
@@ -15,8 +16,14 @@ def add_parser(sub) -> None:
                        "gustctl.controllers) with a one-line description, their settings, and any "
                        "plugin that failed to load. Set GUSTCTL_DISABLE_PLUGIN_AUTOLOAD=1 to skip plugins.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--settings", action="store_true", help="also list each controller's settings and defaults")
+    p.add_argument("--settings", action="store_true",
+                   help="also list each controller's settings: default, unit, allowed values, meaning")
     p.set_defaults(func=run)
+
+
+def _plain(text: str) -> str:
+    """Docstring markup as plain text: ``:func:`x``` and ````x```` become ``x``."""
+    return re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,8 +38,12 @@ def run(args: argparse.Namespace) -> int:
         origin = "" if name in BUILTINS else f"  [plugin: {cls.__module__}]"
         print(f"{name:<{width}}  {cls.description}{origin}")
         if args.settings:
-            for key, value in cls.default_settings().items():
-                print(f"{'':<{width}}    {key} = {value!r}")
+            for row in cls.describe_settings():
+                unit = f" [{row.unit}]" if row.unit else ""
+                allowed = f"; {row.allowed}" if row.allowed else ""
+                print(f"{'':<{width}}    {row.name} = {row.default!r}{unit}{allowed}")
+                if row.description:
+                    print(f"{'':<{width}}        {_plain(row.description)}")
     if errors:
         print("\nplugins that failed to load:", file=sys.stderr)
         for name, msg in errors.items():
