@@ -13,13 +13,14 @@ from .base import ClosedLoopDiverged, Controller, ControllerError, SENSOR_NAMES,
 from .lqr import LQRController
 from .open_loop import NoControl, OptimalController
 from .proportional import ProportionalController
+from .tvlqr import TVLQRController
 from .registry import (BUILTINS, DISABLE_ENV, ENTRY_POINT_GROUP, PluginLoadWarning, available_controllers,
                        get_controller, load_errors, make_controller, parse_controller_spec,
                        register_controller, reload_plugins)
 
 __all__ = [
     "Controller", "ControllerError", "ClosedLoopDiverged", "SENSOR_NAMES", "SettingInfo", "NoControl",
-    "OptimalController", "ProportionalController", "LQRController",
+    "OptimalController", "ProportionalController", "LQRController", "TVLQRController",
     "BUILTINS", "ENTRY_POINT_GROUP", "DISABLE_ENV", "PluginLoadWarning", "available_controllers",
     "get_controller", "parse_controller_spec", "make_controller", "register_controller",
     "load_errors", "reload_plugins",

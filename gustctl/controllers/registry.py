@@ -27,6 +27,7 @@ from .base import Controller
 from .lqr import LQRController
 from .open_loop import NoControl, OptimalController
 from .proportional import ProportionalController
+from .tvlqr import TVLQRController
 
 __all__ = ["ENTRY_POINT_GROUP", "DISABLE_ENV", "BUILTINS", "PluginLoadWarning", "available_controllers",
            "get_controller", "parse_controller_spec", "make_controller", "register_controller",
@@ -37,7 +38,8 @@ DISABLE_ENV = "GUSTCTL_DISABLE_PLUGIN_AUTOLOAD"
 
 #: The built-in controllers, by name.
 BUILTINS: dict[str, type[Controller]] = {
-    cls.name: cls for cls in (NoControl, OptimalController, ProportionalController, LQRController)
+    cls.name: cls for cls in (NoControl, OptimalController, ProportionalController, LQRController,
+                             TVLQRController)
 }
 
 _NAME = re.compile(r"^[a-z][a-z0-9_.\-]*$")
