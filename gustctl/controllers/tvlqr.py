@@ -40,12 +40,13 @@ class TVLQRController(LQRController):
     ``lqr`` with the same settings.
 
     **Terminal weights from the tolerance.** ``w_theta = s / terminal_tol^2`` and
-    ``w_theta_dot = s / terminal_rate_tol^2``, the scale ``s`` doubled from 1 until the linear
-    prediction meets ``tol / terminal_margin`` on both: the design model in closed loop with the
-    exact state, started one convective time ``c/U`` before ``tf`` from the *design excursion*
-    (:meth:`excursion`, sizes chosen without reading the gust). The terminal error is linear in
-    that state, so the test bounds it for every excursion up to that size. A design that still
-    misses after ``max_doublings`` doublings raises ``ValueError``.
+    ``w_theta_dot = s / terminal_rate_tol^2``. The scale ``s`` is raised from 1 (by the factor of
+    the miss, at least doubled) until the linear prediction meets ``tol / terminal_margin`` on
+    both: the design model in closed loop with the exact state, started one convective time
+    ``c/U`` before ``tf`` from the *design excursion* (:meth:`excursion`, sizes chosen without
+    reading the gust). The terminal error is linear in that state, so the test bounds it for
+    every excursion up to that size. A design that still misses after ``max_doublings`` raises
+    ``ValueError``.
 
     Parameters
     ----------
@@ -76,7 +77,8 @@ class TVLQRController(LQRController):
         ``tol / terminal_margin``, leaving the rest for the nonlinear plant and the estimator.
         Default 10.
     max_doublings : int
-        Most doublings of the terminal-weight scale [-], >= 0 and <= 200. Default 60.
+        Most raises (each at least a doubling) of the terminal-weight scale [-], >= 0 and <= 200.
+        Default 60.
 
     Attributes
     ----------
@@ -153,13 +155,14 @@ class TVLQRController(LQRController):
             miss = _terminal_miss(Ad[start:], Bd[start:], window) @ excursion
             if np.all(miss <= goal):
                 break
-            scale *= 2.0
+            # Once the terminal weights dominate, the miss falls as 1/scale: jump by its ratio.
+            scale *= max(2.0, float(np.max(miss / goal)))
         else:
             raise ValueError(
                 f"tvlqr: the terminal tolerance ({self.terminal_tol:g} rad, {self.terminal_rate_tol:g} "
-                f"rad/s) is not met by the linear prediction after {self.max_doublings} doublings of "
+                f"rad/s) is not met by the linear prediction after {self.max_doublings} raises of "
                 f"the terminal weights (miss {miss[0]:.3g} rad, {miss[1]:.3g} rad/s); loosen it or allow "
-                f"more doublings")
+                f"more raises")
         gains = _riccati_gains(Ad, Bd, Q, R, N, weights)
         self.gains_ = gains
         self.terminal_weights_ = weights
