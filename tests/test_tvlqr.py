@@ -104,7 +104,8 @@ def test_gains_vary_near_tf_and_converge_to_lqr_far_from_it(run):
 
 def lqr_of(ctrl):
     """The infinite-horizon lqr with the same stage cost, model and estimator settings."""
-    return LQRController(**{k: v for k, v in ctrl.get_settings().items() if k in LQRController.setting_names()})
+    shared = LQRController.setting_names()
+    return LQRController(**{k: v for k, v in ctrl.get_settings().items() if k in shared})
 
 
 def test_command_uses_the_gain_of_its_sample():

@@ -30,7 +30,10 @@ class TVLQRController(LQRController):
     differs: ``disturbance_timescale`` is 0.3 s (about ``tau1``), not 5 s. A finite-horizon law
     acts on the disturbance its model predicts *at tf*; with a 5 s decay the estimated gust ramp
     is predicted to persist past ``tf`` and the law gives up lift in the gust to prepare a return
-    against it (``J/J*`` of 10 to 140 on the paper's cases, against 1.0 to 1.6 with 0.3 s).
+    against it (``J/J*`` of about 20 to 140 on the paper's gust grid at 200 Hz, 1.0 to 1.6 with 0.3 s).
+    The short decay suits the quarter-chord axis of that grid; about mid-chord, where ``D = 0``
+    and the lift needs the gust-ramp feedforward of a persistent disturbance model, neither
+    decay gives a law near the optimum (``J/J*`` in the hundreds with 0.3 s, about 50 with 5 s).
 
     **Regulator.** The samples are those the simulator takes (:mod:`gustctl.closedloop`):
     ``t_k = t0 + k T`` for ``t_k < tf``, ``T`` the sensors' sample period (once per grid step when
