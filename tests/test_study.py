@@ -1,8 +1,14 @@
-"""Study files, scoring, cache, failures, resume and executors."""
+"""Study files, scoring, the results folder, failures, resume, executors, and faults injected into them."""
 
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
 import textwrap
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +16,10 @@ import pytest
 import gustctl as g
 from gustctl.cli import main
 from gustctl.controllers.base import Controller
-from gustctl.study import StudyError, load_study, parse_study, run_study, score
+from gustctl.controllers import registry
+from gustctl.study import StudyError, find_study, load_study, parse_study, run_study, score, shipped_studies
 from gustctl.study import runner as runner_mod
+from gustctl.study import store
 
 SMALL = """
 name = "small"
@@ -40,13 +48,15 @@ def small(tmp_path):
     return load_study(write(tmp_path, SMALL))
 
 
-def test_shipped_studies_load():
-    from gustctl.cli.run import shipped_studies
-    names = {p.name for p in shipped_studies()}
-    assert {"paper.toml", "gain_sweep.toml", "pitch_axis.toml", "noise.toml"} <= names
-    for p in shipped_studies():
-        spec = load_study(p)
-        assert spec.cases and spec.name
+def test_shipped_studies_load_by_name():
+    shipped = shipped_studies()
+    assert {"paper", "gain_sweep", "pitch_axis", "noise"} <= set(shipped)
+    for name, resource in shipped.items():
+        study = load_study(resource)
+        assert study.cases and study.name and study.text
+        assert find_study(name).name == study.name == find_study(name + ".toml").name
+    with pytest.raises(StudyError, match="no shipped study of that name; shipped: gain_sweep, noise"):
+        find_study("papr")
 
 
 def test_sweep_and_grid_expand(small):
@@ -71,18 +81,53 @@ def test_sweep_and_grid_expand(small):
     ('name = "x"\n[[cases]]\ncontrollers = ["Q"]\n', "cases[0].controllers[0]"),
     ('name = "x"\n[report]\nfigures = ["pie"]\n[[cases]]\n', "report.figures[0]"),
     ('name = "x"\n[[cases]\n', "not valid TOML"),
+    ('name = "x"\n[[cases]]\nnoise = [0.01]\n', "cases[0].noise: renamed; write noise_cl = [0.01] instead"),
+    ('name = "x"\n[overrides]\npitch_axis = "a"\n[[cases]]\n', "overrides: pitch_axis must be a finite number"),
+    ('name = "x"\n[[cases]]\ngust_ratios = [0.1, 0.2, 0.3]\ngust_widths = [1, 2, 3, 4]\n'
+     'pitch_axes = [0, 0.1, 0.2, 0.3, 0.4]\nseeds = [0]\n',
+     "up to 120 tasks, above the limit of 100; shrink the grid or raise the limit (gustctl run --max-tasks N)"),
 ])
 def test_validation_names_file_key_and_expectation(tmp_path, body, words):
     path = write(tmp_path, body, "bad.toml")
     with pytest.raises(StudyError) as err:
-        load_study(path)
+        load_study(path, max_tasks=100)
     assert str(path) in str(err.value)
     assert words in str(err.value)
 
 
-def test_missing_file_is_a_study_error(tmp_path):
+def test_missing_or_binary_file_is_a_study_error(tmp_path):
     with pytest.raises(StudyError, match="cannot read"):
         load_study(tmp_path / "nope.toml")
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(StudyError, match="not a text \\(UTF-8\\) study file"):
+        load_study(binary)
+
+
+def test_huge_grid_is_refused_before_it_is_expanded():
+    raw = {"name": "huge", "controllers": [{"name": "proportional", "gain": [1.0, 2.0, 3.0]}],
+           "cases": [{"gust_ratios": [0.1 + i / 1000 for i in range(1000)], "gust_widths": [1.0 + i for i in range(60)],
+                      "noise_cl": [0.0, 0.01, 0.02], "seeds": [0, 1]}]}
+    t0 = time.perf_counter()
+    with pytest.raises(StudyError, match="up to 1200000 tasks, above the limit of 20000"):
+        parse_study(raw)
+    assert time.perf_counter() - t0 < 0.5
+
+
+def test_pitch_axis_override_is_the_default_of_pitch_axes(tmp_path):
+    study = parse_study({"name": "x", "steps": 100, "overrides": {"pitch_axis": 0.5, "tau1": 0.4},
+                         "cases": [{"gust_ratios": [0.5]}, {"gust_ratios": [0.5], "pitch_axes": [0.0]}]},
+                        source="mem")
+    assert [c.pitch_axis for c in study.cases] == [0.5, 0.0]
+    assert study.overrides == {"tau1": 0.4}
+    res = run_study(study, tmp_path / "out", jobs=1)
+    assert {r["pitch_axis"] for r in res.rows} == {0.5, 0.0}
+    for r in res.rows:                              # what the rows say is what was computed
+        traj = store.read_trajectory(tmp_path / "out", r["trajectories"][0])
+        assert traj.meta["task"]["pitch_axis_chords"] == r["pitch_axis"]
+        assert traj.meta["task"]["overrides"] == {"tau1": 0.4}
+    data = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert data["study"]["overrides"] == {"tau1": 0.4}
 
 
 def test_score_metrics_against_closed_forms():
@@ -109,9 +154,17 @@ def test_score_metrics_against_closed_forms():
     assert s3["peak_pitch"] == pytest.approx(np.max(np.abs(half.theta - half.theta[0])))
 
 
-def test_run_caches_resumes_and_scores(small, tmp_path, monkeypatch):
+def _table(res):
+    return [(r["case"], r["controller"], r["cost"], r["u_distance"]) for r in res.rows]
+
+
+def _stored(out):
+    return sorted(p.name for p in (out / "trajectories").iterdir())
+
+
+def test_run_caches_resumes_and_scores(small, tmp_path):
     out = tmp_path / "out"
-    res = run_study(small, out, jobs=1, report=False)
+    res = run_study(small, out, jobs=1)
     assert res.ok and res.computed == 2 * 2 + 2 * 2 and res.cached == 0
     rows = {(r["case"], r["controller"]): r for r in res.rows}
     assert len(rows) == 2 * 4
@@ -125,19 +178,24 @@ def test_run_caches_resumes_and_scores(small, tmp_path, monkeypatch):
     assert not hi["meets_terminal_constraints"]
     assert hi["below_optimum_by_constraint_violation"] == (hi["cost_ratio"] < 1)
     data = json.loads((out / "results.json").read_text())
+    assert data["format"] == store.FORMAT_VERSION
     assert data["run"]["gustctl_version"] == g.__version__ and len(data["rows"]) == 8
+    assert store.read_results(out)["rows"] == data["rows"]
     csv_text = (out / "results.csv").read_text()
     assert csv_text.splitlines()[0].startswith("group,case,gust_ratio")
     assert len(csv_text.strip().splitlines()) == 9
+    assert not (out / "index.html").exists()                  # the study layer writes no report
     # Re-run: nothing recomputed, identical table.
-    again = run_study(small, out, jobs=1, report=False)
+    again = run_study(small, out, jobs=1)
     assert again.computed == 0 and again.cached == 8
-    assert [r["cost"] for r in again.rows] == [r["cost"] for r in res.rows]
-    # A changed setting recomputes only what it touches.
+    assert _table(again) == _table(res)
+    # A changed setting recomputes only what it touches, and the old trajectories go.
     changed = parse_study({**small.raw, "controllers": [{"name": "proportional", "label": "P",
                                                          "gain": [10.0, 400.0]}]}, source="mem")
-    part = run_study(changed, out, jobs=1, report=False)
+    part = run_study(changed, out, jobs=1)
     assert part.computed == 2 and part.cached == 6
+    keys = {k for r in part.rows for k in (*r["trajectories"], r["optimum"], r["baseline"])}
+    assert _stored(out) == sorted(f"{k}.json" for k in keys) and len(keys) == 8
 
 
 def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
@@ -153,14 +211,31 @@ def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
 
     monkeypatch.setattr(runner_mod, "execute_task", flaky)
     with pytest.raises(KeyboardInterrupt):
-        run_study(small, out, jobs=1, report=False)
-    assert len(list((out / "trajectories").glob("*.json"))) == 3
-    assert not list((out / "trajectories").glob("*.tmp"))
+        run_study(small, out, jobs=1)
+    assert len(_stored(out)) == 3 and not [n for n in _stored(out) if n.endswith(".tmp")]
     monkeypatch.setattr(runner_mod, "execute_task", real)
-    res = run_study(small, out, jobs=1, report=False)
+    res = run_study(small, out, jobs=1)
     assert res.ok and res.computed == 5 and res.cached == 3
 
 
+@pytest.mark.parametrize("damage", ["truncated", "empty", "empty object", "another task's file", "binary"])
+def test_corrupt_cache_entry_is_recomputed_with_a_warning(small, tmp_path, damage, capsys):
+    out = tmp_path / "out"
+    clean = run_study(small, out, jobs=1)
+    row = next(r for r in clean.rows if r["controller"] == "P gain=10")
+    victim = store.trajectory_path(out, row["trajectories"][0])
+    other = store.trajectory_path(out, row["optimum"])
+    victim.write_bytes({"truncated": victim.read_bytes()[:100], "empty": b"", "empty object": b"{}",
+                        "another task's file": other.read_bytes(), "binary": b"\xff\xfe\x00"}[damage])
+    capsys.readouterr()
+    res = run_study(small, out, jobs=1)
+    assert res.ok and res.computed == 1 and res.recomputed == [row["trajectories"][0]]
+    assert str(victim) in capsys.readouterr().err
+    assert _table(res) == _table(clean)
+    assert run_study(small, out, jobs=1).computed == 0        # repaired for good
+
+
+# ---- controllers that fail, gently or harshly ----------------------------------------------
 class Exploding(Controller):
     name = "exploding"
     description = "raises in setup (test plugin)"
@@ -175,53 +250,104 @@ class Exploding(Controller):
         return np.zeros(len(y))
 
 
-def test_failing_case_is_recorded_and_others_complete(tmp_path, monkeypatch, capsys):
-    from gustctl.controllers import registry
-    monkeypatch.setitem(registry._BUILTINS if hasattr(registry, "_BUILTINS") else {}, "exploding", Exploding)
-    monkeypatch.setattr(registry, "available_controllers",
-                        lambda _orig=registry.available_controllers: {**_orig(), "exploding": Exploding})
-    monkeypatch.setattr(registry, "get_controller",
-                        lambda name, _orig=registry.get_controller: Exploding if name == "exploding" else _orig(name))
-    path = write(tmp_path, """
-        name = "boom"
-        steps = 100
-        [[controllers]]
-        name = "exploding"
-        [[controllers]]
-        name = "proportional"
-        gain = 10.0
-        [[cases]]
-        gust_ratios = [0.5]
-    """)
-    res = run_study(load_study(path), tmp_path / "out", jobs=1, report=False)
-    assert not res.ok and len(res.failures) == 1
+class Quitting(Controller):
+    name = "quitting"
+    description = "calls sys.exit(0) while commanding (test plugin)"
+
+    def __init__(self):
+        pass
+
+    def _command(self, t, y):
+        raise SystemExit(0)
+
+
+class Killing(Controller):
+    name = "killing"
+    description = "kills its process with os._exit(3) while commanding (test plugin)"
+
+    def __init__(self):
+        pass
+
+    def _command(self, t, y):
+        os._exit(3)
+
+
+@pytest.fixture
+def faulty_controllers(monkeypatch):
+    """The three test controllers, registered (forked pool workers inherit them)."""
+    for cls in (Exploding, Quitting, Killing):
+        monkeypatch.setitem(registry._registered, cls.name, cls)
+
+
+FAULTY = """
+    name = "faults"
+    steps = 100
+    [[controllers]]
+    name = "{name}"
+    [[controllers]]
+    name = "proportional"
+    gain = [10.0, 20.0, 30.0]
+    [[cases]]
+    gust_ratios = [0.5, 1.0]
+"""
+
+
+def test_failing_case_is_recorded_and_others_complete(tmp_path, faulty_controllers, capsys):
+    path = write(tmp_path, FAULTY.format(name="exploding"))
+    res = run_study(load_study(path), tmp_path / "out", jobs=1)
+    assert not res.ok and len(res.failures) == 2 and not res.all_failed_numerically
     f = res.failures[0]
     assert f["controller"] == "exploding" and "plugin bug" in f["error"]
-    assert {r["controller"] for r in res.rows} == {"none", "optimal", "proportional"}
+    assert {r["controller"] for r in res.rows} == {"none", "optimal", "proportional gain=10",
+                                                   "proportional gain=20", "proportional gain=30"}
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     assert "plugin bug" in data["failures"][0]["error"]
     assert main(["run", str(path), "--out", str(tmp_path / "out"), "--no-report", "--jobs", "1"]) == 1
     assert "plugin bug" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("name, jobs, error", [("quitting", 1, "SystemExit: 0"), ("quitting", 2, "SystemExit: 0"),
+                                               ("killing", 2, "died (exit code 3)")])
+def test_harsh_controller_failure_is_one_failed_task(tmp_path, faulty_controllers, name, jobs, error):
+    study = load_study(write(tmp_path, FAULTY.format(name=name)))
+    res = run_study(study, tmp_path / "out", jobs=jobs)
+    assert sorted(f["controller"] for f in res.failures) == [name, name]
+    assert all(error in f["error"] for f in res.failures)
+    assert len(res.rows) == 2 * 5 and res.computed == 2 * 2 + 2 * 4
+    assert len(_stored(tmp_path / "out")) == 2 * 2 + 2 * 3
+
+
+def test_numerical_failure_of_the_whole_run_exits_3(tmp_path, monkeypatch, capsys):
+    from gustctl.errors import NotConverged
+    from gustctl.study import compute
+
+    def never_converges(kind, payload):
+        raise NotConverged("no luck")
+
+    monkeypatch.setattr(compute, "_compute", never_converges)
+    path = write(tmp_path, 'name = "x"\nsteps = 100\n[[cases]]\n')
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--jobs", "1", "--no-report"]) == 3
+    assert "numerical failure" in capsys.readouterr().err
+
+
 def test_process_pool_matches_serial(small, tmp_path):
-    a = run_study(small, tmp_path / "a", jobs=1, report=False)
-    b = run_study(small, tmp_path / "b", jobs=2, report=False)
-    assert [(r["case"], r["controller"], r["cost"]) for r in a.rows] == \
-           [(r["case"], r["controller"], r["cost"]) for r in b.rows]
+    a = run_study(small, tmp_path / "a", jobs=1)
+    b = run_study(small, tmp_path / "b", jobs=2)
+    assert _table(a) == _table(b)
 
 
 def test_dask_local_cluster_matches_serial(small, tmp_path):
     pytest.importorskip("distributed")
-    a = run_study(small, tmp_path / "a", jobs=1, report=False)
-    d = run_study(small, tmp_path / "d", jobs=2, executor="dask", report=False)
-    assert [(r["case"], r["controller"], r["cost"], r["u_distance"]) for r in a.rows] == \
-           [(r["case"], r["controller"], r["cost"], r["u_distance"]) for r in d.rows]
+    a = run_study(small, tmp_path / "a", jobs=1)
+    d = run_study(small, tmp_path / "d", jobs=2, executor="dask")
+    assert _table(a) == _table(d)
 
 
+# ---- the command line ----------------------------------------------------------------------
 def test_cli_run_list_and_errors(tmp_path, capsys):
     assert main(["run", "--list"]) == 0
-    assert "paper.toml" in capsys.readouterr().out
+    listing = capsys.readouterr().out
+    assert "paper" in listing and "Everything Xu & Lagor show" in listing and "noise" in listing
     bad = write(tmp_path, 'name = "x"\n', "bad.toml")
     assert main(["run", str(bad)]) == 2
     err = capsys.readouterr().err
@@ -229,22 +355,185 @@ def test_cli_run_list_and_errors(tmp_path, capsys):
     assert main(["run"]) == 2
 
 
+@pytest.mark.parametrize("args, words", [
+    (["papr"], "no shipped study of that name; shipped: gain_sweep, noise, paper, pitch_axis"),
+    (["{study}", "--out", "{file}"], "it is a file, not a folder"),
+    (["{study}", "--scheduler", "not an address"], "expected an address such as tcp://host:8786"),
+    (["{binary}"], "not a text (UTF-8) study file"),
+    (["{study}", "--max-tasks", "3"], "up to 4 tasks, above the limit of 3"),
+])
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, words):
+    names = {"study": write(tmp_path, 'name = "x"\nsteps = 100\n[[cases]]\ngust_ratios = [0.5, 1.0]\n'),
+             "file": write(tmp_path, "", "a_file"), "binary": tmp_path / "bin.toml"}
+    names["binary"].write_bytes(b"\xff\xfe\x00name")
+    assert main(["run", *[a.format(**names) for a in args]]) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_unreachable_scheduler_fails_fast(small, tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    from gustctl.study import executors
+
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
+    t0 = time.perf_counter()
+    with pytest.raises(executors.ExecutorError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
+        run_study(small, tmp_path / "out", scheduler="tcp://127.0.0.1:9")
+    assert time.perf_counter() - t0 < 5
+
+
+def test_cli_help_states_exit_codes(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = capsys.readouterr().out
+    for code in ("0 ", "1 ", "2 ", "3 ", "130"):
+        assert f"\n  {code}" in text
+
+
+def test_no_report_removes_a_stale_report(small, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "index.html").write_text("old")
+    (out / "report.pdf").write_text("old")
+    path = write(tmp_path, SMALL)
+    assert main(["run", str(path), "--out", str(out), "--no-report", "--jobs", "1"]) == 0
+    assert not (out / "index.html").exists() and not (out / "report.pdf").exists()
+
+
 def test_progress_bar_only_on_a_terminal():
     import io
+
+    from gustctl.study.progress import Progress
 
     class Tty(io.StringIO):
         def isatty(self):
             return True
 
     quiet = io.StringIO()
-    bar = runner_mod._Progress(3, stream=quiet)
+    bar = Progress(3, stream=quiet)
     bar.update(True)
     bar.close()
     assert quiet.getvalue() == ""
     tty = Tty()
-    bar = runner_mod._Progress(3, stream=tty)
+    bar = Progress(3, stream=tty)
     bar.update(True)
     bar.update(False)
     bar.close()
     out = tty.getvalue()
     assert "2/3 done, 1 failed" in out and "s left" in out and out.endswith("\n")
+
+
+# ---- runs in other processes: concurrency and signals ----------------------------------------
+SLOW_PLUGIN = """
+import time
+
+import numpy as np
+
+from gustctl.controllers import Controller
+
+
+class Slow(Controller):
+    # Zero command after a pause in setup (makes a task take about `delay` seconds).
+    name = "slow"
+    description = "zero command after a pause (test plugin)"
+
+    def __init__(self, *, delay=0.1, tag=0):
+        self.delay = delay
+        self.tag = tag
+
+    def _setup(self, plant, grid, sensors):
+        time.sleep(self.delay)
+
+    def _command(self, t, y):
+        return np.zeros(len(y))
+"""
+
+SLOW_STUDY = """
+    name = "slow"
+    steps = 100
+    [[controllers]]
+    name = "slow"
+    delay = {delay}
+    tag = {tags}
+    [[cases]]
+    gust_ratios = [0.5]
+"""
+
+
+@pytest.fixture
+def slow_env(tmp_path):
+    """Environment for a subprocess that sees the 'slow' controller plugin (an entry point)."""
+    site = tmp_path / "site"
+    dist = site / "gustctl_slow_plugin-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (site / "gustctl_slow_plugin.py").write_text(SLOW_PLUGIN)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: gustctl-slow-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[gustctl.controllers]\nslow = gustctl_slow_plugin:Slow\n")
+    tree = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([tree, str(site)])}
+    env.pop("GUSTCTL_DISABLE_PLUGIN_AUTOLOAD", None)
+    return env
+
+
+def _gustctl(env, *args):
+    return subprocess.Popen([sys.executable, "-m", "gustctl", "run", *map(str, args), "--no-report"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_two_runs_into_one_folder_wait_for_each_other(tmp_path, slow_env):
+    study = write(tmp_path, SLOW_STUDY.format(delay=0.05, tags=list(range(6))))
+    out = tmp_path / "out"
+    first = _gustctl(slow_env, study, "--out", out, "--jobs", "1")
+    deadline = time.monotonic() + 30
+    while not list((out / "trajectories").glob("*.json")) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    second = _gustctl(slow_env, study, "--out", out, "--jobs", "1")
+    (out1, err1), (out2, err2) = first.communicate(timeout=60), second.communicate(timeout=60)
+    assert first.returncode == 0 and second.returncode == 0, err1 + err2
+    assert "being written by another run; waiting" in err2
+    assert "8 tasks computed, 0 from cache" in out1 and "0 tasks computed, 8 from cache" in out2
+    assert json.loads((out / "results.json").read_text())["rows"]
+
+
+def _children(pid):
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except FileNotFoundError:
+        return []
+
+
+def _alive(pid):
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1][0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig):
+    study = write(tmp_path, SLOW_STUDY.format(delay=0.1, tags=list(range(12))))
+    out = tmp_path / "out"
+    proc = _gustctl(slow_env, study, "--out", out, "--jobs", "2")
+    deadline = time.monotonic() + 30
+    while len(list((out / "trajectories").glob("*.json"))) < 4 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    workers = _children(proc.pid)
+    assert workers, "the pool should be running"
+    proc.send_signal(sig)
+    t0 = time.monotonic()
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 130 and time.monotonic() - t0 < 3, err
+    assert "interrupted" in err and "Traceback" not in err
+    saved = len(list((out / "trajectories").glob("*.json")))
+    assert 4 <= saved < 14
+    time.sleep(0.2)
+    assert not [w for w in workers if _alive(w)], "no orphaned workers"
+    # The re-run computes only the rest, and matches a clean run.
+    again = _gustctl(slow_env, study, "--out", out, "--jobs", "2")
+    clean = _gustctl(slow_env, study, "--out", tmp_path / "clean", "--jobs", "2")
+    (o1, e1), (o2, e2) = again.communicate(timeout=60), clean.communicate(timeout=60)
+    assert again.returncode == 0 and clean.returncode == 0, e1 + e2
+    assert f"{14 - saved} tasks computed, {saved} from cache" in o1
+    rows = [json.loads((d / "results.json").read_text())["rows"] for d in (out, tmp_path / "clean")]
+    assert [(r["case"], r["controller"], r["cost"]) for r in rows[0]] == \
+           [(r["case"], r["controller"], r["cost"]) for r in rows[1]]

@@ -1,73 +1,121 @@
-"""``gustctl run``: run a study file (cases x controllers, scored against the optimum)."""
+"""``gustctl run``: run a study (cases x controllers, scored against the optimum), then its report.
+
+This is where the two layers meet: :func:`gustctl.study.run_study` computes and
+writes the results folder, then :func:`gustctl.report.write_report` reads it and
+writes the report beside it. With ``--no-report`` an older report in the folder is
+removed, so that nothing there contradicts the new results.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import sys
 from pathlib import Path
 
-from . import EXIT_FAILURE, UsageError
+from . import EXIT_FAILURE, EXIT_NOT_CONVERGED, UsageError
 from .types import integer
 
-__all__ = ["add_parser", "run", "shipped_studies"]
+__all__ = ["add_parser", "run", "EXIT_INTERRUPTED"]
 
+EXIT_INTERRUPTED = 130
 
-def shipped_studies() -> list[Path]:
-    """The study files shipped in the project's ``studies/`` folder."""
-    here = Path(__file__).resolve().parents[2] / "studies"
-    return sorted(here.glob("*.toml")) if here.is_dir() else []
+_EPILOG = """\
+exit status:
+  0    every case ok
+  1    some study cases failed (listed on stderr, recorded in results.json)
+  2    bad input: unknown study, invalid study file, bad option, --out not a folder,
+       unreachable scheduler, too many tasks
+  3    numerical failure of the whole run: no case could be scored, every failure numerical
+  130  interrupted (SIGINT or SIGTERM); finished tasks are saved, run again to resume
+"""
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("run", help="run a study file and write its results and report",
-                       description="Run a study (TOML): every case and controller, scored against "
-                       "the case's optimum. Results, trajectories and the cache go to the results "
-                       "directory; a re-run recomputes only what changed. Exit status: 0 all cases ok, "
-                       "1 some cases failed, 2 bad usage or study file, 130 interrupted (re-run to resume).")
-    p.add_argument("study", nargs="?", metavar="STUDY.toml", help="the study file")
+    from ..study import EXECUTORS, MAX_TASKS
+
+    p = sub.add_parser("run", help="run a study and write its results and report",
+                       description="Run a study: every case and controller, scored against the case's "
+                       "optimum. STUDY is a TOML file or the name of a shipped study (see --list). "
+                       "Results and the trajectories (the cache) go to the results folder; a re-run "
+                       "recomputes only what changed or is missing, and one run at a time writes a folder "
+                       "(a second waits for the first).",
+                       epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("study", nargs="?", metavar="STUDY", help="a study file, or a shipped study's name")
     p.add_argument("--list", action="store_true", help="list the shipped studies and exit")
-    p.add_argument("--out", metavar="DIR", help="results directory (default: reports/<study name>)")
+    p.add_argument("--out", metavar="DIR", help="results folder (default: reports/<study name>)")
     p.add_argument("--jobs", type=integer(ge=1), default=None, metavar="N",
                    help=f"worker processes (default: the machine's cores, {os.cpu_count()})")
-    p.add_argument("--executor", choices=("local", "dask"), default="local",
-                   help="local process pool (default) or a Dask LocalCluster")
-    p.add_argument("--scheduler", metavar="ADDR", help="address of an existing Dask scheduler "
-                   "(implies --executor dask)")
-    p.add_argument("--no-report", action="store_true", help="skip the HTML and PDF report")
+    p.add_argument("--executor", choices=tuple(EXECUTORS), default="local",
+                   help="serial (this process), local process pool (default) or a Dask LocalCluster")
+    p.add_argument("--scheduler", metavar="ADDR", help="address of an existing Dask scheduler, "
+                   "tcp://host:port (implies --executor dask)")
+    p.add_argument("--max-tasks", type=integer(ge=1), default=MAX_TASKS, metavar="N",
+                   help=f"refuse a study with more tasks than this (default {MAX_TASKS})")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip the HTML and PDF report (and remove an older one from the folder)")
     p.set_defaults(func=run)
 
 
+def _list() -> int:
+    from ..study import StudyError, load_study, shipped_studies
+    from ..study.catalog import describe
+
+    for name, resource in shipped_studies().items():
+        try:
+            print(f"{name:12s} {describe(load_study(resource))}")
+        except StudyError as exc:
+            print(f"{name:12s} (invalid: {exc})")
+    return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """Treat SIGTERM like Ctrl-C while the study runs (save, stop the workers, exit 130)."""
+    try:
+        previous = signal.signal(signal.SIGTERM, _interrupt)
+    except ValueError:                       # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..study import StudyError, default_out_dir, load_study, run_study
-    from ..study.runner import iter_failures
+    from ..study import default_out_dir, find_study, iter_failures, run_study
 
     if args.list:
-        for path in shipped_studies():
-            try:
-                spec = load_study(path)
-                desc = spec.description.strip().splitlines()[0] if spec.description.strip() else ""
-                print(f"{path.name:22s} {spec.name}: {desc}")
-            except StudyError as exc:
-                print(f"{path.name:22s} (invalid: {exc})")
-        return 0
+        return _list()
     if not args.study:
-        raise UsageError("STUDY.toml is required (or --list)")
+        raise UsageError("STUDY is required (a study file or a shipped study's name; see --list)")
     try:
-        spec = load_study(args.study)
-    except StudyError as exc:
+        study = find_study(args.study, max_tasks=args.max_tasks)
+        out = Path(args.out) if args.out else default_out_dir(study)
+        with _sigterm_interrupts():
+            try:
+                result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler)
+            except KeyboardInterrupt:
+                print(f"gustctl run: interrupted; finished tasks are saved in {out}; run again to resume",
+                      file=sys.stderr)
+                return EXIT_INTERRUPTED
+    except ValueError as exc:                # StudyError, a bad folder or scheduler
         raise UsageError(str(exc)) from None
-    out = Path(args.out) if args.out else default_out_dir(spec)
-    try:
-        result = run_study(spec, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
-                           report=not args.no_report)
-    except KeyboardInterrupt:
-        print(f"gustctl run: interrupted; finished cases are saved in {out}; run again to resume",
-              file=sys.stderr)
-        return 130
-    n_rows = len(result.rows)
-    print(f"gustctl run: {spec.name}: {n_rows} scored rows, {result.computed} tasks computed, "
+    print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks computed, "
           f"{result.cached} from cache, {result.wall_s:.1f} s -> {out}")
+    _report(out, args.no_report)
+    if result.all_failed_numerically:
+        for line in iter_failures(result):
+            print(f"gustctl run: failed: {line}", file=sys.stderr)
+        print("gustctl run: numerical failure: no case could be scored", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     if not result.ok:
         for line in iter_failures(result):
             print(f"gustctl run: failed: {line}", file=sys.stderr)
@@ -75,3 +123,16 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FAILURE
     return 0
+
+
+def _report(out: Path, skip: bool) -> None:
+    """Write the report of the results folder, or remove an older one that no longer matches."""
+    from ..report import HTML_NAME, PDF_NAME, write_report
+
+    if skip:
+        for name in (HTML_NAME, PDF_NAME):
+            with contextlib.suppress(FileNotFoundError):
+                (out / name).unlink()
+        return
+    html_path, pdf_path = write_report(out)
+    print(f"gustctl run: report {html_path} and {pdf_path}")

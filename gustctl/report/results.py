@@ -1,28 +1,25 @@
 """Stored study results, read back for a report (never recomputed).
 
-A results directory written by :func:`gustctl.study.run_study` holds
-``results.json`` (study, run provenance, metrics, score rows, failures) and
-``trajectories/KEY.json``. :func:`load_results` reads the first and checks its
-shape; :meth:`StudyResults.trajectory` loads trajectories lazily, each once.
+A results folder written by :func:`gustctl.study.run_study` is read through
+:mod:`gustctl.study.store`, which owns its format: :func:`load_results` reads and
+checks ``results.json``; :meth:`StudyResults.trajectory` loads the stored
+trajectories lazily, each once, checking that each is the one its key names.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..study import store
 from ..trajectory import Trajectory
 
 __all__ = ["ReportError", "StudyResults", "CaseInfo", "load_results", "REFERENCES"]
 
 #: Rows every case has: the uncontrolled wing and the case's optimum.
 REFERENCES = ("none", "optimal")
-
-_REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
-
 
 class ReportError(ValueError):
     """A results directory that cannot be reported; the message names the path."""
@@ -129,15 +126,14 @@ class StudyResults:
         return list(seen.values())
 
     def trajectory(self, key: str) -> Trajectory | None:
-        """The stored trajectory ``trajectories/KEY.json``, or None (and noted in ``missing``)."""
+        """The stored trajectory of task ``key`` (checked), or None (and noted in ``missing``)."""
         if key in self._trajectories:
             return self._trajectories[key]
         if key in self.missing:
             return None
-        path = self.path / "trajectories" / f"{key}.json"
         try:
-            traj = Trajectory.from_json(path)
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            traj = store.read_trajectory(self.path, key)
+        except (OSError, ValueError) as exc:
             self.missing[key] = f"{type(exc).__name__}: {exc}"
             return None
         self._trajectories[key] = traj
@@ -155,12 +151,12 @@ def _number(v: Any) -> float:
 
 
 def load_results(results_dir: str | Path) -> StudyResults:
-    """Read and check ``RESULTS_DIR/results.json``.
+    """Read and check a results folder (through :mod:`gustctl.study.store`).
 
     Parameters
     ----------
     results_dir : path
-        A directory written by :func:`gustctl.study.run_study`.
+        A folder written by :func:`gustctl.study.run_study`.
 
     Returns
     -------
@@ -169,33 +165,16 @@ def load_results(results_dir: str | Path) -> StudyResults:
     Raises
     ------
     ReportError
-        If the directory or its ``results.json`` is missing, unreadable or malformed;
-        the message names the path.
+        If the folder or its ``results.json`` is missing, unreadable, malformed or of
+        another format version; the message names the path.
     """
     path = Path(results_dir)
-    if not path.is_dir():
-        raise ReportError(f"{path}: not a results directory (no such directory)")
-    file = path / "results.json"
     try:
-        data = json.loads(file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ReportError(f"{path}: not a results directory (no results.json; run `gustctl run` first)") from None
-    except OSError as exc:
-        raise ReportError(f"{file}: cannot read: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise ReportError(f"{file}: not valid JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise ReportError(f"{file}: expected a JSON object with keys {', '.join(_REQUIRED)}")
-    for key, typ in _REQUIRED.items():
-        if not isinstance(data.get(key), typ):
-            raise ReportError(f"{file}: {key}: missing or not a {'table' if typ is dict else 'list'}")
-    need = ("group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "controller", "trajectories",
-            "optimum", "baseline")
+        data = store.read_results(path)
+    except store.ResultsFormatError as exc:
+        raise ReportError(str(exc)) from None
     rows = []
-    for i, row in enumerate(data["rows"]):
-        if not isinstance(row, dict) or any(k not in row for k in need):
-            missing = [k for k in need if not isinstance(row, dict) or k not in row]
-            raise ReportError(f"{file}: rows[{i}]: missing {', '.join(missing)}")
+    for row in data["rows"]:
         row = dict(row)
         for m in data["metrics"]:
             row[m] = _number(row.get(m))

@@ -1,12 +1,33 @@
 """Studies: declarative grids of cases and controllers, scored against the optimum.
 
-:func:`load_study` reads and validates a TOML study file; :func:`run_study` runs
-it (locally or on Dask) into a results directory with a content-keyed cache.
+Modules
+-------
+spec
+    Study files (:func:`load_study`, :class:`Study`, :class:`StudyCase`, :class:`ControllerEntry`).
+catalog
+    The shipped studies, by name (:func:`find_study`, :func:`shipped_studies`).
+plan
+    Tasks and score rows of a study.
+compute
+    One task (what a worker runs).
+executors
+    Serial, local process pool and Dask, by name (:data:`EXECUTORS`).
+progress
+    The progress bar.
+store
+    The results folder: layout, writing, reading back with checks.
+scoring
+    Scores against the optimum.
+runner
+    :func:`run_study`, which ties them together.
 """
 
-from .runner import StudyResult, default_out_dir, run_study
+from .catalog import find_study, shipped_studies
+from .executors import EXECUTORS
+from .runner import StudyResult, default_out_dir, iter_failures, run_study
 from .scoring import METRICS, aggregate, score
-from .spec import StudyError, StudySpec, load_study, parse_study
+from .spec import MAX_TASKS, ControllerEntry, Study, StudyCase, StudyError, load_study, parse_study
 
-__all__ = ["load_study", "parse_study", "run_study", "StudySpec", "StudyResult", "StudyError", "score",
-           "aggregate", "METRICS", "default_out_dir"]
+__all__ = ["load_study", "parse_study", "find_study", "shipped_studies", "run_study", "Study", "StudyCase",
+           "ControllerEntry", "StudyResult", "StudyError", "score", "aggregate", "METRICS", "MAX_TASKS",
+           "EXECUTORS", "default_out_dir", "iter_failures"]

@@ -8,7 +8,7 @@ A study is a TOML file (see ``studies/*.toml``)::
     steps = 1000                        # RK4 steps per encounter (default 1000)
 
     [overrides]                         # optional: any MGKParams field, SI units / radians
-    tau1 = 0.4
+    tau1 = 0.4                          # (pitch_axis here, in chords, is the default of pitch_axes)
 
     [optimal]                           # how the reference optimum J* is computed
     method = "newton"                   # or "bryson-ho"
@@ -26,7 +26,7 @@ A study is a TOML file (see ``studies/*.toml``)::
     gust_widths = [3.0]                 # chords
     pitch_axes = [0.0, 0.25, 0.5]       # chords from the leading edge
     gusts = ["sine-squared"]            # profile names
-    noise = [0.0]                       # std of the C_L sensor noise
+    noise_cl = [0.0]                    # std of the C_L sensor noise
     noise_theta = 0.0                   # std of the theta encoder noise [rad]
     noise_theta_dot = 0.0               # [rad/s]
     sample_rate = 0                     # Hz; 0 = continuous when noise-free, else one sample per grid step
@@ -46,18 +46,26 @@ import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
+from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["StudyError", "StudySpec", "CaseSpec", "ControllerSpec", "load_study", "parse_study", "FIGURES"]
+__all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
+           "MAX_TASKS"]
 
 #: Figure kinds a study may ask its report for.
 FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift")
 
 _TOP_KEYS = {"name", "description", "preset", "steps", "overrides", "optimal", "controllers", "cases", "report"}
-_CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise", "noise_theta",
+_CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise_cl", "noise_theta",
               "noise_theta_dot", "sample_rate", "seeds", "controllers"}
 _OPTIMAL_KEYS = {"method", "tol", "max_iter"}
+#: Keys that were renamed: old name -> new name (the old one is refused, naming the new one).
+_RENAMED_CASE_KEYS = {"noise": "noise_cl"}
+
+#: Default upper limit on the tasks of one study (raise it with ``max_tasks``, ``--max-tasks``):
+#: above it a grid is almost always a typo, and would plan and run for hours.
+MAX_TASKS = 20_000
 
 
 class StudyError(ValueError):
@@ -65,8 +73,8 @@ class StudyError(ValueError):
 
 
 @dataclass(frozen=True)
-class ControllerSpec:
-    """One controller of a study, with fixed settings (after sweep expansion).
+class ControllerEntry:
+    """One controller entry of a study, with fixed settings (after sweep expansion).
 
     Attributes
     ----------
@@ -96,10 +104,11 @@ class ControllerSpec:
 
 
 @dataclass(frozen=True)
-class CaseSpec:
-    """One physical case and sensor set-up.
+class StudyCase:
+    """One physical case and sensor set-up of a study (one grid point and seed).
 
-    Widths and pitch axes in chords; ``sample_rate`` in Hz or ``None`` (continuous).
+    Widths and pitch axes in chords; ``noise_cl`` is the standard deviation of the
+    C_L sensor noise; ``sample_rate`` in Hz or ``None`` (continuous).
     """
 
     group: str
@@ -107,7 +116,7 @@ class CaseSpec:
     gust_width: float
     pitch_axis: float
     gust: str
-    noise: float
+    noise_cl: float
     noise_theta: float
     noise_theta_dot: float
     sample_rate: float | None
@@ -128,11 +137,11 @@ class CaseSpec:
     def sensor_id(self) -> str:
         """A readable id of the sensor set-up (without the seed)."""
         rate = "cont" if self.sample_rate is None else f"{self.sample_rate:g}Hz"
-        return f"noise{self.noise:g}_{rate}"
+        return f"noise{self.noise_cl:g}_{rate}"
 
 
 @dataclass(frozen=True)
-class StudySpec:
+class Study:
     """A validated study.
 
     Attributes
@@ -142,16 +151,22 @@ class StudySpec:
         The file it was read from.
     preset : str
     overrides : dict
+        MGKParams overrides applied to every case (without ``pitch_axis``, which each
+        case sets; an override of it is the default of ``pitch_axes``).
     steps : int
     optimal : dict
         ``method``, ``tol``, ``max_iter`` for the reference optimum.
-    controllers : tuple of ControllerSpec
+    controllers : tuple of ControllerEntry
         Expanded (one per swept value).
-    cases : tuple of CaseSpec
+    cases : tuple of StudyCase
         Expanded (one per grid point and seed).
+    task_bound : int
+        Upper bound on the tasks the study plans (counted before expansion).
     figures : tuple of str
     raw : dict
         The parsed TOML, for provenance.
+    text : str or None
+        The study file's text (``None`` for a study given as a dict).
     """
 
     name: str
@@ -161,12 +176,14 @@ class StudySpec:
     overrides: dict[str, Any]
     steps: int
     optimal: dict[str, Any]
-    controllers: tuple[ControllerSpec, ...]
-    cases: tuple[CaseSpec, ...]
+    controllers: tuple[ControllerEntry, ...]
+    cases: tuple[StudyCase, ...]
     figures: tuple[str, ...]
     raw: dict[str, Any]
+    text: str | None = None
+    task_bound: int = 0
 
-    def controller(self, label: str) -> ControllerSpec:
+    def controller(self, label: str) -> ControllerEntry:
         """The controller with this label."""
         for c in self.controllers:
             if c.label == label:
@@ -228,28 +245,45 @@ class _Checker:
                              f"expected one of {', '.join(sorted(allowed))}")
 
 
-def load_study(path: str | Path) -> StudySpec:
-    """Read and validate a study file.
+def load_study(path: str | Path | Traversable, *, max_tasks: int | None = MAX_TASKS) -> Study:
+    """Read and validate a study file (a path, or a shipped study's resource).
+
+    Parameters
+    ----------
+    path : path or importlib.resources Traversable
+    max_tasks : int or None
+        Refuse a study that could plan more tasks than this (``None``: no limit).
 
     Raises
     ------
     StudyError
-        If the file is missing, is not valid TOML, or fails validation.
+        If the file is missing, not UTF-8 text, not valid TOML, too large, or fails validation.
     """
-    path = Path(path)
+    if isinstance(path, str):
+        path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         raise StudyError(f"{path}: cannot read study file: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"{path}: not a text (UTF-8) study file: undecodable byte at offset {exc.start}") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{path}: not valid TOML: {exc}") from None
-    return parse_study(raw, source=str(path), path=path)
+    return parse_study(raw, source=str(path), path=path if isinstance(path, Path) else None, text=text,
+                       max_tasks=max_tasks)
 
 
-def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | None = None) -> StudySpec:
-    """Validate a parsed study (a dict as from TOML) and expand its grids and sweeps."""
+def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | None = None,
+                text: str | None = None, max_tasks: int | None = MAX_TASKS) -> Study:
+    """Validate a parsed study (a dict as from TOML) and expand its grids and sweeps.
+
+    ``text`` is the file's content (stored with the results); ``max_tasks`` as for
+    :func:`load_study`: the limit is checked before the grids are expanded.
+    """
     from ..controllers.registry import available_controllers
     from ..gusts import GUSTS
     from ..optimal import METHODS
@@ -272,6 +306,10 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         preset(preset_name, **overrides)
     except ValueError as exc:
         raise StudyError(f"{source}: overrides: {exc}") from None
+    # Every case sets its own pitch axis, so an override of it can only be the default of
+    # pitch_axes; taken out of the overrides so that the results record what was computed.
+    default_axis = ck.number("overrides.pitch_axis", overrides.pop("pitch_axis")) \
+        if "pitch_axis" in overrides else 0.25
     steps = ck.integer("steps", raw.get("steps", 1000), ge=2)
 
     opt = dict(ck.table("optimal", raw.get("optimal", {})))
@@ -285,7 +323,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         ck.integer("optimal.max_iter", optimal["max_iter"], ge=1)
 
     registry = available_controllers()
-    controllers: list[ControllerSpec] = []
+    controllers: list[ControllerEntry] = []
     entries = raw.get("controllers", [])
     if not isinstance(entries, list):
         ck.fail("controllers", "an array of tables [[controllers]]", entries)
@@ -317,7 +355,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
             label = group_label if not sweep else group_label + " " + " ".join(
                 f"{k}={v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else f"{k}={v}"
                 for k, v in sweep.items())
-            spec = ControllerSpec(label=label, name=cname, settings={**fixed, **sweep}, sweep=sweep,
+            spec = ControllerEntry(label=label, name=cname, settings={**fixed, **sweep}, sweep=sweep,
                                   group=group_label)
             try:
                 cls(**spec.settings)
@@ -338,20 +376,26 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     if not isinstance(groups, list) or not groups:
         raise StudyError(f"{source}: cases: expected one or more [[cases]] tables, got {groups!r}")
     known = set(labels) | {c.group for c in controllers}
-    cases: list[CaseSpec] = []
+    cases: list[StudyCase] = []
+    checked_axes: set[float] = set()
+    grids = []
+    task_bound = 0
     for i, grp in enumerate(groups):
         key = f"cases[{i}]"
         ck.table(key, grp)
+        for old, new in _RENAMED_CASE_KEYS.items():
+            if old in grp:
+                raise StudyError(f"{source}: {key}.{old}: renamed; write {new} = {grp[old]!r} instead")
         ck.unknown(key, grp, _CASE_KEYS)
         glabel = ck.string(f"{key}.label", grp.get("label", f"group {i + 1}"))
         grs = ck.number_list(f"{key}.gust_ratios", grp.get("gust_ratios", [1.25]))
         widths = ck.number_list(f"{key}.gust_widths", grp.get("gust_widths", [3.0]), gt=0)
-        axes = ck.number_list(f"{key}.pitch_axes", grp.get("pitch_axes", [0.25]))
+        axes = ck.number_list(f"{key}.pitch_axes", grp.get("pitch_axes", [default_axis]))
         gusts = ck.string_list(f"{key}.gusts", grp.get("gusts", ["sine-squared"]))
         for j, gname in enumerate(gusts):
             if gname not in GUSTS or gname == "none":
                 ck.fail(f"{key}.gusts[{j}]", f"one of {', '.join(k for k in GUSTS if k != 'none')}", gname)
-        noises = ck.number_list(f"{key}.noise", grp.get("noise", [0.0]), ge=0)
+        noises = ck.number_list(f"{key}.noise_cl", grp.get("noise_cl", [0.0]), ge=0)
         n_theta = ck.number(f"{key}.noise_theta", grp.get("noise_theta", 0.0), ge=0)
         n_theta_dot = ck.number(f"{key}.noise_theta_dot", grp.get("noise_theta_dot", 0.0), ge=0)
         rate = ck.number(f"{key}.sample_rate", grp.get("sample_rate", 0.0), ge=0)
@@ -372,15 +416,26 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                     ck.fail(f"{key}.controllers[{j}]", f"a controller label ({', '.join(labels) or 'none defined'})",
                             lab)
             run_labels = tuple(c.label for c in controllers if c.label in chosen or c.group in chosen)
+        for xc in axes:
+            if xc not in checked_axes:
+                try:
+                    preset(preset_name, **{**overrides, "pitch_axis": xc})
+                except ValueError as exc:
+                    raise StudyError(f"{source}: {key}.pitch_axes: {exc}") from None
+                checked_axes.add(xc)
+        # Each plant: its optimum and uncontrolled run, plus one run per controller, sensor set-up and seed.
+        n_plants = len(grs) * len(widths) * len(axes) * len(gusts)
+        task_bound += n_plants * (2 + len(noises) * len(seeds) * len(run_labels))
+        grids.append((glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, rate, run_labels))
+    if max_tasks is not None and task_bound > max_tasks:
+        raise StudyError(f"{source}: cases: the study has up to {task_bound} tasks, above the limit of "
+                         f"{max_tasks}; shrink the grid or raise the limit (gustctl run --max-tasks N)")
+    for glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, rate, run_labels in grids:
         for gr, w, xc, gname, noise, seed in itertools.product(grs, widths, axes, gusts, noises, seeds):
-            try:
-                preset(preset_name, **{**overrides, "pitch_axis": xc})
-            except ValueError as exc:
-                raise StudyError(f"{source}: {key}.pitch_axes: {exc}") from None
-            cases.append(CaseSpec(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
-                                  noise=noise, noise_theta=n_theta, noise_theta_dot=n_theta_dot,
-                                  sample_rate=None if rate == 0 else rate, seed=seed,
-                                  controllers=run_labels))
+            cases.append(StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
+                                   noise_cl=noise, noise_theta=n_theta, noise_theta_dot=n_theta_dot,
+                                   sample_rate=None if rate == 0 else rate, seed=seed,
+                                   controllers=run_labels))
 
     rep = dict(ck.table("report", raw.get("report", {})))
     ck.unknown("report", rep, {"figures"})
@@ -388,6 +443,6 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     for j, fig in enumerate(figures):
         if fig not in FIGURES:
             ck.fail(f"report.figures[{j}]", f"one of {', '.join(FIGURES)}", fig)
-    return StudySpec(name=name, description=description, path=path, preset=preset_name,
-                     overrides=overrides, steps=steps, optimal=optimal, controllers=tuple(controllers),
-                     cases=tuple(cases), figures=tuple(figures), raw=raw)
+    return Study(name=name, description=description, path=path, preset=preset_name,
+                 overrides=overrides, steps=steps, optimal=optimal, controllers=tuple(controllers),
+                 cases=tuple(cases), figures=tuple(figures), raw=raw, text=text, task_bound=task_bound)

@@ -1,0 +1,85 @@
+"""Computing one task of a study (what a worker runs).
+
+:func:`execute_task` is a pure function of the task's payload and never raises for
+a failing case: a plugin raising anything, even ``SystemExit``, or a solver not
+converging, comes back as a failed result naming the error, so that the rest of
+the study completes. Only ``KeyboardInterrupt`` passes through.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from typing import Any
+
+from ..errors import NotConverged, NumericalError
+from .plan import Task
+from .store import trajectory_text
+
+__all__ = ["execute_task", "failed_result"]
+
+
+def failed_result(error: str, *, numerical: bool = False, tb: str = "", wall_s: float = 0.0) -> dict[str, Any]:
+    """A task result saying the task failed with ``error`` (``"Type: message"``)."""
+    return {"ok": False, "error": error, "numerical": numerical, "traceback": tb, "wall_s": wall_s}
+
+
+def _build_plant(p: dict[str, Any]):
+    from ..plant import case_plant
+
+    return case_plant(p["gust_ratio"], p["gust_width_chords"], p["pitch_axis_chords"], p["gust"],
+                      preset_name=p["preset"], overrides=p["overrides"])
+
+
+def _compute(kind: str, payload: dict[str, Any]):
+    from ..simulation import simulate, time_grid
+
+    plant = _build_plant(payload)
+    grid = time_grid(plant, payload["steps"])
+    meta = {"task": {"kind": kind, **payload}}
+    if kind == "optimal":
+        from ..optimal import solve_optimal
+
+        opt = payload["optimal"]
+        res = solve_optimal(plant, grid, method=opt["method"], tol=opt["tol"], max_iter=opt.get("max_iter"))
+        if not res.converged:
+            raise NotConverged(f"optimal control ({res.method}) did not converge in "
+                               f"{res.iterations} iterations: {res.stopping}", res)
+        traj = res.trajectory
+        traj.meta.update(meta)
+        traj.meta["solver"] = {"method": res.method, "iterations": res.iterations,
+                               "converged": res.converged, "wall_s": res.wall_s, "stopping": res.stopping}
+        return traj
+    if kind == "none":
+        return simulate(plant, grid=grid, meta={**meta, "controller": {"name": "none"}})
+    if kind == "controller":
+        from ..closedloop import Sensors, simulate_closed_loop
+        from ..controllers.registry import make_controller
+
+        ctrl = make_controller(payload["controller"], **payload["settings"])
+        s = payload["sensors"]
+        sensors = Sensors(noise_cl=s["noise_cl"], noise_theta=s["noise_theta"],
+                          noise_theta_dot=s["noise_theta_dot"], sample_rate=s["sample_rate"], seed=s["seed"])
+        return simulate_closed_loop(plant, ctrl, grid, sensors=sensors, meta=meta)
+    raise ValueError(f"unknown task kind {kind!r}")
+
+
+def execute_task(kind: str, payload: dict[str, Any]) -> dict[str, Any]:
+    """Compute one task. Never raises for a failing case.
+
+    Returns
+    -------
+    dict
+        ``{"ok": True, "trajectory": Trajectory, "text": its stored form, "wall_s": s}`` or
+        ``{"ok": False, "error": "Type: message", "numerical": bool, "traceback": str,
+        "wall_s": s}``; ``numerical`` says whether it was a :class:`~gustctl.errors.NumericalError`.
+    """
+    t0 = time.perf_counter()
+    try:
+        traj = _compute(kind, payload)
+        wall = time.perf_counter() - t0
+        return {"ok": True, "trajectory": traj, "wall_s": wall,
+                "text": trajectory_text(traj, Task(kind, payload).key, task_wall_s=wall)}
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - recorded per case, the study goes on
+        return failed_result(f"{type(exc).__name__}: {exc}", numerical=isinstance(exc, NumericalError),
+                             tb=traceback.format_exc(), wall_s=time.perf_counter() - t0)

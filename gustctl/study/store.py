@@ -1,0 +1,225 @@
+"""The results folder: its layout, writing it, and reading it back with checks.
+
+One study run writes one folder::
+
+    study.toml              the study as given
+    trajectories/KEY.json   one trajectory per task, with its ``task_key`` (the cache)
+    results.json            study, run provenance, metrics, score rows, failures
+    results.csv             the score table
+    .lock                   held while a run writes the folder
+
+The study runner writes through this module and the report reads through it, so
+the format lives in one place: :data:`FORMAT_VERSION` is stored in
+``results.json`` and checked on reading. Every file is written atomically; a
+trajectory is trusted only if it parses and names the task it was stored for
+(:func:`read_trajectory`), so a truncated, emptied or swapped file is recomputed
+rather than scored.
+"""
+
+from __future__ import annotations
+
+import csv
+import fcntl
+import io
+import json
+import os
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator, TextIO
+
+from ..fileio import OutputPathError, json_text, write_json_atomic, write_text_atomic
+from ..trajectory import Trajectory
+
+__all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJECTORIES", "LOCK_FILE",
+           "ResultsFormatError", "prepare_folder", "locked", "trajectory_path", "trajectory_text",
+           "write_trajectory", "read_trajectory", "remove_stale", "write_study_file", "write_results",
+           "read_results", "csv_columns"]
+
+#: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
+FORMAT_VERSION = 3
+
+STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
+    "study.toml", "results.json", "results.csv", "trajectories", ".lock")
+_SUFFIX = ".json"
+
+#: Columns of ``results.csv`` before the metrics, and after them.
+_CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "noise", "sample_rate",
+             "controller", "spec", "n_seeds"]
+_CSV_TAIL = ["meets_terminal_constraints", "below_optimum_by_constraint_violation", "status"]
+
+_REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
+_ROW_KEYS = ("group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "controller", "trajectories",
+             "optimum", "baseline")
+
+
+class ResultsFormatError(ValueError):
+    """A results folder, or a file in it, that is missing or not in the expected format."""
+
+
+def csv_columns(metrics: list[str]) -> list[str]:
+    """Columns of ``results.csv`` for these metrics (each with its ``_std``)."""
+    return [*_CSV_HEAD, *[m for k in metrics for m in (k, k + "_std")], *_CSV_TAIL]
+
+
+def prepare_folder(folder: str | Path) -> Path:
+    """Create the results folder (and ``trajectories/``); refuse a path that is not a folder."""
+    out = Path(folder)
+    if out.exists() and not out.is_dir():
+        raise OutputPathError(f"cannot write results to {str(out)!r}: it is a file, not a folder")
+    try:
+        (out / TRAJECTORIES).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputPathError(f"cannot create results folder {str(out)!r}: {exc.strerror or exc}") from None
+    return out
+
+
+@contextmanager
+def locked(folder: str | Path, *, stream: TextIO | None = None) -> Iterator[None]:
+    """Hold the folder's lock: one run writes a results folder at a time.
+
+    A second run waits (saying so on ``stream``, default stderr) until the first has
+    finished, then finds its results in the cache. The lock is an ``flock`` on
+    ``.lock``, released by the kernel if the holder dies.
+    """
+    path = Path(folder) / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"gustctl: {folder} is being written by another run; waiting for it to finish",
+                  file=stream or sys.stderr, flush=True)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)                                   # releases the lock
+
+
+def trajectory_path(folder: str | Path, key: str) -> Path:
+    """Where the trajectory of task ``key`` is stored."""
+    return Path(folder) / TRAJECTORIES / f"{key}{_SUFFIX}"
+
+
+def trajectory_text(trajectory: Trajectory, key: str, **extra: Any) -> str:
+    """The stored form of a task's trajectory: its JSON with ``task_key`` (and ``extra``) added.
+
+    Made where the task ran, so that the process collecting results only writes bytes.
+    """
+    return json_text({**trajectory.to_dict(), "task_key": key, **extra})
+
+
+def write_trajectory(folder: str | Path, key: str, text: str) -> None:
+    """Store a task's trajectory text (from :func:`trajectory_text`) atomically."""
+    write_text_atomic(trajectory_path(folder, key), text)
+
+
+def read_trajectory(folder: str | Path, key: str) -> Trajectory:
+    """Read and check the stored trajectory of task ``key``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If nothing is stored for it.
+    ResultsFormatError
+        If the file is unreadable, not JSON, not a trajectory, or stored for another task.
+    """
+    path = trajectory_path(folder, key)
+    try:
+        data = json.loads(path.read_bytes())
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise ResultsFormatError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except ValueError as exc:                     # also UnicodeDecodeError
+        raise ResultsFormatError(f"{path}: not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ResultsFormatError(f"{path}: not a trajectory (expected a JSON object)")
+    if data.get("task_key") != key:
+        raise ResultsFormatError(f"{path}: stored for task {data.get('task_key')!r}, not {key!r}")
+    try:
+        return Trajectory.from_dict(data)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ResultsFormatError(f"{path}: not a trajectory: {exc}") from None
+
+
+def remove_stale(folder: str | Path, keep: set[str]) -> int:
+    """Delete stored trajectories of tasks not in ``keep``, and leftover temporary files.
+
+    Call it holding :func:`locked`. Returns how many files were removed.
+    """
+    removed = 0
+    for path in (Path(folder) / TRAJECTORIES).iterdir():
+        name = path.name
+        stale_tmp = name.startswith(".") and name.endswith(".tmp")
+        if stale_tmp or (name.endswith(_SUFFIX) and name[: -len(_SUFFIX)] not in keep):
+            try:
+                path.unlink()
+                removed += 1
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+def write_study_file(folder: str | Path, text: str) -> None:
+    """Keep the study as given beside its results."""
+    write_text_atomic(Path(folder) / STUDY_FILE, text)
+
+
+def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, Any],
+                  metrics: dict[str, dict[str, str]], rows: list[dict[str, Any]],
+                  failures: list[dict[str, Any]]) -> None:
+    """Write ``results.json`` (with :data:`FORMAT_VERSION`) and ``results.csv``."""
+    out = Path(folder)
+    write_json_atomic(out / RESULTS_JSON, {"format": FORMAT_VERSION, "study": study, "run": run,
+                                           "metrics": metrics, "rows": rows, "failures": failures})
+    columns = csv_columns(list(metrics))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
+    for f in failures:
+        w.writerow({**{k: f.get(k, "") for k in columns}, "status": f"failed ({f['failed']}): {f['error']}"})
+    write_text_atomic(out / RESULTS_CSV, buf.getvalue())
+
+
+def read_results(folder: str | Path) -> dict[str, Any]:
+    """Read and check ``results.json``: its format version, sections and rows.
+
+    Returns
+    -------
+    dict
+        ``format``, ``study``, ``run``, ``metrics``, ``rows``, ``failures``.
+
+    Raises
+    ------
+    ResultsFormatError
+        Naming the folder or file and what is wrong.
+    """
+    path = Path(folder)
+    if not path.is_dir():
+        raise ResultsFormatError(f"{path}: not a results folder (no such folder)")
+    file = path / RESULTS_JSON
+    try:
+        data = json.loads(file.read_bytes())
+    except FileNotFoundError:
+        raise ResultsFormatError(f"{path}: not a results folder (no {RESULTS_JSON}; run `gustctl run` first)") \
+            from None
+    except OSError as exc:
+        raise ResultsFormatError(f"{file}: cannot read: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise ResultsFormatError(f"{file}: not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ResultsFormatError(f"{file}: expected a JSON object with keys {', '.join(_REQUIRED)}")
+    for key, typ in _REQUIRED.items():
+        if not isinstance(data.get(key), typ):
+            raise ResultsFormatError(f"{file}: {key}: missing or not a {'table' if typ is dict else 'list'}")
+    for i, row in enumerate(data["rows"]):
+        missing = [k for k in _ROW_KEYS if not isinstance(row, dict) or k not in row]
+        if missing:
+            raise ResultsFormatError(f"{file}: rows[{i}]: missing {', '.join(missing)}")
+    if data.get("format") != FORMAT_VERSION:
+        raise ResultsFormatError(f"{file}: results format {data.get('format')!r}, this gustctl reads "
+                                 f"{FORMAT_VERSION}; run `gustctl run` again to rewrite it")
+    return data
