@@ -1,6 +1,6 @@
 """Study-runner benchmark (not part of the test run).
 
-1. ``gustctl run studies/paper.toml`` end to end from a cold cache (median of
+1. ``gustctl run paper`` (the shipped study) end to end from a cold cache (median of
    ``--repeats`` runs, each into a fresh directory), then with a warm cache.
 2. A 200-case sweep on a Dask LocalCluster with 1 and with 2 workers, in the same
    run; the clusters are started before the clock starts, the study from a cold cache.
@@ -33,11 +33,11 @@ def paper(repeats: int, report: bool) -> None:
     cold, warm = [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
-            cold.append(timed_cli(["run", "studies/paper.toml", "--out", tmp, *extra]))
-            warm.append(timed_cli(["run", "studies/paper.toml", "--out", tmp, *extra]))
-    print(f"paper.toml cold cache: median {statistics.median(cold):.2f} s  (runs: "
+            cold.append(timed_cli(["run", "paper", "--out", tmp, *extra]))
+            warm.append(timed_cli(["run", "paper", "--out", tmp, *extra]))
+    print(f"paper cold cache: median {statistics.median(cold):.2f} s  (runs: "
           + ", ".join(f"{x:.2f}" for x in cold) + ")  target < 60 s")
-    print(f"paper.toml warm cache: median {statistics.median(warm):.2f} s  (runs: "
+    print(f"paper warm cache: median {statistics.median(warm):.2f} s  (runs: "
           + ", ".join(f"{x:.2f}" for x in warm) + ")  target < 5 s")
     print(f"cold / warm ratio: {statistics.median(cold) / statistics.median(warm):.1f}x")
 
@@ -69,7 +69,7 @@ def dask(n_cases: int) -> None:
             client.run(lambda: __import__("gustctl.optimal"))         # warm the workers' imports
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
-                res = run_study(study, tmp, scheduler=cluster.scheduler_address, report=False)
+                res = run_study(study, tmp, scheduler=cluster.scheduler_address)
                 times[workers] = time.perf_counter() - t0
                 assert res.ok, res.failures[:1]
         print(f"dask LocalCluster, {workers} worker(s): {n} cases, {res.computed} tasks, "

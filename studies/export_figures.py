@@ -4,9 +4,11 @@ The paper's figures come from the same machinery as everything else: the study
 runner computes (or takes from its cache) every trajectory, and the report's
 figure builders draw them. This script only saves those figures one by one:
 
-    python studies/export_figures.py                      # studies/paper.toml -> reports/figures/paper_*.png
-    python studies/export_figures.py studies/noise.toml   # -> reports/figures/noise_*.png
+    python studies/export_figures.py                 # the shipped paper study -> reports/figures/paper_*.png
+    python studies/export_figures.py noise           # a shipped study by name -> reports/figures/noise_*.png
     python studies/export_figures.py STUDY.toml --out DIR --figures FIGDIR
+
+Paths are relative to the current folder.
 """
 
 from __future__ import annotations
@@ -14,21 +16,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
 
-
-def export(study_path: Path, out: Path | None, figures_dir: Path) -> list[Path]:
-    """Run the study into ``out`` (default ``reports/<name>``) and save its figures."""
+def export(study_name: str, out: Path | None, figures_dir: Path) -> list[Path]:
+    """Run a study (a file or a shipped study's name) into ``out`` (default ``reports/<name>``)
+    and save its figures."""
     from gustctl.plotting import save, use_agg
 
     use_agg()
     from gustctl.report.figures import build_figures
     from gustctl.report.results import load_results
-    from gustctl.study import default_out_dir, load_study, run_study
+    from gustctl.study import default_out_dir, find_study, run_study
 
-    spec = load_study(study_path)
-    out = out or default_out_dir(spec, ROOT / "reports")
-    result = run_study(spec, out, report=False)
+    spec = find_study(study_name)
+    out = out or default_out_dir(spec)
+    result = run_study(spec, out)
     if not result.ok:
         print(f"warning: {len(result.failures)} case(s) failed; see {out / 'results.json'}")
     written = []
@@ -45,12 +46,12 @@ def export(study_path: Path, out: Path | None, figures_dir: Path) -> list[Path]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study", nargs="?", default=str(ROOT / "studies" / "paper.toml"), help="study file")
+    ap.add_argument("study", nargs="?", default="paper", help="a study file or a shipped study's name")
     ap.add_argument("--out", type=Path, help="results directory (default: reports/<study name>)")
-    ap.add_argument("--figures", type=Path, default=ROOT / "reports" / "figures", help="where the PNGs go")
+    ap.add_argument("--figures", type=Path, default=Path("reports") / "figures", help="where the PNGs go")
     args = ap.parse_args()
     args.figures.mkdir(parents=True, exist_ok=True)
-    export(Path(args.study), args.out, args.figures)
+    export(args.study, args.out, args.figures)
 
 
 if __name__ == "__main__":

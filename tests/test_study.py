@@ -537,3 +537,13 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig):
     rows = [json.loads((d / "results.json").read_text())["rows"] for d in (out, tmp_path / "clean")]
     assert [(r["case"], r["controller"], r["cost"]) for r in rows[0]] == \
            [(r["case"], r["controller"], r["cost"]) for r in rows[1]]
+
+
+def test_shipped_studies_are_package_data():
+    import tomllib
+
+    config = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert config["package-dir"]["gustctl.studies"] == "studies" and "gustctl.studies" in config["packages"]
+    assert config["package-data"]["gustctl.studies"] == ["*.toml"]
+    subpackages = {f"gustctl.{p.parent.name}" for p in (Path(__file__).resolve().parents[1] / "gustctl").glob("*/__init__.py")}
+    assert subpackages <= set(config["packages"]), "every subpackage must be listed in pyproject.toml"

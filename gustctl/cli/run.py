@@ -13,6 +13,7 @@ import contextlib
 import os
 import signal
 import sys
+import textwrap
 from pathlib import Path
 
 from . import EXIT_FAILURE, EXIT_NOT_CONVERGED, UsageError
@@ -65,9 +66,10 @@ def _list() -> int:
 
     for name, resource in shipped_studies().items():
         try:
-            print(f"{name:12s} {describe(load_study(resource))}")
+            text = describe(load_study(resource))
         except StudyError as exc:
-            print(f"{name:12s} (invalid: {exc})")
+            text = f"(invalid: {exc})"
+        print(textwrap.fill(text, width=100, initial_indent=f"{name:12s} ", subsequent_indent=" " * 13))
     return 0
 
 

@@ -59,6 +59,5 @@ def find_study(name_or_path: str | Path, *, max_tasks: int | None = MAX_TASKS) -
 
 
 def describe(study: Study) -> str:
-    """The first line of a study's description (empty if it has none)."""
-    text = " ".join(study.description.split())
-    return text.split(". ")[0].rstrip(".") if text else ""
+    """A study's description on one line (empty if it has none)."""
+    return " ".join(study.description.split())
