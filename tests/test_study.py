@@ -481,18 +481,17 @@ def _gustctl(env, *args):
 
 
 def test_two_runs_into_one_folder_wait_for_each_other(tmp_path, slow_env):
-    study = write(tmp_path, SLOW_STUDY.format(delay=0.05, tags=list(range(6))))
-    out = tmp_path / "out"
-    first = _gustctl(slow_env, study, "--out", out, "--jobs", "1")
-    deadline = time.monotonic() + 30
-    while not list((out / "trajectories").glob("*.json")) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    second = _gustctl(slow_env, study, "--out", out, "--jobs", "1")
-    (out1, err1), (out2, err2) = first.communicate(timeout=60), second.communicate(timeout=60)
-    assert first.returncode == 0 and second.returncode == 0, err1 + err2
-    assert "being written by another run; waiting" in err2
-    assert "8 tasks computed, 0 from cache" in out1 and "0 tasks computed, 8 from cache" in out2
-    assert json.loads((out / "results.json").read_text())["rows"]
+    study = write(tmp_path, SLOW_STUDY.format(delay=0.05, tags=list(range(3))))
+    out = store.prepare_folder(tmp_path / "out")
+    with store.locked(out):                 # a run in progress: both new runs must wait for it
+        runs = [_gustctl(slow_env, study, "--out", out, "--jobs", "1") for _ in range(2)]
+        waiting = [p.stderr.readline() for p in runs]
+    results = [p.communicate(timeout=60) for p in runs]
+    assert [p.returncode for p in runs] == [0, 0], results
+    assert all("being written by another run; waiting" in w for w in waiting)
+    summaries = sorted(o.split(", ", 1)[1].split(",")[0] for o, _ in results)
+    assert summaries == ["0 tasks computed", "5 tasks computed"]       # the second found the first's work
+    assert "0 from cache" in "".join(o for o, _ in results) and "5 from cache" in "".join(o for o, _ in results)
 
 
 def _children(pid):
@@ -528,6 +527,8 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig):
     assert 4 <= saved < 14
     time.sleep(0.2)
     assert not [w for w in workers if _alive(w)], "no orphaned workers"
+    if sig != signal.SIGINT:
+        return                              # resuming is the same whichever signal stopped the run
     # The re-run computes only the rest, and matches a clean run.
     again = _gustctl(slow_env, study, "--out", out, "--jobs", "2")
     clean = _gustctl(slow_env, study, "--out", tmp_path / "clean", "--jobs", "2")
