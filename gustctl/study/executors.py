@@ -38,7 +38,7 @@ OnResult = Callable[[Task, dict[str, Any]], None]
 Compute = Callable[[str, dict[str, Any]], dict[str, Any]]
 
 #: How long to try reaching an existing Dask scheduler before giving up [s].
-CONNECT_TIMEOUT_S = 4.0
+CONNECT_TIMEOUT_S = 3.0
 
 _ADDRESS = re.compile(r"^(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):\d{1,5}$")
 
@@ -183,6 +183,9 @@ def run_dask(tasks: list[Task], on_result: OnResult, *, jobs: int, scheduler: st
         except (OSError, TimeoutError) as exc:
             raise ExecutorError(f"cannot reach the Dask scheduler at {address} within "
                                 f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__})") from None
+        except Exception as exc:  # noqa: BLE001 - something answered, but not a Dask scheduler
+            raise ExecutorError(f"cannot connect to the Dask scheduler at {address}: it does not answer "
+                                f"as one ({type(exc).__name__})") from None
     else:
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
