@@ -107,7 +107,7 @@ class StudyResults:
                 labels.append(row["controller"])
         return labels
 
-    def controller_spec(self, label: str) -> dict[str, Any]:
+    def controller_entry(self, label: str) -> dict[str, Any]:
         """The study's entry for a controller label (``{}`` for the references)."""
         for c in self.study.get("controllers", []):
             if c.get("label") == label:
