@@ -375,7 +375,7 @@ def test_unreachable_scheduler_fails_fast(small, tmp_path, monkeypatch):
     pytest.importorskip("distributed")
     from gustctl.study import executors
 
-    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT_S", 0.5)
     t0 = time.perf_counter()
     with pytest.raises(executors.ExecutorError, match="cannot reach the Dask scheduler at tcp://127.0.0.1:9"):
         run_study(small, tmp_path / "out", scheduler="tcp://127.0.0.1:9")
@@ -509,7 +509,7 @@ def _alive(pid):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig):
+def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, monkeypatch):
     study = write(tmp_path, SLOW_STUDY.format(delay=0.1, tags=list(range(12))))
     out = tmp_path / "out"
     proc = _gustctl(slow_env, study, "--out", out, "--jobs", "2")
@@ -529,22 +529,22 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig):
     assert not [w for w in workers if _alive(w)], "no orphaned workers"
     if sig != signal.SIGINT:
         return                              # resuming is the same whichever signal stopped the run
-    # The re-run computes only the rest, and matches a clean run.
-    again = _gustctl(slow_env, study, "--out", out, "--jobs", "2")
-    clean = _gustctl(slow_env, study, "--out", tmp_path / "clean", "--jobs", "2")
-    (o1, e1), (o2, e2) = again.communicate(timeout=60), clean.communicate(timeout=60)
-    assert again.returncode == 0 and clean.returncode == 0, e1 + e2
-    assert f"{14 - saved} tasks computed, {saved} from cache" in o1
-    rows = [json.loads((d / "results.json").read_text())["rows"] for d in (out, tmp_path / "clean")]
-    assert [(r["case"], r["controller"], r["cost"]) for r in rows[0]] == \
-           [(r["case"], r["controller"], r["cost"]) for r in rows[1]]
+    # The re-run computes only the rest, and matches a clean run (both here: same task keys).
+    namespace = {}
+    exec(SLOW_PLUGIN, namespace)
+    monkeypatch.setitem(registry._registered, "slow", namespace["Slow"])
+    resumed = run_study(load_study(study), out, jobs=2)
+    clean = run_study(load_study(study), tmp_path / "clean", jobs=2)
+    assert resumed.ok and resumed.computed == 14 - saved and resumed.cached == saved
+    assert _table(resumed) == _table(clean)
 
 
 def test_shipped_studies_are_package_data():
     import tomllib
 
-    config = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["tool"]["setuptools"]
+    root = Path(__file__).resolve().parents[1]
+    config = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert config["package-dir"]["gustctl.studies"] == "studies" and "gustctl.studies" in config["packages"]
     assert config["package-data"]["gustctl.studies"] == ["*.toml"]
-    subpackages = {f"gustctl.{p.parent.name}" for p in (Path(__file__).resolve().parents[1] / "gustctl").glob("*/__init__.py")}
+    subpackages = {f"gustctl.{p.parent.name}" for p in (root / "gustctl").glob("*/__init__.py")}
     assert subpackages <= set(config["packages"]), "every subpackage must be listed in pyproject.toml"
