@@ -108,11 +108,11 @@ def run(args: argparse.Namespace) -> int:
                 print(f"gustctl run: interrupted; finished tasks are saved in {out}; run again to resume",
                       file=sys.stderr)
                 return EXIT_INTERRUPTED
-    except ValueError as exc:                # StudyError, a bad folder or scheduler
+            print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks "
+                  f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
+            _report(out, args.no_report)
+    except ValueError as exc:                # StudyError, a bad folder or scheduler, a report error
         raise UsageError(str(exc)) from None
-    print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks computed, "
-          f"{result.cached} from cache, {result.wall_s:.1f} s -> {out}")
-    _report(out, args.no_report)
     if result.all_failed_numerically:
         for line in iter_failures(result):
             print(f"gustctl run: failed: {line}", file=sys.stderr)

@@ -63,8 +63,10 @@ def run_serial(tasks: list[Task], on_result: OnResult, *, compute: Compute = exe
 # ---- process pool ------------------------------------------------------------------------
 def _ignore_interrupts() -> None:
     # Ctrl-C reaches the whole process group: the parent alone handles it (and stops the
-    # workers), so that no worker dies holding a lock of the pool's queues.
+    # workers), so that no worker dies holding a lock of the pool's queues. A forked worker
+    # inherits the CLI's SIGTERM-as-interrupt handler; it must simply end.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run_marked(marks: str, compute: Compute, kind: str, payload: dict[str, Any], key: str) -> dict[str, Any]:
@@ -77,16 +79,16 @@ def _run_marked(marks: str, compute: Compute, kind: str, payload: dict[str, Any]
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
-    """Stop a pool now: cancel what has not started, terminate the workers, reap them."""
+    """Stop a pool now: cancel what has not started, kill the workers, reap them.
+
+    Workers hold nothing worth saving (results are written by this process), so SIGKILL.
+    """
     procs = list((getattr(pool, "_processes", None) or {}).values())
     for p in procs:
-        p.terminate()
+        p.kill()
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
-        p.join(timeout=2.0)
-        if p.is_alive():
-            p.kill()
-            p.join()
+        p.join()
 
 
 def _pool_pass(tasks: list[Task], on_result: OnResult, jobs: int, marks: str, compute: Compute) -> list[Task]:
