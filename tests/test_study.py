@@ -475,9 +475,9 @@ def slow_env(tmp_path):
     return env
 
 
-def _gustctl(env, *args):
+def _gustctl(env, *args, **popen):
     return subprocess.Popen([sys.executable, "-m", "gustctl", "run", *map(str, args), "--no-report"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
 
 
 def test_two_runs_into_one_folder_wait_for_each_other(tmp_path, slow_env):
@@ -508,17 +508,21 @@ def _alive(pid):
         return False
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, monkeypatch):
+@pytest.mark.parametrize("sig, group", [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGINT, True)],
+                         ids=["SIGINT", "SIGTERM", "Ctrl-C to the process group"])
+def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, group, monkeypatch):
     study = write(tmp_path, SLOW_STUDY.format(delay=0.1, tags=list(range(12))))
     out = tmp_path / "out"
-    proc = _gustctl(slow_env, study, "--out", out, "--jobs", "2")
+    proc = _gustctl(slow_env, study, "--out", out, "--jobs", "2", start_new_session=True)
     deadline = time.monotonic() + 30
     while len(list((out / "trajectories").glob("*.json"))) < 4 and time.monotonic() < deadline:
         time.sleep(0.02)
     workers = _children(proc.pid)
     assert workers, "the pool should be running"
-    proc.send_signal(sig)
+    if group:
+        os.killpg(proc.pid, sig)            # what a terminal does: the workers get it too
+    else:
+        proc.send_signal(sig)
     t0 = time.monotonic()
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 130 and time.monotonic() - t0 < 3, err
@@ -527,7 +531,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     assert 4 <= saved < 14
     time.sleep(0.2)
     assert not [w for w in workers if _alive(w)], "no orphaned workers"
-    if sig != signal.SIGINT:
+    if sig != signal.SIGINT or group:
         return                              # resuming is the same whichever signal stopped the run
     # The re-run computes only the rest, and matches a clean run (both here: same task keys).
     namespace = {}
