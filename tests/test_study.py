@@ -396,8 +396,9 @@ def test_no_report_removes_a_stale_report(small, tmp_path, capsys):
     (out / "index.html").write_text("old")
     (out / "report.pdf").write_text("old")
     path = write(tmp_path, SMALL)
-    assert main(["run", str(path), "--out", str(out), "--no-report", "--jobs", "1"]) == 0
+    assert main(["run", str(path), "--out", str(out), "--no-report", "--executor", "serial"]) == 0
     assert not (out / "index.html").exists() and not (out / "report.pdf").exists()
+    assert json.loads((out / "results.json").read_text())["run"]["executor"] == "serial"
 
 
 def test_progress_bar_only_on_a_terminal():
