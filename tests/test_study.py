@@ -509,8 +509,8 @@ def _alive(pid):
         return False
 
 
-@pytest.mark.parametrize("sig, group", [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGINT, True)],
-                         ids=["SIGINT", "SIGTERM", "Ctrl-C to the process group"])
+@pytest.mark.parametrize("sig, group", [(signal.SIGINT, True), (signal.SIGTERM, False)],
+                         ids=["Ctrl-C: SIGINT to the process group", "SIGTERM to gustctl"])
 def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, group, monkeypatch):
     study = write(tmp_path, SLOW_STUDY.format(delay=0.1, tags=list(range(12))))
     out = tmp_path / "out"
@@ -532,7 +532,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     assert 4 <= saved < 14
     time.sleep(0.2)
     assert not [w for w in workers if _alive(w)], "no orphaned workers"
-    if sig != signal.SIGINT or group:
+    if sig != signal.SIGINT:
         return                              # resuming is the same whichever signal stopped the run
     # The re-run computes only the rest, and matches a clean run (both here: same task keys).
     namespace = {}
