@@ -83,7 +83,10 @@ def locked(folder: str | Path, *, stream: TextIO | None = None) -> Iterator[None
     ``.lock``, released by the kernel if the holder dies.
     """
     path = Path(folder) / LOCK_FILE
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise OutputPathError(f"cannot write results to {str(folder)!r}: {exc.strerror or exc}") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
