@@ -8,11 +8,11 @@ this process as each task finishes, so that a result is saved the moment it exis
 serial
     In this process, one task after the other.
 local
-    A process pool. A worker that dies (a plugin calling ``os._exit``, a crash in
-    native code) breaks the pool: the tasks it was running are re-run one by one in
-    their own process, the one that kills its process again is recorded as failed,
-    and the pool is restarted for the rest. Workers ignore SIGINT; on an interrupt
-    this process stops them before passing the ``KeyboardInterrupt`` on.
+    Worker processes on this machine, each fed one task at a time through its own
+    pipe. A worker that dies (a plugin calling ``os._exit``, a crash in native code)
+    fails only its task, and a new worker takes its place. Workers ignore SIGINT and
+    die with this process; on an interrupt this process kills them before passing
+    the ``KeyboardInterrupt`` on.
 dask
     A Dask ``LocalCluster``, or an existing scheduler given by its address.
 """
@@ -21,13 +21,11 @@ from __future__ import annotations
 
 import ctypes
 import multiprocessing
-import os
 import re
 import signal
 import sys
-import tempfile
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
+from collections import deque
+from multiprocessing.connection import wait as connection_wait
 from typing import Any, Callable
 
 from .compute import execute_task, failed_result
@@ -83,104 +81,82 @@ def _die_with_parent() -> None:
         pass
 
 
-def _run_marked(marks: str, compute: Compute, kind: str, payload: dict[str, Any], key: str) -> dict[str, Any]:
-    """Compute a task in a pool worker, leaving a file in ``marks`` while it runs."""
-    mark = os.path.join(marks, key)
-    open(mark, "w").close()
-    result = compute(kind, payload)
-    os.unlink(mark)
-    return result
+class _Worker:
+    """One worker process and its private pipe; ``task`` is what it is computing, if anything."""
 
+    def __init__(self, ctx, compute: Compute, number: int) -> None:
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_loop, args=(child, compute), daemon=True,
+                                name=f"gustctl-worker-{number}")
+        self.proc.start()
+        child.close()            # only the worker holds its end: its death is EOF here
+        self.task: Task | None = None
+        self.dead = False
 
-def _stop(pool: ProcessPoolExecutor) -> None:
-    """Stop a pool now: cancel what has not started, kill the workers, reap them.
+    def give(self, task: Task) -> None:
+        self.task = task
+        self.conn.send((task.kind, task.payload))
 
-    Workers hold nothing worth saving (results are written by this process), so SIGKILL.
-    """
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    for p in procs:
-        p.kill()
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        p.join()
-
-
-def _pool_pass(tasks: list[Task], on_result: OnResult, jobs: int, marks: str, compute: Compute) -> list[Task]:
-    """Run tasks on a fresh pool; return those lost to a broken pool (not run or not finished)."""
-    pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), initializer=_ignore_interrupts)
-    pending = {pool.submit(_run_marked, marks, compute, t.kind, t.payload, t.key): t for t in tasks}
-    lost: list[Task] = []
-    try:
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                task = pending.pop(fut)
-                try:
-                    result = fut.result()
-                except BrokenProcessPool:
-                    lost.append(task)
-                    continue
-                except Exception as exc:  # noqa: BLE001 - e.g. a result that cannot be pickled
-                    result = failed_result(f"{type(exc).__name__}: {exc}")
-                on_result(task, result)
-    except BaseException:
-        _stop(pool)
-        raise
-    if lost:
-        _stop(pool)
-    else:
-        pool.shutdown(wait=True)
-    return lost
-
-
-def _isolated_child(conn, compute: Compute, kind: str, payload: dict[str, Any]) -> None:
-    _ignore_interrupts()
-    conn.send(compute(kind, payload))
-    conn.close()
-
-
-def _run_isolated(task: Task, compute: Compute) -> dict[str, Any]:
-    """Compute one task in a process of its own; a result saying so if that process dies."""
-    ctx = multiprocessing.get_context()
-    receive, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_isolated_child, args=(send, compute, task.kind, task.payload), daemon=True,
-                       name=f"gustctl-task-{task.key}")
-    proc.start()
-    send.close()
-    try:
+    def receive(self) -> dict[str, Any]:
+        """The result of its task, or a failed result if the worker died computing it."""
         try:
-            result = receive.recv()
-        except EOFError:
-            result = None
-        proc.join()
-    except BaseException:
-        proc.kill()
-        proc.join()
-        raise
-    finally:
-        receive.close()
-    if result is None:
-        return failed_result(f"WorkerDied: the process computing this task died (exit code {proc.exitcode})")
-    return result
+            return self.conn.recv()
+        except (EOFError, OSError):
+            self.proc.join()
+            self.dead = True
+            return failed_result(f"WorkerDied: the process computing this task died "
+                                 f"(exit code {self.proc.exitcode})")
+
+    def stop(self) -> None:
+        self.proc.kill()          # it holds nothing worth saving: results are written here
+        self.proc.join()
+        self.conn.close()
+
+
+def _worker_loop(conn, compute: Compute) -> None:
+    _ignore_interrupts()
+    while True:
+        try:
+            kind, payload = conn.recv()
+        except EOFError:          # the parent has gone
+            return
+        conn.send(compute(kind, payload))
 
 
 def run_pool(tasks: list[Task], on_result: OnResult, *, jobs: int, compute: Compute = execute_task,
              **_: Any) -> None:
-    """Compute the tasks on a local process pool of ``jobs`` workers, surviving dying workers."""
-    remaining = list(tasks)
-    with tempfile.TemporaryDirectory(prefix="gustctl-running-") as marks:
-        while remaining:
-            lost = _pool_pass(remaining, on_result, jobs, marks, compute)
-            # The tasks that were running when the pool broke left their mark; one of them
-            # killed its worker. Re-run each alone: the culprit fails again, only itself.
-            suspects = [t for t in lost if os.path.exists(os.path.join(marks, t.key))] or lost[:1]
-            for t in suspects:
-                try:
-                    os.unlink(os.path.join(marks, t.key))
-                except FileNotFoundError:
-                    pass
-                on_result(t, _run_isolated(t, compute))
-            remaining = [t for t in lost if t not in suspects]
+    """Compute the tasks on ``jobs`` local worker processes, surviving dying workers.
+
+    Each worker has a pipe of its own and computes one task at a time, so a worker that
+    dies is known with its task: that task is recorded as failed and a new worker takes
+    its place. No threads are involved, so nothing can be left waiting on a dead worker.
+    """
+    ctx = multiprocessing.get_context()
+    queue = deque(tasks)
+    workers: list[_Worker] = []
+    try:
+        for n in range(min(jobs, len(queue))):
+            workers.append(_Worker(ctx, compute, n))
+            workers[-1].give(queue.popleft())
+        started = len(workers)
+        while any(w.task is not None for w in workers):
+            busy = {w.conn: w for w in workers if w.task is not None}
+            ready = connection_wait([*busy, *(w.proc.sentinel for w in busy.values())])
+            for w in list(busy.values()):
+                if w.conn not in ready and w.proc.sentinel not in ready:
+                    continue
+                task, result = w.task, w.receive()
+                w.task = None
+                if w.dead:
+                    w.stop()
+                    workers[workers.index(w)] = w = _Worker(ctx, compute, started)
+                    started += 1
+                on_result(task, result)
+                if queue:
+                    w.give(queue.popleft())
+    finally:
+        for w in workers:
+            w.stop()
 
 
 # ---- dask ----------------------------------------------------------------------------------
