@@ -52,7 +52,7 @@ controllers = []
 label = "noisy"
 gust_ratios = [0.5]
 gust_widths = [3.0]
-noise = [0.01, 0.02]
+noise_cl = [0.01, 0.02]
 sample_rate = 200.0
 seeds = [0, 1]
 controllers = ["{LABEL}"]
@@ -91,7 +91,7 @@ def stored(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(runner_mod, "execute_task", execute)
-        res = run_study(load_study(path), tmp / "out", jobs=1, report=False)
+        res = run_study(load_study(path), tmp / "out", jobs=1)
     assert len(res.failures) == 1
     shutil.copytree(tmp / "out", tmp / "complete")          # kept whole, for the run-with-report test
     return tmp / "out"
@@ -214,15 +214,22 @@ def test_run_writes_both_formats(results_dir):
     assert (results_dir / "report.pdf").read_bytes().startswith(b"%PDF")
 
 
-def test_a_run_writes_its_report_into_its_folder(stored, monkeypatch):
+def test_a_run_writes_its_report_into_its_folder(stored, monkeypatch, capsys):
+    """``gustctl run`` composes the study and the report (the study layer knows nothing of it)."""
     import gustctl.report
 
     folder = stored.parent / "complete"
     calls = []
-    monkeypatch.setattr(gustctl.report, "write_report", lambda out: calls.append(Path(out)))
-    res = run_study(load_study(stored.parent / "study.toml"), folder, jobs=1)
-    assert res.cached > 0, "the stored trajectories are reused"
+
+    def fake_write_report(out):
+        calls.append(Path(out))
+        return Path(out) / gustctl.report.HTML_NAME, Path(out) / gustctl.report.PDF_NAME
+
+    monkeypatch.setattr(gustctl.report, "write_report", fake_write_report)
+    status = main(["run", str(stored.parent / "study.toml"), "--out", str(folder), "--jobs", "1"])
+    assert status == 0
     assert calls == [folder]
+    assert "1 tasks computed, 19 from cache" in capsys.readouterr().out, "only the failed task is recomputed"
 
 
 def test_html_is_self_contained_and_escapes_user_strings(results_dir):
@@ -353,7 +360,8 @@ def test_two_reports_of_one_folder_at_once_both_succeed(regenerated):
     for out in regenerated.outs:
         assert out.count("\n") == 1 and "index.html" in out and "report.pdf" in out
     folder = regenerated.folder
-    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(".")) == [], "no temporary file left"
+    hidden = sorted(p.name for p in folder.iterdir() if p.name.startswith(".") and p.name != ".lock")
+    assert hidden == [], "no temporary file left (.lock is the study's folder lock, kept on purpose)"
     assert (folder / "index.html").read_text(encoding="utf-8").rstrip().endswith("</html>")
     texts, _ = _pdf_pages(folder / "report.pdf")
     assert f"page {len(texts)} of {len(texts)}" in texts[-1]

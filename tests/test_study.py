@@ -383,8 +383,7 @@ def test_unreachable_scheduler_fails_fast(small, tmp_path, monkeypatch):
 
 
 def test_cli_help_states_exit_codes(capsys):
-    with pytest.raises(SystemExit):
-        main(["run", "--help"])
+    assert main(["run", "--help"]) == 0
     text = capsys.readouterr().out
     for code in ("0 ", "1 ", "2 ", "3 ", "130"):
         assert f"\n  {code}" in text

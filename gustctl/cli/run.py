@@ -16,7 +16,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from . import EXIT_FAILURE, EXIT_NOT_CONVERGED, UsageError
+from . import EXIT_FAILURE, EXIT_NUMERICAL, UsageError
 from .types import integer
 
 __all__ = ["add_parser", "run", "EXIT_INTERRUPTED"]
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         for line in iter_failures(result):
             print(f"gustctl run: failed: {line}", file=sys.stderr)
         print("gustctl run: numerical failure: no case could be scored", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
+        return EXIT_NUMERICAL
     if not result.ok:
         for line in iter_failures(result):
             print(f"gustctl run: failed: {line}", file=sys.stderr)
