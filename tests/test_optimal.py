@@ -91,7 +91,7 @@ def test_both_solvers_converge_with_terminal_constraints(solved, case):
         r = solved[case][m]
         assert isinstance(r, OptimalResult)
         assert r.converged, (case, m, r.stopping)
-        assert r.u_steps.shape == (300,)
+        assert r.u.shape == (300,)
         assert r.stopping["psi_norm"] < 1e-8
         assert np.all(np.abs(r.trajectory.terminal_error) < 1e-8)
         assert r.trajectory.meta["controller"] == {"name": "optimal", "method": m}
@@ -222,3 +222,29 @@ def test_cli_bad_values_exit_2(argv, capsys):
         raise SystemExit(rc)
     assert exc.value.code == 2
     assert "error" in capsys.readouterr().err
+
+
+# ---- the solver contract ---------------------------------------------------------------
+def test_a_user_solver_with_the_documented_signature_works():
+    calls = {}
+
+    def zero_solver(problem, u0, *, tol, max_iter):
+        calls["n"] = problem.n_controls
+        return OptimalResult(u=np.zeros_like(u0), converged=False, message="did nothing")
+
+    pl = plant(0.5, 3.0)
+    r = solve_optimal(pl, n_steps=50, method=zero_solver)
+    assert calls["n"] == r.u.size and r.method == "zero_solver" and not r.converged
+    assert r.cost == pytest.approx(simulate(pl, n_steps=50).cost)
+    assert "zero_solver" in repr(r) and "NOT converged" in repr(r) and len(repr(r)) < 120
+
+
+def test_optimal_controller_refuses_an_unconverged_solve():
+    from gustctl.controllers.open_loop import OptimalController
+    from gustctl.errors import NotConverged
+
+    pl = plant(1.25, 3.0)
+    ctrl = OptimalController(method="newton", tol=1e-300)
+    with pytest.raises(NotConverged) as exc:
+        ctrl.setup(pl, time_grid(pl, 60))
+    assert isinstance(exc.value.result, OptimalResult) and not exc.value.result.converged

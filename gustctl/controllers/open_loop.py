@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import NotConverged
 from ..validation import check_range
 from .base import Controller
 
@@ -69,6 +70,10 @@ class OptimalController(Controller):
         if self.method != "auto":
             kwargs["method"] = self.method
         self.result_ = solve_optimal(plant, grid, **kwargs)
+        if not self.result_.converged:
+            # An unconverged "optimum" is no yardstick: refuse it, as `gustctl optimize` does (exit 3).
+            raise NotConverged(f"optimal controller: {self.result_.method} did not converge "
+                               f"({self.result_.message}; J = {self.result_.cost:.4g} s)", self.result_)
         self.u_steps_ = np.asarray(self.result_.u_steps, dtype=float)
 
     def _plan(self):

@@ -1,0 +1,128 @@
+"""Optimal open-loop pitching: the discretised optimal-control problem and its solvers.
+
+The entry point is :func:`solve_optimal`; it returns an :class:`OptimalResult`.
+:data:`METHODS` maps solver names to solver functions:
+
+``"newton"`` (:func:`~gustctl.optimal.newton.newton`, default)
+    Gauss-Newton SQP; each step solves the linear-quadratic subproblem exactly
+    with one banded factorisation of its KKT system.
+``"bryson-ho"`` (:func:`~gustctl.optimal.bryson_ho.bryson_ho`)
+    The paper's Alg. I (Bryson & Ho's gradient method), with the correction of
+    its Eq. (23) listed in ``docs/problem.md``.
+
+A solver of one's own is any callable with the signature of the built-in ones::
+
+    solver(problem: DiscreteProblem, u0: ndarray, *, tol: float, max_iter: int) -> OptimalResult
+
+returning at least ``OptimalResult(u=..., converged=...)``; pass it as ``method``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from ..plant import Plant
+from ..simulation import DEFAULT_STEPS, TimeGrid, make_trajectory, time_grid
+from .bryson_ho import bryson_ho
+from .newton import newton
+from .problem import DEFAULT_TOL, DiscreteProblem
+from .result import OptimalResult
+
+__all__ = ["solve_optimal", "OptimalResult", "DiscreteProblem", "METHODS", "DEFAULT_TOL", "Solver"]
+
+#: A solver: ``(problem, u0, *, tol, max_iter) -> OptimalResult``.
+Solver = Callable[..., OptimalResult]
+
+#: Solver registry: name -> solver function.
+METHODS: dict[str, Solver] = {"newton": newton, "bryson-ho": bryson_ho}
+
+_DEFAULT_MAX_ITER = {"newton": 50, "bryson-ho": 2000}
+
+
+def _resolve_method(method: Any) -> tuple[str, Solver]:
+    if callable(method):
+        return getattr(method, "__name__", type(method).__name__), method
+    key = str(method).strip().lower().replace("_", "-")
+    if key not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)} or a solver function, got {method!r}")
+    return key, METHODS[key]
+
+
+def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
+                  method: str | Solver = "newton", tol: float = DEFAULT_TOL, max_iter: int | None = None,
+                  u0: np.ndarray | None = None) -> OptimalResult:
+    """Optimal pitch acceleration for a gust encounter (``docs/problem.md``, Section IV).
+
+    Parameters
+    ----------
+    plant : Plant
+    grid : TimeGrid, optional
+        The discretisation; default ``time_grid(plant, n_steps)``.
+    n_steps : int
+        Steps ``N`` when ``grid`` is not given.
+    method : {"newton", "bryson-ho"} or callable
+        A solver name (see :data:`METHODS`) or a solver function
+        ``(problem, u0, *, tol, max_iter) -> OptimalResult``.
+    tol : float
+        Stopping tolerance on ``|psi|`` and ``I_JJ - I_psiJ I_psipsi^-1 I_psiJ``;
+        the paper's 5e-8 by default.
+    max_iter : int, optional
+        Iteration limit; default 50 for ``newton``, 2000 for ``bryson-ho`` and a callable.
+    u0 : array, optional
+        Initial guess [rad/s^2], one value per control; default zero (the paper's).
+
+    Returns
+    -------
+    OptimalResult
+        With ``trajectory`` (the control simulated on the grid), ``method`` and ``wall_s`` set.
+
+    Raises
+    ------
+    ValueError
+        On a bad argument, naming it.
+    """
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant must be a gustctl Plant, got {type(plant).__name__}")
+    name, solver = _resolve_method(method)
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError):
+        raise ValueError(f"tol must be a positive number, got {tol!r}") from None
+    if not (math.isfinite(tol) and tol > 0.0):
+        raise ValueError(f"tol must be a positive number, got {tol!r}")
+    if max_iter is None:
+        max_iter = _DEFAULT_MAX_ITER.get(name, 2000)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    if grid is None:
+        try:
+            grid = time_grid(plant, n_steps)
+        except ValueError as exc:
+            raise ValueError(f"n_steps: {exc}") from None
+    elif not isinstance(grid, TimeGrid):
+        raise ValueError(f"grid must be a TimeGrid, got {type(grid).__name__}")
+    problem = DiscreteProblem(plant, grid)
+    n = problem.n_controls
+    if u0 is None:
+        u_init = np.zeros(n)
+    else:
+        u_init = np.asarray(u0, dtype=float)
+        if u_init.shape != (n,) or not np.all(np.isfinite(u_init)):
+            raise ValueError(f"u0 must be {n} finite values (one per control), got shape {u_init.shape}")
+    t0 = time.perf_counter()
+    res = solver(problem, u_init, tol=tol, max_iter=int(max_iter))
+    wall = time.perf_counter() - t0
+    if not isinstance(res, OptimalResult):
+        raise TypeError(f"solver {name!r} must return an OptimalResult, got {type(res).__name__}")
+    res.u = np.asarray(res.u, dtype=float)
+    res.method, res.wall_s = name, wall
+    res.stopping = {"tol": tol, **res.stopping}
+    solver_meta = {"method": name, "iterations": int(res.iterations), "converged": bool(res.converged), "tol": tol}
+    res.trajectory = make_trajectory(plant, grid, problem.rollout(res.u),
+                                     meta={"controller": {"name": "optimal", "method": name},
+                                           "solver": solver_meta})
+    return res

@@ -1,0 +1,77 @@
+"""The result object every optimal-control solver returns."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..trajectory import Trajectory
+
+__all__ = ["OptimalResult"]
+
+
+@dataclass
+class OptimalResult:
+    """An optimal open-loop manoeuvre and how it was found (cf. ``scipy.optimize.OptimizeResult``).
+
+    A solver (built in or a user's, see :func:`gustctl.optimal.solve_optimal`) fills
+    ``u``, ``converged``, ``iterations``, ``history``, ``message`` and ``stopping``;
+    :func:`~gustctl.optimal.solve_optimal` then adds ``trajectory``, ``method`` and ``wall_s``.
+
+    Attributes
+    ----------
+    u : ndarray
+        The control [rad/s^2] in the problem's parametrisation
+        (:attr:`gustctl.optimal.DiscreteProblem.u_interpolation`).
+    converged : bool
+        Whether the solver's stopping test was met.
+    iterations : int
+        Control updates performed.
+    history : list of dict
+        Per iteration at least ``iteration`` and ``J``.
+    message : str
+        Why the solver stopped, in words.
+    stopping : dict
+        Final stopping values (``psi_norm``, ``projected_gradient``, ... and ``tol``).
+    trajectory : Trajectory or None
+        The manoeuvre simulated on the problem's grid; ``trajectory.cost`` is ``J`` [s].
+    method : str
+        Solver name (a callable's ``__name__``).
+    wall_s : float
+        Wall-clock time of the solve [s].
+    """
+
+    u: np.ndarray
+    converged: bool
+    iterations: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    message: str = ""
+    stopping: dict[str, float] = field(default_factory=dict)
+    trajectory: Trajectory | None = None
+    method: str = ""
+    wall_s: float = math.nan
+
+    @property
+    def cost(self) -> float:
+        """``J*`` [s] of :attr:`trajectory`."""
+        return float(self.trajectory.cost) if self.trajectory is not None else math.nan
+
+    @property
+    def u_steps(self) -> np.ndarray:
+        """The control as one value per grid step [rad/s^2], for consumers that hold a command over
+        each step: the trajectory's ``u`` without its last node."""
+        return np.asarray(self.trajectory.u[:-1], dtype=float)
+
+    def solver_info(self) -> dict[str, Any]:
+        """JSON-ready summary: method, iterations, converged, message, wall_s, cost, stopping values."""
+        return {"method": self.method, "iterations": int(self.iterations), "converged": bool(self.converged),
+                "message": self.message, "wall_s": float(self.wall_s), "cost": self.cost,
+                **{k: float(v) for k, v in self.stopping.items()}}
+
+    def __repr__(self) -> str:
+        state = "converged" if self.converged else "NOT converged"
+        return (f"OptimalResult({self.method or '?'}: J = {self.cost:.6e} s, {state} in "
+                f"{self.iterations} iterations, {self.u.size} controls)")
