@@ -29,11 +29,17 @@ from .plant import Plant, mgk_terms
 from .trajectory import Trajectory
 from .validation import check_range
 
-__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_held_step", "RK4Result", "DEFAULT_STEPS"]
+__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_held_step", "rk4_linear_step", "RK4Result",
+           "DEFAULT_STEPS", "U_INTERPOLATIONS"]
 
 DEFAULT_STEPS = 1000
 
 ControlLaw = Callable[[float, np.ndarray], float]
+
+#: How an open-loop control array is played (the ``scipy.interpolate.interp1d`` kinds):
+#: ``"previous"``, N values each held over its step; ``"linear"``, N + 1 node values,
+#: piecewise linear in between.
+U_INTERPOLATIONS = ("previous", "linear")
 
 
 @dataclass(frozen=True)
@@ -193,7 +199,8 @@ class RK4Result:
 
     ``x`` (N+1, 3) states; ``u`` (N+1,) node commands; ``cl``, ``alpha_eff``
     (N+1,) at the nodes; ``cost`` [s]; ``stages`` (N, 4, 3) stage states and
-    ``stage_u`` (N, 4) stage commands when requested.
+    ``stage_u`` (N, 4) stage commands when requested; ``u_interpolation`` how
+    ``u`` is played between the nodes (:data:`U_INTERPOLATIONS`).
     """
 
     x: np.ndarray
@@ -203,6 +210,7 @@ class RK4Result:
     cost: float
     stages: np.ndarray | None = None
     stage_u: np.ndarray | None = None
+    u_interpolation: str = "previous"
 
 
 def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=math):
@@ -211,7 +219,17 @@ def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=mat
     Works on Python floats (``xp=math``, the fast path of :func:`rk4_run`) and on
     NumPy arrays (``xp=numpy``: many runs at once, as in batch simulations). ``G0``,
     ``Gm``, ``G1`` (and the ``Gd``) are the gust averages at the start, midpoint
-    and end of the step.
+    and end of the step. Returns what :func:`rk4_linear_step` returns.
+    """
+    return rk4_linear_step(c, th, thd, q, u, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp)
+
+
+def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=math):
+    """One classical RK4 step of length ``h`` [s] with ``u`` linear from ``u0`` to ``u1``.
+
+    The stages see ``u0``, the mean ``(u0 + u1)/2`` twice, and ``u1``, so the
+    pitch kinematics (``theta_dot' = u``) are integrated exactly; ``u0 = u1`` is
+    the held step.
 
     Returns
     -------
@@ -221,18 +239,19 @@ def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=mat
     stages : the four stage states ``((theta, theta_dot, q), ...)``
     """
     half = 0.5 * h
-    r1 = mgk_terms(c, th, thd, q, u, G0, Gd0, xp)
-    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u, q + half * r1.q_rate
-    r2 = mgk_terms(c, a2, b2, c2, u, Gm, Gdm, xp)
-    a3, b3, c3 = th + half * r2.theta_rate, thd + half * u, q + half * r2.q_rate
-    r3 = mgk_terms(c, a3, b3, c3, u, Gm, Gdm, xp)
-    a4, b4, c4 = th + h * r3.theta_rate, thd + h * u, q + h * r3.q_rate
-    r4 = mgk_terms(c, a4, b4, c4, u, G1, Gd1, xp)
+    um = 0.5 * (u0 + u1)
+    r1 = mgk_terms(c, th, thd, q, u0, G0, Gd0, xp)
+    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u0, q + half * r1.q_rate
+    r2 = mgk_terms(c, a2, b2, c2, um, Gm, Gdm, xp)
+    a3, b3, c3 = th + half * r2.theta_rate, thd + half * um, q + half * r2.q_rate
+    r3 = mgk_terms(c, a3, b3, c3, um, Gm, Gdm, xp)
+    a4, b4, c4 = th + h * r3.theta_rate, thd + h * um, q + h * r3.q_rate
+    r4 = mgk_terms(c, a4, b4, c4, u1, G1, Gd1, xp)
     e1, e2, e3, e4 = r1.cl - cl_ref, r2.cl - cl_ref, r3.cl - cl_ref, r4.cl - cl_ref
     dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
     sixth = h / 6.0
     th_new = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
-    thd_new = thd + h * u
+    thd_new = thd + h * um
     q_new = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
     return th_new, thd_new, q_new, dcost, r1, ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
 
@@ -263,7 +282,8 @@ def _rk4_law_step(c, law, t0, t1, th, thd, q, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_r
 
 
 def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence[float] | None = None,
-            law: ControlLaw | None = None, store_stages: bool = False) -> RK4Result:
+            law: ControlLaw | None = None, store_stages: bool = False, *,
+            u_interpolation: str = "previous") -> RK4Result:
     """Integrate the plant with classical RK4 on ``grid``.
 
     Parameters
@@ -278,6 +298,9 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
         Continuous feedback evaluated at every stage; excludes ``u_steps``.
     store_stages : bool
         Keep the stage states (for derivative computations of the solvers).
+    u_interpolation : {"previous", "linear"}
+        How ``u_steps`` is played: ``"previous"``, N values held over their steps;
+        ``"linear"``, N + 1 node values, linear in between (:func:`rk4_linear_step`).
 
     Returns
     -------
@@ -285,14 +308,18 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     """
     c = plant.coefficients
     n = grid.n_steps
+    if u_interpolation not in U_INTERPOLATIONS:
+        raise ValueError(f"u_interpolation must be one of {', '.join(U_INTERPOLATIONS)}, got {u_interpolation!r}")
+    linear = u_interpolation == "linear"
     if law is not None and u_steps is not None:
         raise ValueError("give either u_steps or law, not both")
     if u_steps is None:
-        u_seq = [0.0] * n
+        u_seq = [0.0] * (n + linear)
     else:
         u_arr = np.asarray(u_steps, dtype=float)
-        if u_arr.shape != (n,):
-            raise ValueError(f"u_steps must have one value per step, shape ({n},), got {u_arr.shape}")
+        if u_arr.shape != (n + linear,):
+            raise ValueError(f"u_steps must have one value per {'node' if linear else 'step'}, "
+                             f"shape ({n + linear},), got {u_arr.shape}")
         if not np.all(np.isfinite(u_arr)):
             raise ValueError("u_steps must be finite")
         u_seq = u_arr.tolist()
@@ -316,9 +343,10 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
             h = steps[k]
             if law is None:
                 u = u_seq[k]
-                th1, thd1, q1, dcost, r1, stage = rk4_held_step(
-                    c, th, thd, q, u, h, Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref, math)
-                stage_cmd = (u, u, u, u)
+                u1 = u_seq[k + 1] if linear else u
+                th1, thd1, q1, dcost, r1, stage = rk4_linear_step(
+                    c, th, thd, q, u, u1, h, Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref, math)
+                stage_cmd = (u, 0.5 * (u + u1), 0.5 * (u + u1), u1)
             else:
                 th1, thd1, q1, dcost, r1, stage, stage_cmd = _rk4_law_step(
                     c, law, tt[k], tt[k + 1], th, thd, q, h, Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref)
@@ -336,7 +364,7 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     u_last = u_seq[-1] if law is None else float(law(tt[n], X[n].copy()))
     rN = mgk_terms(c, th, thd, q, u_last, Gn[n], Gdn[n], math)
     U[n], CL[n], AL[n] = u_last, rN.cl, rN.alpha_eff
-    return RK4Result(X, U, CL, AL, cost, stages, stage_u)
+    return RK4Result(X, U, CL, AL, cost, stages, stage_u, u_interpolation if law is None else "previous")
 
 
 def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str, Any] | None = None
@@ -353,12 +381,14 @@ def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str
     return Trajectory(t=grid.t.copy(), t_star=plant.t_star(grid.t), u=run.u, theta=x[:, 0].copy(),
                       theta_dot=x[:, 1].copy(), q=x[:, 2].copy(), cl=run.cl, alpha_eff=run.alpha_eff,
                       cost=run.cost, cl_ref=plant.cl_ref,
-                      terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info)
+                      terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info,
+                      u_interpolation=run.u_interpolation)
 
 
 def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, *,
              n_steps: int = DEFAULT_STEPS, grid: TimeGrid | None = None,
-             x0: Sequence[float] | None = None, meta: dict[str, Any] | None = None) -> Trajectory:
+             x0: Sequence[float] | None = None, meta: dict[str, Any] | None = None,
+             u_interpolation: str = "previous") -> Trajectory:
     """Simulate a gust encounter from the reference state.
 
     Parameters
@@ -376,6 +406,9 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
         Initial state; default the reference state.
     meta : dict, optional
         Extra entries for the trajectory's ``meta`` (e.g. the controller).
+    u_interpolation : {"previous", "linear"}
+        For an array ``control``: held per step (N values) or piecewise linear
+        between the nodes (N + 1 values); see :func:`rk4_run`.
 
     Returns
     -------
@@ -386,5 +419,5 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
     if callable(control):
         run = rk4_run(plant, grid, x0, law=control)
     else:
-        run = rk4_run(plant, grid, x0, u_steps=control)
+        run = rk4_run(plant, grid, x0, u_steps=control, u_interpolation=u_interpolation)
     return make_trajectory(plant, grid, run, meta)

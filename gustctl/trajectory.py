@@ -14,18 +14,24 @@ import numpy as np
 
 from .fileio import atomic_path, jsonable, write_json_atomic
 
-__all__ = ["Trajectory", "ARRAY_FIELDS"]
+__all__ = ["Trajectory", "ARRAY_FIELDS", "U_UNITS"]
 
 #: Arrays sampled on the time grid, with their units.
 ARRAY_FIELDS: dict[str, str] = {
     "t": "s",
     "t_star": "chords (convective time U t / c)",
-    "u": "rad/s^2 (pitch acceleration; the value held from t[k] to t[k+1])",
+    "u": "rad/s^2 (pitch acceleration at t[k]; see u_interpolation)",
     "theta": "rad",
     "theta_dot": "rad/s",
     "q": "- (GK separation variable)",
     "cl": "- (lift coefficient, added mass included)",
     "alpha_eff": "rad",
+}
+
+#: ``units.u`` in words, by ``u_interpolation`` (the ``scipy.interpolate.interp1d`` kinds).
+U_UNITS: dict[str, str] = {
+    "previous": "rad/s^2 (pitch acceleration; u[k] is held from t[k] to t[k+1])",
+    "linear": "rad/s^2 (pitch acceleration; piecewise linear between the nodes t[k])",
 }
 
 
@@ -58,6 +64,8 @@ class Trajectory:
         ``[theta(tf) - theta_ref, theta_dot(tf)]`` [rad, rad/s].
     meta : dict
         Every parameter used (model, gust, grid, controller), JSON-ready.
+    u_interpolation : {"previous", "linear"}
+        How ``u`` is played between the nodes (JSON key ``u_interpolation``).
     """
 
     t: np.ndarray
@@ -72,6 +80,7 @@ class Trajectory:
     cl_ref: float
     terminal_error: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    u_interpolation: str = "previous"
 
     @property
     def states(self) -> np.ndarray:
@@ -105,7 +114,8 @@ class Trajectory:
         d["cost"] = float(self.cost)
         d["cl_ref"] = float(self.cl_ref)
         d["terminal_error"] = [float(v) for v in self.terminal_error]
-        d["units"] = dict(ARRAY_FIELDS, cost="s", terminal_error="[rad, rad/s]")
+        d["u_interpolation"] = self.u_interpolation
+        d["units"] = dict(ARRAY_FIELDS, u=U_UNITS[self.u_interpolation], cost="s", terminal_error="[rad, rad/s]")
         d["meta"] = jsonable(self.meta)
         return d
 
@@ -115,9 +125,13 @@ class Trajectory:
         missing = [k for k in (*ARRAY_FIELDS, "cost", "cl_ref", "terminal_error") if k not in d]
         if missing:
             raise ValueError(f"trajectory is missing field(s): {', '.join(missing)}")
+        kind = str(d.get("u_interpolation", "previous"))
+        if kind not in U_UNITS:
+            raise ValueError(f"u_interpolation must be one of {', '.join(U_UNITS)}, got {kind!r}")
         arrays = {k: np.asarray(d[k], dtype=float) for k in ARRAY_FIELDS}
         return cls(**arrays, cost=float(d["cost"]), cl_ref=float(d["cl_ref"]),
-                   terminal_error=np.asarray(d["terminal_error"], float), meta=dict(d.get("meta", {})))
+                   terminal_error=np.asarray(d["terminal_error"], float), meta=dict(d.get("meta", {})),
+                   u_interpolation=kind)
 
     def to_json(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> None:
         """Write the JSON form atomically (``extra`` keys are added at top level)."""
@@ -136,7 +150,7 @@ class Trajectory:
         """Write arrays and a JSON header into one ``.npz`` file."""
         head = json.dumps({"cost": float(self.cost), "cl_ref": float(self.cl_ref),
                            "terminal_error": [float(v) for v in self.terminal_error],
-                           "meta": jsonable(self.meta)})
+                           "meta": jsonable(self.meta), "u_interpolation": self.u_interpolation})
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, header=np.array(head), **{k: np.asarray(getattr(self, k), float)
                                                      for k in ARRAY_FIELDS})
