@@ -35,21 +35,32 @@ def solved():
 
 
 # ---- derivatives of the discrete map ------------------------------------------
-@pytest.mark.parametrize("pitch_axis", [0.0, 0.25, 0.5])
-def test_gradient_and_influence_match_finite_differences(pitch_axis, rng):
+PROBLEMS = {"linear": {"u_interpolation": "linear"}, "held": {"u_interpolation": "previous"}}
+
+
+def sampled_problem(pl, n, rate):
+    from gustctl.optimal.problem import sampled_grid
+    grid, sample = sampled_grid(pl, time_grid(pl, n), rate)
+    return DiscreteProblem(pl, grid, u_interpolation="previous", sample=sample)
+
+
+@pytest.mark.parametrize("kind, pitch_axis", [("linear", 0.0), ("linear", 0.25), ("linear", 0.5),
+                                              ("held", 0.25), ("sampled", 0.25)])
+def test_gradient_and_influence_match_finite_differences(kind, pitch_axis, rng):
     pl = plant(1.0, 1.0, pitch_axis)
-    P = DiscreteProblem(pl, time_grid(pl, 30))
-    u = 0.5 * rng.normal(size=30)
+    P = sampled_problem(pl, 30, 6.0) if kind == "sampled" else DiscreteProblem(pl, time_grid(pl, 30), **PROBLEMS[kind])
+    m = P.n_controls
+    u = 0.5 * rng.normal(size=m)
     run = P.rollout(u)
     d = P.derivatives(run)
     assert np.isclose(0.5 * np.sum(d.r ** 2), run.cost, rtol=1e-13)
     _, grad = P.costates(d)
     psi_u = P.influence(d)
     e = 1e-6
-    fd_J = np.empty(30)
-    fd_psi = np.empty((30, 2))
-    for k in range(30):
-        du = np.zeros(30)
+    fd_J = np.empty(m)
+    fd_psi = np.empty((m, 2))
+    for k in range(m):
+        du = np.zeros(m)
         du[k] = e
         rp, rm = P.rollout(u + du), P.rollout(u - du)
         fd_J[k] = (rp.cost - rm.cost) / (2 * e)
@@ -57,7 +68,7 @@ def test_gradient_and_influence_match_finite_differences(pitch_axis, rng):
     assert np.max(np.abs(fd_J - grad)) < 1e-7 * np.max(np.abs(grad))
     assert np.max(np.abs(fd_psi - psi_u)) < 1e-7 * np.max(np.abs(psi_u))
     # The linearised forward map (used by the line search and the KKT step).
-    v = rng.normal(size=30)
+    v = rng.normal(size=m)
     dr = (P.derivatives(P.rollout(u + e * v)).r - P.derivatives(P.rollout(u - e * v)).r) / (2 * e)
     assert np.max(np.abs(dr - P.linear_response(d, v))) < 1e-7 * np.max(np.abs(dr))
 
@@ -65,7 +76,7 @@ def test_gradient_and_influence_match_finite_differences(pitch_axis, rng):
 def test_step_jacobians_match_finite_differences(rng):
     pl = plant(1.25, 3.0, 0.25)
     P = DiscreteProblem(pl, time_grid(pl, 20))
-    u = rng.normal(size=20)
+    u = rng.normal(size=21)
     run = P.rollout(u)
     d = P.derivatives(run)
     # Perturb the initial state of a one-step problem through the public integrator.
@@ -73,15 +84,17 @@ def test_step_jacobians_match_finite_differences(rng):
     k, e = 7, 1e-6
     sub = type(P.grid)(*(getattr(P.grid, f)[k:k + 2] if f in ("t", "G", "G_dot") else getattr(P.grid, f)[k:k + 1]
                          for f in P.grid.__dataclass_fields__))
+    step = lambda x, uu: rk4_run(pl, sub, x, u_steps=uu, u_interpolation="linear").x[-1]  # noqa: E731
     for j in range(3):
         dx = np.zeros(3)
         dx[j] = e
-        xp = rk4_run(pl, sub, run.x[k] + dx, u_steps=[u[k]]).x[-1]
-        xm = rk4_run(pl, sub, run.x[k] - dx, u_steps=[u[k]]).x[-1]
-        assert np.allclose((xp - xm) / (2 * e), d.A[k][:, j], rtol=1e-6, atol=1e-9)
-    xp = rk4_run(pl, sub, run.x[k], u_steps=[u[k] + e]).x[-1]
-    xm = rk4_run(pl, sub, run.x[k], u_steps=[u[k] - e]).x[-1]
-    assert np.allclose((xp - xm) / (2 * e), d.B[k], rtol=1e-6, atol=1e-9)
+        fd = (step(run.x[k] + dx, u[k:k + 2]) - step(run.x[k] - dx, u[k:k + 2])) / (2 * e)
+        assert np.allclose(fd, d.A[k][:, j], rtol=1e-6, atol=1e-9)
+    for i in range(2):
+        du = np.zeros(2)
+        du[i] = e
+        fd = (step(run.x[k], u[k:k + 2] + du) - step(run.x[k], u[k:k + 2] - du)) / (2 * e)
+        assert np.allclose(fd, d.B[k, i], rtol=1e-6, atol=1e-9)
 
 
 # ---- the solvers ------------------------------------------------------------------
@@ -91,7 +104,7 @@ def test_both_solvers_converge_with_terminal_constraints(solved, case):
         r = solved[case][m]
         assert isinstance(r, OptimalResult)
         assert r.converged, (case, m, r.stopping)
-        assert r.u.shape == (300,)
+        assert r.u.shape == (301,) and r.trajectory.u_interpolation == "linear"
         assert r.stopping["psi_norm"] < 1e-8
         assert np.all(np.abs(r.trajectory.terminal_error) < 1e-8)
         assert r.trajectory.meta["controller"] == {"name": "optimal", "method": m}
@@ -109,8 +122,9 @@ def test_optimum_far_below_uncontrolled(solved, case):
 @pytest.mark.parametrize("case", CASES)
 def test_optimal_control_replays_its_cost(solved, case):
     r = solved[case]["newton"]
-    tr = simulate(solved[case]["plant"], r.u_steps, grid=solved[case]["grid"])
+    tr = simulate(solved[case]["plant"], r.u, grid=solved[case]["grid"], u_interpolation="linear")
     assert tr.cost == pytest.approx(r.cost, rel=1e-12)
+    assert np.array_equal(tr.u, r.trajectory.u)
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -142,7 +156,7 @@ def test_mid_chord_axis_is_nearly_singular_but_both_solvers_agree(solved):
 def test_optimum_converges_under_grid_refinement():
     pl = plant(1.25, 3.0, 0.25)
     # J* of the held (zero-order-hold) control converges at second order in the step.
-    J = [solve_optimal(pl, n_steps=n, tol=1e-10).cost for n in (250, 500, 1000, 2000)]
+    J = [solve_optimal(pl, n_steps=n, tol=1e-10, u_interpolation="previous").cost for n in (250, 500, 1000, 2000)]
     diffs = np.abs(np.diff(J))
     assert np.all(diffs[1:] < 0.35 * diffs[:-1])
     assert diffs[-1] < 0.1 * J[-1]
@@ -152,7 +166,7 @@ def test_optimum_converges_under_grid_refinement():
 def test_features_of_the_paper(solved):
     # Optimal u: negative first (pitch down), positive later; scales with GR.
     r = solved[(1.25, 5.0, 0.25)]["newton"]
-    u = r.u_steps
+    u = r.u
     t = r.trajectory.t
     first = np.flatnonzero(np.abs(u) > 0.05 * np.abs(u).max())[0]
     assert u[first] < 0
@@ -165,7 +179,7 @@ def test_u0_and_max_iter(solved):
     pl, grid = solved[CASES[0]]["plant"], solved[CASES[0]]["grid"]
     r = solve_optimal(pl, grid, method="bryson-ho", max_iter=1)
     assert not r.converged and r.iterations == 1
-    warm = solve_optimal(pl, grid, u0=solved[CASES[0]]["newton"].u_steps)
+    warm = solve_optimal(pl, grid, u0=solved[CASES[0]]["newton"].u)
     assert warm.converged and warm.iterations <= 1
 
 

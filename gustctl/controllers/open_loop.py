@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import NotConverged
-from ..validation import check_range
+from ..validation import check_choice, check_range
 from .base import Controller
 
 __all__ = ["NoControl", "OptimalController"]
@@ -32,13 +32,14 @@ class NoControl(Controller):
 
 
 class OptimalController(Controller):
-    """The optimal pitching manoeuvre of the case, played open loop (spec Section IV).
+    """The optimal pitching manoeuvre of the case, played open loop (``docs/problem.md``, Section IV).
 
     This is the declared exception to "feedback from measurements only": ``setup`` solves the
-    optimal-control problem with the true gust (perfect foreknowledge, as in the paper), and the
-    resulting held command per step is replayed with a zero-order hold on the same grid, which
-    reproduces the optimum exactly. Measurements are ignored. It is the yardstick the feedback
-    controllers are compared with.
+    optimal-control problem with the true gust (perfect foreknowledge, as in the paper) for a
+    command held over each step of the setup grid (``u_interpolation="previous"``: the plan is
+    played with a zero-order hold on that grid, which reproduces this optimum exactly; the
+    piecewise-linear optimum of :func:`gustctl.optimal.solve_optimal` is a little lower).
+    Measurements are ignored. It is the yardstick the feedback controllers are compared with.
 
     Parameters
     ----------
@@ -47,6 +48,15 @@ class OptimalController(Controller):
         (default ``"auto"``: the solver's own default).
     tol : float
         Stopping tolerance, > 0 (default 5e-8, the paper's).
+    terminal : {"fixed", "free"}
+        Terminal condition (default the paper's fixed one).
+    u_max : float
+        Actuator bound ``|u| <= u_max`` [rad/s^2], > 0 (default none).
+
+    Raises
+    ------
+    gustctl.errors.NotConverged
+        From ``setup``, when the solve does not converge.
 
     Attributes
     ----------
@@ -59,14 +69,18 @@ class OptimalController(Controller):
     open_loop = True
     uses_gust_foreknowledge = True
 
-    def __init__(self, *, method: str = "auto", tol: float = 5e-8) -> None:
+    def __init__(self, *, method: str = "auto", tol: float = 5e-8, terminal: str = "fixed",
+                 u_max: float | None = None) -> None:
         self.method = str(method)
         self.tol = check_range("tol", tol, gt=0)
+        self.terminal = check_choice("terminal", terminal, ("fixed", "free"))
+        self.u_max = None if u_max is None else check_range("u_max", u_max, gt=0)
 
     def _setup(self, plant, grid, sensors):
         from ..optimal import solve_optimal       # lazy: the OCP machinery is heavy
 
-        kwargs = {"tol": self.tol}
+        kwargs = {"tol": self.tol, "u_interpolation": "previous", "terminal": self.terminal,
+                  "u_max": self.u_max}
         if self.method != "auto":
             kwargs["method"] = self.method
         self.result_ = solve_optimal(plant, grid, **kwargs)

@@ -29,10 +29,11 @@ from ..plant import Plant
 from ..simulation import DEFAULT_STEPS, TimeGrid, make_trajectory, time_grid
 from .bryson_ho import bryson_ho
 from .newton import newton
-from .problem import DEFAULT_TOL, DiscreteProblem
+from .problem import DEFAULT_TOL, DiscreteProblem, Terminal, sampled_grid
 from .result import OptimalResult
 
-__all__ = ["solve_optimal", "OptimalResult", "DiscreteProblem", "METHODS", "DEFAULT_TOL", "Solver"]
+__all__ = ["solve_optimal", "OptimalResult", "DiscreteProblem", "Terminal", "METHODS", "DEFAULT_TOL", "Solver",
+           "make_terminal"]
 
 #: A solver: ``(problem, u0, *, tol, max_iter) -> OptimalResult``.
 Solver = Callable[..., OptimalResult]
@@ -52,18 +53,45 @@ def _resolve_method(method: Any) -> tuple[str, Solver]:
     return key, METHODS[key]
 
 
+def make_terminal(terminal: Any) -> Terminal:
+    """A :class:`Terminal` from ``"fixed"``, ``"free"`` or a :class:`Terminal` (``ValueError`` otherwise)."""
+    if isinstance(terminal, Terminal):
+        return terminal
+    if terminal in ("fixed", None):
+        return Terminal.fixed()
+    if terminal == "free":
+        return Terminal.free()
+    raise ValueError(f"terminal must be 'fixed', 'free' or a Terminal (Terminal.tolerance, Terminal.target), "
+                     f"got {terminal!r}")
+
+
 def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
                   method: str | Solver = "newton", tol: float = DEFAULT_TOL, max_iter: int | None = None,
-                  u0: np.ndarray | None = None) -> OptimalResult:
-    """Optimal pitch acceleration for a gust encounter (``docs/problem.md``, Section IV).
+                  u0: np.ndarray | None = None, terminal: str | Terminal = "fixed", u_max: float | None = None,
+                  sample_rate: float | None = None, u_interpolation: str | None = None) -> OptimalResult:
+    """Optimal pitch acceleration for a gust encounter (``docs/problem.md``, Section IV and
+    "The family of problems a bound needs").
 
     Parameters
     ----------
     plant : Plant
     grid : TimeGrid, optional
-        The discretisation; default ``time_grid(plant, n_steps)``.
+        The discretisation; default ``time_grid(plant, n_steps)``. With a ``sample_rate``
+        it gains a node at every sample instant (:func:`~gustctl.optimal.problem.sampled_grid`).
     n_steps : int
         Steps ``N`` when ``grid`` is not given.
+    terminal : "fixed", "free" or Terminal
+        The terminal condition: fixed (the paper's, default), free, or
+        ``Terminal.tolerance(eps_theta, eps_omega)`` / ``Terminal.target(d_theta, omega)``.
+    u_max : float, optional
+        Actuator bound ``|u| <= u_max`` [rad/s^2], met exactly.
+    sample_rate : float, optional
+        Sample rate [Hz] of a sampled actuator: ``u`` held over each sample period
+        ``[kT, (k+1)T)`` (the last cut at ``t_f``), RK4 sub-steps of the grid inside.
+    u_interpolation : {"linear", "previous"}, optional
+        Default ``"linear"`` (piecewise linear between the nodes: the continuous-time
+        yardstick), ``"previous"`` with a ``sample_rate``; ``"previous"`` without one
+        holds ``u`` over each grid step.
     method : {"newton", "bryson-ho"} or callable
         A solver name (see :data:`METHODS`) or a solver function
         ``(problem, u0, *, tol, max_iter) -> OptimalResult``.
@@ -73,12 +101,14 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
     max_iter : int, optional
         Iteration limit; default 50 for ``newton``, 2000 for ``bryson-ho`` and a callable.
     u0 : array, optional
-        Initial guess [rad/s^2], one value per control; default zero (the paper's).
+        Initial guess [rad/s^2], one value per control (``n_controls``: N + 1 node values
+        for ``"linear"``, one per sample or step for ``"previous"``); default zero (the paper's).
 
     Returns
     -------
     OptimalResult
-        With ``trajectory`` (the control simulated on the grid), ``method`` and ``wall_s`` set.
+        With ``trajectory`` (the control simulated on the problem's grid, its
+        ``u_interpolation`` declared), ``method`` and ``wall_s`` set.
 
     Raises
     ------
@@ -105,7 +135,18 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
             raise ValueError(f"n_steps: {exc}") from None
     elif not isinstance(grid, TimeGrid):
         raise ValueError(f"grid must be a TimeGrid, got {type(grid).__name__}")
-    problem = DiscreteProblem(plant, grid)
+    term = make_terminal(terminal)
+    if u_interpolation is None:
+        u_interpolation = "linear" if sample_rate is None else "previous"
+    if u_interpolation not in ("linear", "previous"):
+        raise ValueError(f"u_interpolation must be 'linear' or 'previous', got {u_interpolation!r}")
+    sample = None
+    if sample_rate is not None:
+        if u_interpolation != "previous":
+            raise ValueError("a sample_rate holds u over each sample: u_interpolation must be 'previous'")
+        grid, sample = sampled_grid(plant, grid, sample_rate)
+    problem = DiscreteProblem(plant, grid, u_interpolation=u_interpolation, sample=sample, terminal=term,
+                              u_max=u_max)
     n = problem.n_controls
     if u0 is None:
         u_init = np.zeros(n)
@@ -121,8 +162,10 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
     res.u = np.asarray(res.u, dtype=float)
     res.method, res.wall_s = name, wall
     res.stopping = {"tol": tol, **res.stopping}
+    problem_meta = {"u_interpolation": u_interpolation, "sample_rate": sample_rate, "u_max": problem.u_max,
+                    "terminal": term.settings()}
     solver_meta = {"method": name, "iterations": int(res.iterations), "converged": bool(res.converged), "tol": tol}
     res.trajectory = make_trajectory(plant, grid, problem.rollout(res.u),
                                      meta={"controller": {"name": "optimal", "method": name},
-                                           "solver": solver_meta})
+                                           "solver": solver_meta, "problem": problem_meta})
     return res

@@ -28,7 +28,7 @@ def bryson_ho(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_
        ``tol`` (evaluated with ``Xi = 1``: :meth:`DiscreteProblem.stopping_values`);
     5. ``nu = -I_psipsi^-1 (delta_psi + I_psiJ)`` with ``delta_psi = -eps psi``
        (Eq. 22), and ``delta_u = -Xi^-1 (H_u + (lambda + R nu)^T f_u)^T``
-       (Eq. 23 with the spec's correction: ``df/du``, not ``dL/du``).
+       (Eq. 23 corrected as in ``docs/problem.md``: ``df/du``, not ``dL/du``).
 
     Step control (what Alg. I leaves to the implementer; a plain fixed step
     oscillates or diverges here):
@@ -77,8 +77,11 @@ def bryson_ho(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_
     """
     if not 0.0 < eps <= 1.0:
         raise ValueError(f"eps must be in (0, 1], got {eps!r}")
-    x = evaluate(problem, np.array(u0, dtype=float))
-    dt = problem.dt
+    if not problem.terminal.is_fixed or problem.u_max is not None:
+        raise ValueError("method 'bryson-ho' is the paper's Alg. I: fixed terminal condition and no actuator "
+                         "bound only; use method 'newton' for terminal tolerances, targets, free ends or u_max")
+    x = evaluate(problem, np.array(u0, dtype=float), tol=tol)
+    dt = problem.weight               # the control's quadrature weight: the step for a held control
     history: list[dict[str, Any]] = []
     d_prev = g_prev = None
     since_restart = 0
@@ -92,7 +95,7 @@ def bryson_ho(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_
         if it == max_iter:
             record(history, it, x, step=0.0)
             break
-        # Step 3 (Eq. 21) with Xi = 1: continuous co-state quantities are discrete ones / dt.
+        # Step 3 (Eq. 21) with Xi = 1: continuous co-state quantities are discrete ones / weight.
         Fu = x.psi_u / dt[:, None]                    # R^T f_u  (t_k)
         Hu = x.grad / dt                              # H_u = L_u + lambda^T f_u  (t_k)
         I_pp = (Fu * dt[:, None]).T @ Fu
@@ -133,7 +136,7 @@ def bryson_ho(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_
             message = "line search found no decrease (round-off level)"
             break
         d_prev, g_prev = direction, g_proj
-        x = evaluate(problem, step[1], step[2])
+        x = evaluate(problem, step[1], step[2], tol=tol)
     return OptimalResult(u=x.u, converged=done, iterations=len(history) - 1, history=history,
                          message=message, stopping={**x.stop, "tol": tol})
 

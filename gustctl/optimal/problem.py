@@ -1,28 +1,40 @@
 """The optimal-control problem on the RK4 discretisation, and its exact derivatives.
 
-The problem (``docs/problem.md``, Section IV; paper Eqs. 14, 24-27)::
+The problem (``docs/problem.md``, Section IV and "The family of problems a bound
+needs"; paper Eqs. 14, 24-27)::
 
     minimise  J(u) = 1/2 int_{t0}^{tf} (C_L - C_L,ref)^2 dt          [s]
     subject to the mGK dynamics, x(t0) = [theta_ref, 0, q_ref],
-               psi = [theta(tf) - theta_ref, theta_dot(tf)] = 0      (q(tf) free)
+               lo <= psi = [theta(tf) - theta_ref, theta_dot(tf)] <= hi   (q(tf) free)
+               |u(t)| <= u_max
 
 is solved *on its discretisation*: the states follow the one RK4 integrator
 :func:`~gustctl.simulation.rk4_run` and the cost is the one it integrates
-alongside the states. Every derivative below is the exact derivative of that
-discrete map (chain rule through the four RK4 stages, with the model's own
-analytic Jacobians :func:`~gustctl.plant.mgk_jacobians` evaluated at all stages
-at once), so a solution found here reproduces its cost exactly in
-:func:`~gustctl.simulation.simulate`.
+alongside the states, so a solution reproduces its cost exactly in
+:func:`~gustctl.simulation.simulate`. The control is a vector ``p`` of
+:attr:`DiscreteProblem.n_controls` values, played in one of two ways:
+
+``"linear"`` (the continuous-time yardstick)
+    ``p`` holds the N + 1 node values, ``u`` is linear in between; the RK4
+    midpoint stages see the mean of the two node values.
+``"previous"`` (a sampled actuator)
+    ``p[j]`` is held over sample ``j``, a run of grid steps (one step each when
+    the problem is not sampled; see :func:`sampled_grid`).
+
+Every derivative below is the exact derivative of that discrete map (chain rule
+through the four RK4 stages, with the model's analytic Jacobians
+:func:`~gustctl.plant.mgk_jacobians` at all stages at once).
 
 A structural fact used throughout: the pitch kinematics ``theta_dot' = u``,
-``theta' = theta_dot`` are integrated exactly by RK4, so the terminal
-constraint ``psi`` is *affine* in the control. The influence co-states ``R`` of
-Eq. (20) are therefore the same at every iterate, and a linearised constraint
-correction is achieved exactly.
+``theta' = theta_dot`` are integrated exactly by RK4 with a held or linear
+``u``, so ``psi`` is *affine* in ``p``: every constraint of the problem is linear
+in the decision variables, the influence co-states ``R`` of Eq. (20) are the same
+at every iterate, and a linearised constraint correction is achieved exactly.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -31,9 +43,10 @@ from scipy.linalg import solve_banded
 
 from ..plant import Plant, mgk_jacobians, mgk_terms
 from ..simulation import RK4Result, TimeGrid, rk4_run
+from ..validation import check_range
 
-__all__ = ["DiscreteProblem", "StepDerivatives", "Iterate", "evaluate", "backtrack", "converged", "record",
-           "DEFAULT_TOL"]
+__all__ = ["DiscreteProblem", "Terminal", "StepDerivatives", "Iterate", "evaluate", "backtrack", "converged",
+           "record", "sampled_grid", "DEFAULT_TOL"]
 
 #: The paper's stopping tolerance for Alg. I (on |psi| and on I_JJ - I_psiJ I_psipsi^-1 I_psiJ).
 DEFAULT_TOL = 5e-8
@@ -43,28 +56,126 @@ _STAGE_WEIGHTS = np.array([1.0, 2.0, 2.0, 1.0])
 
 
 # ---------------------------------------------------------------------------
-# The discrete problem and its exact derivatives
+# Terminal conditions
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Terminal:
+    """The terminal set ``lo <= psi <= hi``, ``psi = [theta(tf) - theta_ref, theta_dot(tf)]`` [rad, rad/s].
+
+    Build one with :meth:`fixed` (the paper's ``psi = 0``), :meth:`tolerance`
+    (a box), :meth:`target` (``psi = [d_theta, omega]``) or :meth:`free`.
+    """
+
+    kind: str
+    lo: tuple[float, float]
+    hi: tuple[float, float]
+
+    @classmethod
+    def fixed(cls) -> "Terminal":
+        """``theta(tf) = theta_ref``, ``theta_dot(tf) = 0`` (paper Eq. 27)."""
+        return cls("fixed", (0.0, 0.0), (0.0, 0.0))
+
+    @classmethod
+    def free(cls) -> "Terminal":
+        """No terminal condition."""
+        return cls("free", (-math.inf, -math.inf), (math.inf, math.inf))
+
+    @classmethod
+    def tolerance(cls, eps_theta: float, eps_omega: float = 0.0) -> "Terminal":
+        """``|theta(tf) - theta_ref| <= eps_theta`` [rad], ``|theta_dot(tf)| <= eps_omega`` [rad/s]."""
+        e0 = check_range("eps_theta", eps_theta, ge=0)
+        e1 = check_range("eps_omega", eps_omega, ge=0)
+        return cls("tolerance", (-e0, -e1), (e0, e1))
+
+    @classmethod
+    def target(cls, d_theta: float, omega: float) -> "Terminal":
+        """``theta(tf) - theta_ref = d_theta`` [rad], ``theta_dot(tf) = omega`` [rad/s]."""
+        d = check_range("d_theta", d_theta)
+        w = check_range("omega", omega)
+        return cls("target", (d, w), (d, w))
+
+    @property
+    def is_fixed(self) -> bool:
+        return self.lo == (0.0, 0.0) and self.hi == (0.0, 0.0)
+
+    def settings(self) -> dict[str, Any]:
+        """JSON-ready description (infinite bounds as ``None``)."""
+        fin = lambda v: [None if math.isinf(x) else x for x in v]  # noqa: E731
+        return {"kind": self.kind, "lo": fin(self.lo), "hi": fin(self.hi)}
+
+
+# ---------------------------------------------------------------------------
+# Grids with nodes at the sample instants
+# ---------------------------------------------------------------------------
+def grid_from_nodes(plant: Plant, t: np.ndarray) -> TimeGrid:
+    """A :class:`TimeGrid` on the given increasing nodes, the gust averages tabulated."""
+    t = np.asarray(t, dtype=float)
+    t_mid = 0.5 * (t[:-1] + t[1:])
+    G, Gd = plant.gust_averages(t)
+    Gm, Gdm = plant.gust_averages(t_mid)
+    arrays = (t, np.diff(t), G, Gd, Gm, Gdm)
+    for a in arrays:
+        a.flags.writeable = False
+    return TimeGrid(*arrays)
+
+
+def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[TimeGrid, np.ndarray]:
+    """The grid with a node at every sample instant ``t0 + j T``, ``T = 1 / sample_rate``.
+
+    Nodes of ``grid`` closer than a third of the local step to a sample instant are
+    dropped (so that no step is much shorter than its neighbours); the RK4 steps
+    between two instants are the plant's sub-steps within the sample.
+
+    Returns
+    -------
+    grid : TimeGrid
+    sample : ndarray of int, shape (N,)
+        The sample each step belongs to (the last sample is cut at ``t_f``).
+    """
+    rate = check_range("sample_rate", sample_rate, gt=0)
+    t = grid.t
+    t0, tf = float(t[0]), float(t[-1])
+    period = 1.0 / rate
+    n_samples = int(math.ceil((tf - t0) / period - 1e-9))
+    if n_samples > 200_000:
+        raise ValueError(f"sample_rate {rate:g} Hz gives {n_samples} samples on the horizon; at most 200000")
+    instants = t0 + period * np.arange(n_samples)
+    step = np.interp(t, 0.5 * (t[:-1] + t[1:]), grid.dt)
+    nearest = np.abs(t[:, None] - instants[None, :]).min(axis=1) if n_samples * t.size < 5e7 else \
+        np.abs(t - instants[np.clip(np.searchsorted(instants, t), 0, n_samples - 1)])
+    keep = nearest >= step / 3.0
+    keep[-1] = True
+    nodes = np.unique(np.concatenate([t[keep], instants]))
+    out = grid_from_nodes(plant, nodes)
+    sample = np.searchsorted(instants, nodes[:-1] + 1e-9 * period, side="right") - 1
+    return out, sample
+
+
+# ---------------------------------------------------------------------------
+# The discrete problem
 # ---------------------------------------------------------------------------
 @dataclass
 class StepDerivatives:
-    """Exact derivatives of one RK4/ZOH step of the state and the cost, for all steps.
+    """Exact derivatives of one RK4 step of the state and the cost, for all ``N`` steps.
 
-    With ``x_{k+1} = F_k(x_k, u_k)`` the RK4 step and ``J = sum_k J_k(x_k, u_k)`` its
-    cost quadrature, written as ``J_k = 1/2 |r_k|^2`` with the 4 stage residuals
-    ``r_k = sqrt(h w_i / 6) (C_L(stage i) - C_L,ref)``, ``w = (1, 2, 2, 1)``.
+    With ``x_{k+1} = F_k(x_k, p)`` the RK4 step and ``J = sum_k 1/2 |r_k|^2`` its cost
+    quadrature, ``r_k = sqrt(h w_i / 6) (C_L(stage i) - C_L,ref)``, ``w = (1, 2, 2, 1)``.
+    Step ``k`` depends on two controls, ``p[j0[k]]`` and ``p[j1[k]]`` (the two node
+    values for ``"linear"``; the same sample twice, the second with zero weight, for
+    ``"previous"``).
 
     Attributes
     ----------
     A : ndarray, shape (N, 3, 3)
         ``dF_k/dx_k``.
-    B : ndarray, shape (N, 3)
-        ``dF_k/du_k`` [state units per rad/s^2].
+    B : ndarray, shape (N, 2, 3)
+        ``dF_k/dp[j0[k]]``, ``dF_k/dp[j1[k]]``.
     r : ndarray, shape (N, 4)
         Stage residuals [s^0.5].
     Cx : ndarray, shape (N, 4, 3)
         ``dr_k/dx_k``.
-    Cu : ndarray, shape (N, 4)
-        ``dr_k/du_k``.
+    Cu : ndarray, shape (N, 2, 4)
+        ``dr_k/dp[j0[k]]``, ``dr_k/dp[j1[k]]``.
     """
 
     A: np.ndarray
@@ -73,71 +184,95 @@ class StepDerivatives:
     Cx: np.ndarray
     Cu: np.ndarray
 
-    @property
-    def cost_x(self) -> np.ndarray:
-        """``dJ_k/dx_k``, shape (N, 3)."""
-        return np.einsum("ki,kij->kj", self.r, self.Cx)
-
-    @property
-    def cost_u(self) -> np.ndarray:
-        """``dJ_k/du_k``, shape (N,)."""
-        return np.einsum("ki,ki->k", self.r, self.Cu)
-
 
 class DiscreteProblem:
-    """The optimal-control problem on the RK4/ZOH discretisation of ``grid``.
+    """The optimal-control problem on the RK4 discretisation of ``grid``.
 
     Parameters
     ----------
     plant : Plant
     grid : TimeGrid
-
-    Notes
-    -----
-    Decision variables: ``u`` of shape (N,) [rad/s^2], ``u[k]`` held on
-    ``[t_k, t_{k+1})``. Initial state :attr:`Plant.reference_state`; terminal
-    constraint ``psi(x_N) = E x_N - [theta_ref, 0]`` with ``E`` selecting
-    ``theta`` and ``theta_dot`` (paper Eq. 27).
+    u_interpolation : {"linear", "previous"}
+        How the control is played (module docstring).
+    sample : array of int, shape (N,), optional
+        For ``"previous"``: the sample of each step (:func:`sampled_grid`);
+        default one sample per step.
+    terminal : Terminal, optional
+        Default :meth:`Terminal.fixed`.
+    u_max : float, optional
+        Actuator bound ``|u| <= u_max`` [rad/s^2]; default none.
     """
 
-    #: ``E``: the constrained components of the state (theta, theta_dot), listed first (paper Sec. III).
+    #: ``E``: the constrained components of the state (theta, theta_dot) (paper Sec. III).
     E = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
-    def __init__(self, plant: Plant, grid: TimeGrid) -> None:
+    def __init__(self, plant: Plant, grid: TimeGrid, *, u_interpolation: str = "linear",
+                 sample: np.ndarray | None = None, terminal: Terminal | None = None,
+                 u_max: float | None = None) -> None:
+        if u_interpolation not in ("linear", "previous"):
+            raise ValueError(f"u_interpolation must be 'linear' or 'previous', got {u_interpolation!r}")
         self.plant = plant
         self.grid = grid
+        self.u_interpolation = u_interpolation
+        self.terminal = Terminal.fixed() if terminal is None else terminal
+        self.u_max = None if u_max is None else check_range("u_max", u_max, gt=0)
         self.x0 = plant.reference_state
         self.target = plant.terminal_target
-        self.n = grid.n_steps
-        self.dt = np.asarray(grid.dt, dtype=float)      # piecewise uniform: nodes at the gust events
+        n = self.n = grid.n_steps
+        self.dt = np.asarray(grid.dt, dtype=float)
+        k = np.arange(n)
+        if u_interpolation == "linear":
+            if sample is not None:
+                raise ValueError("sample is for u_interpolation='previous' only")
+            self.j0, self.j1 = k, k + 1
+            self.stage_w = np.array([[1.0, 0.5, 0.5, 0.0], [0.0, 0.5, 0.5, 1.0]])   # (input, stage)
+            self.weight = 0.5 * (np.r_[self.dt, 0.0] + np.r_[0.0, self.dt])         # node quadrature [s]
+        else:
+            s = k if sample is None else np.asarray(sample, dtype=int)
+            if s.shape != (n,) or s[0] != 0 or np.any(np.diff(s) < 0) or np.any(np.diff(s) > 1):
+                raise ValueError("sample must number the steps' samples 0, 0, ..., 1, 1, ... consecutively")
+            self.j0 = self.j1 = s
+            self.stage_w = np.array([[1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+            self.weight = np.bincount(s, weights=self.dt)                          # sample lengths [s]
+        self.lo = np.array(self.terminal.lo, dtype=float)
+        self.hi = np.array(self.terminal.hi, dtype=float)
         # Gust averages at the four stages of every step: nodes, midpoint, midpoint, next node.
         self._G = np.column_stack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]])
         self._G_dot = np.column_stack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]])
         self._sqrt_w = np.sqrt(self.dt[:, None] * _STAGE_WEIGHTS / 6.0)   # (N, 4)
         self._influence: np.ndarray | None = None
-        self._pattern: tuple[np.ndarray, np.ndarray] | None = None
+        self._kkt: _KKTPattern | None = None
 
     @property
     def n_controls(self) -> int:
-        """Number of control values (decision variables)."""
-        return self.n
+        """Number of control values ``p`` (decision variables)."""
+        return self.weight.size
+
+    def expand(self, p: np.ndarray) -> np.ndarray:
+        """The control as :func:`~gustctl.simulation.rk4_run` plays it (N + 1 nodes or N steps)."""
+        return np.asarray(p, float) if self.u_interpolation == "linear" else np.asarray(p, float)[self.j0]
 
     # ---- evaluation -----------------------------------------------------------
-    def rollout(self, u: np.ndarray) -> RK4Result:
+    def rollout(self, p: np.ndarray) -> RK4Result:
         """Forward state solve (Alg. I step 1) with the stage states kept."""
-        return rk4_run(self.plant, self.grid, self.x0, u_steps=u, store_stages=True)
+        return rk4_run(self.plant, self.grid, self.x0, u_steps=self.expand(p), store_stages=True,
+                       u_interpolation=self.u_interpolation)
 
     def psi(self, run: RK4Result) -> np.ndarray:
-        """Terminal constraint ``[theta_N - theta_ref, theta_dot_N]`` [rad, rad/s] (Eq. 27)."""
+        """``[theta_N - theta_ref, theta_dot_N]`` [rad, rad/s] (Eq. 27)."""
         return self.E @ run.x[-1] - self.target
+
+    def violation(self, psi: np.ndarray) -> np.ndarray:
+        """Distance of ``psi`` to the terminal set, per component [rad, rad/s]."""
+        return np.maximum(0.0, np.maximum(psi - self.hi, self.lo - psi))
 
     def derivatives(self, run: RK4Result) -> StepDerivatives:
         """Exact step Jacobians and cost residual Jacobians, vectorised over all steps.
 
         Chain rule through the RK4 stages ``x1 = x``, ``x2 = x + h/2 k1``,
-        ``x3 = x + h/2 k2``, ``x4 = x + h k3`` with ``k_i = f(x_i, u, t_i)``; the
-        model derivatives at the ``4 N`` stage points come from one call of
-        :func:`~gustctl.plant.mgk_jacobians`.
+        ``x3 = x + h/2 k2``, ``x4 = x + h k3`` with ``k_i = f(x_i, u_i, t_i)`` and
+        ``du_i/dp = stage_w[:, i]``; the model derivatives at the ``4 N`` stage points
+        come from one call of :func:`~gustctl.plant.mgk_jacobians`.
         """
         c = self.plant.coefficients
         S, Su = run.stages, run.stage_u
@@ -146,44 +281,52 @@ class DiscreteProblem:
         cl = mgk_terms(c, S[..., 0], S[..., 1], S[..., 2], Su, self._G, self._G_dot, xp=np).cl
         fx, fu = jac.f_x, jac.f_u                      # (N, 4, 3, 3), (N, 4, 3)
         n = self.n
+        sw = self.stage_w                              # (2, 4)
         eye = np.broadcast_to(np.eye(3), (n, 3, 3))
         Xs = [eye]                                     # d x_i / d x_k
-        Us = [np.zeros((n, 3))]                        # d x_i / d u_k
+        Us = [np.zeros((n, 2, 3))]                     # d x_i / d p[j0], d p[j1]
         Kx, Ku = [], []
         frac = (0.5 * h, 0.5 * h, h)
         for i in range(4):
             kx = np.matmul(fx[:, i], Xs[i])
-            ku = np.einsum("kab,kb->ka", fx[:, i], Us[i]) + fu[:, i]
+            ku = np.einsum("kab,kjb->kja", fx[:, i], Us[i]) + sw[None, :, i, None] * fu[:, i, None, :]
             Kx.append(kx)
             Ku.append(ku)
             if i < 3:
                 Xs.append(eye + frac[i] * kx)
-                Us.append(frac[i][:, :, 0] * ku)
+                Us.append(frac[i] * ku)
         A = eye + (h / 6.0) * (Kx[0] + 2.0 * (Kx[1] + Kx[2]) + Kx[3])
-        B = (h[:, :, 0] / 6.0) * (Ku[0] + 2.0 * (Ku[1] + Ku[2]) + Ku[3])
+        B = (h / 6.0) * (Ku[0] + 2.0 * (Ku[1] + Ku[2]) + Ku[3])
         w = self._sqrt_w
         r = w * (cl - self.plant.cl_ref)
         Xst = np.stack(Xs, axis=1)                     # (N, 4, 3, 3)
-        Ust = np.stack(Us, axis=1)                     # (N, 4, 3)
+        Ust = np.stack(Us, axis=1)                     # (N, 4, 2, 3)
         Cx = w[:, :, None] * np.einsum("kia,kiab->kib", jac.cl_x, Xst)
-        Cu = w * (np.einsum("kia,kia->ki", jac.cl_x, Ust) + jac.cl_u)
+        Cu = w[:, None, :] * (np.einsum("kia,kija->kji", jac.cl_x, Ust)
+                              + sw[None, :, :] * jac.cl_u[:, None, :])
         return StepDerivatives(A, B, r, Cx, Cu)
+
+    def to_controls(self, per_input: np.ndarray) -> np.ndarray:
+        """Sum per-step values for the two inputs of each step, shape (N, 2), onto ``p``."""
+        m = self.n_controls
+        return (np.bincount(self.j0, weights=per_input[:, 0], minlength=m)
+                + np.bincount(self.j1, weights=per_input[:, 1], minlength=m))
 
     # ---- co-states ------------------------------------------------------------
     def costates(self, d: StepDerivatives) -> tuple[np.ndarray, np.ndarray]:
-        """Discrete co-states and the exact gradient ``dJ/du`` (Alg. I step 2).
+        """Discrete co-states and the exact gradient ``dJ/dp`` (Alg. I step 2).
 
         ``lambda_N = 0`` (the paper's ``lambda(t_f) = 0``), ``lambda_k = dJ_k/dx_k +
-        A_k^T lambda_{k+1}`` (the discrete Eq. 17), and ``dJ/du_k = dJ_k/du_k +
-        B_k^T lambda_{k+1}`` (the discrete ``H_u dt``).
+        A_k^T lambda_{k+1}`` (the discrete Eq. 17), and ``dJ/dp`` collects
+        ``dJ_k/dp + B_k^T lambda_{k+1}`` (the discrete ``H_u dt``) over the steps.
 
         Returns
         -------
         lam : ndarray, shape (N + 1, 3)
-        grad : ndarray, shape (N,)
-            ``dJ/du_k`` [s^3/rad].
+        grad : ndarray, shape (n_controls,)
+            ``dJ/dp`` [s^3/rad].
         """
-        jx = d.cost_x.tolist()
+        jx = np.einsum("ki,kij->kj", d.r, d.Cx).tolist()
         At = d.A.tolist()
         n = self.n
         lam = np.zeros((n + 1, 3))
@@ -196,16 +339,15 @@ class DiscreteProblem:
                           g[1] + a[0][1] * l0 + a[1][1] * l1 + a[2][1] * l2,
                           g[2] + a[0][2] * l0 + a[1][2] * l1 + a[2][2] * l2)
             lam[k] = (l0, l1, l2)
-        grad = d.cost_u + np.einsum("ka,ka->k", d.B, lam[1:])
-        return lam, grad
+        per_input = np.einsum("kji,ki->kj", d.Cu, d.r) + np.einsum("kja,ka->kj", d.B, lam[1:])
+        return lam, self.to_controls(per_input)
 
     def influence(self, d: StepDerivatives) -> np.ndarray:
-        """``dpsi/du_k = B_k^T R_{k+1}``, shape (N, 2), from the influence equation (20).
+        """``dpsi/dp``, shape (n_controls, 2), from the influence equation (20).
 
-        ``R_N = E^T`` (unit terminal conditions for theta and theta_dot),
-        ``R_k = A_k^T R_{k+1}``. Because the rows of ``A_k`` for theta and theta_dot
-        are the exact double-integrator rows, ``R`` does not depend on the iterate;
-        it is computed once from the first derivatives and cached.
+        ``R_N = E^T``, ``R_k = A_k^T R_{k+1}``. Because the rows of ``A_k`` for theta
+        and theta_dot are the exact double-integrator rows, ``R`` does not depend on
+        the iterate; it is computed once and cached.
         """
         if self._influence is None:
             At = d.A.tolist()
@@ -216,135 +358,297 @@ class DiscreteProblem:
             for k in range(n - 1, -1, -1):
                 Rk = np.asarray(At[k]).T @ Rk
                 R[k] = Rk
-            self._influence = np.einsum("ka,kaj->kj", d.B, R[1:])
+            per = np.einsum("kja,kai->kji", d.B, R[1:])          # (N, 2 inputs, 2 components)
+            self._influence = np.column_stack([self.to_controls(per[:, :, i]) for i in range(2)])
         return self._influence
 
-    def linear_response(self, d: StepDerivatives, du: np.ndarray) -> np.ndarray:
-        """Residual change ``(dr/du) du`` of the linearised discrete map, shape (N, 4)."""
-        At, Bt, dut = d.A.tolist(), d.B.tolist(), np.asarray(du, float).tolist()
+    def linear_response(self, d: StepDerivatives, dp: np.ndarray) -> np.ndarray:
+        """Residual change ``(dr/dp) dp`` of the linearised discrete map, shape (N, 4)."""
+        v = np.column_stack([dp[self.j0], dp[self.j1]])          # (N, 2)
+        bv = np.einsum("kja,kj->ka", d.B, v).tolist()
+        At = d.A.tolist()
         dx = np.zeros((self.n, 3))
         x0 = x1 = x2 = 0.0
         for k in range(self.n):
             dx[k] = (x0, x1, x2)
-            a, b, v = At[k], Bt[k], dut[k]
-            x0, x1, x2 = (a[0][0] * x0 + a[0][1] * x1 + a[0][2] * x2 + b[0] * v,
-                          a[1][0] * x0 + a[1][1] * x1 + a[1][2] * x2 + b[1] * v,
-                          a[2][0] * x0 + a[2][1] * x1 + a[2][2] * x2 + b[2] * v)
-        return np.einsum("kia,ka->ki", d.Cx, dx) + d.Cu * du[:, None]
+            a, b = At[k], bv[k]
+            x0, x1, x2 = (a[0][0] * x0 + a[0][1] * x1 + a[0][2] * x2 + b[0],
+                          a[1][0] * x0 + a[1][1] * x1 + a[1][2] * x2 + b[1],
+                          a[2][0] * x0 + a[2][1] * x1 + a[2][2] * x2 + b[2])
+        return np.einsum("kia,ka->ki", d.Cx, dx) + np.einsum("kji,kj->ki", d.Cu, v)
 
-    # ---- stopping test ----------------------------------------------------------
-    def stopping_values(self, grad: np.ndarray, psi_u: np.ndarray, psi: np.ndarray) -> dict[str, float]:
-        """The paper's stopping quantities (Alg. I step 4) with the unit weight ``Xi = 1``.
+    # ---- first-order optimality -------------------------------------------------
+    def stopping_values(self, p: np.ndarray, grad: np.ndarray, psi_u: np.ndarray, psi: np.ndarray,
+                        tol: float = DEFAULT_TOL) -> dict[str, float]:
+        """First-order optimality of ``p``: the paper's stopping quantities, with bounds.
 
-        With ``H_u(t_k) = (dJ/du_k) / h`` and ``R^T f_u (t_k) = (dpsi/du_k) / h`` (the
-        discrete co-states divided by the step are the continuous ones), the
-        integrals of Eq. (21) become ``I_psipsi = h sum (R^T f_u)(R^T f_u)^T``,
-        ``I_psiJ = h sum H_u R^T f_u``, ``I_JJ = h sum H_u^2``, and
-        ``I_JJ - I_psiJ I_psipsi^-1 I_psiJ = int (H_u + nu0^T R^T f_u)^2 dt`` with
-        ``nu0 = -I_psipsi^-1 I_psiJ``: the squared norm [s^5/rad^2] of the gradient
-        projected on the constraint's tangent space. It is evaluated in the
-        projected form, which cannot go negative by round-off.
+        With ``H_u = (dJ/dp) / w`` and ``R^T f_u = (dpsi/dp) / w`` (``w``: the
+        control's quadrature weight, the step for a held control; discrete co-states
+        divided by it are the continuous ones), the paper's
+        ``I_JJ - I_psiJ I_psipsi^-1 I_psiJ = int (H_u + nu^T R^T f_u)^2 dt`` is the
+        squared norm [s^5/rad^2] of the gradient projected on the constraints'
+        tangent space. Here the projection is on the *active* constraints: the
+        terminal components on their bound (within ``tol``) and the controls on
+        ``+-u_max``; ``nu`` are least-squares multipliers over the free controls,
+        and a constraint whose multiplier has the wrong sign is released (its
+        gradient then counts), so a zero value is the KKT conditions, complementarity
+        included.
+
+        Returns
+        -------
+        dict
+            ``psi_norm`` (distance to the terminal set) [rad, rad/s],
+            ``projected_gradient`` [s^5/rad^2], ``active_bounds`` (controls on the bound).
         """
-        h = self.dt
-        Hu = grad / h
-        Fu = psi_u / h[:, None]
-        I_pp = (Fu * h[:, None]).T @ Fu
-        I_pJ = (Fu * h[:, None]).T @ Hu
-        I_JJ = float(h @ (Hu * Hu))
-        nu0 = -np.linalg.solve(I_pp, I_pJ)
-        proj = Hu + Fu @ nu0
-        return {"psi_norm": float(np.linalg.norm(psi)), "projected_gradient": float(h @ (proj * proj)),
-                "I_JJ": I_JJ}
+        viol = self.violation(psi)
+        w = self.weight
+        on_bound = np.zeros(p.size) if self.u_max is None else \
+            np.where(p >= self.u_max * (1 - 1e-12), 1.0, np.where(p <= -self.u_max * (1 - 1e-12), -1.0, 0.0))
+        term = np.where(psi >= self.hi - tol, 1.0, 0.0) + np.where(psi <= self.lo + tol, -1.0, 0.0)
+        equality = self.lo == self.hi
+        for _ in range(4):
+            free = on_bound == 0
+            act = np.flatnonzero((term != 0) | equality)
+            nu = np.zeros(2)
+            if act.size:
+                Gf = psi_u[free][:, act] / np.sqrt(w[free])[:, None]
+                nu[act] = np.linalg.lstsq(Gf, -grad[free] / np.sqrt(w[free]), rcond=None)[0]
+            resid = grad + psi_u @ nu                        # = -(bound multipliers) where on a bound
+            wrong_bound = (on_bound != 0) & (on_bound * resid > 0)        # multiplier -resid must have sign on_bound
+            wrong_term = (~equality) & (term != 0) & (term * nu < 0)
+            if not wrong_bound.any() and not wrong_term.any():
+                break
+            on_bound[wrong_bound] = 0.0
+            term[wrong_term] = 0.0
+        free = on_bound == 0
+        return {"psi_norm": float(np.linalg.norm(viol)),
+                "projected_gradient": float(np.sum(resid[free] ** 2 / w[free])),
+                "active_bounds": int(np.count_nonzero(on_bound))}
 
     # ---- the Gauss-Newton / SQP subproblem ---------------------------------------
-    def _kkt_pattern(self) -> tuple[np.ndarray, np.ndarray]:
-        """Row/column indices of the banded KKT matrix of :meth:`gauss_newton_step` (cached)."""
-        if self._pattern is not None:
-            return self._pattern
-        n = self.n
+    def gauss_newton_step(self, d: StepDerivatives, p: np.ndarray, psi: np.ndarray, mu: float,
+                          active: "ActiveSet") -> tuple[np.ndarray, np.ndarray, "ActiveSet", bool]:
+        """Solve the linear-quadratic subproblem of one Gauss-Newton SQP step, inequalities included.
+
+        ::
+
+            minimise   sum_k 1/2 |r_k + Cx_k dx_k + Cu_k dp|^2 + mu w dp^2 / 2
+            subject to dx_{k+1} = A_k dx_k + B_k dp,  dx_0 = 0,
+                       lo <= psi + E dx_N <= hi,  |p + dp| <= u_max
+
+        by a primal-dual active-set method (Hintermueller, Ito & Kunisch 2002): solve
+        the equality problem with the active constraints held at their bounds, then
+        activate the violated inactive ones and release the active ones with a
+        wrong-signed multiplier, until the set repeats (usually 1-3 solves, starting
+        from the previous step's set). Each solve is one LU of the banded KKT system
+        (:class:`_KKTPattern`), ``O(N)``.
+
+        Returns
+        -------
+        dp : ndarray
+            Control step [rad/s^2].
+        nu : ndarray, shape (2,)
+            Terminal multipliers.
+        active : ActiveSet
+            The final active set.
+        settled : bool
+            Whether the active set settled (else the last solve's step, clipped to the bounds).
+        """
+        pat = self._kkt if self._kkt is not None else _KKTPattern(self)
+        self._kkt = pat
+        vals, rhs = pat.values(self, d, mu)
+        settled = False
+        for _ in range(25):
+            sol = pat.solve(vals, rhs, active, p, psi, self)
+            dw = sol[pat.iw[:-1] if self.u_interpolation == "previous" else pat.iw]
+            dp = dw if self.u_interpolation == "linear" else dw[pat.rep]
+            nu = sol[pat.inu]
+            mult = pat.bound_multipliers(vals, rhs, sol, active)
+            new = active.update(p + dp, psi + sol[pat.ix_end], nu, mult, self)
+            if new == active:
+                settled = True
+                break
+            active = new
+        if self.u_max is not None:
+            dp = np.clip(p + dp, -self.u_max, self.u_max) - p
+        return dp, nu, active, settled
+
+
+@dataclass(frozen=True)
+class ActiveSet:
+    """Which inequalities a subproblem holds at a bound: ``+1`` upper, ``-1`` lower, ``0`` free.
+
+    ``bounds`` per control (``u_max``), ``term`` per terminal component (equalities
+    ``lo == hi`` are always held).
+    """
+
+    bounds: tuple
+    term: tuple
+
+    @classmethod
+    def empty(cls, problem: DiscreteProblem) -> "ActiveSet":
+        return cls(tuple([0] * problem.n_controls), (0, 0))
+
+    def update(self, p_new, psi_new, nu, mult, problem: DiscreteProblem) -> "ActiveSet":
+        """One primal-dual active-set update (the multipliers' sign convention: ``grad + mult = 0``)."""
+        b = np.array(self.bounds)
+        if problem.u_max is not None:
+            um = problem.u_max * (1 + 1e-12)
+            keep = np.where(b > 0, mult >= 0, mult <= 0) & (b != 0)
+            b = np.where(keep, b, 0)
+            b = np.where((b == 0) & (p_new > um), 1, np.where((b == 0) & (p_new < -um), -1, b))
+        t = np.array(self.term)
+        for i in range(2):
+            if problem.lo[i] == problem.hi[i]:
+                continue
+            if t[i] != 0 and t[i] * nu[i] < 0:
+                t[i] = 0
+            elif t[i] == 0 and psi_new[i] > problem.hi[i] * (1 + 1e-12) + 1e-15:
+                t[i] = 1
+            elif t[i] == 0 and psi_new[i] < problem.lo[i] * (1 + 1e-12) - 1e-15:
+                t[i] = -1
+        return ActiveSet(tuple(int(v) for v in b), tuple(int(v) for v in t))
+
+
+class _KKTPattern:
+    """The banded KKT matrix of the subproblem: sparsity pattern (built once) and per-iterate values.
+
+    Kept in stage-wise form (``x`` not eliminated), variables ordered step by step
+    ``[w_k, t_k, lambda_{k+1}, dx_{k+1}]`` then ``w_N``, ``nu``: ``w_k`` the control
+    seen at the start of step ``k`` (the node value, or the step's sample value),
+    ``t_k`` the multiplier tying ``w_k = w_{k-1}`` inside a sample (an identity row
+    elsewhere), ``lambda`` the dynamics multipliers. The matrix is banded with about
+    11 sub- and super-diagonals, so one LAPACK ``gbsv`` (LU with partial pivoting; the
+    system is indefinite) costs ``O(N)``. An active inequality replaces its row:
+    ``dw_j = bound - w_j`` for a control, ``E_i dx_N = bound - psi_i`` for a terminal
+    component (an inactive one has ``nu_i = 0``).
+    """
+
+    def __init__(self, P: DiscreteProblem) -> None:
+        n = P.n
         k = np.arange(n)
-        iu = 7 * k                                       # du_k
-        il = 7 * k[:, None] + 1 + np.arange(3)           # lambda_{k+1}  (dynamics k)
-        ix = 7 * k[:, None] + 4 + np.arange(3)           # dx_{k+1}
-        inu = 7 * n + np.arange(2)                       # nu (terminal constraint)
+        self.m = m = 8 * n + 3
+        self.iw = np.r_[8 * k, 8 * n]                  # w_0 .. w_N
+        it = 8 * k + 1
+        il = 8 * k[:, None] + 2 + np.arange(3)
+        ix = 8 * k[:, None] + 5 + np.arange(3)         # dx_{k+1}
+        self.inu = 8 * n + 1 + np.arange(2)
+        self.ix_end = ix[-1][:2]
+        linear = P.u_interpolation == "linear"
+        if linear:
+            self.tie = np.zeros(n)
+            self.rep = None
+            self.bound_rows = self.iw
+        else:
+            s = P.j0
+            self.tie = np.r_[0.0, (np.diff(s) == 0).astype(float)]
+            first = np.flatnonzero(np.r_[True, np.diff(s) > 0])     # the first step of each sample
+            self.rep = first
+            self.bound_rows = self.iw[first]
+        iw0, iw1 = self.iw[:-1], self.iw[1:]
         rows, cols = [], []
 
         def add(r, c):
             r, c = np.broadcast_arrays(r, c)
             rows.append(r.ravel())
             cols.append(c.ravel())
-        # Blocks in the order the values are produced in gauss_newton_step.
-        add(iu, iu)                                                   # H_uu
-        add(iu[1:, None], ix[:-1])                                    # H_ux (du_k, dx_k), k >= 1
-        add(ix[:-1], iu[1:, None])                                    # its transpose
-        add(ix[:-1, :, None], ix[:-1, None, :])                       # H_xx (dx_k, dx_k), k = 1..N-1
-        add(iu[:, None], il)                                          # B_k^T lambda_{k+1}
-        add(il, iu[:, None])                                          # B_k du_k  (dynamics)
-        add(il[1:, :, None], ix[:-1, None, :])                        # A_k dx_k (dynamics k >= 1)
-        add(ix[:-1, None, :], il[1:, :, None])                        # A_k^T lambda_{k+1}
-        add(il, ix)                                                   # -dx_{k+1}
-        add(ix, il)                                                   # -lambda_{k+1}
-        add(inu, ix[-1][:2])                                          # E dx_N (E selects theta, theta_dot)
-        add(ix[-1][:2], inu)                                          # E^T nu
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        self._pattern = (rows, cols)
-        return self._pattern
+        # Order as the values are produced in `values`.
+        add(iw0, iw0); add(iw1, iw1); add(iw0, iw1); add(iw1, iw0)              # noqa: E702  H_ww
+        add(iw0[1:, None], ix[:-1]); add(ix[:-1], iw0[1:, None])                 # noqa: E702  H_wx, w_k
+        add(iw1[1:, None], ix[:-1]); add(ix[:-1], iw1[1:, None])                 # noqa: E702  H_wx, w_{k+1}
+        add(ix[:-1, :, None], ix[:-1, None, :])                                  # H_xx
+        add(self.iw, self.iw)                                                    # Levenberg
+        add(iw0[:, None], il); add(il, iw0[:, None])                             # noqa: E702  B0
+        add(iw1[:, None], il); add(il, iw1[:, None])                             # noqa: E702  B1
+        add(il[1:, :, None], ix[:-1, None, :]); add(ix[:-1, None, :], il[1:, :, None])   # noqa: E702  A
+        add(il, ix); add(ix, il)                                                 # noqa: E702  -I
+        add(self.inu, self.ix_end); add(self.ix_end, self.inu)                   # noqa: E702  E
+        add(it, iw0); add(iw0, it); add(it[1:], iw0[:-1]); add(iw0[:-1], it[1:]); add(it, it)  # noqa: E702 ties
+        add(self.inu, self.inu)                                                  # zero unless inactive
+        self.rows, self.cols = np.concatenate(rows), np.concatenate(cols)
+        self.band = int(np.max(np.abs(self.rows - self.cols)))
+        self.lin = (self.band + self.rows - self.cols) * m + self.cols
+        self.irhs_x = ix[:-1].ravel()
+        self.reg_w = P.weight if linear else np.r_[P.dt, 0.0]
+        self.dummy = None if linear else 8 * n     # w_N of a held control: an identity row
 
-    def gauss_newton_step(self, d: StepDerivatives, psi: np.ndarray, mu: float
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Solve the equality-constrained LQ subproblem of one Gauss-Newton SQP step.
-
-        ::
-
-            minimise   sum_k 1/2 |r_k + Cx_k dx_k + Cu_k du_k|^2 + mu dt_k du_k^2 / 2
-            subject to dx_{k+1} = A_k dx_k + B_k du_k,  dx_0 = 0,  E dx_N = -psi
-
-        Its KKT system is ordered stage by stage ``[du_k, lambda_{k+1}, dx_{k+1}]``,
-        then ``nu``, which makes it banded with 6 sub- and 6 super-diagonals; one
-        LAPACK ``gbsv`` solve (LU with partial pivoting, the system is indefinite)
-        costs ``O(N)``.
-
-        Returns
-        -------
-        du : ndarray, shape (N,)
-            Control step [rad/s^2].
-        dr : ndarray, shape (N, 4)
-            Predicted residual change ``Cx dx + Cu du``.
-        nu : ndarray, shape (2,)
-            Multiplier of the linearised terminal constraint.
-        """
-        n = self.n
-        rows, cols = self._kkt_pattern()
+    def values(self, P: DiscreteProblem, d: StepDerivatives, mu: float) -> tuple[np.ndarray, np.ndarray]:
         Cx, Cu, r, A, B = d.Cx, d.Cu, d.r, d.A, d.B
-        Huu = np.einsum("ki,ki->k", Cu, Cu) + mu * self.dt
-        Hux = np.einsum("ki,kia->ka", Cu, Cx)
-        Hxx = np.einsum("kia,kib->kab", Cx, Cx)
+        H00 = np.einsum("ki,ki->k", Cu[:, 0], Cu[:, 0])
+        H11 = np.einsum("ki,ki->k", Cu[:, 1], Cu[:, 1])
+        H01 = np.einsum("ki,ki->k", Cu[:, 0], Cu[:, 1])
+        Hw0x = np.einsum("ki,kia->ka", Cu[:, 0], Cx)[1:].ravel()
+        Hw1x = np.einsum("ki,kia->ka", Cu[:, 1], Cx)[1:].ravel()
+        Hxx = np.einsum("kia,kib->kab", Cx, Cx)[1:].ravel()
+        reg = mu * self.reg_w
+        if self.dummy is not None:
+            reg = reg.copy()
+            reg[-1] = 1.0
+        n = P.n
+        tie = self.tie
         vals = np.concatenate([
-            Huu, Hux[1:].ravel(), Hux[1:].ravel(), Hxx[1:].ravel(),
-            B.ravel(), B.ravel(), A[1:].ravel(), A[1:].ravel(),
-            np.full(3 * n, -1.0), np.full(3 * n, -1.0),
+            H00, H11, H01, H01, Hw0x, Hw0x, Hw1x, Hw1x, Hxx, reg,
+            B[:, 0].ravel(), B[:, 0].ravel(), B[:, 1].ravel(), B[:, 1].ravel(),
+            A[1:].ravel(), A[1:].ravel(), np.full(3 * n, -1.0), np.full(3 * n, -1.0),
             np.ones(2), np.ones(2),
+            tie, tie, -tie[1:], -tie[1:], 1.0 - tie, np.zeros(2),
         ])
-        m = 7 * n + 2
-        band = 6
-        ab = np.zeros((2 * band + 1, m))
-        ab[band + rows - cols, cols] = vals
-        rhs = np.zeros(m)
-        rhs[7 * np.arange(n)] = -np.einsum("ki,ki->k", Cu, r)
-        gx = np.einsum("ki,kia->ka", r, Cx)
-        rhs[(7 * np.arange(n - 1)[:, None] + 4 + np.arange(3)).ravel()] = -gx[1:].ravel()
-        rhs[7 * n:] = -psi
-        sol = solve_banded((band, band), ab, rhs, overwrite_ab=True, overwrite_b=True,
-                           check_finite=False)
-        du = sol[7 * np.arange(n)]
-        dx = np.zeros((n, 3))
-        dx[1:] = sol[(7 * np.arange(n - 1)[:, None] + 4 + np.arange(3))]
-        dr = np.einsum("kia,ka->ki", Cx, dx) + Cu * du[:, None]
-        return du, dr, sol[7 * n:]
+        rhs = np.zeros(self.m)
+        gw = np.einsum("kji,ki->kj", Cu, r)
+        rhs[self.iw[:-1]] -= gw[:, 0]
+        rhs[self.iw[1:]] -= gw[:, 1]
+        rhs[self.irhs_x] = -np.einsum("ki,kia->ka", r, Cx)[1:].ravel()
+        return vals, rhs
+
+    def _matrix(self, vals: np.ndarray) -> np.ndarray:
+        b = self.band
+        return np.bincount(self.lin, weights=vals, minlength=(2 * b + 1) * self.m).reshape(2 * b + 1, self.m)
+
+    def _replace_rows(self, ab: np.ndarray, rows: np.ndarray) -> None:
+        """Make ``rows`` identity rows of the band matrix ``ab``."""
+        if rows.size == 0:
+            return
+        b = self.band
+        offs = np.arange(-b, b + 1)
+        c = rows[:, None] + offs[None, :]
+        ok = (c >= 0) & (c < self.m)
+        ab[(b - offs)[None, :].repeat(rows.size, 0)[ok], c[ok]] = 0.0
+        ab[b, rows] = 1.0
+
+    def solve(self, vals, rhs, active: ActiveSet, p, psi, P: DiscreteProblem) -> np.ndarray:
+        ab = self._matrix(vals)
+        rhs = rhs.copy()
+        bnd = np.array(active.bounds)
+        on = np.flatnonzero(bnd)
+        if on.size:
+            rows = self.bound_rows[on]
+            self._replace_rows(ab, rows)
+            rhs[rows] = bnd[on] * P.u_max - p[on]
+        for i in range(2):
+            held = P.lo[i] == P.hi[i] or active.term[i] != 0
+            if held:
+                bound = P.lo[i] if (P.lo[i] == P.hi[i] or active.term[i] < 0) else P.hi[i]
+                rhs[self.inu[i]] = bound - psi[i]
+            else:
+                self._replace_rows(ab, self.inu[i:i + 1])
+                rhs[self.inu[i]] = 0.0
+        return solve_banded((self.band, self.band), ab, rhs, overwrite_ab=True, overwrite_b=True,
+                            check_finite=False)
+
+    def bound_multipliers(self, vals, rhs, sol, active: ActiveSet) -> np.ndarray:
+        """Multipliers of the held control bounds (convention ``grad + mult = 0``): the residual of
+        their dropped stationarity rows. For a held control that row stands for the whole sample:
+        the sample's other rows are solved exactly and its ties cancel in the sum."""
+        on = np.flatnonzero(np.array(active.bounds))
+        mult = np.zeros(len(active.bounds))
+        if on.size:
+            rows = self.bound_rows[on]
+            sel = np.isin(self.rows, rows)
+            Ksol = np.bincount(self.rows[sel], weights=vals[sel] * sol[self.cols[sel]], minlength=self.m)
+            mult[on] = rhs[rows] - Ksol[rows]
+        return mult
 
 
-# ---------------------------------------------------------------------------
-# Solvers
 # ---------------------------------------------------------------------------
 # What both solvers share: an evaluated iterate, the stopping test, the line search
 # ---------------------------------------------------------------------------
@@ -365,14 +669,15 @@ class Iterate:
         return float(self.run.cost)
 
 
-def evaluate(problem: DiscreteProblem, u: np.ndarray, run: RK4Result | None = None) -> Iterate:
+def evaluate(problem: DiscreteProblem, u: np.ndarray, run: RK4Result | None = None,
+             tol: float = DEFAULT_TOL) -> Iterate:
     """Alg. I steps 1-2 and the stopping quantities of step 4 at the control ``u``."""
     run = problem.rollout(u) if run is None else run
     d = problem.derivatives(run)
     _, grad = problem.costates(d)
     psi_u = problem.influence(d)
     psi = problem.psi(run)
-    return Iterate(u, run, d, grad, psi_u, psi, problem.stopping_values(grad, psi_u, psi))
+    return Iterate(u, run, d, grad, psi_u, psi, problem.stopping_values(u, grad, psi_u, psi, tol))
 
 
 def _try_rollout(problem: DiscreteProblem, u: np.ndarray) -> RK4Result | None:
@@ -392,12 +697,10 @@ def converged(x: Iterate, tol: float) -> bool:
     return x.stop["psi_norm"] <= tol and x.stop["projected_gradient"] <= tol
 
 
-
-
 def backtrack(problem: DiscreteProblem, x: Iterate, trial: Callable[[float], np.ndarray], *, alpha: float,
               slope: float, rho: float, armijo: float = 1e-4, halvings: int = 40
               ) -> tuple[float, np.ndarray, RK4Result] | None:
-    """Armijo backtracking on the merit ``J + rho |psi|_1``, shared by both solvers.
+    """Armijo backtracking on the merit ``J + rho |violation(psi)|_1``, shared by both solvers.
 
     ``trial(alpha)`` is the control tried at step length ``alpha``; ``slope`` is the
     merit's directional derivative at ``alpha = 0`` (only its negative part is used).
@@ -409,12 +712,12 @@ def backtrack(problem: DiscreteProblem, x: Iterate, trial: Callable[[float], np.
     (alpha, u, run) of the accepted step, or ``None`` when halving ``halvings`` times
     found no decrease (round-off level: the iterate cannot be improved).
     """
-    merit0 = x.cost + rho * float(np.sum(np.abs(x.psi)))
+    merit0 = x.cost + rho * float(np.sum(problem.violation(x.psi)))
     for _ in range(halvings):
         u = trial(alpha)
         run = _try_rollout(problem, u)
         if run is not None:
-            merit = run.cost + rho * float(np.sum(np.abs(problem.psi(run))))
+            merit = run.cost + rho * float(np.sum(problem.violation(problem.psi(run))))
             if merit < merit0 and merit <= merit0 + armijo * alpha * min(slope, 0.0):
                 return alpha, u, run
         alpha *= 0.5

@@ -62,8 +62,9 @@ class OptimalResult:
     @property
     def u_steps(self) -> np.ndarray:
         """The control as one value per grid step [rad/s^2], for consumers that hold a command over
-        each step: the trajectory's ``u`` without its last node."""
-        return np.asarray(self.trajectory.u[:-1], dtype=float)
+        each step: the held value, or the step mean of a piecewise-linear ``u``."""
+        u = np.asarray(self.trajectory.u, dtype=float)
+        return 0.5 * (u[:-1] + u[1:]) if self.trajectory.u_interpolation == "linear" else u[:-1]
 
     def solver_info(self) -> dict[str, Any]:
         """JSON-ready summary: method, iterations, converged, message, wall_s, cost, stopping values."""
