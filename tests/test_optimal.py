@@ -153,14 +153,14 @@ def test_mid_chord_axis_is_nearly_singular_but_both_solvers_agree(solved):
     assert tight.cost == pytest.approx(newton.cost, rel=5e-2)
 
 
-def test_optimum_converges_under_grid_refinement():
-    pl = plant(1.25, 3.0, 0.25)
-    # J* of the held (zero-order-hold) control converges at second order in the step.
-    J = [solve_optimal(pl, n_steps=n, tol=1e-10, u_interpolation="previous").cost for n in (250, 500, 1000, 2000)]
-    diffs = np.abs(np.diff(J))
-    assert np.all(diffs[1:] < 0.35 * diffs[:-1])
-    assert diffs[-1] < 0.1 * J[-1]
-    assert np.all(np.diff(J) < 0)
+def test_piecewise_linear_optimum_is_the_continuous_one_held_is_biased_high():
+    pl = plant(0.5, 1.0, 0.25)      # W = 1c: where the held control's added-mass ripple costs most
+    J1000 = solve_optimal(pl, n_steps=1000, tol=1e-10).cost
+    J8000 = solve_optimal(pl, n_steps=8000, tol=1e-10).cost
+    assert abs(J1000 / J8000 - 1) < 2e-4
+    held = [solve_optimal(pl, n_steps=n, tol=1e-10, u_interpolation="previous").cost for n in (500, 1000)]
+    assert held[1] > 1.05 * J8000                       # the held optimum is a biased bound ...
+    assert (held[0] - J8000) > 3.0 * (held[1] - J8000)  # ... converging only about as h^2
 
 
 def test_features_of_the_paper(solved):
@@ -260,5 +260,141 @@ def test_optimal_controller_refuses_an_unconverged_solve():
     pl = plant(1.25, 3.0)
     ctrl = OptimalController(method="newton", tol=1e-300)
     with pytest.raises(NotConverged) as exc:
-        ctrl.setup(pl, time_grid(pl, 60))
+        ctrl.setup(pl, time_grid(pl, 20))
     assert isinstance(exc.value.result, OptimalResult) and not exc.value.result.converged
+
+
+def test_cli_problem_options(tmp_path):
+    path = tmp_path / "box.json"
+    rc = cli.main(["optimize", "--steps", "150", "--terminal-tol", "1e-3,2e-3", "--u-max", "2.5",
+                   "--sample-rate", "40", "--json", str(path)])
+    assert rc == 0
+    d = json.loads(path.read_text())
+    assert d["u_interpolation"] == "previous" and "held" in d["units"]["u"]
+    assert d["solver"]["converged"] is True and d["solver"]["active_bounds"] > 0
+    assert max(abs(v) for v in d["u"]) <= 2.5 + 1e-12
+    assert abs(d["terminal_error"][0]) <= 1e-3 + 1e-9 and abs(d["terminal_error"][1]) <= 2e-3 + 1e-9
+    tr = Trajectory.from_dict(d)
+    # Every switching instant is a node: replayed held per step on the stored nodes, the cost is the same.
+    from gustctl.optimal.problem import grid_from_nodes
+    replay = simulate(plant(), tr.u[:-1], grid=grid_from_nodes(plant(), tr.t))
+    assert replay.cost == pytest.approx(tr.cost, rel=1e-12)
+    assert cli.main(["optimize", "--steps", "100", "--terminal-target", "0.01,0", "--json", str(path)]) == 0
+    assert json.loads(path.read_text())["terminal_error"] == pytest.approx([0.01, 0.0], abs=1e-9)
+
+
+@pytest.mark.parametrize("argv", [["--terminal", "free", "--terminal-tol", "1e-3"], ["--terminal-tol", "a"],
+                                  ["--terminal-tol", "-1"], ["--terminal-target", "1"], ["--u-max", "0"],
+                                  ["--sample-rate", "-5"], ["--method", "bryson-ho", "--u-max", "1"],
+                                  ["--method", "bryson-ho", "--terminal", "free"]])
+def test_cli_bad_problem_options_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(cli.main(["optimize", "--steps", "50", *argv]))
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "error" in err and err.count("\n") == 1
+
+
+# ---- the problem family: terminal sets and actuator bounds ----------------------------------
+@pytest.fixture(scope="module")
+def family():
+    pl = plant(1.25, 3.0, 0.25)
+    grid = time_grid(pl, 200)
+    fixed = solve_optimal(pl, grid)
+    free = solve_optimal(pl, grid, terminal="free")
+    return pl, grid, fixed, free
+
+
+def test_terminal_tolerance_interpolates_between_fixed_and_free(family):
+    from gustctl.optimal import Terminal
+    pl, grid, fixed, free = family
+    eps = [0.0, 1e-4, 1e-3, 1e-2, 10.0]
+    J = []
+    for e in eps:
+        r = solve_optimal(pl, grid, terminal=Terminal.tolerance(e, e))
+        assert r.converged
+        assert np.all(np.abs(r.trajectory.terminal_error) <= e + 1e-9)
+        J.append(r.cost)
+    assert np.all(np.diff(J) <= 1e-8 * np.array(J[1:]))
+    assert J[0] == pytest.approx(fixed.cost, rel=1e-9)
+    assert J[-1] == pytest.approx(free.cost, rel=1e-6)
+    assert free.cost < 0.05 * fixed.cost      # at N = 200; about 5e-5 of it at N = 1000
+    target = solve_optimal(pl, grid, terminal=Terminal.target(*free.trajectory.terminal_error))
+    assert target.cost == pytest.approx(free.cost, rel=1e-6)   # the free end, imposed, is optimal
+
+
+def test_actuator_bound_is_met_exactly_and_costs_more_as_it_shrinks(family):
+    pl, grid, fixed, _ = family
+    peak = np.abs(fixed.u).max()
+    J = [fixed.cost]
+    for frac in (0.9, 0.7, 0.5):
+        r = solve_optimal(pl, grid, u_max=frac * peak)
+        assert r.converged, r.message
+        assert np.abs(r.u).max() <= frac * peak * (1 + 1e-12)
+        assert np.all(np.abs(r.trajectory.terminal_error) < 1e-9)
+        on = np.abs(r.u) >= frac * peak * (1 - 1e-12)
+        assert r.stopping["active_bounds"] == on.sum() > 0
+        assert on[np.argmax(np.abs(fixed.u))]                       # active where the unbounded u peaks
+        J.append(r.cost)
+    assert np.all(np.diff(J) > 0)
+
+
+def test_kkt_conditions_hold_at_a_bounded_tolerance_optimum(family):
+    # Independently of the solver's own test: exact gradient (checked against finite differences
+    # above), least-squares multipliers, complementarity and multiplier signs.
+    from gustctl.optimal import Terminal
+    pl, grid, fixed, _ = family
+    u_max = 0.7 * np.abs(fixed.u).max()
+    term = Terminal.tolerance(2e-3, 1e-3)
+    r = solve_optimal(pl, grid, u_max=u_max, terminal=term, tol=1e-12)
+    P = DiscreteProblem(pl, grid, terminal=term, u_max=u_max)
+    run = P.rollout(r.u)
+    d = P.derivatives(run)
+    _, grad = P.costates(d)
+    G = P.influence(d)
+    psi = P.psi(run)
+    upper, lower = r.u >= u_max * (1 - 1e-12), r.u <= -u_max * (1 - 1e-12)
+    free = ~(upper | lower)
+    t_act = np.flatnonzero(np.abs(np.abs(psi) - np.array([2e-3, 1e-3])) < 1e-10)
+    nu = np.zeros(2)
+    nu[t_act] = np.linalg.lstsq(G[free][:, t_act], -grad[free], rcond=None)[0]
+    stat = grad + G @ nu                                        # = -bound multipliers
+    # sum w (H_u + nu R^T f_u)^2 with H_u = grad / w: the paper's projected-gradient norm, on the free controls
+    assert np.sum(stat[free] ** 2 / P.weight[free]) < 1e-11 < np.sum(grad ** 2 / P.weight)
+    assert np.all(-stat[upper] >= 0) and np.all(-stat[lower] <= 0)          # dual feasibility
+    assert np.all(np.sign(psi[t_act]) * nu[t_act] >= 0)
+    inactive = np.setdiff1d([0, 1], t_act)
+    assert np.all(np.abs(psi[inactive]) < np.array([2e-3, 1e-3])[inactive])  # complementarity
+    assert r.stopping["projected_gradient"] < 1e-12
+
+
+def test_sampled_optimum_replays_exactly_and_lies_above_the_continuous_one(family):
+    pl, grid, fixed, _ = family
+    r = solve_optimal(pl, grid, sample_rate=25.0)
+    assert r.converged and r.trajectory.u_interpolation == "previous"
+    t = r.trajectory.t
+    instants = np.arange(0, t[-1], 1 / 25.0)
+    assert np.all(np.min(np.abs(t[:, None] - instants[None, :]), axis=0) < 1e-12)
+    switches = t[:-1][np.r_[True, np.diff(r.trajectory.u[:-1]) != 0]]
+    assert np.all(np.min(np.abs(switches[:, None] - instants[None, :]), axis=1) < 1e-12)
+    assert r.u.size == instants.size
+    assert r.cost > fixed.cost
+
+
+def test_bryson_ho_refuses_what_alg_1_does_not_cover(family):
+    pl, grid, _, _ = family
+    for kw in ({"terminal": "free"}, {"u_max": 1.0}):
+        with pytest.raises(ValueError, match="bryson-ho"):
+            solve_optimal(pl, grid, method="bryson-ho", **kw)
+    r = solve_optimal(pl, grid, method="bryson-ho", sample_rate=25.0, tol=1e-11)
+    assert r.cost == pytest.approx(solve_optimal(pl, grid, sample_rate=25.0).cost, rel=1e-3)
+
+
+def test_trajectory_json_declares_the_interpolation(tmp_path, family):
+    _, _, fixed, _ = family
+    d = fixed.trajectory.to_dict()
+    assert d["u_interpolation"] == "linear" and "linear" in d["units"]["u"]
+    back = Trajectory.from_dict(json.loads(json.dumps(d)))
+    assert back.u_interpolation == "linear"
+    with pytest.raises(ValueError, match="u_interpolation"):
+        Trajectory.from_dict({**d, "u_interpolation": "cubic"})

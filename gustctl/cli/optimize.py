@@ -5,27 +5,71 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..optimal import DEFAULT_TOL, METHODS, solve_optimal
+from ..optimal import DEFAULT_TOL, METHODS, Terminal, solve_optimal
 from ..simulation import time_grid
 from . import EXIT_NOT_CONVERGED, EXIT_OK, UsageError
-from .types import integer, number
 from .case import add_case_options, case_meta, plant_from_args, print_summary
+from .types import integer, number
 
 __all__ = ["add_parser", "run"]
 
 
+def _pair(text: str, name: str, n_min: int) -> list[float]:
+    parts = text.split(",")
+    try:
+        vals = [float(v) for v in parts]
+    except ValueError:
+        raise UsageError(f"{name} must be {'one or two' if n_min == 1 else 'two'} comma-separated numbers, "
+                         f"got {text!r}") from None
+    if not n_min <= len(vals) <= 2:
+        raise UsageError(f"{name} must be {'one or two' if n_min == 1 else 'two'} comma-separated numbers, "
+                         f"got {text!r}")
+    return vals
+
+
+def _terminal(args: argparse.Namespace) -> Terminal | str:
+    given = [o for o, v in (("--terminal", args.terminal), ("--terminal-tol", args.terminal_tol),
+                            ("--terminal-target", args.terminal_target)) if v is not None]
+    if len(given) > 1:
+        raise UsageError(f"give at most one of --terminal, --terminal-tol, --terminal-target, got {' and '.join(given)}")
+    try:
+        if args.terminal_tol is not None:
+            return Terminal.tolerance(*_pair(args.terminal_tol, "--terminal-tol", 1))
+        if args.terminal_target is not None:
+            return Terminal.target(*_pair(args.terminal_target, "--terminal-target", 2))
+    except ValueError as exc:
+        raise UsageError(f"{given[0]}: {exc}") from None
+    return args.terminal or "fixed"
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("optimize", help="optimal open-loop pitching through a gust",
-                       description="Solve the optimal-control problem of the spec (minimise "
-                       "1/2 int (C_L - C_L,ref)^2 dt with theta(tf) = theta_ref, theta_dot(tf) = 0) "
-                       "on the RK4 grid, and print a summary or write the optimal trajectory as JSON. "
-                       "Exit status 3 if the solver did not converge.",
+                       description="Solve the optimal-control problem (minimise 1/2 int (C_L - C_L,ref)^2 dt, "
+                       "by default with theta(tf) = theta_ref, theta_dot(tf) = 0 and u piecewise linear "
+                       "between the grid nodes) on the RK4 grid, and print a summary or write the optimal "
+                       "trajectory as JSON. Exit status 3 if the solver did not converge.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_case_options(p)
+    g = p.add_argument_group("problem")
+    g.add_argument("--terminal", choices=["fixed", "free"], default=None,
+                   help="terminal condition: the paper's fixed theta(tf) = theta_ref, theta_dot(tf) = 0 "
+                   "(default), or free")
+    g.add_argument("--terminal-tol", metavar="EPS_THETA[,EPS_OMEGA]", default=None,
+                   help="terminal tolerance box |theta(tf) - theta_ref| <= EPS_THETA [rad] and "
+                   "|theta_dot(tf)| <= EPS_OMEGA [rad/s] (theta_dot(tf) free if EPS_OMEGA is not given)")
+    g.add_argument("--terminal-target", metavar="D_THETA,OMEGA", default=None,
+                   help="terminal target theta(tf) - theta_ref = D_THETA [rad], theta_dot(tf) = OMEGA [rad/s]")
+    g.add_argument("--u-max", type=number(gt=0), default=None, metavar="U",
+                   help="actuator bound |u| <= U [rad/s^2] (default: none)")
+    g.add_argument("--sample-rate", type=number(gt=0), default=None, metavar="HZ",
+                   help="sampled actuator: u held over each sample period 1/HZ [s] (default: u piecewise "
+                   "linear between the grid nodes)")
     p.add_argument("--method", default="newton", choices=list(METHODS),
-                   help="solver: the paper's Bryson-Ho gradient method or Gauss-Newton SQP")
+                   help="solver: Gauss-Newton SQP, or the paper's Bryson-Ho gradient method (fixed "
+                   "terminal, no bound)")
     p.add_argument("--tol", type=number(gt=0), default=DEFAULT_TOL,
-                   help="stopping tolerance on |psi| and I_JJ - I_psiJ I_psipsi^-1 I_psiJ")
+                   help="stopping tolerance on the terminal violation and the projected gradient "
+                   "I_JJ - I_psiJ I_psipsi^-1 I_psiJ")
     p.add_argument("--max-iter", type=integer(ge=1), default=None, metavar="N",
                    help="iteration limit (default: 50 for newton, 2000 for bryson-ho)")
     p.add_argument("--json", metavar="PATH",
@@ -35,9 +79,11 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     plant = plant_from_args(args)
+    terminal = _terminal(args)
     grid = time_grid(plant, args.steps)
     try:
-        res = solve_optimal(plant, grid, method=args.method, tol=args.tol, max_iter=args.max_iter)
+        res = solve_optimal(plant, grid, method=args.method, tol=args.tol, max_iter=args.max_iter,
+                            terminal=terminal, u_max=args.u_max, sample_rate=args.sample_rate)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     traj = res.trajectory
@@ -47,14 +93,16 @@ def run(args: argparse.Namespace) -> int:
         traj.to_json(args.json, extra={"solver": solver})
     else:
         print_summary(traj, f"gustctl optimize: GR {plant.gust.gust_ratio:g}, W {args.gust_width:g}c, "
-                      f"x_C {args.pitch_axis:g}c, {plant.gust.name}, {args.steps} steps", file=sys.stdout)
+                      f"x_C {args.pitch_axis:g}c, {plant.gust.name}, {traj.n_steps} steps, "
+                      f"u {traj.u_interpolation}", file=sys.stdout)
         print(f"  solver         {res.method}: {res.iterations} iterations, "
               f"{'converged' if res.converged else 'NOT converged'}, {res.wall_s:.3g} s, "
-              f"|psi| {res.stopping['psi_norm']:.2e}, "
-              f"I_JJ - I_psiJ I_psipsi^-1 I_psiJ {res.stopping['projected_gradient']:.2e} (tol {args.tol:g})")
+              f"terminal violation {res.stopping['psi_norm']:.2e}, projected gradient "
+              f"{res.stopping['projected_gradient']:.2e} (tol {args.tol:g}), "
+              f"{res.stopping.get('active_bounds', 0)} controls on the bound")
     if not res.converged:
         print(f"gustctl optimize: {res.method} did not converge in {res.iterations} iterations "
-              f"(|psi| {res.stopping['psi_norm']:.2e}, projected gradient "
+              f"({res.message}; terminal violation {res.stopping['psi_norm']:.2e}, projected gradient "
               f"{res.stopping['projected_gradient']:.2e}, tol {args.tol:g})", file=sys.stderr)
         return EXIT_NOT_CONVERGED
     return EXIT_OK

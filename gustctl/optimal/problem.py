@@ -81,10 +81,11 @@ class Terminal:
         return cls("free", (-math.inf, -math.inf), (math.inf, math.inf))
 
     @classmethod
-    def tolerance(cls, eps_theta: float, eps_omega: float = 0.0) -> "Terminal":
-        """``|theta(tf) - theta_ref| <= eps_theta`` [rad], ``|theta_dot(tf)| <= eps_omega`` [rad/s]."""
+    def tolerance(cls, eps_theta: float, eps_omega: float | None = None) -> "Terminal":
+        """``|theta(tf) - theta_ref| <= eps_theta`` [rad], ``|theta_dot(tf)| <= eps_omega`` [rad/s]
+        (``eps_omega=None``: ``theta_dot(tf)`` free)."""
         e0 = check_range("eps_theta", eps_theta, ge=0)
-        e1 = check_range("eps_omega", eps_omega, ge=0)
+        e1 = math.inf if eps_omega is None else check_range("eps_omega", eps_omega, ge=0)
         return cls("tolerance", (-e0, -e1), (e0, e1))
 
     @classmethod

@@ -70,7 +70,7 @@ class OptimalResult:
         """JSON-ready summary: method, iterations, converged, message, wall_s, cost, stopping values."""
         return {"method": self.method, "iterations": int(self.iterations), "converged": bool(self.converged),
                 "message": self.message, "wall_s": float(self.wall_s), "cost": self.cost,
-                **{k: float(v) for k, v in self.stopping.items()}}
+                **{k: (int(v) if isinstance(v, (int, np.integer)) else float(v)) for k, v in self.stopping.items()}}
 
     def __repr__(self) -> str:
         state = "converged" if self.converged else "NOT converged"
