@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
-from scipy.linalg import solve_banded
+from scipy.linalg.lapack import dgbsv
 
 from ..plant import Plant, mgk_jacobians, mgk_terms
 from ..simulation import RK4Result, TimeGrid, rk4_run
@@ -243,6 +243,7 @@ class DiscreteProblem:
         self._sqrt_w = np.sqrt(self.dt[:, None] * _STAGE_WEIGHTS / 6.0)   # (N, 4)
         self._influence: np.ndarray | None = None
         self._kkt: _KKTPattern | None = None
+        self._runs: list[tuple[bytes, RK4Result]] = []
 
     @property
     def n_controls(self) -> int:
@@ -255,9 +256,18 @@ class DiscreteProblem:
 
     # ---- evaluation -----------------------------------------------------------
     def rollout(self, p: np.ndarray) -> RK4Result:
-        """Forward state solve (Alg. I step 1) with the stage states kept."""
-        return rk4_run(self.plant, self.grid, self.x0, u_steps=self.expand(p), store_stages=True,
-                       u_interpolation=self.u_interpolation)
+        """Forward state solve (Alg. I step 1) with the stage states kept.
+
+        The last few controls' runs are remembered (the solvers and :func:`solve_optimal`
+        ask again for the run of an iterate they have already simulated)."""
+        key = np.asarray(p, dtype=float).tobytes()
+        for k, run in self._runs:
+            if k == key:
+                return run
+        run = rk4_run(self.plant, self.grid, self.x0, u_steps=self.expand(p), store_stages=True,
+                      u_interpolation=self.u_interpolation)
+        self._runs = [(key, run), *self._runs[:2]]
+        return run
 
     def psi(self, run: RK4Result) -> np.ndarray:
         """``[theta_N - theta_ref, theta_dot_N]`` [rad, rad/s] (Eq. 27)."""
@@ -346,21 +356,16 @@ class DiscreteProblem:
     def influence(self, d: StepDerivatives) -> np.ndarray:
         """``dpsi/dp``, shape (n_controls, 2), from the influence equation (20).
 
-        ``R_N = E^T``, ``R_k = A_k^T R_{k+1}``. Because the rows of ``A_k`` for theta
-        and theta_dot are the exact double-integrator rows, ``R`` does not depend on
-        the iterate; it is computed once and cached.
+        ``R_N = E^T``, ``R_k = A_k^T R_{k+1}``. The theta and theta_dot rows of ``A_k``
+        are the exact double-integrator rows ``[[1, h_k, 0], [0, 1, 0]]``, so ``R_k``
+        is ``[[1, 0], [t_f - t_k, 1], [0, 0]]`` at every iterate: ``theta_N`` gains
+        ``(t_f - t_{k+1})`` per unit of ``theta_dot_{k+1}``. Computed once and cached.
         """
         if self._influence is None:
-            At = d.A.tolist()
-            n = self.n
-            R = np.zeros((n + 1, 3, 2))
-            Rk = self.E.T.copy()
-            R[n] = Rk
-            for k in range(n - 1, -1, -1):
-                Rk = np.asarray(At[k]).T @ Rk
-                R[k] = Rk
-            per = np.einsum("kja,kai->kji", d.B, R[1:])          # (N, 2 inputs, 2 components)
-            self._influence = np.column_stack([self.to_controls(per[:, :, i]) for i in range(2)])
+            lever = (self.grid.t[-1] - self.grid.t[1:])[:, None]         # t_f - t_{k+1}
+            d_theta = d.B[:, :, 0] + lever * d.B[:, :, 1]
+            d_omega = d.B[:, :, 1]
+            self._influence = np.column_stack([self.to_controls(d_theta), self.to_controls(d_omega)])
         return self._influence
 
     def linear_response(self, d: StepDerivatives, dp: np.ndarray) -> np.ndarray:
@@ -602,8 +607,11 @@ class _KKTPattern:
         return vals, rhs
 
     def _matrix(self, vals: np.ndarray) -> np.ndarray:
+        """The band matrix in LAPACK ``gbsv`` storage: ``band`` spare rows on top for the LU's fill-in."""
         b = self.band
-        return np.bincount(self.lin, weights=vals, minlength=(2 * b + 1) * self.m).reshape(2 * b + 1, self.m)
+        full = np.zeros((3 * b + 1, self.m))
+        full[b:] = np.bincount(self.lin, weights=vals, minlength=(2 * b + 1) * self.m).reshape(2 * b + 1, self.m)
+        return full
 
     def _replace_rows(self, ab: np.ndarray, rows: np.ndarray) -> None:
         """Make ``rows`` identity rows of the band matrix ``ab``."""
@@ -613,8 +621,8 @@ class _KKTPattern:
         offs = np.arange(-b, b + 1)
         c = rows[:, None] + offs[None, :]
         ok = (c >= 0) & (c < self.m)
-        ab[(b - offs)[None, :].repeat(rows.size, 0)[ok], c[ok]] = 0.0
-        ab[b, rows] = 1.0
+        ab[(2 * b - offs)[None, :].repeat(rows.size, 0)[ok], c[ok]] = 0.0
+        ab[2 * b, rows] = 1.0
 
     def solve(self, vals, rhs, active: ActiveSet, p, psi, P: DiscreteProblem) -> np.ndarray:
         ab = self._matrix(vals)
@@ -633,8 +641,10 @@ class _KKTPattern:
             else:
                 self._replace_rows(ab, self.inu[i:i + 1])
                 rhs[self.inu[i]] = 0.0
-        return solve_banded((self.band, self.band), ab, rhs, overwrite_ab=True, overwrite_b=True,
-                            check_finite=False)
+        _, _, sol, info = dgbsv(self.band, self.band, ab, rhs, overwrite_ab=True, overwrite_b=True)
+        if info > 0:                     # singular: let the caller raise the regularisation
+            return np.full(self.m, np.nan)
+        return sol
 
     def bound_multipliers(self, vals, rhs, sol, active: ActiveSet) -> np.ndarray:
         """Multipliers of the held control bounds (convention ``grad + mult = 0``): the residual of
