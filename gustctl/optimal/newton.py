@@ -11,8 +11,8 @@ __all__ = ["newton"]
 
 
 def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL, max_iter: int = 50,
-           mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6, armijo: float = 1e-4
-           ) -> OptimalResult:
+           rtol: float = 1e-6, mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6,
+           armijo: float = 1e-4) -> OptimalResult:
     """Gauss-Newton SQP with Levenberg regularisation; inequalities met exactly by an active set.
 
     Why this method: the cost is a sum of squares of the stage lift errors,
@@ -42,6 +42,10 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     tol : float
         Tolerance on the terminal violation and on the projected-gradient norm
         (:meth:`DiscreteProblem.stopping_values`).
+    rtol : float
+        Also required to stop: the next step's predicted decrease of the merit is at most
+        ``rtol J``. The paper's absolute test alone stops early when ``J*`` is small
+        (GR 0.25, or a mid-chord axis: ``J*`` 1e-6 to 1e-5 s, a few 1e-4 above the optimum).
     max_iter : int
     mu0, mu_min, mu_max : float
         Initial, smallest and largest Levenberg weight.
@@ -64,11 +68,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     done = False
     message = f"iteration limit {max_iter} reached"
     for it in range(max_iter + 1):
-        if converged(x, tol):
-            done, message = True, "stopping test met"
-            record(history, it, x, step=0.0, mu=mu, active_bounds=x.stop["active_bounds"])
-            break
-        if it == max_iter:
+        if it == max_iter and not converged(x, tol):
             record(history, it, x, step=0.0, mu=mu, active_bounds=x.stop["active_bounds"])
             break
         step = None
@@ -81,12 +81,18 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
             rho = 2.0 * float(np.max(np.abs(nu))) + 1.0
             # Directional derivative of the merit along the step (the constraints are linear in u).
             slope = float(x.grad @ du) - rho * float(np.sum(problem.violation(x.psi)))
+            if converged(x, tol) and -slope <= rtol * x.cost:
+                break                    # KKT met and the next step would not change J either
             u_cur = x.u
             step = backtrack(problem, x, lambda a: u_cur + a * du, alpha=1.0, slope=slope, rho=rho,
                              armijo=armijo, halvings=30)
             if step is not None:
                 break
             mu = min(mu * 100.0, mu_max)
+        if step is None and converged(x, tol):
+            done, message = True, "stopping test met"
+            record(history, it, x, step=0.0, mu=mu, active_bounds=x.stop["active_bounds"])
+            break
         record(history, it, x, step=step[0] if step is not None else 0.0, mu=mu,
                active_bounds=x.stop["active_bounds"])
         if step is None:
