@@ -7,9 +7,11 @@ so a control found by them reproduces its cost exactly when simulated.
 Discretisation
 --------------
 The grid has ``N`` steps on ``[t0, tf]``, piecewise uniform with nodes at the gust
-events (see :class:`TimeGrid`). An open-loop control is a
-sequence of ``N`` values held constant over each step (zero-order hold), the
-natural input of a sampled actuator and of a direct transcription. A feedback
+events (see :class:`TimeGrid`). An open-loop control is either a
+sequence of ``N`` values held constant over each step (zero-order hold, the
+natural input of a sampled actuator), or ``N + 1`` node values played piecewise
+linearly (``u_interpolation="linear"``: the stages see the node values and their
+mean, which removes the added-mass ripple a held control puts into C_L). A feedback
 law ``u = law(t, x)`` is evaluated at every Runge-Kutta stage (continuous
 feedback), which keeps the scheme 4th-order for smooth closed loops. The cost
 ``J = 1/2 int (C_L - C_L,ref)^2 dt`` is integrated as an extra state by the same
