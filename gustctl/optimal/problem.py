@@ -142,8 +142,9 @@ def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[Time
         raise ValueError(f"sample_rate {rate:g} Hz gives {n_samples} samples on the horizon; at most 200000")
     instants = t0 + period * np.arange(n_samples)
     step = np.interp(t, 0.5 * (t[:-1] + t[1:]), grid.dt)
-    nearest = np.abs(t[:, None] - instants[None, :]).min(axis=1) if n_samples * t.size < 5e7 else \
-        np.abs(t - instants[np.clip(np.searchsorted(instants, t), 0, n_samples - 1)])
+    j = np.searchsorted(instants, t)
+    nearest = np.minimum(np.abs(t - instants[np.clip(j, 0, n_samples - 1)]),
+                         np.abs(t - instants[np.clip(j - 1, 0, n_samples - 1)]))
     keep = nearest >= step / 3.0
     keep[-1] = True
     nodes = np.unique(np.concatenate([t[keep], instants]))
