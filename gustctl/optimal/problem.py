@@ -45,8 +45,8 @@ from ..plant import Plant, mgk_jacobians, mgk_terms
 from ..simulation import RK4Result, TimeGrid, rk4_run
 from ..validation import check_range
 
-__all__ = ["DiscreteProblem", "Terminal", "StepDerivatives", "Iterate", "evaluate", "backtrack", "converged",
-           "record", "sampled_grid", "DEFAULT_TOL"]
+__all__ = ["DiscreteProblem", "Terminal", "ActiveSet", "StepDerivatives", "Iterate", "evaluate", "backtrack",
+           "converged", "record", "sampled_grid", "grid_from_nodes", "DEFAULT_TOL"]
 
 #: The paper's stopping tolerance for Alg. I (on |psi| and on I_JJ - I_psiJ I_psipsi^-1 I_psiJ).
 DEFAULT_TOL = 5e-8
@@ -434,7 +434,7 @@ class DiscreteProblem:
 
     # ---- the Gauss-Newton / SQP subproblem ---------------------------------------
     def gauss_newton_step(self, d: StepDerivatives, p: np.ndarray, psi: np.ndarray, mu: float,
-                          active: "ActiveSet") -> tuple[np.ndarray, np.ndarray, "ActiveSet", bool]:
+                          active: "ActiveSet") -> tuple[np.ndarray, np.ndarray, "ActiveSet"]:
         """Solve the linear-quadratic subproblem of one Gauss-Newton SQP step, inequalities included.
 
         ::
@@ -457,14 +457,12 @@ class DiscreteProblem:
         nu : ndarray, shape (2,)
             Terminal multipliers.
         active : ActiveSet
-            The final active set.
-        settled : bool
-            Whether the active set settled (else the last solve's step, clipped to the bounds).
+            The final active set (if it has not settled after 25 passes, the last pass's
+            step is clipped to the bounds and the line search takes it from there).
         """
         pat = self._kkt if self._kkt is not None else _KKTPattern(self)
         self._kkt = pat
         vals, rhs = pat.values(self, d, mu)
-        settled = False
         for _ in range(25):
             sol = pat.solve(vals, rhs, active, p, psi, self)
             dw = sol[pat.iw[:-1] if self.u_interpolation == "previous" else pat.iw]
@@ -473,12 +471,11 @@ class DiscreteProblem:
             mult = pat.bound_multipliers(vals, rhs, sol, active)
             new = active.update(p + dp, psi + sol[pat.ix_end], nu, mult, self)
             if new == active:
-                settled = True
                 break
             active = new
         if self.u_max is not None:
             dp = np.clip(p + dp, -self.u_max, self.u_max) - p
-        return dp, nu, active, settled
+        return dp, nu, active
 
 
 @dataclass(frozen=True)
