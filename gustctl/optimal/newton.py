@@ -11,7 +11,7 @@ __all__ = ["newton"]
 
 
 def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL, max_iter: int = 50,
-           rtol: float = 1e-6, mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6,
+           rtol: float = 1e-6, extra_iter: int = 5, mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6,
            armijo: float = 1e-4) -> OptimalResult:
     """Gauss-Newton SQP with Levenberg regularisation; inequalities met exactly by an active set.
 
@@ -46,6 +46,10 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         Also required to stop: the next step's predicted decrease of the merit is at most
         ``rtol J``. The paper's absolute test alone stops early when ``J*`` is small
         (GR 0.25, or a mid-chord axis: ``J*`` 1e-6 to 1e-5 s, a few 1e-4 above the optimum).
+    extra_iter : int
+        At most this many iterations after the paper's test first holds. With the pitch
+        axis at mid-chord the problem is nearly singular and the steps crawl along a
+        flat valley (45 more iterations lower ``J`` by 0.6 % at N = 1000).
     max_iter : int
     mu0, mu_min, mu_max : float
         Initial, smallest and largest Levenberg weight.
@@ -66,6 +70,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     mu = mu0
     active = ActiveSet.empty(problem)
     done = False
+    met_since = None
     message = f"iteration limit {max_iter} reached"
     for it in range(max_iter + 1):
         if it == max_iter and not converged(x, tol):
@@ -81,8 +86,10 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
             rho = 2.0 * float(np.max(np.abs(nu))) + 1.0
             # Directional derivative of the merit along the step (the constraints are linear in u).
             slope = float(x.grad @ du) - rho * float(np.sum(problem.violation(x.psi)))
-            if converged(x, tol) and -slope <= rtol * x.cost:
-                break                    # KKT met and the next step would not change J either
+            if converged(x, tol):
+                met_since = it if met_since is None else met_since
+                if -slope <= rtol * x.cost or it - met_since >= extra_iter:
+                    break                # KKT met and the next step would not change J (or is crawling)
             u_cur = x.u
             step = backtrack(problem, x, lambda a: u_cur + a * du, alpha=1.0, slope=slope, rho=rho,
                              armijo=armijo, halvings=30)
