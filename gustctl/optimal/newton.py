@@ -78,7 +78,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
             break
         step = None
         for _attempt in range(8):
-            du, nu, active = problem.gauss_newton_step(x.d, x.u, x.psi, mu, active)
+            du, nu, active, mu = problem.gauss_newton_step(x.d, x.u, x.psi, mu, active)
             if not np.all(np.isfinite(du)):
                 mu = min(mu * 100.0, mu_max)
                 active = ActiveSet.empty(problem)

@@ -434,7 +434,7 @@ class DiscreteProblem:
 
     # ---- the Gauss-Newton / SQP subproblem ---------------------------------------
     def gauss_newton_step(self, d: StepDerivatives, p: np.ndarray, psi: np.ndarray, mu: float,
-                          active: "ActiveSet") -> tuple[np.ndarray, np.ndarray, "ActiveSet"]:
+                          active: "ActiveSet") -> tuple[np.ndarray, np.ndarray, "ActiveSet", float]:
         """Solve the linear-quadratic subproblem of one Gauss-Newton SQP step, inequalities included.
 
         ::
@@ -448,7 +448,10 @@ class DiscreteProblem:
         activate the violated inactive ones and release the active ones with a
         wrong-signed multiplier, until the set repeats (usually 1-3 solves, starting
         from the previous step's set). Each solve is one LU of the banded KKT system
-        (:class:`_KKTPattern`), ``O(N)``.
+        (:class:`_KKTPattern`), ``O(N)``. The method converges for diagonally dominant
+        Hessians but can cycle on this ill-conditioned one when many bounds change at
+        once; every 5 passes without settling the Levenberg weight ``mu`` is raised
+        tenfold (a shorter, still descending step), which makes it settle.
 
         Returns
         -------
@@ -457,13 +460,15 @@ class DiscreteProblem:
         nu : ndarray, shape (2,)
             Terminal multipliers.
         active : ActiveSet
-            The final active set (if it has not settled after 25 passes, the last pass's
+            The final active set (if it has not settled after 40 passes, the last pass's
             step is clipped to the bounds and the line search takes it from there).
+        mu : float
+            The Levenberg weight used.
         """
         pat = self._kkt if self._kkt is not None else _KKTPattern(self)
         self._kkt = pat
         vals, rhs = pat.values(self, d, mu)
-        for _ in range(25):
+        for passes in range(1, 41):
             sol = pat.solve(vals, rhs, active, p, psi, self)
             dw = sol[pat.iw[:-1] if self.u_interpolation == "previous" else pat.iw]
             dp = dw if self.u_interpolation == "linear" else dw[pat.rep]
@@ -473,9 +478,12 @@ class DiscreteProblem:
             if new == active:
                 break
             active = new
+            if passes % 5 == 0:
+                mu *= 10.0
+                vals, rhs = pat.values(self, d, mu)
         if self.u_max is not None:
             dp = np.clip(p + dp, -self.u_max, self.u_max) - p
-        return dp, nu, active
+        return dp, nu, active, mu
 
 
 @dataclass(frozen=True)
