@@ -579,7 +579,8 @@ class _KKTPattern:
         add(self.inu, self.inu)                                                  # zero unless inactive
         self.rows, self.cols = np.concatenate(rows), np.concatenate(cols)
         self.band = int(np.max(np.abs(self.rows - self.cols)))
-        self.lin = (self.band + self.rows - self.cols) * m + self.cols
+        # Flat index of each entry in LAPACK gbsv band storage (row 2 band + i - j of a (3 band + 1, m) array).
+        self.lin_gbsv = (2 * self.band + self.rows - self.cols) * m + self.cols
         self.irhs_x = ix[:-1].ravel()
         self.reg_w = P.weight if linear else np.r_[P.dt, 0.0]
         self.dummy = None if linear else 8 * n     # w_N of a held control: an identity row
@@ -615,9 +616,7 @@ class _KKTPattern:
     def _matrix(self, vals: np.ndarray) -> np.ndarray:
         """The band matrix in LAPACK ``gbsv`` storage: ``band`` spare rows on top for the LU's fill-in."""
         b = self.band
-        full = np.zeros((3 * b + 1, self.m))
-        full[b:] = np.bincount(self.lin, weights=vals, minlength=(2 * b + 1) * self.m).reshape(2 * b + 1, self.m)
-        return full
+        return np.bincount(self.lin_gbsv, weights=vals, minlength=(3 * b + 1) * self.m).reshape(3 * b + 1, self.m)
 
     def _replace_rows(self, ab: np.ndarray, rows: np.ndarray) -> None:
         """Make ``rows`` identity rows of the band matrix ``ab``."""
