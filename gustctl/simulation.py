@@ -7,9 +7,11 @@ so a control found by them reproduces its cost exactly when simulated.
 Discretisation
 --------------
 The grid has ``N`` steps on ``[t0, tf]``, piecewise uniform with nodes at the gust
-events (see :class:`TimeGrid`). An open-loop control is a
-sequence of ``N`` values held constant over each step (zero-order hold), the
-natural input of a sampled actuator and of a direct transcription. A feedback
+events (see :class:`TimeGrid`). An open-loop control is either a
+sequence of ``N`` values held constant over each step (zero-order hold, the
+natural input of a sampled actuator), or ``N + 1`` node values played piecewise
+linearly (``u_interpolation="linear"``: the stages see the node values and their
+mean, which removes the added-mass ripple a held control puts into C_L). A feedback
 law ``u = law(t, x)`` is evaluated at every Runge-Kutta stage (continuous
 feedback), which keeps the scheme 4th-order for smooth closed loops. The cost
 ``J = 1/2 int (C_L - C_L,ref)^2 dt`` is integrated as an extra state by the same
@@ -35,9 +37,9 @@ from .plant import Plant, mgk_terms
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer, check_range
 
-__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_sampled", "rk4_held_step", "RK4Result",
-           "make_trajectory", "run_meta", "check_steps", "check_stable_step", "check_state", "DEFAULT_STEPS", "MAX_STEPS",
-           "RK4_STABILITY", "Q_LIMITS"]
+__all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_sampled", "rk4_held_step", "rk4_linear_step",
+           "RK4Result", "make_trajectory", "run_meta", "check_steps", "check_stable_step", "check_state",
+           "DEFAULT_STEPS", "MAX_STEPS", "RK4_STABILITY", "Q_LIMITS", "U_INTERPOLATIONS"]
 
 DEFAULT_STEPS = 1000
 #: Most steps of one integration grid (caller's grid or a closed loop's refined one): beyond it a
@@ -50,6 +52,11 @@ RK4_STABILITY = 2.785
 Q_LIMITS = (-1.0, 2.0)
 
 ControlLaw = Callable[[float, np.ndarray], float]
+
+#: How an open-loop control array is played (the ``scipy.interpolate.interp1d`` kinds):
+#: ``"previous"``, N values each held over its step; ``"linear"``, N + 1 node values,
+#: piecewise linear in between.
+U_INTERPOLATIONS = ("previous", "linear")
 
 
 @dataclass(frozen=True)
@@ -250,7 +257,8 @@ class RK4Result:
 
     ``x`` (N+1, 3) states; ``u`` (N+1,) node commands; ``cl``, ``alpha_eff``
     (N+1,) at the nodes; ``cost`` [s]; ``stages`` (N, 4, 3) stage states and
-    ``stage_u`` (N, 4) stage commands when requested. Runs on arrays (``xp=numpy``)
+    ``stage_u`` (N, 4) stage commands when requested; ``u_interpolation`` how
+    ``u`` is played between the nodes (:data:`U_INTERPOLATIONS`). Runs on arrays (``xp=numpy``)
     have one more trailing axis, the run: ``x`` (N+1, M, 3), ``u`` (N+1, M), ``cost`` (M,).
     """
 
@@ -261,6 +269,7 @@ class RK4Result:
     cost: Any
     stages: np.ndarray | None = None
     stage_u: np.ndarray | None = None
+    u_interpolation: str = "previous"
 
     def __repr__(self) -> str:
         cost = f"{self.cost:.6g}" if np.ndim(self.cost) == 0 else f"array of {np.size(self.cost)}"
@@ -273,7 +282,17 @@ def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=mat
     Works on Python floats (``xp=math``, the fast path of :func:`rk4_run`) and on
     NumPy arrays (``xp=numpy``: many runs at once, as in batch simulations). ``G0``,
     ``Gm``, ``G1`` (and the ``Gd``) are the gust averages at the start, midpoint
-    and end of the step.
+    and end of the step. Returns what :func:`rk4_linear_step` returns.
+    """
+    return rk4_linear_step(c, th, thd, q, u, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp)
+
+
+def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=math):
+    """One classical RK4 step of length ``h`` [s] with ``u`` linear from ``u0`` to ``u1``.
+
+    The stages see ``u0``, the mean ``(u0 + u1)/2`` twice, and ``u1``, so the
+    pitch kinematics (``theta_dot' = u``) are integrated exactly; ``u0 = u1`` is
+    the held step.
 
     Returns
     -------
@@ -283,18 +302,19 @@ def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=mat
     stages : the four stage states ``((theta, theta_dot, q), ...)``
     """
     half = 0.5 * h
-    r1 = mgk_terms(c, th, thd, q, u, G0, Gd0, xp)
-    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u, q + half * r1.q_rate
-    r2 = mgk_terms(c, a2, b2, c2, u, Gm, Gdm, xp)
-    a3, b3, c3 = th + half * r2.theta_rate, thd + half * u, q + half * r2.q_rate
-    r3 = mgk_terms(c, a3, b3, c3, u, Gm, Gdm, xp)
-    a4, b4, c4 = th + h * r3.theta_rate, thd + h * u, q + h * r3.q_rate
-    r4 = mgk_terms(c, a4, b4, c4, u, G1, Gd1, xp)
+    um = 0.5 * (u0 + u1)
+    r1 = mgk_terms(c, th, thd, q, u0, G0, Gd0, xp)
+    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u0, q + half * r1.q_rate
+    r2 = mgk_terms(c, a2, b2, c2, um, Gm, Gdm, xp)
+    a3, b3, c3 = th + half * r2.theta_rate, thd + half * um, q + half * r2.q_rate
+    r3 = mgk_terms(c, a3, b3, c3, um, Gm, Gdm, xp)
+    a4, b4, c4 = th + h * r3.theta_rate, thd + h * um, q + h * r3.q_rate
+    r4 = mgk_terms(c, a4, b4, c4, u1, G1, Gd1, xp)
     e1, e2, e3, e4 = r1.cl - cl_ref, r2.cl - cl_ref, r3.cl - cl_ref, r4.cl - cl_ref
     dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
     sixth = h / 6.0
     th_new = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
-    thd_new = thd + h * u
+    thd_new = thd + h * um
     q_new = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
     return th_new, thd_new, q_new, dcost, r1, ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
 
@@ -356,8 +376,10 @@ def _check_finite_run(t: np.ndarray, run: RK4Result, diverged: Callable[[float, 
 def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequence[int],
                 command: Sequence[Any] | Callable, *, xp=math, keep: Sequence[bool] | None = None,
                 store_stages: bool = False, check: bool = True,
-                diverged: Callable[[float, str], Exception] = _diverged) -> RK4Result:
-    """Integrate with classical RK4 on ``grid``, the command held from each sample to the next.
+                diverged: Callable[[float, str], Exception] = _diverged,
+                u_interpolation: str = "previous") -> RK4Result:
+    """Integrate with classical RK4 on ``grid``, the command held from each sample to the next
+    (or, with ``u_interpolation="linear"``, linear between node values).
 
     The one loop of every held-command run: open-loop controls (a sample per step), sampled
     feedback (:mod:`gustctl.closedloop`) and batches of runs.
@@ -389,6 +411,9 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
         Raise ``diverged`` on a non-finite or runaway state or cost (float runs only).
     diverged : callable ``(t, why) -> Exception``
         Builds the exception raised when the run blows up; default :class:`SimulationDiverged`.
+    u_interpolation : {"previous", "linear"}
+        ``"linear"``: ``command`` is a sequence of N + 1 node values, ``starts`` one per step,
+        and ``u`` is linear over each step (:func:`rk4_linear_step`).
 
     Returns
     -------
@@ -406,9 +431,13 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
             raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
         starts = s_arr.tolist()
     check_stable_step(plant, grid)
+    linear = check_choice("u_interpolation", u_interpolation, U_INTERPOLATIONS) == "linear"
     seq = None if callable(command) else list(command)
-    if seq is not None and len(seq) != len(starts):
-        raise ValueError(f"command must have one value per sample ({len(starts)}), got {len(seq)}")
+    if linear and (seq is None or len(starts) != n):
+        raise ValueError("a linear control is a sequence of node values with one sample per step")
+    if seq is not None and len(seq) != len(starts) + linear:
+        raise ValueError(f"command must have one value per {'node' if linear else 'sample'} "
+                         f"({len(starts) + linear}), got {len(seq)}")
     G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid,
                                                       grid.t, grid.dt))
     ref = plant.cl_ref
@@ -422,18 +451,18 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     th, thd, q = x0
     u = 0.0 * th
     cost = 0.0 * th
-    step = rk4_held_step
     for j in range(len(starts)):
         i, i_next = bounds[j], bounds[j + 1]
         if seq is not None:
             u = seq[j]
         else:
             u, th, thd, q = command(j, i, th, thd, q, u)
+        u_end = seq[j + 1] if linear else u
         k = i
         try:
             for k in range(i, i_next):
-                th1, thd1, q1, dcost, r1, stage = step(
-                    c, th, thd, q, u, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, xp)
+                th1, thd1, q1, dcost, r1, stage = rk4_linear_step(
+                    c, th, thd, q, u, u_end, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, xp)
                 if record_all or keep_list[k]:
                     add_th(th)
                     add_thd(thd)
@@ -443,11 +472,13 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
                     add_al(r1.alpha_eff)
                 if store_stages:
                     stages.append(stage)
-                    stage_u.append(u)
+                    stage_u.append((u, 0.5 * (u + u_end), 0.5 * (u + u_end), u_end))
                 cost += dcost
                 th, thd, q = th1, thd1, q1
         except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
             raise diverged(tt[k], f"step {k + 1} of {n}: {exc}") from None
+    if linear:
+        u = seq[n]
     try:
         r = mgk_terms(c, th, thd, q, u, G[n], Gd[n], xp)
     except (OverflowError, ValueError) as exc:
@@ -460,10 +491,11 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     add_al(r.alpha_eff)
     x = np.stack([np.array(TH, dtype=float), np.array(THD, dtype=float), np.array(Q, dtype=float)], axis=-1)
     run = RK4Result(x, np.array(U, dtype=float), np.array(CL, dtype=float), np.array(AL, dtype=float),
-                    float(cost) if xp is math else np.asarray(cost, dtype=float))
+                    float(cost) if xp is math else np.asarray(cost, dtype=float),
+                    u_interpolation=u_interpolation)
     if store_stages:
         run.stages = np.array(stages, dtype=float)
-        run.stage_u = np.repeat(np.array(stage_u, dtype=float)[:, None], 4, axis=1)
+        run.stage_u = np.array(stage_u, dtype=float)
     if check and xp is math:
         t_rec = grid.t if keep_list is None else np.append(grid.t[:-1][np.asarray(keep_list[:n], bool)], tt[n])
         _check_finite_run(t_rec, run, diverged)
@@ -471,7 +503,8 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
 
 
 def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence[float] | None = None,
-            law: ControlLaw | None = None, store_stages: bool = False) -> RK4Result:
+            law: ControlLaw | None = None, store_stages: bool = False, *,
+            u_interpolation: str = "previous") -> RK4Result:
     """Integrate the plant with classical RK4 on ``grid``.
 
     Parameters
@@ -486,6 +519,9 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
         Continuous feedback evaluated at every stage; excludes ``u_steps``.
     store_stages : bool
         Keep the stage states (for derivative computations of the solvers).
+    u_interpolation : {"previous", "linear"}
+        How ``u_steps`` is played: ``"previous"``, N values held over their steps;
+        ``"linear"``, N + 1 node values, linear in between (:func:`rk4_linear_step`).
 
     Returns
     -------
@@ -500,20 +536,25 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
         If a state, the lift or the cost becomes non-finite, or ``q`` leaves :data:`Q_LIMITS`.
     """
     n = grid.n_steps
+    if u_interpolation not in U_INTERPOLATIONS:
+        raise ValueError(f"u_interpolation must be one of {', '.join(U_INTERPOLATIONS)}, got {u_interpolation!r}")
+    linear = u_interpolation == "linear"
     if law is not None and u_steps is not None:
         raise ValueError("give either u_steps or law, not both")
     x0 = tuple(check_state(x0).tolist())
     if law is None:
         if u_steps is None:
-            u_seq = [0.0] * n
+            u_seq = [0.0] * (n + linear)
         else:
             u_arr = np.asarray(u_steps, dtype=float)
-            if u_arr.shape != (n,):
-                raise ValueError(f"u_steps must have one value per step, shape ({n},), got {u_arr.shape}")
+            if u_arr.shape != (n + linear,):
+                raise ValueError(f"u_steps must have one value per {'node' if linear else 'step'}, "
+                                 f"shape ({n + linear},), got {u_arr.shape}")
             if not np.all(np.isfinite(u_arr)):
                 raise ValueError("u_steps must be finite")
             u_seq = u_arr.tolist()
-        return rk4_sampled(plant, grid, x0, range(n), u_seq, store_stages=store_stages)
+        return rk4_sampled(plant, grid, x0, range(n), u_seq, store_stages=store_stages,
+                           u_interpolation=u_interpolation)
     check_stable_step(plant, grid)
     c = plant.coefficients
     Gn, Gdn = grid.G.tolist(), grid.G_dot.tolist()
@@ -582,12 +623,14 @@ def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str
     return Trajectory(t=grid.t.copy(), t_star=plant.t_star(grid.t), u=run.u, theta=x[:, 0].copy(),
                       theta_dot=x[:, 1].copy(), q=x[:, 2].copy(), cl=run.cl, alpha_eff=run.alpha_eff,
                       cost=run.cost, cl_ref=plant.cl_ref,
-                      terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info)
+                      terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info,
+                      u_interpolation=run.u_interpolation)
 
 
 def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, *,
              n_steps: int = DEFAULT_STEPS, grid: TimeGrid | None = None,
-             x0: Sequence[float] | None = None, meta: dict[str, Any] | None = None) -> Trajectory:
+             x0: Sequence[float] | None = None, meta: dict[str, Any] | None = None,
+             u_interpolation: str = "previous") -> Trajectory:
     """Simulate a gust encounter from the reference state.
 
     Parameters
@@ -605,6 +648,9 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
         Initial state; default the reference state.
     meta : dict, optional
         Extra entries for the trajectory's ``meta`` (e.g. the controller).
+    u_interpolation : {"previous", "linear"}
+        For an array ``control``: held per step (N values) or piecewise linear
+        between the nodes (N + 1 values); see :func:`rk4_run`.
 
     Returns
     -------
@@ -623,5 +669,5 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
     if callable(control):
         run = rk4_run(plant, grid, x0, law=control)
     else:
-        run = rk4_run(plant, grid, x0, u_steps=control)
+        run = rk4_run(plant, grid, x0, u_steps=control, u_interpolation=u_interpolation)
     return make_trajectory(plant, grid, run, meta)

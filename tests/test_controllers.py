@@ -273,7 +273,7 @@ def fig8():
 
     pl = plant(0.5, 3.0)
     grid = time_grid(pl, 600)
-    opt = solve_optimal(pl, grid)
+    opt = solve_optimal(pl, grid, u_interpolation="previous")   # the held optimum the controller plays
     sweep = gain_sweep(pl, [5, 10, 20, 50, 100, 200, 500, 1000], grid, u_ref=opt.u_steps)
     return pl, grid, opt, sweep
 

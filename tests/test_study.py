@@ -550,5 +550,5 @@ def test_shipped_studies_are_package_data():
     config = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert config["package-dir"]["gustctl.studies"] == "studies" and "gustctl.studies" in config["packages"]
     assert config["package-data"]["gustctl.studies"] == ["*.toml"]
-    subpackages = {f"gustctl.{p.parent.name}" for p in (root / "gustctl").glob("*/__init__.py")}
+    subpackages = {".".join(p.parent.relative_to(root).parts) for p in (root / "gustctl").rglob("__init__.py")}
     assert subpackages <= set(config["packages"]), "every subpackage must be listed in pyproject.toml"

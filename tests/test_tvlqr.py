@@ -6,7 +6,7 @@ import pytest
 import gustctl as g
 from gustctl.closedloop import simulate_batch, simulate_closed_loop
 from gustctl.controllers import BUILTINS, LQRController, TVLQRController, make_controller
-from gustctl.optimal import DiscreteProblem, newton
+from gustctl.optimal import Terminal
 from gustctl.sensors import Sensors
 from gustctl.simulation import time_grid
 from gustctl.testing import check_controller
@@ -39,7 +39,8 @@ def run(request):
     lqr = simulate_closed_loop(plant, "lqr", grid, sensors=sensors)
     # J* converged far below the paper's 5e-8 stopping tolerance: at 5e-8 it is up to 5e-4 of
     # J* too high on these cases, more than the terminal slack measured below.
-    opt = g.solve_optimal(plant, grid, tol=1e-11)
+    # The matched problem: the control held over each step (one step per sample period here).
+    opt = g.solve_optimal(plant, grid, tol=1e-11, u_interpolation="previous")
     return plant, grid, ctrl, tv, lqr, opt
 
 
@@ -74,11 +75,10 @@ def test_cost_is_not_below_the_fixed_terminal_optimum(run):
     j_star = opt.cost
     # The matched bound: the optimum on the same grid ending where the tvlqr run ended. The
     # held command is one of its controls, so J >= J_matched up to the solver's tolerance.
-    problem = DiscreteProblem(plant, grid)
-    problem.target = np.array([tv.theta[-1], tv.theta_dot[-1]])
-    u, converged, _ = newton(problem, opt.u_steps)
-    j_matched = problem.rollout(u).cost
-    assert converged
+    end = Terminal.target(tv.theta[-1] - plant.params.theta_ref, tv.theta_dot[-1])
+    matched = g.solve_optimal(plant, grid, tol=1e-11, u_interpolation="previous", terminal=end, u0=opt.u)
+    j_matched = matched.cost
+    assert matched.converged
     assert tv.cost >= j_matched * (1 - 1e-9)
     # The slack of ending within the tolerance instead of exactly at theta_ref: measured at most
     # 2e-5 of J* on these cases (terminal errors ~1e-8 rad, ~1e-7 rad/s), so J/J* >= 1 - 1e-4

@@ -23,7 +23,7 @@ __all__ = ["Task", "ScoreRow", "plan_tasks", "CACHE_SCHEMA", "TASK_KINDS"]
 
 #: Part of every task key: bump it whenever a change to the numerics (grid, integrator,
 #: solvers, controllers) changes what a task computes, so that old caches are not reused.
-CACHE_SCHEMA = 2
+CACHE_SCHEMA = 3
 
 #: Task kinds, in the order they are run: optimum solves first (the slowest).
 TASK_KINDS = ("optimal", "controller", "none")
