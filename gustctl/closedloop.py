@@ -1,29 +1,39 @@
-"""The closed loop: sensors, a controller and the mGK plant.
+"""The closed loop: sensors, a controller, an actuator and the mGK plant.
 
 A controller (:class:`gustctl.controllers.Controller`) sees only the time and the sensor
 measurements ``y = [C_L, theta, theta_dot]`` (lift from a balance, pitch angle and rate from
-encoders), never the gust or the true state. Three modes, chosen from the sensors and the
-controller:
+encoders), never the gust or the true state. The hardware (:mod:`gustctl.sensors`) is explicit
+and the same for every controller of a case:
 
-* **sampled** (a sample rate, or any noise): every ``1/sample_rate`` the sensors are read while
-  the previous command is still held, so the measured ``C_L`` contains its added-mass term
-  ``D u_{k-1}``; seeded Gaussian noise is added; the controller's new command is held
-  (zero-order hold) until the next sample. The plant is integrated by
-  :func:`gustctl.simulation.rk4_sampled`, the one held-command RK4 loop.
-* **continuous** (no sample rate, no noise, and the controller ``supports_continuous``): the law
-  is evaluated at every Runge-Kutta stage and closes the added-mass algebraic loop exactly.
-  High gains make the loop stiff (at ``x_C = 0.5c``, ``K = 1000`` puts a closed-loop pole near
-  ``-1900 /s``, beyond RK4's stability limit at ``h = 4 ms``), so the step is sub-divided
-  automatically until ``h |lambda| <= 1`` for the fastest closed-loop eigenvalue the controller
-  reports (:meth:`~gustctl.controllers.Controller.closed_loop_rate`). The trajectory is
-  returned on the caller's grid; the cost is integrated on the fine one.
-* **open loop** (the controller has a plan, e.g. ``optimal``): the plan is played with a
-  zero-order hold on the grid it was designed on, which reproduces an optimum exactly.
+* **sampled** (the default, :data:`~gustctl.sensors.DEFAULT_SAMPLE_RATE` = 1000 Hz when no rate
+  is given): at the sample instants ``t0 + k T`` (``T = 1 / sample_rate``, independent of the
+  grid) the sensors are read while the previous command is still held, so the measured ``C_L``
+  contains its added-mass term ``D u_{k-1}``; seeded Gaussian noise is added; the controller's
+  command goes through the :class:`~gustctl.sensors.Actuator` (saturated at ``u_max``, applied
+  ``delay_samples`` samples later, zero before) and is held until the next sample. The plant is
+  integrated by :func:`gustctl.simulation.rk4_sampled`, the one held-command RK4 loop.
+* **continuous** (asked for by name, ``Sensors(sample_rate="continuous")``: noise-free, no
+  delay, and only for controllers that ``supports_continuous``; others are refused): the law is
+  evaluated at every Runge-Kutta stage and closes the added-mass algebraic loop exactly
+  (saturated at ``u_max``). High gains make the loop stiff (at ``x_C = 0.5c``, ``K = 1000`` puts
+  a closed-loop pole near ``-1900 /s``, beyond RK4's stability limit at ``h = 4 ms``), so the
+  step is sub-divided automatically until ``h |lambda| <= 1`` for the fastest closed-loop
+  eigenvalue the controller reports (:meth:`~gustctl.controllers.Controller.closed_loop_rate`).
+* **open loop** (the controller has a plan, e.g. ``optimal``): the plan, saturated at ``u_max``,
+  is played with a zero-order hold on the grid it was designed on, which reproduces an optimum
+  exactly. A plan is a schedule made with foreknowledge, so the actuator delay does not move it.
 
-Sample instants ``t0 + j / sample_rate`` are integration nodes: where the caller's grid has no
-node there, one is added (so a sample period shorter than the grid step sub-divides it), and the
-trajectory is recorded on the caller's nodes. The sample rate must give one sample period within
-the horizon, and no run integrates more than :data:`~gustctl.simulation.MAX_STEPS` steps.
+Sample instants are integration nodes: where the caller's grid has no node there, one is added
+(so a sample period shorter than the grid step sub-divides it); the trajectory is recorded on the
+caller's nodes and, for a sampled run, the applied command of every sample is stored as arrays of
+their own (``Trajectory.t_samples``, ``u_samples``: replaying them, held, reproduces ``C_L``).
+Every run reports the wall time of its controller's command calls (``Trajectory.timing``).
+The sample rate must give one sample period within the horizon, and no run integrates more
+than :data:`~gustctl.simulation.MAX_STEPS` steps.
+
+**Design model and truth.** The controller is set up on ``plant`` (the design model); a run may
+integrate another plant, ``truth`` (same gust and task, other model parameters), on the design
+plant's time window; an open-loop plan is made on the design model and played on the truth.
 
 :func:`simulate_batch` runs many noisy runs (different seeds) at once, vectorised across runs
 with NumPy: the same loop (:func:`~gustctl.simulation.rk4_sampled`), the same model equations
@@ -35,6 +45,7 @@ round-off (tested).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -45,13 +56,13 @@ from .controllers.proportional import ProportionalController
 from .controllers.registry import make_controller
 from .errors import ClosedLoopDiverged
 from .plant import Plant, mgk_terms
-from .sensors import Sensors
+from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors
 from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state, make_trajectory,
                          rk4_run, rk4_sampled, run_meta, time_grid)
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer
 
-__all__ = ["Sensors", "simulate_closed_loop", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
+__all__ = ["Sensors", "Actuator", "simulate_closed_loop", "truth_overrides", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
            "gain_sweep", "GainSweep", "step_average", "U_LIMIT", "THETA_LIMIT", "MAX_BATCH_NODES"]
 
 #: A command beyond this magnitude [rad/s^2] is a divergence (the optimum needs ~10).
@@ -68,11 +79,15 @@ STIFF_STEP = 1.0
 @dataclass
 class _RunPlan:
     mode: str                   # "continuous" | "sampled" | "open-loop"
-    grid: TimeGrid              # integration grid: the caller's, refined and/or with sample nodes
+    grid: TimeGrid              # integration grid (on the run plant): the caller's, refined and/or with sample nodes
     out: np.ndarray             # integration-node index of each caller-grid node
     samples: np.ndarray         # integration-node index of each sample instant
+    instants: np.ndarray        # the sample instants t0 + k T [s] (sampled mode)
     sample_period: float | None
-    design_sensors: Sensors
+    sensors: Sensors
+    actuator: Actuator
+    run_plant: Plant            # the plant integrated: the truth, or the design plant
+    run_grid: TimeGrid          # the caller's grid tabulated on run_plant
 
     @property
     def keep(self) -> np.ndarray:
@@ -81,9 +96,10 @@ class _RunPlan:
         keep[self.out] = True
         return keep
 
-    def meta(self, sensors: Sensors) -> dict[str, Any]:
-        return {**sensors.to_dict(), "mode": self.mode, "sample_period_s": self.sample_period,
-                "n_samples": int(self.samples.size), "integration_steps": int(self.grid.n_steps)}
+    def meta(self) -> dict[str, Any]:
+        return {**self.sensors.to_dict(), "mode": self.mode, "sample_period_s": self.sample_period,
+                "n_samples": int(self.samples.size) if self.mode == "sampled" else 0,
+                "integration_steps": int(self.grid.n_steps)}
 
 
 def _mean_step(grid: TimeGrid) -> float:
@@ -97,7 +113,8 @@ def _internal_grid(plant: Plant, grid: TimeGrid, n_sub=1, extra: np.ndarray | No
                    ) -> tuple[TimeGrid, np.ndarray]:
     """Sub-divide step ``k`` of ``grid`` into ``n_sub[k]`` equal steps and add ``extra`` nodes.
 
-    Returns the integration grid and the index of each node of ``grid`` in it.
+    Returns the integration grid (gust averages of ``plant``) and the index of each node of
+    ``grid`` in it.
     """
     n = grid.n_steps
     counts = np.broadcast_to(np.asarray(n_sub, dtype=int), (n,))
@@ -124,12 +141,59 @@ def _internal_grid(plant: Plant, grid: TimeGrid, n_sub=1, extra: np.ndarray | No
     return fine, out
 
 
-def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sensors,
-              substeps: int | None, *, batch: bool = False) -> _RunPlan:
+_TRUTH_GRIDS: dict[tuple, tuple] = {}
+
+
+def _truth_grid(truth: Plant, grid: TimeGrid) -> TimeGrid:
+    """The caller's nodes with the truth plant's gust averages (its chord or speed may differ)."""
+    key = (id(truth), id(grid))
+    hit = _TRUTH_GRIDS.get(key)
+    if hit is not None and hit[0] is truth and hit[1] is grid:
+        return hit[2]
+    out = TimeGrid.from_nodes(truth, grid.t)
+    if len(_TRUTH_GRIDS) >= 8:
+        _TRUTH_GRIDS.pop(next(iter(_TRUTH_GRIDS)))
+    _TRUTH_GRIDS[key] = (truth, grid, out)
+    return out
+
+
+def _check_truth(plant: Plant, truth: Plant | None) -> Plant:
+    """The plant to integrate: ``truth`` (same gust and task as the design plant) or ``plant``."""
+    if truth is None or truth is plant:
+        return plant
+    if not isinstance(truth, Plant):
+        raise ValueError(f"truth must be a gustctl Plant, got {type(truth).__name__}")
+    if truth.gust.settings() != plant.gust.settings():
+        raise ValueError("truth must fly through the same gust as the design plant: "
+                         f"{truth.gust.settings()} != {plant.gust.settings()}")
+    for name in ("cl_ref", "theta_ref"):
+        a, b = getattr(plant.params, name), getattr(truth.params, name)
+        if a != b:
+            raise ValueError(f"truth must keep the design plant's {name} (the task, not the physics): "
+                             f"{b!r} != {a!r}")
+    return truth
+
+
+def truth_overrides(plant: Plant, truth: Plant) -> dict[str, float]:
+    """The model parameters in which ``truth`` differs from ``plant``: ``{name: truth value}``."""
+    a, b = plant.params.to_dict(), truth.params.to_dict()
+    return {k: b[k] for k in a if a[k] != b[k]}
+
+
+def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sensors, actuator: Actuator,
+              substeps: int | None, *, batch: bool = False, truth: Plant | None = None) -> _RunPlan:
+    run_plant = _check_truth(plant, truth)
+    run_grid = grid if run_plant is plant else _truth_grid(run_plant, grid)
     if controller.open_loop:
         mode = "open-loop"
-    elif (sensors.sample_rate is None and not sensors.noisy and controller.supports_continuous
-          and not batch):
+    elif sensors.continuous:
+        if batch:
+            raise ValueError("a batch is sampled: give the sensors a sample rate [Hz], not 'continuous'")
+        if not controller.supports_continuous:
+            raise ValueError(f"controller {controller.name!r} has no continuous mode; give the sensors a "
+                             f"sample rate [Hz] (default {DEFAULT_SAMPLE_RATE:g} Hz)")
+        if actuator.delay_samples:
+            raise ValueError("delay_samples counts samples: a continuous loop has none; give a sample rate")
         mode = "continuous"
     else:
         mode = "sampled"
@@ -139,11 +203,8 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
     if substeps is not None and n * substeps > MAX_STEPS:
         raise ValueError(f"substeps = {substeps} on {n} steps makes {n * substeps} integration steps, "
                          f"more than the cap of {MAX_STEPS}; use substeps <= {max(1, MAX_STEPS // n)}")
-    design = sensors
-    if mode == "sampled" and sensors.sample_rate is None:
-        design = sensors.replace(sample_rate=1.0 / _mean_step(grid))
-    if design.sample_rate is not None and mode == "sampled":
-        rate = design.sample_rate
+    if mode == "sampled":
+        rate = sensors.sample_rate
         if rate * span < 1.0 - 1e-12:
             raise ValueError(f"sample_rate must be >= {1.0 / span:.6g} Hz (one sample period within the "
                              f"{span:.6g} s horizon), got {sensors.sample_rate!r}")
@@ -153,10 +214,14 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
                              f"horizon, more integration steps than the cap of {MAX_STEPS}; "
                              f"use sample_rate <= {most:.4g} Hz")
     if not (controller.is_setup and controller.plant_ is plant and controller.grid_ is grid
-            and controller.sensors_ == design):
-        controller.setup(plant, grid, design)
+            and controller.sensors_ == sensors and getattr(controller, "actuator_", None) == actuator):
+        t_setup = time.perf_counter()
+        controller.setup(plant, grid, sensors, actuator)
+        controller.setup_wall_s_ = time.perf_counter() - t_setup
+    none = np.array([0])
     if mode == "open-loop":
-        return _RunPlan(mode, grid, np.arange(n + 1), np.array([0]), None, design)
+        return _RunPlan(mode, run_grid, np.arange(n + 1), none, np.array([t0]), None, sensors, actuator,
+                        run_plant, run_grid)
     if mode == "continuous":
         if substeps is None:
             rate = float(controller.closed_loop_rate() or 0.0)
@@ -168,19 +233,20 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
                     f"controller {controller.spec()!r} makes the continuous loop stiff (fastest closed-loop "
                     f"rate {rate:.3g} /s): RK4 would need {total:.3g} integration steps, more than "
                     f"the cap of {MAX_STEPS}; give the sensors a sample rate (e.g. sample_rate = "
-                    f"{max(1.0, round(n / span)):g} Hz) or lower the gain")
+                    f"{DEFAULT_SAMPLE_RATE:g} Hz) or lower the gain")
             n_sub = need.astype(int)
         else:
             n_sub = substeps
-        fine, out = _internal_grid(plant, grid, n_sub)
-        return _RunPlan(mode, fine, out, np.array([0]), None, design)
-    period = design.sample_period
+        fine, out = _internal_grid(run_plant, run_grid, n_sub)
+        return _RunPlan(mode, fine, out, none, np.array([t0]), None, sensors, actuator, run_plant, run_grid)
+    period = sensors.sample_period
+    # Sample instants exactly t0 + k T, whatever the grid; a sample at tf commands nothing.
     instants = t0 + period * np.arange(int(math.floor(span / period + 1e-9)) + 1)
-    instants = instants[instants < tf - 1e-9 * span]     # a sample at tf commands nothing
-    fine, out = _internal_grid(plant, grid, 1 if substeps is None else substeps, instants)
+    instants = instants[instants < tf - 1e-9 * span]
+    fine, out = _internal_grid(run_plant, run_grid, 1 if substeps is None else substeps, instants)
     pos = np.clip(np.searchsorted(fine.t, instants), 1, fine.n_steps)
     samples = np.where(np.abs(fine.t[pos - 1] - instants) <= np.abs(fine.t[pos] - instants), pos - 1, pos)
-    return _RunPlan(mode, fine, out, samples, period, design)
+    return _RunPlan(mode, fine, out, samples, fine.t[samples], period, sensors, actuator, run_plant, run_grid)
 
 
 def _check_substeps(substeps: Any) -> int | None:
@@ -197,9 +263,40 @@ def _diverged(name: str, t: float, why: str, runs=(0,)) -> ClosedLoopDiverged:
                               t, runs)
 
 
+def _timing(durations: Sequence[float], controller: Controller, **extra: Any) -> dict[str, Any]:
+    """``timing`` of a run: median and max wall time of one command call [s], calls measured."""
+    d = np.asarray(durations, float)
+    return {"command_median_s": float(np.median(d)) if d.size else None,
+            "command_max_s": float(np.max(d)) if d.size else None, "samples": int(d.size),
+            "setup_s": getattr(controller, "setup_wall_s_", None), **extra}
+
+
+def _n_cut(computed: np.ndarray, u_max: float | None) -> int:
+    if u_max is None:
+        return 0
+    with np.errstate(invalid="ignore"):
+        return int(np.sum(np.abs(computed) > u_max))
+
+
+def _actuator_meta(plan: _RunPlan, cut: int) -> dict[str, Any]:
+    """``meta["actuator"]``: the settings and how many commands the bound cut."""
+    return {**plan.actuator.to_dict(), "saturated_commands": int(cut),
+            "delay_s": (plan.actuator.delay_samples * plan.sample_period) if plan.sample_period else 0.0,
+            "applies_to": "plan" if plan.mode == "open-loop" else plan.mode}
+
+
+def _run_info(plant: Plant, plan: _RunPlan, controller: Controller) -> dict[str, Any]:
+    info = {"controller": _controller_meta(controller), "sensors": plan.meta()}
+    if plan.run_plant is not plant:
+        info["truth"] = {"overrides": truth_overrides(plant, plan.run_plant),
+                         "params": plan.run_plant.params.to_dict()}
+    return info
+
+
 # ---- single run ------------------------------------------------------------------------
 def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeGrid | None = None, *,
                          n_steps: int = DEFAULT_STEPS, sensors: Sensors | None = None,
+                         actuator: Actuator | None = None, truth: Plant | None = None,
                          x0: Sequence[float] | None = None, substeps: int | None = None,
                          meta: dict[str, Any] | None = None) -> Trajectory:
     """Simulate a gust encounter under a controller.
@@ -207,14 +304,26 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
     Parameters
     ----------
     plant : Plant
+        The design model: the controller is set up on it, and the time window is its horizon.
     controller : Controller or str
         A controller instance, or a spec for :func:`gustctl.controllers.make_controller`
         (``"proportional:gain=500"``). It is set up for this case unless it already is, for this
-        plant, grid and sensors.
+        plant, grid, sensors and actuator.
     grid : TimeGrid, optional
         Output (and design) grid; default the plant's horizon with ``n_steps`` steps.
     sensors : Sensors, optional
-        Default noise-free with no sample rate (continuous when the controller supports it).
+        Default ``Sensors()``: noise-free, sampled at
+        :data:`~gustctl.sensors.DEFAULT_SAMPLE_RATE` (1000 Hz).
+        ``Sensors(sample_rate="continuous")`` asks for continuous feedback (controllers that
+        implement it only; ``ValueError`` otherwise).
+    actuator : Actuator, optional
+        Bound ``u_max`` [rad/s^2] and delay ``delay_samples``; default none. The loop
+        saturates and delays the commands and records the applied ones; an open-loop plan is
+        saturated (a plan is a schedule: its latency is compensated when it is made, so the
+        delay does not move it).
+    truth : Plant, optional
+        The plant the run integrates (same gust, same ``cl_ref`` and ``theta_ref``, other model
+        parameters allowed); default ``plant``. ``meta["truth"]`` records how it differs.
     x0 : sequence of 3 floats, optional
         Initial state; default the reference state.
     substeps : int, optional
@@ -225,8 +334,11 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
     Returns
     -------
     Trajectory
-        On ``grid``; ``u[k]`` is the command at ``t[k]`` (the held value in sampled mode);
-        ``meta["controller"]`` and ``meta["sensors"]`` record the settings.
+        On ``grid``; ``u[k]`` is the applied command at ``t[k]``. A sampled run also holds
+        ``t_samples`` [s] and ``u_samples`` [rad/s^2], the applied command from each sample
+        instant (the record to replay, ``u_interpolation = "previous"``). ``timing`` has the
+        wall time of the ``command()`` calls. ``meta["controller"]``, ``meta["sensors"]``,
+        ``meta["actuator"]`` (and ``meta["truth"]``) record the settings.
 
     Raises
     ------
@@ -241,24 +353,60 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
     controller = make_controller(controller)
     grid = grid if grid is not None else time_grid(plant, n_steps)
     sensors = sensors if sensors is not None else Sensors()
-    plan = _plan_run(plant, controller, grid, sensors, _check_substeps(substeps))
-    x0 = plant.reference_state if x0 is None else check_state(x0)
+    actuator = _check_actuator(actuator)
+    plan = _plan_run(plant, controller, grid, sensors, actuator, _check_substeps(substeps), truth=truth)
+    run_plant = plan.run_plant
+    x0 = run_plant.reference_state if x0 is None else check_state(x0)
+    samples: dict[str, np.ndarray] = {}
     if plan.mode == "open-loop":
-        run = rk4_run(plant, grid, x0, u_steps=controller.plan())
+        run, timing, applied, cut = _run_open_loop(run_plant, controller, plan, x0)
     elif plan.mode == "continuous":
-        run = _run_continuous(plant, controller, plan, x0)
-        if plan.grid is not grid:
+        run, timing, applied, cut = _run_continuous(run_plant, controller, plan, x0)
+        if plan.grid is not plan.run_grid:
             o = plan.out
             run = RK4Result(run.x[o], run.u[o], run.cl[o], run.alpha_eff[o], run.cost)
     else:
-        run = _run_sampled(plant, controller, plan, x0, sensors.noise(plan.samples.size))
-    info = {"controller": _controller_meta(controller), "sensors": plan.meta(sensors)}
+        run, timing, applied, cut = _run_sampled(run_plant, controller, plan, x0,
+                                                 sensors.noise(plan.samples.size))
+        samples = {"t_samples": plan.instants, "u_samples": applied}
+    info = _run_info(plant, plan, controller)
+    info["actuator"] = _actuator_meta(plan, cut)
     if meta:
         info.update(meta)
-    return make_trajectory(plant, grid, run, info)
+    return make_trajectory(run_plant, plan.run_grid, run, info, timing=_timing(timing, controller), **samples)
 
 
-def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0) -> RK4Result:
+def _check_actuator(actuator: Any) -> Actuator:
+    if actuator is None:
+        return Actuator()
+    if not isinstance(actuator, Actuator):
+        raise ValueError(f"actuator must be a gustctl.sensors.Actuator, got {type(actuator).__name__}")
+    return actuator
+
+
+def _run_open_loop(plant: Plant, controller: Controller, plan: _RunPlan, x0):
+    """The plan, saturated, held over each step of the grid it was made on."""
+    computed = controller.plan()
+    saturate = plan.actuator.saturate
+    applied = np.asarray(saturate(computed), float)
+    table = applied.tolist()
+    durations = []
+    clock = time.perf_counter
+    tt = plan.grid.t.tolist()
+
+    def command(j, k, th, thd, q, u_prev):
+        start = clock()
+        u = table[j]                           # playing a plan: one look-up per step
+        durations.append(clock() - start)
+        if not abs(u) <= U_LIMIT:              # as for feedback: no actuator delivers this
+            raise _diverged(controller.name, tt[k], f"planned u = {u:.3g} rad/s^2 beyond {U_LIMIT:g}")
+        return u, th, thd, q
+
+    run = rk4_sampled(plant, plan.grid, tuple(float(v) for v in x0), range(plan.grid.n_steps), command)
+    return run, durations, applied, _n_cut(computed, plan.actuator.u_max)
+
+
+def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0):
     g = plan.grid
     c = plant.coefficients
     # Gust averages at the stage times, keyed exactly as rk4_run forms them (t, t + dt/2).
@@ -269,6 +417,10 @@ def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0) ->
     command = controller._command_continuous     # hot path: checks were done by setup
     name, theta_ref = controller.name, plant.params.theta_ref
     terms = mgk_terms
+    u_max = plan.actuator.u_max
+    durations: list[float] = []
+    cut = [0]
+    clock = time.perf_counter
 
     def law(t, x):
         th, thd, q = x.tolist()
@@ -276,21 +428,30 @@ def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0) ->
             G, Gd = table[t]
         except KeyError:                     # not a stage time of this grid: evaluate
             G, Gd = (float(v) for v in plant.gust_averages(t))
-        u = command(t, terms(c, th, thd, q, 0.0, G, Gd, math).cl, th, thd)
+        cl_free = terms(c, th, thd, q, 0.0, G, Gd, math).cl
+        start = clock()
+        u = command(t, cl_free, th, thd)
+        durations.append(clock() - start)
         if not (-U_LIMIT <= u <= U_LIMIT and -THETA_LIMIT <= th - theta_ref <= THETA_LIMIT):
             raise _diverged(name, t, f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad")
+        if u_max is not None and abs(u) > u_max:
+            # The solved loop, saturated: C_L = cl_free + D u is monotone in u (1 + K D > 0), so
+            # the clipped solution is the saturated law's own fixed point.
+            cut[0] += 1
+            u = math.copysign(u_max, u)
         return u
 
     controller.reset(1)
     try:
-        return rk4_run(plant, g, x0, law=law)
+        run = rk4_run(plant, g, x0, law=law)
     except ClosedLoopDiverged:
         raise
     except FloatingPointError as exc:
         raise _diverged(name, getattr(exc, "t", math.nan), str(exc)) from None
+    return run, durations, run.u, cut[0]
 
 
-def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise) -> RK4Result:
+def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise):
     """The sampled loop on the integration grid, recorded on the caller's nodes."""
     g = plan.grid
     c = plant.coefficients
@@ -299,20 +460,32 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
     n_samples = plan.samples.size
     name = controller.name
     controller.reset(1)
+    line = plan.actuator.line(1)
     y = np.empty((1, 3))
+    computed = np.empty(n_samples)
+    applied = np.empty(n_samples)
+    durations = np.empty(n_samples)
+    clock = time.perf_counter
+    call = controller.command
 
     def command(j, k, th, thd, q, u_prev):
-        # C_L is measured while the previous command is still held (added mass D u_prev).
+        # C_L is measured while the previous applied command is still held (added mass D u_prev).
         y[0] = (mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], math).cl, th, thd)
         y[0] += noise[j]
-        u = float(controller.command(tt[k], y)[0])
+        start = clock()
+        u_new = call(tt[k], y)
+        durations[j] = clock() - start
+        u = float(u_new[0])
         if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT and math.isfinite(q)):
             raise _diverged(name, tt[k], f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad, q = {q:.3g} "
                             f"(sample {j + 1} of {n_samples})")
-        return u, th, thd, q
+        u_app = float(line.push(u_new)[0])      # the actuator: delayed, saturated
+        computed[j], applied[j] = u, u_app
+        return u_app, th, thd, q
 
-    return rk4_sampled(plant, g, tuple(float(v) for v in x0), plan.samples.tolist(), command,
-                       keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why))
+    run = rk4_sampled(plant, g, tuple(float(v) for v in x0), plan.samples.tolist(), command,
+                      keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why))
+    return run, durations, applied, _n_cut(computed, plan.actuator.u_max)
 
 
 # ---- many runs -------------------------------------------------------------------------
@@ -335,9 +508,16 @@ class BatchResult:
     cl_ref : float
     meta : dict
     grid : TimeGrid
-        The caller's grid the runs are recorded on.
+        The caller's grid the runs are recorded on (gust averages of the integrated plant).
     plant : Plant
-        The plant of the runs.
+        The plant the runs integrated (the truth when one was given).
+    t_samples : ndarray, shape (S,) or None
+        Sample instants [s] of a sampled batch.
+    u_samples : ndarray, shape (M, S) or None
+        Command applied from each sample instant, per run [rad/s^2] (held to the next).
+    timing : dict or None
+        Wall time of one call of the vectorised ``command()`` (all ``M`` runs at once):
+        ``command_median_s``, ``command_max_s`` [s], ``samples`` (calls), ``runs``.
     """
 
     t: np.ndarray
@@ -355,6 +535,9 @@ class BatchResult:
     meta: dict[str, Any] = field(default_factory=dict)
     grid: TimeGrid | None = None
     plant: Plant | None = None
+    t_samples: np.ndarray | None = None
+    u_samples: np.ndarray | None = None
+    timing: dict[str, Any] | None = None
 
     @property
     def n_runs(self) -> int:
@@ -379,9 +562,11 @@ class BatchResult:
         x = np.column_stack([self.theta[i], self.theta_dot[i], self.q[i]])
         run = RK4Result(x, self.u[i].copy(), self.cl[i].copy(), self.alpha_eff[i].copy(),
                         float(self.cost[i]))
-        meta = {k: v for k, v in self.meta.items() if k in ("controller", "sensors")}
+        meta = {k: v for k, v in self.meta.items() if k in ("controller", "sensors", "actuator", "truth")}
         meta["sensors"] = {**meta["sensors"], "seed": int(self.seeds[i])}
-        return make_trajectory(plant, self.grid, run, meta)
+        samples = ({} if self.t_samples is None
+                   else {"t_samples": self.t_samples.copy(), "u_samples": self.u_samples[i].copy()})
+        return make_trajectory(plant, self.grid, run, meta, timing=self.timing, **samples)
 
     def __repr__(self) -> str:
         ctrl = self.meta.get("controller", {}).get("spec", "?")
@@ -395,21 +580,23 @@ class BatchResult:
 
 def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[int] | int,
                    grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
-                   sensors: Sensors | None = None, x0: Sequence[float] | None = None,
+                   sensors: Sensors | None = None, actuator: Actuator | None = None,
+                   truth: Plant | None = None, x0: Sequence[float] | None = None,
                    substeps: int | None = None, on_divergence: str = "raise") -> BatchResult:
     """Many noisy closed-loop runs of one case at once, one per seed, vectorised across runs.
 
     Parameters
     ----------
     plant : Plant
+        The design model (see :func:`simulate_closed_loop`).
     controller : Controller or str
         Its law must handle ``n_runs`` rows at once (the :class:`Controller` contract).
     seeds : sequence of int, or int
         One seed per run (an int ``M`` means ``range(M)``). ``sensors.seed`` is ignored. Runs
         times integration steps may not exceed :data:`MAX_BATCH_NODES` (``ValueError``).
-    grid, n_steps, sensors, x0, substeps
-        As in :func:`simulate_closed_loop`. The batch is always sampled: with no sample rate
-        the sensors are read once per grid step (even without noise).
+    grid, n_steps, sensors, actuator, truth, x0, substeps
+        As in :func:`simulate_closed_loop`. A batch is always sampled (default
+        :data:`~gustctl.sensors.DEFAULT_SAMPLE_RATE`); ``"continuous"`` is refused.
     on_divergence : {"raise", "flag"}
         ``"raise"``: :class:`ClosedLoopDiverged` naming the runs. ``"flag"``: the runs are
         marked in ``diverged`` and stop (NaN rows from then on); the others go on.
@@ -417,6 +604,8 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     Returns
     -------
     BatchResult
+        With the applied commands per sample (``t_samples``, ``u_samples``) and ``timing`` of
+        the vectorised command calls.
     """
     check_choice("on_divergence", on_divergence, ("raise", "flag"))
     if np.ndim(seeds) == 0:
@@ -429,26 +618,36 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     controller = make_controller(controller)
     grid = grid if grid is not None else time_grid(plant, n_steps)
     sensors = sensors if sensors is not None else Sensors()
-    plan = _plan_run(plant, controller, grid, sensors, _check_substeps(substeps), batch=True)
+    actuator = _check_actuator(actuator)
+    plan = _plan_run(plant, controller, grid, sensors, actuator, _check_substeps(substeps), batch=True,
+                     truth=truth)
+    run_plant = plan.run_plant
     g = plan.grid
     if M * (g.n_steps + 1) > MAX_BATCH_NODES:
         raise ValueError(f"{M} runs x {g.n_steps} integration steps is more than the batch cap of "
                          f"{MAX_BATCH_NODES:.0e} run-steps (memory); use at most "
                          f"{max(1, MAX_BATCH_NODES // (g.n_steps + 1))} seeds per batch")
-    c = plant.coefficients
-    x_init = plant.reference_state if x0 is None else check_state(x0)
+    c = run_plant.coefficients
+    x_init = run_plant.reference_state if x0 is None else check_state(x0)
     alive = np.ones(M, bool)
     dead_from = np.full(M, grid.n_steps + 1)
-    theta_ref = plant.params.theta_ref
+    theta_ref = run_plant.params.theta_ref
     G, Gd, tt = g.G.tolist(), g.G_dot.tolist(), g.t.tolist()
     name = controller.name
-    if plan.mode == "open-loop":
-        u_plan = controller.plan()                    # open loop: integrated on the caller's grid
+    open_loop = plan.mode == "open-loop"
+    if open_loop:
+        u_computed = controller.plan()                # open loop: integrated on the caller's grid
+        u_plan = np.asarray(actuator.saturate(u_computed), float).tolist()
         samples = np.arange(g.n_steps)
     else:
         samples = plan.samples
         noise = np.stack([sensors.noise(samples.size, int(sd)) for sd in seeds], axis=1)
         controller.reset(M)
+        line = actuator.line(M)
+        u_computed = np.zeros((samples.size, M))
+        u_applied = np.zeros((samples.size, M))
+    durations = np.zeros(samples.size)
+    clock = time.perf_counter
     y = np.empty((M, 3))
 
     def flag(bad: np.ndarray, k: int, t: float) -> None:
@@ -459,23 +658,32 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         dead_from[bad] = np.minimum(dead_from[bad], int(np.searchsorted(plan.out, k)))
 
     def command(j, k, th, thd, q, u_prev):
-        if plan.mode == "open-loop":
+        if open_loop:
+            start = clock()
             u = np.full(M, u_plan[j])
+            durations[j] = clock() - start
         else:
             y[:, 0] = mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], np).cl
             y[:, 1], y[:, 2] = th, thd
             y[:] += noise[j]
+            start = clock()
             u = controller.command(tt[k], y)
+            durations[j] = clock() - start
         bad = alive & ~((np.abs(u) <= U_LIMIT) & (np.abs(th - theta_ref) <= THETA_LIMIT)
                         & np.isfinite(q) & np.isfinite(thd))
         if bad.any():
             flag(bad, k, tt[k])
             th, thd, q = (np.where(bad, x_init[m], v) for m, v in enumerate((th, thd, q)))
+        if not open_loop:
+            u_computed[j] = u
+            u = np.where(alive, line.push(u), 0.0)     # the actuator: delayed, saturated
+            u_applied[j] = u
         return np.where(alive, u, 0.0), th, thd, q
 
-    start = tuple(np.full(M, v) for v in x_init)
+    start_state = tuple(np.full(M, v) for v in x_init)
     with np.errstate(over="ignore", invalid="ignore"):     # runs that blow up are flagged by command
-        run = rk4_sampled(plant, g, start, samples.tolist(), command, xp=np, keep=plan.keep, check=False)
+        run = rk4_sampled(run_plant, g, start_state, samples.tolist(), command, xp=np, keep=plan.keep,
+                          check=False)
     out = {"theta": run.x[:, :, 0].T, "theta_dot": run.x[:, :, 1].T, "q": run.x[:, :, 2].T,
            "u": run.u.T, "cl": run.cl.T, "alpha_eff": run.alpha_eff.T}
     cost = np.array(run.cost, dtype=float)
@@ -495,10 +703,12 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         for arr in out.values():
             arr[cols[None, :] >= dead_from[:, None]] = np.nan
         cost[diverged] = np.nan
-    meta = {**run_meta(plant, grid), "controller": _controller_meta(controller), "sensors": plan.meta(sensors)}
-    return BatchResult(grid.t.copy(), plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
-                       cl_ref=plant.cl_ref, meta=meta, grid=grid, plant=plant,
-                       **out)
+    meta = {**run_meta(run_plant, grid), **_run_info(plant, plan, controller),
+            "actuator": _actuator_meta(plan, _n_cut(u_computed, actuator.u_max))}
+    extra = {} if open_loop else {"t_samples": plan.instants.copy(), "u_samples": u_applied.T.copy()}
+    return BatchResult(grid.t.copy(), run_plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
+                       cl_ref=run_plant.cl_ref, meta=meta, grid=plan.run_grid, plant=run_plant,
+                       timing=_timing(durations, controller, runs=M), **extra, **out)
 
 
 # ---- gain sweep ------------------------------------------------------------------------
@@ -557,7 +767,7 @@ def step_average(u_nodes: np.ndarray) -> np.ndarray:
 
 def gain_sweep(plant: Plant, gains: Sequence[float], grid: TimeGrid | None = None, *,
                n_steps: int = DEFAULT_STEPS, sensors: Sensors | None = None, mode: str = "solved",
-               u_ref: Sequence[float] | None = None) -> GainSweep:
+               u_ref: Sequence[float] | None = None, actuator: Actuator | None = None) -> GainSweep:
     """Proportional feedback for a sweep of gains (paper Fig. 8).
 
     Parameters
@@ -568,20 +778,24 @@ def gain_sweep(plant: Plant, gains: Sequence[float], grid: TimeGrid | None = Non
     grid : TimeGrid, optional
         Default the plant's horizon with ``n_steps`` steps.
     sensors : Sensors, optional
-        Default continuous and noise-free (the paper's setting).
+        Default ``Sensors(sample_rate="continuous")``, noise-free: the paper's Fig. 8 setting,
+        stated here because it differs from the closed loop's sampled default.
     mode : {"solved", "naive"}
         Sampled law of :class:`~gustctl.controllers.ProportionalController`.
     u_ref : sequence of N floats, optional
         A reference control per step (the optimal ``u*`` held per step) [rad/s^2].
+    actuator : Actuator, optional
+        As in :func:`simulate_closed_loop`; default none.
 
     Returns
     -------
     GainSweep
     """
     grid = grid if grid is not None else time_grid(plant, n_steps)
+    sensors = sensors if sensors is not None else Sensors(sample_rate=CONTINUOUS)
     gains = np.asarray(gains, dtype=float)
     trajs = [simulate_closed_loop(plant, ProportionalController(gain=float(K), mode=mode), grid,
-                                  sensors=sensors) for K in gains]
+                                  sensors=sensors, actuator=actuator) for K in gains]
     lift_rms = np.array([float(np.sqrt(np.mean(tr.lift_error ** 2))) for tr in trajs])
     cost = np.array([tr.cost for tr in trajs])
     dist = None

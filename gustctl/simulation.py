@@ -250,7 +250,8 @@ class RK4Result:
 
     ``x`` (N+1, 3) states; ``u`` (N+1,) node commands; ``cl``, ``alpha_eff``
     (N+1,) at the nodes; ``cost`` [s]; ``stages`` (N, 4, 3) stage states and
-    ``stage_u`` (N, 4) stage commands when requested. Runs on arrays (``xp=numpy``)
+    ``stage_u`` (N, 4) stage commands when requested; ``u_interpolation`` how
+    ``u`` is played between the nodes. Runs on arrays (``xp=numpy``)
     have one more trailing axis, the run: ``x`` (N+1, M, 3), ``u`` (N+1, M), ``cost`` (M,).
     """
 
@@ -261,6 +262,7 @@ class RK4Result:
     cost: Any
     stages: np.ndarray | None = None
     stage_u: np.ndarray | None = None
+    u_interpolation: str = "previous"
 
     def __repr__(self) -> str:
         cost = f"{self.cost:.6g}" if np.ndim(self.cost) == 0 else f"array of {np.size(self.cost)}"
@@ -569,9 +571,15 @@ def run_meta(plant: Plant, grid: TimeGrid) -> dict[str, Any]:
             "t_exit": plant.t_exit, "convective_time_s": plant.params.convective_time}
 
 
-def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str, Any] | None = None
-                    ) -> Trajectory:
-    """Wrap an :class:`RK4Result` on ``grid`` as a :class:`~gustctl.trajectory.Trajectory`."""
+def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str, Any] | None = None,
+                    *, t_samples: np.ndarray | None = None, u_samples: np.ndarray | None = None,
+                    timing: dict[str, Any] | None = None) -> Trajectory:
+    """Wrap an :class:`RK4Result` on ``grid`` as a :class:`~gustctl.trajectory.Trajectory`.
+
+    ``t_samples`` [s] and ``u_samples`` [rad/s^2] record a sampled run's applied commands
+    (held from each instant to the next), ``timing`` the controller's command times; see
+    :class:`~gustctl.trajectory.Trajectory`.
+    """
     x = run.x
     if x.shape != (grid.n_steps + 1, 3):
         raise ValueError(f"run has states of shape {x.shape}, the grid needs ({grid.n_steps + 1}, 3)")
@@ -582,7 +590,10 @@ def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str
     return Trajectory(t=grid.t.copy(), t_star=plant.t_star(grid.t), u=run.u, theta=x[:, 0].copy(),
                       theta_dot=x[:, 1].copy(), q=x[:, 2].copy(), cl=run.cl, alpha_eff=run.alpha_eff,
                       cost=run.cost, cl_ref=plant.cl_ref,
-                      terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info)
+                      terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info,
+                      u_interpolation=run.u_interpolation,
+                      t_samples=None if t_samples is None else np.asarray(t_samples, float),
+                      u_samples=None if u_samples is None else np.asarray(u_samples, float), timing=timing)
 
 
 def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, *,

@@ -1,6 +1,16 @@
 """The one trajectory type of gustctl, and its JSON / NPZ forms.
 
 Used alike by the CLI, the study cache and the reports.
+
+The control is recorded exactly as applied, so that replaying it reproduces ``C_L``. The
+top-level ``u_interpolation`` says how (the ``scipy.interpolate.interp1d`` kinds;
+``"previous"``: each value held until the next instant). A run on the grid (open loop,
+continuous feedback) replays ``u`` on ``t``. A sampled run switches its command at the sample
+instants ``t0 + k T``, which generally fall between the nodes of ``t``: it also stores the
+samples as arrays of their own, ``t_samples`` [s] and ``u_samples`` [rad/s^2] (the command
+applied from each instant, saturated and delayed as the actuator did), held to the next instant
+and the last one to ``t[-1]``; replay those. ``timing`` reports the wall time of the
+controller's ``command()`` calls (real-time feasibility).
 """
 
 from __future__ import annotations
@@ -14,18 +24,32 @@ import numpy as np
 
 from .fileio import atomic_path, jsonable, write_json_atomic
 
-__all__ = ["Trajectory", "ARRAY_FIELDS"]
+__all__ = ["Trajectory", "ARRAY_FIELDS", "U_UNITS", "SAMPLE_UNITS"]
 
 #: Arrays sampled on the time grid, with their units.
 ARRAY_FIELDS: dict[str, str] = {
     "t": "s",
     "t_star": "chords (convective time U t / c)",
-    "u": "rad/s^2 (pitch acceleration; the value held from t[k] to t[k+1])",
+    "u": "rad/s^2 (pitch acceleration at t[k]; see u_interpolation)",
     "theta": "rad",
     "theta_dot": "rad/s",
     "q": "- (GK separation variable)",
     "cl": "- (lift coefficient, added mass included)",
     "alpha_eff": "rad",
+}
+
+#: ``units.u`` in words, by ``u_interpolation`` (the ``scipy.interpolate.interp1d`` kinds).
+U_UNITS: dict[str, str] = {
+    "previous": "rad/s^2 (pitch acceleration; u[k] is held from t[k] to t[k+1])",
+    "linear": "rad/s^2 (pitch acceleration; piecewise linear between the nodes t[k])",
+}
+
+#: Units of the sample arrays of a sampled run (``units.u`` then points to them).
+SAMPLE_UNITS: dict[str, str] = {
+    "t_samples": "s (the sample instants t0 + k T, where the applied command switches)",
+    "u_samples": "rad/s^2 (command applied from t_samples[j], held to t_samples[j+1], the last to t[-1])",
+    "u": "rad/s^2 (pitch acceleration applied at t[k]; the command switches at t_samples, between "
+         "the nodes: replay u_samples, held (u_interpolation 'previous'))",
 }
 
 
@@ -57,7 +81,15 @@ class Trajectory:
     terminal_error : ndarray
         ``[theta(tf) - theta_ref, theta_dot(tf)]`` [rad, rad/s].
     meta : dict
-        Every parameter used (model, gust, grid, controller), JSON-ready.
+        Every parameter used (model, gust, grid, controller, sensors, actuator), JSON-ready.
+    u_interpolation : {"previous", "linear"}
+        How the control is played between its instants (JSON key ``u_interpolation``).
+    t_samples, u_samples : ndarray or None
+        Sampled runs: the sample instants [s] and the command applied from each [rad/s^2],
+        held to the next (the record to replay); ``None`` when ``u`` on ``t`` is the record.
+    timing : dict or None
+        Wall time of the controller's ``command()`` calls: ``command_median_s``,
+        ``command_max_s`` [s] and ``samples`` (calls measured), plus ``setup_s`` [s].
     """
 
     t: np.ndarray
@@ -72,6 +104,10 @@ class Trajectory:
     cl_ref: float
     terminal_error: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    u_interpolation: str = "previous"
+    t_samples: np.ndarray | None = None
+    u_samples: np.ndarray | None = None
+    timing: dict[str, Any] | None = None
 
     def __repr__(self) -> str:
         ctrl = self.meta.get("controller", {})
@@ -90,6 +126,19 @@ class Trajectory:
     def n_steps(self) -> int:
         """Number of steps ``N`` of the grid."""
         return self.t.size - 1
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the control is recorded as samples of its own (``t_samples``, ``u_samples``)."""
+        return self.t_samples is not None
+
+    def applied_control(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(instants [s], commands [rad/s^2])``: the control as applied, each command held
+        from its instant to the next (``u_interpolation "previous"``; for ``"linear"``, the
+        node values)."""
+        if self.sampled:
+            return np.asarray(self.t_samples, float), np.asarray(self.u_samples, float)
+        return np.asarray(self.t, float), np.asarray(self.u, float)
 
     @property
     def lift_error(self) -> np.ndarray:
@@ -113,7 +162,15 @@ class Trajectory:
         d["cost"] = float(self.cost)
         d["cl_ref"] = float(self.cl_ref)
         d["terminal_error"] = [float(v) for v in self.terminal_error]
-        d["units"] = dict(ARRAY_FIELDS, cost="s", terminal_error="[rad, rad/s]")
+        d["u_interpolation"] = self.u_interpolation
+        d["units"] = dict(ARRAY_FIELDS, u=U_UNITS[self.u_interpolation], cost="s", terminal_error="[rad, rad/s]")
+        if self.sampled:
+            d["t_samples"] = np.asarray(self.t_samples, float).tolist()
+            d["u_samples"] = np.asarray(self.u_samples, float).tolist()
+            d["units"].update(SAMPLE_UNITS)
+        if self.timing is not None:
+            d["timing"] = jsonable(self.timing)
+            d["units"]["timing"] = "s (wall time of one command() call: median, max; samples: calls measured)"
         d["meta"] = jsonable(self.meta)
         return d
 
@@ -123,9 +180,18 @@ class Trajectory:
         missing = [k for k in (*ARRAY_FIELDS, "cost", "cl_ref", "terminal_error") if k not in d]
         if missing:
             raise ValueError(f"trajectory is missing field(s): {', '.join(missing)}")
+        kind = str(d.get("u_interpolation", "previous"))
+        if kind not in U_UNITS:
+            raise ValueError(f"u_interpolation must be one of {', '.join(U_UNITS)}, got {kind!r}")
         arrays = {k: np.asarray(d[k], dtype=float) for k in ARRAY_FIELDS}
+        if ("t_samples" in d) != ("u_samples" in d):
+            raise ValueError("trajectory has one of t_samples, u_samples but not the other")
+        samples = ({k: np.asarray(d[k], dtype=float) for k in ("t_samples", "u_samples")}
+                   if "t_samples" in d else {})
+        timing = d.get("timing")
         return cls(**arrays, cost=float(d["cost"]), cl_ref=float(d["cl_ref"]),
-                   terminal_error=np.asarray(d["terminal_error"], float), meta=dict(d.get("meta", {})))
+                   terminal_error=np.asarray(d["terminal_error"], float), meta=dict(d.get("meta", {})),
+                   u_interpolation=kind, **samples, timing=None if timing is None else dict(timing))
 
     def to_json(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> None:
         """Write the JSON form atomically (``extra`` keys are added at top level)."""
@@ -144,14 +210,18 @@ class Trajectory:
         """Write arrays and a JSON header into one ``.npz`` file."""
         head = json.dumps({"cost": float(self.cost), "cl_ref": float(self.cl_ref),
                            "terminal_error": [float(v) for v in self.terminal_error],
-                           "meta": jsonable(self.meta)})
+                           "meta": jsonable(self.meta), "u_interpolation": self.u_interpolation,
+                           **({} if self.timing is None else {"timing": jsonable(self.timing)})})
+        arrays = {k: np.asarray(getattr(self, k), float) for k in ARRAY_FIELDS}
+        if self.sampled:
+            arrays.update(t_samples=np.asarray(self.t_samples, float), u_samples=np.asarray(self.u_samples, float))
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, header=np.array(head), **{k: np.asarray(getattr(self, k), float)
-                                                     for k in ARRAY_FIELDS})
+            np.savez(fh, header=np.array(head), **arrays)
 
     @classmethod
     def from_npz(cls, path: str | os.PathLike) -> "Trajectory":
         """Read a trajectory written by :meth:`to_npz`."""
         with np.load(path, allow_pickle=False) as z:
             head = json.loads(str(z["header"]))
-            return cls.from_dict({**head, **{k: z[k] for k in ARRAY_FIELDS}})
+            return cls.from_dict({**head, **{k: z[k] for k in (*ARRAY_FIELDS, "t_samples", "u_samples")
+                                             if k in z.files}})

@@ -14,6 +14,9 @@ from gustctl.simulation import time_grid
 
 from test_simulation import tabulated_gust
 
+#: Continuous feedback, asked for by name (the default is sampled at 1000 Hz).
+CONT = Sensors(sample_rate="continuous")
+
 
 def plant(gust_ratio=0.5, width_chords=3.0, pitch_axis=0.25):
     p = g.xu2022(pitch_axis=pitch_axis)
@@ -108,7 +111,7 @@ def test_high_gain_continuous_loop_matches_an_implicit_reference(pitch_axis):
     pl = plant(0.5, 3.0, pitch_axis)
     grid = time_grid(pl, 1000)
     K = 1000.0
-    tr = simulate_closed_loop(pl, ProportionalController(gain=K), grid)
+    tr = simulate_closed_loop(pl, ProportionalController(gain=K), grid, sensors=CONT)
     ref = reference_solution(pl, K, grid.t[::20])
     err = np.max(np.abs(tr.states[::20] - ref), axis=0)
     assert np.all(err < [1e-6, 1e-5, 1e-6]), err
@@ -121,7 +124,7 @@ def test_high_gain_continuous_loop_matches_an_implicit_reference(pitch_axis):
         # D = 0: the closed-loop pole near -1900/s needs sub-steps; without them RK4 blows up
         assert tr.meta["sensors"]["integration_steps"] > 3 * grid.n_steps
         with pytest.raises(ClosedLoopDiverged):
-            simulate_closed_loop(pl, ProportionalController(gain=K), grid, substeps=1)
+            simulate_closed_loop(pl, ProportionalController(gain=K), grid, sensors=CONT, substeps=1)
 
 
 def test_batch_equals_single_runs_with_the_same_seeds():
@@ -194,9 +197,9 @@ def test_a_stiff_continuous_loop_beyond_the_step_cap_is_refused_naming_the_gain(
     pl = plant(pitch_axis=0.5)
     with pytest.raises(ValueError, match=r"'proportional:gain=1000000.0,mode=solved' makes the continuous loop "
                                          r"stiff.*more than the cap of 1000000; give the sensors a sample rate"):
-        simulate_closed_loop(pl, "proportional:gain=1e6", n_steps=200)
+        simulate_closed_loop(pl, "proportional:gain=1e6", n_steps=200, sensors=CONT)
     with pytest.raises(ValueError, match=r"gain=1e\+300.*needs? 7.9e\+300|gain=1e\+300.*stiff"):
-        simulate_closed_loop(pl, "proportional:gain=1e300", n_steps=200)   # no overflow into a negative count
+        simulate_closed_loop(pl, "proportional:gain=1e300", n_steps=200, sensors=CONT)   # no overflow into a negative count
     with pytest.raises(ValueError, match=r"substeps = 10000 on 200 steps .*use substeps <= 5000"):
         simulate_closed_loop(pl, "proportional", n_steps=200, substeps=10_000)
 

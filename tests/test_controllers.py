@@ -242,7 +242,8 @@ def test_env_var_disables_autoload(plugin_installed, monkeypatch):
 def test_continuous_proportional_solves_the_added_mass_loop_exactly():
     pl = plant()
     K = 500.0
-    tr = simulate_closed_loop(pl, ProportionalController(gain=K), n_steps=400)
+    tr = simulate_closed_loop(pl, ProportionalController(gain=K), n_steps=400,
+                              sensors=Sensors(sample_rate="continuous"))
     assert tr.meta["sensors"]["mode"] == "continuous"
     # u = -K (C_L - C_L,ref) holds with the C_L that contains D u (no lag of one step).
     np.testing.assert_allclose(tr.u, -K * (tr.cl - pl.cl_ref), rtol=1e-10, atol=1e-10)
@@ -257,7 +258,8 @@ def test_naive_sampled_law_diverges_and_solved_law_does_not():
         with pytest.raises(ClosedLoopDiverged, match="diverged at t ="):
             simulate_closed_loop(pl, naive, n_steps=400, sensors=sensors)
     solved = simulate_closed_loop(pl, ProportionalController(gain=K), n_steps=400, sensors=sensors)
-    cont = simulate_closed_loop(pl, ProportionalController(gain=K), n_steps=400)
+    cont = simulate_closed_loop(pl, ProportionalController(gain=K), n_steps=400,
+                                sensors=Sensors(sample_rate="continuous"))
     assert np.max(np.abs(solved.cl - cont.cl)) < 5e-3
     # Batch: flagged, not NaN-by-surprise.
     with pytest.warns(RuntimeWarning):
@@ -340,4 +342,4 @@ def test_lqr_design_is_stable_and_its_settings_shape_the_estimator():
     soft, stiff = (abs(LQRController(q_cl=v).setup(pl, grid, sensors).gain_[0]) for v in (1e3, 1e6))
     assert stiff > soft
     with pytest.raises(ValueError, match="sampled"):
-        LQRController().setup(pl, time_grid(pl, 200), Sensors())
+        LQRController().setup(pl, time_grid(pl, 200), Sensors(sample_rate="continuous"))

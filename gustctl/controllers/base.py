@@ -9,7 +9,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from ..errors import ClosedLoopDiverged
-from ..sensors import Sensors
+from ..sensors import Actuator, Sensors
 from ..validation import check_bool, check_finite, check_integer
 
 __all__ = ["Controller", "ControllerError", "ClosedLoopDiverged", "SENSOR_NAMES", "SettingInfo"]
@@ -85,9 +85,12 @@ class Controller:
        with its unit in brackets and its range (``gain : float`` / ``K [rad/s^2], >= 0``):
        :meth:`describe_settings` reads them from there for ``gustctl controllers --settings``.
     3. ``_setup(self, plant, grid, sensors)``: the design step, run once per case. ``plant`` is
-       a :class:`gustctl.plant.Plant`, ``grid`` the :class:`gustctl.simulation.TimeGrid` of the
-       run, ``sensors`` the :class:`gustctl.sensors.Sensors` (noise levels, and the sample
-       rate: ``sensors.sample_period`` [s], ``None`` in continuous mode). A feedback design may
+       a :class:`gustctl.plant.Plant` (the *design model*: a run may integrate another "truth"
+       plant), ``grid`` the :class:`gustctl.simulation.TimeGrid` of the run, ``sensors`` the
+       :class:`gustctl.sensors.Sensors` (noise levels, and the sample rate:
+       ``sensors.sample_period`` [s], ``None`` in continuous mode). The actuator
+       (:class:`gustctl.sensors.Actuator`: ``u_max`` [rad/s^2], ``delay_samples``) is stored
+       as ``self.actuator_`` before ``_setup`` is called. A feedback design may
        use the model (``plant.params``, ``plant.linearize()``, the added-mass gain
        ``plant.params.added_mass_gain``) and the sensor specification, but **not** the gust:
        only the ``optimal`` planner reads ``plant.gust``. Store results in attributes ending
@@ -98,15 +101,21 @@ class Controller:
        the measurements ``y``, an array of shape ``(n_runs, 3)`` whose columns are ``C_L`` [-],
        ``theta`` [rad], ``theta_dot`` [rad/s] (:data:`SENSOR_NAMES`), possibly noisy. ``C_L`` is
        measured while the previous command is still held, so it contains its added-mass term
-       ``D u_prev``. Return the new commands, shape ``(n_runs,)`` [rad/s^2]. The law never sees
-       the true state, the time of gust entry or the gust itself.
+       ``D u_prev``, with ``u_prev = self.u_applied_`` (shape ``(n_runs,)``): the command the
+       actuator applied over the last sample period, saturated and delayed as
+       ``self.actuator_`` says (the base class keeps it, from the commands returned so far).
+       Return the new commands, shape ``(n_runs,)`` [rad/s^2]; the actuator saturates and
+       delays them, the law need not. The law never sees the true state, the time of gust
+       entry or the gust itself.
     6. Optionally, a continuous (every Runge-Kutta stage, noise-free) mode: set
        ``supports_continuous = True`` and implement ``_command_continuous(self, t, cl_free,
        theta, theta_dot) -> float`` (Python floats, one run). Here ``cl_free`` is the lift
        *without* the added-mass term of the command being computed, ``C_L = cl_free + D u``;
        the law closes that algebraic loop itself (``D`` is known from setup). Optionally also
        ``closed_loop_rate(self) -> float``, an estimate of the fastest closed-loop eigenvalue
-       magnitude [1/s] the law creates, so the simulator can sub-step RK4.
+       magnitude [1/s] the law creates, so the simulator can sub-step RK4. The simulator
+       saturates the continuous command at ``u_max`` and uses this mode only when asked for by
+       name (``Sensors(sample_rate="continuous")``).
     7. Optionally, an open-loop plan: set ``open_loop = True`` and implement ``_plan(self)``
        returning the held command per step of the setup grid, shape ``(N,)``. The simulator
        then plays it with a zero-order hold on that same grid and feeds no measurements.
@@ -214,22 +223,32 @@ class Controller:
         """Whether :meth:`setup` has run."""
         return getattr(self, "_setup_done", False)
 
-    def setup(self, plant, grid, sensors=None) -> "Controller":
+    def setup(self, plant, grid, sensors=None, actuator=None) -> "Controller":
         """Design the controller for a case; returns ``self``.
 
         Parameters
         ----------
         plant : gustctl.plant.Plant
+            The design model.
         grid : gustctl.simulation.TimeGrid
             The grid of the run (the plan of an open-loop controller lives on it).
         sensors : gustctl.sensors.Sensors, optional
-            Sensor specification; default noise-free, continuous.
+            Sensor specification; default ``Sensors()``: noise-free, sampled at
+            :data:`gustctl.sensors.DEFAULT_SAMPLE_RATE`.
+        actuator : gustctl.sensors.Actuator, optional
+            Actuator bound and delay; default ``Actuator()``: no bound, no delay. Stored as
+            ``actuator_`` before ``_setup`` runs.
         """
         if sensors is None:
             sensors = Sensors()
+        if actuator is None:
+            actuator = Actuator()
+        if not isinstance(actuator, Actuator):
+            raise TypeError(f"actuator must be a gustctl.sensors.Actuator, got {type(actuator).__name__}")
         self.plant_ = plant
         self.grid_ = grid
         self.sensors_ = sensors
+        self.actuator_ = actuator
         self.added_mass_gain_ = float(plant.params.added_mass_gain)
         self._setup(plant, grid, sensors)
         self._setup_done = True
@@ -239,6 +258,8 @@ class Controller:
     def reset(self, n_runs: int = 1) -> None:
         """Clear the run state for ``n_runs`` simultaneous runs (integer >= 1)."""
         self.n_runs_ = check_integer("n_runs", n_runs, ge=1)
+        self._actuator_model = getattr(self, "actuator_", Actuator()).line(self.n_runs_)
+        self.u_applied_ = np.zeros(self.n_runs_)
         self._reset(self.n_runs_)
 
     def command(self, t: float, y) -> np.ndarray:
@@ -254,7 +275,9 @@ class Controller:
         Returns
         -------
         ndarray, shape (n_runs,)
-            Pitch acceleration to hold [rad/s^2].
+            Pitch acceleration the law commands [rad/s^2]. The actuator applies it saturated
+            and delayed (``actuator_``); afterwards ``u_applied_`` is the command applied from
+            this sample on.
         """
         self._require_setup()
         y = np.asarray(y, dtype=float)
@@ -267,6 +290,7 @@ class Controller:
         if u.shape != (self.n_runs_,):
             raise ControllerError(f"controller {self.name!r} returned shape {u.shape}, "
                                   f"expected ({self.n_runs_},)")
+        self.u_applied_ = self._actuator_model.push(u)
         return u
 
     def command_continuous(self, t: float, cl_free: float, theta: float, theta_dot: float) -> float:

@@ -37,8 +37,11 @@ class LQRController(Controller):
     discretised exactly (matrix exponential) over ``T``. Measurement noise covariance from the
     sensors' standard deviations (floored at ``1e-4`` on ``C_L``, ``1e-5`` rad, ``1e-4`` rad/s so
     that it stays positive definite without noise); process noise ``model_noise**2 T`` on the
-    plant states plus the disturbance intensity. The lift measurement, taken while the previous
-    command is held, has its known added-mass part ``D u_{k-1}`` removed before the update. The
+    plant states plus the disturbance intensity. The filter is fed the command the actuator
+    *applied* over each sample period (``u_applied_``: saturated at ``u_max``, delayed by
+    ``delay_samples``), not the one the law computed, so a saturated or delayed command does not
+    corrupt the estimate. The lift measurement, taken while that command is held, has its known
+    added-mass part ``D u_applied`` removed before the update. The
     filter starts at the reference with a small covariance (the wing starts in still air). Its
     covariance recursion does not depend on the data, so one filterpy filter serves every run of
     a batch; the state update ``x += K (z - H x)`` is applied to each run.
@@ -174,30 +177,33 @@ class LQRController(Controller):
         kf.P = self.P0_.copy()
         self.estimator_ = kf
         self.x_est_ = np.zeros((n_runs, n))
-        self.u_prev_ = np.zeros(n_runs)
+        self._predict = False
         self._zero_z = np.zeros(3)
 
     # ---- law ---------------------------------------------------------------------
     def _command(self, t, y):
         D = self.added_mass_gain_
+        u_held = self.u_applied_                # applied over the last period (base class)
+        kf = self.estimator_
+        X = self.x_est_
+        if self._predict:
+            # Predict over the last period with the command the actuator applied in it.
+            X = X @ self.F_.T + u_held[:, None] * self.B_[:, 0]
+            kf.predict(u=np.zeros((1, 1)))
         z = np.empty_like(y)
-        z[:, 0] = y[:, 0] - self.cl_ref_ - D * self.u_prev_   # known added-mass part removed
+        z[:, 0] = y[:, 0] - self.cl_ref_ - D * u_held   # known added-mass part removed
         z[:, 1] = y[:, 1] - self.theta_ref_
         z[:, 2] = y[:, 2]
-        kf = self.estimator_
         kf.x = np.zeros((self.gain_.size, 1))
         kf.update(self._zero_z)                 # covariance and gain of this sample (data-free)
-        X = self.x_est_
         X += (z - X @ self.H_.T) @ kf.K.T
-        u = -(X @ self.gain_)
-        self.x_est_ = X @ self.F_.T + u[:, None] * self.B_[:, 0]
-        kf.predict(u=np.zeros((1, 1)))
-        self.u_prev_ = u
-        return u
+        self.x_est_ = X
+        self._predict = True
+        return -(X @ self.gain_)
 
     @property
     def estimate_(self) -> np.ndarray:
-        """Predicted augmented state per run, ``[dtheta, dtheta_dot, dq, w...]``."""
+        """Filtered augmented state per run at the latest sample, ``[dtheta, dtheta_dot, dq, w...]``."""
         return self.x_est_.copy()
 
 

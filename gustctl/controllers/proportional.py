@@ -26,7 +26,9 @@ class ProportionalController(Controller):
       ``alpha_eff`` does not depend on ``u``);
     * sampled, ``mode="solved"`` (default): the measurement is taken while the previous command
       ``u_{k-1}`` is held, so ``u_k = -K (C_L,meas,k - D u_{k-1} - C_L,ref) / (1 + K D)``,
-      which behaves like the continuous law;
+      which behaves like the continuous law. ``u_{k-1}`` is the command the actuator *applied*
+      (``u_applied_``: saturated at ``u_max`` and delayed by ``delay_samples``), the one whose
+      added mass is in the measured lift;
     * sampled, ``mode="naive"``: ``u_k = -K (C_L,meas,k - C_L,ref)``, what a naive experiment
       does. It feeds back ``-K D u_{k-1}`` and diverges once ``K D > 1`` (K above ~10 for the
       preset at quarter chord); ``setup`` warns and the simulator raises
@@ -61,21 +63,16 @@ class ProportionalController(Controller):
         self.cl_ref_ = float(plant.cl_ref)
         self.effective_gain_ = K / (1.0 + K * D)
         self.loop_gain_ = K * D
-        if self.mode == "naive" and sensors.sample_rate is not None and abs(K * D) > 1.0:
+        if self.mode == "naive" and not sensors.continuous and abs(K * D) > 1.0:
             warnings.warn(f"proportional:mode=naive with K D = {K * D:.3g} > 1: the sampled "
                           "added-mass loop diverges (use mode=solved)", RuntimeWarning, stacklevel=3)
-
-    def _reset(self, n_runs):
-        self.u_prev_ = np.zeros(n_runs)
 
     def _command(self, t, y):
         K, D, ref = self.gain, self.added_mass_gain_, self.cl_ref_
         if self.mode == "naive":
-            u = -K * (y[:, 0] - ref)
-        else:
-            u = -K * (y[:, 0] - D * self.u_prev_ - ref) / (1.0 + K * D)
-        self.u_prev_ = u
-        return u
+            return -K * (y[:, 0] - ref)
+        # The lift was measured with the applied command held (u_applied_, kept by the base class).
+        return -K * (y[:, 0] - D * self.u_applied_ - ref) / (1.0 + K * D)
 
     def _command_continuous(self, t, cl_free, theta, theta_dot):
         return -self.effective_gain_ * (cl_free - self.cl_ref_)
