@@ -45,6 +45,15 @@ def test_simulate_writes_json(tmp_path):
     (["--noise-cl", "0.01"], "--noise-cl: controller 'none' reads no sensors"),
     (["--controller", "optimal", "--sample-rate", "100"], "--sample-rate: controller 'optimal' reads no"),
     (["--json", "/dev/full"], "--json: cannot write '/dev/full': it is not a regular file"),
+    (["--controller", "proportional", "--sample-rate", "fast"], "--sample-rate: must be a finite number, got 'fast' (or 'continuous')"),
+    (["--controller", "proportional", "--sample-rate", "0"], "--sample-rate: must be > 0 Hz"),
+    (["--controller", "lqr", "--sample-rate", "continuous"], "controller 'lqr' has no continuous mode"),
+    (["--controller", "proportional", "--u-max", "0"], "--u-max: must be > 0 rad/s^2, got '0'"),
+    (["--controller", "proportional", "--delay-samples", "-1"], "--delay-samples: must be an integer >= 0"),
+    (["--controller", "proportional", "--truth", "tau9=1"], "--truth: unknown parameter 'tau9'; valid: tau1, tau2, a1"),
+    (["--controller", "proportional", "--truth", "tau1"], "--truth: expected NAME=VALUE"),
+    (["--controller", "proportional", "--truth", "tau1=-2"], "--truth: tau1 must be > 0 s"),
+    (["--controller", "optimal", "--delay-samples", "2"], "--delay-samples: controller 'optimal' reads no sensors"),
 ])
 def test_bad_values_exit_2_with_one_line(argv, words, capsys):
     assert main(["simulate", *argv]) == 2
