@@ -32,7 +32,9 @@ def main(argv=None) -> int:
     grid = time_grid(pl, args.steps)
     ctrl = ProportionalController(gain=1000.0)
     t_open = median_time(lambda: simulate(pl, grid=grid), args.repeat)
-    t_cont = median_time(lambda: simulate_closed_loop(pl, ctrl, grid), args.repeat)
+    cont = Sensors(sample_rate="continuous")
+    t_cont = median_time(lambda: simulate_closed_loop(pl, ctrl, grid, sensors=cont), args.repeat)
+    t_default = median_time(lambda: simulate_closed_loop(pl, ctrl, grid), args.repeat)
     rate = args.steps / pl.horizon[1]
     ugrid = time_grid(pl, args.steps, spacing="uniform")
     t_open_u = median_time(lambda: simulate(pl, grid=ugrid), args.repeat)
@@ -41,11 +43,12 @@ def main(argv=None) -> int:
     pl5 = g.case_plant(0.5, 3.0, 0.5)
     grid5 = time_grid(pl5, args.steps)
     t_open5 = median_time(lambda: simulate(pl5, grid=grid5), args.repeat)
-    t_cont5 = median_time(lambda: simulate_closed_loop(pl5, ProportionalController(gain=1000.0), grid5),
-                          args.repeat)
+    t_cont5 = median_time(lambda: simulate_closed_loop(pl5, ProportionalController(gain=1000.0), grid5,
+                                                       sensors=cont), args.repeat)
     print(f"grid: {args.steps} steps, GR 0.5, W 3c; medians of {args.repeat}")
     print(f"open loop (rk4_run), x_C = c/4                 {t_open * 1e3:8.2f} ms")
     print(f"proportional K=1000, continuous, x_C = c/4     {t_cont * 1e3:8.2f} ms   ratio {t_cont / t_open:5.2f}")
+    print(f"proportional K=1000, default 1000 Hz, x_C = c/4 {t_default * 1e3:8.2f} ms   ratio {t_default / t_open:5.2f}")
     print(f"proportional K=1000, sampled {rate:.0f} Hz + noise   {t_samp * 1e3:8.2f} ms   ratio {t_samp / t_open_u:5.2f}"
           " (vs open loop on the uniform grid)")
     print(f"open loop, x_C = c/2                           {t_open5 * 1e3:8.2f} ms")
