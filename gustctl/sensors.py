@@ -200,6 +200,12 @@ class ActuatorLine:
         self._queue = [np.zeros(n_runs) for _ in range(d)]
         self._next = 0
 
+    def in_flight(self) -> list:
+        """The commands computed but not yet applied, saturated, in the order the actuator
+        will apply them from the next :meth:`push` on (``delay_samples`` of them)."""
+        q, i = self._queue, self._next
+        return [self.actuator.saturate(q[(i + m) % len(q)]) for m in range(len(q))]
+
     def push(self, u):
         """Command(s) computed now [rad/s^2] -> command(s) applied from now on [rad/s^2]."""
         q = self._queue

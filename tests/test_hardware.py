@@ -244,3 +244,21 @@ def test_cli_hardware_options_reach_the_trajectory(tmp_path):
     assert d["meta"]["actuator"]["delay_samples"] == 1 and d["meta"]["truth"]["overrides"] == {"tau1": 0.3, "tau2": 0.14}
     assert d["u_interpolation"] == "previous" and "u_samples" in d["units"] and max(map(abs, d["u_samples"])) <= 3
     assert set(d["timing"]) >= {"command_median_s", "command_max_s", "samples"}
+
+
+def test_lqr_compensates_an_actuator_delay_with_the_commands_in_flight():
+    pl = plant(0.5, 1.0)
+    grid = time_grid(pl, 100)
+    delayed = Actuator(delay_samples=5)
+    base = simulate_closed_loop(pl, "lqr", grid).cost
+    with_prediction = simulate_closed_loop(pl, "lqr", grid, actuator=delayed).cost
+
+    class Uncompensated(LQRController):
+        name = "uncompensated"
+        delay_compensation = False
+
+    without = simulate_closed_loop(pl, Uncompensated(), grid, actuator=delayed).cost
+    assert base < with_prediction < 5 * base and without > 10 * with_prediction, (base, with_prediction, without)
+    line = Actuator(u_max=1.0, delay_samples=2).line(1)
+    assert [float(line.push(np.array([v]))[0]) for v in (3.0, -0.5, 0.2)] == [0.0, 0.0, 1.0]
+    assert [float(u[0]) for u in line.in_flight()] == [-0.5, 0.2]
