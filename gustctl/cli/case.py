@@ -65,7 +65,8 @@ def case_meta(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def print_summary(traj, title: str, file=None) -> None:
-    """The short human summary: peak and minimum C_L, J, terminal errors (to ``file``, default stdout)."""
+    """The short human summary: peak and minimum C_L, J, terminal errors and, for a controller,
+    the wall time of its command calls [us] (to ``file``, default stdout)."""
     file = sys.stdout if file is None else file   # looked up per call: sys.stdout may be replaced
     s = traj.summary()
     print(title, file=file)
@@ -74,3 +75,7 @@ def print_summary(traj, title: str, file=None) -> None:
     print(f"  J              {s['cost']:.6g} s   (1/2 int (C_L - C_L,ref)^2 dt)", file=file)
     print(f"  theta(tf) - theta_ref   {s['theta_error_rad']:.3e} rad", file=file)
     print(f"  theta_dot(tf)           {s['theta_dot_error_rad_s']:.3e} rad/s", file=file)
+    timing = getattr(traj, "timing", None)
+    if timing and timing.get("samples"):
+        print(f"  command time   median {timing['command_median_s'] * 1e6:.3g} us, max "
+              f"{timing['command_max_s'] * 1e6:.3g} us over {timing['samples']} calls", file=file)

@@ -68,19 +68,18 @@ def add_sensor_options(parser: argparse.ArgumentParser) -> None:
                    help="noise standard deviation of the pitch encoder [rad]")
     g.add_argument("--noise-theta-dot", type=number(ge=0, unit="rad/s"), default=0.0, metavar="RAD_S",
                    help="noise standard deviation of the pitch-rate signal [rad/s]")
-    g.add_argument("--sample-rate", type=sample_rate, default=None, metavar="HZ|continuous",
-                   help=f"sample rate of sensors and actuator [Hz], the command held between samples "
-                        f"(instants t0 + k/rate, independent of --steps); default {DEFAULT_SAMPLE_RATE:g} Hz. "
-                        f"'continuous': the law at every RK4 stage, noise-free, for controllers that "
-                        f"implement it (proportional)")
+    g.add_argument("--sample-rate", type=sample_rate, default=DEFAULT_SAMPLE_RATE, metavar="HZ|continuous",
+                   help="sample rate of sensors and actuator [Hz], the command held between samples "
+                        "(instants t0 + k/rate, independent of --steps). 'continuous': the law at every "
+                        "RK4 stage, noise-free, for controllers that implement it (proportional)")
     g.add_argument("--seed", type=integer(ge=0), default=0, metavar="N", help="seed of the sensor noise")
     a = parser.add_argument_group("actuator and truth plant (closed loop)")
     a.add_argument("--u-max", type=number(gt=0, unit="rad/s^2"), default=None, metavar="U",
                    help="actuator bound |u| <= U on the pitch acceleration [rad/s^2]; commands saturate "
-                        "(default: none)")
+                        "(None: no bound)")
     a.add_argument("--delay-samples", type=integer(ge=0, le=MAX_DELAY_SAMPLES), default=0, metavar="N",
                    help="actuator delay in whole samples: the command computed at sample k is applied "
-                        "from sample k + N, zero before (default: 0)")
+                        "from sample k + N, zero before")
     a.add_argument("--truth", default=None, metavar="NAME=VALUE[,...]",
                    help="integrate a truth plant that differs from the design model (the controller's) in "
                         "these parameters, SI units and radians, e.g. tau1=0.30,tau2=0.14; valid: "
@@ -117,8 +116,8 @@ def truth_from_args(plant: Plant, args: argparse.Namespace) -> Plant | None:
 
 def _unused_sensor_options(args: argparse.Namespace) -> list[str]:
     """Sensor options given a value that an open-loop controller would silently ignore."""
-    defaults = {"--noise-cl": 0.0, "--noise-theta": 0.0, "--noise-theta-dot": 0.0, "--sample-rate": None,
-                "--delay-samples": 0}
+    defaults = {"--noise-cl": 0.0, "--noise-theta": 0.0, "--noise-theta-dot": 0.0,
+                "--sample-rate": DEFAULT_SAMPLE_RATE, "--delay-samples": 0}
     return [opt for opt, default in defaults.items() if getattr(args, opt[2:].replace("-", "_")) != default]
 
 

@@ -1,4 +1,6 @@
-"""``gustctl simulate``: one gust encounter on the default preset or a variation."""
+"""``gustctl simulate``: one gust encounter on the default preset or a variation, uncontrolled or
+under a controller with explicit hardware (sample rate [Hz], actuator bound [rad/s^2] and delay
+[samples]) and, optionally, a truth plant that differs from the controller's design model."""
 
 from __future__ import annotations
 
@@ -39,6 +41,25 @@ def json_target(args: argparse.Namespace):
         raise UsageError(f"--json: {exc}") from None
 
 
+def hardware_title(traj) -> str:
+    """``", sampled at 1000 Hz, |u| <= 5 rad/s^2, delay 2 samples, truth tau1=0.3"`` for a title."""
+    sensors, actuator = traj.meta.get("sensors", {}), traj.meta.get("actuator", {})
+    parts = []
+    mode = sensors.get("mode")
+    if mode == "sampled":
+        parts.append(f"sampled at {sensors['sample_rate']:g} Hz")
+    elif mode == "continuous":
+        parts.append("continuous")
+    if actuator.get("u_max") is not None:
+        parts.append(f"|u| <= {actuator['u_max']:g} rad/s^2")
+    if actuator.get("delay_samples"):
+        parts.append(f"delay {actuator['delay_samples']} samples")
+    truth = traj.meta.get("truth", {}).get("overrides")
+    if truth:
+        parts.append("truth " + ",".join(f"{k}={v:g}" for k, v in truth.items()))
+    return "".join(", " + p for p in parts)
+
+
 def run(args: argparse.Namespace) -> int:
     from .closed_loop import simulate_with_controller
 
@@ -52,5 +73,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         print_summary(traj, f"gustctl simulate: GR {plant.gust.gust_ratio:g}, W {args.gust_width:g}c, "
                       f"x_C {args.pitch_axis:g}c, {plant.gust.name}, controller {args.controller}, "
-                      f"{args.steps} steps")
+                      f"{args.steps} steps{hardware_title(traj)}")
     return 0
