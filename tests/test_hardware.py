@@ -262,3 +262,19 @@ def test_lqr_compensates_an_actuator_delay_with_the_commands_in_flight():
     line = Actuator(u_max=1.0, delay_samples=2).line(1)
     assert [float(line.push(np.array([v]))[0]) for v in (3.0, -0.5, 0.2)] == [0.0, 0.0, 1.0]
     assert [float(u[0]) for u in line.in_flight()] == [-0.5, 0.2]
+
+
+def test_batch_rows_equal_single_runs_with_delay_bound_and_truth():
+    design = plant(0.75, 1.0)
+    truth = plant(0.75, 1.0, tau1=0.30, tau2=0.14)
+    grid = time_grid(design, 100)
+    sensors = Sensors(noise_cl=0.01, noise_theta=1e-4, sample_rate=250.0)
+    hardware = {"actuator": Actuator(u_max=3.0, delay_samples=2), "truth": truth}
+    b = simulate_batch(design, "lqr", [3, 8], grid, sensors=sensors, **hardware)
+    for i, seed in enumerate([3, 8]):
+        tr = simulate_closed_loop(design, "lqr", grid, sensors=sensors.replace(seed=seed), **hardware)
+        np.testing.assert_allclose(b.u_samples[i], tr.u_samples, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.cl[i], tr.cl, rtol=0, atol=1e-11)
+        assert b.cost[i] == pytest.approx(tr.cost, rel=1e-9)
+    assert b.meta["truth"]["overrides"] == {"tau1": 0.30, "tau2": 0.14} and b.plant is truth
+    assert b.trajectory(1).meta["actuator"]["delay_samples"] == 2
