@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import NumericalError
 
-__all__ = ["main", "UsageError", "Parser", "EXIT_CODES"]
+__all__ = ["main", "UsageError", "Parser", "HelpFormatter", "EXIT_CODES"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("simulate", "optimize", "controllers", "run", "report")
@@ -42,6 +42,15 @@ EXIT_CODES_HELP = "exit status: " + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.
 
 class UsageError(Exception):
     """A bad command-line value; the message names the option and the allowed range."""
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows defaults, except ``None`` (an option with no default) and ones the help states."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default is None or action.default is argparse.SUPPRESS or "default" in (action.help or ""):
+            return action.help or ""
+        return super()._get_help_string(action)
 
 
 class Parser(argparse.ArgumentParser):
@@ -71,6 +80,8 @@ def build_parser() -> Parser:
     for command in sub.choices.values():
         if not command.epilog:
             command.epilog = EXIT_CODES_HELP
+        if command.formatter_class is argparse.ArgumentDefaultsHelpFormatter:
+            command.formatter_class = HelpFormatter
     return parser
 
 

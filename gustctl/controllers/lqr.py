@@ -19,7 +19,8 @@ class LQRController(Controller):
     """Linear-quadratic regulator of lift with a Kalman filter that estimates the gust's effect.
 
     The design is sampled (``dlqr`` and a discrete Kalman filter at the sensors' sample period
-    ``T``, zero-order hold); with no sample rate given the simulator samples once per grid step.
+    ``T``, zero-order hold); with no sample rate given the simulator samples at
+    :data:`gustctl.sensors.DEFAULT_SAMPLE_RATE` (1000 Hz). It has no continuous mode.
 
     **Model.** :meth:`gustctl.plant.Plant.linearize` gives the error dynamics at the reference
     ``[theta_ref, 0, q_ref]``: states ``dx = [dtheta, dtheta_dot, dq]``, inputs

@@ -36,8 +36,8 @@ class TVLQRController(LQRController):
     decay gives a law near the optimum (``J/J*`` in the hundreds with 0.3 s, about 50 with 5 s).
 
     **Regulator.** The samples are those the simulator takes (:mod:`gustctl.closedloop`):
-    ``t_k = t0 + k T`` for ``t_k < tf``, ``T`` the sensors' sample period (once per grid step when
-    none is given), the last one held to ``tf``. The backward Riccati recursion from ``P_N =
+    ``t_k = t0 + k T`` for ``t_k < tf``, ``T`` the sensors' sample period (the 1000 Hz default,
+    :data:`gustctl.sensors.DEFAULT_SAMPLE_RATE`, when none is given), the last one held to ``tf``. The backward Riccati recursion from ``P_N =
     diag(w_theta, w_theta_dot, 0, ...)`` at ``tf`` gives one gain ``K_k`` per sample, and the
     command at ``t_k`` is ``u_k = -K_k [dx, w]_est``. Far from ``tf`` the gains are those of
     ``lqr`` with the same settings.
