@@ -6,7 +6,7 @@ plugin's test suite can run each as its own test::
     import pytest
     from gustctl.testing import controller_checks
 
-    @pytest.mark.parametrize("name, check", controller_checks(MyLaw, settings={"gain": 100.0}))
+    @pytest.mark.parametrize("name, check", list(controller_checks(MyLaw, settings={"gain": 100.0})))
     def test_my_law_conforms(name, check):
         check()
 

@@ -33,7 +33,7 @@ def test_check_controller_passes_on_every_builtin(name):
     assert len(report) > 10 and all(result == "ok" for _, result in report)
 
 
-@pytest.mark.parametrize("name, check", controller_checks(ProportionalController, settings={"gain": 50.0}))
+@pytest.mark.parametrize("name, check", list(controller_checks(ProportionalController, settings={"gain": 50.0})))
 def test_controller_checks_run_one_at_a_time(name, check):
     check()
 
