@@ -5,7 +5,7 @@ In steady flow ``q = q0(alpha)`` and the mGK lift is::
     C_L(alpha) = a1 alpha q0(alpha) + a2 (alpha - alpha0) (1 - q0(alpha)),
     q0(alpha)  = exp(-(alpha / sigma)^2)
 
-(spec, "The mGK model"; paper Eqs. 2-3, Fig. 1). :func:`fit_gk` estimates
+(``docs/problem.md``, "The mGK model"; paper Eqs. 2-3, Fig. 1). :func:`fit_gk` estimates
 ``a1, a2, alpha0, sigma`` by nonlinear least squares, started from the
 attached slope at small angles and a line through the separated data.
 """

@@ -29,7 +29,7 @@ class MGKParams:
     speed : float
         Constant surge speed ``U = s_dot = Vbar`` [m/s].
     tau1, tau2 : float
-        GK time constants [s] (spec Eq. 10): ``tau1 > 0``, ``tau2 >= 0``.
+        GK time constants [s] (paper Eq. 10): ``tau1 > 0``, ``tau2 >= 0``.
     a1 : float
         Slope of the fully attached line ``m1(alpha) = a1 alpha`` [1/rad].
     a2 : float
@@ -147,7 +147,7 @@ class MGKParams:
 
 
 def xu2022(**overrides: Any) -> MGKParams:
-    """The default preset: Xu & Lagor's numbers, completed by the spec's reconstruction.
+    """The default preset: Xu & Lagor's numbers, completed by a reconstruction (``docs/preset.md``).
 
     Parameters
     ----------
@@ -165,11 +165,12 @@ def xu2022(**overrides: Any) -> MGKParams:
     ``[theta_ref, 0, q_ref]`` is an exact equilibrium of the model with
     ``C_L = C_L,ref``: ``q0(alpha_ref) = q_ref`` and ``C_L(alpha_ref) = C_L,ref``,
     where ``alpha_ref = sin(theta_ref)`` is the model's own effective angle of
-    attack at the reference (spec: ``alpha_eff = (U sin theta - G cos theta + k
-    theta_dot)/U``). The spec's table writes ``theta_ref`` (the small-angle value,
-    giving sigma = 20.10 deg, a1 = 4.6011/rad); taken literally that would leave
-    the reference off equilibrium (dq/dt = 3.9e-4 /s, C_L - C_L,ref = -4.7e-4)
-    and bias every cost. Here sigma = 20.075 deg and a1 = 4.6071 /rad.
+    attack at the reference (``docs/problem.md``, "Effective angle of attack":
+    ``alpha_eff = (U sin theta - G cos theta + k theta_dot)/U``). Writing ``theta_ref``
+    for ``sin(theta_ref)`` (the small-angle values sigma = 20.10 deg, a1 = 4.6011 /rad)
+    would leave the reference off equilibrium (dq/dt = 3.9e-4 /s, C_L - C_L,ref =
+    -4.9e-4 there) and bias every cost. Here sigma = 20.075 deg and a1 = 4.6071 /rad
+    (``docs/preset.md``, "Why sigma and a1 are derived").
     """
     names = {f.name for f in dataclasses.fields(MGKParams)} - {"provenance"}
     unknown = set(overrides) - names
@@ -190,7 +191,7 @@ def xu2022(**overrides: Any) -> MGKParams:
         "speed": "reconstruction: 0.2 m/s (c/U = 0.5 s, Re ~ 2e4 in water)",
         "a2": "reconstruction (separated line): 1.2 /rad",
         "alpha0": "reconstruction: -5 deg (gives the post-exit lift undershoot of Fig. 2)",
-        "pitch_axis": "spec default: quarter chord",
+        "pitch_axis": "default pitch axis: quarter chord (the paper's main cases)",
         "sigma": "derived: q0(sin theta_ref) = q_ref exactly",
         "a1": "derived: C_L(reference) = cl_ref exactly",
     }
