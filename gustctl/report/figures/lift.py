@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..results import REFERENCES, CaseInfo
-from ..tables import score_tables
+from ..tables import score_tables, setting
 from .context import FigureContext
 from .layout import (MAX_PANELS, FigureBlock, axes_grid, decorate, empty, grid_shape, gust_handles, label,
                      legend_right, mpl_text, new_figure, ref_line, t_end)
@@ -94,8 +94,12 @@ def panel_title(c: CaseInfo, default_gust: str, t) -> str:
     if c.gust != default_gust:
         title += f", {c.gust}"
     rows = [r for r in t.rows if r["controller"] not in REFERENCES]
-    if rows and (rows[0].get("noise") or rows[0].get("sample_rate")):
-        noise, rate = rows[0].get("noise") or 0.0, rows[0].get("sample_rate")
-        title += "\n" + ", ".join(x for x in (f"noise σ = {noise:g}" if noise else "",
-                                              f"{rate:g} Hz" if rate else "") if x)
+    if rows:
+        hw = rows[0]
+        noise, rate, u_max = setting(hw, "noise_cl"), setting(hw, "sample_rate"), setting(hw, "u_max")
+        delay = int(setting(hw, "delay_samples") or 0)
+        extra = [f"noise σ = {noise:g}" if noise else "", f"{rate:g} Hz" if rate else "",
+                 f"|u| ≤ {u_max:g}" if u_max is not None else "", f"delay {delay}" if delay else ""]
+        if any(extra):
+            title += "\n" + ", ".join(x for x in extra if x)
     return title

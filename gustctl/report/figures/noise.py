@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..results import REFERENCES
+from ..tables import setting
 from .context import FigureContext
 from .layout import (OPTIMAL_COLOR, FigureBlock, axes_grid, decorate, empty, gust_handles, label, legend_right,
                      new_figure, ref_line, t_end, value_ticks)
@@ -29,9 +30,9 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
         if row["controller"] in REFERENCES:
             refs.setdefault(row["case"], {})[row["controller"]] = row
         else:
-            setups.setdefault((row["case"], row.get("sample_rate")), {}).setdefault(row["controller"], []).append(row)
+            setups.setdefault((row["case"], setting(row, "sample_rate")), {}).setdefault(row["controller"], []).append(row)
     setups = {k: v for k, v in setups.items()
-              if any(len({r.get("noise") or 0.0 for r in rs}) > 1 or any((r.get("noise") or 0) > 0 for r in rs)
+              if any(len({setting(r, "noise_cl") for r in rs}) > 1 or any(setting(r, "noise_cl") > 0 for r in rs)
                      for rs in v.values())}
     if not setups:
         return [empty("noise", title, "no controller is run with sensor noise")]
@@ -45,7 +46,10 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
     height = min(2.6 * len(keys) + 0.3, 6.4)
     fig, gs = new_figure(height, len(keys), 4)
     axes = axes_grid(fig, gs, len(keys), 4)
-    metrics = [("efficiency", "efficiency [-]"), ("peak_lift_error", r"max $|C_L-C_{L,\mathrm{ref}}|$ [-]"),
+    ranked = "optimality_gap" in ctx.results.metrics
+    first = (("optimality_gap", r"optimality gap $J/J_\mathrm{bound}$ [-]") if ranked
+             else ("efficiency", "efficiency [-]"))
+    metrics = [first, ("peak_lift_error", r"max $|C_L-C_{L,\mathrm{ref}}|$ [-]"),
                ("rms_u", r"RMS $u$ [rad/s$^2$]")]
     from matplotlib.lines import Line2D
 
@@ -53,20 +57,22 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
     for i, k in enumerate(keys):
         c = case_of[k[0]]
         per_ctrl = setups[k]
-        all_noise = sorted({float(r.get("noise") or 0.0) for rs in per_ctrl.values() for r in rs})
+        all_noise = sorted({setting(r, "noise_cl") for rs in per_ctrl.values() for r in rs})
         logx = all_noise[0] > 0 and all_noise[-1] / all_noise[0] >= 5
         opt_row = refs.get(k[0], {}).get("optimal")
         for ax, (m, ylabel) in zip(axes[i, :3], metrics):
             for lab in labels:
-                rs = sorted(per_ctrl.get(lab, []), key=lambda r: r.get("noise") or 0.0)
-                pts = [(float(r.get("noise") or 0.0), r[m], r.get(m + "_std", 0.0)) for r in rs
-                       if math.isfinite(r[m])]
+                rs = sorted(per_ctrl.get(lab, []), key=lambda r: setting(r, "noise_cl"))
+                pts = [(setting(r, "noise_cl"), r[m], r.get(m + "_std", 0.0)) for r in rs
+                       if math.isfinite(r.get(m, math.nan))]
                 if not pts:
                     continue
                 x, y, e = (np.array(v) for v in zip(*pts))
                 ax.errorbar(x, y, yerr=e, color=ctx.colors[lab], marker="o", ms=4, capsize=3, lw=1.3)
                 handles.setdefault(lab, Line2D([], [], color=ctx.colors[lab], marker="o", ms=4, label=label(lab)))
-            if opt_row is not None and math.isfinite(opt_row[m]):
+            if m == "optimality_gap":          # the matched bound of each run scores 1
+                ax.axhline(1.0, color=OPTIMAL_COLOR, ls="--", lw=0.9)
+            elif opt_row is not None and math.isfinite(opt_row.get(m, math.nan)):
                 ax.axhline(opt_row[m], color=OPTIMAL_COLOR, ls="--", lw=0.9)
             if logx:
                 ax.set_xscale("log")
@@ -80,7 +86,7 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
         sigma = all_noise[-1]
         trajs = []
         for lab in labels:
-            rs = [r for r in per_ctrl.get(lab, []) if float(r.get("noise") or 0.0) == sigma]
+            rs = [r for r in per_ctrl.get(lab, []) if setting(r, "noise_cl") == sigma]
             if rs:
                 tr = ctx.traj(rs[0]["trajectories"][0], notes)
                 trajs.append(tr)
@@ -98,8 +104,11 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
     hs = list(handles.values()) + [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9,
                                           label="optimum (noise-free)")] + gust_handles()
     legend_right(axes[0, 3], hs)
+    first_txt = ("optimality gap J / J_bound (1 = the matched bound: the optimum with the run's sample rate, "
+                 "actuator bound and terminal state; dashed)" if ranked
+                 else "efficiency (1 = optimal, 0 = no better than no control)")
     caption = ("Mean over the seeds with error bars of one standard deviation, against the standard deviation of "
-               "the C_L sensor noise: efficiency (1 = optimal, 0 = no better than no control), peak lift error, "
+               f"the C_L sensor noise: {first_txt}, peak lift error, "
                "RMS pitch acceleration; dashed: the noise-free optimum. Right: the lift of each controller at the "
                "highest noise level (true lift, not the measurement).")
     return [FigureBlock("noise", title, caption, fig, height, notes)]

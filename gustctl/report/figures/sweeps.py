@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ..results import REFERENCES
-from ..tables import J_COLUMNS
+from ..tables import J_COLUMNS, setting
 from .context import FigureContext
 from .layout import (OPTIMAL_COLOR, PALETTE, FigureBlock, clip_spikes, decorate, empty, gust_handles, label,
                      legend_right, log_axis, new_figure, ref_line, t_end)
@@ -67,7 +67,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         refs: dict[str, dict[str, dict]] = {}
         for row in ctx.results.rows:
             if row["controller"] in labels:
-                setups.setdefault((row["case"], row.get("noise") or 0.0, row.get("sample_rate")), []).append(row)
+                setups.setdefault((row["case"], setting(row, "noise_cl"), setting(row, "sample_rate")), []).append(row)
             elif row["controller"] in REFERENCES:
                 refs.setdefault(row["case"], {})[row["controller"]] = row
         if not setups:
@@ -137,9 +137,15 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         # Summary panels: one line per case; open markers where J < J* only by missing the constraints.
         xs = [value[lab] for lab in labels]
         logx = min(xs) > 0 and max(xs) / min(xs) >= 10
-        metrics = [("efficiency", "(c) efficiency $(J_0-J)/(J_0-J^*)$ [-]", False),
-                   ("cost_ratio", "(d) cost ratio $J/J^*$ [-]", True),
-                   ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
+        ranked = "optimality_gap" in ctx.results.metrics
+        if ranked:                             # matched bounds: the gap ranks; the paper's J/J* for reference
+            metrics = [("optimality_gap", r"(c) optimality gap $J/J_\mathrm{bound}$ [-]", True),
+                       ("cost_ratio_paper", "(d) $J/J^*$ of the paper's problem [-]", True),
+                       ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
+        else:
+            metrics = [("efficiency", "(c) efficiency $(J_0-J)/(J_0-J^*)$ [-]", False),
+                       ("cost_ratio", "(d) cost ratio $J/J^*$ [-]", True),
+                       ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
         sum_row = 1 if nt == 1 else 2
         sum_axes = [fig.add_subplot(gs[sum_row, 2 * i:2 * i + 2]) for i in range(3)]
         by_gr = len({case_of[o[0]].gust_ratio for o in order}) == len(order) > 1
@@ -153,7 +159,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
             for ax, (m, ylabel, logy) in zip(sum_axes, metrics):
                 pts = [(value[lab], rows[lab][m], rows[lab].get(m + "_std", 0.0),
                         bool(rows[lab].get("below_optimum_by_constraint_violation")))
-                       for lab in labels if lab in rows and math.isfinite(rows[lab][m])]
+                       for lab in labels if lab in rows and math.isfinite(rows[lab].get(m, math.nan))]
                 if not pts:
                     continue
                 x, y, e, flag = (np.array(v) for v in zip(*pts))
@@ -163,7 +169,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
                 ax.plot(x, y, color=color, lw=1.2, label=lab_case)
                 if np.any(e > 0):
                     ax.errorbar(x, y, yerr=e, fmt="none", ecolor=color, capsize=2, lw=0.8)
-                hollow = flag if m in J_COLUMNS else np.zeros_like(flag)
+                hollow = flag if (m in J_COLUMNS and not ranked) else np.zeros_like(flag)
                 ax.plot(x[~hollow], y[~hollow], "o", color=color, ms=4)
                 if np.any(hollow):
                     flagged_any = True
@@ -185,12 +191,17 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
             legend_handles.append(Line2D([], [], ls="none", marker="o", mfc="white", mec="0.2",
                                          label="J < J* only by missing\nthe terminal constraints"))
         legend_right(sum_axes[2], legend_handles)
+        scores = ("(c)-(e) scores: the optimality gap J / J_bound (1 = the matched bound, the optimum with the "
+                  "run's sample rate, actuator bound and terminal state), J / J* of the paper's problem (fixed "
+                  "terminal state, unbounded, continuous: below 1 only by missing the fixed end; not a ranking) "
+                  "and the distance of u from the optimal u*." if ranked else
+                  "(c)-(e) scores against the optimum: efficiency (1 = optimal, 0 = no better than no control), "
+                  "J/J* and the distance of u from the optimal u*. Open markers: J below J* only because the "
+                  "run misses the terminal constraints θ(tf) = θ_ref, θ̇(tf) = 0 - not an improvement on the "
+                  "optimum.")
         caption = (f"{group}: {key} swept over {', '.join(f'{v:g}' for v in xs)}. (a) lift and (b) pitch "
                    "acceleration of each setting (light to dark as the setting grows) with the optimum dashed; "
-                   "(c)-(e) scores against the optimum: efficiency (1 = optimal, 0 = no better than no control), "
-                   "J/J* and the distance of u from the optimal u*. Open markers: J below J* only because the "
-                   "run misses the terminal constraints θ(tf) = θ_ref, θ̇(tf) = 0 - not an improvement on the "
-                   "optimum." + _within_caption(setups, labels, value, case_of, key))
+                   + scores + _within_caption(setups, labels, value, case_of, key))
         suffix = "" if len(found) == 1 else f"-{n}"
         t = title if len(found) == 1 else f"{title}: {group}"
         blocks.append(FigureBlock(f"gain_sweep{suffix}", t, caption, fig, height, notes))
