@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+import math
 import multiprocessing
 import os
 import re
@@ -201,11 +202,16 @@ def test_reference_only_tables_are_not_marked_and_seeds_show_spread():
 
 # ---- figure registry ----------------------------------------------------------------------------
 def test_every_study_figure_kind_has_a_builder_and_no_builder_is_extra():
-    from gustctl.report.figures import BUILDERS
+    from gustctl.report.figures import BUILDERS, VERSUS_AXES, builder
     from gustctl.study.spec import FIGURES
 
-    assert list(BUILDERS) == list(FIGURES)
+    # "frontier" joins FIGURES with the study side of issue #10; until then it is the one builder ahead of it.
+    assert list(BUILDERS) == list(FIGURES) + [k for k in ("frontier",) if k not in FIGURES]
     assert all(callable(b) for b in BUILDERS.values())
+    assert all(callable(builder(f"versus:{axis}")) for axis in VERSUS_AXES)
+    for bad in ("versus:colour", "versus", "nonsense"):
+        with pytest.raises(ValueError, match="unknown"):
+            builder(bad)
 
 
 # ---- the HTML file itself ---------------------------------------------------------------------
@@ -328,7 +334,8 @@ def test_pdf_pages_numbers_scores_and_vector_figures(results_dir):
         assert f"Figure {k}: " in texts[i]
         assert not list(reader.pages[i].images), "figures are vector graphics, not embedded images"
     tables_text = " ".join(texts[: n - N_FIGURES])
-    assert NAME in texts[0] and "0.382" in texts[0]                       # study and parameters up front
+    assert NAME in texts[0] and "Summary" in texts[0]                     # study and summary up front
+    assert "0.382" in " ".join(texts[:2])                                 # then the parameters
     data = json.loads((results_dir / "results.json").read_text())
     assert len(data["rows"]) == sum(len(t[2]) for t in TABLES) - 2   # the 2nd noisy table repeats the references
     for row in data["rows"]:
@@ -380,7 +387,7 @@ def test_cli_report_regenerates_from_stored_results(regenerated):
     texts, _ = _pdf_pages(folder / "report.pdf")
     results = load_results(folder)
     with matplotlib.rc_context(STYLE):         # the text pages the layout makes, plus one per figure
-        n_text = len(_text_pages(results, score_tables(results), controller_colors(results)))
+        n_text = sum(map(len, _text_pages(results, score_tables(results), controller_colors(results))))
     assert len(texts) == n_text + N_FIGURES
     assert "&lt;script&gt;" in (folder / "index.html").read_text(encoding="utf-8")
 
@@ -491,3 +498,172 @@ def test_saved_figures_are_written_atomically_in_their_format(tmp_path):
     assert (tmp_path / "a" / "fig.png").read_bytes().startswith(b"\x89PNG")
     assert (tmp_path / "a" / "fig.pdf").read_bytes().startswith(b"%PDF")
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["fig.pdf", "fig.png"], "no temporary left"
+
+
+# ---- results with matched bounds (issue #10): ranking, summary, frontier, versus figures ---------------
+# Written by hand in the format gustctl/study/store.py documents, with the keys the study adds for issue #10
+# (hardware settings, bound_cost, optimality_gap, suppression_db, cost_ratio_paper; top-level frontiers).
+_RANKED_METRICS = ("optimality_gap", "suppression_db", "cost", "bound_cost", "terminal_theta_error",
+                   "terminal_theta_dot_error", "cost_ratio_paper", "peak_lift_error")
+_FREE_ERROR = 3e-3                                   # |theta(tf) - theta_ref| of the free end [rad]
+#: (label, hardware) variants of the GR 0.5, W = 3c, x_C = 0.25c case; the other cases run the first only.
+_HARDWARE = [
+    ("1000 Hz", dict(sample_rate=1000.0)),
+    ("1000 Hz, noisy C_L", dict(sample_rate=1000.0, noise_cl=0.01)),
+    ("200 Hz", dict(sample_rate=200.0)),
+    ("continuous", dict(sample_rate="continuous")),
+    ("1000 Hz, |u| <= 50", dict(sample_rate=1000.0, u_max=50.0)),
+    ("1000 Hz, delay 2", dict(sample_rate=1000.0, delay_samples=2)),
+]
+#: Controller label -> (optimality gap, terminal theta error [rad]); "P K=500" misses theta_ref the most and
+#: has J < J* of the paper, yet it is the best (the old dagger flag would have hidden it).
+_GAPS = {"P K=100": (3.0, 1.0e-3), "P K=500": (1.2, 2.5e-3), "LQR": (1.5, 1.5e-3)}
+
+
+def _frontier_cost(j_star: float, err):
+    import numpy as np
+
+    return j_star * 10.0 ** (-4.5 * (np.minimum(np.asarray(err, float), _FREE_ERROR) / _FREE_ERROR) ** 0.3)
+
+
+def _ranked_folder(folder: Path, figures: list[str]) -> Path:
+    """A small results folder with matched bounds and frontiers (no trajectories: these pages read none)."""
+    import numpy as np
+
+    from gustctl.study import store
+
+    cases = [(0.5, 3.0, 0.25), (1.0, 3.0, 0.25), (0.5, 1.0, 0.25), (0.5, 3.0, 0.0)]
+    rows, frontiers = [], []
+    for gr, w, xc in cases:
+        case = f"GR{gr:g}_W{w:g}c_xC{xc:g}c_sine-squared"
+        j_star, j0 = 0.02 * gr ** 2 * (1.5 - xc) / w ** 0.5, 1.3 * gr ** 2
+        base = {"group": "grid", "case": case, "gust_ratio": gr, "gust_width": w, "pitch_axis": xc,
+                "gust": "sine-squared", "optimum": f"{case}-opt", "baseline": f"{case}-none", "n_seeds": 1,
+                "noise_cl": 0.0, "noise_theta": 0.0, "noise_theta_dot": 0.0, "u_max": None, "delay_samples": 0,
+                "meets_terminal_constraints": True, "below_optimum_by_constraint_violation": False}
+        for label, cost in (("none", j0), ("optimal", j_star)):
+            rows.append({**base, "controller": label, "trajectories": [f"{case}-{label}"],
+                         "sample_rate": "continuous", "hardware": "continuous", "cost": cost, "bound_cost": j_star,
+                         "optimality_gap": cost / j_star, "suppression_db": 10 * math.log10(j0 / cost),
+                         "cost_ratio_paper": cost / j_star, "terminal_theta_error": 0.0,
+                         "terminal_theta_dot_error": 0.0, "peak_lift_error": 0.1 if label == "none" else 0.01})
+        for hw, settings in (_HARDWARE if (gr, w, xc) == cases[0] else _HARDWARE[:1]):
+            slow = {"200 Hz": 1.3, "1000 Hz, |u| <= 50": 2.0, "1000 Hz, delay 2": 1.6}.get(hw, 1.0)
+            eps = np.concatenate([[0.0], np.logspace(-6, math.log10(_FREE_ERROR), 9)])
+            frontiers.append({"case": case, "hardware": hw, "eps_theta": eps.tolist(),
+                              "cost": (slow * _frontier_cost(j_star, eps)).tolist(),
+                              "theta_error": np.minimum(eps, _FREE_ERROR).tolist(), "free_theta_error": _FREE_ERROR})
+            noisy = "noise_cl" in settings
+            for label, (gap, err) in _GAPS.items():
+                gap = gap * (1.4 if noisy else 1.0) * (1.0 + 0.1 * gr)
+                bound = slow * float(_frontier_cost(j_star, err))
+                cost = gap * bound
+                row = {**base, **settings, "controller": label, "hardware": hw, "trajectories": [f"{case}-{hw}-{label}"],
+                       "cost": cost, "bound_cost": bound, "optimality_gap": gap,
+                       "suppression_db": 10 * math.log10(j0 / cost), "cost_ratio_paper": cost / j_star,
+                       "terminal_theta_error": -err, "terminal_theta_dot_error": 1e-4, "peak_lift_error": 0.02,
+                       "meets_terminal_constraints": False, "below_optimum_by_constraint_violation": cost < j_star}
+                if noisy:
+                    row.update(n_seeds=3, seeds=[0, 1, 2], optimality_gap_std=0.1 * gap, cost_std=0.1 * cost,
+                               terminal_theta_error_std=0.3 * err, suppression_db_std=0.4)
+                rows.append(row)
+    study = {"name": "ranked", "description": "hand-written results with matched bounds", "steps": 200,
+             "sample_rate": 1000.0, "figures": figures,
+             "controllers": [{"label": "P K=100", "name": "proportional", "settings": {"gain": 100.0}},
+                             {"label": "P K=500", "name": "proportional", "settings": {"gain": 500.0}},
+                             {"label": "LQR", "name": "lqr", "settings": {"q_cl": 1e5}}]}
+    metrics = {m: {"description": m, "unit": "s" if "cost" in m else "-"} for m in _RANKED_METRICS}
+    store.prepare_folder(folder)
+    store.write_results(folder, study=study, run={"params": {"cl_ref": 0.382}}, metrics=metrics, rows=rows,
+                        failures=[])
+    data = json.loads((folder / "results.json").read_text())
+    data["frontiers"] = frontiers                      # the study writes this key; store.write_results has no argument
+    (folder / "results.json").write_text(json.dumps(data))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def ranked(tmp_path_factory):
+    """The ranked folder with its report (frontier listed second: the report still leads with it)."""
+    folder = _ranked_folder(tmp_path_factory.mktemp("ranked") / "out",
+                            ["versus:gust_ratio", "frontier", "versus:sample_rate", "versus:colour"])
+    write_report(folder)
+    return folder
+
+
+def _ranked_table(results, hardware="1000 Hz", case="GR0.5_W3c_xC0.25c_sine-squared"):
+    return next(t for t in score_tables(results) if t.case == case and t.hardware == hardware)
+
+
+def test_ranking_uses_the_gap_within_one_hardware_and_hides_no_winner(ranked):
+    results = load_results(ranked)
+    tables = score_tables(results)
+    assert len(tables) == len(_HARDWARE) + 3, "one table per case and hardware"
+    t = _ranked_table(results)
+    labels = [r["controller"] for r in t.rows]
+    best = {k: {labels[i] for i in v} for k, v in t.best.items()}
+    # P K=500 has J < J* of the paper by missing theta_ref; measured against its own bound it is the best.
+    assert t.rows[labels.index("P K=500")]["cost_ratio_paper"] < 1
+    assert best == {"optimality_gap": {"P K=500"}, "suppression_db": {"P K=500"}}
+    assert t.ranked and t.flagged == set()
+    assert "u_max unbounded" in t.sensors and "noise-free" in t.sensors and "1000 Hz" in t.sensors
+
+
+def test_summary_names_the_best_controller_and_its_margin(ranked):
+    from gustctl.report.tables import default_sample_rate_text, summary_rows
+
+    results = load_results(ranked)
+    rows = summary_rows(score_tables(results))
+    assert len(rows) == len(_HARDWARE) + 3
+    first = rows[0]
+    assert (first.best, first.runner_up) == ("P K=500", "LQR")
+    assert first.margin == pytest.approx(1.5 / 1.2)
+    assert "1000 Hz" in default_sample_rate_text(results)
+    html_text = (ranked / "index.html").read_text(encoding="utf-8")
+    # The page leads with the summary, then the frontier figure (Figure 1), then the run and the scores.
+    pos = [html_text.index(s) for s in ("id='summary'", "id='fig-frontier'", "id='run'", "id='scores'")]
+    assert pos == sorted(pos)
+    assert "Figure 1: Trade-off" in html_text and "×1.25" in html_text
+    assert "Default sample rate of the study: 1000 Hz" in html_text
+    assert "unknown axis &#x27;colour&#x27;" in html_text, "a bad versus axis is a note, not a lost report"
+    texts, _ = _pdf_pages(ranked / "report.pdf")
+    assert "Summary" in texts[0] and "P K=500" in texts[0] and "×1.25" in texts[0]
+    assert "Figure 1: Trade-off" in texts[1]
+
+
+def test_every_setting_needed_to_reproduce_a_row_is_shown(ranked):
+    html_text = (ranked / "index.html").read_text(encoding="utf-8")
+    for head in ("noise σ C_L", "noise σ θ [rad]", "noise σ θ̇ [rad/s]", "u_max", "delay [samples]"):
+        assert head in html_text
+    assert "gain = 500.0, mode = solved (default)" in html_text, "given settings, then the defaults"
+    assert "q_cl = 100000.0, q_theta = 1.0 (default)" in html_text
+    texts, _ = _pdf_pages(ranked / "report.pdf")
+    body = " ".join(texts)
+    assert "Hardware" in body and "delay 2 samples" in body and "mode = solved (default)" in body
+
+
+def test_frontier_and_every_versus_axis_render(ranked):
+    import io
+
+    import matplotlib
+
+    from gustctl.report.figures import STYLE, VERSUS_AXES, build_figures
+
+    results = load_results(ranked)
+    results.study["figures"] = ["frontier"] + [f"versus:{a}" for a in VERSUS_AXES]
+    with matplotlib.rc_context(STYLE):
+        blocks = build_figures(results)
+        assert [b.key for b in blocks] == ["frontier"] + [f"versus-{a}" for a in VERSUS_AXES]
+        for b in blocks:
+            assert b.figure is not None, (b.key, b.notes)
+            b.figure.savefig(io.BytesIO(), format="png", dpi=20)     # draws every artist
+    frontier = blocks[0]
+    assert len(frontier.figure.axes) >= len(_HARDWARE) + 3
+    assert frontier.figure.axes[0].get_xscale() == frontier.figure.axes[0].get_yscale() == "log"
+
+
+def test_old_results_keep_the_old_marks_and_say_why_nothing_is_ranked(results_dir):
+    html_text = (results_dir / "index.html").read_text(encoding="utf-8")
+    assert "predate the matched bounds" in html_text
+    texts, _ = _pdf_pages(results_dir / "report.pdf")
+    assert "predate the matched bounds" in texts[0]

@@ -15,7 +15,9 @@ from typing import Any, Iterable
 from .. import __version__
 from .figures import FigureBlock
 from .results import StudyResults
-from .tables import J_COLUMNS, ScoreTable, controller_rows, parameter_rows, run_rows
+from .figures import LEADING
+from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, SummaryRow, controller_rows, default_sample_rate_text,
+                     hardware_rows, parameter_rows, run_rows, score_legend, summary_cells, summary_rows)
 
 __all__ = ["render_html"]
 
@@ -108,7 +110,7 @@ def _score_table(t: ScoreTable, colors: dict[str, Any], idx: int) -> str:
         cells = [f"<th scope='row' class='ctrl' title='{_e(row.get('spec', ''))}'>{sw}{_e(label)}</th>"]
         for c in t.columns:
             main, std = t.cell(i, c.key)
-            mark = " †" if (i in t.flagged and c.key in J_COLUMNS) else ""
+            mark = t.mark(i, c.key)
             best = i in t.best.get(c.key, ())
             std_html = f"<span class='std'>{_e(std)}</span>" if std else ""
             cells.append(f"<td class='num{' best' if best else ''}'>{_e(main)}{mark}{std_html}</td>")
@@ -134,6 +136,29 @@ def _figure(block: FigureBlock, png: tuple[bytes, int, int] | None, number: int)
     cap = f"<figcaption><b>Figure {number}.</b> {_e(block.caption)}</figcaption>" if block.caption else ""
     return (f"<figure id='fig-{_e(block.key)}'><h3>Figure {number}: {_e(block.title)}</h3>"
             f"{img}{cap}{notes}</figure>")
+
+
+def _summary(results: StudyResults, tables: list[ScoreTable]) -> str:
+    """The opening section (left open for the leading figures): per case and hardware, the best controller."""
+    rows: list[SummaryRow] = summary_rows(tables)
+    out = ["<section id='summary'><h2>Summary</h2>", f"<p>{_e(default_sample_rate_text(results))}</p>"]
+    if rows:
+        out.append("<p class='legend'>Per case and hardware, the compared controller with the smallest optimality "
+                   "gap J / J<sub>bound</sub> (J<sub>bound</sub>: the optimum with the run's own sample rate, "
+                   "actuator bound and terminal state, so 1 is the best possible), its suppression "
+                   "10 log<sub>10</sub>(J<sub>0</sub>/J), and its margin: the runner-up's gap over its own.</p>")
+        head = "".join(f"<th>{_e(h)}</th>" for h in SUMMARY_HEAD)
+        body = "".join("<tr>" + "".join(f"<td class='{'num' if j in (3, 4, 6) else 'wrap'}'>{_e(x)}</td>"
+                                        for j, x in enumerate(summary_cells(r))) + "</tr>" for r in rows)
+        out.append(f"<div class='scroll'><table class='summary'><thead><tr>{head}</tr></thead>"
+                   f"<tbody>{body}</tbody></table></div>")
+    elif any(not t.is_reference(i) for t in tables for i in range(len(t.rows))):
+        out.append("<p class='note'>These results predate the matched bounds (no optimality gap J / J_bound), "
+                   "so no controller is named best here; the score tables keep the older marks. Run the study "
+                   "again to rank.</p>")
+    else:
+        out.append("<p class='muted'>The study compares no controllers (references only).</p>")
+    return "".join(out)
 
 
 def render_html(results: StudyResults, tables: list[ScoreTable], blocks: list[FigureBlock],
@@ -165,11 +190,17 @@ def render_html(results: StudyResults, tables: list[ScoreTable], blocks: list[Fi
                  + f"<p class='muted'>gustctl {_e(run.get('gustctl_version', '?'))} · run {_e(run.get('date', '?'))}"
                  f" · {len(results.rows)} scored rows in {len(tables)} tables"
                  f" · {len(results.failures)} failed</p>")
-    nav = ["<a href='#run'>Run and parameters</a>", "<a href='#scores'>Scores</a>",
-           "<a href='#figures'>Figures</a>"]
+    nav = ["<a href='#summary'>Summary</a>", "<a href='#run'>Run and parameters</a>",
+           "<a href='#scores'>Scores</a>", "<a href='#figures'>Figures</a>"]
     if results.failures:
         nav.insert(0, f"<a href='#failures'>Failures ({len(results.failures)})</a>")
     parts.append(f"<nav>{''.join(nav)}</nav></header>")
+    lead = [b for b in blocks if b.key.split("-")[0] in LEADING]
+    rest = [b for b in blocks if b not in lead]
+    parts.append(_summary(results, tables))
+    for n, b in enumerate(lead, 1):
+        parts.append(_figure(b, pngs.get(b.key), n))
+    parts.append("</section>")
 
     if results.failures:
         rows = [(f.get("group", ""), f.get("case", ""), f.get("controller", ""), f.get("seed", ""),
@@ -189,7 +220,12 @@ def render_html(results: StudyResults, tables: list[ScoreTable], blocks: list[Fi
         f"<tr><td><span class='swatch' style='background:{_css_color(colors.get(lab, '#999'))}'></span>"
         f"{_e(lab)}</td><td>{_e(nm)}</td><td class='wrap'>{_e(st)}</td></tr>" for lab, nm, st in ctrl)
     parts.append("<h3>Controllers</h3><div class='scroll'><table><thead><tr><th>label</th><th>controller</th>"
-                 f"<th>settings</th></tr></thead><tbody>{ctrl_html}</tbody></table></div></div><div>")
+                 f"<th>settings</th></tr></thead><tbody>{ctrl_html}</tbody></table></div>")
+    hw = hardware_rows(results)
+    if hw:
+        parts.append("<h3>Hardware</h3><p class='legend'>Every sensor and actuator setting of the compared runs; "
+                     f"{_e(default_sample_rate_text(results))}</p>" + _table(HARDWARE_HEAD, hw, cls="hardware"))
+    parts.append("</div><div>")
     preset = results.study.get("preset", run.get("preset", "?"))
     parts.append(f"<h3>Model parameters <span class='muted'>(preset {_e(preset)})</span></h3>"
                  + _table(["parameter", "value", "unit", "provenance"], parameter_rows(results), cls="params"))
@@ -197,16 +233,7 @@ def render_html(results: StudyResults, tables: list[ScoreTable], blocks: list[Fi
 
     parts.append("<section id='scores'><h2>Scores</h2>")
     metric_rows = [(c.html_label, c.unit, c.description) for c in (tables[0].columns if tables else [])]
-    parts.append("<p class='legend'>One table per case and sensor set-up; controllers as rows. "
-                 "<span style='background:var(--best);font-weight:700;padding:0 .3em'>Bold on green</span>: "
-                 "the best value of its column (largest efficiency, smallest magnitude otherwise) among the "
-                 "compared controllers; the references <i>none</i> (J0) and <i>optimal</i> (J*) compete only "
-                 "with a single compared controller, and tables of the references alone are not marked. "
-                 "<span style='background:var(--flag);padding:0 .3em'>†</span>: J &lt; J* only because the run "
-                 "misses the terminal constraints θ(t<sub>f</sub>) = θ<sub>ref</sub>, θ̇(t<sub>f</sub>) = 0 "
-                 "(see the terminal errors beside J) - not an improvement on the optimum, never marked best on "
-                 "J, J/J* or efficiency. Rows over several noise seeds show the mean, ± one standard deviation "
-                 "below it. Hover a header for its definition.</p>")
+    parts.append(f"<p class='legend'>{_e(score_legend(tables))} Hover a header for its definition.</p>")
     parts.append("<details><summary class='legend'>Metric definitions</summary><div class='scroll'><table>"
                  "<thead><tr><th>column</th><th>unit</th><th>definition</th></tr></thead><tbody>"
                  + "".join(f"<tr><td>{lab}</td><td>{_e(u)}</td><td>{_e(d)}</td></tr>" for lab, u, d in metric_rows)
@@ -220,9 +247,10 @@ def render_html(results: StudyResults, tables: list[ScoreTable], blocks: list[Fi
     parts.append("</section>")
 
     parts.append("<section id='figures'><h2>Figures</h2>")
-    if not blocks:
-        parts.append("<p class='muted'>The study asks for no figures.</p>")
-    for n, b in enumerate(blocks, 1):
+    if not rest:
+        parts.append("<p class='muted'>The study asks for no further figures.</p>" if lead else
+                     "<p class='muted'>The study asks for no figures.</p>")
+    for n, b in enumerate(rest, len(lead) + 1):
         parts.append(_figure(b, pngs.get(b.key), n))
     parts.append("</section>")
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")

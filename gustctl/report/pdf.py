@@ -1,8 +1,10 @@
 """The PDF report, written with matplotlib's PDF backend only (no system libraries).
 
-Pages, in order: the study and its provenance, the parameters and controllers,
-failed cases, the score tables (text, so that the numbers can be searched and
-extracted), then one page per figure group with the figure as vector graphics.
+Pages, in order: the study and its summary (the best controller per case and
+hardware), the leading figures (the frontier), the provenance, controllers,
+hardware and parameters, failed cases, the score tables (text, so that the numbers
+can be searched and extracted), then one page per further figure group, figures
+as vector graphics.
 Every page carries "page i of n".
 
 Text pages are laid out by :class:`_Flow`, a small cursor-based typesetter on
@@ -21,9 +23,10 @@ from typing import Any, Sequence
 
 from .. import __version__
 from ..fileio import atomic_path
-from .figures import FOOT_HEIGHT, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock, mpl_text
+from .figures import FOOT_HEIGHT, LEADING, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock, mpl_text
 from .results import StudyResults
-from .tables import SCORE_LEGEND_TEXT, J_COLUMNS, ScoreTable, controller_rows, parameter_rows, run_rows
+from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, controller_rows, default_sample_rate_text,
+                     hardware_rows, parameter_rows, run_rows, score_legend, summary_cells, summary_rows)
 
 __all__ = ["write_pdf"]
 
@@ -64,8 +67,9 @@ class _Cell:
 class _Flow:
     """Typesets text pages onto matplotlib figures (units: inches from the top-left)."""
 
-    def __init__(self, header: str) -> None:
+    def __init__(self, header: str, *, title_page: bool = True) -> None:
         self.header = header
+        self.title_page = title_page          # a title page carries no running header
         self.pages: list[Any] = []
         self.y = 0.0
         self._new_page()
@@ -77,7 +81,7 @@ class _Flow:
         self.fig = Figure(figsize=PAGE_SIZE)
         self.pages.append(self.fig)
         self.y = _TOP
-        if len(self.pages) > 1:
+        if len(self.pages) > 1 or not self.title_page:
             self._text(MARGIN_X, 0.32, self.header, 7.5, color="0.45")
 
     def need(self, h: float) -> None:
@@ -300,7 +304,7 @@ def _score_cells(t: ScoreTable) -> tuple[list[list[str]], list[list[_Cell]], lis
         cells = [_Cell(row["controller"])]
         for c in t.columns:
             main, std = t.cell(i, c.key)
-            mark = " †" if i in t.flagged and c.key in J_COLUMNS else ""
+            mark = t.mark(i, c.key)
             cells.append(_Cell(main + mark, sub=std, bold=i in t.best.get(c.key, ())))
             if c.key == "terminal_theta_dot_error":
                 met = row.get("meets_terminal_constraints")
@@ -310,7 +314,24 @@ def _score_cells(t: ScoreTable) -> tuple[list[list[str]], list[list[_Cell]], lis
     return header, rows, align
 
 
-def _text_pages(results: StudyResults, tables: list[ScoreTable], colors: dict[str, Any]) -> list[Any]:
+def _text_pages(results: StudyResults, tables: list[ScoreTable], colors: dict[str, Any], *,
+                split: bool = False) -> tuple[list[Any], list[Any]]:
+    """The text pages as (summary pages, detail pages).
+
+    With ``split`` the details start on a page of their own (leading figures go
+    between); otherwise they follow the summary on its page and the first list holds
+    every text page.
+    """
+    flow = _summary(results, tables)
+    lead = flow.pages
+    if split:
+        flow = _Flow(f"{results.name} · gustctl study report", title_page=False)
+    _details(flow, results, tables, colors)
+    return (lead, flow.pages) if split else (flow.pages, [])
+
+
+def _summary(results: StudyResults, tables: list[ScoreTable]) -> "_Flow":
+    """The title page: the study and, per case and hardware, the best controller and its margin."""
     name = results.name
     flow = _Flow(f"{name} · gustctl study report")
     flow.y = 0.35
@@ -319,6 +340,29 @@ def _text_pages(results: StudyResults, tables: list[ScoreTable], colors: dict[st
     desc = str(results.study.get("description", "")).strip()
     if desc:
         flow.paragraph(" ".join(desc.split()), size=10)
+    flow.heading("Summary", 12)
+    flow.paragraph(default_sample_rate_text(results), size=9)
+    rows = summary_rows(tables)
+    if rows:
+        flow.paragraph("Per case and hardware, the compared controller with the smallest optimality gap J / Jbound "
+                       "(Jbound: the optimum with the run's own sample rate, actuator bound and terminal state, so "
+                       "1 is the best possible), its suppression 10 log10(J0/J), and its margin: the runner-up's "
+                       "gap over its own.", size=8.5, color="0.25")
+        flow.table([_Cell(h) for h in SUMMARY_HEAD], [[_Cell(x, bold=j == 2) for j, x in enumerate(summary_cells(r))]
+                                                      for r in rows],
+                   size=8, align=["left", "left", "left", "right", "right", "left", "right"],
+                   max_widths=[2.6, 2.6, None, None, None, 2.2, None])
+    elif any(not t.is_reference(i) for t in tables for i in range(len(t.rows))):
+        flow.paragraph("These results predate the matched bounds (no optimality gap J / Jbound), so no controller "
+                       "is named best here; the score tables keep the older marks. Run the study again to rank.",
+                       size=9, color="#7a4f00")
+    else:
+        flow.paragraph("The study compares no controllers (references only).", size=9)
+    return flow
+
+
+def _details(flow: "_Flow", results: StudyResults, tables: list[ScoreTable], colors: dict[str, Any]) -> None:
+    """Provenance, controllers, hardware, parameters, failures, metrics, then the score tables."""
     flow.heading("Run", 12)
     flow.table([_Cell("what"), _Cell("value")], [[_Cell(k), _Cell(v)] for k, v in run_rows(results)],
                size=8, max_widths=[None, 8.5])
@@ -326,6 +370,13 @@ def _text_pages(results: StudyResults, tables: list[ScoreTable], colors: dict[st
     flow.table([_Cell("label"), _Cell("controller"), _Cell("settings")],
                [[_Cell(lab, swatch=colors.get(lab, "0.6")), _Cell(nm), _Cell(st)] for lab, nm, st in controller_rows(results)],
                size=8, max_widths=[3.0, 1.5, 6.0])
+    hw = hardware_rows(results)
+    if hw:
+        flow.heading("Hardware", 12)
+        flow.paragraph("Every sensor and actuator setting of the compared runs. " + default_sample_rate_text(results),
+                       size=8.5, color="0.25")
+        flow.table([_Cell(h) for h in HARDWARE_HEAD], [[_Cell(x) for x in r] for r in hw], size=8,
+                   max_widths=[3.0, None, None, None, None, None, None])
     preset = results.study.get("preset", results.run.get("preset", "?"))
     flow.heading(f"Model parameters (preset {preset})", 12)
     flow.table([_Cell("parameter"), _Cell("value"), _Cell("unit"), _Cell("provenance")],
@@ -346,7 +397,7 @@ def _text_pages(results: StudyResults, tables: list[ScoreTable], colors: dict[st
 
     flow._new_page()
     flow.heading("Scores", 14, keep=0.3)
-    flow.paragraph(SCORE_LEGEND_TEXT, size=8.5, color="0.25")
+    flow.paragraph(score_legend(tables), size=8.5, color="0.25")
     common: dict[tuple, list[int]] = {}
     for t in tables:
         header, rows, _ = _score_cells(t)
@@ -359,7 +410,6 @@ def _text_pages(results: StudyResults, tables: list[ScoreTable], colors: dict[st
             group = t.group
             flow.heading(group, 12, keep=1.0)
         flow.score_table(t, colors, min_widths=common[tuple(map(tuple, _score_cells(t)[0]))])
-    return flow.pages
 
 
 def _figure_page(block: FigureBlock, number: int, header: str):
@@ -396,9 +446,11 @@ def write_pdf(results: StudyResults, tables: list[ScoreTable], blocks: list[Figu
 
     path = Path(path)
     header = f"{results.name} · gustctl study report"
-    text_pages = _text_pages(results, tables, colors)
-    fig_pages = [_figure_page(b, n, header) for n, b in enumerate(blocks, 1)]
-    pages = text_pages + fig_pages
+    lead = [b for b in blocks if b.key.split("-")[0] in LEADING]
+    rest = [b for b in blocks if b not in lead]
+    summary, details = _text_pages(results, tables, colors, split=bool(lead))
+    pages = (summary + [_figure_page(b, n, header) for n, b in enumerate(lead, 1)] + details
+             + [_figure_page(b, n, header) for n, b in enumerate(rest, len(lead) + 1)])
     total = len(pages)
     now = _dt.datetime.now(_dt.timezone.utc)
     meta = {"Title": f"{results.name}: gustctl study report", "Creator": f"gustctl {__version__}",

@@ -24,6 +24,12 @@ noise
     ``noise``: scores against sensor noise.
 lift
     ``lift``: the lift of every controller in every case.
+frontier
+    ``frontier``: J against the terminal pitch error, the optimal frontier of the tolerance
+    family with every controller's runs as points.
+versus
+    ``versus:AXIS``: optimality gap and cost against any case or hardware axis of
+    ``VERSUS_AXES`` (a parameterised kind, resolved by :func:`builder`).
 
 Conventions (``docs/problem.md``, "Units and conventions"): convective time
 ``t* = U t / c`` on every time axis, the gust region shaded from ``t* = 0`` to
@@ -40,24 +46,53 @@ from ...study.spec import FIGURES
 from ..results import StudyResults
 from .context import FigureContext, controller_colors
 from .encounter import open_loop, optimal_cl, optimal_u, states
+from .frontier import frontier
 from .layout import (FOOT_HEIGHT, MARGIN_X, PAGE_SIZE, STYLE, TITLE_HEIGHT, FigureBlock, content_bbox, empty,
                      mpl_text, thin_ticks)
 from .lift import lift
 from .noise import noise
 from .pitch_axis import pitch_axis
 from .sweeps import gain_sweep
+from .versus import VERSUS_AXES, versus_builder
 
-__all__ = ["FigureBlock", "FigureContext", "build_figures", "controller_colors", "BUILDERS", "PAGE_SIZE",
+__all__ = ["FigureBlock", "FigureContext", "build_figures", "builder", "controller_colors", "BUILDERS",
+           "PARAMETERISED", "VERSUS_AXES", "LEADING", "PAGE_SIZE",
            "STYLE", "mpl_text", "content_bbox", "TITLE_HEIGHT", "MARGIN_X", "FOOT_HEIGHT"]
 
 _BY_NAME: dict[str, Callable[[FigureContext], list[FigureBlock]]] = {
     "open_loop": open_loop, "optimal_cl": optimal_cl, "optimal_u": optimal_u, "states": states,
-    "pitch_axis": pitch_axis, "gain_sweep": gain_sweep, "noise": noise, "lift": lift,
+    "pitch_axis": pitch_axis, "gain_sweep": gain_sweep, "noise": noise, "lift": lift, "frontier": frontier,
 }
 #: Figure kind -> builder, in the order of :data:`gustctl.study.spec.FIGURES` (the one list of kinds;
 #: the tests require exactly its kinds here, none missing and none extra).
 BUILDERS: dict[str, Callable[[FigureContext], list[FigureBlock]]] = dict(
     sorted(_BY_NAME.items(), key=lambda item: FIGURES.index(item[0]) if item[0] in FIGURES else len(FIGURES)))
+
+#: Parameterised kinds ``NAME:ARG`` -> factory of the builder for ARG (``versus:gust_ratio``).
+PARAMETERISED: dict[str, Callable[[str], Callable[[FigureContext], list[FigureBlock]]]] = {
+    "versus": versus_builder,
+}
+
+#: Kinds the report leads with (right after its summary), whatever their place in ``figures``.
+LEADING = ("frontier",)
+
+
+def builder(kind: str) -> Callable[[FigureContext], list[FigureBlock]]:
+    """The builder of a figure kind: a name of :data:`BUILDERS` or ``NAME:ARG`` of :data:`PARAMETERISED`.
+
+    Raises
+    ------
+    ValueError
+        For an unknown kind or argument; the message lists what is valid.
+    """
+    if kind in BUILDERS:
+        return BUILDERS[kind]
+    name, sep, arg = kind.partition(":")
+    if sep and name in PARAMETERISED:
+        return PARAMETERISED[name](arg)
+    raise ValueError(f"unknown figure kind (known: {', '.join(BUILDERS)}, "
+                     + ", ".join(f"{p}:AXIS with AXIS one of {', '.join(VERSUS_AXES)}" for p in PARAMETERISED)
+                     + ")")
 
 
 def build_figures(results: StudyResults) -> list[FigureBlock]:
@@ -65,17 +100,20 @@ def build_figures(results: StudyResults) -> list[FigureBlock]:
 
     A figure that cannot be drawn (an unknown kind, or an error while drawing)
     becomes a block with ``figure=None`` and the reason in ``notes``, so that
-    the rest of the report is still written.
+    the rest of the report is still written. The kinds of :data:`LEADING` come
+    first (the report leads with them), the rest in the study's order.
     """
     ctx = FigureContext(results)
     blocks: list[FigureBlock] = []
-    for kind in results.figures:
-        builder = BUILDERS.get(kind)
-        if builder is None:
-            blocks.append(empty(kind, f"Figure {kind!r}", f"unknown figure kind (known: {', '.join(BUILDERS)})"))
+    kinds = [k for k in results.figures if k in LEADING] + [k for k in results.figures if k not in LEADING]
+    for kind in kinds:
+        try:
+            build = builder(kind)
+        except ValueError as exc:
+            blocks.append(empty(kind.replace(":", "-"), f"Figure {kind!r}", str(exc)))
             continue
         try:
-            new = builder(ctx)
+            new = build(ctx)
             for blk in new:
                 if blk.figure is not None:
                     thin_ticks(blk.figure)

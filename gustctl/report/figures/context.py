@@ -116,6 +116,26 @@ class FigureContext:
         self.grid = [c for c in self.cases if c.gust == self.gust and c.pitch_axis == self.axis]
         self.params = results.run.get("params", {}) or {}
         self.cl_ref = float(self.params.get("cl_ref", math.nan))
+        self._frontiers: list[dict[str, Any]] | None = None
+
+    @property
+    def frontiers(self) -> list[dict[str, Any]]:
+        """The stored frontiers (``results.json["frontiers"]``; [] in results without them).
+
+        Taken from ``results.frontiers`` where the reader provides it, else read from
+        ``results.json`` once.
+        """
+        if self._frontiers is None:
+            found = getattr(self.results, "frontiers", None)
+            if found is None:
+                from ...study import store
+
+                try:
+                    found = store.read_results(self.results.path).get("frontiers")
+                except (store.ResultsFormatError, OSError):
+                    found = None
+            self._frontiers = [f for f in (found or []) if isinstance(f, dict)]
+        return self._frontiers
 
     def traj(self, key: str, notes: list[str]):
         """The stored trajectory ``key``, or None with a note saying why it is not drawn."""

@@ -1,0 +1,164 @@
+"""Frontier figure: the cost of landing near theta_ref, and where each controller sits.
+
+For each case and hardware the study stores the frontier of the tolerance family
+(``docs/problem.md``, "The family of problems a bound needs"): the optimum ``J*(eps)``
+with ``|theta(tf) - theta_ref| <= eps_theta``, eps log-spaced from 0 (the fixed end;
+for continuous, unbounded hardware the paper's J*) to the free end's error. Drawn as
+J against the terminal error reached, log-log, with every controller's runs as
+points: a point on the curve is as good as any controller that lands there; its
+height above the curve is its optimality gap.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..results import REFERENCES
+from .context import FigureContext
+from .layout import (MAX_PANELS, NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, grid_shape, label,
+                     legend_right, log_axis, mpl_text, new_figure)
+
+__all__ = ["frontier", "FRONTIER_COLOR"]
+
+FRONTIER_COLOR = "0.25"
+_X_LABEL = r"terminal pitch error $|\theta(t_f)-\theta_\mathrm{ref}|$ [rad]"
+_Y_LABEL = r"cost $J$ [s]"
+
+
+def _positive(values) -> list[float]:
+    return [float(v) for v in values if v is not None and math.isfinite(float(v)) and float(v) > 0]
+
+
+def frontier(ctx: FigureContext) -> list[FigureBlock]:
+    """One log-log panel per stored frontier (case and hardware), 12 panels a page."""
+    title = "Trade-off: cost against terminal pitch error, and the optimal frontier"
+    stored = ctx.frontiers
+    if not stored:
+        return [empty("frontier", title, "these results store no frontiers (a study run before the tolerance "
+                                         "family was computed; run it again)")]
+    case_of = {c.case: c for c in ctx.cases}
+    refs: dict[str, dict[str, dict]] = {}
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for row in ctx.results.rows:
+        if row["controller"] in REFERENCES:
+            refs.setdefault(row["case"], {})[row["controller"]] = row
+        else:
+            runs.setdefault((row["case"], str(row.get("hardware") or "")), []).append(row)
+    order = {c.case: i for i, c in enumerate(ctx.cases)}
+    panels = sorted((f for f in stored if f.get("case") in case_of), key=lambda f: order[f["case"]])
+    notes: list[str] = []
+    unknown = sorted({str(f.get("case")) for f in stored if f.get("case") not in case_of})
+    if unknown:
+        notes.append(f"frontiers of cases without scored rows not drawn: {', '.join(unknown)}")
+    if not panels:
+        return [empty("frontier", title, "no stored frontier belongs to a scored case")]
+    drawn = {(f["case"], str(f.get("hardware", ""))) for f in panels}
+    orphans = sorted(f"{k[0]} ({k[1]})" for k in runs if k not in drawn)
+    if orphans:
+        notes.append("runs on hardware without a stored frontier are not drawn: " + "; ".join(orphans))
+    from matplotlib.lines import Line2D
+
+    chunks = [panels[i:i + MAX_PANELS] for i in range(0, len(panels), MAX_PANELS)]
+    blocks = []
+    for n, chunk in enumerate(chunks):
+        nrows, ncols = grid_shape(len(chunk), max_cols=3)
+        height = min(3.0 * nrows + 0.3, 6.4)
+        fig, gs = new_figure(height, nrows, ncols, legend=2.1, hspace=0.9)
+        axes = axes_grid(fig, gs, nrows, ncols).ravel()
+        handles: dict[str, Any] = {}
+        floor_used = False
+        for k, (ax, f) in enumerate(zip(axes, chunk)):
+            c = case_of[f["case"]]
+            hw = str(f.get("hardware", ""))
+            rows = runs.get((f["case"], hw), [])
+            floor_used |= _panel(ctx, ax, f, rows, refs.get(f["case"], {}), handles)
+            row_i, col = divmod(k, ncols)
+            ax.set_xlabel(_X_LABEL if row_i == nrows - 1 or k + ncols >= len(chunk) else "")
+            ax.set_ylabel(_Y_LABEL if col == 0 else "")
+            ax.set_title(mpl_text(f"GR {c.gust_ratio:g}, W = {c.gust_width:g}c, x_C = {c.pitch_axis:g}c"
+                                  + (f", {c.gust}" if c.gust != ctx.gust else "")), fontsize=8.5)
+            if hw:                          # the hardware in the empty lower-left corner (the curve falls)
+                ax.text(0.03, 0.05, label(hw, 44), transform=ax.transAxes, fontsize=7.5, color="0.2",
+                        bbox=dict(boxstyle="round,pad=0.25", fc="white", ec="0.75", lw=0.5), zorder=6)
+        for ax in axes[len(chunk):]:
+            ax.set_visible(False)
+        legend = [Line2D([], [], color=FRONTIER_COLOR, lw=1.6, label="optimal frontier $J^*(\\varepsilon)$"),
+                  Line2D([], [], color=FRONTIER_COLOR, ls="none", marker="*", ms=9,
+                         label="$\\varepsilon = 0$: fixed end"),
+                  Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9, label="$J^*$ of the paper"),
+                  Line2D([], [], color=NONE_COLOR, ls=":", lw=1.1, label="$J_0$ uncontrolled"),
+                  Line2D([], [], color="0.5", ls="-.", lw=0.9, label="free-end error")]
+        legend += list(handles.values())
+        legend_right(axes[ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
+        caption = ("For each case and hardware, the optimal frontier J*(ε): the least cost of any control through "
+                   "that actuator (sample rate, bound) that ends with |θ(tf) − θ_ref| ≤ ε, ε log-spaced from 0 "
+                   "(star: the fixed end; for continuous, unbounded hardware the paper's J*, also dashed) to the "
+                   "error of the free end (dash-dotted). Points: each controller's runs at the terminal error they "
+                   "reached and their cost J, the mean over seeds with error bars of one standard deviation for "
+                   "noisy rows. A point's height above the curve is what it gives away; a point left of the "
+                   "free-end error that lies below the paper's J* has bought it with its terminal error. Dotted: "
+                   "J0 of the uncontrolled wing. Log-log axes.")
+        if floor_used:
+            caption += (" Errors below the axis (zero to round-off, as at ε = 0) are drawn on its left edge, "
+                        "with open markers for runs.")
+        key = "frontier" if len(chunks) == 1 else f"frontier-{n + 1}"
+        t = title if len(chunks) == 1 else f"{title} ({n + 1} of {len(chunks)})"
+        blocks.append(FigureBlock(key, t, caption, fig, height, notes if n == 0 else []))
+    return blocks
+
+
+def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, dict],
+           handles: dict[str, Any]) -> bool:
+    """One case and hardware; returns whether some value sits on the axis floor."""
+    from matplotlib.lines import Line2D
+
+    eps = np.asarray(f.get("eps_theta", []), float)
+    cost = np.asarray(f.get("cost", []), float)
+    err = np.abs(np.asarray(f.get("theta_error", []), float))
+    free = f.get("free_theta_error")
+    pts = [(abs(float(r.get("terminal_theta_error", math.nan))), float(r.get("terminal_theta_error_std") or 0.0),
+            float(r.get("cost", math.nan)), float(r.get("cost_std") or 0.0), r) for r in rows]
+    pts = [p for p in pts if math.isfinite(p[0]) and math.isfinite(p[2]) and p[2] > 0]
+    xs = _positive(list(err) + [p[0] for p in pts] + [free])
+    floor = (min(xs) / 4.0) if xs else 1e-8
+    floor_used = False
+    ok = np.isfinite(cost) & np.isfinite(err) & (cost > 0)
+    if ok.any():
+        order = np.argsort(err[ok], kind="stable")
+        x, y = np.maximum(err[ok][order], floor), cost[ok][order]
+        floor_used |= bool(np.any(err[ok] < floor))
+        ax.plot(x, y, color=FRONTIER_COLOR, lw=1.6, zorder=2)
+        ax.plot(x, y, color=FRONTIER_COLOR, ls="none", marker=".", ms=3, zorder=2)
+        zero = np.flatnonzero(ok & (eps == 0)) if eps.size == cost.size else np.array([], int)
+        end = zero[0] if zero.size else int(np.flatnonzero(ok)[np.argmin(err[ok])])
+        ax.plot(max(err[end], floor), cost[end], color=FRONTIER_COLOR, marker="*", ms=10, ls="none", zorder=4)
+    paper = refs.get("optimal", {}).get("cost")
+    if paper is not None and math.isfinite(paper) and paper > 0:
+        ax.axhline(paper, color=OPTIMAL_COLOR, ls="--", lw=0.9, zorder=1)
+    j0 = refs.get("none", {}).get("cost")
+    if j0 is not None and math.isfinite(j0) and j0 > 0:
+        ax.axhline(j0, color=NONE_COLOR, ls=":", lw=1.1, zorder=1)
+    if free is not None and math.isfinite(float(free)) and float(free) > 0:
+        ax.axvline(float(free), color="0.5", ls="-.", lw=0.9, zorder=1)
+    for x, xe, y, ye, r in pts:
+        lab = r["controller"]
+        color = ctx.colors.get(lab, "0.4")
+        on_floor = x < floor
+        floor_used |= on_floor
+        xp = max(x, floor)
+        # Error bars on log axes: the lower arm stops short of zero.
+        xerr = [[min(xe, 0.9 * xp)], [xe]] if xe > 0 and not on_floor else None
+        yerr = [[min(ye, 0.9 * y)], [ye]] if ye > 0 else None
+        ax.errorbar([xp], [y], xerr=xerr, yerr=yerr, color=color, marker="o", ms=5, capsize=2.5, lw=0.9,
+                    mfc="white" if on_floor else color, mec=color, ls="none", zorder=5)
+        handles.setdefault(lab, Line2D([], [], color=color, marker="o", ms=5, ls="none", label=label(lab)))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    log_axis(ax.xaxis)
+    log_axis(ax.yaxis)
+    lo = floor / 1.6
+    ax.set_xlim(left=lo)
+    return floor_used
