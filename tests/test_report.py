@@ -572,7 +572,9 @@ def _ranked_folder(folder: Path, figures: list[str]) -> Path:
              "controllers": [{"label": "P K=100", "name": "proportional", "settings": {"gain": 100.0}},
                              {"label": "P K=500", "name": "proportional", "settings": {"gain": 500.0}},
                              {"label": "LQR", "name": "lqr", "settings": {"q_cl": 1e5}}]}
-    metrics = {m: {"description": m, "unit": "s" if "cost" in m else "-"} for m in _RANKED_METRICS}
+    units = {"suppression_db": "dB", "cost": "s", "bound_cost": "s", "terminal_theta_error": "rad",
+             "terminal_theta_dot_error": "rad/s"}
+    metrics = {m: {"description": m, "unit": units.get(m, "-")} for m in _RANKED_METRICS}
     store.prepare_folder(folder)
     store.write_results(folder, study=study, run={"params": {"cl_ref": 0.382}}, metrics=metrics, rows=rows,
                         failures=[])
@@ -650,15 +652,15 @@ def test_frontier_and_every_versus_axis_render(ranked):
     from gustctl.report.figures import STYLE, VERSUS_AXES, build_figures
 
     results = load_results(ranked)
-    results.study["figures"] = ["frontier"] + [f"versus:{a}" for a in VERSUS_AXES]
+    results.study["figures"] = ["noise"] + [f"versus:{a}" for a in VERSUS_AXES] + ["frontier"]
     with matplotlib.rc_context(STYLE):
         blocks = build_figures(results)
-        assert [b.key for b in blocks] == ["frontier"] + [f"versus-{a}" for a in VERSUS_AXES]
+        assert [b.key for b in blocks] == ["frontier", "noise"] + [f"versus-{a}" for a in VERSUS_AXES]
         for b in blocks:
             assert b.figure is not None, (b.key, b.notes)
             b.figure.savefig(io.BytesIO(), format="png", dpi=20)     # draws every artist
     frontier = blocks[0]
-    assert len(frontier.figure.axes) >= len(_HARDWARE) + 3
+    assert len(frontier.figure.axes) >= len(_HARDWARE) + 3 and not frontier.notes
     assert frontier.figure.axes[0].get_xscale() == frontier.figure.axes[0].get_yscale() == "log"
 
 

@@ -348,10 +348,11 @@ def _summary(results: StudyResults, tables: list[ScoreTable]) -> "_Flow":
                        "(Jbound: the optimum with the run's own sample rate, actuator bound and terminal state, so "
                        "1 is the best possible), its suppression 10 log10(J0/J), and its margin: the runner-up's "
                        "gap over its own.", size=8.5, color="0.25")
+        flow.space(0.1)
         flow.table([_Cell(h) for h in SUMMARY_HEAD], [[_Cell(x, bold=j == 2) for j, x in enumerate(summary_cells(r))]
                                                       for r in rows],
                    size=8, align=["left", "left", "left", "right", "right", "left", "right"],
-                   max_widths=[2.6, 2.6, None, None, None, 2.2, None])
+                   max_widths=[3.6, 2.6, None, None, None, 2.4, None])
     elif any(not t.is_reference(i) for t in tables for i in range(len(t.rows))):
         flow.paragraph("These results predate the matched bounds (no optimality gap J / Jbound), so no controller "
                        "is named best here; the score tables keep the older marks. Run the study again to rank.",

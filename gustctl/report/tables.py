@@ -398,8 +398,12 @@ class SummaryRow:
 
 
 def summary_rows(tables: list[ScoreTable]) -> list[SummaryRow]:
-    """Per ranked table (case and hardware), the best controller on the gap and its margin over the runner-up."""
+    """Per ranked table (case and hardware), the best controller on the gap and its margin over the runner-up.
+
+    The case title names the group too when the study has several (a case may be run in more than one).
+    """
     out = []
+    several = len({t.group for t in tables}) > 1
     for t in tables:
         if not t.ranked:
             continue
@@ -410,7 +414,8 @@ def summary_rows(tables: list[ScoreTable]) -> list[SummaryRow]:
         first, second = ranked[0], (ranked[1] if len(ranked) > 1 else None)
         gap = float(first["optimality_gap"])
         gap2 = float(second["optimality_gap"]) if second is not None else math.nan
-        out.append(SummaryRow(group=t.group, case=t.case, title=t.title, hardware=t.hardware or t.sensors,
+        title = f"{t.group}: {t.title}" if several else t.title
+        out.append(SummaryRow(group=t.group, case=t.case, title=title, hardware=t.hardware or t.sensors,
                               best=str(first["controller"]), gap=gap,
                               gap_std=float(first.get("optimality_gap_std") or 0.0),
                               suppression_db=float(first.get("suppression_db", math.nan)),

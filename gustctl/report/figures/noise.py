@@ -30,7 +30,10 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
         if row["controller"] in REFERENCES:
             refs.setdefault(row["case"], {})[row["controller"]] = row
         else:
-            setups.setdefault((row["case"], setting(row, "sample_rate")), {}).setdefault(row["controller"], []).append(row)
+            # Everything but the C_L noise fixed: (case, sample rate, u_max, delay, theta and theta_dot noise).
+            key = (row["case"], *(setting(row, k) for k in ("sample_rate", "u_max", "delay_samples", "noise_theta",
+                                                             "noise_theta_dot")))
+            setups.setdefault(key, {}).setdefault(row["controller"], []).append(row)
     setups = {k: v for k, v in setups.items()
               if any(len({setting(r, "noise_cl") for r in rs}) > 1 or any(setting(r, "noise_cl") > 0 for r in rs)
                      for rs in v.values())}
@@ -79,7 +82,8 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
             value_ticks(ax.xaxis, all_noise)
             ax.set_xlabel(r"$C_L$ sensor noise $\sigma$ [-]")
             ax.set_ylabel(ylabel)
-        rate = f", sampled at {k[1]:g} Hz" if k[1] else ""
+        rate = (f", sampled at {k[1]:g} Hz" if k[1] else "") + (f", |u| ≤ {k[2]:g} rad/s²" if k[2] is not None else "") \
+            + (f", delay {k[3]:g}" if k[3] else "")
         axes[i, 0].set_title(f"{c.title}{rate}")
         # Lift at the highest noise level, first seed.
         ax = axes[i, 3]

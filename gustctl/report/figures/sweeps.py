@@ -23,7 +23,7 @@ MAX_TRACED = 3
 
 
 def traced_first(setups: dict[tuple, list[dict]]) -> list[tuple]:
-    """Set-ups ``(case, noise, sample_rate)`` in the order their time histories are chosen.
+    """Set-ups ``(case, noise_cl, sample_rate, ...)`` in the order their time histories are chosen.
 
     The most complete first (the most swept members scored there), then noise-free
     before noisy, then in study order - so a failed run does not put a case up front.
@@ -67,7 +67,9 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         refs: dict[str, dict[str, dict]] = {}
         for row in ctx.results.rows:
             if row["controller"] in labels:
-                setups.setdefault((row["case"], setting(row, "noise_cl"), setting(row, "sample_rate")), []).append(row)
+                setups.setdefault((row["case"], *(setting(row, k) for k in (
+                    "noise_cl", "sample_rate", "u_max", "delay_samples", "noise_theta", "noise_theta_dot"))),
+                    []).append(row)
             elif row["controller"] in REFERENCES:
                 refs.setdefault(row["case"], {})[row["controller"]] = row
         if not setups:
