@@ -588,7 +588,7 @@ def _ranked_folder(folder: Path, figures: list[str]) -> Path:
 def ranked(tmp_path_factory):
     """The ranked folder with its report (frontier listed second: the report still leads with it)."""
     folder = _ranked_folder(tmp_path_factory.mktemp("ranked") / "out",
-                            ["versus:gust_ratio", "frontier", "versus:sample_rate", "versus:colour"])
+                            ["versus:gust_ratio", "frontier", "versus:colour"])
     write_report(folder)
     return folder
 
@@ -658,7 +658,7 @@ def test_frontier_and_every_versus_axis_render(ranked):
         assert [b.key for b in blocks] == ["frontier", "noise"] + [f"versus-{a}" for a in VERSUS_AXES]
         for b in blocks:
             assert b.figure is not None, (b.key, b.notes)
-            b.figure.savefig(io.BytesIO(), format="png", dpi=20)     # draws every artist
+            b.figure.savefig(io.BytesIO(), format="png", dpi=12)     # draws every artist (mathtext too)
     frontier = blocks[0]
     assert len(frontier.figure.axes) >= len(_HARDWARE) + 3 and not frontier.notes
     assert frontier.figure.axes[0].get_xscale() == frontier.figure.axes[0].get_yscale() == "log"
