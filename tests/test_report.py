@@ -665,6 +665,11 @@ def test_frontier_and_every_versus_axis_render(ranked):
 
 
 def test_old_results_keep_the_old_marks_and_say_why_nothing_is_ranked(results_dir):
+    from gustctl.report.figures import FigureContext
+    from gustctl.report.figures.frontier import frontier
+
+    (block,) = frontier(FigureContext(load_results(results_dir)))       # asked of an old folder: a note
+    assert block.figure is None and "store no frontiers" in block.notes[0]
     html_text = (results_dir / "index.html").read_text(encoding="utf-8")
     assert "predate the matched bounds" in html_text
     texts, _ = _pdf_pages(results_dir / "report.pdf")

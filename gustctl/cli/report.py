@@ -12,7 +12,9 @@ __all__ = ["add_parser", "run"]
 def add_parser(sub) -> None:
     p = sub.add_parser("report", help="rewrite index.html and report.pdf of a results directory",
                        description="Regenerate the report of a study run (index.html and report.pdf in "
-                       "RESULTS_DIR) from its results.json and stored trajectories. Nothing is recomputed; "
+                       "RESULTS_DIR) from its results.json and stored trajectories: a summary (the best "
+                       "controller per case and hardware on J / J_bound, and its margin), the frontier, the "
+                       "settings of every run, the score tables and the figures. Nothing is recomputed; "
                        "several reports of one directory may run at once. Exit status: 0 written; 2 bad input "
                        "(no such directory, no results.json, an unreadable or corrupt results.json, an output "
                        "file that cannot be written), with one line on stderr; 130 interrupted.")

@@ -6,15 +6,22 @@ and writes ``index.html`` and ``report.pdf`` beside them. Nothing is
 recomputed: the report shows the stored scores and draws the stored
 trajectories, so ``gustctl report RESULTS_DIR`` can regenerate it at any time.
 
+Both formats lead with the answer: a summary naming, per case and hardware, the
+best controller on the optimality gap J / J_bound and its margin over the
+runner-up, then the frontier figure (when the study asks for it); the provenance,
+hardware, parameters, score tables and further figures follow.
+
 Modules
 -------
 results
     Reading a results directory (:func:`load_results`).
 tables
-    Score tables per case with the best values marked; parameter and run tables.
+    Score tables per case and hardware with the best values marked, the summary;
+    parameter, controller, hardware and run tables.
 figures
-    A package, one module per figure family (encounter, pitch axis, sweeps, noise, lift)
-    plus layout and context; its ``BUILDERS`` are keyed by :data:`gustctl.study.spec.FIGURES`.
+    A package, one module per figure family (encounter, pitch axis, sweeps, noise, lift,
+    frontier, versus) plus layout and context; its ``BUILDERS`` are keyed by
+    :data:`gustctl.study.spec.FIGURES`, and ``versus:AXIS`` is resolved by ``figures.builder``.
 html, pdf
     The two writers.
 """

@@ -369,7 +369,8 @@ def _details(flow: "_Flow", results: StudyResults, tables: list[ScoreTable], col
                size=8, max_widths=[None, 8.5])
     flow.heading("Controllers", 12)
     flow.table([_Cell("label"), _Cell("controller"), _Cell("settings")],
-               [[_Cell(lab, swatch=colors.get(lab, "0.6")), _Cell(nm), _Cell(st)] for lab, nm, st in controller_rows(results)],
+               [[_Cell(lab, swatch=colors.get(lab, "0.6")), _Cell(nm), _Cell(st)]
+                for lab, nm, st in controller_rows(results)],
                size=8, max_widths=[3.0, 1.5, 6.0])
     hw = hardware_rows(results)
     if hw:

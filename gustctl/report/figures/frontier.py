@@ -115,9 +115,11 @@ def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, di
     """One case and hardware; returns whether some value sits on the axis floor."""
     from matplotlib.lines import Line2D
 
-    eps = np.asarray(f.get("eps_theta", []), float)
     cost = np.asarray(f.get("cost", []), float)
     err = np.abs(np.asarray(f.get("theta_error", []), float))
+    eps = np.asarray(f.get("eps_theta", []), float)
+    if cost.shape != err.shape:                 # a malformed entry loses its curve, not the figure
+        cost = err = np.array([])
     free = f.get("free_theta_error")
     pts = [(abs(float(r.get("terminal_theta_error", math.nan))), float(r.get("terminal_theta_error_std") or 0.0),
             float(r.get("cost", math.nan)), float(r.get("cost_std") or 0.0), r) for r in rows]

@@ -82,8 +82,9 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
             value_ticks(ax.xaxis, all_noise)
             ax.set_xlabel(r"$C_L$ sensor noise $\sigma$ [-]")
             ax.set_ylabel(ylabel)
-        rate = (f", sampled at {k[1]:g} Hz" if k[1] else "") + (f", |u| ≤ {k[2]:g} rad/s²" if k[2] is not None else "") \
-            + (f", delay {k[3]:g}" if k[3] else "")
+        rate = "".join((f", sampled at {k[1]:g} Hz" if k[1] else "",
+                        f", |u| ≤ {k[2]:g} rad/s²" if k[2] is not None else "",
+                        f", delay {k[3]:g}" if k[3] else ""))
         axes[i, 0].set_title(f"{c.title}{rate}")
         # Lift at the highest noise level, first seed.
         ax = axes[i, 3]
