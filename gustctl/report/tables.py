@@ -440,12 +440,16 @@ SUMMARY_HEAD = ["case", "hardware", "best controller", "J / Jbound [-]", "suppre
 def default_sample_rate_text(results: StudyResults) -> str:
     """Which sample rate the study takes by default (stated by the study), or what the rows use."""
     study = results.study
-    for key in ("default_sample_rate", "sample_rate"):
-        if key in study:
-            v = study[key]
-            rate = None if v in (None, 0, 0.0, "continuous") else v
-            return (f"Default sample rate of the study: {_rate_text(rate)} (cases that set their own say so in "
-                    "their hardware).")
+    source = study.get("source") if isinstance(study.get("source"), dict) else {}
+    defaults = source.get("defaults") if isinstance(source.get("defaults"), dict) else {}
+    # The study record's own key first, then the study file as given (top level or a [defaults] table).
+    for where in (study, source, defaults):
+        for key in ("default_sample_rate", "sample_rate"):
+            if key in where and not isinstance(where[key], (dict, list)):
+                v = where[key]
+                rate = None if v in (None, 0, 0.0, "continuous") else v
+                return (f"Default sample rate of the study: {_rate_text(rate)} (cases that set their own say so "
+                        "in their hardware).")
     rates = sorted({setting(r, "sample_rate") for r in results.rows if r["controller"] not in REFERENCES},
                    key=lambda v: (v is not None, v or 0.0))
     used = ", ".join(_rate_text(r) for r in rates) or "none"
