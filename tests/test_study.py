@@ -24,6 +24,7 @@ from gustctl.study import store
 SMALL = """
 name = "small"
 steps = 200
+sample_rate = 100.0                 # few samples: a quick matched bound
 
 [[controllers]]
 name = "proportional"
@@ -109,7 +110,7 @@ def test_huge_grid_is_refused_before_it_is_expanded():
            "cases": [{"gust_ratios": [0.1 + i / 1000 for i in range(1000)], "gust_widths": [1.0 + i for i in range(60)],
                       "noise_cl": [0.0, 0.01, 0.02], "seeds": [0, 1]}]}
     t0 = time.perf_counter()
-    with pytest.raises(StudyError, match="up to 1200000 tasks, above the limit of 20000"):
+    with pytest.raises(StudyError, match="up to 2340000 tasks, above the limit of 20000"):
         parse_study(raw)
     assert time.perf_counter() - t0 < 0.5
 
@@ -137,10 +138,12 @@ def test_score_metrics_against_closed_forms():
     base = g.simulate(plant, grid=grid)
     opt = solve_optimal(plant, grid).trajectory
     s = score(base, opt, base)
-    assert s["efficiency"] == 0.0 and s["cost_ratio"] == pytest.approx(base.cost / opt.cost)
+    assert s["efficiency"] == 0.0 and s["cost_ratio_paper"] == pytest.approx(base.cost / opt.cost)
+    assert s["suppression_db"] == 0.0 and math.isnan(s["optimality_gap"]) and math.isnan(s["bound_cost"])
     assert s["u_distance"] == pytest.approx(1.0) and s["peak_u"] == 0.0 and s["rms_u"] == 0.0
     s2 = score(opt, opt, base)
-    assert s2["efficiency"] == 1.0 and s2["u_distance"] == 0.0 and s2["cost_ratio"] == 1.0
+    assert s2["efficiency"] == 1.0 and s2["u_distance"] == 0.0 and s2["cost_ratio_paper"] == 1.0
+    assert s2["suppression_db"] == pytest.approx(10 * math.log10(base.cost / opt.cost))
     assert s2["meets_terminal_constraints"] and not s2["below_optimum_by_constraint_violation"]
     # Half the optimal command: efficiency and distance by hand.
     half = g.simulate(plant, 0.5 * opt.u[:-1], grid=grid)
@@ -165,7 +168,8 @@ def _stored(out):
 def test_run_caches_resumes_and_scores(small, tmp_path):
     out = tmp_path / "out"
     res = run_study(small, out, jobs=1)
-    assert res.ok and res.computed == 2 * 2 + 2 * 2 and res.cached == 0
+    # Per plant: optimum, uncontrolled run, frontier; per plant and gain: a run and its bound.
+    assert res.ok and res.computed == 2 * 3 + 2 * 2 * 2 and res.cached == 0
     rows = {(r["case"], r["controller"]): r for r in res.rows}
     assert len(rows) == 2 * 4
     for r in res.rows:
@@ -176,7 +180,7 @@ def test_run_caches_resumes_and_scores(small, tmp_path):
     # High-gain P ends with a pitch error: J may fall below J*, flagged, never called better.
     hi = rows[("GR0.5_W3c_xC0.25c_sine-squared", "P gain=500")]
     assert not hi["meets_terminal_constraints"]
-    assert hi["below_optimum_by_constraint_violation"] == (hi["cost_ratio"] < 1)
+    assert hi["below_optimum_by_constraint_violation"] == (hi["cost_ratio_paper"] < 1)
     data = json.loads((out / "results.json").read_text())
     assert data["format"] == store.FORMAT_VERSION
     assert data["run"]["gustctl_version"] == g.__version__ and len(data["rows"]) == 8
@@ -187,15 +191,16 @@ def test_run_caches_resumes_and_scores(small, tmp_path):
     assert not (out / "index.html").exists()                  # the study layer writes no report
     # Re-run: nothing recomputed, identical table.
     again = run_study(small, out, jobs=1)
-    assert again.computed == 0 and again.cached == 8
+    assert again.computed == 0 and again.cached == 14
     assert _table(again) == _table(res)
     # A changed setting recomputes only what it touches, and the old trajectories go.
     changed = parse_study({**small.raw, "controllers": [{"name": "proportional", "label": "P",
                                                          "gain": [10.0, 400.0]}]}, source="mem")
     part = run_study(changed, out, jobs=1)
-    assert part.computed == 2 and part.cached == 6
-    keys = {k for r in part.rows for k in (*r["trajectories"], r["optimum"], r["baseline"])}
-    assert _stored(out) == sorted(f"{k}.json" for k in keys) and len(keys) == 8
+    assert part.computed == 2 * 2 and part.cached == 10        # the new runs and their bounds
+    keys = {k for r in part.rows for k in (*r["trajectories"], *r["bounds"], r["optimum"], r["baseline"])}
+    keys |= {f["task"] for f in store.read_results(out)["frontiers"]}
+    assert _stored(out) == sorted(f"{k}.json" for k in keys) and len(keys) == 14
 
 
 def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
@@ -215,7 +220,7 @@ def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
     assert len(_stored(out)) == 3 and not [n for n in _stored(out) if n.endswith(".tmp")]
     monkeypatch.setattr(runner_mod, "execute_task", real)
     res = run_study(small, out, jobs=1)
-    assert res.ok and res.computed == 5 and res.cached == 3
+    assert res.ok and res.computed == 14 - 3 and res.cached == 3
 
 
 @pytest.mark.parametrize("damage", ["truncated", "empty", "empty object", "another task's file", "binary"])
@@ -282,6 +287,7 @@ def faulty_controllers(monkeypatch):
 FAULTY = """
     name = "faults"
     steps = 100
+    sample_rate = 100.0
     [[controllers]]
     name = "{name}"
     [[controllers]]
@@ -313,8 +319,9 @@ def test_harsh_controller_failure_is_one_failed_task(tmp_path, faulty_controller
     res = run_study(study, tmp_path / "out", jobs=jobs)
     assert sorted(f["controller"] for f in res.failures) == [name, name]
     assert all(error in f["error"] for f in res.failures)
-    assert len(res.rows) == 2 * 5 and res.computed == 2 * 2 + 2 * 4
-    assert len(_stored(tmp_path / "out")) == 2 * 2 + 2 * 3
+    # Per plant: optimum, uncontrolled run, frontier, four runs, and bounds for the three that ran.
+    assert len(res.rows) == 2 * 5 and res.computed == 2 * 3 + 2 * 4 + 2 * 3
+    assert len(_stored(tmp_path / "out")) == 2 * 3 + 2 * 3 + 2 * 3
 
 
 def test_numerical_failure_of_the_whole_run_exits_3(tmp_path, monkeypatch, capsys):
@@ -451,6 +458,7 @@ class Slow(Controller):
 SLOW_STUDY = """
     name = "slow"
     steps = 100
+    sample_rate = 100.0
     [[controllers]]
     name = "slow"
     delay = {delay}
@@ -490,8 +498,9 @@ def test_two_runs_into_one_folder_wait_for_each_other(tmp_path, slow_env):
     assert [p.returncode for p in runs] == [0, 0], results
     assert all("being written by another run; waiting" in w for w in waiting)
     summaries = sorted(o.split(", ", 1)[1].split(",")[0] for o, _ in results)
-    assert summaries == ["0 tasks computed", "5 tasks computed"]       # the second found the first's work
-    assert "0 from cache" in "".join(o for o, _ in results) and "5 from cache" in "".join(o for o, _ in results)
+    # optimum, uncontrolled run, frontier, 3 runs and one bound (the zero commands all end alike)
+    assert summaries == ["0 tasks computed", "7 tasks computed"]       # the second found the first's work
+    assert "0 from cache" in "".join(o for o, _ in results) and "7 from cache" in "".join(o for o, _ in results)
 
 
 def _children(pid):
@@ -528,7 +537,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     assert proc.returncode == 130 and time.monotonic() - t0 < 3, err
     assert "interrupted" in err and "Traceback" not in err
     saved = len(list((out / "trajectories").glob("*.json")))
-    assert 4 <= saved < 14
+    assert 4 <= saved < 16
     time.sleep(0.2)
     assert not [w for w in workers if _alive(w)], "no orphaned workers"
     if sig != signal.SIGINT:
@@ -539,7 +548,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     monkeypatch.setitem(registry._registered, "slow", namespace["Slow"])
     resumed = run_study(load_study(study), out, jobs=2)
     clean = run_study(load_study(study), tmp_path / "clean", jobs=2)
-    assert resumed.ok and resumed.computed == 14 - saved and resumed.cached == saved
+    assert resumed.ok and resumed.computed == 16 - saved and resumed.cached == saved
     assert _table(resumed) == _table(clean)
 
 

@@ -75,6 +75,10 @@ class StudyResults:
         Score rows (one per case, controller and sensor set-up).
     failures : list of dict
         Failed tasks with their error.
+    frontiers : list of dict
+        ``results.json["frontiers"]``: per case and hardware label, the optimum of the
+        tolerance family J*(eps) through that actuator (``eps_theta``, ``cost``,
+        ``theta_error``, ``free_theta_error``; :mod:`gustctl.study.store`).
     missing : dict
         Trajectory key -> why it could not be read (filled while figures are drawn).
     """
@@ -85,6 +89,7 @@ class StudyResults:
     metrics: dict[str, dict[str, str]]
     rows: list[dict[str, Any]]
     failures: list[dict[str, Any]]
+    frontiers: list[dict[str, Any]] = field(default_factory=list)
     missing: dict[str, str] = field(default_factory=dict)
     _trajectories: dict[str, Trajectory] = field(default_factory=dict, repr=False)
 
@@ -97,6 +102,26 @@ class StudyResults:
     def figures(self) -> list[str]:
         """Figure kinds the study asks for, in order."""
         return [str(f) for f in self.study.get("figures", ["lift"])]
+
+    @property
+    def sample_rate(self) -> float | str:
+        """The study's default sample rate [Hz] or ``"continuous"`` (what the report states)."""
+        return self.study.get("sample_rate", "continuous")
+
+    def hardware_labels(self) -> list[str]:
+        """The ``hardware`` labels of the feedback rows, in row order (each once)."""
+        out: list[str] = []
+        for row in self.rows:
+            if row["controller"] not in REFERENCES and row["hardware"] not in out:
+                out.append(row["hardware"])
+        return out
+
+    def frontier(self, case: str, hardware: str) -> dict[str, Any] | None:
+        """The frontier of a case through a row's hardware (matched by label), or None."""
+        for f in self.frontiers:
+            if f["case"] == case and f["hardware"] == hardware:
+                return f
+        return None
 
     @property
     def controller_labels(self) -> list[str]:
@@ -181,7 +206,21 @@ def load_results(results_dir: str | Path) -> StudyResults:
             row[m + "_std"] = _number(row.get(m + "_std", 0.0))
         row["n_seeds"] = int(row.get("n_seeds") or 1)
         row["controller"] = str(row["controller"])
+        row["hardware"] = str(row["hardware"])
+        for k in ("noise_cl", "noise_theta", "noise_theta_dot"):
+            row[k] = _number(row.get(k, 0.0))
+        rate = row.get("sample_rate")
+        row["sample_rate"] = rate if rate == "continuous" else _number(rate)
+        row["u_max"] = None if row.get("u_max") is None else _number(row["u_max"])
+        row["delay_samples"] = int(row.get("delay_samples") or 0)
         rows.append(row)
     failures = [f for f in data["failures"] if isinstance(f, dict)]
+    frontiers = []
+    for f in data["frontiers"]:
+        f = dict(f)
+        for k in ("eps_theta", "cost", "theta_error"):
+            f[k] = [_number(v) for v in f[k]]
+        f["free_theta_error"] = _number(f["free_theta_error"])
+        frontiers.append(f)
     return StudyResults(path=path, study=data["study"], run=data["run"], metrics=data["metrics"], rows=rows,
-                        failures=failures)
+                        failures=failures, frontiers=frontiers)

@@ -53,15 +53,72 @@ def _compute(kind: str, payload: dict[str, Any]):
     if kind == "none":
         return simulate(plant, grid=grid, meta={**meta, "controller": {"name": "none"}})
     if kind == "controller":
-        from ..closedloop import Sensors, simulate_closed_loop
+        from ..closedloop import simulate_closed_loop
         from ..controllers.registry import make_controller
+        from ..sensors import Actuator, Sensors
 
         ctrl = make_controller(payload["controller"], **payload["settings"])
-        s = payload["sensors"]
+        s, a = payload["sensors"], payload["actuator"]
         sensors = Sensors(noise_cl=s["noise_cl"], noise_theta=s["noise_theta"],
                           noise_theta_dot=s["noise_theta_dot"], sample_rate=s["sample_rate"], seed=s["seed"])
-        return simulate_closed_loop(plant, ctrl, grid, sensors=sensors, meta=meta)
+        actuator = Actuator(u_max=a["u_max"], delay_samples=a["delay_samples"])
+        return simulate_closed_loop(plant, ctrl, grid, sensors=sensors, actuator=actuator, meta=meta)
+    if kind == "bound":
+        from ..optimal import Terminal
+
+        d_theta, omega = payload["target"]
+        traj = _solve(plant, grid, payload, Terminal.target(d_theta, omega), "matched bound")
+        traj.meta.update(meta)
+        return traj
+    if kind == "frontier":
+        return _frontier(plant, grid, payload, meta)
     raise ValueError(f"unknown task kind {kind!r}")
+
+
+def _solve(plant, grid, payload: dict[str, Any], terminal, what: str, u0=None, *, full: bool = False):
+    """The optimum for the payload's sample rate and ``u_max`` (held ``u``; piecewise linear
+    in continuous mode), with this terminal condition; raises NotConverged."""
+    from ..optimal import solve_optimal
+
+    opt = payload["optimal"]
+    rate = payload["sample_rate"]
+    res = solve_optimal(plant, grid, method=opt["method"], tol=opt["tol"], max_iter=opt.get("max_iter"),
+                        terminal=terminal, u_max=payload["u_max"], u0=u0,
+                        sample_rate=None if rate == "continuous" else rate)
+    if not res.converged:
+        raise NotConverged(f"{what} ({res.method}) did not converge in {res.iterations} iterations: "
+                           f"{res.stopping}", res)
+    res.trajectory.meta["solver"].update(wall_s=res.wall_s, stopping=res.stopping)
+    return res if full else res.trajectory
+
+
+def _frontier(plant, grid, payload: dict[str, Any], meta: dict[str, Any]):
+    """J*(eps) of the tolerance family, from eps = 0 (fixed end) to the free end's error.
+
+    Returns the eps = 0 optimum's trajectory, the frontier in ``meta["frontier"]``. Each
+    point starts from the previous one's control (a continuation: one or two Newton steps).
+    """
+    import numpy as np
+
+    from ..optimal import Terminal
+
+    free = _solve(plant, grid, payload, Terminal.free(), "frontier (free end)", full=True)
+    e_free = abs(float(free.trajectory.terminal_error[0]))
+    n = int(payload["points"])
+    eps = [0.0] + ([float(e) for e in np.geomspace(e_free * 1e-3, e_free, n - 1)] if e_free > 0 else [])
+    costs, errors, first, u0 = [], [], None, None
+    for e in eps:
+        res = _solve(plant, grid, payload, Terminal.tolerance(e), f"frontier (eps_theta = {e:.3g} rad)", u0,
+                     full=True)
+        if first is None:
+            first = res.trajectory
+        costs.append(float(res.trajectory.cost))
+        errors.append(abs(float(res.trajectory.terminal_error[0])))
+        u0 = res.u
+    first.meta.update(meta)
+    first.meta["frontier"] = {"eps_theta": eps, "cost": costs, "theta_error": errors,
+                              "free_theta_error": e_free, "free_cost": float(free.trajectory.cost)}
+    return first
 
 
 def execute_task(kind: str, payload: dict[str, Any]) -> dict[str, Any]:

@@ -2,10 +2,33 @@
 
 Every physical case (gust ratio, width, pitch axis, profile) needs its optimum
 (``J*``, computed once and shared by every controller scored against it) and its
-uncontrolled run (``J0``); every (case, controller, sensors, seed) needs one
-closed-loop run. All tasks are independent, so they run in any order on any
-executor, and each result is a pure function of its task: the serial, process
+uncontrolled run (``J0``); every (case, controller, hardware, seed) needs one
+closed-loop run; every (case, sample rate, u_max) with feedback runs needs its
+frontier. Each task's result is a pure function of its task: the serial, process
 pool and Dask runs give identical numbers.
+
+The yardsticks, and the problem each solves (``docs/problem.md``, "The optimal-control
+problem" and "The family of problems a bound needs"):
+
+``optimal``
+    The paper's problem: fixed terminal state, no actuator bound, ``u`` piecewise linear
+    (the continuous-time optimum). Its cost is ``J*`` of ``cost_ratio_paper``.
+``frontier``
+    The tolerance family ``|theta(tf) - theta_ref| <= eps_theta`` (``theta_dot(tf)`` free)
+    for the run's sample rate (``u`` held over each sample) and ``u_max``, ``eps_theta``
+    from 0 to the free end's error (:data:`FRONTIER_POINTS` points, log-spaced).
+``bound``
+    The matched bound of one run: the same sample rate and ``u_max``, and as terminal
+    target the state the run ended in. The run's own command is feasible for it, so a
+    noise-free or noisy run never has a lower ``J`` (``optimality_gap >= 1``). Its task
+    is made from the finished run (:func:`bound_task`), so it runs in a second phase:
+    its key hashes the end state, and a re-run whose run is cached finds its bound cached
+    too. (Computing it inside the run's task would tie the solve to the run's worker and
+    rerun both whenever either changes.) A continuous-mode run is bounded by the
+    piecewise-linear optimum on the run's grid, which bounds it up to the discretisation
+    error of the two representations.
+
+The runs are independent of each other, so phase one runs in any order on any executor.
 """
 
 from __future__ import annotations
@@ -19,14 +42,18 @@ from typing import Any
 from .. import __version__
 from .spec import Study, StudyCase
 
-__all__ = ["Task", "ScoreRow", "plan_tasks", "CACHE_SCHEMA", "TASK_KINDS"]
+__all__ = ["Task", "ScoreRow", "plan_tasks", "bound_task", "CACHE_SCHEMA", "TASK_KINDS", "FRONTIER_POINTS"]
 
 #: Part of every task key: bump it whenever a change to the numerics (grid, integrator,
 #: solvers, controllers) changes what a task computes, so that old caches are not reused.
-CACHE_SCHEMA = 3
+CACHE_SCHEMA = 4
 
-#: Task kinds, in the order they are run: optimum solves first (the slowest).
-TASK_KINDS = ("optimal", "controller", "none")
+#: Task kinds, in the order they are run: optimum solves first (the slowest); ``bound``
+#: tasks are made from finished runs (:func:`bound_task`) and run after them.
+TASK_KINDS = ("optimal", "frontier", "controller", "none", "bound")
+
+#: Points of a frontier: ``eps_theta = 0``, then log-spaced up to the free end's error.
+FRONTIER_POINTS = 8
 
 
 @dataclass(frozen=True)
@@ -57,6 +84,7 @@ class ScoreRow:
     task: str
     optimum: str
     baseline: str
+    frontier: str | None = None
 
     @property
     def is_reference(self) -> bool:
@@ -75,6 +103,30 @@ def _sensor_payload(case: StudyCase) -> dict[str, Any]:
             "sample_rate": case.sample_rate, "seed": case.seed}
 
 
+def _actuator_payload(case: StudyCase) -> dict[str, Any]:
+    return {"u_max": case.u_max, "delay_samples": case.delay_samples}
+
+
+def _plant_of(payload: dict[str, Any]) -> dict[str, Any]:
+    keys = ("preset", "overrides", "steps", "gust_ratio", "gust_width_chords", "pitch_axis_chords", "gust")
+    return {k: payload[k] for k in keys}
+
+
+def bound_task(run: Task, terminal_error: Any, optimal: dict[str, Any]) -> Task:
+    """The matched bound of a finished controller run (module notes).
+
+    ``terminal_error`` is the run's ``[theta(tf) - theta_ref, theta_dot(tf)]``; ``optimal``
+    the study's solver settings. The delay is left out: it moves when a command acts, not
+    which held commands the actuator can apply, so the bound is the same.
+    """
+    if run.kind != "controller":
+        raise ValueError(f"a bound is made from a controller run, not a {run.kind!r} task")
+    d_theta, omega = (float(v) for v in terminal_error)
+    return Task("bound", {**_plant_of(run.payload), "optimal": optimal,
+                          "sample_rate": run.payload["sensors"]["sample_rate"],
+                          "u_max": run.payload["actuator"]["u_max"], "target": [d_theta, omega]})
+
+
 def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
     """Tasks to compute and the rows to score.
 
@@ -83,7 +135,8 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
     tasks : list of Task
         Unique tasks, in :data:`TASK_KINDS` order.
     rows : list of ScoreRow
-        One per (case, controller, seed), the references once per case and group.
+        One per (case, controller, hardware, seed), the references once per case and group.
+        Bound tasks are not among them: they are made from the finished runs (:func:`bound_task`).
     """
     tasks: dict[str, Task] = {}
     rows: list[ScoreRow] = []
@@ -93,6 +146,7 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
 
     references_listed: set[tuple] = set()
     plants: dict[tuple, tuple[dict[str, Any], str, str]] = {}
+    frontiers: dict[tuple, str] = {}
     for case in study.cases:
         if case.plant_key not in plants:
             plant = _plant_payload(study, case)
@@ -104,10 +158,18 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
             rows.append(ScoreRow(case, "none", "none", k_none, k_opt, k_none))
             rows.append(ScoreRow(case, "optimal", f"optimal:method={study.optimal['method']}", k_opt, k_opt,
                                  k_none))
+        k_front = None
+        if case.controllers:
+            fkey = (case.plant_key, case.sample_rate, case.u_max)
+            if fkey not in frontiers:
+                frontiers[fkey] = add(Task("frontier", {**plant, "optimal": study.optimal,
+                                                        "sample_rate": case.sample_rate, "u_max": case.u_max,
+                                                        "points": FRONTIER_POINTS}))
+            k_front = frontiers[fkey]
         for label in case.controllers:
             c = study.controller(label)
             k = add(Task("controller", {**plant, "controller": c.name, "settings": c.settings,
-                                        "sensors": _sensor_payload(case)}))
-            rows.append(ScoreRow(case, label, c.spec, k, k_opt, k_none))
+                                        "sensors": _sensor_payload(case), "actuator": _actuator_payload(case)}))
+            rows.append(ScoreRow(case, label, c.spec, k, k_opt, k_none, k_front))
     order = {kind: i for i, kind in enumerate(TASK_KINDS)}
     return sorted(tasks.values(), key=lambda t: order[t.kind]), rows

@@ -31,10 +31,10 @@ from ..trajectory import Trajectory
 from . import store
 from .compute import execute_task
 from .executors import EXECUTORS, check_scheduler_address
-from .plan import ScoreRow, Task, plan_tasks
+from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
-from .scoring import METRICS, aggregate, score
-from .spec import Study
+from .scoring import METRICS, BoundBelowRun, aggregate, score
+from .spec import Study, hardware_label
 
 __all__ = ["StudyResult", "run_study", "default_out_dir", "iter_failures"]
 
@@ -131,93 +131,163 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     tasks, rows = plan_tasks(study)
     trajectories: dict[str, Trajectory] = {}        # this run's, never kept beyond it
     recomputed: list[str] = []
-    todo: list[Task] = []
-    for t in tasks:
-        try:
-            trajectories[t.key] = store.read_trajectory(out, t.key)
-        except FileNotFoundError:
-            todo.append(t)
-        except store.ResultsFormatError as exc:
-            print(f"gustctl: warning: {exc}; computing it again", file=stream)
-            recomputed.append(t.key)
-            todo.append(t)
     errors: dict[str, dict[str, Any]] = {}
-    bar = Progress(len(todo), progress, stream)
+    counts = {"computed": 0, "executor": "serial"}
 
-    def on_result(task: Task, result: dict[str, Any]) -> None:
-        if result["ok"]:
-            store.write_trajectory(out, task.key, result["text"])
-            trajectories[task.key] = result["trajectory"]
-        else:
-            errors[task.key] = {"task": task.key, "kind": task.kind, "error": result["error"],
-                                "numerical": bool(result.get("numerical")), "traceback": result["traceback"]}
-        bar.update(result["ok"])
+    def execute(batch: list[Task]) -> None:
+        """Take what the folder holds, compute the rest (storing each result as it comes)."""
+        todo: list[Task] = []
+        for t in batch:
+            try:
+                trajectories[t.key] = store.read_trajectory(out, t.key)
+            except FileNotFoundError:
+                todo.append(t)
+            except store.ResultsFormatError as exc:
+                print(f"gustctl: warning: {exc}; computing it again", file=stream)
+                recomputed.append(t.key)
+                todo.append(t)
+        bar = Progress(len(todo), progress, stream)
 
-    name = executor
-    if executor == "local" and (jobs == 1 or len(todo) == 1):
-        name = "serial"
-    try:
-        if todo:
-            # Looked up here, not bound at import, so a test can swap the computation.
-            EXECUTORS[name](todo, on_result, jobs=min(jobs, len(todo)), scheduler=scheduler,
-                            compute=execute_task)
-    finally:
-        bar.close()
+        def on_result(task: Task, result: dict[str, Any]) -> None:
+            if result["ok"]:
+                store.write_trajectory(out, task.key, result["text"])
+                trajectories[task.key] = result["trajectory"]
+            else:
+                errors[task.key] = {"task": task.key, "kind": task.kind, "error": result["error"],
+                                    "numerical": bool(result.get("numerical")), "traceback": result["traceback"]}
+            bar.update(result["ok"])
 
-    table, failures = _score_rows(rows, trajectories, errors)
-    result = StudyResult(out, table, failures, computed=len(todo), cached=len(tasks) - len(todo),
-                         wall_s=time.perf_counter() - t_start, recomputed=recomputed)
+        name = executor
+        if executor == "local" and (jobs == 1 or len(todo) == 1):
+            name = "serial"
+        try:
+            if todo:
+                # Looked up here, not bound at import, so a test can swap the computation.
+                EXECUTORS[name](todo, on_result, jobs=min(jobs, len(todo)), scheduler=scheduler,
+                                compute=execute_task)
+                counts["executor"] = name if counts["computed"] == 0 else counts["executor"]
+        finally:
+            bar.close()
+        counts["computed"] += len(todo)
+
+    execute(tasks)
+    # Phase two: the matched bounds, each made from its finished run (plan module notes).
+    bounds: dict[str, str] = {}
+    by_key = {t.key: t for t in tasks}
+    for t in tasks:
+        if t.kind == "controller" and t.key in trajectories:
+            b = bound_task(t, trajectories[t.key].terminal_error, study.optimal)
+            bounds[t.key] = b.key
+            by_key.setdefault(b.key, b)
+    bound_tasks = list({k: by_key[k] for k in bounds.values()}.values())
+    execute(bound_tasks)
+    all_tasks = [*tasks, *bound_tasks]
+    name = counts["executor"] if counts["computed"] else ("serial" if executor == "local" and jobs == 1
+                                                           else executor)
+
+    table, failures = _score_rows(rows, trajectories, errors, bounds)
+    result = StudyResult(out, table, failures, computed=counts["computed"],
+                         cached=len(all_tasks) - counts["computed"], wall_s=time.perf_counter() - t_start,
+                         recomputed=recomputed)
     store.write_results(out, study=_study_record(study), run={**_provenance(study), "executor": name,
                         "jobs": jobs, "computed": result.computed, "cached": result.cached,
                         "wall_s": result.wall_s}, metrics={k: {"description": d, "unit": u}
                                                            for k, (d, u) in METRICS.items()},
-                        rows=result.rows, failures=result.failures)
-    store.remove_stale(out, {t.key for t in tasks})
+                        rows=result.rows, failures=result.failures,
+                        frontiers=_frontiers(rows, trajectories))
+    store.remove_stale(out, {t.key for t in all_tasks})
     result.wall_s = time.perf_counter() - t_start
     return result
 
 
 def _identity(row: ScoreRow) -> dict[str, Any]:
     case = row.case
+    ref = row.is_reference        # the paper's optimum and the uncontrolled wing: no sensors, no actuator
+    rate = "continuous" if ref else case.sample_rate
+    u_max = None if ref else case.u_max
+    delay = 0 if ref else case.delay_samples
+    noises = (0.0, 0.0, 0.0) if ref else (case.noise_cl, case.noise_theta, case.noise_theta_dot)
     return {"group": case.group, "case": case.case_id, "gust_ratio": case.gust_ratio,
             "gust_width": case.gust_width, "pitch_axis": case.pitch_axis, "gust": case.gust,
-            "noise": 0.0 if row.is_reference else case.noise_cl,
-            "sample_rate": None if row.is_reference else case.sample_rate,
+            "noise_cl": noises[0], "noise_theta": noises[1], "noise_theta_dot": noises[2],
+            "sample_rate": rate, "u_max": u_max, "delay_samples": delay,
+            "hardware": hardware_label(rate, u_max, delay, *noises),
             "controller": row.controller, "spec": row.spec}
 
 
-def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], errors: dict[str, dict[str, Any]]):
-    """Score every row from this run's trajectories; aggregate seeds."""
+def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], errors: dict[str, dict[str, Any]],
+                bounds: dict[str, str]):
+    """Score every row from this run's trajectories; aggregate seeds.
+
+    A run below its own matched bound (:class:`~gustctl.study.scoring.BoundBelowRun`) is
+    never scored: it is a failure of the row, with the numbers in its error.
+    """
     groups: dict[tuple, list[dict[str, Any]]] = {}
     failures: list[dict[str, Any]] = []
     seen: set[tuple] = set()
+
+    def fail(ident, row, role, err) -> None:
+        k = (ident["case"], ident["hardware"], row.controller, row.case.seed, role)
+        if k not in seen:                          # a failure in any seed of a row marks the row
+            seen.add(k)
+            failures.append({**ident, "seed": row.case.seed, "failed": role, "error": err["error"],
+                             "numerical": err["numerical"], "task": err["task"]})
+
     for row in rows:
         ident = _identity(row)
+        k_bound = None if row.is_reference else bounds.get(row.task)
         roles = {row.task: "run", row.optimum: "optimum", row.baseline: "uncontrolled run"}
-        missing = [k for k in (row.task, row.optimum, row.baseline) if k in errors]
+        if k_bound is not None:
+            roles.setdefault(k_bound, "matched bound")
+        missing = [k for k in roles if k in errors]
         if missing:
-            err = errors[missing[0]]
-            k = (ident["case"], row.controller, row.case.seed, roles[missing[0]])
-            if k not in seen:                      # a failure in any seed of a row marks the row
-                seen.add(k)
-                failures.append({**ident, "seed": row.case.seed, "failed": roles[missing[0]],
-                                 "error": err["error"], "numerical": err["numerical"], "task": err["task"]})
+            fail(ident, row, roles[missing[0]], errors[missing[0]])
             continue
-        sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline])
+        bound = trajectories[k_bound] if k_bound is not None else None
+        try:
+            sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline], bound)
+        except BoundBelowRun as exc:
+            fail(ident, row, "bound check", {"error": f"BoundBelowRun: {exc}", "numerical": True,
+                                             "task": k_bound})
+            continue
         groups.setdefault(tuple(ident.items()), []).append(
             {**sc, "seed": row.case.seed, "trajectory": row.task, "optimum": row.optimum,
-             "baseline": row.baseline})
+             "baseline": row.baseline, "bound": k_bound, "frontier": row.frontier})
     table = []
     for key, scs in groups.items():
+        bound_keys = [s["bound"] for s in scs]
         table.append({**dict(key), **aggregate(scs), "seeds": [s["seed"] for s in scs],
                       "trajectories": [s["trajectory"] for s in scs], "optimum": scs[0]["optimum"],
-                      "baseline": scs[0]["baseline"], "status": "ok"})
+                      "baseline": scs[0]["baseline"],
+                      "bounds": bound_keys if any(b is not None for b in bound_keys) else [],
+                      "frontier": scs[0]["frontier"],
+                      "status": "ok"})
     return table, failures
+
+
+def _frontiers(rows: list[ScoreRow], trajectories: dict[str, Trajectory]) -> list[dict[str, Any]]:
+    """One frontier per case and hardware label of the feedback rows (module :mod:`.plan`)."""
+    out: list[dict[str, Any]] = []
+    seen: set[tuple] = set()
+    for row in rows:
+        if row.frontier is None or row.frontier not in trajectories:
+            continue
+        ident = _identity(row)
+        if (ident["case"], ident["hardware"]) in seen:
+            continue
+        seen.add((ident["case"], ident["hardware"]))
+        f = trajectories[row.frontier].meta["frontier"]
+        out.append({"case": ident["case"], "hardware": ident["hardware"], "sample_rate": ident["sample_rate"],
+                    "u_max": ident["u_max"], "eps_theta": list(f["eps_theta"]), "cost": list(f["cost"]),
+                    "theta_error": list(f["theta_error"]), "free_theta_error": f["free_theta_error"],
+                    "task": row.frontier})
+    return out
 
 
 def _study_record(study: Study) -> dict[str, Any]:
     return {"name": study.name, "description": study.description, "preset": study.preset,
             "overrides": study.overrides, "steps": study.steps, "optimal": study.optimal,
+            "sample_rate": study.sample_rate,
             "figures": list(study.figures), "source": study.raw,
             "controllers": [{"label": c.label, "name": c.name, "settings": c.settings,
                              "sweep": c.sweep, "group": c.group} for c in study.controllers]}

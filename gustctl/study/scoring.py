@@ -12,15 +12,25 @@ import numpy as np
 
 from ..trajectory import Trajectory
 
-__all__ = ["METRICS", "score", "aggregate", "TERMINAL_TOL"]
+__all__ = ["METRICS", "score", "aggregate", "TERMINAL_TOL", "GAP_TOL", "BoundBelowRun"]
 
 #: Terminal errors below these count as meeting the constraints [rad, rad/s].
 TERMINAL_TOL = (1e-6, 1e-6)
 
+#: Relative slack of a matched bound: the solver stops within it of the optimum, so a run
+#: with ``optimality_gap < 1 - GAP_TOL`` has a bound above its own cost, which is a bug.
+GAP_TOL = 1e-6
+
 #: Metric name -> (description, unit); the columns of a study's table, in order.
 METRICS: dict[str, tuple[str, str]] = {
     "cost": ("J = 1/2 int (C_L - C_L,ref)^2 dt", "s"),
-    "cost_ratio": ("J / J*", "-"),
+    "bound_cost": ("J of the matched bound: the optimum through the run's actuator (sample rate, u_max) "
+                   "ending where the run ended", "s"),
+    "optimality_gap": ("J / matched bound: >= 1, 1 = nothing left to gain with this actuator and end state",
+                       "-"),
+    "suppression_db": ("10 log10(J0 / J): gust-lift energy removed", "dB"),
+    "cost_ratio_paper": ("J / J* of the paper's problem (fixed terminal state, unbounded, continuous-time): "
+                         "below 1 only by missing the terminal state", "-"),
     "efficiency": ("(J0 - J) / (J0 - J*): 1 optimal, 0 no better than no control", "-"),
     "peak_lift_error": ("max |C_L - C_L,ref|", "-"),
     "rms_u": ("RMS pitch acceleration", "rad/s^2"),
@@ -31,8 +41,13 @@ METRICS: dict[str, tuple[str, str]] = {
     "u_distance": ("||u - u*|| / ||u*|| (L2 in time)", "-"),
 }
 
+
+class BoundBelowRun(ValueError):
+    """A run scored below its own matched bound (``optimality_gap < 1 - GAP_TOL``): a bug."""
+
+
 #: Metrics where smaller magnitude is better (the rest: efficiency, larger is better).
-LOWER_IS_BETTER = {k for k in METRICS if k != "efficiency"}
+LOWER_IS_BETTER = {k for k in METRICS if k not in ("efficiency", "suppression_db")}
 
 
 def _l2(t: np.ndarray, u: np.ndarray) -> float:
@@ -41,7 +56,8 @@ def _l2(t: np.ndarray, u: np.ndarray) -> float:
     return math.sqrt(float(np.sum(dt * u[:-1] ** 2)))
 
 
-def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory) -> dict[str, float]:
+def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory,
+          bound: Trajectory | None = None) -> dict[str, float]:
     """The metrics of :data:`METRICS` for one run.
 
     Parameters
@@ -52,6 +68,8 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory) -> dict[s
         The case's optimal manoeuvre (cost ``J*``).
     baseline : Trajectory
         The uncontrolled run (cost ``J0``).
+    bound : Trajectory, optional
+        The run's matched bound (``bound_cost``, ``optimality_gap``; NaN without one).
 
     Returns
     -------
@@ -68,9 +86,17 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory) -> dict[s
     te = np.asarray(traj.terminal_error, float)
     meets = bool(abs(te[0]) <= TERMINAL_TOL[0] and abs(te[1]) <= TERMINAL_TOL[1])
     denom = j0 - j_opt
+    j_bound = float(bound.cost) if bound is not None else math.nan
+    gap = j / j_bound if j_bound > 0 else math.nan
+    if gap < 1.0 - GAP_TOL:
+        raise BoundBelowRun(f"J = {j:.9g} s is below its matched bound {j_bound:.9g} s (gap {gap:.9f} < "
+                            f"1 - {GAP_TOL:g}): the bound or the run is wrong")
     return {
         "cost": j,
-        "cost_ratio": j / j_opt if j_opt > 0 else math.nan,
+        "bound_cost": j_bound,
+        "optimality_gap": gap,
+        "suppression_db": 10.0 * math.log10(j0 / j) if j > 0 and j0 > 0 else math.nan,
+        "cost_ratio_paper": j / j_opt if j_opt > 0 else math.nan,
         "efficiency": (j0 - j) / denom if denom > 0 else math.nan,
         "peak_lift_error": float(np.max(np.abs(traj.cl - traj.cl_ref))),
         "rms_u": _l2(traj.t, traj.u) / math.sqrt(traj.t[-1] - traj.t[0]),

@@ -6,6 +6,8 @@ A study is a TOML file (see ``studies/*.toml``)::
     description = "..."                 # optional
     preset = "xu2022"                   # parameter preset (default xu2022)
     steps = 1000                        # RK4 steps per encounter (default 1000)
+    sample_rate = 1000.0                # the study's default sample rate [Hz] or "continuous"
+                                        # (default gustctl.sensors.DEFAULT_SAMPLE_RATE, 1000 Hz)
 
     [overrides]                         # optional: any MGKParams field, SI units / radians
     tau1 = 0.4                          # (pitch_axis here, in chords, is the default of pitch_axes)
@@ -29,12 +31,19 @@ A study is a TOML file (see ``studies/*.toml``)::
     noise_cl = [0.0]                    # std of the C_L sensor noise
     noise_theta = 0.0                   # std of the theta encoder noise [rad]
     noise_theta_dot = 0.0               # [rad/s]
-    sample_rate = 0                     # Hz; 0 = continuous when noise-free, else one sample per grid step
+    sample_rate = [500.0, 1000.0]       # Hz or "continuous"; default the study's sample_rate
+    u_max = [2.0]                       # actuator bound |u| <= u_max [rad/s^2]; omitted: unbounded
+    delay_samples = 0                   # actuator delay [samples]
     seeds = [0]                         # noise seeds (several: mean and spread are reported)
     controllers = ["P"]                 # labels or names to run here (default: all)
 
     [report]
-    figures = ["open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise"]
+    figures = ["open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise",
+               "frontier", "versus:u_max"]
+
+``noise_cl``, ``sample_rate``, ``u_max`` and ``delay_samples`` take a scalar or a list; every
+list expands (a Cartesian product with the gust grid and the seeds). Figure names
+``"versus:AXIS"`` plot the scores against one of :data:`VERSUS_AXES`.
 
 Validation happens on load and raises :class:`StudyError`, whose message names
 the file, the key and what was expected.
@@ -50,15 +59,20 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
+from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE
+
 __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
-           "MAX_TASKS"]
+           "VERSUS_AXES", "MAX_TASKS", "hardware_label"]
 
-#: Figure kinds a study may ask its report for.
-FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift")
+#: Figure kinds a study may ask its report for (besides ``"versus:AXIS"``, AXIS in :data:`VERSUS_AXES`).
+FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift",
+           "frontier")
+#: Row fields a ``"versus:AXIS"`` figure may plot the scores against.
+VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rate", "u_max", "delay_samples")
 
-_TOP_KEYS = {"name", "description", "preset", "steps", "overrides", "optimal", "controllers", "cases", "report"}
+_TOP_KEYS = {"name", "description", "preset", "steps", "sample_rate", "overrides", "optimal", "controllers", "cases", "report"}
 _CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise_cl", "noise_theta",
-              "noise_theta_dot", "sample_rate", "seeds", "controllers"}
+              "noise_theta_dot", "sample_rate", "u_max", "delay_samples", "seeds", "controllers"}
 _OPTIMAL_KEYS = {"method", "tol", "max_iter"}
 #: Keys that were renamed: old name -> new name (the old one is refused, naming the new one).
 _RENAMED_CASE_KEYS = {"noise": "noise_cl"}
@@ -108,7 +122,8 @@ class StudyCase:
     """One physical case and sensor set-up of a study (one grid point and seed).
 
     Widths and pitch axes in chords; ``noise_cl`` is the standard deviation of the
-    C_L sensor noise; ``sample_rate`` in Hz or ``None`` (continuous).
+    C_L sensor noise; ``sample_rate`` in Hz or ``"continuous"``; ``u_max`` the actuator
+    bound [rad/s^2] or ``None``; ``delay_samples`` the actuator delay [samples].
     """
 
     group: str
@@ -119,9 +134,11 @@ class StudyCase:
     noise_cl: float
     noise_theta: float
     noise_theta_dot: float
-    sample_rate: float | None
+    sample_rate: float | str
     seed: int
     controllers: tuple[str, ...]
+    u_max: float | None = None
+    delay_samples: int = 0
 
     @property
     def plant_key(self) -> tuple:
@@ -134,10 +151,28 @@ class StudyCase:
         return f"GR{self.gust_ratio:g}_W{self.gust_width:g}c_xC{self.pitch_axis:g}c_{self.gust}"
 
     @property
-    def sensor_id(self) -> str:
-        """A readable id of the sensor set-up (without the seed)."""
-        rate = "cont" if self.sample_rate is None else f"{self.sample_rate:g}Hz"
-        return f"noise{self.noise_cl:g}_{rate}"
+    def hardware(self) -> str:
+        """The sensors and actuator (without the seed) as a short label (:func:`hardware_label`)."""
+        return hardware_label(self.sample_rate, self.u_max, self.delay_samples, self.noise_cl,
+                              self.noise_theta, self.noise_theta_dot)
+
+
+def hardware_label(sample_rate: float | str, u_max: float | None, delay_samples: int = 0,
+                   noise_cl: float = 0.0, noise_theta: float = 0.0, noise_theta_dot: float = 0.0) -> str:
+    """``"1000 Hz, |u| <= 2 rad/s^2, delay 1, noise_cl 0.01"``: equal exactly for equal hardware.
+
+    Only what is there is named (no bound, no delay, no noise: left out; all noise-free:
+    ``"noise-free"``).
+    """
+    parts = ["continuous" if sample_rate == "continuous" else f"{float(sample_rate):g} Hz"]
+    if u_max is not None:
+        parts.append(f"|u| <= {u_max:g} rad/s^2")
+    if delay_samples:
+        parts.append(f"delay {delay_samples}")
+    noises = [f"{k} {v:g}" for k, v in (("noise_cl", noise_cl), ("noise_theta", noise_theta),
+                                         ("noise_theta_dot", noise_theta_dot)) if v]
+    parts.extend(noises or ["noise-free"])
+    return ", ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -162,6 +197,8 @@ class Study:
         Expanded (one per grid point and seed).
     task_bound : int
         Upper bound on the tasks the study plans (counted before expansion).
+    sample_rate : float or "continuous"
+        The study's default sample rate [Hz] (top-level ``sample_rate``; 1000 Hz if not given).
     figures : tuple of str
     raw : dict
         The parsed TOML, for provenance.
@@ -182,6 +219,7 @@ class Study:
     raw: dict[str, Any]
     text: str | None = None
     task_bound: int = 0
+    sample_rate: float | str = DEFAULT_SAMPLE_RATE
 
     def controller(self, label: str) -> ControllerEntry:
         """The controller with this label."""
@@ -243,6 +281,23 @@ class _Checker:
         if extra:
             raise StudyError(f"{self.source}: {key}{'.' if key else ''}{extra[0]}: unknown key; "
                              f"expected one of {', '.join(sorted(allowed))}")
+
+
+def _sample_rates(ck: _Checker, key: str, v: Any) -> list[float | str]:
+    """Sample rates [Hz] > 0, or ``"continuous"``, as a list."""
+    items = v if isinstance(v, list) else [v]
+    if not items:
+        ck.fail(key, 'a non-empty list of sample rates [Hz] or "continuous"', v)
+    out: list[float | str] = []
+    for j, x in enumerate(items):
+        k = f"{key}[{j}]" if isinstance(v, list) else key
+        if isinstance(x, str) and x.strip().lower() == CONTINUOUS:
+            out.append(CONTINUOUS)
+        elif isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x <= 0:
+            ck.fail(k, f'a sample rate > 0 [Hz] or "{CONTINUOUS}"', x)
+        else:
+            out.append(float(x))
+    return out
 
 
 def load_study(path: str | Path | Traversable, *, max_tasks: int | None = MAX_TASKS) -> Study:
@@ -311,6 +366,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     default_axis = ck.number("overrides.pitch_axis", overrides.pop("pitch_axis")) \
         if "pitch_axis" in overrides else 0.25
     steps = ck.integer("steps", raw.get("steps", 1000), ge=2)
+    (default_rate,) = _sample_rates(ck, "sample_rate", [raw.get("sample_rate", DEFAULT_SAMPLE_RATE)])
 
     opt = dict(ck.table("optimal", raw.get("optimal", {})))
     ck.unknown("optimal", opt, _OPTIMAL_KEYS)
@@ -398,7 +454,19 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         noises = ck.number_list(f"{key}.noise_cl", grp.get("noise_cl", [0.0]), ge=0)
         n_theta = ck.number(f"{key}.noise_theta", grp.get("noise_theta", 0.0), ge=0)
         n_theta_dot = ck.number(f"{key}.noise_theta_dot", grp.get("noise_theta_dot", 0.0), ge=0)
-        rate = ck.number(f"{key}.sample_rate", grp.get("sample_rate", 0.0), ge=0)
+        rates = _sample_rates(ck, f"{key}.sample_rate", grp.get("sample_rate", default_rate))
+        bounds = [None] if "u_max" not in grp else ck.number_list(f"{key}.u_max", grp["u_max"], gt=0)
+        delays_raw = grp.get("delay_samples", [0])
+        delays_raw = delays_raw if isinstance(delays_raw, list) else [delays_raw]
+        if not delays_raw:
+            ck.fail(f"{key}.delay_samples", "a non-empty list of integers >= 0", delays_raw)
+        delays = [ck.integer(f"{key}.delay_samples[{j}]", d) for j, d in enumerate(delays_raw)]
+        if "continuous" in rates and any(delays):
+            ck.fail(f"{key}.delay_samples", "0 with sample_rate 'continuous' (a delay counts samples)", delays_raw)
+        if "continuous" in rates and (any(noises) or n_theta or n_theta_dot):
+            ck.fail(f"{key}.sample_rate", "a rate [Hz] for noisy sensors (noise is drawn per sample), "
+                    "not 'continuous'", grp.get("sample_rate"))
+        hardware = list(itertools.product(rates, bounds, delays))
         seeds_raw = grp.get("seeds", [0])
         seeds_raw = seeds_raw if isinstance(seeds_raw, list) else [seeds_raw]
         if not seeds_raw:
@@ -425,24 +493,31 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 checked_axes.add(xc)
         # Each plant: its optimum and uncontrolled run, plus one run per controller, sensor set-up and seed.
         n_plants = len(grs) * len(widths) * len(axes) * len(gusts)
-        task_bound += n_plants * (2 + len(noises) * len(seeds) * len(run_labels))
-        grids.append((glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, rate, run_labels))
+        # A run and its matched bound per controller, hardware, noise and seed; a frontier per hardware.
+        task_bound += n_plants * (2 + (len(hardware) * (len(noises) * len(seeds) * 2 * len(run_labels) + 1)
+                                         if run_labels else 0))
+        grids.append((glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware,
+                      run_labels))
     if max_tasks is not None and task_bound > max_tasks:
         raise StudyError(f"{source}: cases: the study has up to {task_bound} tasks, above the limit of "
                          f"{max_tasks}; shrink the grid or raise the limit (gustctl run --max-tasks N)")
-    for glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, rate, run_labels in grids:
-        for gr, w, xc, gname, noise, seed in itertools.product(grs, widths, axes, gusts, noises, seeds):
+    for glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels in grids:
+        for gr, w, xc, gname, (rate, u_max, delay), noise, seed in itertools.product(
+                grs, widths, axes, gusts, hardware, noises, seeds):
             cases.append(StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
                                    noise_cl=noise, noise_theta=n_theta, noise_theta_dot=n_theta_dot,
-                                   sample_rate=None if rate == 0 else rate, seed=seed,
-                                   controllers=run_labels))
+                                   sample_rate=rate, seed=seed, controllers=run_labels, u_max=u_max,
+                                   delay_samples=delay))
 
     rep = dict(ck.table("report", raw.get("report", {})))
     ck.unknown("report", rep, {"figures"})
     figures = ck.string_list("report.figures", rep.get("figures", ["lift"])) if "figures" in rep else ["lift"]
     for j, fig in enumerate(figures):
-        if fig not in FIGURES:
-            ck.fail(f"report.figures[{j}]", f"one of {', '.join(FIGURES)}", fig)
+        if fig.startswith("versus:"):
+            if fig[len("versus:"):] not in VERSUS_AXES:
+                ck.fail(f"report.figures[{j}]", f"versus:AXIS with AXIS one of {', '.join(VERSUS_AXES)}", fig)
+        elif fig not in FIGURES:
+            ck.fail(f"report.figures[{j}]", f"one of {', '.join(FIGURES)} or versus:AXIS", fig)
     return Study(name=name, description=description, path=path, preset=preset_name,
-                 overrides=overrides, steps=steps, optimal=optimal, controllers=tuple(controllers),
+                 overrides=overrides, steps=steps, sample_rate=default_rate, optimal=optimal, controllers=tuple(controllers),
                  cases=tuple(cases), figures=tuple(figures), raw=raw, text=text, task_bound=task_bound)

@@ -8,6 +8,31 @@ One study run writes one folder::
     results.csv             the score table
     .lock                   held while a run writes the folder
 
+``results.json`` holds ``format``, ``study``, ``run``, ``metrics``, ``rows``,
+``failures`` and ``frontiers``. Each row (also a line of ``results.csv``) names
+
+* the case: ``group``, ``case``, ``gust_ratio``, ``gust_width`` [c], ``pitch_axis`` [c], ``gust``;
+* the hardware: ``sample_rate`` (Hz, or ``"continuous"``), ``u_max`` (rad/s^2, or null: none),
+  ``delay_samples`` (int), ``noise_cl`` [-], ``noise_theta`` [rad], ``noise_theta_dot`` [rad/s],
+  and ``hardware``, a short label of these, equal exactly for rows with equal hardware
+  (:func:`gustctl.study.spec.hardware_label`). The references (``none``, ``optimal``) have no
+  sensors and no actuator: ``"continuous"``, null, 0, noise-free;
+* the controller: ``controller`` (label), ``spec``, ``n_seeds``, ``seeds``;
+* every metric of ``metrics`` (:data:`gustctl.study.scoring.METRICS`) and its ``_std`` over
+  seeds (0 for one seed), among them ``cost`` [s], ``bound_cost`` [s] (the matched bound,
+  null for the references), ``optimality_gap`` [-] (``cost / bound_cost``, >= 1),
+  ``suppression_db`` [dB] (``10 log10(J0 / J)``) and ``cost_ratio_paper`` [-] (``J / J*``
+  of the paper's problem: fixed terminal state, unbounded, continuous-time optimum);
+* ``trajectories``, ``bounds`` (per seed), ``optimum``, ``baseline``: trajectory keys;
+  ``meets_terminal_constraints``, ``below_optimum_by_constraint_violation``, ``status``.
+
+``frontiers`` is a list with one entry per case and ``hardware`` label of the feedback
+rows: ``{"case", "hardware", "sample_rate", "u_max", "eps_theta": [rad], "cost": [s],
+"theta_error": [rad, |theta(tf) - theta_ref| reached], "free_theta_error": rad, "task"}``,
+:data:`gustctl.study.plan.FRONTIER_POINTS` points from ``eps_theta = 0`` (the fixed end
+through this actuator) to the free end's error, log-spaced. Rows with the same sample rate
+and ``u_max`` but other noise share the numbers (the frontier does not depend on the sensors).
+
 The study runner writes through this module and the report reads through it, so
 the format lives in one place: :data:`FORMAT_VERSION` is stored in
 ``results.json`` and checked on reading. Every file is written atomically; a
@@ -37,20 +62,22 @@ __all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJE
            "read_results", "csv_columns"]
 
 #: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
     "study.toml", "results.json", "results.csv", "trajectories", ".lock")
 _SUFFIX = ".json"
 
 #: Columns of ``results.csv`` before the metrics, and after them.
-_CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "noise", "sample_rate",
-             "controller", "spec", "n_seeds"]
+_CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "sample_rate", "u_max",
+             "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware", "controller", "spec",
+             "n_seeds"]
 _CSV_TAIL = ["meets_terminal_constraints", "below_optimum_by_constraint_violation", "status"]
 
-_REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
+_REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list, "frontiers": list}
 _ROW_KEYS = ("group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "controller", "trajectories",
-             "optimum", "baseline")
+             "optimum", "baseline", "hardware", "sample_rate")
+_FRONTIER_KEYS = ("case", "hardware", "eps_theta", "cost", "theta_error", "free_theta_error")
 
 
 class ResultsFormatError(ValueError):
@@ -171,11 +198,12 @@ def write_study_file(folder: str | Path, text: str) -> None:
 
 def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, Any],
                   metrics: dict[str, dict[str, str]], rows: list[dict[str, Any]],
-                  failures: list[dict[str, Any]]) -> None:
+                  failures: list[dict[str, Any]], frontiers: list[dict[str, Any]] | None = None) -> None:
     """Write ``results.json`` (with :data:`FORMAT_VERSION`) and ``results.csv``."""
     out = Path(folder)
     write_json_atomic(out / RESULTS_JSON, {"format": FORMAT_VERSION, "study": study, "run": run,
-                                           "metrics": metrics, "rows": rows, "failures": failures})
+                                           "metrics": metrics, "rows": rows, "failures": failures,
+                                           "frontiers": list(frontiers or [])})
     columns = csv_columns(list(metrics))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
@@ -187,13 +215,18 @@ def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, A
     write_text_atomic(out / RESULTS_CSV, buf.getvalue())
 
 
+def _wrong_format(file: Path, found: Any) -> None:
+    raise ResultsFormatError(f"{file}: results format {found!r}, this gustctl reads "
+                             f"{FORMAT_VERSION}; run `gustctl run` again to rewrite it")
+
+
 def read_results(folder: str | Path) -> dict[str, Any]:
     """Read and check ``results.json``: its format version, sections and rows.
 
     Returns
     -------
     dict
-        ``format``, ``study``, ``run``, ``metrics``, ``rows``, ``failures``.
+        ``format``, ``study``, ``run``, ``metrics``, ``rows``, ``failures``, ``frontiers``.
 
     Raises
     ------
@@ -215,6 +248,8 @@ def read_results(folder: str | Path) -> dict[str, Any]:
         raise ResultsFormatError(f"{file}: not valid JSON: {exc}") from None
     if not isinstance(data, dict):
         raise ResultsFormatError(f"{file}: expected a JSON object with keys {', '.join(_REQUIRED)}")
+    if "format" in data and data["format"] != FORMAT_VERSION:     # an older folder: say so, not what it lacks
+        _wrong_format(file, data["format"])
     for key, typ in _REQUIRED.items():
         if not isinstance(data.get(key), typ):
             raise ResultsFormatError(f"{file}: {key}: missing or not a {'table' if typ is dict else 'list'}")
@@ -223,6 +258,9 @@ def read_results(folder: str | Path) -> dict[str, Any]:
         if missing:
             raise ResultsFormatError(f"{file}: rows[{i}]: missing {', '.join(missing)}")
     if data.get("format") != FORMAT_VERSION:
-        raise ResultsFormatError(f"{file}: results format {data.get('format')!r}, this gustctl reads "
-                                 f"{FORMAT_VERSION}; run `gustctl run` again to rewrite it")
+        _wrong_format(file, data.get("format"))
+    for i, fr in enumerate(data["frontiers"]):
+        missing = [k for k in _FRONTIER_KEYS if not isinstance(fr, dict) or k not in fr]
+        if missing:
+            raise ResultsFormatError(f"{file}: frontiers[{i}]: missing {', '.join(missing)}")
     return data
