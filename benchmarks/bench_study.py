@@ -49,7 +49,8 @@ def sweep_study(n_cases: int):
     n_w = max(1, n_cases // n_gr)
     grs = [round(0.1 + 1.2 * i / (n_gr - 1), 4) for i in range(n_gr)]
     widths = [round(1.0 + 4.0 * j / max(n_w - 1, 1), 4) for j in range(n_w)]
-    raw = {"name": "dask-sweep", "steps": 500,
+    # 200 Hz keeps each run's matched bound (a solve per run) in proportion to the run.
+    raw = {"name": "dask-sweep", "steps": 500, "sample_rate": 200.0,
            "controllers": [{"name": "proportional", "label": "P", "gain": 100.0}],
            "cases": [{"label": "sweep", "gust_ratios": grs, "gust_widths": widths}]}
     return parse_study(raw, source="benchmark")

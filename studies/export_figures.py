@@ -37,7 +37,8 @@ def export(study_name: str, out: Path | None, figures_dir: Path) -> list[Path]:
         if block.figure is None:
             print(f"skipped {block.key}: {'; '.join(block.notes)}")
             continue
-        path = figures_dir / f"{spec.name}_{block.key}.png"
+        # "versus:u_max" -> "versus-u_max": a colon is no part of a portable file name
+        path = figures_dir / f"{spec.name}_{block.key.replace(':', '-')}.png"
         save(block.figure, path)
         written.append(path)
         print(f"wrote {path}  ({block.title})")

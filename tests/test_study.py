@@ -1,6 +1,7 @@
 """Study files, scoring, the results folder, failures, resume, executors, and faults injected into them."""
 
 import json
+import re
 import math
 import os
 import signal
@@ -561,3 +562,172 @@ def test_shipped_studies_are_package_data():
     assert config["package-data"]["gustctl.studies"] == ["*.toml"]
     subpackages = {".".join(p.parent.relative_to(root).parts) for p in (root / "gustctl").rglob("__init__.py")}
     assert subpackages <= set(config["packages"]), "every subpackage must be listed in pyproject.toml"
+
+
+# ---- fair comparisons: hardware keys, matched bounds, frontiers -------------------------------
+HARDWARE = """
+name = "hardware"
+steps = 100
+sample_rate = 50.0
+
+[[controllers]]
+name = "proportional"
+label = "P"
+gain = 500.0
+
+[[controllers]]
+name = "lqr"
+label = "LQR"
+
+[[cases]]
+label = "bounded"
+gust_ratios = [0.5]
+gust_widths = [3.0]
+u_max = [1.0, 3.0]
+
+[[cases]]
+label = "noisy"
+gust_ratios = [0.5]
+gust_widths = [3.0]
+noise_cl = 0.01
+seeds = [0, 1]
+controllers = ["P"]
+
+[report]
+figures = ["frontier", "versus:u_max"]
+"""
+
+
+def test_hardware_keys_expand_and_state_a_default_rate(tmp_path):
+    study = parse_study({"name": "x", "sample_rate": 200.0, "cases": [
+        {"gust_ratios": [0.5], "u_max": [1.0, 2.0], "delay_samples": [0, 2]},
+        {"gust_ratios": [0.5], "sample_rate": ["continuous", 500.0]}]}, source="mem")
+    assert study.sample_rate == 200.0
+    hw = [(c.sample_rate, c.u_max, c.delay_samples) for c in study.cases]
+    assert hw == [(200.0, 1.0, 0), (200.0, 1.0, 2), (200.0, 2.0, 0), (200.0, 2.0, 2),
+                  ("continuous", None, 0), (500.0, None, 0)]
+    assert study.cases[1].hardware == "200 Hz, |u| <= 1 rad/s^2, delay 2, noise-free"
+    assert parse_study({"name": "x", "cases": [{}]}, source="mem").cases[0].sample_rate == 1000.0
+    for grp, words in [({"sample_rate": 0}, "cases[0].sample_rate: expected a sample rate > 0"),
+                       ({"u_max": [0.0]}, "cases[0].u_max[0]: expected a number > 0"),
+                       ({"delay_samples": -1}, "cases[0].delay_samples[0]: expected an integer >= 0"),
+                       ({"sample_rate": "continuous", "noise_cl": 0.1}, "a rate [Hz] for noisy sensors")]:
+        with pytest.raises(StudyError, match=re.escape(words)):
+            parse_study({"name": "x", "cases": [grp]}, source="mem")
+
+
+def test_versus_figures_name_their_axis():
+    from gustctl.study.spec import FIGURES, VERSUS_AXES
+
+    assert "frontier" in FIGURES and "u_max" in VERSUS_AXES
+    ok = parse_study({"name": "x", "cases": [{}], "report": {"figures": ["versus:sample_rate"]}}, source="mem")
+    assert ok.figures == ("versus:sample_rate",)
+    with pytest.raises(StudyError) as err:
+        parse_study({"name": "x", "cases": [{}], "report": {"figures": ["versus:colour"]}}, source="mem")
+    msg = str(err.value)
+    assert "report.figures[0]" in msg and all(a in msg for a in VERSUS_AXES) and len(msg.splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def hardware_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("hardware")
+    study = load_study(write(tmp, HARDWARE))
+    return study, run_study(study, tmp / "out", jobs=1), tmp / "out"
+
+
+def test_every_run_is_at_least_its_matched_bound(hardware_run):
+    from gustctl.study.scoring import GAP_TOL
+
+    study, res, out = hardware_run
+    assert res.ok
+    feedback = [r for r in res.rows if r["controller"] not in ("none", "optimal")]
+    assert len(feedback) == 2 * 2 + 1
+    for r in feedback:
+        assert r["optimality_gap"] >= 1 - GAP_TOL, r
+        assert r["optimality_gap"] == pytest.approx(r["cost"] / r["bound_cost"]) or r["n_seeds"] > 1
+        assert r["suppression_db"] > 0 and r["cost_ratio_paper"] > 0
+        if r["u_max"] is not None:                        # no command beyond the actuator's bound
+            assert r["peak_u"] <= r["u_max"] * (1 + 1e-12)
+            for key in r["trajectories"]:
+                assert np.max(np.abs(store.read_trajectory(out, key).u)) <= r["u_max"] * (1 + 1e-12)
+    noisy = next(r for r in feedback if r["noise_cl"] > 0)
+    assert noisy["n_seeds"] == 2 and len(set(noisy["bounds"])) == 2 and noisy["optimality_gap_std"] > 0
+    assert noisy["hardware"] == "50 Hz, noise_cl 0.01"
+    data = store.read_results(out)
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    for col in ("sample_rate", "u_max", "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware",
+                "bound_cost", "optimality_gap", "suppression_db", "cost_ratio_paper", "optimality_gap_std"):
+        assert col in header and col in data["rows"][-1]
+    assert "noise" not in header and "cost_ratio" not in header
+    refs = [r for r in data["rows"] if r["controller"] in ("none", "optimal")]
+    assert all(r["sample_rate"] == "continuous" and r["bound_cost"] is None for r in refs)
+
+
+def test_frontier_runs_from_the_fixed_to_the_free_end(hardware_run):
+    study, res, out = hardware_run
+    fronts = store.read_results(out)["frontiers"]
+    labels = {r["hardware"] for r in res.rows if r["controller"] not in ("none", "optimal")}
+    assert {f["hardware"] for f in fronts} == labels
+    for f in fronts:
+        eps, cost, err = (np.array(f[k]) for k in ("eps_theta", "cost", "theta_error"))
+        assert len(eps) == 8 and eps[0] == 0 and eps[-1] == pytest.approx(f["free_theta_error"])
+        assert np.all(err <= eps + 1e-9) and np.all(np.diff(cost) <= 1e-12 * cost[0])   # looser: cheaper
+        assert err[0] < 1e-9
+        rows = [r for r in res.rows if r["hardware"] == f["hardware"] and r["case"] == f["case"]
+                and r["controller"] not in ("none", "optimal")]
+        for r in rows:          # no run beats the frontier at the pitch error it ended with
+            assert r["cost"] >= np.interp(abs(r["terminal_theta_error"]), err, cost) * (1 - 1e-3) or \
+                abs(r["terminal_theta_error"]) > err[-1]
+
+
+def test_the_p_bound_agrees_with_an_independent_solver(hardware_run):
+    """SLSQP on the same discrete problem (its own line search and QP) finds the P row's bound."""
+    from scipy.optimize import minimize
+
+    from gustctl.optimal import DiscreteProblem, Terminal
+    from gustctl.optimal.problem import evaluate, sampled_grid
+    from gustctl.plant import case_plant
+
+    study, res, out = hardware_run
+    row = next(r for r in res.rows if r["controller"] == "P" and r["u_max"] == 1.0)
+    run = store.read_trajectory(out, row["trajectories"][0])
+    plant = case_plant(0.5, 3.0, 0.25, "sine-squared")
+    grid, sample = sampled_grid(plant, g.time_grid(plant, study.steps), 50.0)
+    te = run.terminal_error
+    problem = DiscreteProblem(plant, grid, u_interpolation="previous", sample=sample,
+                              terminal=Terminal.target(float(te[0]), float(te[1])), u_max=1.0)
+    scale = 1.0 / row["bound_cost"]
+
+    def fun(p):
+        x = evaluate(problem, p)
+        return x.cost * scale, x.grad * scale
+
+    def psi(p):
+        return problem.psi(problem.rollout(p)) - np.array([te[0], te[1]])
+
+    jac = problem.influence(problem.derivatives(problem.rollout(np.zeros(problem.n_controls)))).T
+    sol = minimize(fun, np.clip(run.u_samples, -1, 1), jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * len(jac.T),
+                   constraints=[{"type": "eq", "fun": psi, "jac": lambda p: jac}],
+                   options={"maxiter": 500, "ftol": 1e-12})
+    assert np.max(np.abs(psi(sol.x))) < 1e-8
+    assert sol.fun / scale == pytest.approx(row["bound_cost"], rel=0.02)
+    assert sol.fun / scale >= row["bound_cost"] * (1 - 1e-4)        # Newton's is the optimum
+
+
+def test_a_run_below_its_bound_fails_loudly(small, tmp_path, monkeypatch):
+    """A bound above its run (a bug somewhere) fails the row; it is never scored."""
+    from gustctl.study import compute
+
+    real = compute._compute
+
+    def inflated(kind, payload):
+        traj = real(kind, payload)
+        if kind == "bound":
+            traj.cost = traj.cost * 1e6
+        return traj
+
+    monkeypatch.setattr(compute, "_compute", inflated)
+    res = run_study(small, tmp_path / "out", jobs=1)
+    bad = [f for f in res.failures if f["failed"] == "bound check"]
+    assert len(bad) == 4 and all("BoundBelowRun" in f["error"] and "gap" in f["error"] for f in bad)
+    assert {r["controller"] for r in res.rows} == {"none", "optimal"}

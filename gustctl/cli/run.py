@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import signal
 import sys
@@ -110,6 +111,12 @@ def run(args: argparse.Namespace) -> int:
                 return EXIT_INTERRUPTED
             print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks "
                   f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
+            gaps = [r["optimality_gap"] for r in result.rows if math.isfinite(r.get("optimality_gap", math.nan))]
+            if gaps:
+                print(f"gustctl run: {study.name}: optimality gap J / matched bound {min(gaps):.4g} to "
+                      f"{max(gaps):.4g} over {len(gaps)} feedback rows (>= 1 by construction); feedback "
+                      f"sampled at {study.sample_rate if study.sample_rate == 'continuous' else f'{study.sample_rate:g} Hz'}"
+                      " unless a case says otherwise")
             _report(out, args.no_report)
     except ValueError as exc:                # StudyError, a bad folder or scheduler, a report error
         raise UsageError(str(exc)) from None

@@ -36,7 +36,7 @@ def _compute(kind: str, payload: dict[str, Any]):
 
     plant = _build_plant(payload)
     grid = time_grid(plant, payload["steps"])
-    meta = {"task": {"kind": kind, **payload}}
+    meta = {"task": {"kind": kind, **{k: v for k, v in payload.items() if not k.startswith("_")}}}
     if kind == "optimal":
         from ..optimal import solve_optimal
 
@@ -67,7 +67,8 @@ def _compute(kind: str, payload: dict[str, Any]):
         from ..optimal import Terminal
 
         d_theta, omega = payload["target"]
-        traj = _solve(plant, grid, payload, Terminal.target(d_theta, omega), "matched bound")
+        traj = _solve(plant, grid, payload, Terminal.target(d_theta, omega), "matched bound",
+                      _start(payload.get("_u0"), plant, grid, payload))
         traj.meta.update(meta)
         return traj
     if kind == "frontier":
@@ -92,11 +93,29 @@ def _solve(plant, grid, payload: dict[str, Any], terminal, what: str, u0=None, *
     return res if full else res.trajectory
 
 
+def _start(u0, plant, grid, payload: dict[str, Any]):
+    """The hinted start of a solve if it has one value per control of the problem, else None."""
+    import numpy as np
+
+    from ..optimal.problem import sampled_grid
+
+    if u0 is None:
+        return None
+    rate = payload["sample_rate"]
+    n = grid.n_steps + 1 if rate == "continuous" else sampled_grid(plant, grid, rate)[1][-1] + 1
+    u0 = np.asarray(u0, float)
+    if u0.shape != (n,):
+        return None
+    u_max = payload["u_max"]
+    return u0 if u_max is None else np.clip(u0, -u_max, u_max)
+
+
 def _frontier(plant, grid, payload: dict[str, Any], meta: dict[str, Any]):
     """J*(eps) of the tolerance family, from eps = 0 (fixed end) to the free end's error.
 
     Returns the eps = 0 optimum's trajectory, the frontier in ``meta["frontier"]``. Each
-    point starts from the previous one's control (a continuation: one or two Newton steps).
+    point starts from its looser neighbour's control (a continuation from the free end:
+    one or two Newton steps each).
     """
     import numpy as np
 
@@ -106,15 +125,15 @@ def _frontier(plant, grid, payload: dict[str, Any], meta: dict[str, Any]):
     e_free = abs(float(free.trajectory.terminal_error[0]))
     n = int(payload["points"])
     eps = [0.0] + ([float(e) for e in np.geomspace(e_free * 1e-3, e_free, n - 1)] if e_free > 0 else [])
-    costs, errors, first, u0 = [], [], None, None
-    for e in eps:
-        res = _solve(plant, grid, payload, Terminal.tolerance(e), f"frontier (eps_theta = {e:.3g} rad)", u0,
-                     full=True)
-        if first is None:
-            first = res.trajectory
-        costs.append(float(res.trajectory.cost))
-        errors.append(abs(float(res.trajectory.terminal_error[0])))
-        u0 = res.u
+    costs, errors, first, u0 = [0.0] * len(eps), [0.0] * len(eps), free.trajectory, free.u
+    # The free optimum meets |theta(tf) - theta_ref| <= e_free, so it is that point's optimum.
+    costs[-1], errors[-1] = float(free.trajectory.cost), e_free
+    for i in reversed(range(len(eps) - 1)):      # down from the free end, each from its neighbour
+        res = _solve(plant, grid, payload, Terminal.tolerance(eps[i]),
+                     f"frontier (eps_theta = {eps[i]:.3g} rad)", u0, full=True)
+        costs[i] = float(res.trajectory.cost)
+        errors[i] = abs(float(res.trajectory.terminal_error[0]))
+        u0, first = res.u, res.trajectory
     first.meta.update(meta)
     first.meta["frontier"] = {"eps_theta": eps, "cost": costs, "theta_error": errors,
                               "free_theta_error": e_free, "free_cost": float(free.trajectory.cost)}

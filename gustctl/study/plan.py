@@ -68,9 +68,14 @@ class Task:
 
     @cached_property
     def key(self) -> str:
-        """Content hash of the task (16 hex digits): the name of its stored trajectory."""
+        """Content hash of the task (16 hex digits): the name of its stored trajectory.
+
+        Payload entries whose name starts with ``_`` are hints (a solver's starting point):
+        they change how fast a result is found, not what it is, and stay out of the key.
+        """
         blob = json.dumps({"schema": CACHE_SCHEMA, "version": __version__, "kind": self.kind,
-                           **self.payload}, sort_keys=True, default=str)
+                           **{k: v for k, v in self.payload.items() if not k.startswith("_")}},
+                          sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -112,19 +117,23 @@ def _plant_of(payload: dict[str, Any]) -> dict[str, Any]:
     return {k: payload[k] for k in keys}
 
 
-def bound_task(run: Task, terminal_error: Any, optimal: dict[str, Any]) -> Task:
+def bound_task(run: Task, trajectory: Any, optimal: dict[str, Any]) -> Task:
     """The matched bound of a finished controller run (module notes).
 
-    ``terminal_error`` is the run's ``[theta(tf) - theta_ref, theta_dot(tf)]``; ``optimal``
-    the study's solver settings. The delay is left out: it moves when a command acts, not
-    which held commands the actuator can apply, so the bound is the same.
+    ``trajectory`` is the run's; its end state ``[theta(tf) - theta_ref, theta_dot(tf)]``
+    is the bound's target, and its applied command the solver's start (a hint: that
+    command is feasible, so Newton needs a step or two). ``optimal`` holds the study's
+    solver settings. The delay is left out: it moves when a command acts, not which held
+    commands the actuator can apply, so the bound is the same.
     """
     if run.kind != "controller":
         raise ValueError(f"a bound is made from a controller run, not a {run.kind!r} task")
-    d_theta, omega = (float(v) for v in terminal_error)
+    d_theta, omega = (float(v) for v in trajectory.terminal_error)
+    start = trajectory.u_samples if trajectory.t_samples is not None else trajectory.u
     return Task("bound", {**_plant_of(run.payload), "optimal": optimal,
                           "sample_rate": run.payload["sensors"]["sample_rate"],
-                          "u_max": run.payload["actuator"]["u_max"], "target": [d_theta, omega]})
+                          "u_max": run.payload["actuator"]["u_max"], "target": [d_theta, omega],
+                          "_u0": [float(v) for v in start]})
 
 
 def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:

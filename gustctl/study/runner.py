@@ -176,7 +176,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     by_key = {t.key: t for t in tasks}
     for t in tasks:
         if t.kind == "controller" and t.key in trajectories:
-            b = bound_task(t, trajectories[t.key].terminal_error, study.optimal)
+            b = bound_task(t, trajectories[t.key], study.optimal)
             bounds[t.key] = b.key
             by_key.setdefault(b.key, b)
     bound_tasks = list({k: by_key[k] for k in bounds.values()}.values())
