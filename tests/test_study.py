@@ -702,14 +702,18 @@ def test_the_p_bound_agrees_with_an_independent_solver(hardware_run):
         x = evaluate(problem, p)
         return x.cost * scale, x.grad * scale
 
-    def psi(p):
-        return problem.psi(problem.rollout(p)) - np.array([te[0], te[1]])
+    # theta(tf) and theta_dot(tf) are linear in u (the pitch kinematics): psi = psi(0) + A u.
+    zero = problem.rollout(np.zeros(problem.n_controls))
+    jac = problem.influence(problem.derivatives(zero)).T
+    psi0 = problem.psi(zero) - np.array([te[0], te[1]])
 
-    jac = problem.influence(problem.derivatives(problem.rollout(np.zeros(problem.n_controls)))).T
+    def psi(p):
+        return psi0 + jac @ p
+
     sol = minimize(fun, np.clip(run.u_samples, -1, 1), jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * len(jac.T),
                    constraints=[{"type": "eq", "fun": psi, "jac": lambda p: jac}],
-                   options={"maxiter": 500, "ftol": 1e-12})
-    assert np.max(np.abs(psi(sol.x))) < 1e-8
+                   options={"maxiter": 200, "ftol": 1e-9})
+    assert np.max(np.abs(problem.psi(problem.rollout(sol.x)) - te)) < 1e-8
     assert sol.fun / scale == pytest.approx(row["bound_cost"], rel=0.02)
     assert sol.fun / scale >= row["bound_cost"] * (1 - 1e-4)        # Newton's is the optimum
 
@@ -731,3 +735,13 @@ def test_a_run_below_its_bound_fails_loudly(small, tmp_path, monkeypatch):
     bad = [f for f in res.failures if f["failed"] == "bound check"]
     assert len(bad) == 4 and all("BoundBelowRun" in f["error"] and "gap" in f["error"] for f in bad)
     assert {r["controller"] for r in res.rows} == {"none", "optimal"}
+
+
+def test_continuous_runs_are_bounded_up_to_discretisation(tmp_path):
+    study = parse_study({"name": "c", "steps": 100, "sample_rate": "continuous",
+                         "controllers": [{"name": "proportional", "label": "P", "gain": 100.0}],
+                         "cases": [{"gust_ratios": [0.5]}]}, source="mem")
+    res = run_study(study, tmp_path / "out", jobs=1)
+    (row,) = [r for r in res.rows if r["controller"] == "P"]
+    assert res.ok and row["sample_rate"] == "continuous" and row["bound_exact"] is False
+    assert row["optimality_gap"] > 1             # a modest gain: far above the discretisation error

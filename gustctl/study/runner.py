@@ -245,7 +245,8 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
             continue
         bound = trajectories[k_bound] if k_bound is not None else None
         try:
-            sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline], bound)
+            sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline], bound,
+                       exact_bound=row.case.sample_rate != "continuous")
         except BoundBelowRun as exc:
             fail(ident, row, "bound check", {"error": f"BoundBelowRun: {exc}", "numerical": True,
                                              "task": k_bound})
@@ -261,6 +262,9 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
                       "baseline": scs[0]["baseline"],
                       "bounds": bound_keys if any(b is not None for b in bound_keys) else [],
                       "frontier": scs[0]["frontier"],
+                      # continuous mode: the piecewise-linear optimum bounds a run only up to the
+                      # discretisation error (plan module notes); null for the references
+                      "bound_exact": None if scs[0]["bound"] is None else dict(key)["sample_rate"] != "continuous",
                       "status": "ok"})
     return table, failures
 

@@ -57,7 +57,7 @@ def _l2(t: np.ndarray, u: np.ndarray) -> float:
 
 
 def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory,
-          bound: Trajectory | None = None) -> dict[str, float]:
+          bound: Trajectory | None = None, *, exact_bound: bool = True) -> dict[str, float]:
     """The metrics of :data:`METRICS` for one run.
 
     Parameters
@@ -70,6 +70,10 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory,
         The uncontrolled run (cost ``J0``).
     bound : Trajectory, optional
         The run's matched bound (``bound_cost``, ``optimality_gap``; NaN without one).
+    exact_bound : bool
+        Whether the bound is exact for this run (a sampled run: same held controls, same
+        integrator). A continuous-mode run is bounded by the piecewise-linear optimum on its
+        grid only up to the discretisation error, so a gap below 1 is reported, not raised.
 
     Returns
     -------
@@ -77,6 +81,11 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory,
         Metric name -> value; also ``meets_terminal_constraints`` (bool) and
         ``below_optimum_by_constraint_violation`` (bool: ``J < J*`` only because the
         terminal constraints are not met, never an improvement on the optimum).
+
+    Raises
+    ------
+    BoundBelowRun
+        If ``J`` is below an exact matched bound by more than :data:`GAP_TOL`.
     """
     if traj.t.shape != optimum.t.shape or not np.allclose(traj.t, optimum.t, rtol=0, atol=1e-12):
         raise ValueError("trajectory and optimum must share the time grid")
@@ -88,7 +97,7 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory,
     denom = j0 - j_opt
     j_bound = float(bound.cost) if bound is not None else math.nan
     gap = j / j_bound if j_bound > 0 else math.nan
-    if gap < 1.0 - GAP_TOL:
+    if exact_bound and gap < 1.0 - GAP_TOL:
         raise BoundBelowRun(f"J = {j:.9g} s is below its matched bound {j_bound:.9g} s (gap {gap:.9f} < "
                             f"1 - {GAP_TOL:g}): the bound or the run is wrong")
     return {

@@ -23,6 +23,9 @@ One study run writes one folder::
   null for the references), ``optimality_gap`` [-] (``cost / bound_cost``, >= 1),
   ``suppression_db`` [dB] (``10 log10(J0 / J)``) and ``cost_ratio_paper`` [-] (``J / J*``
   of the paper's problem: fixed terminal state, unbounded, continuous-time optimum);
+  ``bound_exact`` (true for sampled runs; false in continuous mode, where the piecewise-linear
+  optimum on the run's grid bounds the run only up to the discretisation error, so a gap
+  slightly below 1 can occur there; null for the references);
 * ``trajectories``, ``bounds`` (per seed), ``optimum``, ``baseline``: trajectory keys;
   ``meets_terminal_constraints``, ``below_optimum_by_constraint_violation``, ``status``.
 
