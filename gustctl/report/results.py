@@ -213,6 +213,9 @@ def load_results(results_dir: str | Path) -> StudyResults:
         row["sample_rate"] = rate if rate == "continuous" else _number(rate)
         row["u_max"] = None if row.get("u_max") is None else _number(row["u_max"])
         row["delay_samples"] = int(row.get("delay_samples") or 0)
+        # Format 3 names, kept for report code not yet reading format 4 (drop them once none does).
+        row.setdefault("noise", row["noise_cl"])
+        row.setdefault("cost_ratio", row.get("cost_ratio_paper", math.nan))
         rows.append(row)
     failures = [f for f in data["failures"] if isinstance(f, dict)]
     frontiers = []

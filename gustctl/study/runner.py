@@ -165,21 +165,22 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
                 # Looked up here, not bound at import, so a test can swap the computation.
                 EXECUTORS[name](todo, on_result, jobs=min(jobs, len(todo)), scheduler=scheduler,
                                 compute=execute_task)
-                counts["executor"] = name if counts["computed"] == 0 else counts["executor"]
+                if counts["computed"] == 0:          # the executor of the first batch that ran
+                    counts["executor"] = name
         finally:
             bar.close()
         counts["computed"] += len(todo)
 
     execute(tasks)
     # Phase two: the matched bounds, each made from its finished run (plan module notes).
-    bounds: dict[str, str] = {}
-    by_key = {t.key: t for t in tasks}
+    bounds: dict[str, str] = {}                   # run key -> its bound's key
+    unique: dict[str, Task] = {}                  # runs that end alike share one bound
     for t in tasks:
         if t.kind == "controller" and t.key in trajectories:
             b = bound_task(t, trajectories[t.key], study.optimal)
             bounds[t.key] = b.key
-            by_key.setdefault(b.key, b)
-    bound_tasks = list({k: by_key[k] for k in bounds.values()}.values())
+            unique.setdefault(b.key, b)
+    bound_tasks = list(unique.values())
     execute(bound_tasks)
     all_tasks = [*tasks, *bound_tasks]
     name = counts["executor"] if counts["computed"] else ("serial" if executor == "local" and jobs == 1

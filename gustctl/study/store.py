@@ -77,7 +77,7 @@ _CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", 
              "n_seeds"]
 _CSV_TAIL = ["meets_terminal_constraints", "below_optimum_by_constraint_violation", "status"]
 
-_REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list, "frontiers": list}
+_REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
 _ROW_KEYS = ("group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "controller", "trajectories",
              "optimum", "baseline", "hardware", "sample_rate")
 _FRONTIER_KEYS = ("case", "hardware", "eps_theta", "cost", "theta_error", "free_theta_error")
@@ -262,6 +262,8 @@ def read_results(folder: str | Path) -> dict[str, Any]:
             raise ResultsFormatError(f"{file}: rows[{i}]: missing {', '.join(missing)}")
     if data.get("format") != FORMAT_VERSION:
         _wrong_format(file, data.get("format"))
+    if not isinstance(data.get("frontiers"), list):
+        raise ResultsFormatError(f"{file}: frontiers: missing or not a list")
     for i, fr in enumerate(data["frontiers"]):
         missing = [k for k in _FRONTIER_KEYS if not isinstance(fr, dict) or k not in fr]
         if missing:
