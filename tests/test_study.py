@@ -1,6 +1,7 @@
 """Study files, scoring, the results folder, failures, resume, executors, and faults injected into them."""
 
 import json
+import re
 import math
 import os
 import signal
@@ -24,6 +25,7 @@ from gustctl.study import store
 SMALL = """
 name = "small"
 steps = 200
+sample_rate = 100.0                 # few samples: a quick matched bound
 
 [[controllers]]
 name = "proportional"
@@ -109,7 +111,7 @@ def test_huge_grid_is_refused_before_it_is_expanded():
            "cases": [{"gust_ratios": [0.1 + i / 1000 for i in range(1000)], "gust_widths": [1.0 + i for i in range(60)],
                       "noise_cl": [0.0, 0.01, 0.02], "seeds": [0, 1]}]}
     t0 = time.perf_counter()
-    with pytest.raises(StudyError, match="up to 1200000 tasks, above the limit of 20000"):
+    with pytest.raises(StudyError, match="up to 2340000 tasks, above the limit of 20000"):
         parse_study(raw)
     assert time.perf_counter() - t0 < 0.5
 
@@ -137,10 +139,12 @@ def test_score_metrics_against_closed_forms():
     base = g.simulate(plant, grid=grid)
     opt = solve_optimal(plant, grid).trajectory
     s = score(base, opt, base)
-    assert s["efficiency"] == 0.0 and s["cost_ratio"] == pytest.approx(base.cost / opt.cost)
+    assert s["efficiency"] == 0.0 and s["cost_ratio_paper"] == pytest.approx(base.cost / opt.cost)
+    assert s["suppression_db"] == 0.0 and math.isnan(s["optimality_gap"]) and math.isnan(s["bound_cost"])
     assert s["u_distance"] == pytest.approx(1.0) and s["peak_u"] == 0.0 and s["rms_u"] == 0.0
     s2 = score(opt, opt, base)
-    assert s2["efficiency"] == 1.0 and s2["u_distance"] == 0.0 and s2["cost_ratio"] == 1.0
+    assert s2["efficiency"] == 1.0 and s2["u_distance"] == 0.0 and s2["cost_ratio_paper"] == 1.0
+    assert s2["suppression_db"] == pytest.approx(10 * math.log10(base.cost / opt.cost))
     assert s2["meets_terminal_constraints"] and not s2["below_optimum_by_constraint_violation"]
     # Half the optimal command: efficiency and distance by hand.
     half = g.simulate(plant, 0.5 * opt.u[:-1], grid=grid)
@@ -165,7 +169,8 @@ def _stored(out):
 def test_run_caches_resumes_and_scores(small, tmp_path):
     out = tmp_path / "out"
     res = run_study(small, out, jobs=1)
-    assert res.ok and res.computed == 2 * 2 + 2 * 2 and res.cached == 0
+    # Per plant: optimum, uncontrolled run, frontier; per plant and gain: a run and its bound.
+    assert res.ok and res.computed == 2 * 3 + 2 * 2 * 2 and res.cached == 0
     rows = {(r["case"], r["controller"]): r for r in res.rows}
     assert len(rows) == 2 * 4
     for r in res.rows:
@@ -176,7 +181,7 @@ def test_run_caches_resumes_and_scores(small, tmp_path):
     # High-gain P ends with a pitch error: J may fall below J*, flagged, never called better.
     hi = rows[("GR0.5_W3c_xC0.25c_sine-squared", "P gain=500")]
     assert not hi["meets_terminal_constraints"]
-    assert hi["below_optimum_by_constraint_violation"] == (hi["cost_ratio"] < 1)
+    assert hi["below_optimum_by_constraint_violation"] == (hi["cost_ratio_paper"] < 1)
     data = json.loads((out / "results.json").read_text())
     assert data["format"] == store.FORMAT_VERSION
     assert data["run"]["gustctl_version"] == g.__version__ and len(data["rows"]) == 8
@@ -187,15 +192,16 @@ def test_run_caches_resumes_and_scores(small, tmp_path):
     assert not (out / "index.html").exists()                  # the study layer writes no report
     # Re-run: nothing recomputed, identical table.
     again = run_study(small, out, jobs=1)
-    assert again.computed == 0 and again.cached == 8
+    assert again.computed == 0 and again.cached == 14
     assert _table(again) == _table(res)
     # A changed setting recomputes only what it touches, and the old trajectories go.
     changed = parse_study({**small.raw, "controllers": [{"name": "proportional", "label": "P",
                                                          "gain": [10.0, 400.0]}]}, source="mem")
     part = run_study(changed, out, jobs=1)
-    assert part.computed == 2 and part.cached == 6
-    keys = {k for r in part.rows for k in (*r["trajectories"], r["optimum"], r["baseline"])}
-    assert _stored(out) == sorted(f"{k}.json" for k in keys) and len(keys) == 8
+    assert part.computed == 2 * 2 and part.cached == 10        # the new runs and their bounds
+    keys = {k for r in part.rows for k in (*r["trajectories"], *r["bounds"], r["optimum"], r["baseline"])}
+    keys |= {f["task"] for f in store.read_results(out)["frontiers"]}
+    assert _stored(out) == sorted(f"{k}.json" for k in keys) and len(keys) == 14
 
 
 def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
@@ -215,7 +221,7 @@ def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
     assert len(_stored(out)) == 3 and not [n for n in _stored(out) if n.endswith(".tmp")]
     monkeypatch.setattr(runner_mod, "execute_task", real)
     res = run_study(small, out, jobs=1)
-    assert res.ok and res.computed == 5 and res.cached == 3
+    assert res.ok and res.computed == 14 - 3 and res.cached == 3
 
 
 @pytest.mark.parametrize("damage", ["truncated", "empty", "empty object", "another task's file", "binary"])
@@ -282,6 +288,7 @@ def faulty_controllers(monkeypatch):
 FAULTY = """
     name = "faults"
     steps = 100
+    sample_rate = 100.0
     [[controllers]]
     name = "{name}"
     [[controllers]]
@@ -313,8 +320,9 @@ def test_harsh_controller_failure_is_one_failed_task(tmp_path, faulty_controller
     res = run_study(study, tmp_path / "out", jobs=jobs)
     assert sorted(f["controller"] for f in res.failures) == [name, name]
     assert all(error in f["error"] for f in res.failures)
-    assert len(res.rows) == 2 * 5 and res.computed == 2 * 2 + 2 * 4
-    assert len(_stored(tmp_path / "out")) == 2 * 2 + 2 * 3
+    # Per plant: optimum, uncontrolled run, frontier, four runs, and bounds for the three that ran.
+    assert len(res.rows) == 2 * 5 and res.computed == 2 * 3 + 2 * 4 + 2 * 3
+    assert len(_stored(tmp_path / "out")) == 2 * 3 + 2 * 3 + 2 * 3
 
 
 def test_numerical_failure_of_the_whole_run_exits_3(tmp_path, monkeypatch, capsys):
@@ -451,6 +459,7 @@ class Slow(Controller):
 SLOW_STUDY = """
     name = "slow"
     steps = 100
+    sample_rate = 100.0
     [[controllers]]
     name = "slow"
     delay = {delay}
@@ -490,8 +499,9 @@ def test_two_runs_into_one_folder_wait_for_each_other(tmp_path, slow_env):
     assert [p.returncode for p in runs] == [0, 0], results
     assert all("being written by another run; waiting" in w for w in waiting)
     summaries = sorted(o.split(", ", 1)[1].split(",")[0] for o, _ in results)
-    assert summaries == ["0 tasks computed", "5 tasks computed"]       # the second found the first's work
-    assert "0 from cache" in "".join(o for o, _ in results) and "5 from cache" in "".join(o for o, _ in results)
+    # optimum, uncontrolled run, frontier, 3 runs and one bound (the zero commands all end alike)
+    assert summaries == ["0 tasks computed", "7 tasks computed"]       # the second found the first's work
+    assert "0 from cache" in "".join(o for o, _ in results) and "7 from cache" in "".join(o for o, _ in results)
 
 
 def _children(pid):
@@ -528,7 +538,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     assert proc.returncode == 130 and time.monotonic() - t0 < 3, err
     assert "interrupted" in err and "Traceback" not in err
     saved = len(list((out / "trajectories").glob("*.json")))
-    assert 4 <= saved < 14
+    assert 4 <= saved < 16
     time.sleep(0.2)
     assert not [w for w in workers if _alive(w)], "no orphaned workers"
     if sig != signal.SIGINT:
@@ -539,7 +549,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     monkeypatch.setitem(registry._registered, "slow", namespace["Slow"])
     resumed = run_study(load_study(study), out, jobs=2)
     clean = run_study(load_study(study), tmp_path / "clean", jobs=2)
-    assert resumed.ok and resumed.computed == 14 - saved and resumed.cached == saved
+    assert resumed.ok and resumed.computed == 16 - saved and resumed.cached == saved
     assert _table(resumed) == _table(clean)
 
 
@@ -552,3 +562,186 @@ def test_shipped_studies_are_package_data():
     assert config["package-data"]["gustctl.studies"] == ["*.toml"]
     subpackages = {".".join(p.parent.relative_to(root).parts) for p in (root / "gustctl").rglob("__init__.py")}
     assert subpackages <= set(config["packages"]), "every subpackage must be listed in pyproject.toml"
+
+
+# ---- fair comparisons: hardware keys, matched bounds, frontiers -------------------------------
+HARDWARE = """
+name = "hardware"
+steps = 100
+sample_rate = 50.0
+
+[[controllers]]
+name = "proportional"
+label = "P"
+gain = 500.0
+
+[[controllers]]
+name = "lqr"
+label = "LQR"
+
+[[cases]]
+label = "bounded"
+gust_ratios = [0.5]
+gust_widths = [3.0]
+u_max = [1.0, 3.0]
+
+[[cases]]
+label = "noisy"
+gust_ratios = [0.5]
+gust_widths = [3.0]
+noise_cl = 0.01
+seeds = [0, 1]
+controllers = ["P"]
+
+[report]
+figures = ["frontier", "versus:u_max"]
+"""
+
+
+def test_hardware_keys_expand_and_state_a_default_rate(tmp_path):
+    study = parse_study({"name": "x", "sample_rate": 200.0, "cases": [
+        {"gust_ratios": [0.5], "u_max": [1.0, 2.0], "delay_samples": [0, 2]},
+        {"gust_ratios": [0.5], "sample_rate": ["continuous", 500.0]}]}, source="mem")
+    assert study.sample_rate == 200.0
+    hw = [(c.sample_rate, c.u_max, c.delay_samples) for c in study.cases]
+    assert hw == [(200.0, 1.0, 0), (200.0, 1.0, 2), (200.0, 2.0, 0), (200.0, 2.0, 2),
+                  ("continuous", None, 0), (500.0, None, 0)]
+    assert study.cases[1].hardware == "200 Hz, |u| <= 1 rad/s^2, delay 2, noise-free"
+    assert parse_study({"name": "x", "cases": [{}]}, source="mem").cases[0].sample_rate == 1000.0
+    for grp, words in [({"sample_rate": 0}, "cases[0].sample_rate: expected a sample rate > 0"),
+                       ({"u_max": [0.0]}, "cases[0].u_max[0]: expected a number > 0"),
+                       ({"delay_samples": -1}, "cases[0].delay_samples[0]: expected an integer >= 0"),
+                       ({"sample_rate": "continuous", "noise_cl": 0.1}, "a rate [Hz] for noisy sensors")]:
+        with pytest.raises(StudyError, match=re.escape(words)):
+            parse_study({"name": "x", "cases": [grp]}, source="mem")
+
+
+def test_versus_figures_name_their_axis():
+    from gustctl.study.spec import FIGURES, VERSUS_AXES
+
+    assert "frontier" in FIGURES and "u_max" in VERSUS_AXES
+    ok = parse_study({"name": "x", "cases": [{}], "report": {"figures": ["versus:sample_rate"]}}, source="mem")
+    assert ok.figures == ("versus:sample_rate",)
+    with pytest.raises(StudyError) as err:
+        parse_study({"name": "x", "cases": [{}], "report": {"figures": ["versus:colour"]}}, source="mem")
+    msg = str(err.value)
+    assert "report.figures[0]" in msg and all(a in msg for a in VERSUS_AXES) and len(msg.splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def hardware_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("hardware")
+    study = load_study(write(tmp, HARDWARE))
+    return study, run_study(study, tmp / "out", jobs=1), tmp / "out"
+
+
+def test_every_run_is_at_least_its_matched_bound(hardware_run):
+    from gustctl.study.scoring import GAP_TOL
+
+    study, res, out = hardware_run
+    assert res.ok
+    feedback = [r for r in res.rows if r["controller"] not in ("none", "optimal")]
+    assert len(feedback) == 2 * 2 + 1
+    for r in feedback:
+        assert r["optimality_gap"] >= 1 - GAP_TOL, r
+        assert r["optimality_gap"] == pytest.approx(r["cost"] / r["bound_cost"]) or r["n_seeds"] > 1
+        assert r["suppression_db"] > 0 and r["cost_ratio_paper"] > 0
+        if r["u_max"] is not None:                        # no command beyond the actuator's bound
+            assert r["peak_u"] <= r["u_max"] * (1 + 1e-12)
+            for key in r["trajectories"]:
+                assert np.max(np.abs(store.read_trajectory(out, key).u)) <= r["u_max"] * (1 + 1e-12)
+    noisy = next(r for r in feedback if r["noise_cl"] > 0)
+    assert noisy["n_seeds"] == 2 and len(set(noisy["bounds"])) == 2 and noisy["optimality_gap_std"] > 0
+    assert noisy["hardware"] == "50 Hz, noise_cl 0.01"
+    data = store.read_results(out)
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    for col in ("sample_rate", "u_max", "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware",
+                "bound_cost", "optimality_gap", "suppression_db", "cost_ratio_paper", "optimality_gap_std"):
+        assert col in header and col in data["rows"][-1]
+    assert "noise" not in header and "cost_ratio" not in header
+    refs = [r for r in data["rows"] if r["controller"] in ("none", "optimal")]
+    assert all(r["sample_rate"] == "continuous" and r["bound_cost"] is None for r in refs)
+
+
+def test_frontier_runs_from_the_fixed_to_the_free_end(hardware_run):
+    study, res, out = hardware_run
+    fronts = store.read_results(out)["frontiers"]
+    labels = {r["hardware"] for r in res.rows if r["controller"] not in ("none", "optimal")}
+    assert {f["hardware"] for f in fronts} == labels
+    for f in fronts:
+        eps, cost, err = (np.array(f[k]) for k in ("eps_theta", "cost", "theta_error"))
+        assert len(eps) == 8 and eps[0] == 0 and eps[-1] == pytest.approx(f["free_theta_error"])
+        assert np.all(err <= eps + 1e-9) and np.all(np.diff(cost) <= 1e-12 * cost[0])   # looser: cheaper
+        assert err[0] < 1e-9
+        rows = [r for r in res.rows if r["hardware"] == f["hardware"] and r["case"] == f["case"]
+                and r["controller"] not in ("none", "optimal")]
+        for r in rows:          # no run beats the frontier at the pitch error it ended with
+            assert r["cost"] >= np.interp(abs(r["terminal_theta_error"]), err, cost) * (1 - 1e-3) or \
+                abs(r["terminal_theta_error"]) > err[-1]
+
+
+def test_the_p_bound_agrees_with_an_independent_solver(hardware_run):
+    """SLSQP on the same discrete problem (its own line search and QP) finds the P row's bound."""
+    from scipy.optimize import minimize
+
+    from gustctl.optimal import DiscreteProblem, Terminal
+    from gustctl.optimal.problem import evaluate, sampled_grid
+    from gustctl.plant import case_plant
+
+    study, res, out = hardware_run
+    row = next(r for r in res.rows if r["controller"] == "P" and r["u_max"] == 1.0)
+    run = store.read_trajectory(out, row["trajectories"][0])
+    plant = case_plant(0.5, 3.0, 0.25, "sine-squared")
+    grid, sample = sampled_grid(plant, g.time_grid(plant, study.steps), 50.0)
+    te = run.terminal_error
+    problem = DiscreteProblem(plant, grid, u_interpolation="previous", sample=sample,
+                              terminal=Terminal.target(float(te[0]), float(te[1])), u_max=1.0)
+    scale = 1.0 / row["bound_cost"]
+
+    def fun(p):
+        x = evaluate(problem, p)
+        return x.cost * scale, x.grad * scale
+
+    # theta(tf) and theta_dot(tf) are linear in u (the pitch kinematics): psi = psi(0) + A u.
+    zero = problem.rollout(np.zeros(problem.n_controls))
+    jac = problem.influence(problem.derivatives(zero)).T
+    psi0 = problem.psi(zero) - np.array([te[0], te[1]])
+
+    def psi(p):
+        return psi0 + jac @ p
+
+    sol = minimize(fun, np.clip(run.u_samples, -1, 1), jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * len(jac.T),
+                   constraints=[{"type": "eq", "fun": psi, "jac": lambda p: jac}],
+                   options={"maxiter": 200, "ftol": 1e-9})
+    assert np.max(np.abs(problem.psi(problem.rollout(sol.x)) - te)) < 1e-8
+    assert sol.fun / scale == pytest.approx(row["bound_cost"], rel=0.02)
+    assert sol.fun / scale >= row["bound_cost"] * (1 - 1e-4)        # Newton's is the optimum
+
+
+def test_a_run_below_its_bound_fails_loudly(small, tmp_path, monkeypatch):
+    """A bound above its run (a bug somewhere) fails the row; it is never scored."""
+    from gustctl.study import compute
+
+    real = compute._compute
+
+    def inflated(kind, payload):
+        traj = real(kind, payload)
+        if kind == "bound":
+            traj.cost = traj.cost * 1e6
+        return traj
+
+    monkeypatch.setattr(compute, "_compute", inflated)
+    res = run_study(small, tmp_path / "out", jobs=1)
+    bad = [f for f in res.failures if f["failed"] == "bound check"]
+    assert len(bad) == 4 and all("BoundBelowRun" in f["error"] and "gap" in f["error"] for f in bad)
+    assert {r["controller"] for r in res.rows} == {"none", "optimal"}
+
+
+def test_continuous_runs_are_bounded_up_to_discretisation(tmp_path):
+    study = parse_study({"name": "c", "steps": 100, "sample_rate": "continuous",
+                         "controllers": [{"name": "proportional", "label": "P", "gain": 100.0}],
+                         "cases": [{"gust_ratios": [0.5]}]}, source="mem")
+    res = run_study(study, tmp_path / "out", jobs=1)
+    (row,) = [r for r in res.rows if r["controller"] == "P"]
+    assert res.ok and row["sample_rate"] == "continuous" and row["bound_exact"] is False
+    assert row["optimality_gap"] > 1             # a modest gain: far above the discretisation error
