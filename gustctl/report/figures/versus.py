@@ -15,15 +15,12 @@ from typing import Any, Callable
 import numpy as np
 
 from ..results import REFERENCES
+from ...study.spec import VERSUS_AXES
 from ..tables import setting
 from .context import FigureContext
 from .layout import (NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, label, legend_right, log_axis,
                      mpl_text, new_figure)
 
-try:                                    # the study's list of axes (gustctl.study.spec, the one list)
-    from ...study.spec import VERSUS_AXES
-except ImportError:                     # a study layer that predates versus figures: the same axes
-    VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rate", "u_max", "delay_samples")
 
 __all__ = ["versus", "versus_builder", "VERSUS_AXES", "AXIS_LABELS", "MAX_GROUPS"]
 
