@@ -20,7 +20,7 @@ against it by complex step in the tests.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import types
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -51,9 +51,9 @@ class MGKJacobians(NamedTuple):
     cl_u: Any         #: dC_L/du (the added-mass feed-through D)
 
 
-@dataclass(frozen=True)
-class _Coefficients:
-    """Constants of the equations, computed once from the parameters."""
+class _Coefficients(NamedTuple):
+    """Constants of the equations, computed once from the parameters (a tuple of floats, so the
+    compiled simulation kernel takes it as it is)."""
 
     U: float
     k_over_U: float
@@ -74,22 +74,47 @@ class _Coefficients:
                    rate_gain=math.pi * b / p.speed, D=p.added_mass_gain)
 
 
+#: The math namespace of :func:`mgk_equations`; :func:`in_namespace` makes copies bound to others.
+_xp = np
+
+
+def mgk_equations(c: _Coefficients, theta, theta_dot, q, u, G, G_dot):
+    """The model equations, the one copy (docs/problem.md, Eqs. 8-12): :func:`mgk_terms` as a plain
+    tuple. Written on ``_xp`` (NumPy); :func:`in_namespace` rebinds it to ``math``, CasADi or any
+    module with ``sin``, ``cos``, ``exp``, and :mod:`gustctl.simulation` compiles it for its kernel."""
+    st, ct = _xp.sin(theta), _xp.cos(theta)
+    inv_U = 1.0 / c.U
+    alpha = st - G * ct * inv_U + c.k_over_U * theta_dot                              # Eq. (8)
+    alpha_dot = theta_dot * ct + (G * theta_dot * st - G_dot * ct) * inv_U + c.k_over_U * u  # Eq. (9)
+    xi = alpha - c.tau2 * alpha_dot
+    q0 = _xp.exp(-xi * xi * c.inv_sigma2)
+    q_rate = (q0 - q) * c.inv_tau1                                                    # Eq. (10)
+    cl = (c.a1 * alpha * q + c.a2 * (alpha - c.alpha0) * (1.0 - q)
+          + c.rate_gain * theta_dot + c.D * u)                                        # Eq. (10), added mass
+    return theta_dot, u, q_rate, cl, alpha, alpha_dot
+
+
+_NAMESPACED: dict[int, Any] = {id(np): mgk_equations}
+
+
+def in_namespace(fn, xp, **bound: Any):
+    """A copy of the function ``fn`` (of this package) with its global ``_xp`` bound to ``xp`` and
+    the other ``bound`` globals replaced: the same code, another math namespace (or compiled callees)."""
+    return types.FunctionType(fn.__code__, {**fn.__globals__, "_xp": xp, **bound}, fn.__name__,
+                              fn.__defaults__, fn.__closure__)
+
+
 def mgk_terms(c: _Coefficients, theta, theta_dot, q, u, G, G_dot, xp=np) -> MGKTerms:
     """Right-hand side, lift and effective angle of attack (docs/problem.md, Eqs. 8-12).
 
     ``xp`` is the math namespace: ``math`` for Python floats, ``numpy`` (or any
     module with ``sin``, ``cos``, ``exp`` that accepts complex numbers) for arrays.
+    The equations are :func:`mgk_equations`.
     """
-    st, ct = xp.sin(theta), xp.cos(theta)
-    inv_U = 1.0 / c.U
-    alpha = st - G * ct * inv_U + c.k_over_U * theta_dot                              # Eq. (8)
-    alpha_dot = theta_dot * ct + (G * theta_dot * st - G_dot * ct) * inv_U + c.k_over_U * u  # Eq. (9)
-    xi = alpha - c.tau2 * alpha_dot
-    q0 = xp.exp(-xi * xi * c.inv_sigma2)
-    q_rate = (q0 - q) * c.inv_tau1                                                    # Eq. (10)
-    cl = (c.a1 * alpha * q + c.a2 * (alpha - c.alpha0) * (1.0 - q)
-          + c.rate_gain * theta_dot + c.D * u)                                        # Eq. (10), added mass
-    return MGKTerms(theta_dot, u, q_rate, cl, alpha, alpha_dot)
+    eqs = _NAMESPACED.get(id(xp))
+    if eqs is None:
+        eqs = _NAMESPACED[id(xp)] = in_namespace(mgk_equations, xp)
+    return MGKTerms(*eqs(c, theta, theta_dot, q, u, G, G_dot))
 
 
 def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:

@@ -33,7 +33,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .errors import SimulationDiverged
-from .plant import Plant, mgk_terms
+from .plant import MGKTerms, Plant, in_namespace, mgk_equations, mgk_terms
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer, check_range
 
@@ -292,7 +292,7 @@ def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref,
 
     The stages see ``u0``, the mean ``(u0 + u1)/2`` twice, and ``u1``, so the
     pitch kinematics (``theta_dot' = u``) are integrated exactly; ``u0 = u1`` is
-    the held step.
+    the held step. The step is :func:`_rk4_step`, the one the compiled kernel runs.
 
     Returns
     -------
@@ -301,22 +301,96 @@ def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref,
     first : :class:`~gustctl.plant.MGKTerms` at the start of the step
     stages : the four stage states ``((theta, theta_dot, q), ...)``
     """
+    step = _STEPS.get(id(xp))
+    if step is None:
+        step = _STEPS[id(xp)] = in_namespace(_rk4_step, xp, _equations=in_namespace(mgk_equations, xp))
+    th_new, thd_new, q_new, dcost, r1, stages = step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref)
+    return th_new, thd_new, q_new, dcost, MGKTerms(*r1), stages
+
+
+_equations = mgk_equations   # rebound per namespace by in_namespace (compiled for the kernel)
+
+
+def _rk4_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
+    """:func:`rk4_linear_step` on the equations bound as ``_equations``, model terms as plain tuples."""
     half = 0.5 * h
     um = 0.5 * (u0 + u1)
-    r1 = mgk_terms(c, th, thd, q, u0, G0, Gd0, xp)
-    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u0, q + half * r1.q_rate
-    r2 = mgk_terms(c, a2, b2, c2, um, Gm, Gdm, xp)
-    a3, b3, c3 = th + half * r2.theta_rate, thd + half * um, q + half * r2.q_rate
-    r3 = mgk_terms(c, a3, b3, c3, um, Gm, Gdm, xp)
-    a4, b4, c4 = th + h * r3.theta_rate, thd + h * um, q + h * r3.q_rate
-    r4 = mgk_terms(c, a4, b4, c4, u1, G1, Gd1, xp)
-    e1, e2, e3, e4 = r1.cl - cl_ref, r2.cl - cl_ref, r3.cl - cl_ref, r4.cl - cl_ref
+    r1 = _equations(c, th, thd, q, u0, G0, Gd0)
+    a2, b2, c2 = th + half * r1[0], thd + half * u0, q + half * r1[2]
+    r2 = _equations(c, a2, b2, c2, um, Gm, Gdm)
+    a3, b3, c3 = th + half * r2[0], thd + half * um, q + half * r2[2]
+    r3 = _equations(c, a3, b3, c3, um, Gm, Gdm)
+    a4, b4, c4 = th + h * r3[0], thd + h * um, q + h * r3[2]
+    r4 = _equations(c, a4, b4, c4, u1, G1, Gd1)
+    e1, e2, e3, e4 = r1[3] - cl_ref, r2[3] - cl_ref, r3[3] - cl_ref, r4[3] - cl_ref
     dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
     sixth = h / 6.0
-    th_new = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
+    th_new = th + sixth * (r1[0] + 2.0 * (r2[0] + r3[0]) + r4[0])
     thd_new = thd + h * um
-    q_new = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
+    q_new = q + sixth * (r1[2] + 2.0 * (r2[2] + r3[2]) + r4[2])
     return th_new, thd_new, q_new, dcost, r1, ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
+
+
+_STEPS: dict[int, Callable] = {}
+
+
+def _rk4_steps_keyed(code_hash: str) -> Callable:
+    """The float kernel, a closure over ``code_hash`` (see :func:`_kernel`)."""
+
+    def _rk4_steps(c, th, thd, q, cost, ua, ub, k0, k1, steps, G, Gd, Gm, Gdm, cl_ref, X, CL, AL, S, SU):
+        """Steps ``k0 .. k1 - 1`` of a float run: ``u`` from ``ua[k]`` to ``ub[k]`` over step ``k``.
+
+        Records the start node of each step in ``X`` (N+1, 3), ``CL``, ``AL`` and its stages in
+        ``S`` (N, 4, 3), ``SU`` (N, 4); returns the state after the last step and the cost so far.
+        ``_step`` is the compiled :func:`_rk4_step`."""
+        code_hash  # noqa: B018  (a closure cell: numba's cache key)
+        for k in range(k0, k1):
+            u0, u1 = ua[k], ub[k]
+            th1, thd1, q1, dcost, r1, stage = _step(c, th, thd, q, u0, u1, steps[k], G[k], Gd[k], Gm[k], Gdm[k],
+                                                   G[k + 1], Gd[k + 1], cl_ref)
+            X[k, 0] = th
+            X[k, 1] = thd
+            X[k, 2] = q
+            CL[k] = r1[3]
+            AL[k] = r1[4]
+            for i in range(4):
+                S[k, i, 0] = stage[i][0]
+                S[k, i, 1] = stage[i][1]
+                S[k, i, 2] = stage[i][2]
+            um = 0.5 * (u0 + u1)
+            SU[k, 0] = u0
+            SU[k, 1] = um
+            SU[k, 2] = um
+            SU[k, 3] = u1
+            cost += dcost
+            th, thd, q = th1, thd1, q1
+        return th, thd, q, cost
+
+    return _rk4_steps
+
+
+_KERNEL: list = []
+
+
+def _kernel() -> Callable:
+    """:func:`_rk4_steps` compiled by numba, on first use (not at import: ``import numba`` and the
+    compile, or the load from numba's on-disk cache, are paid by the first float simulation).
+
+    Only the kernel is cached (``cache=True``; numba falls back to its user cache directory when the
+    package's is read-only). Numba keys a cache entry on the kernel's own file and code only, so the
+    kernel is built as a closure over a hash of the code it calls (the equations in
+    :mod:`gustctl.plant` and the step): an edit there compiles afresh instead of loading stale code."""
+    if not _KERNEL:
+        import hashlib
+        import marshal
+
+        from numba import njit
+
+        stamp = hashlib.sha256(marshal.dumps(mgk_equations.__code__) + marshal.dumps(_rk4_step.__code__)).hexdigest()
+        equations = njit(in_namespace(mgk_equations, np))
+        step = njit(in_namespace(_rk4_step, np, _equations=equations))
+        _KERNEL.append(njit(cache=True)(in_namespace(_rk4_steps_keyed(stamp), np, _step=step)))
+    return _KERNEL[0]
 
 
 def _rk4_law_step(c, law, t0, t1, th, thd, q, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
@@ -432,12 +506,17 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
         starts = s_arr.tolist()
     check_stable_step(plant, grid)
     linear = check_choice("u_interpolation", u_interpolation, U_INTERPOLATIONS) == "linear"
-    seq = None if callable(command) else list(command)
+    seq = None if callable(command) else (command if isinstance(command, np.ndarray) else list(command))
     if linear and (seq is None or len(starts) != n):
         raise ValueError("a linear control is a sequence of node values with one sample per step")
     if seq is not None and len(seq) != len(starts) + linear:
         raise ValueError(f"command must have one value per {'node' if linear else 'sample'} "
                          f"({len(starts) + linear}), got {len(seq)}")
+    if xp is math:
+        return _rk4_sampled_float(plant, grid, x0, starts, command if seq is None else seq, keep, store_stages,
+                                  check, diverged, linear, u_interpolation)
+    if isinstance(seq, np.ndarray):
+        seq = list(seq)
     G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid,
                                                       grid.t, grid.dt))
     ref = plant.cl_ref
@@ -498,6 +577,55 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
         run.stage_u = np.array(stage_u, dtype=float)
     if check and xp is math:
         t_rec = grid.t if keep_list is None else np.append(grid.t[:-1][np.asarray(keep_list[:n], bool)], tt[n])
+        _check_finite_run(t_rec, run, diverged)
+    return run
+
+
+def _rk4_sampled_float(plant, grid, x0, starts, command, keep, store_stages, check, diverged, linear,
+                       u_interpolation) -> RK4Result:
+    """:func:`rk4_sampled` on floats: the steps run in the compiled kernel (:func:`_kernel`), one
+    call for a control sequence, one per sample for a feedback ``command``."""
+    kernel = _kernel()
+    c = plant.coefficients
+    n = grid.n_steps
+    args = (grid.dt, grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid, plant.cl_ref)
+    X, CL, AL = np.empty((n + 1, 3)), np.empty(n + 1), np.empty(n + 1)
+    S, SU = np.empty((n, 4, 3)), np.empty((n, 4))
+    th, thd, q = (float(v) for v in x0)
+    if callable(command):
+        ua = np.empty(n)
+        ub = ua
+        bounds = [*starts, n]
+        u, cost = 0.0, 0.0
+        for j in range(len(starts)):
+            i, i_next = bounds[j], bounds[j + 1]
+            u, th, thd, q = command(j, i, th, thd, q, u)
+            ua[i:i_next] = u
+            th, thd, q, cost = kernel(c, float(th), float(thd), float(q), cost, ua, ub, i, i_next, *args,
+                                      X, CL, AL, S, SU)
+    else:
+        seq = np.asarray(command, dtype=float)
+        if linear:
+            ua, ub = seq[:-1], seq[1:]
+        else:
+            ua = ub = np.repeat(seq, np.diff([*starts, n]))
+        th, thd, q, cost = kernel(c, th, thd, q, 0.0, ua, ub, 0, n, *args, X, CL, AL, S, SU)
+        u = float(seq[n] if linear else seq[-1])
+    X[n] = th, thd, q
+    U = np.append(ua, u)
+    try:
+        r = mgk_terms(c, th, thd, q, u, float(grid.G[n]), float(grid.G_dot[n]), math)
+        CL[n], AL[n] = r.cl, r.alpha_eff
+    except (OverflowError, ValueError):          # a state already non-finite: reported below
+        CL[n] = AL[n] = math.nan
+    t_rec = grid.t
+    if keep is not None:
+        nodes = np.flatnonzero(np.append(np.asarray(keep, dtype=bool)[:n], True))
+        X, U, CL, AL, t_rec = X[nodes], U[nodes], CL[nodes], AL[nodes], grid.t[nodes]
+    run = RK4Result(X, U, CL, AL, float(cost), u_interpolation=u_interpolation)
+    if store_stages:
+        run.stages, run.stage_u = S, SU
+    if check:
         _check_finite_run(t_rec, run, diverged)
     return run
 
