@@ -25,6 +25,7 @@ refuse a grid step beyond RK4's stability limit (:func:`check_stable_step`) and 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -370,6 +371,23 @@ def _rk4_steps_keyed(code_hash: str) -> Callable:
 
 
 _KERNEL: list = []
+
+
+def compile_on_first_call(fn: Callable) -> Callable:
+    """``fn`` (a loop on floats and arrays, calling no other Python function) compiled by numba with
+    ``cache=True`` when first called, so that importing gustctl does not import numba."""
+    jitted: list = []
+
+    @functools.wraps(fn)
+    def call(*args):
+        if not jitted:
+            from numba import njit
+
+            jitted.append(njit(cache=True)(fn))
+        return jitted[0](*args)
+
+    call.py_func = fn
+    return call
 
 
 def _kernel() -> Callable:

@@ -42,7 +42,7 @@ import numpy as np
 from scipy.linalg.lapack import dgbsv
 
 from ..plant import Plant, mgk_jacobians, mgk_terms
-from ..simulation import RK4Result, TimeGrid, rk4_run
+from ..simulation import RK4Result, TimeGrid, compile_on_first_call, rk4_run
 from ..validation import check_range
 
 __all__ = ["DiscreteProblem", "Terminal", "ActiveSet", "StepDerivatives", "Iterate", "evaluate", "backtrack",
@@ -144,6 +144,36 @@ def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[Time
 # ---------------------------------------------------------------------------
 # The discrete problem
 # ---------------------------------------------------------------------------
+@compile_on_first_call
+def _costate_recursion(A: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``lambda_N = 0``, ``lambda_k = g_k + A_k^T lambda_{k+1}``, shape (N + 1, 3)."""
+    n = A.shape[0]
+    lam = np.zeros((n + 1, 3))
+    l0 = l1 = l2 = 0.0
+    for k in range(n - 1, -1, -1):
+        a = A[k]
+        l0, l1, l2 = (g[k, 0] + a[0, 0] * l0 + a[1, 0] * l1 + a[2, 0] * l2,
+                      g[k, 1] + a[0, 1] * l0 + a[1, 1] * l1 + a[2, 1] * l2,
+                      g[k, 2] + a[0, 2] * l0 + a[1, 2] * l1 + a[2, 2] * l2)
+        lam[k, 0], lam[k, 1], lam[k, 2] = l0, l1, l2
+    return lam
+
+
+@compile_on_first_call
+def _sensitivity_recursion(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``dx_0 = 0``, ``dx_{k+1} = A_k dx_k + b_k``: the states ``dx_0 .. dx_{N-1}``, shape (N, 3)."""
+    n = A.shape[0]
+    dx = np.zeros((n, 3))
+    x0 = x1 = x2 = 0.0
+    for k in range(n):
+        dx[k, 0], dx[k, 1], dx[k, 2] = x0, x1, x2
+        a = A[k]
+        x0, x1, x2 = (a[0, 0] * x0 + a[0, 1] * x1 + a[0, 2] * x2 + b[k, 0],
+                      a[1, 0] * x0 + a[1, 1] * x1 + a[1, 2] * x2 + b[k, 1],
+                      a[2, 0] * x0 + a[2, 1] * x1 + a[2, 2] * x2 + b[k, 2])
+    return dx
+
+
 @dataclass
 class StepDerivatives:
     """Exact derivatives of one RK4 step of the state and the cost, for all ``N`` steps.
@@ -326,19 +356,7 @@ class DiscreteProblem:
         grad : ndarray, shape (n_controls,)
             ``dJ/dp`` [s^3/rad].
         """
-        jx = np.einsum("ki,kij->kj", d.r, d.Cx).tolist()
-        At = d.A.tolist()
-        n = self.n
-        lam = np.zeros((n + 1, 3))
-        l0 = l1 = l2 = 0.0
-        # Lean scalar loop: 3x3 products on Python floats beat N tiny NumPy calls.
-        for k in range(n - 1, -1, -1):
-            a = At[k]
-            g = jx[k]
-            l0, l1, l2 = (g[0] + a[0][0] * l0 + a[1][0] * l1 + a[2][0] * l2,
-                          g[1] + a[0][1] * l0 + a[1][1] * l1 + a[2][1] * l2,
-                          g[2] + a[0][2] * l0 + a[1][2] * l1 + a[2][2] * l2)
-            lam[k] = (l0, l1, l2)
+        lam = _costate_recursion(d.A, np.einsum("ki,kij->kj", d.r, d.Cx))
         per_input = np.einsum("kji,ki->kj", d.Cu, d.r) + np.einsum("kja,ka->kj", d.B, lam[1:])
         return lam, self.to_controls(per_input)
 
@@ -360,16 +378,7 @@ class DiscreteProblem:
     def linear_response(self, d: StepDerivatives, dp: np.ndarray) -> np.ndarray:
         """Residual change ``(dr/dp) dp`` of the linearised discrete map, shape (N, 4)."""
         v = np.column_stack([dp[self.j0], dp[self.j1]])          # (N, 2)
-        bv = np.einsum("kja,kj->ka", d.B, v).tolist()
-        At = d.A.tolist()
-        dx = np.zeros((self.n, 3))
-        x0 = x1 = x2 = 0.0
-        for k in range(self.n):
-            dx[k] = (x0, x1, x2)
-            a, b = At[k], bv[k]
-            x0, x1, x2 = (a[0][0] * x0 + a[0][1] * x1 + a[0][2] * x2 + b[0],
-                          a[1][0] * x0 + a[1][1] * x1 + a[1][2] * x2 + b[1],
-                          a[2][0] * x0 + a[2][1] * x1 + a[2][2] * x2 + b[2])
+        dx = _sensitivity_recursion(d.A, np.einsum("kja,kj->ka", d.B, v))
         return np.einsum("kia,ka->ki", d.Cx, dx) + np.einsum("kji,kj->ki", d.Cu, v)
 
     # ---- first-order optimality -------------------------------------------------
@@ -567,8 +576,9 @@ class _KKTPattern:
         add(self.inu, self.inu)                                                  # zero unless inactive
         self.rows, self.cols = np.concatenate(rows), np.concatenate(cols)
         self.band = int(np.max(np.abs(self.rows - self.cols)))
-        # Flat index of each entry in LAPACK gbsv band storage (row 2 band + i - j of a (3 band + 1, m) array).
-        self.lin_gbsv = (2 * self.band + self.rows - self.cols) * m + self.cols
+        # Flat index of each entry in LAPACK gbsv band storage (row 2 band + i - j of a (3 band + 1, m)
+        # array), column-major: LAPACK's own order, so gbsv does not copy the matrix (half its time).
+        self.lin_gbsv = (3 * self.band + 1) * self.cols + 2 * self.band + self.rows - self.cols
         self.irhs_x = ix[:-1].ravel()
         self.reg_w = P.weight if linear else np.r_[P.dt, 0.0]
         self.dummy = None if linear else 8 * n     # w_N of a held control: an identity row
@@ -604,7 +614,7 @@ class _KKTPattern:
     def _matrix(self, vals: np.ndarray) -> np.ndarray:
         """The band matrix in LAPACK ``gbsv`` storage: ``band`` spare rows on top for the LU's fill-in."""
         b = self.band
-        return np.bincount(self.lin_gbsv, weights=vals, minlength=(3 * b + 1) * self.m).reshape(3 * b + 1, self.m)
+        return np.bincount(self.lin_gbsv, weights=vals, minlength=(3 * b + 1) * self.m).reshape(self.m, 3 * b + 1).T
 
     def _replace_rows(self, ab: np.ndarray, rows: np.ndarray) -> None:
         """Make ``rows`` identity rows of the band matrix ``ab``."""
