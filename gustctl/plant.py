@@ -117,15 +117,15 @@ def mgk_terms(c: _Coefficients, theta, theta_dot, q, u, G, G_dot, xp=np) -> MGKT
     return MGKTerms(*eqs(c, theta, theta_dot, q, u, G, G_dot))
 
 
-def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:
-    """Analytic df/dx, df/du, dC_L/dx, dC_L/du (the Appendix with the typos listed in docs/problem.md corrected)."""
-    theta, theta_dot, q, u, G, G_dot = np.broadcast_arrays(
-        *(np.asarray(v, dtype=float) for v in (theta, theta_dot, q, u, G, G_dot)))
-    r = mgk_terms(c, theta, theta_dot, q, u, G, G_dot, xp=np)
-    alpha = r.alpha_eff
-    xi = alpha - c.tau2 * r.alpha_eff_dot
-    dq0 = -2.0 * xi * c.inv_sigma2 * np.exp(-xi * xi * c.inv_sigma2)  # q0'(xi), at alpha - tau2 alpha_dot
-    st, ct = np.sin(theta), np.cos(theta)
+def mgk_jacobian_entries(c: _Coefficients, theta, theta_dot, q, u, G, G_dot):
+    """The entries of :func:`mgk_jacobians` that are not constant, as a tuple
+    ``(df2/dtheta, df2/dtheta_dot, df2/du, dC_L/dtheta, dC_L/dtheta_dot, dC_L/dq)``
+    (``f2 = dq/dt``; the Appendix with the typos listed in docs/problem.md corrected).
+    Written on ``_xp`` like :func:`mgk_equations`, and compiled for the solvers' derivative kernel."""
+    alpha, alpha_dot = mgk_equations(c, theta, theta_dot, q, u, G, G_dot)[4:]
+    xi = alpha - c.tau2 * alpha_dot
+    dq0 = -2.0 * xi * c.inv_sigma2 * _xp.exp(-xi * xi * c.inv_sigma2)  # q0'(xi), at alpha - tau2 alpha_dot
+    st, ct = _xp.sin(theta), _xp.cos(theta)
     inv_U = 1.0 / c.U
     # Partial derivatives of alpha_eff and alpha_eff_dot.
     da_dth = ct + G * st * inv_U
@@ -133,20 +133,33 @@ def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJaco
     dad_dth = -theta_dot * st + (G * theta_dot * ct + G_dot * st) * inv_U   # typo 3: theta_dot kept
     dad_dthd = ct + G * st * inv_U
     dad_du = c.k_over_U
+    slope = c.a1 * q + c.a2 * (1.0 - q)                      # typo 4: the slopes a1, a2
+    return (c.inv_tau1 * dq0 * (da_dth - c.tau2 * dad_dth),
+            c.inv_tau1 * dq0 * (da_dthd - c.tau2 * dad_dthd),
+            -c.inv_tau1 * c.tau2 * dq0 * dad_du,
+            slope * da_dth,
+            slope * da_dthd + c.rate_gain,
+            c.a1 * alpha - c.a2 * (alpha - c.alpha0))         # m1(alpha) - m2(alpha)
+
+
+def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:
+    """Analytic df/dx, df/du, dC_L/dx, dC_L/du (:func:`mgk_jacobian_entries` and the constant entries)."""
+    theta, theta_dot, q, u, G, G_dot = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (theta, theta_dot, q, u, G, G_dot)))
+    f20, f21, fu2, cl0, cl1, cl2 = mgk_jacobian_entries(c, theta, theta_dot, q, u, G, G_dot)
     shape = theta.shape
     f_x = np.zeros(shape + (3, 3))
     f_x[..., 0, 1] = 1.0
-    f_x[..., 2, 0] = c.inv_tau1 * dq0 * (da_dth - c.tau2 * dad_dth)
-    f_x[..., 2, 1] = c.inv_tau1 * dq0 * (da_dthd - c.tau2 * dad_dthd)
+    f_x[..., 2, 0] = f20
+    f_x[..., 2, 1] = f21
     f_x[..., 2, 2] = -c.inv_tau1
     f_u = np.zeros(shape + (3,))
     f_u[..., 1] = 1.0
-    f_u[..., 2] = -c.inv_tau1 * c.tau2 * dq0 * dad_du
-    slope = c.a1 * q + c.a2 * (1.0 - q)                      # typo 4: the slopes a1, a2
+    f_u[..., 2] = fu2
     cl_x = np.empty(shape + (3,))
-    cl_x[..., 0] = slope * da_dth
-    cl_x[..., 1] = slope * da_dthd + c.rate_gain
-    cl_x[..., 2] = c.a1 * alpha - c.a2 * (alpha - c.alpha0)  # m1(alpha) - m2(alpha)
+    cl_x[..., 0] = cl0
+    cl_x[..., 1] = cl1
+    cl_x[..., 2] = cl2
     cl_u = np.full(shape, c.D)
     return MGKJacobians(f_x, f_u, cl_x, cl_u)
 

@@ -26,6 +26,8 @@ refuse a grid step beyond RK4's stability limit (:func:`check_stable_step`) and 
 from __future__ import annotations
 
 import functools
+import hashlib
+import marshal
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -373,6 +375,11 @@ def _rk4_steps_keyed(code_hash: str) -> Callable:
 _KERNEL: list = []
 
 
+def code_hash(*functions: Callable) -> str:
+    """A hash of the functions' code (the cache key of a compiled kernel that calls them)."""
+    return hashlib.sha256(b"".join(marshal.dumps(f.__code__) for f in functions)).hexdigest()
+
+
 def compile_on_first_call(fn: Callable) -> Callable:
     """``fn`` (a loop on floats and arrays, calling no other Python function) compiled by numba with
     ``cache=True`` when first called, so that importing gustctl does not import numba."""
@@ -399,12 +406,9 @@ def _kernel() -> Callable:
     kernel is built as a closure over a hash of the code it calls (the equations in
     :mod:`gustctl.plant` and the step): an edit there compiles afresh instead of loading stale code."""
     if not _KERNEL:
-        import hashlib
-        import marshal
-
         from numba import njit
 
-        stamp = hashlib.sha256(marshal.dumps(mgk_equations.__code__) + marshal.dumps(_rk4_step.__code__)).hexdigest()
+        stamp = code_hash(mgk_equations, _rk4_step)
         equations = njit(in_namespace(mgk_equations, np))
         step = njit(in_namespace(_rk4_step, np, _equations=equations))
         _KERNEL.append(njit(cache=True)(in_namespace(_rk4_steps_keyed(stamp), np, _step=step)))

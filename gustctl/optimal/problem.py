@@ -23,7 +23,7 @@ alongside the states, so a solution reproduces its cost exactly in
 
 Every derivative below is the exact derivative of that discrete map (chain rule
 through the four RK4 stages, with the model's analytic Jacobians
-:func:`~gustctl.plant.mgk_jacobians` at all stages at once).
+:func:`~gustctl.plant.mgk_jacobian_entries` at all stages, in one compiled loop).
 
 A structural fact used throughout: the pitch kinematics ``theta_dot' = u``,
 ``theta' = theta_dot`` are integrated exactly by RK4 with a held or linear
@@ -41,8 +41,8 @@ from typing import Any, Callable
 import numpy as np
 from scipy.linalg.lapack import dgbsv
 
-from ..plant import Plant, mgk_jacobians, mgk_terms
-from ..simulation import RK4Result, TimeGrid, compile_on_first_call, rk4_run
+from ..plant import Plant, in_namespace, mgk_equations, mgk_jacobian_entries
+from ..simulation import RK4Result, TimeGrid, code_hash, compile_on_first_call, rk4_run
 from ..validation import check_range
 
 __all__ = ["DiscreteProblem", "Terminal", "ActiveSet", "StepDerivatives", "Iterate", "evaluate", "backtrack",
@@ -174,6 +174,83 @@ def _sensitivity_recursion(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return dx
 
 
+def _derivatives_keyed(code_hash: str):
+    """The derivative kernel of :meth:`DiscreteProblem.derivatives`, a closure over ``code_hash``
+    (numba's cache key, see :func:`~gustctl.simulation._kernel`); ``_entries`` and ``_equations``
+    are the compiled :func:`~gustctl.plant.mgk_jacobian_entries` and :func:`~gustctl.plant.mgk_equations`."""
+
+    def _step_derivatives(c, S, Su, G, G_dot, h, sqrt_w, sw, cl_ref, A, B, r, Cx, Cu):
+        code_hash  # noqa: B018  (a closure cell: numba's cache key)
+        n = S.shape[0]
+        fx = np.zeros((3, 3))
+        fu = np.zeros(3)
+        clx = np.zeros(3)
+        fx[0, 1] = 1.0
+        fu[1] = 1.0
+        Xs = np.zeros((4, 3, 3))     # d x_i / d x_k at the stages
+        Us = np.zeros((4, 2, 3))     # d x_i / d p[j0], d p[j1]
+        Kx = np.zeros((4, 3, 3))
+        Ku = np.zeros((4, 2, 3))
+        for k in range(n):
+            hk = h[k]
+            frac = (0.5 * hk, 0.5 * hk, hk)
+            for a in range(3):
+                for b in range(3):
+                    Xs[0, a, b] = 1.0 if a == b else 0.0
+            Us[0] = 0.0
+            for i in range(4):
+                th, thd, q, u = S[k, i, 0], S[k, i, 1], S[k, i, 2], Su[k, i]
+                f20, f21, fu2, cl0, cl1, cl2 = _entries(c, th, thd, q, u, G[k, i], G_dot[k, i])
+                cl = _equations(c, th, thd, q, u, G[k, i], G_dot[k, i])[3]
+                fx[2, 0], fx[2, 1], fx[2, 2], fu[2] = f20, f21, -c.inv_tau1, fu2
+                clx[0], clx[1], clx[2] = cl0, cl1, cl2
+                w = sqrt_w[k, i]
+                r[k, i] = w * (cl - cl_ref)
+                for b in range(3):
+                    Cx[k, i, b] = w * (clx[0] * Xs[i, 0, b] + clx[1] * Xs[i, 1, b] + clx[2] * Xs[i, 2, b])
+                for j in range(2):
+                    Cu[k, j, i] = w * ((clx[0] * Us[i, j, 0] + clx[1] * Us[i, j, 1] + clx[2] * Us[i, j, 2])
+                                       + sw[j, i] * c.D)
+                for a in range(3):
+                    for b in range(3):
+                        Kx[i, a, b] = fx[a, 0] * Xs[i, 0, b] + fx[a, 1] * Xs[i, 1, b] + fx[a, 2] * Xs[i, 2, b]
+                    for j in range(2):
+                        Ku[i, j, a] = ((fx[a, 0] * Us[i, j, 0] + fx[a, 1] * Us[i, j, 1] + fx[a, 2] * Us[i, j, 2])
+                                       + sw[j, i] * fu[a])
+                if i < 3:
+                    f = frac[i]
+                    for a in range(3):
+                        for b in range(3):
+                            Xs[i + 1, a, b] = (1.0 if a == b else 0.0) + f * Kx[i, a, b]
+                        for j in range(2):
+                            Us[i + 1, j, a] = f * Ku[i, j, a]
+            h6 = hk / 6.0
+            for a in range(3):
+                for b in range(3):
+                    A[k, a, b] = (1.0 if a == b else 0.0) + h6 * (Kx[0, a, b] + 2.0 * (Kx[1, a, b] + Kx[2, a, b])
+                                                                  + Kx[3, a, b])
+                for j in range(2):
+                    B[k, j, a] = h6 * (Ku[0, j, a] + 2.0 * (Ku[1, j, a] + Ku[2, j, a]) + Ku[3, j, a])
+
+    return _step_derivatives
+
+
+_DERIVATIVE_KERNEL: list = []
+
+
+def _derivative_kernel():
+    """The derivative kernel compiled by numba on first use (cached, keyed like the RK4 kernel)."""
+    if not _DERIVATIVE_KERNEL:
+        from numba import njit
+
+        equations = njit(in_namespace(mgk_equations, np))
+        entries = njit(in_namespace(mgk_jacobian_entries, np, mgk_equations=equations))
+        kernel = in_namespace(_derivatives_keyed(code_hash(mgk_equations, mgk_jacobian_entries)), np,
+                              _entries=entries, _equations=equations)
+        _DERIVATIVE_KERNEL.append(njit(cache=True)(kernel))
+    return _DERIVATIVE_KERNEL[0]
+
+
 @dataclass
 class StepDerivatives:
     """Exact derivatives of one RK4 step of the state and the cost, for all ``N`` steps.
@@ -302,38 +379,14 @@ class DiscreteProblem:
         Chain rule through the RK4 stages ``x1 = x``, ``x2 = x + h/2 k1``,
         ``x3 = x + h/2 k2``, ``x4 = x + h k3`` with ``k_i = f(x_i, u_i, t_i)`` and
         ``du_i/dp = stage_w[:, i]``; the model derivatives at the ``4 N`` stage points
-        come from one call of :func:`~gustctl.plant.mgk_jacobians`.
+        are :func:`~gustctl.plant.mgk_jacobian_entries`. Compiled (:func:`_derivative_kernel`).
         """
-        c = self.plant.coefficients
-        S, Su = run.stages, run.stage_u
-        h = self.dt[:, None, None]
-        jac = mgk_jacobians(c, S[..., 0], S[..., 1], S[..., 2], Su, self._G, self._G_dot)
-        cl = mgk_terms(c, S[..., 0], S[..., 1], S[..., 2], Su, self._G, self._G_dot, xp=np).cl
-        fx, fu = jac.f_x, jac.f_u                      # (N, 4, 3, 3), (N, 4, 3)
         n = self.n
-        sw = self.stage_w                              # (2, 4)
-        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-        Xs = [eye]                                     # d x_i / d x_k
-        Us = [np.zeros((n, 2, 3))]                     # d x_i / d p[j0], d p[j1]
-        Kx, Ku = [], []
-        frac = (0.5 * h, 0.5 * h, h)
-        for i in range(4):
-            kx = np.matmul(fx[:, i], Xs[i])
-            ku = np.einsum("kab,kjb->kja", fx[:, i], Us[i]) + sw[None, :, i, None] * fu[:, i, None, :]
-            Kx.append(kx)
-            Ku.append(ku)
-            if i < 3:
-                Xs.append(eye + frac[i] * kx)
-                Us.append(frac[i] * ku)
-        A = eye + (h / 6.0) * (Kx[0] + 2.0 * (Kx[1] + Kx[2]) + Kx[3])
-        B = (h / 6.0) * (Ku[0] + 2.0 * (Ku[1] + Ku[2]) + Ku[3])
-        w = self._sqrt_w
-        r = w * (cl - self.plant.cl_ref)
-        Xst = np.stack(Xs, axis=1)                     # (N, 4, 3, 3)
-        Ust = np.stack(Us, axis=1)                     # (N, 4, 2, 3)
-        Cx = w[:, :, None] * np.einsum("kia,kiab->kib", jac.cl_x, Xst)
-        Cu = w[:, None, :] * (np.einsum("kia,kija->kji", jac.cl_x, Ust)
-                              + sw[None, :, :] * jac.cl_u[:, None, :])
+        A, B = np.empty((n, 3, 3)), np.empty((n, 2, 3))
+        r, Cx, Cu = np.empty((n, 4)), np.empty((n, 4, 3)), np.empty((n, 2, 4))
+        _derivative_kernel()(self.plant.coefficients, np.ascontiguousarray(run.stages, dtype=float),
+                             np.ascontiguousarray(run.stage_u, dtype=float), self._G, self._G_dot, self.dt,
+                             self._sqrt_w, self.stage_w, self.plant.cl_ref, A, B, r, Cx, Cu)
         return StepDerivatives(A, B, r, Cx, Cu)
 
     def to_controls(self, per_input: np.ndarray) -> np.ndarray:
