@@ -39,7 +39,6 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
-from scipy.linalg.lapack import dgbsv
 
 from ..plant import Plant, in_namespace, mgk_equations, mgk_jacobian_entries
 from ..simulation import RK4Result, TimeGrid, code_hash, compile_on_first_call, rk4_run
@@ -249,6 +248,71 @@ def _derivative_kernel():
                               _entries=entries, _equations=equations)
         _DERIVATIVE_KERNEL.append(njit(cache=True)(kernel))
     return _DERIVATIVE_KERNEL[0]
+
+
+@compile_on_first_call
+def _band_solve(ab: np.ndarray, kl: int, ku: int, b: np.ndarray) -> int:
+    """LAPACK ``gbsv`` in place: LU with partial pivoting of the band matrix ``ab`` (``gbsv`` storage,
+    ``kl`` spare rows on top), then ``b`` overwritten by the solution. Returns ``info`` (``j > 0``:
+    the pivot ``U[j-1, j-1]`` is exactly zero, ``b`` not solved).
+
+    The unblocked algorithm LAPACK itself uses for a band this narrow (``dgbtf2``, ``dgbtrs``),
+    compiled: the ~8 N columns cost four small BLAS calls each in LAPACK."""
+    m = ab.shape[1]
+    kv = kl + ku
+    ipiv = np.empty(m, np.int64)
+    ju = 0
+    info = 0
+    for j in range(m):
+        if j + kv < m:
+            for i in range(kl):
+                ab[i, j + kv] = 0.0                 # fill-in space of a later column
+        km = min(kl, m - 1 - j)
+        jp = 0
+        best = abs(ab[kv, j])
+        for i in range(1, km + 1):
+            v = abs(ab[kv + i, j])
+            if v > best:
+                best = v
+                jp = i
+        ipiv[j] = j + jp
+        if ab[kv + jp, j] != 0.0:
+            ju = max(ju, min(j + ku + jp, m - 1))
+            if jp != 0:
+                for c in range(j, ju + 1):
+                    t = ab[kv + jp + j - c, c]
+                    ab[kv + jp + j - c, c] = ab[kv + j - c, c]
+                    ab[kv + j - c, c] = t
+            if km > 0:
+                rp = 1.0 / ab[kv, j]
+                for i in range(1, km + 1):
+                    ab[kv + i, j] *= rp
+                for c in range(j + 1, ju + 1):
+                    t = ab[kv + j - c, c]
+                    if t != 0.0:
+                        for i in range(1, km + 1):
+                            ab[kv + i + j - c, c] -= ab[kv + i, j] * t
+        elif info == 0:
+            info = j + 1
+    if info > 0:
+        return info
+    for j in range(m - 1):                          # L y = P b
+        lm = min(kl, m - 1 - j)
+        p = ipiv[j]
+        if p != j:
+            t = b[p]
+            b[p] = b[j]
+            b[j] = t
+        t = b[j]
+        for i in range(1, lm + 1):
+            b[j + i] -= ab[kv + i, j] * t
+    for j in range(m - 1, -1, -1):                  # U x = y
+        if b[j] != 0.0:
+            b[j] /= ab[kv, j]
+            t = b[j]
+            for i in range(max(0, j - kv), j):
+                b[i] -= t * ab[kv + i - j, j]
+    return 0
 
 
 @dataclass
@@ -697,10 +761,9 @@ class _KKTPattern:
             else:
                 self._replace_rows(ab, self.inu[i:i + 1])
                 rhs[self.inu[i]] = 0.0
-        _, _, sol, info = dgbsv(self.band, self.band, ab, rhs, overwrite_ab=True, overwrite_b=True)
-        if info > 0:                     # singular: let the caller raise the regularisation
+        if _band_solve(ab, self.band, self.band, rhs) > 0:   # singular: let the caller raise the regularisation
             return np.full(self.m, np.nan)
-        return sol
+        return rhs
 
     def bound_multipliers(self, vals, rhs, sol, active: ActiveSet) -> np.ndarray:
         """Multipliers of the held control bounds (convention ``grad + mult = 0``): the residual of
