@@ -251,6 +251,15 @@ def _derivative_kernel():
 
 
 @compile_on_first_call
+def _scatter_add(index: np.ndarray, values: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out[index] += values`` with repeated indices summed in order (``np.bincount``, without its
+    pass over the mostly empty band storage)."""
+    for i in range(index.size):
+        out[index[i]] += values[i]
+    return out
+
+
+@compile_on_first_call
 def _band_solve(ab: np.ndarray, kl: int, ku: int, b: np.ndarray) -> int:
     """LAPACK ``gbsv`` in place: LU with partial pivoting of the band matrix ``ab`` (``gbsv`` storage,
     ``kl`` spare rows on top), then ``b`` overwritten by the solution. Returns ``info`` (``j > 0``:
@@ -731,7 +740,7 @@ class _KKTPattern:
     def _matrix(self, vals: np.ndarray) -> np.ndarray:
         """The band matrix in LAPACK ``gbsv`` storage: ``band`` spare rows on top for the LU's fill-in."""
         b = self.band
-        return np.bincount(self.lin_gbsv, weights=vals, minlength=(3 * b + 1) * self.m).reshape(self.m, 3 * b + 1).T
+        return _scatter_add(self.lin_gbsv, vals, np.zeros((3 * b + 1) * self.m)).reshape(self.m, 3 * b + 1).T
 
     def _replace_rows(self, ab: np.ndarray, rows: np.ndarray) -> None:
         """Make ``rows`` identity rows of the band matrix ``ab``."""
