@@ -270,6 +270,7 @@ def _band_solve(ab: np.ndarray, kl: int, ku: int, b: np.ndarray) -> int:
     m = ab.shape[1]
     kv = kl + ku
     ipiv = np.empty(m, np.int64)
+    rows = np.empty(kl + 1, np.int64)
     ju = 0
     info = 0
     for j in range(m):
@@ -294,12 +295,17 @@ def _band_solve(ab: np.ndarray, kl: int, ku: int, b: np.ndarray) -> int:
                     ab[kv + j - c, c] = t
             if km > 0:
                 rp = 1.0 / ab[kv, j]
+                nnz = 0                              # the KKT band is itself sparse: skip zero multipliers
                 for i in range(1, km + 1):
                     ab[kv + i, j] *= rp
+                    if ab[kv + i, j] != 0.0:
+                        rows[nnz] = i
+                        nnz += 1
                 for c in range(j + 1, ju + 1):
                     t = ab[kv + j - c, c]
                     if t != 0.0:
-                        for i in range(1, km + 1):
+                        for r in range(nnz):
+                            i = rows[r]
                             ab[kv + i + j - c, c] -= ab[kv + i, j] * t
         elif info == 0:
             info = j + 1
