@@ -11,10 +11,12 @@ State ``x = [theta, theta_dot, q]`` (rad, rad/s, -), input ``u = theta_ddot``
     C_L = a1 alpha_eff q + a2 (alpha_eff - alpha0)(1 - q) + (pi b/U)(theta_dot - (a b/U) u)
 
 The gust enters only through the chord averages ``G(t)``, ``G_dot(t)``
-(:mod:`gustctl.gusts`). The equations are written once, in :func:`mgk_terms`,
-for Python floats (``xp=math``, the fast scalar path of the integrators) and
-NumPy arrays alike; the analytic Jacobians in :func:`mgk_jacobians` are checked
-against it by complex step in the tests.
+(:mod:`gustctl.gusts`). The equations are written once, in :func:`mgk_equations`
+(:func:`mgk_terms` names its values), for Python floats (``xp=math``), NumPy arrays,
+complex steps and CasADi alike, and compiled from the same code for the float
+integrator (:mod:`gustctl.simulation`); the analytic Jacobians
+(:func:`mgk_jacobian_entries`, :func:`mgk_jacobians`) are checked against them by
+complex step in the tests.
 """
 
 from __future__ import annotations

@@ -18,7 +18,9 @@ feedback), which keeps the scheme 4th-order for smooth closed loops. The cost
 stages, so it is 4th-order accurate for the held control too.
 
 Every held-command run (open loop, sampled feedback, batches of runs on NumPy arrays) goes
-through one loop, :func:`rk4_sampled`; :func:`rk4_run` adds the continuous-feedback loop. Both
+through one loop, :func:`rk4_sampled`: on floats its steps run compiled (numba, on the first
+simulation; :func:`_kernel`), on arrays in NumPy, both with the one RK4 step :func:`_rk4_step`.
+:func:`rk4_run` adds the continuous-feedback loop (Python: it calls the law at every stage). Both
 refuse a grid step beyond RK4's stability limit (:func:`check_stable_step`) and raise
 :class:`~gustctl.errors.SimulationDiverged` rather than return a blown-up run.
 """
