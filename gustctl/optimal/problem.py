@@ -788,7 +788,9 @@ class _KKTPattern:
         mult = np.zeros(len(active.bounds))
         if on.size:
             rows = self.bound_rows[on]
-            sel = np.isin(self.rows, rows)
+            held = np.zeros(self.m, dtype=bool)
+            held[rows] = True
+            sel = held[self.rows]                  # np.isin(self.rows, rows), without its sort
             Ksol = np.bincount(self.rows[sel], weights=vals[sel] * sol[self.cols[sel]], minlength=self.m)
             mult[on] = rhs[rows] - Ksol[rows]
         return mult
