@@ -648,7 +648,7 @@ class ActiveSet:
                 t[i] = 1
             elif t[i] == 0 and psi_new[i] < problem.lo[i] * (1 + 1e-12) - 1e-15:
                 t[i] = -1
-        return ActiveSet(tuple(int(v) for v in b), tuple(int(v) for v in t))
+        return ActiveSet(tuple(b.astype(int).tolist()), tuple(t.astype(int).tolist()))
 
 
 class _KKTPattern:
