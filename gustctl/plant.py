@@ -11,16 +11,18 @@ State ``x = [theta, theta_dot, q]`` (rad, rad/s, -), input ``u = theta_ddot``
     C_L = a1 alpha_eff q + a2 (alpha_eff - alpha0)(1 - q) + (pi b/U)(theta_dot - (a b/U) u)
 
 The gust enters only through the chord averages ``G(t)``, ``G_dot(t)``
-(:mod:`gustctl.gusts`). The equations are written once, in :func:`mgk_terms`,
-for Python floats (``xp=math``, the fast scalar path of the integrators) and
-NumPy arrays alike; the analytic Jacobians in :func:`mgk_jacobians` are checked
-against it by complex step in the tests.
+(:mod:`gustctl.gusts`). The equations are written once, in :func:`mgk_equations`
+(:func:`mgk_terms` names its values), for Python floats (``xp=math``), NumPy arrays,
+complex steps and CasADi alike, and compiled from the same code for the float
+integrator (:mod:`gustctl.simulation`); the analytic Jacobians
+(:func:`mgk_jacobian_entries`, :func:`mgk_jacobians`) are checked against them by
+complex step in the tests.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import types
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -51,9 +53,9 @@ class MGKJacobians(NamedTuple):
     cl_u: Any         #: dC_L/du (the added-mass feed-through D)
 
 
-@dataclass(frozen=True)
-class _Coefficients:
-    """Constants of the equations, computed once from the parameters."""
+class _Coefficients(NamedTuple):
+    """Constants of the equations, computed once from the parameters (a tuple of floats, so the
+    compiled simulation kernel takes it as it is)."""
 
     U: float
     k_over_U: float
@@ -74,33 +76,58 @@ class _Coefficients:
                    rate_gain=math.pi * b / p.speed, D=p.added_mass_gain)
 
 
+#: The math namespace of :func:`mgk_equations`; :func:`in_namespace` makes copies bound to others.
+_xp = np
+
+
+def mgk_equations(c: _Coefficients, theta, theta_dot, q, u, G, G_dot):
+    """The model equations, the one copy (docs/problem.md, Eqs. 8-12): :func:`mgk_terms` as a plain
+    tuple. Written on ``_xp`` (NumPy); :func:`in_namespace` rebinds it to ``math``, CasADi or any
+    module with ``sin``, ``cos``, ``exp``, and :mod:`gustctl.simulation` compiles it for its kernel."""
+    st, ct = _xp.sin(theta), _xp.cos(theta)
+    inv_U = 1.0 / c.U
+    alpha = st - G * ct * inv_U + c.k_over_U * theta_dot                              # Eq. (8)
+    alpha_dot = theta_dot * ct + (G * theta_dot * st - G_dot * ct) * inv_U + c.k_over_U * u  # Eq. (9)
+    xi = alpha - c.tau2 * alpha_dot
+    q0 = _xp.exp(-xi * xi * c.inv_sigma2)
+    q_rate = (q0 - q) * c.inv_tau1                                                    # Eq. (10)
+    cl = (c.a1 * alpha * q + c.a2 * (alpha - c.alpha0) * (1.0 - q)
+          + c.rate_gain * theta_dot + c.D * u)                                        # Eq. (10), added mass
+    return theta_dot, u, q_rate, cl, alpha, alpha_dot
+
+
+_NAMESPACED: dict[int, Any] = {id(np): mgk_equations}
+
+
+def in_namespace(fn, xp, **bound: Any):
+    """A copy of the function ``fn`` (of this package) with its global ``_xp`` bound to ``xp`` and
+    the other ``bound`` globals replaced: the same code, another math namespace (or compiled callees)."""
+    return types.FunctionType(fn.__code__, {**fn.__globals__, "_xp": xp, **bound}, fn.__name__,
+                              fn.__defaults__, fn.__closure__)
+
+
 def mgk_terms(c: _Coefficients, theta, theta_dot, q, u, G, G_dot, xp=np) -> MGKTerms:
     """Right-hand side, lift and effective angle of attack (docs/problem.md, Eqs. 8-12).
 
     ``xp`` is the math namespace: ``math`` for Python floats, ``numpy`` (or any
     module with ``sin``, ``cos``, ``exp`` that accepts complex numbers) for arrays.
+    The equations are :func:`mgk_equations`.
     """
-    st, ct = xp.sin(theta), xp.cos(theta)
-    inv_U = 1.0 / c.U
-    alpha = st - G * ct * inv_U + c.k_over_U * theta_dot                              # Eq. (8)
-    alpha_dot = theta_dot * ct + (G * theta_dot * st - G_dot * ct) * inv_U + c.k_over_U * u  # Eq. (9)
+    eqs = _NAMESPACED.get(id(xp))
+    if eqs is None:
+        eqs = _NAMESPACED[id(xp)] = in_namespace(mgk_equations, xp)
+    return MGKTerms(*eqs(c, theta, theta_dot, q, u, G, G_dot))
+
+
+def mgk_jacobian_entries(c: _Coefficients, theta, theta_dot, q, u, G, G_dot):
+    """The entries of :func:`mgk_jacobians` that are not constant, as a tuple
+    ``(df2/dtheta, df2/dtheta_dot, df2/du, dC_L/dtheta, dC_L/dtheta_dot, dC_L/dq)``
+    (``f2 = dq/dt``; the Appendix with the typos listed in docs/problem.md corrected).
+    Written on ``_xp`` like :func:`mgk_equations`, and compiled for the solvers' derivative kernel."""
+    alpha, alpha_dot = mgk_equations(c, theta, theta_dot, q, u, G, G_dot)[4:]
     xi = alpha - c.tau2 * alpha_dot
-    q0 = xp.exp(-xi * xi * c.inv_sigma2)
-    q_rate = (q0 - q) * c.inv_tau1                                                    # Eq. (10)
-    cl = (c.a1 * alpha * q + c.a2 * (alpha - c.alpha0) * (1.0 - q)
-          + c.rate_gain * theta_dot + c.D * u)                                        # Eq. (10), added mass
-    return MGKTerms(theta_dot, u, q_rate, cl, alpha, alpha_dot)
-
-
-def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:
-    """Analytic df/dx, df/du, dC_L/dx, dC_L/du (the Appendix with the typos listed in docs/problem.md corrected)."""
-    theta, theta_dot, q, u, G, G_dot = np.broadcast_arrays(
-        *(np.asarray(v, dtype=float) for v in (theta, theta_dot, q, u, G, G_dot)))
-    r = mgk_terms(c, theta, theta_dot, q, u, G, G_dot, xp=np)
-    alpha = r.alpha_eff
-    xi = alpha - c.tau2 * r.alpha_eff_dot
-    dq0 = -2.0 * xi * c.inv_sigma2 * np.exp(-xi * xi * c.inv_sigma2)  # q0'(xi), at alpha - tau2 alpha_dot
-    st, ct = np.sin(theta), np.cos(theta)
+    dq0 = -2.0 * xi * c.inv_sigma2 * _xp.exp(-xi * xi * c.inv_sigma2)  # q0'(xi), at alpha - tau2 alpha_dot
+    st, ct = _xp.sin(theta), _xp.cos(theta)
     inv_U = 1.0 / c.U
     # Partial derivatives of alpha_eff and alpha_eff_dot.
     da_dth = ct + G * st * inv_U
@@ -108,20 +135,33 @@ def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJaco
     dad_dth = -theta_dot * st + (G * theta_dot * ct + G_dot * st) * inv_U   # typo 3: theta_dot kept
     dad_dthd = ct + G * st * inv_U
     dad_du = c.k_over_U
+    slope = c.a1 * q + c.a2 * (1.0 - q)                      # typo 4: the slopes a1, a2
+    return (c.inv_tau1 * dq0 * (da_dth - c.tau2 * dad_dth),
+            c.inv_tau1 * dq0 * (da_dthd - c.tau2 * dad_dthd),
+            -c.inv_tau1 * c.tau2 * dq0 * dad_du,
+            slope * da_dth,
+            slope * da_dthd + c.rate_gain,
+            c.a1 * alpha - c.a2 * (alpha - c.alpha0))         # m1(alpha) - m2(alpha)
+
+
+def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:
+    """Analytic df/dx, df/du, dC_L/dx, dC_L/du (:func:`mgk_jacobian_entries` and the constant entries)."""
+    theta, theta_dot, q, u, G, G_dot = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (theta, theta_dot, q, u, G, G_dot)))
+    f20, f21, fu2, cl0, cl1, cl2 = mgk_jacobian_entries(c, theta, theta_dot, q, u, G, G_dot)
     shape = theta.shape
     f_x = np.zeros(shape + (3, 3))
     f_x[..., 0, 1] = 1.0
-    f_x[..., 2, 0] = c.inv_tau1 * dq0 * (da_dth - c.tau2 * dad_dth)
-    f_x[..., 2, 1] = c.inv_tau1 * dq0 * (da_dthd - c.tau2 * dad_dthd)
+    f_x[..., 2, 0] = f20
+    f_x[..., 2, 1] = f21
     f_x[..., 2, 2] = -c.inv_tau1
     f_u = np.zeros(shape + (3,))
     f_u[..., 1] = 1.0
-    f_u[..., 2] = -c.inv_tau1 * c.tau2 * dq0 * dad_du
-    slope = c.a1 * q + c.a2 * (1.0 - q)                      # typo 4: the slopes a1, a2
+    f_u[..., 2] = fu2
     cl_x = np.empty(shape + (3,))
-    cl_x[..., 0] = slope * da_dth
-    cl_x[..., 1] = slope * da_dthd + c.rate_gain
-    cl_x[..., 2] = c.a1 * alpha - c.a2 * (alpha - c.alpha0)  # m1(alpha) - m2(alpha)
+    cl_x[..., 0] = cl0
+    cl_x[..., 1] = cl1
+    cl_x[..., 2] = cl2
     cl_u = np.full(shape, c.D)
     return MGKJacobians(f_x, f_u, cl_x, cl_u)
 

@@ -23,7 +23,7 @@ alongside the states, so a solution reproduces its cost exactly in
 
 Every derivative below is the exact derivative of that discrete map (chain rule
 through the four RK4 stages, with the model's analytic Jacobians
-:func:`~gustctl.plant.mgk_jacobians` at all stages at once).
+:func:`~gustctl.plant.mgk_jacobian_entries` at all stages, in one compiled loop).
 
 A structural fact used throughout: the pitch kinematics ``theta_dot' = u``,
 ``theta' = theta_dot`` are integrated exactly by RK4 with a held or linear
@@ -39,10 +39,9 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
-from scipy.linalg.lapack import dgbsv
 
-from ..plant import Plant, mgk_jacobians, mgk_terms
-from ..simulation import RK4Result, TimeGrid, rk4_run
+from ..plant import Plant, in_namespace, mgk_equations, mgk_jacobian_entries
+from ..simulation import RK4Result, TimeGrid, code_hash, compile_on_first_call, rk4_run
 from ..validation import check_range
 
 __all__ = ["DiscreteProblem", "Terminal", "ActiveSet", "StepDerivatives", "Iterate", "evaluate", "backtrack",
@@ -144,6 +143,193 @@ def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[Time
 # ---------------------------------------------------------------------------
 # The discrete problem
 # ---------------------------------------------------------------------------
+@compile_on_first_call
+def _costate_recursion(A: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``lambda_N = 0``, ``lambda_k = g_k + A_k^T lambda_{k+1}``, shape (N + 1, 3)."""
+    n = A.shape[0]
+    lam = np.zeros((n + 1, 3))
+    l0 = l1 = l2 = 0.0
+    for k in range(n - 1, -1, -1):
+        a = A[k]
+        l0, l1, l2 = (g[k, 0] + a[0, 0] * l0 + a[1, 0] * l1 + a[2, 0] * l2,
+                      g[k, 1] + a[0, 1] * l0 + a[1, 1] * l1 + a[2, 1] * l2,
+                      g[k, 2] + a[0, 2] * l0 + a[1, 2] * l1 + a[2, 2] * l2)
+        lam[k, 0], lam[k, 1], lam[k, 2] = l0, l1, l2
+    return lam
+
+
+@compile_on_first_call
+def _sensitivity_recursion(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``dx_0 = 0``, ``dx_{k+1} = A_k dx_k + b_k``: the states ``dx_0 .. dx_{N-1}``, shape (N, 3)."""
+    n = A.shape[0]
+    dx = np.zeros((n, 3))
+    x0 = x1 = x2 = 0.0
+    for k in range(n):
+        dx[k, 0], dx[k, 1], dx[k, 2] = x0, x1, x2
+        a = A[k]
+        x0, x1, x2 = (a[0, 0] * x0 + a[0, 1] * x1 + a[0, 2] * x2 + b[k, 0],
+                      a[1, 0] * x0 + a[1, 1] * x1 + a[1, 2] * x2 + b[k, 1],
+                      a[2, 0] * x0 + a[2, 1] * x1 + a[2, 2] * x2 + b[k, 2])
+    return dx
+
+
+def _derivatives_keyed(code_hash: str):
+    """The derivative kernel of :meth:`DiscreteProblem.derivatives`, a closure over ``code_hash``
+    (numba's cache key, see :func:`~gustctl.simulation._kernel`); ``_entries`` and ``_equations``
+    are the compiled :func:`~gustctl.plant.mgk_jacobian_entries` and :func:`~gustctl.plant.mgk_equations`."""
+
+    def _step_derivatives(c, S, Su, G, G_dot, h, sqrt_w, sw, cl_ref, A, B, r, Cx, Cu):
+        code_hash  # noqa: B018  (a closure cell: numba's cache key)
+        n = S.shape[0]
+        fx = np.zeros((3, 3))
+        fu = np.zeros(3)
+        clx = np.zeros(3)
+        fx[0, 1] = 1.0
+        fu[1] = 1.0
+        Xs = np.zeros((4, 3, 3))     # d x_i / d x_k at the stages
+        Us = np.zeros((4, 2, 3))     # d x_i / d p[j0], d p[j1]
+        Kx = np.zeros((4, 3, 3))
+        Ku = np.zeros((4, 2, 3))
+        for k in range(n):
+            hk = h[k]
+            frac = (0.5 * hk, 0.5 * hk, hk)
+            for a in range(3):
+                for b in range(3):
+                    Xs[0, a, b] = 1.0 if a == b else 0.0
+            Us[0] = 0.0
+            for i in range(4):
+                th, thd, q, u = S[k, i, 0], S[k, i, 1], S[k, i, 2], Su[k, i]
+                f20, f21, fu2, cl0, cl1, cl2 = _entries(c, th, thd, q, u, G[k, i], G_dot[k, i])
+                cl = _equations(c, th, thd, q, u, G[k, i], G_dot[k, i])[3]
+                fx[2, 0], fx[2, 1], fx[2, 2], fu[2] = f20, f21, -c.inv_tau1, fu2
+                clx[0], clx[1], clx[2] = cl0, cl1, cl2
+                w = sqrt_w[k, i]
+                r[k, i] = w * (cl - cl_ref)
+                for b in range(3):
+                    Cx[k, i, b] = w * (clx[0] * Xs[i, 0, b] + clx[1] * Xs[i, 1, b] + clx[2] * Xs[i, 2, b])
+                for j in range(2):
+                    Cu[k, j, i] = w * ((clx[0] * Us[i, j, 0] + clx[1] * Us[i, j, 1] + clx[2] * Us[i, j, 2])
+                                       + sw[j, i] * c.D)
+                for a in range(3):
+                    for b in range(3):
+                        Kx[i, a, b] = fx[a, 0] * Xs[i, 0, b] + fx[a, 1] * Xs[i, 1, b] + fx[a, 2] * Xs[i, 2, b]
+                    for j in range(2):
+                        Ku[i, j, a] = ((fx[a, 0] * Us[i, j, 0] + fx[a, 1] * Us[i, j, 1] + fx[a, 2] * Us[i, j, 2])
+                                       + sw[j, i] * fu[a])
+                if i < 3:
+                    f = frac[i]
+                    for a in range(3):
+                        for b in range(3):
+                            Xs[i + 1, a, b] = (1.0 if a == b else 0.0) + f * Kx[i, a, b]
+                        for j in range(2):
+                            Us[i + 1, j, a] = f * Ku[i, j, a]
+            h6 = hk / 6.0
+            for a in range(3):
+                for b in range(3):
+                    A[k, a, b] = (1.0 if a == b else 0.0) + h6 * (Kx[0, a, b] + 2.0 * (Kx[1, a, b] + Kx[2, a, b])
+                                                                  + Kx[3, a, b])
+                for j in range(2):
+                    B[k, j, a] = h6 * (Ku[0, j, a] + 2.0 * (Ku[1, j, a] + Ku[2, j, a]) + Ku[3, j, a])
+
+    return _step_derivatives
+
+
+_DERIVATIVE_KERNEL: list = []
+
+
+def _derivative_kernel():
+    """The derivative kernel compiled by numba on first use (cached, keyed like the RK4 kernel)."""
+    if not _DERIVATIVE_KERNEL:
+        from numba import njit
+
+        equations = njit(in_namespace(mgk_equations, np))
+        entries = njit(in_namespace(mgk_jacobian_entries, np, mgk_equations=equations))
+        kernel = in_namespace(_derivatives_keyed(code_hash(mgk_equations, mgk_jacobian_entries)), np,
+                              _entries=entries, _equations=equations)
+        _DERIVATIVE_KERNEL.append(njit(cache=True)(kernel))
+    return _DERIVATIVE_KERNEL[0]
+
+
+@compile_on_first_call
+def _scatter_add(index: np.ndarray, values: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out[index] += values`` with repeated indices summed in order (``np.bincount``, without its
+    pass over the mostly empty band storage)."""
+    for i in range(index.size):
+        out[index[i]] += values[i]
+    return out
+
+
+@compile_on_first_call
+def _band_solve(ab: np.ndarray, kl: int, ku: int, b: np.ndarray) -> int:
+    """LAPACK ``gbsv`` in place: LU with partial pivoting of the band matrix ``ab`` (``gbsv`` storage,
+    ``kl`` spare rows on top), then ``b`` overwritten by the solution. Returns ``info`` (``j > 0``:
+    the pivot ``U[j-1, j-1]`` is exactly zero, ``b`` not solved).
+
+    The unblocked algorithm LAPACK itself uses for a band this narrow (``dgbtf2``, ``dgbtrs``),
+    compiled: the ~8 N columns cost four small BLAS calls each in LAPACK."""
+    m = ab.shape[1]
+    kv = kl + ku
+    ipiv = np.empty(m, np.int64)
+    rows = np.empty(kl + 1, np.int64)
+    ju = 0
+    info = 0
+    for j in range(m):
+        if j + kv < m:
+            for i in range(kl):
+                ab[i, j + kv] = 0.0                 # fill-in space of a later column
+        km = min(kl, m - 1 - j)
+        jp = 0
+        best = abs(ab[kv, j])
+        for i in range(1, km + 1):
+            v = abs(ab[kv + i, j])
+            if v > best:
+                best = v
+                jp = i
+        ipiv[j] = j + jp
+        if ab[kv + jp, j] != 0.0:
+            ju = max(ju, min(j + ku + jp, m - 1))
+            if jp != 0:
+                for c in range(j, ju + 1):
+                    t = ab[kv + jp + j - c, c]
+                    ab[kv + jp + j - c, c] = ab[kv + j - c, c]
+                    ab[kv + j - c, c] = t
+            if km > 0:
+                rp = 1.0 / ab[kv, j]
+                nnz = 0                              # the KKT band is itself sparse: skip zero multipliers
+                for i in range(1, km + 1):
+                    ab[kv + i, j] *= rp
+                    if ab[kv + i, j] != 0.0:
+                        rows[nnz] = i
+                        nnz += 1
+                for c in range(j + 1, ju + 1):
+                    t = ab[kv + j - c, c]
+                    if t != 0.0:
+                        for r in range(nnz):
+                            i = rows[r]
+                            ab[kv + i + j - c, c] -= ab[kv + i, j] * t
+        elif info == 0:
+            info = j + 1
+    if info > 0:
+        return info
+    for j in range(m - 1):                          # L y = P b
+        lm = min(kl, m - 1 - j)
+        p = ipiv[j]
+        if p != j:
+            t = b[p]
+            b[p] = b[j]
+            b[j] = t
+        t = b[j]
+        for i in range(1, lm + 1):
+            b[j + i] -= ab[kv + i, j] * t
+    for j in range(m - 1, -1, -1):                  # U x = y
+        if b[j] != 0.0:
+            b[j] /= ab[kv, j]
+            t = b[j]
+            for i in range(max(0, j - kv), j):
+                b[i] -= t * ab[kv + i - j, j]
+    return 0
+
+
 @dataclass
 class StepDerivatives:
     """Exact derivatives of one RK4 step of the state and the cost, for all ``N`` steps.
@@ -272,38 +458,14 @@ class DiscreteProblem:
         Chain rule through the RK4 stages ``x1 = x``, ``x2 = x + h/2 k1``,
         ``x3 = x + h/2 k2``, ``x4 = x + h k3`` with ``k_i = f(x_i, u_i, t_i)`` and
         ``du_i/dp = stage_w[:, i]``; the model derivatives at the ``4 N`` stage points
-        come from one call of :func:`~gustctl.plant.mgk_jacobians`.
+        are :func:`~gustctl.plant.mgk_jacobian_entries`. Compiled (:func:`_derivative_kernel`).
         """
-        c = self.plant.coefficients
-        S, Su = run.stages, run.stage_u
-        h = self.dt[:, None, None]
-        jac = mgk_jacobians(c, S[..., 0], S[..., 1], S[..., 2], Su, self._G, self._G_dot)
-        cl = mgk_terms(c, S[..., 0], S[..., 1], S[..., 2], Su, self._G, self._G_dot, xp=np).cl
-        fx, fu = jac.f_x, jac.f_u                      # (N, 4, 3, 3), (N, 4, 3)
         n = self.n
-        sw = self.stage_w                              # (2, 4)
-        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-        Xs = [eye]                                     # d x_i / d x_k
-        Us = [np.zeros((n, 2, 3))]                     # d x_i / d p[j0], d p[j1]
-        Kx, Ku = [], []
-        frac = (0.5 * h, 0.5 * h, h)
-        for i in range(4):
-            kx = np.matmul(fx[:, i], Xs[i])
-            ku = np.einsum("kab,kjb->kja", fx[:, i], Us[i]) + sw[None, :, i, None] * fu[:, i, None, :]
-            Kx.append(kx)
-            Ku.append(ku)
-            if i < 3:
-                Xs.append(eye + frac[i] * kx)
-                Us.append(frac[i] * ku)
-        A = eye + (h / 6.0) * (Kx[0] + 2.0 * (Kx[1] + Kx[2]) + Kx[3])
-        B = (h / 6.0) * (Ku[0] + 2.0 * (Ku[1] + Ku[2]) + Ku[3])
-        w = self._sqrt_w
-        r = w * (cl - self.plant.cl_ref)
-        Xst = np.stack(Xs, axis=1)                     # (N, 4, 3, 3)
-        Ust = np.stack(Us, axis=1)                     # (N, 4, 2, 3)
-        Cx = w[:, :, None] * np.einsum("kia,kiab->kib", jac.cl_x, Xst)
-        Cu = w[:, None, :] * (np.einsum("kia,kija->kji", jac.cl_x, Ust)
-                              + sw[None, :, :] * jac.cl_u[:, None, :])
+        A, B = np.empty((n, 3, 3)), np.empty((n, 2, 3))
+        r, Cx, Cu = np.empty((n, 4)), np.empty((n, 4, 3)), np.empty((n, 2, 4))
+        _derivative_kernel()(self.plant.coefficients, np.ascontiguousarray(run.stages, dtype=float),
+                             np.ascontiguousarray(run.stage_u, dtype=float), self._G, self._G_dot, self.dt,
+                             self._sqrt_w, self.stage_w, self.plant.cl_ref, A, B, r, Cx, Cu)
         return StepDerivatives(A, B, r, Cx, Cu)
 
     def to_controls(self, per_input: np.ndarray) -> np.ndarray:
@@ -326,19 +488,7 @@ class DiscreteProblem:
         grad : ndarray, shape (n_controls,)
             ``dJ/dp`` [s^3/rad].
         """
-        jx = np.einsum("ki,kij->kj", d.r, d.Cx).tolist()
-        At = d.A.tolist()
-        n = self.n
-        lam = np.zeros((n + 1, 3))
-        l0 = l1 = l2 = 0.0
-        # Lean scalar loop: 3x3 products on Python floats beat N tiny NumPy calls.
-        for k in range(n - 1, -1, -1):
-            a = At[k]
-            g = jx[k]
-            l0, l1, l2 = (g[0] + a[0][0] * l0 + a[1][0] * l1 + a[2][0] * l2,
-                          g[1] + a[0][1] * l0 + a[1][1] * l1 + a[2][1] * l2,
-                          g[2] + a[0][2] * l0 + a[1][2] * l1 + a[2][2] * l2)
-            lam[k] = (l0, l1, l2)
+        lam = _costate_recursion(d.A, np.einsum("ki,kij->kj", d.r, d.Cx))
         per_input = np.einsum("kji,ki->kj", d.Cu, d.r) + np.einsum("kja,ka->kj", d.B, lam[1:])
         return lam, self.to_controls(per_input)
 
@@ -360,16 +510,7 @@ class DiscreteProblem:
     def linear_response(self, d: StepDerivatives, dp: np.ndarray) -> np.ndarray:
         """Residual change ``(dr/dp) dp`` of the linearised discrete map, shape (N, 4)."""
         v = np.column_stack([dp[self.j0], dp[self.j1]])          # (N, 2)
-        bv = np.einsum("kja,kj->ka", d.B, v).tolist()
-        At = d.A.tolist()
-        dx = np.zeros((self.n, 3))
-        x0 = x1 = x2 = 0.0
-        for k in range(self.n):
-            dx[k] = (x0, x1, x2)
-            a, b = At[k], bv[k]
-            x0, x1, x2 = (a[0][0] * x0 + a[0][1] * x1 + a[0][2] * x2 + b[0],
-                          a[1][0] * x0 + a[1][1] * x1 + a[1][2] * x2 + b[1],
-                          a[2][0] * x0 + a[2][1] * x1 + a[2][2] * x2 + b[2])
+        dx = _sensitivity_recursion(d.A, np.einsum("kja,kj->ka", d.B, v))
         return np.einsum("kia,ka->ki", d.Cx, dx) + np.einsum("kji,kj->ki", d.Cu, v)
 
     # ---- first-order optimality -------------------------------------------------
@@ -507,7 +648,7 @@ class ActiveSet:
                 t[i] = 1
             elif t[i] == 0 and psi_new[i] < problem.lo[i] * (1 + 1e-12) - 1e-15:
                 t[i] = -1
-        return ActiveSet(tuple(int(v) for v in b), tuple(int(v) for v in t))
+        return ActiveSet(tuple(b.astype(int).tolist()), tuple(t.astype(int).tolist()))
 
 
 class _KKTPattern:
@@ -567,8 +708,9 @@ class _KKTPattern:
         add(self.inu, self.inu)                                                  # zero unless inactive
         self.rows, self.cols = np.concatenate(rows), np.concatenate(cols)
         self.band = int(np.max(np.abs(self.rows - self.cols)))
-        # Flat index of each entry in LAPACK gbsv band storage (row 2 band + i - j of a (3 band + 1, m) array).
-        self.lin_gbsv = (2 * self.band + self.rows - self.cols) * m + self.cols
+        # Flat index of each entry in LAPACK gbsv band storage (row 2 band + i - j of a (3 band + 1, m)
+        # array), column-major: LAPACK's own order, so gbsv does not copy the matrix (half its time).
+        self.lin_gbsv = (3 * self.band + 1) * self.cols + 2 * self.band + self.rows - self.cols
         self.irhs_x = ix[:-1].ravel()
         self.reg_w = P.weight if linear else np.r_[P.dt, 0.0]
         self.dummy = None if linear else 8 * n     # w_N of a held control: an identity row
@@ -604,7 +746,7 @@ class _KKTPattern:
     def _matrix(self, vals: np.ndarray) -> np.ndarray:
         """The band matrix in LAPACK ``gbsv`` storage: ``band`` spare rows on top for the LU's fill-in."""
         b = self.band
-        return np.bincount(self.lin_gbsv, weights=vals, minlength=(3 * b + 1) * self.m).reshape(3 * b + 1, self.m)
+        return _scatter_add(self.lin_gbsv, vals, np.zeros((3 * b + 1) * self.m)).reshape(self.m, 3 * b + 1).T
 
     def _replace_rows(self, ab: np.ndarray, rows: np.ndarray) -> None:
         """Make ``rows`` identity rows of the band matrix ``ab``."""
@@ -634,10 +776,9 @@ class _KKTPattern:
             else:
                 self._replace_rows(ab, self.inu[i:i + 1])
                 rhs[self.inu[i]] = 0.0
-        _, _, sol, info = dgbsv(self.band, self.band, ab, rhs, overwrite_ab=True, overwrite_b=True)
-        if info > 0:                     # singular: let the caller raise the regularisation
+        if _band_solve(ab, self.band, self.band, rhs) > 0:   # singular: let the caller raise the regularisation
             return np.full(self.m, np.nan)
-        return sol
+        return rhs
 
     def bound_multipliers(self, vals, rhs, sol, active: ActiveSet) -> np.ndarray:
         """Multipliers of the held control bounds (convention ``grad + mult = 0``): the residual of
@@ -647,7 +788,9 @@ class _KKTPattern:
         mult = np.zeros(len(active.bounds))
         if on.size:
             rows = self.bound_rows[on]
-            sel = np.isin(self.rows, rows)
+            held = np.zeros(self.m, dtype=bool)
+            held[rows] = True
+            sel = held[self.rows]                  # np.isin(self.rows, rows), without its sort
             Ksol = np.bincount(self.rows[sel], weights=vals[sel] * sol[self.cols[sel]], minlength=self.m)
             mult[on] = rhs[rows] - Ksol[rows]
         return mult
