@@ -110,11 +110,14 @@ def test_every_help_states_the_exit_codes():
             assert f"{status} " in text.split("exit status:")[1], (name, status)
 
 
-def test_help_on_every_command():
+def test_help_on_every_command(capsys):
     from gustctl.cli import build_parser
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    assert "simulate" in sub.choices
+    assert {"simulate", "optimize", "controllers", "run", "report"} <= set(sub.choices)
     for name in sub.choices:
-        proc = subprocess.run([sys.executable, "-m", "gustctl", name, "--help"], capture_output=True, text=True)
-        assert proc.returncode == 0 and "usage:" in proc.stdout, name
+        assert main([name, "--help"]) == 0, name
+        out = capsys.readouterr().out
+        assert out.startswith(f"usage: gustctl {name}") and "(default: None)" not in out, name
+    proc = subprocess.run([sys.executable, "-m", "gustctl", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "usage: gustctl" in proc.stdout       # the console entry point itself
