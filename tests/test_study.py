@@ -61,6 +61,14 @@ def test_shipped_studies_load_by_name():
         find_study("papr")
 
 
+def test_a_folder_named_like_a_study_does_not_hide_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper").mkdir()                          # e.g. a results folder left from a run
+    assert find_study("paper").name == "paper"
+    (tmp_path / "paper.toml").write_text('name = "mine"\n[[cases]]\ngust_ratios = [0.5]\ngust_widths = [1.0]\n')
+    assert find_study("paper.toml").name == "mine"          # a file of that name wins
+
+
 def test_sweep_and_grid_expand(small):
     assert [c.label for c in small.controllers] == ["P gain=10", "P gain=500"]
     assert len(small.cases) == 2

@@ -39,7 +39,8 @@ def shipped_studies() -> dict[str, Traversable]:
 def find_study(name_or_path: str | Path, *, max_tasks: int | None = MAX_TASKS) -> Study:
     """Load a study file, or the shipped study of that name (``paper`` or ``paper.toml``).
 
-    A path that exists wins over a shipped name.
+    An existing file wins over a shipped name; a folder of that name does not (``gustctl run paper``
+    from a folder that holds the results folder ``paper/`` still runs the shipped study).
 
     Raises
     ------
@@ -48,10 +49,10 @@ def find_study(name_or_path: str | Path, *, max_tasks: int | None = MAX_TASKS) -
         message lists the shipped ones).
     """
     path = Path(name_or_path)
-    if path.exists():
-        return load_study(path, max_tasks=max_tasks)
     shipped = shipped_studies()
     name = path.name[: -len(_SUFFIX)] if path.name.endswith(_SUFFIX) else path.name
+    if path.exists() and not (path.is_dir() and len(path.parts) == 1 and name in shipped):
+        return load_study(path, max_tasks=max_tasks)
     if len(path.parts) == 1 and name in shipped:
         return load_study(shipped[name], max_tasks=max_tasks)
     raise StudyError(f"{name_or_path}: no such study file, and no shipped study of that name; "
