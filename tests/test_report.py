@@ -239,6 +239,32 @@ def test_a_run_writes_its_report_into_its_folder(stored, monkeypatch, capsys):
     assert computed <= 2 < cached, "only the failed task (and the bound of its run) is recomputed"
 
 
+def test_a_report_is_current_until_what_it_shows_changes(results_dir, tmp_path):
+    """``gustctl run`` skips drawing a report whose inputs are unchanged (a warm re-run stays fast)."""
+    import json
+    import os
+
+    from gustctl.report import report_is_current
+
+    folder = tmp_path / "copy"
+    shutil.copytree(results_dir, folder, copy_function=shutil.copy2)     # keeps the trajectories' mtimes
+    assert report_is_current(folder)
+    data = json.loads((folder / "results.json").read_text())
+    data["run"]["date"], data["run"]["wall_s"] = "2030-01-01T00:00:00+00:00", 123.0   # a re-run that computed nothing
+    (folder / "results.json").write_text(json.dumps(data))
+    assert report_is_current(folder)
+    data["rows"][0]["cost"] = 1.0                                         # a score changed
+    (folder / "results.json").write_text(json.dumps(data))
+    assert not report_is_current(folder)
+    shutil.copy2(results_dir / "results.json", folder / "results.json")
+    assert report_is_current(folder)
+    stored = next((folder / "trajectories").glob("*.json"))
+    os.utime(stored, ns=(stored.stat().st_atime_ns, stored.stat().st_mtime_ns + 10**9))   # a trajectory rewritten
+    assert not report_is_current(folder)
+    (folder / "report.pdf").unlink()
+    assert not report_is_current(folder)
+
+
 def test_html_is_self_contained_and_escapes_user_strings(results_dir):
     text = (results_dir / "index.html").read_text(encoding="utf-8")
     refs = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", text)
@@ -368,8 +394,8 @@ def test_two_reports_of_one_folder_at_once_both_succeed(regenerated):
     for out in regenerated.outs:
         assert out.count("\n") == 1 and "index.html" in out and "report.pdf" in out
     folder = regenerated.folder
-    hidden = sorted(p.name for p in folder.iterdir() if p.name.startswith(".") and p.name != ".lock")
-    assert hidden == [], "no temporary file left (.lock is the study's folder lock, kept on purpose)"
+    hidden = sorted(p.name for p in folder.iterdir() if p.name.startswith(".") and p.name not in (".lock", ".report-digest"))
+    assert hidden == [], "no temporary file left (.lock is the study's folder lock, .report-digest the report's inputs)"
     assert (folder / "index.html").read_text(encoding="utf-8").rstrip().endswith("</html>")
     texts, _ = _pdf_pages(folder / "report.pdf")
     assert f"page {len(texts)} of {len(texts)}" in texts[-1]

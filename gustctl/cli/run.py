@@ -136,12 +136,15 @@ def run(args: argparse.Namespace) -> int:
 
 def _report(out: Path, skip: bool) -> None:
     """Write the report of the results folder, or remove an older one that no longer matches."""
-    from ..report import HTML_NAME, PDF_NAME, write_report
+    from ..report import DIGEST_NAME, HTML_NAME, PDF_NAME, report_is_current, write_report
 
     if skip:
-        for name in (HTML_NAME, PDF_NAME):
+        for name in (HTML_NAME, PDF_NAME, DIGEST_NAME):
             with contextlib.suppress(FileNotFoundError):
                 (out / name).unlink()
+        return
+    if report_is_current(out):
+        print(f"gustctl run: report {out / HTML_NAME} and {out / PDF_NAME} are up to date (results unchanged)")
         return
     html_path, pdf_path = write_report(out)
     print(f"gustctl run: report {html_path} and {pdf_path}")

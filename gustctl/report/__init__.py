@@ -35,9 +35,12 @@ from pathlib import Path
 
 from .results import ReportError, StudyResults, load_results
 
-__all__ = ["write_report", "load_results", "ReportError", "StudyResults", "HTML_NAME", "PDF_NAME"]
+__all__ = ["write_report", "report_is_current", "load_results", "ReportError", "StudyResults", "HTML_NAME",
+           "PDF_NAME"]
 
 HTML_NAME, PDF_NAME = "index.html", "report.pdf"
+#: The digest of what the last report was drawn from (see :func:`report_is_current`).
+DIGEST_NAME = ".report-digest"
 #: Resolution of the figures embedded in the HTML [dpi].
 HTML_DPI = 120
 
@@ -144,8 +147,42 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
         else:
             html_job()
             pdf_job()
+    write_text_atomic(out / DIGEST_NAME, _inputs_digest(out) + "\n")
     timings["total"] = time.perf_counter() - t_start
     return html_path, pdf_path
+
+
+def _inputs_digest(out: Path) -> str:
+    """SHA-256 of what a report shows: results.json without the run's date and wall time (which
+    change on every re-run), the trajectory files it draws, and the gustctl version."""
+    import hashlib
+    import json
+
+    from .. import __version__
+
+    data = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    run = data.get("run")
+    if isinstance(run, dict):
+        data["run"] = {k: v for k, v in run.items() if k not in ("date", "wall_s")}
+    h = hashlib.sha256(json.dumps(data, sort_keys=True).encode())
+    h.update(__version__.encode())
+    for path in sorted((out / "trajectories").glob("*.json")):
+        st = path.stat()
+        h.update(f"{path.name} {st.st_size} {st.st_mtime_ns}".encode())
+    return h.hexdigest()
+
+
+def report_is_current(results_dir: str | Path) -> bool:
+    """Whether ``index.html`` and ``report.pdf`` were drawn from exactly the folder's present
+    results (same scores and settings, same trajectory files, same gustctl version), so a re-run
+    that recomputed nothing need not draw them again."""
+    out = Path(results_dir)
+    try:
+        stored = (out / DIGEST_NAME).read_text(encoding="utf-8").strip()
+        return ((out / HTML_NAME).is_file() and (out / PDF_NAME).is_file()
+                and stored == _inputs_digest(out))
+    except (OSError, ValueError):
+        return False
 
 
 def _can_fork() -> bool:
