@@ -1,14 +1,15 @@
 """Study files, scoring, the results folder, failures, resume, executors, and faults injected into them."""
 
 import json
-import re
 import math
+import re
 import os
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -753,3 +754,20 @@ def test_continuous_runs_are_bounded_up_to_discretisation(tmp_path):
     (row,) = [r for r in res.rows if r["controller"] == "P"]
     assert res.ok and row["sample_rate"] == "continuous" and row["bound_exact"] is False
     assert row["optimality_gap"] > 1             # a modest gain: far above the discretisation error
+
+
+def test_study_gusts_take_options_by_name(tmp_path):
+    text = '''name = "gusts"
+steps = 200
+[[cases]]
+gust_ratios = [0.5]
+gust_widths = [2.0]
+gusts = ["top-hat:edge=0.3", "top-hat:edge=0.1", "dryden:intensity=0.05,seed=3"]
+'''
+    study = parse_study(tomllib.loads(text), source="gusts.toml")
+    assert [c.gust for c in study.cases] == ["top-hat:edge=0.3", "top-hat:edge=0.1", "dryden:intensity=0.05,seed=3"]
+    res = run_study(study, tmp_path / "out", jobs=1)
+    cost = {(r["gust"], r["controller"]): r["cost"] for r in res.rows}
+    assert cost[("top-hat:edge=0.3", "none")] != cost[("top-hat:edge=0.1", "none")]
+    with pytest.raises(StudyError, match=r"gusts\[0\]: expected a gust profile with options \(gust 'top-hat' has no option 'edg'; valid: edge\)"):
+        parse_study(tomllib.loads(text.replace("edge=0.3", "edg=0.3")), source="gusts.toml")

@@ -27,7 +27,7 @@ A study is a TOML file (see ``studies/*.toml``)::
     gust_ratios = [0.5]                 # GR
     gust_widths = [3.0]                 # chords
     pitch_axes = [0.0, 0.25, 0.5]       # chords from the leading edge
-    gusts = ["sine-squared"]            # profile names
+    gusts = ["sine-squared"]            # profiles with options: "top-hat:edge=0.3", "von-karman:intensity=0.1,seed=3"
     noise_cl = [0.0]                    # std of the C_L sensor noise
     noise_theta = 0.0                   # std of the theta encoder noise [rad]
     noise_theta_dot = 0.0               # [rad/s]
@@ -340,7 +340,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     :func:`load_study`: the limit is checked before the grids are expanded.
     """
     from ..controllers.registry import available_controllers
-    from ..gusts import GUSTS
+    from ..gusts import GUSTS, make_gust, parse_gust_spec
     from ..optimal import METHODS
     from ..params import PRESETS, preset
 
@@ -449,7 +449,12 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         axes = ck.number_list(f"{key}.pitch_axes", grp.get("pitch_axes", [default_axis]))
         gusts = ck.string_list(f"{key}.gusts", grp.get("gusts", ["sine-squared"]))
         for j, gname in enumerate(gusts):
-            if gname not in GUSTS or gname == "none":
+            try:
+                profile, _ = parse_gust_spec(gname)
+                make_gust(gname, 1.0, 1.0)            # option values checked by the profile itself
+            except ValueError as exc:
+                ck.fail(f"{key}.gusts[{j}]", f"a gust profile with options ({exc})", gname)
+            if profile == "none":
                 ck.fail(f"{key}.gusts[{j}]", f"one of {', '.join(k for k in GUSTS if k != 'none')}", gname)
         noises = ck.number_list(f"{key}.noise_cl", grp.get("noise_cl", [0.0]), ge=0)
         n_theta = ck.number(f"{key}.noise_theta", grp.get("noise_theta", 0.0), ge=0)
