@@ -81,7 +81,7 @@ def test_sweep_and_grid_expand(small):
     ('name = "x"\n', "cases: expected one or more"),
     ('name = "x"\n[[cases]]\ngust_ratios = "a"\n', "cases[0].gust_ratios[0]: expected a finite number, got 'a'"),
     ('name = "x"\n[[cases]]\ngust_widths = [0]\n', "cases[0].gust_widths[0]: expected a number > 0"),
-    ('name = "x"\n[[cases]]\ngusts = ["square"]\n', "cases[0].gusts[0]: expected one of"),
+    ('name = "x"\n[[cases]]\ngusts = ["square"]\n', "cases[0].gusts[0]: expected a gust profile with options (unknown gust profile"),
     ('name = "x"\n[[cases]]\nwidth = [1]\n', "cases[0].width: unknown key"),
     ('name = "x"\n[[controllers]]\nname = "warp"\n[[cases]]\n', "controllers[0].name: expected a registered"),
     ('name = "x"\n[[controllers]]\nname = "proportional"\ngian = 3\n[[cases]]\n',
