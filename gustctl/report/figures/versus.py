@@ -10,12 +10,13 @@ unbounded actuator) sit one step right of the largest number, labelled so.
 from __future__ import annotations
 
 import math
+import textwrap
 from typing import Any, Callable
 
 import numpy as np
 
-from ..results import REFERENCES
 from ...study.spec import VERSUS_AXES
+from ..results import REFERENCES
 from ..tables import setting
 from .context import FigureContext
 from .layout import (NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, label, legend_right, log_axis,
@@ -146,10 +147,11 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                 ax.set_xlabel(name if ax is axes[1, j] else "")
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
-            group_txt = ", ".join(f"{AXIS_LABELS.get(others[i], ('', others[i], ''))[1]} = {_fmt(others[i], g[i])}"
-                                  for i in varying)
-            axes[0, j].set_title(mpl_text(f"{group_txt}: optimality gap" if group_txt else "optimality gap"
-                                          if ranked else "cost ratio"), fontsize=8.5)
+            group_txt = "\n".join(textwrap.wrap(", ".join(
+                f"{AXIS_LABELS.get(others[i], ('', others[i], ''))[1]} = {_fmt(others[i], g[i])}" for i in varying),
+                width=max(24, 96 // ncols)))
+            metric = "optimality gap" if ranked else "cost ratio"
+            axes[0, j].set_title(mpl_text(f"{group_txt}\n{metric}" if group_txt else metric), fontsize=7.5)
             axes[1, j].set_title("cost", fontsize=8.5)
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8,
