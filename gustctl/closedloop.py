@@ -56,7 +56,7 @@ from .controllers.proportional import ProportionalController
 from .controllers.registry import make_controller
 from .errors import ClosedLoopDiverged
 from .plant import Plant, mgk_terms
-from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors
+from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors, sample_instants
 from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state, make_trajectory,
                          rk4_run, rk4_sampled, run_meta, time_grid)
 from .trajectory import Trajectory
@@ -241,8 +241,7 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
         return _RunPlan(mode, fine, out, none, np.array([t0]), None, sensors, actuator, run_plant, run_grid)
     period = sensors.sample_period
     # Sample instants exactly t0 + k T, whatever the grid; a sample at tf commands nothing.
-    instants = t0 + period * np.arange(int(math.floor(span / period + 1e-9)) + 1)
-    instants = instants[instants < tf - 1e-9 * span]
+    instants = sample_instants(t0, tf, period)
     fine, out = _internal_grid(run_plant, run_grid, 1 if substeps is None else substeps, instants)
     pos = np.clip(np.searchsorted(fine.t, instants), 1, fine.n_steps)
     samples = np.where(np.abs(fine.t[pos - 1] - instants) <= np.abs(fine.t[pos] - instants), pos - 1, pos)

@@ -26,7 +26,8 @@ import numpy as np
 
 from .validation import check_integer, check_range
 
-__all__ = ["Sensors", "Actuator", "ActuatorLine", "DEFAULT_SAMPLE_RATE", "CONTINUOUS", "MAX_DELAY_SAMPLES"]
+__all__ = ["Sensors", "Actuator", "ActuatorLine", "sample_instants", "DEFAULT_SAMPLE_RATE", "CONTINUOUS",
+           "MAX_DELAY_SAMPLES"]
 
 #: Sample rate [Hz] of every sampled run that names none: 1 ms between samples, as a
 #: typical wind-tunnel balance and servo loop, and independent of the simulation grid.
@@ -35,6 +36,18 @@ DEFAULT_SAMPLE_RATE = 1000.0
 CONTINUOUS = "continuous"
 #: Longest actuator delay [samples] accepted.
 MAX_DELAY_SAMPLES = 10_000
+
+
+def sample_instants(t0: float, tf: float, period: float) -> np.ndarray:
+    """The sample instants ``t0 + k T`` on ``[t0, tf)`` [s], ``T = period`` [s].
+
+    The one definition shared by the closed loop (when it reads the sensors), the controllers
+    that plan per sample (``tvlqr``) and the sampled optimal-control problem (the matched bound),
+    so all three see the same instants. A sample at ``tf`` would command nothing and is left out.
+    """
+    span = tf - t0
+    instants = t0 + period * np.arange(int(np.floor(span / period + 1e-9)) + 1)
+    return instants[instants < tf - 1e-9 * span]
 
 
 @dataclass(frozen=True)

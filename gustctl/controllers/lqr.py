@@ -133,6 +133,21 @@ class LQRController(Controller):
         Ba = np.concatenate([B[:, 0], np.zeros(nw)])[:, None]
         return Aa, Ba
 
+    def _stage_cost(self, plant):
+        """The stage cost on the augmented state ``[dx, w]`` (class notes, "Regulator").
+
+        Returns ``Cz`` (the lift row on ``[dx, w]``), ``Q`` (n, n), ``R`` (float) and the cross
+        term ``N`` (n,): ``q_cl (Cz z + D u)^2 + q_theta dtheta^2 + q_theta_dot dtheta_dot^2 + r u^2``.
+        """
+        _, _, C, Dm = plant.linear_matrices()
+        D = float(Dm[0, 0])
+        nw = 1 if self.disturbance == "walk" else 2
+        Cz = np.concatenate([C[0], Dm[0, 1:1 + nw]])
+        Q = self.q_cl * np.outer(Cz, Cz)
+        Q[0, 0] += self.q_theta
+        Q[1, 1] += self.q_theta_dot
+        return Cz, Q, self.r + self.q_cl * D * D, self.q_cl * Cz * D
+
     @staticmethod
     def _zoh(Aa, Ba, T):
         n = Aa.shape[0]
@@ -147,19 +162,12 @@ class LQRController(Controller):
         T = sensors.sample_period
         if T is None:
             raise ValueError("the lqr controller is sampled: give the sensors a sample rate")
-        A, B, C, Dm = plant.linear_matrices()
-        D = float(Dm[0, 0])
-        nw = 1 if self.disturbance == "walk" else 2
-        n = 3 + nw
-        Cz = np.concatenate([C[0], Dm[0, 1:1 + nw]])          # lift row on [dx, w]
+        A, B, _, _ = plant.linear_matrices()
+        Cz, Q, R, N = self._stage_cost(plant)
+        n = Cz.size
         # Regulator on the design model (slowly decaying disturbance).
         Ad_reg, Bd_reg = self._zoh(*self._augmented(A, B, 1.0 / self.disturbance_timescale), T)
-        Q = self.q_cl * np.outer(Cz, Cz)
-        Q[0, 0] += self.q_theta
-        Q[1, 1] += self.q_theta_dot
-        R = np.array([[self.r + self.q_cl * D * D]])
-        N = self.q_cl * Cz[:, None] * D
-        K, _, poles = control.dlqr(Ad_reg, Bd_reg, Q, R, N)
+        K, _, poles = control.dlqr(Ad_reg, Bd_reg, Q, np.array([[R]]), N[:, None])
         self.gain_ = np.asarray(K, float).reshape(n)
         self.closed_loop_poles_ = np.asarray(poles)
         # Estimator on the random-walk model.
@@ -177,7 +185,7 @@ class LQRController(Controller):
         Qc[:3, :3] = np.eye(3) * self.model_noise ** 2
         Qc[n - 1, n - 1] = self.gust_intensity ** 2
         self.Q_ = _discrete_noise(Aa, Qc, T)
-        self.P0_ = np.diag([1e-8, 1e-8, 1e-8] + [1e-8] * nw)
+        self.P0_ = np.full(n, 1e-8) * np.eye(n)
         self.cl_ref_ = float(plant.cl_ref)
         self.theta_ref_ = float(plant.params.theta_ref)
         self._kf_class = KalmanFilter

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from ..sensors import sample_instants
 from ..validation import check_integer, check_range
 from .lqr import LQRController
 
@@ -122,14 +121,11 @@ class TVLQRController(LQRController):
         self.gain_infinite_ = self.gain_.copy()
         T = sensors.sample_period
         t0, tf = float(grid.t[0]), float(grid.t[-1])
-        span = tf - t0
-        # The simulator's sample instants (gustctl.closedloop): t0 + k T, those before tf.
-        times = t0 + T * np.arange(int(math.floor(span / T + 1e-9)) + 1)
-        times = times[times < tf - 1e-9 * span]
+        times = sample_instants(t0, tf, T)                     # the simulator's own instants
         self.sample_times_ = times
         self.sample_period_ = T
         periods = np.diff(np.append(times, tf))
-        A, B, C, Dm = plant.linear_matrices()
+        A, B, _, _ = plant.linear_matrices()
         Aa, Ba = self._augmented(A, B, 1.0 / self.disturbance_timescale)
         full = self._zoh(Aa, Ba, T)
         last = self._zoh(Aa, Ba, periods[-1])
@@ -137,14 +133,7 @@ class TVLQRController(LQRController):
         Bd = np.repeat(full[1][None], times.size, axis=0)
         Ad[-1], Bd[-1] = last
         n = Aa.shape[0]
-        nw = n - 3
-        D = float(Dm[0, 0])
-        Cz = np.concatenate([C[0], Dm[0, 1:1 + nw]])          # lift row on [dx, w], as lqr
-        Q = self.q_cl * np.outer(Cz, Cz)
-        Q[0, 0] += self.q_theta
-        Q[1, 1] += self.q_theta_dot
-        R = self.r + self.q_cl * D * D
-        N = self.q_cl * Cz * D
+        _, Q, R, N = self._stage_cost(plant)                   # lqr's stage cost, the same weights
         excursion = self.excursion(plant)[:n]
         # The design test starts one convective time before tf.
         start = int(np.clip(np.searchsorted(times, tf - plant.params.chord / plant.params.speed),

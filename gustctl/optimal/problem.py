@@ -42,6 +42,7 @@ import numpy as np
 
 from ..plant import Plant, in_namespace, mgk_equations, mgk_jacobian_entries
 from ..simulation import RK4Result, TimeGrid, code_hash, compile_on_first_call, rk4_run
+from ..sensors import sample_instants
 from ..validation import check_range
 
 __all__ = ["DiscreteProblem", "Terminal", "ActiveSet", "StepDerivatives", "Iterate", "evaluate", "backtrack",
@@ -127,7 +128,8 @@ def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[Time
     n_samples = int(math.ceil((tf - t0) / period - 1e-9))
     if n_samples > 200_000:
         raise ValueError(f"sample_rate {rate:g} Hz gives {n_samples} samples on the horizon; at most 200000")
-    instants = t0 + period * np.arange(n_samples)
+    instants = sample_instants(t0, tf, period)          # the closed loop's instants, exactly
+    n_samples = instants.size
     step = np.interp(t, 0.5 * (t[:-1] + t[1:]), grid.dt)
     j = np.searchsorted(instants, t)
     nearest = np.minimum(np.abs(t - instants[np.clip(j, 0, n_samples - 1)]),
