@@ -134,7 +134,7 @@ def simulate_with_controller(plant, grid, args: argparse.Namespace, meta: dict[s
     except ValueError as exc:
         raise UsageError(f"--controller: {exc}") from None
     truth = truth_from_args(plant, args)
-    if controller.open_loop or controller.name == "none":
+    if not controller.reads_sensors():
         unused = _unused_sensor_options(args)
         if unused:
             raise UsageError(f"{', '.join(unused)}: controller {controller.name!r} reads no sensors, "

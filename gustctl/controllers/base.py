@@ -136,6 +136,12 @@ class Controller:
     #: Whether the design reads the true gust (only the ``optimal`` planner does).
     uses_gust_foreknowledge: ClassVar[bool] = False
 
+    @classmethod
+    def reads_sensors(cls) -> bool:
+        """Whether the commands depend on the measurements: not for an open-loop plan, nor for
+        a law that commands nothing (``none``), so sensor settings would have no effect."""
+        return not cls.open_loop
+
     # ---- settings ------------------------------------------------------------------
     @classmethod
     def setting_names(cls) -> tuple[str, ...]:

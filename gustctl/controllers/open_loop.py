@@ -18,6 +18,10 @@ class NoControl(Controller):
     description = "no pitching: the uncontrolled wing (u = 0)"
     supports_continuous = True
 
+    @classmethod
+    def reads_sensors(cls) -> bool:
+        return False
+
     def __init__(self) -> None:
         pass
 
