@@ -96,7 +96,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     name = f"gustctl {args.command}"
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:                      # not the main thread: leave the signals alone
+        previous = None
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:
@@ -113,7 +116,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:                # a bug: one line, and the traceback on request
         return _fail(name, exc, EXIT_FAILURE, internal=True)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _terminate(signum, frame) -> None:

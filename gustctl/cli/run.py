@@ -12,17 +12,15 @@ import argparse
 import contextlib
 import math
 import os
-import signal
 import sys
 import textwrap
 from pathlib import Path
 
-from . import EXIT_FAILURE, EXIT_NUMERICAL, UsageError
+from . import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_NUMERICAL, UsageError
 from .types import integer
 
-__all__ = ["add_parser", "run", "EXIT_INTERRUPTED"]
+__all__ = ["add_parser", "run"]
 
-EXIT_INTERRUPTED = 130
 
 _EPILOG = """\
 exit status:
@@ -74,24 +72,6 @@ def _list() -> int:
     return 0
 
 
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
-@contextlib.contextmanager
-def _sigterm_interrupts():
-    """Treat SIGTERM like Ctrl-C while the study runs (save, stop the workers, exit 130)."""
-    try:
-        previous = signal.signal(signal.SIGTERM, _interrupt)
-    except ValueError:                       # not the main thread: leave signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def run(args: argparse.Namespace) -> int:
     from ..study import default_out_dir, find_study, iter_failures, run_study
 
@@ -99,27 +79,25 @@ def run(args: argparse.Namespace) -> int:
         return _list()
     if not args.study:
         raise UsageError("STUDY is required (a study file or a shipped study's name; see --list)")
+    # ValueError (a StudyError, a bad folder or scheduler, a report error) is exit 2 and SIGTERM
+    # an interrupt, as for every command (gustctl.cli.main).
+    study = find_study(args.study, max_tasks=args.max_tasks)
+    out = Path(args.out) if args.out else default_out_dir(study)
     try:
-        study = find_study(args.study, max_tasks=args.max_tasks)
-        out = Path(args.out) if args.out else default_out_dir(study)
-        with _sigterm_interrupts():
-            try:
-                result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler)
-            except KeyboardInterrupt:
-                print(f"gustctl run: interrupted; finished tasks are saved in {out}; run again to resume",
-                      file=sys.stderr)
-                return EXIT_INTERRUPTED
-            print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks "
-                  f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
-            gaps = [r["optimality_gap"] for r in result.rows if math.isfinite(r.get("optimality_gap", math.nan))]
-            if gaps:
-                print(f"gustctl run: {study.name}: optimality gap J / matched bound {min(gaps):.4g} to "
-                      f"{max(gaps):.4g} over {len(gaps)} feedback rows (>= 1 by construction); feedback "
-                      f"sampled at {study.sample_rate if study.sample_rate == 'continuous' else f'{study.sample_rate:g} Hz'}"
-                      " unless a case says otherwise")
-            _report(out, args.no_report)
-    except ValueError as exc:                # StudyError, a bad folder or scheduler, a report error
-        raise UsageError(str(exc)) from None
+        result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler)
+    except KeyboardInterrupt:
+        print(f"gustctl run: interrupted; finished tasks are saved in {out}; run again to resume",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks "
+          f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
+    gaps = [r["optimality_gap"] for r in result.rows if math.isfinite(r.get("optimality_gap", math.nan))]
+    if gaps:
+        rate = study.sample_rate if study.sample_rate == "continuous" else f"{study.sample_rate:g} Hz"
+        print(f"gustctl run: {study.name}: optimality gap J / matched bound {min(gaps):.4g} to "
+              f"{max(gaps):.4g} over {len(gaps)} feedback rows (>= 1 by construction); feedback "
+              f"sampled at {rate} unless a case says otherwise")
+    _report(out, args.no_report)
     if result.all_failed_numerically:
         for line in iter_failures(result):
             print(f"gustctl run: failed: {line}", file=sys.stderr)
