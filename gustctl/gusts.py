@@ -100,6 +100,14 @@ class GustProfile(ABC):
         sc = np.clip(s, 0.0, 1.0)
         return np.where(inside, -self.gust_ratio * speed * self.shape(sc), 0.0)
 
+    def air_velocity(self, xi: np.ndarray, chord: float, speed: float) -> np.ndarray:
+        """The frozen field ``u_z`` [m/s] at air position ``xi`` [m]: the gust front is at
+        ``xi = 0`` and the leading edge at ``xi = U t`` (what an upstream probe measures).
+
+        ``chord`` [m] is unused by a discrete profile (frozen turbulence needs it)."""
+        xi = np.asarray(xi, float)
+        return self.velocity(np.zeros_like(xi), xi / speed, speed)
+
     def velocity_rate(self, x: np.ndarray, t: np.ndarray, speed: float) -> np.ndarray:
         """``du_z/dt`` [m/s^2] at chord station ``x`` [m] and time ``t`` [s] (frozen gust)."""
         s = (speed * np.asarray(t, float) - np.asarray(x, float)) / self.width
@@ -375,6 +383,9 @@ class TurbulentGust(GustProfile):
     def velocity(self, x, t, speed):
         raise NotImplementedError("TurbulentGust.velocity needs the chord; use "
                                   "gust.field.velocity(U t - x, chord, speed) plus gust.base.velocity")
+
+    def air_velocity(self, xi, chord, speed):
+        return self.base.air_velocity(xi, chord, speed) + self.field.velocity(xi, chord, speed)
 
     def settings(self):
         field = self.field.settings()
