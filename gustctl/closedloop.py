@@ -641,7 +641,7 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     else:
         samples = plan.samples
         noise = np.stack([sensors.noise(samples.size, int(sd)) for sd in seeds], axis=1)
-        controller.reset(M)
+        controller.reset(M, seeds=seeds)
         line = actuator.line(M)
         u_computed = np.zeros((samples.size, M))
         u_applied = np.zeros((samples.size, M))

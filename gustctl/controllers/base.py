@@ -261,9 +261,22 @@ class Controller:
         self.reset()
         return self
 
-    def reset(self, n_runs: int = 1) -> None:
-        """Clear the run state for ``n_runs`` simultaneous runs (integer >= 1)."""
+    def reset(self, n_runs: int = 1, seeds=None) -> None:
+        """Clear the run state for ``n_runs`` simultaneous runs (integer >= 1).
+
+        ``seeds`` are the runs' noise seeds (a batch's, one per run); default the sensors'
+        seed for every run. They are kept as ``run_seeds_`` for a law that draws noise of its
+        own (the ``mpc`` controller's gust probe), so that run ``i`` of a batch equals the
+        single run with its seed.
+        """
         self.n_runs_ = check_integer("n_runs", n_runs, ge=1)
+        if seeds is None:
+            sensors = getattr(self, "sensors_", None)
+            seeds = [0 if sensors is None else sensors.seed] * self.n_runs_
+        seeds = [check_integer("seed", sd, ge=0) for sd in np.ravel(seeds)]
+        if len(seeds) != self.n_runs_:
+            raise ValueError(f"reset: {len(seeds)} seeds for {self.n_runs_} runs")
+        self.run_seeds_ = tuple(seeds)
         self._actuator_model = getattr(self, "actuator_", Actuator()).line(self.n_runs_)
         self.u_applied_ = np.zeros(self.n_runs_)
         self._reset(self.n_runs_)

@@ -25,6 +25,7 @@ from typing import Any
 
 from .base import Controller
 from .lqr import LQRController
+from .mpc import MPCController
 from .open_loop import NoControl, OptimalController
 from .proportional import ProportionalController
 from .tvlqr import TVLQRController
@@ -39,7 +40,7 @@ DISABLE_ENV = "GUSTCTL_DISABLE_PLUGIN_AUTOLOAD"
 #: The built-in controllers, by name.
 BUILTINS: dict[str, type[Controller]] = {
     cls.name: cls for cls in (NoControl, OptimalController, ProportionalController, LQRController,
-                             TVLQRController)
+                             TVLQRController, MPCController)
 }
 
 _NAME = re.compile(r"^[a-z][a-z0-9_.\-]*$")

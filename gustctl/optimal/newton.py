@@ -12,7 +12,7 @@ __all__ = ["newton"]
 
 def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL, max_iter: int = 50,
            rtol: float = 1e-6, extra_iter: int = 5, mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6,
-           armijo: float = 1e-4) -> OptimalResult:
+           armijo: float = 1e-4, active0: ActiveSet | None = None, evaluate_last: bool = True) -> OptimalResult:
     """Gauss-Newton SQP with Levenberg regularisation; inequalities met exactly by an active set.
 
     Why this method: the cost is a sum of squares of the stage lift errors,
@@ -55,12 +55,21 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         Initial, smallest and largest Levenberg weight.
     armijo : float
         Sufficient-decrease constant.
+    active0 : ActiveSet, optional
+        The subproblem's first active set (a warm start: e.g. the previous solve's
+        ``active_set``, shifted); default empty.
+    evaluate_last : bool
+        Whether to evaluate the iterate the last allowed step reaches (its derivatives and
+        stopping values). A real-time iteration (``max_iter=1``, a receding-horizon
+        controller) needs only the control: ``False`` skips that work, and ``stopping`` and
+        ``history`` then describe the iterate before the last step.
 
     Returns
     -------
     OptimalResult
         ``history`` entries have ``iteration``, ``J``, ``psi_norm``, ``projected_gradient``,
-        ``step``, ``mu`` and ``active_bounds``.
+        ``step``, ``mu`` and ``active_bounds``; ``active_set`` is the last subproblem's
+        active set (to warm-start a neighbouring solve).
     """
     u = np.array(u0, dtype=float)
     if problem.u_max is not None:
@@ -68,7 +77,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     x = evaluate(problem, u, tol=tol)
     history: list[dict] = []
     mu = mu0
-    active = ActiveSet.empty(problem)
+    active = ActiveSet.empty(problem) if active0 is None else active0
     done = False
     met_since = None
     message = f"iteration limit {max_iter} reached"
@@ -106,6 +115,10 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
             message = "line search found no decrease (round-off level)"
             break
         mu = max(mu / 10.0, mu_min) if step[0] == 1.0 else min(mu * 10.0, mu_max)
+        if not evaluate_last and it + 1 == max_iter:
+            return OptimalResult(u=step[1], converged=False, iterations=len(history), history=history,
+                                 message=f"iteration limit {max_iter} reached (last iterate not evaluated)",
+                                 stopping={**x.stop, "tol": tol}, active_set=active)
         x = evaluate(problem, step[1], step[2], tol=tol)
     return OptimalResult(u=x.u, converged=done, iterations=len(history) - 1, history=history,
-                         message=message, stopping={**x.stop, "tol": tol})
+                         message=message, stopping={**x.stop, "tol": tol}, active_set=active)

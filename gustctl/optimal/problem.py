@@ -379,6 +379,10 @@ class DiscreteProblem:
         Default :meth:`Terminal.fixed`.
     u_max : float, optional
         Actuator bound ``|u| <= u_max`` [rad/s^2]; default none.
+    x0 : array of 3 floats, optional
+        Initial state ``[theta, theta_dot, q]`` [rad, rad/s, -] at ``grid.t[0]``; default
+        the reference ``plant.reference_state`` (Eq. 24). A receding-horizon controller starts
+        each solve from its state estimate.
     """
 
     #: ``E``: the constrained components of the state (theta, theta_dot) (paper Sec. III).
@@ -386,7 +390,7 @@ class DiscreteProblem:
 
     def __init__(self, plant: Plant, grid: TimeGrid, *, u_interpolation: str = "linear",
                  sample: np.ndarray | None = None, terminal: Terminal | None = None,
-                 u_max: float | None = None) -> None:
+                 u_max: float | None = None, x0: np.ndarray | None = None) -> None:
         if u_interpolation not in ("linear", "previous"):
             raise ValueError(f"u_interpolation must be 'linear' or 'previous', got {u_interpolation!r}")
         self.plant = plant
@@ -394,7 +398,7 @@ class DiscreteProblem:
         self.u_interpolation = u_interpolation
         self.terminal = Terminal.fixed() if terminal is None else terminal
         self.u_max = None if u_max is None else check_range("u_max", u_max, gt=0)
-        self.x0 = plant.reference_state
+        self.x0 = plant.reference_state if x0 is None else np.array(x0, dtype=float).reshape(3)
         self.target = plant.terminal_target
         n = self.n = grid.n_steps
         self.dt = np.asarray(grid.dt, dtype=float)

@@ -42,6 +42,8 @@ class OptimalResult:
         Solver name (a callable's ``__name__``).
     wall_s : float
         Wall-clock time of the solve [s].
+    active_set : ActiveSet or None
+        The last subproblem's active set, for warm starts (``newton`` only).
     """
 
     u: np.ndarray
@@ -53,6 +55,7 @@ class OptimalResult:
     trajectory: Trajectory | None = None
     method: str = ""
     wall_s: float = math.nan
+    active_set: Any = None
 
     @property
     def cost(self) -> float:
