@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     args = ap.parse_args(argv)
     period = 1.0 / args.rate
-    cases = [(1.25, 3.0, 2.0, 0.0, 0.0), (0.75, 5.0, 1.0, 0.0, 0.0), (1.25, 3.0, 2.0, 0.01, 0.05)]
+    cases = [(1.25, 3.0, 2.0, 0.0, 0.0), (0.75, 5.0, 1.0, 0.0, 0.0), (1.25, 3.0, 2.0, 0.01, 0.004)]
     print(f"MPC at {args.rate:g} Hz (period {period * 1e3:.2f} ms), preview 1.5 chords, horizon to the end; "
           f"medians of {args.repeat} runs")
     ok = True

@@ -63,8 +63,8 @@ class MPCController(Controller):
     preview : float
         Distance of the gust probe ahead of the leading edge [chords], >= 0. Default 1.
     horizon : float or "to_end"
-        Prediction horizon [chords of travel, ``U H / c``], > 0, or ``"to_end"`` (to ``t_f``,
-        default).
+        Prediction horizon [chords], > 0 (the distance flown in it, ``U H / c``), or ``"to_end"``
+        (up to ``t_f``: the default).
     probe_noise : float
         Standard deviation of the probe's readings [m/s], >= 0. Default 0. Run ``i`` draws it
         from ``numpy.random.default_rng([seed_i, 0x9E0B])`` (its noise seed, ``run_seeds_``).
@@ -74,9 +74,9 @@ class MPCController(Controller):
     terminal : {"fixed", "free"}
         Terminal condition enforced once the horizon reaches ``t_f``. Default ``"fixed"``.
     terminal_tol : float
-        With ``terminal="fixed"`` and a value > 0: the tolerance box
-        ``|theta(t_f) - theta_ref| <= terminal_tol`` [rad] instead (``theta_dot(t_f)`` free), >= 0.
-        Default 0.
+        Tolerance on the end pitch [rad], >= 0. Above zero, with ``terminal="fixed"``, the box
+        ``|theta(t_f) - theta_ref| <= terminal_tol`` replaces the fixed end (``theta_dot(t_f)``
+        free). Default 0.
     max_iter : int
         Gauss-Newton iterations per sample after the first, >= 1. Default 1.
     max_iter_first : int
