@@ -31,12 +31,34 @@ def _build_plant(p: dict[str, Any]):
                       preset_name=p["preset"], overrides=p["overrides"])
 
 
+def _build_truth(plant, grid, p: dict[str, Any]):
+    """The plant that flies and its grid: the truth of ``p["truth"]`` (the design plant's gust
+    and grid nodes, other model parameters; :mod:`.plan` module notes), or the design plant."""
+    from ..plant import Plant
+    from ..simulation import TimeGrid
+
+    changes = p.get("truth") or {}
+    if not changes:
+        return plant, grid
+    truth = Plant(plant.params.replace(**changes), plant.gust)
+    return truth, TimeGrid.from_nodes(truth, grid.t)
+
+
+def _truth_meta(plant, truth) -> dict[str, Any]:
+    from ..closedloop import truth_overrides
+
+    return {} if truth is plant else {"truth": {"overrides": truth_overrides(plant, truth),
+                                                "params": truth.params.to_dict()}}
+
+
 def _compute(kind: str, payload: dict[str, Any]):
     from ..simulation import simulate, time_grid
 
     plant = _build_plant(payload)
     grid = time_grid(plant, payload["steps"])
     meta = {"task": {"kind": kind, **{k: v for k, v in payload.items() if not k.startswith("_")}}}
+    # The optimum J* is the design model's; every other task flies the truth (if any).
+    truth, truth_grid = (plant, grid) if kind == "optimal" else _build_truth(plant, grid, payload)
     if kind == "optimal":
         from ..optimal import solve_optimal
 
@@ -51,7 +73,8 @@ def _compute(kind: str, payload: dict[str, Any]):
                                "converged": res.converged, "wall_s": res.wall_s, "stopping": res.stopping}
         return traj
     if kind == "none":
-        return simulate(plant, grid=grid, meta={**meta, "controller": {"name": "none"}})
+        return simulate(truth, grid=truth_grid, meta={**meta, "controller": {"name": "none"},
+                                                      **_truth_meta(plant, truth)})
     if kind == "controller":
         from ..closedloop import simulate_closed_loop
         from ..controllers.registry import make_controller
@@ -62,17 +85,18 @@ def _compute(kind: str, payload: dict[str, Any]):
         sensors = Sensors(noise_cl=s["noise_cl"], noise_theta=s["noise_theta"],
                           noise_theta_dot=s["noise_theta_dot"], sample_rate=s["sample_rate"], seed=s["seed"])
         actuator = Actuator(u_max=a["u_max"], delay_samples=a["delay_samples"])
-        return simulate_closed_loop(plant, ctrl, grid, sensors=sensors, actuator=actuator, meta=meta)
+        return simulate_closed_loop(plant, ctrl, grid, sensors=sensors, actuator=actuator, meta=meta,
+                                    truth=None if truth is plant else truth)
     if kind == "bound":
         from ..optimal import Terminal
 
         d_theta, omega = payload["target"]
-        traj = _solve(plant, grid, payload, Terminal.target(d_theta, omega), "matched bound",
-                      _start(payload.get("_u0"), plant, grid, payload))
-        traj.meta.update(meta)
+        traj = _solve(truth, truth_grid, payload, Terminal.target(d_theta, omega), "matched bound",
+                      _start(payload.get("_u0"), truth, truth_grid, payload))
+        traj.meta.update({**meta, **_truth_meta(plant, truth)})
         return traj
     if kind == "frontier":
-        return _frontier(plant, grid, payload, meta)
+        return _frontier(truth, truth_grid, payload, {**meta, **_truth_meta(plant, truth)})
     raise ValueError(f"unknown task kind {kind!r}")
 
 

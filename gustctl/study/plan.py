@@ -1,10 +1,14 @@
 """Planning a study: the tasks to compute and the rows to score.
 
-Every physical case (gust ratio, width, pitch axis, profile) needs its optimum
-(``J*``, computed once and shared by every controller scored against it) and its
-uncontrolled run (``J0``); every (case, controller, hardware, seed) needs one
-closed-loop run; every (case, sample rate, u_max) with feedback runs needs its
-frontier. Each task's result is a pure function of its task: the serial, process
+Every physical case (gust ratio, width, pitch axis, profile realisation) needs its
+optimum (``J*``, computed once on the design model and shared by every controller and
+truth scored against it); every plant that flies (the case's design model, or a
+``truth`` of it) its uncontrolled run (``J0``); every (case, truth, controller, hardware,
+seed) one closed-loop run; every (case, truth, sample rate, u_max) with feedback runs
+its frontier. A truth plant (``docs/problem.md``, "Hardware and model mismatch") is the
+design plant's gust and time window with the payload's ``truth`` parameters; the
+controller is designed on the design model, and the run, the uncontrolled run, the
+matched bound and the frontier integrate the truth. Each task's result is a pure function of its task: the serial, process
 pool and Dask runs give identical numbers.
 
 The yardsticks, and the problem each solves (``docs/problem.md``, "The optimal-control
@@ -18,8 +22,8 @@ problem" and "The family of problems a bound needs"):
     for the run's sample rate (``u`` held over each sample) and ``u_max``, ``eps_theta``
     from 0 to the free end's error (:data:`FRONTIER_POINTS` points, log-spaced).
 ``bound``
-    The matched bound of one run: the same sample rate and ``u_max``, and as terminal
-    target the state the run ended in. The run's own command is feasible for it, so a
+    The matched bound of one run, on the plant the run flew (its truth): the same sample
+    rate and ``u_max``, and as terminal target the state the run ended in. The run's own command is feasible for it, so a
     noise-free or noisy run never has a lower ``J`` (``optimality_gap >= 1``). Its task
     is made from the finished run (:func:`bound_task`), so it runs in a second phase:
     its key hashes the end state, and a re-run whose run is cached finds its bound cached
@@ -46,7 +50,7 @@ __all__ = ["Task", "ScoreRow", "plan_tasks", "bound_task", "CACHE_SCHEMA", "TASK
 
 #: Part of every task key: bump it whenever a change to the numerics (grid, integrator,
 #: solvers, controllers) changes what a task computes, so that old caches are not reused.
-CACHE_SCHEMA = 4
+CACHE_SCHEMA = 5
 
 #: Task kinds, in the order they are run: optimum solves first (the slowest); ``bound``
 #: tasks are made from finished runs (:func:`bound_task`) and run after them.
@@ -97,10 +101,16 @@ class ScoreRow:
         return self.controller in ("none", "optimal")
 
 
-def _plant_payload(study: Study, case: StudyCase) -> dict[str, Any]:
+def _design_payload(study: Study, case: StudyCase) -> dict[str, Any]:
+    """What fixes the design plant and its grid (the gust as realised for the case's seed)."""
     return {"preset": study.preset, "overrides": study.overrides, "steps": study.steps,
             "gust_ratio": case.gust_ratio, "gust_width_chords": case.gust_width,
-            "pitch_axis_chords": case.pitch_axis, "gust": case.gust}
+            "pitch_axis_chords": case.pitch_axis, "gust": case.realised_gust}
+
+
+def _plant_payload(study: Study, case: StudyCase) -> dict[str, Any]:
+    """The design plant and the truth that flies (``{}``: the design model itself)."""
+    return {**_design_payload(study, case), "truth": case.truth_overrides}
 
 
 def _sensor_payload(case: StudyCase) -> dict[str, Any]:
@@ -113,7 +123,7 @@ def _actuator_payload(case: StudyCase) -> dict[str, Any]:
 
 
 def _plant_of(payload: dict[str, Any]) -> dict[str, Any]:
-    keys = ("preset", "overrides", "steps", "gust_ratio", "gust_width_chords", "pitch_axis_chords", "gust")
+    keys = ("preset", "overrides", "steps", "gust_ratio", "gust_width_chords", "pitch_axis_chords", "gust", "truth")
     return {k: payload[k] for k in keys}
 
 
@@ -144,7 +154,8 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
     tasks : list of Task
         Unique tasks, in :data:`TASK_KINDS` order.
     rows : list of ScoreRow
-        One per (case, controller, hardware, seed), the references once per case and group.
+        One per (case, controller, hardware, seed), the references once per case, truth, gust
+        realisation and group.
         Bound tasks are not among them: they are made from the finished runs (:func:`bound_task`).
     """
     tasks: dict[str, Task] = {}
@@ -159,8 +170,8 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
     for case in study.cases:
         if case.plant_key not in plants:
             plant = _plant_payload(study, case)
-            plants[case.plant_key] = (plant, add(Task("optimal", {**plant, "optimal": study.optimal})),
-                                      add(Task("none", plant)))
+            k_design = add(Task("optimal", {**_design_payload(study, case), "optimal": study.optimal}))
+            plants[case.plant_key] = (plant, k_design, add(Task("none", plant)))
         plant, k_opt, k_none = plants[case.plant_key]
         if (case.group, case.plant_key) not in references_listed:
             references_listed.add((case.group, case.plant_key))

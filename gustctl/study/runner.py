@@ -34,7 +34,7 @@ from .executors import EXECUTORS, check_scheduler_address
 from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
 from .scoring import METRICS, BoundBelowRun, aggregate, score
-from .spec import Study, hardware_label
+from .spec import TRUTH_PREFIX, Study, hardware_label
 
 __all__ = ["StudyResult", "run_study", "default_out_dir", "iter_failures"]
 
@@ -186,7 +186,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     name = counts["executor"] if counts["computed"] else ("serial" if executor == "local" and jobs == 1
                                                            else executor)
 
-    table, failures = _score_rows(rows, trajectories, errors, bounds)
+    table, failures = _score_rows(rows, trajectories, errors, bounds, study)
     result = StudyResult(out, table, failures, computed=counts["computed"],
                          cached=len(all_tasks) - counts["computed"], wall_s=time.perf_counter() - t_start,
                          recomputed=recomputed)
@@ -195,13 +195,20 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
                         "wall_s": result.wall_s}, metrics={k: {"description": d, "unit": u}
                                                            for k, (d, u) in METRICS.items()},
                         rows=result.rows, failures=result.failures,
-                        frontiers=_frontiers(rows, trajectories))
+                        frontiers=_frontiers(rows, trajectories, study),
+                        truth=[TRUTH_PREFIX + n for n in study.truth_parameters])
     store.remove_stale(out, {t.key for t in all_tasks})
     result.wall_s = time.perf_counter() - t_start
     return result
 
 
-def _identity(row: ScoreRow) -> dict[str, Any]:
+def _identity(row: ScoreRow, study: Study) -> dict[str, Any]:
+    """What tells a row apart from the others (everything but the seed): its columns before the scores.
+
+    The ``truth_NAME`` columns hold the value each truth parameter of the study flew with in
+    this row's case (the design value where the case does not mismatch it); ``truth`` the
+    case's mismatch, ``{name: value}``.
+    """
     case = row.case
     ref = row.is_reference        # the paper's optimum and the uncontrolled wing: no sensors, no actuator
     rate = "continuous" if ref else case.sample_rate
@@ -210,6 +217,7 @@ def _identity(row: ScoreRow) -> dict[str, Any]:
     noises = (0.0, 0.0, 0.0) if ref else (case.noise_cl, case.noise_theta, case.noise_theta_dot)
     return {"group": case.group, "case": case.case_id, "gust_ratio": case.gust_ratio,
             "gust_width": case.gust_width, "pitch_axis": case.pitch_axis, "gust": case.gust,
+            **study.truth_columns(case), "truth": case.truth_overrides,
             "noise_cl": noises[0], "noise_theta": noises[1], "noise_theta_dot": noises[2],
             "sample_rate": rate, "u_max": u_max, "delay_samples": delay,
             "hardware": hardware_label(rate, u_max, delay, *noises),
@@ -217,7 +225,7 @@ def _identity(row: ScoreRow) -> dict[str, Any]:
 
 
 def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], errors: dict[str, dict[str, Any]],
-                bounds: dict[str, str]):
+                bounds: dict[str, str], study: Study):
     """Score every row from this run's trajectories; aggregate seeds.
 
     A run below its own matched bound (:class:`~gustctl.study.scoring.BoundBelowRun`) is
@@ -235,7 +243,7 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
                              "numerical": err["numerical"], "task": err["task"]})
 
     for row in rows:
-        ident = _identity(row)
+        ident = _identity(row, study)
         k_bound = None if row.is_reference else bounds.get(row.task)
         roles = {row.task: "run", row.optimum: "optimum", row.baseline: "uncontrolled run"}
         if k_bound is not None:
@@ -252,32 +260,43 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
             fail(ident, row, "bound check", {"error": f"BoundBelowRun: {exc}", "numerical": True,
                                              "task": k_bound})
             continue
-        groups.setdefault(tuple(ident.items()), []).append(
+        groups.setdefault(_freeze(ident), []).append(
             {**sc, "seed": row.case.seed, "trajectory": row.task, "optimum": row.optimum,
              "baseline": row.baseline, "bound": k_bound, "frontier": row.frontier})
     table = []
     for key, scs in groups.items():
         bound_keys = [s["bound"] for s in scs]
-        table.append({**dict(key), **aggregate(scs), "seeds": [s["seed"] for s in scs],
+        ident = _thaw(key)
+        table.append({**ident, **aggregate(scs), "seeds": [s["seed"] for s in scs],
                       "trajectories": [s["trajectory"] for s in scs], "optimum": scs[0]["optimum"],
                       "baseline": scs[0]["baseline"],
                       "bounds": bound_keys if any(b is not None for b in bound_keys) else [],
                       "frontier": scs[0]["frontier"],
                       # continuous mode: the piecewise-linear optimum bounds a run only up to the
                       # discretisation error (plan module notes); null for the references
-                      "bound_exact": None if scs[0]["bound"] is None else dict(key)["sample_rate"] != "continuous",
+                      "bound_exact": None if scs[0]["bound"] is None else ident["sample_rate"] != "continuous",
                       "status": "ok"})
     return table, failures
 
 
-def _frontiers(rows: list[ScoreRow], trajectories: dict[str, Trajectory]) -> list[dict[str, Any]]:
-    """One frontier per case and hardware label of the feedback rows (module :mod:`.plan`)."""
+def _freeze(ident: dict[str, Any]) -> tuple:
+    """A row's identity as a dict key (its ``truth`` mapping as sorted pairs)."""
+    return tuple((k, tuple(sorted(v.items())) if isinstance(v, dict) else v) for k, v in ident.items())
+
+
+def _thaw(key: tuple) -> dict[str, Any]:
+    return {k: dict(v) if k == "truth" else v for k, v in key}
+
+
+def _frontiers(rows: list[ScoreRow], trajectories: dict[str, Trajectory], study: Study) -> list[dict[str, Any]]:
+    """One frontier per case and hardware label of the feedback rows (module :mod:`.plan`); for a
+    turbulent gust drawn from the seeds, the first seed's realisation."""
     out: list[dict[str, Any]] = []
     seen: set[tuple] = set()
     for row in rows:
         if row.frontier is None or row.frontier not in trajectories:
             continue
-        ident = _identity(row)
+        ident = _identity(row, study)
         if (ident["case"], ident["hardware"]) in seen:
             continue
         seen.add((ident["case"], ident["hardware"]))
@@ -292,7 +311,7 @@ def _frontiers(rows: list[ScoreRow], trajectories: dict[str, Trajectory]) -> lis
 def _study_record(study: Study) -> dict[str, Any]:
     return {"name": study.name, "description": study.description, "preset": study.preset,
             "overrides": study.overrides, "steps": study.steps, "optimal": study.optimal,
-            "sample_rate": study.sample_rate,
+            "sample_rate": study.sample_rate, "truth_parameters": list(study.truth_parameters),
             "figures": list(study.figures), "source": study.raw,
             "controllers": [{"label": c.label, "name": c.name, "settings": c.settings,
                              "sweep": c.sweep, "group": c.group} for c in study.controllers]}

@@ -34,7 +34,9 @@ A study is a TOML file (see ``studies/*.toml``)::
     sample_rate = [500.0, 1000.0]       # Hz or "continuous"; default the study's sample_rate
     u_max = [2.0]                       # actuator bound |u| <= u_max [rad/s^2]; omitted: unbounded
     delay_samples = 0                   # actuator delay [samples]
-    seeds = [0]                         # noise seeds (several: mean and spread are reported)
+    seeds = [0]                         # noise seeds (several: mean and spread are reported); also the
+                                        # realisation of a turbulent gust given without seed=
+    truth = { tau1 = [0.30, 0.38] }     # optional: the wing that flies differs from the design model
     controllers = ["P"]                 # labels or names to run here (default: all)
 
     [report]
@@ -42,8 +44,30 @@ A study is a TOML file (see ``studies/*.toml``)::
                "frontier", "versus:u_max"]
 
 ``noise_cl``, ``sample_rate``, ``u_max`` and ``delay_samples`` take a scalar or a list; every
-list expands (a Cartesian product with the gust grid and the seeds). Figure names
-``"versus:AXIS"`` plot the scores against one of :data:`VERSUS_AXES`.
+list expands (a Cartesian product with the gust grid and the seeds).
+
+**Model mismatch** (``truth``, ``docs/problem.md``, "Hardware and model mismatch"). Every
+controller is designed on the case's model (the preset with ``[overrides]`` and the case's pitch
+axis); ``truth`` names the model parameters in which the wing that flies differs from it, any of
+:data:`TRUTH_PARAMETERS` (SI units, radians; the task, ``cl_ref`` and ``theta_ref``, stays the
+design's), each a scalar or a list (lists expand as a Cartesian product with the rest of the
+grid). The truth keeps the design model's gust and time window. The controller runs, the
+uncontrolled baseline ``none``, the matched bounds and the frontier are all computed on the
+truth plant (the wing that flies: the bound is the best any controller could do on it, so
+``optimality_gap >= 1`` still holds); ``J*`` of ``cost_ratio_paper`` and the ``optimal`` row
+stay the design model's optimum. The case id and labels carry the truth values
+(``truth tau1=0.3``), and the results have one column ``truth_NAME`` per parameter that any case
+of the study mismatches (the design value where a case does not).
+
+**Turbulence realisations.** A turbulent gust (``von-karman:...``, ``dryden:...``) written
+without ``seed=`` takes the case's seed: ``seeds = [0, 1, 2, 3]`` draws four realisations, each
+with its own plant, optimum, baseline and bounds, and a row reports the mean and spread over
+them (as over noise seeds, with which they are drawn together). With an explicit ``seed=`` the
+realisation is fixed and the seeds vary only the sensor noise.
+
+**Figures.** ``"versus:AXIS"`` plots the scores against one of :data:`VERSUS_AXES`, against a
+truth parameter ``truth_NAME`` (NAME in :data:`TRUTH_PARAMETERS`), or against a controller
+setting that a ``[[controllers]]`` entry sweeps (``versus:gain``).
 
 Validation happens on load and raises :class:`StudyError`, whose message names
 the file, the key and what was expected.
@@ -54,15 +78,17 @@ from __future__ import annotations
 import itertools
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
+from ..params import MGKParams
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE
 
 __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
-           "VERSUS_AXES", "MAX_TASKS", "hardware_label"]
+           "VERSUS_AXES", "MAX_TASKS", "hardware_label", "TRUTH_PARAMETERS", "TRUTH_PREFIX", "truth_text",
+           "realised_gust"]
 
 #: Figure kinds a study may ask its report for (besides ``"versus:AXIS"``, AXIS in :data:`VERSUS_AXES`).
 FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift",
@@ -70,9 +96,18 @@ FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain
 #: Row fields a ``"versus:AXIS"`` figure may plot the scores against.
 VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rate", "u_max", "delay_samples")
 
+#: The task of the problem (the reference the lift is held at): a truth plant keeps the design's
+#: (``gustctl.closedloop`` refuses a truth that changes them).
+_TASK_PARAMETERS = ("cl_ref", "theta_ref")
+#: Model parameters a case's ``truth`` may change: the fields of :class:`gustctl.params.MGKParams`
+#: that are physics, not the task.
+TRUTH_PARAMETERS = tuple(f.name for f in fields(MGKParams) if f.name not in ("provenance", *_TASK_PARAMETERS))
+#: Prefix of the results' column (and of the ``versus:`` axis) of a truth parameter: ``truth_tau1``.
+TRUTH_PREFIX = "truth_"
+
 _TOP_KEYS = {"name", "description", "preset", "steps", "sample_rate", "overrides", "optimal", "controllers", "cases", "report"}
 _CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise_cl", "noise_theta",
-              "noise_theta_dot", "sample_rate", "u_max", "delay_samples", "seeds", "controllers"}
+              "noise_theta_dot", "sample_rate", "u_max", "delay_samples", "seeds", "controllers", "truth"}
 _OPTIMAL_KEYS = {"method", "tol", "max_iter"}
 #: Keys that were renamed: old name -> new name (the old one is refused, naming the new one).
 _RENAMED_CASE_KEYS = {"noise": "noise_cl"}
@@ -124,6 +159,10 @@ class StudyCase:
     Widths and pitch axes in chords; ``noise_cl`` is the standard deviation of the
     C_L sensor noise; ``sample_rate`` in Hz or ``"continuous"``; ``u_max`` the actuator
     bound [rad/s^2] or ``None``; ``delay_samples`` the actuator delay [samples].
+    ``gust`` is the profile as the study wrote it; ``realisation`` the spec the plant is built
+    from (a turbulent gust without ``seed=`` with the case's seed added; empty: ``gust``
+    itself). ``truth`` holds the model parameters in which the wing that flies differs from
+    the design model, ``(name, value)`` pairs sorted by name (SI units, radians).
     """
 
     group: str
@@ -139,22 +178,61 @@ class StudyCase:
     controllers: tuple[str, ...]
     u_max: float | None = None
     delay_samples: int = 0
+    realisation: str = ""
+    truth: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def realised_gust(self) -> str:
+        """The gust spec the plant is built from (:func:`realised_gust`)."""
+        return self.realisation or self.gust
+
+    @property
+    def design_key(self) -> tuple:
+        """What determines the design plant (and so the optimum ``J*``)."""
+        return (self.gust_ratio, self.gust_width, self.pitch_axis, self.realised_gust)
 
     @property
     def plant_key(self) -> tuple:
-        """What determines the plant (and so the optimum and the uncontrolled run)."""
-        return (self.gust_ratio, self.gust_width, self.pitch_axis, self.gust)
+        """What determines the plant that flies (the design's, or its truth): the uncontrolled run."""
+        return (*self.design_key, self.truth)
+
+    @property
+    def truth_overrides(self) -> dict[str, float]:
+        """``{name: value}`` of the truth parameters (empty: the truth is the design model)."""
+        return dict(self.truth)
 
     @property
     def case_id(self) -> str:
-        """A readable id of the physical case (without sensors)."""
-        return f"GR{self.gust_ratio:g}_W{self.gust_width:g}c_xC{self.pitch_axis:g}c_{self.gust}"
+        """A readable id of the physical case (without sensors); ``_truth_tau1=0.3`` for a truth."""
+        base = f"GR{self.gust_ratio:g}_W{self.gust_width:g}c_xC{self.pitch_axis:g}c_{self.gust}"
+        return base + ("_" + truth_text(self.truth).replace(" ", "_").replace(",_", ",") if self.truth else "")
 
     @property
     def hardware(self) -> str:
         """The sensors and actuator (without the seed) as a short label (:func:`hardware_label`)."""
         return hardware_label(self.sample_rate, self.u_max, self.delay_samples, self.noise_cl,
                               self.noise_theta, self.noise_theta_dot)
+
+
+def truth_text(truth: dict[str, float] | tuple[tuple[str, float], ...]) -> str:
+    """``"truth tau1=0.3, tau2=0.14"`` (empty for no mismatch), for labels and titles."""
+    items = sorted(dict(truth).items())
+    return "truth " + ", ".join(f"{k}={v:g}" for k, v in items) if items else ""
+
+
+def realised_gust(gust: str, seed: int) -> str:
+    """The spec of the realisation a case flies: a turbulent gust without ``seed=`` takes ``seed``.
+
+    ``"von-karman:intensity=0.1"`` with seed 3 is ``"von-karman:intensity=0.1,seed=3"``; a spec
+    with its own ``seed=``, or a discrete profile, is returned as given.
+    """
+    from ..gusts import TURBULENCE, parse_gust_spec
+
+    name, options = parse_gust_spec(gust)
+    if name not in TURBULENCE or "seed" in options:
+        return gust
+    spec = gust.strip().rstrip(",")
+    return f"{spec}{',' if ':' in spec and not spec.endswith(':') else ('' if spec.endswith(':') else ':')}seed={seed}"
 
 
 def hardware_label(sample_rate: float | str, u_max: float | None, delay_samples: int = 0,
@@ -200,6 +278,9 @@ class Study:
     sample_rate : float or "continuous"
         The study's default sample rate [Hz] (top-level ``sample_rate``; 1000 Hz if not given).
     figures : tuple of str
+    truth_parameters : tuple of str
+        The model parameters any case's ``truth`` mismatches, in :data:`TRUTH_PARAMETERS` order
+        (the results' ``truth_NAME`` columns).
     raw : dict
         The parsed TOML, for provenance.
     text : str or None
@@ -220,6 +301,21 @@ class Study:
     text: str | None = None
     task_bound: int = 0
     sample_rate: float | str = DEFAULT_SAMPLE_RATE
+    truth_parameters: tuple[str, ...] = ()
+
+    def design_params(self, case: StudyCase) -> MGKParams:
+        """The design model of a case: the preset with the overrides and the case's pitch axis."""
+        from ..params import preset
+
+        return preset(self.preset, **{**self.overrides, "pitch_axis": case.pitch_axis})
+
+    def truth_columns(self, case: StudyCase) -> dict[str, float]:
+        """``{"truth_NAME": value}`` for every parameter of :attr:`truth_parameters`: the value the
+        case's truth flies with, the design value where the case does not mismatch it."""
+        if not self.truth_parameters:
+            return {}
+        design, truth = self.design_params(case), case.truth_overrides
+        return {TRUTH_PREFIX + n: float(truth.get(n, getattr(design, n))) for n in self.truth_parameters}
 
     def controller(self, label: str) -> ControllerEntry:
         """The controller with this label."""
@@ -298,6 +394,20 @@ def _sample_rates(ck: _Checker, key: str, v: Any) -> list[float | str]:
         else:
             out.append(float(x))
     return out
+
+
+def _truths(ck: _Checker, key: str, v: Any) -> list[tuple[tuple[str, float], ...]]:
+    """The truth plants of a ``truth`` table: one ``((name, value), ...)`` per point of the
+    Cartesian product of its lists (``[()]``: no mismatch)."""
+    table = ck.table(key, v)
+    for name in table:
+        if name not in TRUTH_PARAMETERS:
+            why = " (the task, not the physics: a truth keeps the design's)" if name in _TASK_PARAMETERS else ""
+            raise StudyError(f"{ck.source}: {key}.{name}: not a model parameter a truth may change{why}; "
+                             f"expected one of {', '.join(TRUTH_PARAMETERS)}")
+    names = sorted(table)
+    values = [ck.number_list(f"{key}.{n}", table[n]) for n in names]
+    return [tuple(zip(names, combo)) for combo in itertools.product(*values)]
 
 
 def load_study(path: str | Path | Traversable, *, max_tasks: int | None = MAX_TASKS) -> Study:
@@ -477,6 +587,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         if not seeds_raw:
             ck.fail(f"{key}.seeds", "a non-empty list of integers >= 0", seeds_raw)
         seeds = [ck.integer(f"{key}.seeds[{j}]", s) for j, s in enumerate(seeds_raw)]
+        truths = _truths(ck, f"{key}.truth", grp.get("truth", {}))
         chosen = grp.get("controllers")
         if chosen is None:
             run_labels = tuple(labels)
@@ -496,33 +607,52 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 except ValueError as exc:
                     raise StudyError(f"{source}: {key}.pitch_axes: {exc}") from None
                 checked_axes.add(xc)
+            design = preset(preset_name, **{**overrides, "pitch_axis": xc})
+            for pname, value in sorted({item for truth in truths for item in truth}):
+                try:
+                    design.replace(**{pname: value})
+                except ValueError as exc:
+                    raise StudyError(f"{source}: {key}.truth.{pname}: {exc}") from None
         # Each plant: its optimum and uncontrolled run, plus one run per controller, sensor set-up and seed.
-        n_plants = len(grs) * len(widths) * len(axes) * len(gusts)
+        n_plants = len(grs) * len(widths) * len(axes) * len(gusts) * len(truths) * (
+            len(seeds) if any(realised_gust(gname, 0) != gname for gname in gusts) else 1)
         # A run and its matched bound per controller, hardware, noise and seed; a frontier per hardware.
         task_bound += n_plants * (2 + (len(hardware) * (len(noises) * len(seeds) * 2 * len(run_labels) + 1)
                                          if run_labels else 0))
         grids.append((glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware,
-                      run_labels))
+                      run_labels, truths))
     if max_tasks is not None and task_bound > max_tasks:
         raise StudyError(f"{source}: cases: the study has up to {task_bound} tasks, above the limit of "
                          f"{max_tasks}; shrink the grid or raise the limit (gustctl run --max-tasks N)")
-    for glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels in grids:
-        for gr, w, xc, gname, (rate, u_max, delay), noise, seed in itertools.product(
-                grs, widths, axes, gusts, hardware, noises, seeds):
+    mismatched: set[str] = set()
+    for glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels, truths in grids:
+        for gr, w, xc, gname, truth, (rate, u_max, delay), noise, seed in itertools.product(
+                grs, widths, axes, gusts, truths, hardware, noises, seeds):
+            real = realised_gust(gname, seed)
+            mismatched.update(n for n, _ in truth)
             cases.append(StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
                                    noise_cl=noise, noise_theta=n_theta, noise_theta_dot=n_theta_dot,
                                    sample_rate=rate, seed=seed, controllers=run_labels, u_max=u_max,
-                                   delay_samples=delay))
+                                   delay_samples=delay, realisation="" if real == gname else real, truth=truth))
 
     rep = dict(ck.table("report", raw.get("report", {})))
     ck.unknown("report", rep, {"figures"})
     figures = ck.string_list("report.figures", rep.get("figures", ["lift"])) if "figures" in rep else ["lift"]
+    swept = sorted({k for c in controllers for k in c.sweep})
     for j, fig in enumerate(figures):
         if fig.startswith("versus:"):
-            if fig[len("versus:"):] not in VERSUS_AXES:
-                ck.fail(f"report.figures[{j}]", f"versus:AXIS with AXIS one of {', '.join(VERSUS_AXES)}", fig)
+            axis = fig[len("versus:"):]
+            if axis.startswith(TRUTH_PREFIX):
+                if axis[len(TRUTH_PREFIX):] not in TRUTH_PARAMETERS:
+                    ck.fail(f"report.figures[{j}]", "versus:truth_NAME with NAME one of "
+                            f"{', '.join(TRUTH_PARAMETERS)}", fig)
+            elif axis not in VERSUS_AXES and axis not in swept:
+                ck.fail(f"report.figures[{j}]", f"versus:AXIS with AXIS one of {', '.join(VERSUS_AXES)}, "
+                        "truth_NAME (a truth parameter) or a swept controller setting "
+                        f"({', '.join(swept) or 'none in this study'})", fig)
         elif fig not in FIGURES:
             ck.fail(f"report.figures[{j}]", f"one of {', '.join(FIGURES)} or versus:AXIS", fig)
     return Study(name=name, description=description, path=path, preset=preset_name,
                  overrides=overrides, steps=steps, sample_rate=default_rate, optimal=optimal, controllers=tuple(controllers),
-                 cases=tuple(cases), figures=tuple(figures), raw=raw, text=text, task_bound=task_bound)
+                 cases=tuple(cases), figures=tuple(figures), raw=raw, text=text, task_bound=task_bound,
+                 truth_parameters=tuple(n for n in TRUTH_PARAMETERS if n in mismatched))

@@ -11,7 +11,13 @@ One study run writes one folder::
 ``results.json`` holds ``format``, ``study``, ``run``, ``metrics``, ``rows``,
 ``failures`` and ``frontiers``. Each row (also a line of ``results.csv``) names
 
-* the case: ``group``, ``case``, ``gust_ratio``, ``gust_width`` [c], ``pitch_axis`` [c], ``gust``;
+* the case: ``group``, ``case``, ``gust_ratio``, ``gust_width`` [c], ``pitch_axis`` [c], ``gust``
+  (the profile as the study wrote it: a turbulent gust whose realisation the seeds draw has no
+  ``seed=`` here);
+* the wing that flies: one column ``truth_NAME`` per model parameter that any case of the study
+  mismatches (``study.truth_parameters``; SI units, radians), holding the value this row's
+  truth flew with (the design value where its case does not mismatch it), and in
+  ``results.json`` also ``truth``, ``{name: value}`` of the case's mismatch (``{}``: none);
 * the hardware: ``sample_rate`` (Hz, or ``"continuous"``), ``u_max`` (rad/s^2, or null: none),
   ``delay_samples`` (int), ``noise_cl`` [-], ``noise_theta`` [rad], ``noise_theta_dot`` [rad/s],
   and ``hardware``, a short label of these, equal exactly for rows with equal hardware
@@ -65,7 +71,7 @@ __all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJE
            "read_results", "csv_columns"]
 
 #: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 
 STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
     "study.toml", "results.json", "results.csv", "trajectories", ".lock")
@@ -87,9 +93,10 @@ class ResultsFormatError(ValueError):
     """A results folder, or a file in it, that is missing or not in the expected format."""
 
 
-def csv_columns(metrics: list[str]) -> list[str]:
-    """Columns of ``results.csv`` for these metrics (each with its ``_std``)."""
-    return [*_CSV_HEAD, *[m for k in metrics for m in (k, k + "_std")], *_CSV_TAIL]
+def csv_columns(metrics: list[str], truth: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """Columns of ``results.csv`` for these metrics (each with its ``_std``) and ``truth_NAME`` columns."""
+    at = _CSV_HEAD.index("gust") + 1
+    return [*_CSV_HEAD[:at], *truth, *_CSV_HEAD[at:], *[m for k in metrics for m in (k, k + "_std")], *_CSV_TAIL]
 
 
 def prepare_folder(folder: str | Path) -> Path:
@@ -201,13 +208,15 @@ def write_study_file(folder: str | Path, text: str) -> None:
 
 def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, Any],
                   metrics: dict[str, dict[str, str]], rows: list[dict[str, Any]],
-                  failures: list[dict[str, Any]], frontiers: list[dict[str, Any]] | None = None) -> None:
-    """Write ``results.json`` (with :data:`FORMAT_VERSION`) and ``results.csv``."""
+                  failures: list[dict[str, Any]], frontiers: list[dict[str, Any]] | None = None,
+                  truth: list[str] | tuple[str, ...] = ()) -> None:
+    """Write ``results.json`` (with :data:`FORMAT_VERSION`) and ``results.csv`` (``truth``: its
+    ``truth_NAME`` columns, after ``gust``)."""
     out = Path(folder)
     write_json_atomic(out / RESULTS_JSON, {"format": FORMAT_VERSION, "study": study, "run": run,
                                            "metrics": metrics, "rows": rows, "failures": failures,
                                            "frontiers": list(frontiers or [])})
-    columns = csv_columns(list(metrics))
+    columns = csv_columns(list(metrics), truth)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
