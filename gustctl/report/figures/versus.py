@@ -1,10 +1,17 @@
-"""``versus:AXIS`` figures: the optimality gap and the cost against one case or hardware axis.
+"""``versus:AXIS`` figures: the optimality gap and the cost against one case, hardware, truth or
+controller-setting axis.
 
-A study asks for ``versus:gust_ratio`` (or any of :data:`VERSUS_AXES`). Runs are
-grouped by every other axis: one column of panels per group (gap above, cost
-below), one line per controller setting, mean over seeds with error bars of one
-standard deviation. Axis values that are not numbers (continuous sampling, an
-unbounded actuator) sit one step right of the largest number, labelled so.
+A study asks for ``versus:gust_ratio`` (or any of :data:`VERSUS_AXES`), ``versus:truth_tau1``
+(any ``truth_NAME`` column: the model parameter of the wing that flew), or
+``versus:gain`` (a controller setting a ``[[controllers]]`` entry sweeps). Runs are grouped by
+every other axis (the truth columns among them): one column of panels per group (gap above,
+cost below), mean over seeds with error bars of one standard deviation. Along a case or truth
+axis there is one line per controller label; along a setting, one line per controller group
+that sweeps it (x the swept value), and the controllers that do not sweep it are drawn as
+horizontal reference lines in the same panels (same hardware, case and truth). Axis values that
+are not numbers (continuous sampling, an unbounded actuator) sit one step right of the largest
+number, labelled so. Along a truth axis the design model's value is marked (dotted vertical),
+``J*`` is the design model's optimum and ``J0`` the uncontrolled truth.
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ...study.spec import VERSUS_AXES
+from ...study.spec import TRUTH_PARAMETERS, TRUTH_PREFIX, VERSUS_AXES
 from ..results import REFERENCES
 from ..tables import setting
 from .context import FigureContext
@@ -23,7 +30,8 @@ from .layout import (NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, l
                      mpl_text, new_figure)
 
 
-__all__ = ["versus", "versus_builder", "VERSUS_AXES", "AXIS_LABELS", "MAX_GROUPS"]
+__all__ = ["versus", "versus_setting", "versus_builder", "VERSUS_AXES", "AXIS_LABELS", "TRUTH_LABELS", "MAX_GROUPS",
+           "axis_labels", "is_truth_axis"]
 
 #: Axis -> (axis label with unit, short name for group titles, text for a non-numeric value).
 AXIS_LABELS: dict[str, tuple[str, str, str]] = {
@@ -37,6 +45,12 @@ AXIS_LABELS: dict[str, tuple[str, str, str]] = {
     "u_max": (r"actuator bound $u_\mathrm{max}$ [rad/s$^2$]", "u_max", "∞"),
     "delay_samples": ("actuator delay [samples]", "delay", ""),
 }
+#: Truth parameter -> (symbol, unit) for axis labels (``truth_tau1``).
+TRUTH_LABELS: dict[str, tuple[str, str]] = {
+    "tau1": (r"$\tau_1$", "s"), "tau2": (r"$\tau_2$", "s"), "a1": ("$a_1$", "1/rad"), "a2": ("$a_2$", "1/rad"),
+    "alpha0": (r"$\alpha_0$", "rad"), "sigma": (r"$\sigma$", "rad"), "q_ref": (r"$q_\mathrm{ref}$", "-"),
+    "chord": ("chord $c$", "m"), "speed": ("speed $U$", "m/s"), "pitch_axis": ("pitch axis $x_C/c$", "chords"),
+}
 #: Axes of the case (the references vary along these too).
 _CASE_AXES = ("gust_ratio", "gust_width", "pitch_axis")
 #: What else tells two runs apart: grouping keys besides the plotted axis.
@@ -45,10 +59,35 @@ _GROUP_AXES = VERSUS_AXES + tuple(a for a in ("noise_theta", "noise_theta_dot", 
 MAX_GROUPS, MAX_PAGES = 4, 2
 
 
+def is_truth_axis(axis: str) -> bool:
+    """Whether ``axis`` is a truth column ``truth_NAME`` (NAME in :data:`TRUTH_PARAMETERS`)."""
+    return axis.startswith(TRUTH_PREFIX) and axis[len(TRUTH_PREFIX):] in TRUTH_PARAMETERS
+
+
+def axis_labels(axis: str) -> tuple[str, str, str]:
+    """``(axis label with unit, short name for group titles, text for a non-numeric value)``."""
+    if axis in AXIS_LABELS:
+        return AXIS_LABELS[axis]
+    if is_truth_axis(axis):
+        name = axis[len(TRUTH_PREFIX):]
+        sym, unit = TRUTH_LABELS.get(name, (name, "SI"))
+        return (f"truth {sym} (the wing that flies) [{unit}]", f"truth {name}", "")
+    return (axis, axis, "")
+
+
+def _truth_axes(rows: list[dict[str, Any]]) -> tuple[str, ...]:
+    """The truth columns the rows carry, in :data:`TRUTH_PARAMETERS` order."""
+    present = {k for r in rows for k in r if is_truth_axis(k)}
+    return tuple(TRUTH_PREFIX + n for n in TRUTH_PARAMETERS if TRUTH_PREFIX + n in present)
+
+
 def _value(row: dict[str, Any], axis: str) -> Any:
     """The row's value on ``axis``: a float, or None for continuous sampling / an unbounded actuator."""
     if axis in _CASE_AXES:
         return float(row[axis])
+    if is_truth_axis(axis):
+        v = row.get(axis)
+        return None if v is None else float(v)
     if axis == "gust":
         return str(row.get("gust", ""))
     v = setting(row, axis)
@@ -64,12 +103,27 @@ def _fmt(axis: str, v: Any) -> str:
 
 
 def versus_builder(axis: str) -> Callable[[FigureContext], list[FigureBlock]]:
-    """The builder of ``versus:AXIS`` (``ValueError`` for an axis not in :data:`VERSUS_AXES`)."""
-    if axis not in VERSUS_AXES:
-        raise ValueError(f"unknown axis {axis!r} for a versus figure (valid: {', '.join(VERSUS_AXES)})")
+    """The builder of ``versus:AXIS``: an axis of :data:`VERSUS_AXES`, ``truth_NAME``, or a
+    setting of a registered controller (the figure says so if no controller of the study sweeps it).
+
+    Raises
+    ------
+    ValueError
+        For ``truth_NAME`` with NAME not in :data:`TRUTH_PARAMETERS`, or any other axis.
+    """
+    if axis.startswith(TRUTH_PREFIX) and not is_truth_axis(axis):
+        raise ValueError(f"unknown truth axis {axis!r} for a versus figure (valid: "
+                         f"{', '.join(TRUTH_PREFIX + n for n in TRUTH_PARAMETERS)})")
+    if axis not in VERSUS_AXES and not is_truth_axis(axis):
+        settings = _controller_settings()
+        if axis not in settings:
+            raise ValueError(f"unknown axis {axis!r} for a versus figure (valid: {', '.join(VERSUS_AXES)}, "
+                             f"truth_NAME or a controller setting: {', '.join(settings)})")
 
     def build(ctx: FigureContext) -> list[FigureBlock]:
-        return versus(ctx, axis)
+        if axis in VERSUS_AXES or is_truth_axis(axis):
+            return versus(ctx, axis)
+        return versus_setting(ctx, axis)
 
     build.__name__ = f"versus_{axis}"
     return build
@@ -77,12 +131,14 @@ def versus_builder(axis: str) -> Callable[[FigureContext], list[FigureBlock]]:
 
 def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
     """Optimality gap and cost against ``axis``, one column per group of the other axes."""
-    name = AXIS_LABELS[axis][0]
+    name = axis_labels(axis)[0]
+    truth_axis = is_truth_axis(axis)
+    with_refs = axis in _CASE_AXES or truth_axis         # J* and J0 vary along it (J0: the truth's)
     title = f"Scores versus {axis.replace('_', ' ')}"
     key = f"versus-{axis}"
     groups: dict[tuple, dict[str, list[dict]]] = {}
     refs: dict[str, dict[str, dict]] = {}
-    others = [a for a in _GROUP_AXES if a != axis]
+    others = [a for a in _GROUP_AXES + _truth_axes(ctx.results.rows) if a != axis]
     for row in ctx.results.rows:
         if row["controller"] in REFERENCES:
             refs.setdefault(row["case"], {})[row["controller"]] = row
@@ -98,8 +154,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
     varying = [j for j, a in enumerate(others) if len({g[j] for g in groups}) > 1]
     fixed = [j for j in range(len(others)) if j not in varying]
     sample = next(iter(groups))
-    fixed_txt = ", ".join(f"{AXIS_LABELS.get(others[j], ('', others[j], ''))[1]} = {_fmt(others[j], sample[j])}"
-                          for j in fixed)
+    fixed_txt = ", ".join(f"{axis_labels(others[j])[1]} = {_fmt(others[j], sample[j])}" for j in fixed)
     notes: list[str] = []
     keys = list(groups)
     if len(keys) > MAX_GROUPS * MAX_PAGES:
@@ -107,6 +162,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         notes.append(f"{more} further group{'s' if more > 1 else ''} of runs not drawn (the scores are in the tables)")
         keys = keys[:MAX_GROUPS * MAX_PAGES]
     pages = [keys[i:i + MAX_GROUPS] for i in range(0, len(keys), MAX_GROUPS)]
+    design = _design_value(ctx, axis) if truth_axis else None
     ranked = "optimality_gap" in ctx.results.metrics
     gap_key = "optimality_gap" if ranked else "cost_ratio"
     gap_label = r"optimality gap $J/J_\mathrm{bound}$ [-]" if ranked else r"cost ratio $J/J^*$ [-]"
@@ -136,10 +192,12 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                     yerr = np.vstack([np.minimum(e, 0.9 * y), e]) if np.any(e > 0) else None
                     ax.errorbar(x, y, yerr=yerr, color=color, marker="o", ms=4, capsize=2.5, lw=1.3)
                     handles.setdefault(lab, Line2D([], [], color=color, marker="o", ms=4, label=label(lab)))
-                if metric == "cost" and axis in _CASE_AXES:
+                if metric == "cost" and with_refs:
                     _references(ax, axis, per_ctrl, refs, place)
                 elif metric == gap_key:
                     ax.axhline(1.0, color=OPTIMAL_COLOR, ls="--", lw=0.8)
+                if design is not None:
+                    ax.axvline(design, color="0.55", ls=":", lw=0.9, zorder=0)
                 if logx:
                     ax.set_xscale("log")
                 _y_scale(ax)
@@ -148,7 +206,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
             group_txt = "\n".join(textwrap.wrap(", ".join(
-                f"{AXIS_LABELS.get(others[i], ('', others[i], ''))[1]} = {_fmt(others[i], g[i])}" for i in varying),
+                f"{axis_labels(others[i])[1]} = {_fmt(others[i], g[i])}" for i in varying),
                 width=max(24, 96 // ncols)))
             metric = "optimality gap" if ranked else "cost ratio"
             axes[0, j].set_title(mpl_text(f"{group_txt}\n{metric}" if group_txt else metric), fontsize=7.5)
@@ -156,10 +214,13 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8,
                              label="matched bound (gap 1)" if ranked else "J* (ratio 1)"))
-        if axis in _CASE_AXES:
+        if with_refs:
             legend += [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=1.0, marker="s", ms=3,
-                              label="$J^*$ of the paper"),
-                       Line2D([], [], color=NONE_COLOR, ls=":", lw=1.1, marker="s", ms=3, label="$J_0$ uncontrolled")]
+                              label="$J^*$ of the paper" + (" (design model)" if truth_axis else "")),
+                       Line2D([], [], color=NONE_COLOR, ls=":", lw=1.1, marker="s", ms=3,
+                              label="$J_0$ uncontrolled" + (" (truth)" if truth_axis else ""))]
+        if design is not None:
+            legend.append(Line2D([], [], color="0.55", ls=":", lw=0.9, label="design model's value"))
         legend_right(axes[0, ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
         what = ("the optimality gap J / J_bound (J_bound: the optimum with the run's own sample rate, actuator "
                 "bound and terminal state; 1 is the best any controller on that hardware can do)" if ranked else
@@ -169,6 +230,10 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                    "of runs equal in every other axis" + (f" (all: {fixed_txt})" if fixed_txt else "") + ".")
         if axis in _CASE_AXES:
             caption += " Bottom, also: J* of the paper's problem (dashed) and J0 of the uncontrolled wing (dotted)."
+        if truth_axis:
+            caption += (" Every controller is designed on the design model (its value dotted) and flies the truth; "
+                        "the matched bound is the optimum on the truth, so the gap stays >= 1. Bottom, also: J* of "
+                        "the design model's optimum (dashed) and J0 of the uncontrolled truth (dotted).")
         if axis in ("sample_rate", "u_max"):
             caption += (" Continuous sampling and the unbounded actuator are drawn one step right of the largest "
                         "value.")
@@ -176,6 +241,16 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
     return blocks
+
+
+def _design_value(ctx: FigureContext, axis: str) -> float | None:
+    """The design model's value of a truth parameter (the study's model), or None if it varies
+    with the case (the pitch axis) or is not recorded."""
+    name = axis[len(TRUTH_PREFIX):]
+    v = (ctx.results.run.get("params") or {}).get(name)
+    if name == "pitch_axis" or isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    return float(v)
 
 
 def _positions(axis: str, values: list[Any]) -> tuple[Callable[[Any], float], list[tuple[float, str]], bool]:
@@ -192,7 +267,7 @@ def _positions(axis: str, values: list[Any]) -> tuple[Callable[[Any], float], li
     def place(v: Any) -> float:
         return top if v is None else float(v)
 
-    ticks = [(place(v), f"{v:g}" if v is not None else AXIS_LABELS[axis][2] or "—") for v in values]
+    ticks = [(place(v), f"{v:g}" if v is not None else axis_labels(axis)[2] or "—") for v in values]
     return place, ticks, logx
 
 
@@ -225,3 +300,140 @@ def _references(ax, axis: str, per_ctrl: dict[str, list[dict]], refs: dict[str, 
         if pts:
             x, y = zip(*pts)
             ax.plot(x, y, marker="s", ms=3, **style)
+
+
+def _controller_settings() -> list[str]:
+    """The settings of every registered controller, sorted (the ``versus:SETTING`` axes)."""
+    from ...controllers.registry import available_controllers
+
+    names: set[str] = set()
+    for cls in available_controllers().values():
+        try:
+            names.update(cls.setting_names())
+        except TypeError:                       # a plugin whose __init__ hides its settings
+            continue
+    return sorted(names)
+
+
+def _setting_label(ctx: FigureContext, setting: str) -> str:
+    """``"gain [-]"``: the setting's name with the unit its controller documents."""
+    from ...controllers.registry import available_controllers
+
+    registry = available_controllers()
+    for c in ctx.results.study.get("controllers", []):
+        if setting in (c.get("sweep") or {}) and c.get("name") in registry:
+            try:
+                info = {s.name: s for s in registry[c["name"]].describe_settings()}
+            except Exception:  # noqa: BLE001 - a plugin's docstring must not lose the figure
+                break
+            if setting in info:
+                return f"{setting} [{info[setting].unit or '-'}]"
+    return setting
+
+
+def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
+    """Optimality gap and cost against a swept controller setting (module notes).
+
+    One line per controller group that sweeps ``setting`` (and per value of its other swept
+    settings), x the swept value; controllers that do not sweep it are horizontal reference
+    lines (dashed, their mean; shaded one standard deviation over seeds) in the same panels.
+    """
+    from matplotlib.lines import Line2D
+
+    title = f"Scores versus the controller setting {setting}"
+    key = f"versus-{setting}"
+    entries = {str(c.get("label")): c for c in ctx.results.study.get("controllers", [])}
+    rows = [r for r in ctx.results.rows if r["controller"] not in REFERENCES]
+    others = [a for a in _GROUP_AXES + _truth_axes(ctx.results.rows) if a != setting]
+    # panel -> {"lines": {line key: [(x, row)]}, "flat": {label: row}}
+    panels: dict[tuple, dict[str, dict]] = {}
+    for row in rows:
+        entry = entries.get(row["controller"], {})
+        sweep = entry.get("sweep") or {}
+        p = panels.setdefault(tuple(_value(row, a) for a in others), {"lines": {}, "flat": {}})
+        v = sweep.get(setting)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            rest = tuple(sorted((k, str(x)) for k, x in sweep.items() if k != setting))
+            p["lines"].setdefault((str(entry.get("group") or row["controller"]), rest), []).append((float(v), row))
+        else:
+            p["flat"][row["controller"]] = row
+    panels = {g: p for g, p in panels.items() if any(len({x for x, _ in pts}) > 1 for pts in p["lines"].values())}
+    if not panels:
+        return [empty(key, title, f"no controller of the study sweeps {setting!r} over more than one value "
+                                  "(a list-valued setting of a [[controllers]] entry)")]
+    varying = [j for j, a in enumerate(others) if len({g[j] for g in panels}) > 1]
+    sample = next(iter(panels))
+    fixed_txt = ", ".join(f"{axis_labels(others[j])[1]} = {_fmt(others[j], sample[j])}"
+                          for j in range(len(others)) if j not in varying)
+    keys = list(panels)
+    notes: list[str] = []
+    if len(keys) > MAX_GROUPS * MAX_PAGES:
+        more = len(keys) - MAX_GROUPS * MAX_PAGES
+        notes.append(f"{more} further group{'s' if more > 1 else ''} of runs not drawn (the scores are in the tables)")
+        keys = keys[:MAX_GROUPS * MAX_PAGES]
+    pages = [keys[i:i + MAX_GROUPS] for i in range(0, len(keys), MAX_GROUPS)]
+    gap_label = r"optimality gap $J/J_\mathrm{bound}$ [-]"
+    xlabel = _setting_label(ctx, setting)
+    blocks = []
+    for n, page in enumerate(pages):
+        ncols = len(page)
+        height = 5.6
+        fig, gs = new_figure(height, 2, ncols, legend=2.2, hspace=0.75)
+        axes = axes_grid(fig, gs, 2, ncols)
+        handles: dict[str, Any] = {}
+        for j, g in enumerate(page):
+            p = panels[g]
+            all_x = sorted({x for pts in p["lines"].values() for x, _ in pts})
+            place, ticks, logx = _positions(setting, all_x)
+            for ax, metric in ((axes[0, j], "optimality_gap"), (axes[1, j], "cost")):
+                for (group, rest), pts in p["lines"].items():
+                    data = sorted((x, r.get(metric, math.nan), r.get(metric + "_std") or 0.0) for x, r in pts)
+                    data = [d for d in data if math.isfinite(d[1]) and d[1] > 0]
+                    if not data:
+                        continue
+                    x, y, e = (np.array(v, float) for v in zip(*data))
+                    top = max(pts, key=lambda q: q[0])[1]["controller"]   # the group's colour: its largest value
+                    color = ctx.colors.get(top, "0.4")
+                    name = group + ("" if not rest else " " + " ".join(f"{k}={v}" for k, v in rest))
+                    yerr = np.vstack([np.minimum(e, 0.9 * y), e]) if np.any(e > 0) else None
+                    ax.errorbar(x, y, yerr=yerr, color=color, marker="o", ms=4, capsize=2.5, lw=1.3)
+                    handles.setdefault(name, Line2D([], [], color=color, marker="o", ms=4,
+                                                    label=label(f"{name}, {setting} swept", 40)))
+                for lab, r in p["flat"].items():
+                    y, e = r.get(metric, math.nan), r.get(metric + "_std") or 0.0
+                    if not (math.isfinite(y) and y > 0):
+                        continue
+                    color = ctx.colors.get(lab, "0.4")
+                    ax.axhline(y, color=color, ls="--", lw=1.2)
+                    if e > 0:
+                        ax.axhspan(max(y - e, 0.1 * y), y + e, color=color, alpha=0.12, lw=0)
+                    handles.setdefault("flat:" + lab, Line2D([], [], color=color, ls="--", lw=1.2,
+                                                             label=label(f"{lab} (fixed)", 40)))
+                if metric == "optimality_gap":
+                    ax.axhline(1.0, color=OPTIMAL_COLOR, ls=":", lw=0.8)
+                if logx:
+                    ax.set_xscale("log")
+                _y_scale(ax)
+                _ticks(ax, ticks)
+                ax.set_xlabel("\n".join(textwrap.wrap(mpl_text(xlabel), width=max(16, 80 // ncols)))
+                              if ax is axes[1, j] else "", fontsize=8.5)
+            axes[0, j].set_ylabel(gap_label if j == 0 else "")
+            axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
+            group_txt = "\n".join(textwrap.wrap(", ".join(
+                f"{axis_labels(others[i])[1]} = {_fmt(others[i], g[i])}" for i in varying), width=max(24, 96 // ncols)))
+            axes[0, j].set_title(mpl_text(f"{group_txt}\noptimality gap" if group_txt else "optimality gap"),
+                                 fontsize=7.5)
+            axes[1, j].set_title("cost", fontsize=8.5)
+        legend = list(handles.values())
+        legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls=":", lw=0.8, label="matched bound (gap 1)"))
+        legend_right(axes[0, ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
+        caption = (f"Top: the optimality gap J / J_bound (J_bound: the optimum with the run's own sample rate, "
+                   "actuator bound and terminal state); bottom: the cost J, both against the controller setting "
+                   f"{setting}: one line per controller that sweeps it (mean over seeds, error bars one standard "
+                   "deviation), the controllers that do not as dashed horizontal lines (shaded: one standard "
+                   "deviation). Columns: groups of runs equal in every case, truth and hardware axis"
+                   + (f" (all: {fixed_txt})" if fixed_txt else "") + ".")
+        k = key if len(pages) == 1 else f"{key}-{n + 1}"
+        t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
+        blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
+    return blocks
