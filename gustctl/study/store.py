@@ -16,7 +16,8 @@ One study run writes one folder::
   ``seed=`` here);
 * the wing that flies: one column ``truth_NAME`` per model parameter that any case of the study
   mismatches (``study.truth_parameters``; SI units, radians), holding the value this row's
-  truth flew with (the design value where its case does not mismatch it), and in
+  truth flew with (the design value where its case does not mismatch it; the ``optimal`` row,
+  the design model's optimum, carries its case's values), and in
   ``results.json`` also ``truth``, ``{name: value}`` of the case's mismatch (``{}``: none);
 * the hardware: ``sample_rate`` (Hz, or ``"continuous"``), ``u_max`` (rad/s^2, or null: none),
   ``delay_samples`` (int), ``noise_cl`` [-], ``noise_theta`` [rad], ``noise_theta_dot`` [rad/s],

@@ -71,7 +71,7 @@ def axis_labels(axis: str) -> tuple[str, str, str]:
     if is_truth_axis(axis):
         name = axis[len(TRUTH_PREFIX):]
         sym, unit = TRUTH_LABELS.get(name, (name, "SI"))
-        return (f"truth {sym} (the wing that flies) [{unit}]", f"truth {name}", "")
+        return (f"truth {sym} [{unit}]", f"truth {name}", "")
     return (axis, axis, "")
 
 
@@ -202,7 +202,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                     ax.set_xscale("log")
                 _y_scale(ax)
                 _ticks(ax, ticks)
-                ax.set_xlabel(name if ax is axes[1, j] else "")
+                ax.set_xlabel(_wrap_label(name, ncols) if ax is axes[1, j] else "")
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
             group_txt = "\n".join(textwrap.wrap(", ".join(
@@ -241,6 +241,11 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
     return blocks
+
+
+def _wrap_label(text: str, ncols: int) -> str:
+    """An axis label broken at spaces to fit one of ``ncols`` columns of panels (mathtext has none inside)."""
+    return "\n".join(textwrap.wrap(text, width=max(18, 84 // ncols), break_long_words=False))
 
 
 def _design_value(ctx: FigureContext, axis: str) -> float | None:
@@ -415,8 +420,7 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                     ax.set_xscale("log")
                 _y_scale(ax)
                 _ticks(ax, ticks)
-                ax.set_xlabel("\n".join(textwrap.wrap(mpl_text(xlabel), width=max(16, 80 // ncols)))
-                              if ax is axes[1, j] else "", fontsize=8.5)
+                ax.set_xlabel(_wrap_label(mpl_text(xlabel), ncols) if ax is axes[1, j] else "")
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
             group_txt = "\n".join(textwrap.wrap(", ".join(
