@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..study import store
+from ..study.spec import truth_text
 from ..trajectory import Trajectory
 
 __all__ = ["ReportError", "StudyResults", "CaseInfo", "load_results", "REFERENCES"]
@@ -42,6 +43,9 @@ class CaseInfo:
         Gust profile name.
     optimum, baseline : str
         Trajectory keys of the optimal and the uncontrolled run.
+    truth : tuple of (str, float)
+        The model parameters in which the wing that flew differs from the design model
+        (empty: none; the row's ``truth``).
     """
 
     case: str
@@ -51,12 +55,13 @@ class CaseInfo:
     gust: str
     optimum: str
     baseline: str
+    truth: tuple[tuple[str, float], ...] = ()
 
     @property
     def title(self) -> str:
-        """``GR 0.5, W = 3c, x_C = 0.25c, sine-squared``."""
+        """``GR 0.5, W = 3c, x_C = 0.25c, sine-squared`` (and ``, truth tau1=0.3`` for a mismatch)."""
         return (f"GR {self.gust_ratio:g}, W = {self.gust_width:g}c, x_C = {self.pitch_axis:g}c, "
-                f"{self.gust}")
+                f"{self.gust}" + (f", {truth_text(self.truth)}" if self.truth else ""))
 
 
 @dataclass
@@ -147,7 +152,9 @@ class StudyResults:
                 seen[row["case"]] = CaseInfo(case=row["case"], gust_ratio=float(row["gust_ratio"]),
                                              gust_width=float(row["gust_width"]),
                                              pitch_axis=float(row["pitch_axis"]), gust=str(row["gust"]),
-                                             optimum=row["optimum"], baseline=row["baseline"])
+                                             optimum=row["optimum"], baseline=row["baseline"],
+                                             truth=tuple(sorted((str(k), float(v))
+                                                                for k, v in (row.get("truth") or {}).items())))
         return list(seen.values())
 
     def trajectory(self, key: str) -> Trajectory | None:

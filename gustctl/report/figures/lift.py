@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ...study.spec import truth_text
 from ..results import REFERENCES, CaseInfo
 from ..tables import score_tables, setting
 from .context import FigureContext
@@ -93,6 +94,8 @@ def panel_title(c: CaseInfo, default_gust: str, t) -> str:
     title = f"GR {c.gust_ratio:g}, W = {c.gust_width:g}c, x_C = {c.pitch_axis:g}c"
     if c.gust != default_gust:
         title += f", {c.gust}"
+    if c.truth:
+        title += "\n" + truth_text(c.truth)
     rows = [r for r in t.rows if r["controller"] not in REFERENCES]
     if rows:
         hw = rows[0]
