@@ -255,3 +255,11 @@ def test_the_shipped_robustness_study_sweeps_both_time_constants_and_turbulence(
     assert len(drawn) == 5 and all("seed=" in g for g in drawn)
     assert {"versus:truth_tau1", "versus:truth_tau2"} <= set(study.figures)
     assert tomllib.loads(study.text)["name"] == "robustness"
+
+
+def test_study_and_cli_accept_the_same_truth_parameters():
+    """``truth`` in a study and ``gustctl simulate --truth`` take the same names: the physics, not the task."""
+    from gustctl.cli.closed_loop import TRUTH_PARAMETERS as CLI
+
+    assert set(TRUTH_PARAMETERS) == set(CLI)
+    assert "cl_ref" not in TRUTH_PARAMETERS and "theta_ref" not in TRUTH_PARAMETERS and "tau1" in TRUTH_PARAMETERS

@@ -205,7 +205,8 @@ class StudyCase:
     def case_id(self) -> str:
         """A readable id of the physical case (without sensors); ``_truth_tau1=0.3`` for a truth."""
         base = f"GR{self.gust_ratio:g}_W{self.gust_width:g}c_xC{self.pitch_axis:g}c_{self.gust}"
-        return base + ("_" + truth_text(self.truth).replace(" ", "_").replace(",_", ",") if self.truth else "")
+        text = truth_text(self.truth, digits=15)
+        return base + ("_" + text.replace(", ", ",").replace(" ", "_") if self.truth else "")
 
     @property
     def hardware(self) -> str:
@@ -214,10 +215,11 @@ class StudyCase:
                               self.noise_theta, self.noise_theta_dot)
 
 
-def truth_text(truth: dict[str, float] | tuple[tuple[str, float], ...]) -> str:
-    """``"truth tau1=0.3, tau2=0.14"`` (empty for no mismatch), for labels and titles."""
+def truth_text(truth: dict[str, float] | tuple[tuple[str, float], ...], digits: int = 6) -> str:
+    """``"truth tau1=0.3, tau2=0.14"`` (empty for no mismatch), values to ``digits`` significant
+    digits: 6 for labels and titles, more for ids (that two truths must never share)."""
     items = sorted(dict(truth).items())
-    return "truth " + ", ".join(f"{k}={v:g}" for k, v in items) if items else ""
+    return "truth " + ", ".join(f"{k}={v:.{digits}g}" for k, v in items) if items else ""
 
 
 def realised_gust(gust: str, seed: int) -> str:
@@ -231,8 +233,9 @@ def realised_gust(gust: str, seed: int) -> str:
     name, options = parse_gust_spec(gust)
     if name not in TURBULENCE or "seed" in options:
         return gust
-    spec = gust.strip().rstrip(",")
-    return f"{spec}{',' if ':' in spec and not spec.endswith(':') else ('' if spec.endswith(':') else ':')}seed={seed}"
+    spec = gust.strip()
+    sep = "" if spec.endswith((":", ",")) else ("," if ":" in spec else ":")
+    return f"{spec}{sep}seed={seed}"
 
 
 def hardware_label(sample_rate: float | str, u_max: float | None, delay_samples: int = 0,
