@@ -390,6 +390,11 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
             p = panels[g]
             all_x = sorted({x for pts in p["lines"].values() for x, _ in pts})
             place, ticks, logx = _positions(setting, all_x)
+            # A sweep from 0 over a decade or more (a preview of 0 to 4 chords): logarithmic above
+            # the smallest positive value, linear below, so that the small values do not crowd.
+            positive = [x for x in all_x if x > 0]
+            symlog = positive[0] if (not logx and 0.0 in all_x and len(positive) > 1
+                                     and positive[-1] / positive[0] >= 8) else None
             for ax, metric in ((axes[0, j], "optimality_gap"), (axes[1, j], "cost")):
                 for (group, rest), pts in p["lines"].items():
                     data = sorted((x, r.get(metric, math.nan), r.get(metric + "_std") or 0.0) for x, r in pts)
@@ -397,8 +402,10 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                     if not data:
                         continue
                     x, y, e = (np.array(v, float) for v in zip(*data))
-                    top = max(pts, key=lambda q: q[0])[1]["controller"]   # the group's colour: its largest value
-                    color = ctx.colors.get(top, "0.4")
+                    # The group's colour: its middle member's (the ends of a sweep's colour map are
+                    # dark or pale, and closer to the qualitative colours of the fixed controllers).
+                    mid = sorted(pts, key=lambda q: q[0])[len(pts) // 2][1]["controller"]
+                    color = ctx.colors.get(mid, "0.4")
                     name = group + ("" if not rest else " " + " ".join(f"{k}={v}" for k, v in rest))
                     yerr = np.vstack([np.minimum(e, 0.9 * y), e]) if np.any(e > 0) else None
                     ax.errorbar(x, y, yerr=yerr, color=color, marker="o", ms=4, capsize=2.5, lw=1.3)
@@ -418,6 +425,9 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                     ax.axhline(1.0, color=OPTIMAL_COLOR, ls=":", lw=0.8)
                 if logx:
                     ax.set_xscale("log")
+                elif symlog:
+                    ax.set_xscale("symlog", linthresh=symlog, linscale=0.6)
+                    ax.set_xlim(-0.4 * symlog, all_x[-1] * 1.25)      # no empty negative half
                 _y_scale(ax)
                 _ticks(ax, ticks)
                 ax.set_xlabel(_wrap_label(mpl_text(xlabel), ncols) if ax is axes[1, j] else "")
