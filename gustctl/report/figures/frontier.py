@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ...study.spec import truth_text
 from ..results import REFERENCES
 from .context import FigureContext
 from .layout import (MAX_PANELS, NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, grid_shape, label,
@@ -66,7 +67,8 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
     for n, chunk in enumerate(chunks):
         nrows, ncols = grid_shape(len(chunk), max_cols=3)
         height = min(3.0 * nrows + 0.3, 6.4)
-        fig, gs = new_figure(height, nrows, ncols, legend=2.1, hspace=0.9)
+        fig, gs = new_figure(height, nrows, ncols, legend=2.1, hspace=0.9,
+                             title_lines=2 if any(case_of[f["case"]].truth for f in chunk) else 1)
         axes = axes_grid(fig, gs, nrows, ncols).ravel()
         handles: dict[str, Any] = {}
         floor_used = False
@@ -79,7 +81,8 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
             ax.set_xlabel(_X_LABEL if row_i == nrows - 1 or k + ncols >= len(chunk) else "")
             ax.set_ylabel(_Y_LABEL if col == 0 else "")
             ax.set_title(mpl_text(f"GR {c.gust_ratio:g}, W = {c.gust_width:g}c, x_C = {c.pitch_axis:g}c"
-                                  + (f", {c.gust}" if c.gust != ctx.gust else "")), fontsize=8.5)
+                                  + (f", {c.gust}" if c.gust != ctx.gust else "")
+                                  + (f"\n{truth_text(c.truth)}" if c.truth else "")), fontsize=8.5)
             if hw:                          # the hardware in the empty lower-left corner (the curve falls)
                 ax.text(0.03, 0.05, label(hw, 44), transform=ax.transAxes, fontsize=7.5, color="0.2",
                         bbox=dict(boxstyle="round,pad=0.25", fc="white", ec="0.75", lw=0.5), zorder=6)

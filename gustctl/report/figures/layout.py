@@ -94,12 +94,12 @@ def label(s: Any, n: int = 30) -> str:
 
 # ---- page geometry ---------------------------------------------------------------------------
 def new_figure(height: float, nrows: int, ncols: int, *, legend: float = 1.75, wspace: float = 0.62,
-               hspace: float = 0.68, height_ratios=None):
+               hspace: float = 0.68, height_ratios=None, title_lines: int = 1):
     """A page-sized figure and a GridSpec filling its content rectangle.
 
-    Margins are fixed in inches (room for tick labels, axis labels, panel titles and
-    a legend column on the right) instead of a layout engine, which would cost
-    more than drawing the figure.
+    Margins are fixed in inches (room for tick labels, axis labels, panel titles of
+    ``title_lines`` lines above the top row, and a legend column on the right) instead of a
+    layout engine, which would cost more than drawing the figure.
     """
     from matplotlib.figure import Figure
 
@@ -107,7 +107,7 @@ def new_figure(height: float, nrows: int, ncols: int, *, legend: float = 1.75, w
     height = min(height, h - TITLE_HEIGHT - FOOT_HEIGHT)
     fig = Figure(figsize=PAGE_SIZE)
     left, right = MARGIN_X + 0.62, w - MARGIN_X - legend
-    top, bottom = h - TITLE_HEIGHT - 0.26, h - TITLE_HEIGHT - height + 0.45
+    top, bottom = h - TITLE_HEIGHT - 0.26 - 0.13 * (max(1, title_lines) - 1), h - TITLE_HEIGHT - height + 0.45
     pw = (right - left - (ncols - 1) * wspace) / ncols
     ph = (top - bottom - (nrows - 1) * hspace) / nrows
     gs = fig.add_gridspec(nrows, ncols, left=left / w, right=right / w, top=top / h, bottom=bottom / h,

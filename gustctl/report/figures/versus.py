@@ -40,7 +40,7 @@ AXIS_LABELS: dict[str, tuple[str, str, str]] = {
     "pitch_axis": (r"pitch axis $x_C/c$ [chords from the leading edge]", "x_C/c", ""),
     "noise_cl": (r"$C_L$ sensor noise $\sigma$ [-]", "σ C_L", ""),
     "noise_theta": (r"$\theta$ sensor noise $\sigma$ [rad]", "σ θ", ""),
-    "noise_theta_dot": (r"$\dot\theta$ sensor noise $\sigma$ [rad/s]", "σ θ̇", ""),
+    "noise_theta_dot": (r"$\dot\theta$ sensor noise $\sigma$ [rad/s]", "σ dθ/dt", ""),
     "sample_rate": ("sample rate [Hz]", "rate", "cont."),
     "u_max": (r"actuator bound $u_\mathrm{max}$ [rad/s$^2$]", "u_max", "∞"),
     "delay_samples": ("actuator delay [samples]", "delay", ""),
@@ -172,7 +172,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
     for n, page in enumerate(pages):
         ncols = len(page)
         height = 5.6
-        fig, gs = new_figure(height, 2, ncols, legend=2.0, hspace=0.75)
+        titles = [_group_title(others, varying, g, ncols) for g in page]
+        fig, gs = new_figure(height, 2, ncols, legend=2.0, hspace=0.75, title_lines=_title_lines(titles))
         axes = axes_grid(fig, gs, 2, ncols)
         handles: dict[str, Any] = {}
         for j, g in enumerate(page):
@@ -205,9 +206,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                 ax.set_xlabel(_wrap_label(name, ncols) if ax is axes[1, j] else "")
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
-            group_txt = "\n".join(textwrap.wrap(", ".join(
-                f"{axis_labels(others[i])[1]} = {_fmt(others[i], g[i])}" for i in varying),
-                width=max(24, 96 // ncols)))
+            group_txt = titles[j]
             metric = "optimality gap" if ranked else "cost ratio"
             axes[0, j].set_title(mpl_text(f"{group_txt}\n{metric}" if group_txt else metric), fontsize=7.5)
             axes[1, j].set_title("cost", fontsize=8.5)
@@ -216,7 +215,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                              label="matched bound (gap 1)" if ranked else "J* (ratio 1)"))
         if with_refs:
             legend += [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=1.0, marker="s", ms=3,
-                              label="$J^*$ of the paper" + (" (design model)" if truth_axis else "")),
+                              label="$J^*$ of the paper" + (" (design)" if truth_axis else "")),
                        Line2D([], [], color=NONE_COLOR, ls=":", lw=1.1, marker="s", ms=3,
                               label="$J_0$ uncontrolled" + (" (truth)" if truth_axis else ""))]
         if design is not None:
@@ -276,12 +275,33 @@ def _positions(axis: str, values: list[Any]) -> tuple[Callable[[Any], float], li
     return place, ticks, logx
 
 
+def _group_title(others: list[str], varying: list[int], g: tuple, ncols: int) -> str:
+    """The title naming what sets a column's runs apart (the axes that vary between columns)."""
+    return "\n".join(textwrap.wrap(", ".join(f"{axis_labels(others[i])[1]} = {_fmt(others[i], g[i])}"
+                                             for i in varying), width=max(24, 96 // ncols)))
+
+
+def _title_lines(titles: list[str]) -> int:
+    """Lines of the tallest top-row title: the group title's, plus the metric's line."""
+    return 1 + max((t.count("\n") + 1 for t in titles if t), default=0)
+
+
 def _y_scale(ax) -> None:
-    """Log scale when the drawn values span a decade or more (costs), else linear (gaps of 1 to 3)."""
+    """Log scale when the drawn values span a decade or more (costs); from 3x to a decade also log,
+    ticked at 1, 2, 5 x 10^n (a gap from 1 to 6: the small gaps would crowd on a linear axis);
+    else linear (gaps of 1 to 3)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
+
     ys = [y for line in ax.get_lines() for y in np.asarray(line.get_ydata(), float) if np.isfinite(y) and y > 0]
-    if ys and max(ys) / min(ys) >= 10:
+    span = max(ys) / min(ys) if ys else 1.0
+    if span >= 10:
         ax.set_yscale("log")
         log_axis(ax.yaxis)
+    elif span >= 3:
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+        ax.yaxis.set_minor_locator(NullLocator())
 
 
 def _ticks(ax, ticks: list[tuple[float, str]]) -> None:
@@ -383,7 +403,8 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
     for n, page in enumerate(pages):
         ncols = len(page)
         height = 5.6
-        fig, gs = new_figure(height, 2, ncols, legend=2.2, hspace=0.75)
+        titles = [_group_title(others, varying, g, ncols) for g in page]
+        fig, gs = new_figure(height, 2, ncols, legend=2.2, hspace=0.75, title_lines=_title_lines(titles))
         axes = axes_grid(fig, gs, 2, ncols)
         handles: dict[str, Any] = {}
         for j, g in enumerate(page):
@@ -433,8 +454,7 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                 ax.set_xlabel(_wrap_label(mpl_text(xlabel), ncols) if ax is axes[1, j] else "")
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
-            group_txt = "\n".join(textwrap.wrap(", ".join(
-                f"{axis_labels(others[i])[1]} = {_fmt(others[i], g[i])}" for i in varying), width=max(24, 96 // ncols)))
+            group_txt = titles[j]
             axes[0, j].set_title(mpl_text(f"{group_txt}\noptimality gap" if group_txt else "optimality gap"),
                                  fontsize=7.5)
             axes[1, j].set_title("cost", fontsize=8.5)
