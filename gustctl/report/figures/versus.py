@@ -157,11 +157,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
     fixed_txt = ", ".join(f"{axis_labels(others[j])[1]} = {_fmt(others[j], sample[j])}" for j in fixed)
     notes: list[str] = []
     keys = list(groups)
-    if len(keys) > MAX_GROUPS * MAX_PAGES:
-        more = len(keys) - MAX_GROUPS * MAX_PAGES
-        notes.append(f"{more} further group{'s' if more > 1 else ''} of runs not drawn (the scores are in the tables)")
-        keys = keys[:MAX_GROUPS * MAX_PAGES]
-    pages = [keys[i:i + MAX_GROUPS] for i in range(0, len(keys), MAX_GROUPS)]
+    pages = _pages(keys, notes)
     design = _design_value(ctx, axis) if truth_axis else None
     ranked = "optimality_gap" in ctx.results.metrics
     gap_key = "optimality_gap" if ranked else "cost_ratio"
@@ -170,11 +166,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
     from matplotlib.lines import Line2D
 
     for n, page in enumerate(pages):
-        ncols = len(page)
-        height = 5.6
-        titles = [_group_title(others, varying, g, ncols) for g in page]
-        fig, gs = new_figure(height, 2, ncols, legend=2.0, hspace=0.75, title_lines=_title_lines(titles))
-        axes = axes_grid(fig, gs, 2, ncols)
+        ncols, height = len(page), 5.6
+        fig, axes, titles = _page_figure(page, others, varying, height, legend=2.0)
         handles: dict[str, Any] = {}
         for j, g in enumerate(page):
             per_ctrl = groups[g]
@@ -273,6 +266,23 @@ def _positions(axis: str, values: list[Any]) -> tuple[Callable[[Any], float], li
 
     ticks = [(place(v), f"{v:g}" if v is not None else axis_labels(axis)[2] or "—") for v in values]
     return place, ticks, logx
+
+
+def _pages(keys: list, notes: list[str]) -> list[list]:
+    """The groups in pages of :data:`MAX_GROUPS` columns, at most :data:`MAX_PAGES` (a note says how
+    many more are left out)."""
+    if len(keys) > MAX_GROUPS * MAX_PAGES:
+        more = len(keys) - MAX_GROUPS * MAX_PAGES
+        notes.append(f"{more} further group{'s' if more > 1 else ''} of runs not drawn (the scores are in the tables)")
+        keys = keys[:MAX_GROUPS * MAX_PAGES]
+    return [keys[i:i + MAX_GROUPS] for i in range(0, len(keys), MAX_GROUPS)]
+
+
+def _page_figure(page: list, others: list[str], varying: list[int], height: float, *, legend: float):
+    """A page of gap (top) and cost (bottom) panels, one column per group, room for its titles."""
+    titles = [_group_title(others, varying, g, len(page)) for g in page]
+    fig, gs = new_figure(height, 2, len(page), legend=legend, hspace=0.75, title_lines=_title_lines(titles))
+    return fig, axes_grid(fig, gs, 2, len(page)), titles
 
 
 def _group_title(others: list[str], varying: list[int], g: tuple, ncols: int) -> str:
@@ -392,20 +402,13 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                           for j in range(len(others)) if j not in varying)
     keys = list(panels)
     notes: list[str] = []
-    if len(keys) > MAX_GROUPS * MAX_PAGES:
-        more = len(keys) - MAX_GROUPS * MAX_PAGES
-        notes.append(f"{more} further group{'s' if more > 1 else ''} of runs not drawn (the scores are in the tables)")
-        keys = keys[:MAX_GROUPS * MAX_PAGES]
-    pages = [keys[i:i + MAX_GROUPS] for i in range(0, len(keys), MAX_GROUPS)]
+    pages = _pages(keys, notes)
     gap_label = r"optimality gap $J/J_\mathrm{bound}$ [-]"
     xlabel = _setting_label(ctx, setting)
     blocks = []
     for n, page in enumerate(pages):
-        ncols = len(page)
-        height = 5.6
-        titles = [_group_title(others, varying, g, ncols) for g in page]
-        fig, gs = new_figure(height, 2, ncols, legend=2.2, hspace=0.75, title_lines=_title_lines(titles))
-        axes = axes_grid(fig, gs, 2, ncols)
+        ncols, height = len(page), 5.6
+        fig, axes, titles = _page_figure(page, others, varying, height, legend=2.2)
         handles: dict[str, Any] = {}
         for j, g in enumerate(page):
             p = panels[g]
