@@ -106,3 +106,14 @@ def test_settings_are_documented_with_units_and_continuous_mode_is_refused():
     plant = g.case_plant(gust_ratio=0.5, gust_width=1.0)
     with pytest.raises(ValueError, match="sampled"):
         MPCController().setup(plant, g.time_grid(plant, 100), Sensors(sample_rate="continuous"))
+
+
+def test_a_free_end_costs_less_and_leaves_the_reference():
+    plant = g.case_plant(gust_ratio=1.0, gust_width=1.0)
+    grid = g.time_grid(plant, 200)
+    fixed = _run(plant, grid, "mpc:preview=2", 50.0, 4.0)
+    free = _run(plant, grid, "mpc:preview=2,terminal=free", 50.0, 4.0)
+    loose = _run(plant, grid, "mpc:preview=2,terminal_tol=0.0005", 50.0, 4.0)   # the free end misses by 2e-3
+    assert free.cost < loose.cost <= fixed.cost * (1 + 1e-9)
+    assert abs(free.terminal_error[0]) > 1e-3 and abs(loose.terminal_error[0]) <= 0.0005 * (1 + 1e-3)
+    assert np.all(np.abs(fixed.terminal_error) < 1e-5)

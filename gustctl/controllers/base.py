@@ -93,7 +93,7 @@ class Controller:
        as ``self.actuator_`` before ``_setup`` is called. A feedback design may
        use the model (``plant.params``, ``plant.linearize()``, the added-mass gain
        ``plant.params.added_mass_gain``) and the sensor specification, but **not** the gust:
-       only the ``optimal`` planner reads ``plant.gust``. Store results in attributes ending
+       only the ``optimal`` planner reads ``plant.gust`` (and ``mpc``, through its probe). Store results in attributes ending
        in ``_`` (``gain_``, ``estimator_``). Optional; default does nothing.
     4. ``_reset(self, n_runs)``: clear the run state (estimates, last command) for ``n_runs``
        simultaneous runs (batch simulations stack independent runs along axis 0). Optional.
@@ -120,9 +120,11 @@ class Controller:
        returning the held command per step of the setup grid, shape ``(N,)``. The simulator
        then plays it with a zero-order hold on that same grid and feeds no measurements.
 
-    The declared exception to "measurements only" is the ``optimal`` controller, which sets
-    ``uses_gust_foreknowledge = True``: it is a planner with perfect foreknowledge of the gust
-    (as in the paper), the yardstick the feedback laws are compared with, not a feedback law.
+    The declared exceptions to "measurements only" set ``uses_gust_foreknowledge = True``: the
+    ``optimal`` controller, a planner with perfect foreknowledge of the gust (as in the paper), the
+    yardstick the feedback laws are compared with, not a feedback law; and ``mpc``, which reads
+    the gust only as an upstream probe measures it (:class:`gustctl.preview.GustProbe`: the air
+    up to ``preview`` chords ahead of the leading edge, each reading from its sample on).
     """
 
     #: Registry name.
