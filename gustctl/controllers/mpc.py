@@ -80,7 +80,9 @@ class MPCController(Controller):
     max_iter : int
         Gauss-Newton iterations per sample after the first, >= 1. Default 1.
     max_iter_first : int
-        Iterations of the first solve (a cold start), >= 1. Default 50.
+        Iterations of the first solve (a cold start), >= 1. Default 50. It is made when the run
+        starts (``reset``), before the first sample: the wing flies steadily towards the gust
+        with the law running, and the probe's readings before ``t0`` are known.
     model_noise : float
         Process-noise intensity of the estimator [state units/s^0.5], >= 0. Default 1e-4.
     tol : float
@@ -94,7 +96,8 @@ class MPCController(Controller):
     fallbacks_ : int
         Samples whose solve failed numerically and that replayed the previous plan instead.
     iterations_ : list of int
-        Gauss-Newton iterations of each solve of the last run (run 0 of a batch).
+        Gauss-Newton iterations of each solve of the last run (run 0 of a batch), the plan made
+        before the encounter first.
     """
 
     name = "mpc"
@@ -162,10 +165,18 @@ class MPCController(Controller):
         self.x_est_ = np.tile(self.plant_.reference_state, (n_runs, 1))
         self.P_ = np.tile(np.eye(3) * 1e-12, (n_runs, 1, 1))
         self.plan_ = np.full((n_runs, n), np.nan)
-        self.active_ = [None] * n_runs
         self.fallbacks_ = 0
         self.iterations_ = []
         self._last_k = 0
+        # The first plan is made before the encounter (the wing flies steadily towards the gust
+        # with the controller running), from the reference and the readings taken before t0, so
+        # that the first command is a warm-started iteration like every other.
+        if self.delay_ < n:
+            for r in range(n_runs):
+                x0 = self.plant_.reference_state
+                for j in range(self.delay_):
+                    x0, _ = self._propagate(r, -1, j, x0, 0.0)
+                self._replan(r, -1, self.delay_, x0)
 
     # ---- the prediction model ----------------------------------------------------
     def _gust(self, r: int, k: int, lo: int, hi: int) -> tuple[np.ndarray, ...]:
@@ -221,9 +232,6 @@ class MPCController(Controller):
 
     # ---- law ---------------------------------------------------------------------
     def _command(self, t, y):
-        from ..optimal.newton import newton
-        from ..optimal.problem import ActiveSet, Terminal
-
         T, n = self.period_, self.n_samples_
         # The sample the time falls in (the closed loop calls at the instants themselves).
         k = int(np.clip(np.floor((t - self.samples_[0]) / T + 1e-6), 0, n - 1))
@@ -257,35 +265,44 @@ class MPCController(Controller):
             x0 = x
             for m, u_next in enumerate(in_flight):
                 x0, _ = self._propagate(r, k, k + m, x0, float(u_next[r]))
-            j1 = min(n, j0 + self.horizon_samples_)
-            terminal = self.terminal_ if j1 == n else Terminal.free()
-            plan = self.plan_[r]
-            first = not np.isfinite(plan[j0])
-            u0 = plan[j0:j1].copy()
-            finite = np.isfinite(u0)
-            if not finite.all():
-                fill = u0[finite][-1] if finite.any() else 0.0
-                u0[~finite] = fill
-            try:
-                prob = self._problem(r, k, j0, j1, x0, terminal)
-                active = None
-                if not first and self.u_max_ is not None:
-                    um = self.u_max_ * (1 - 1e-12)
-                    bounds = np.where(u0 >= um, 1, np.where(u0 <= -um, -1, 0))
-                    active = ActiveSet(tuple(bounds.tolist()), (0, 0))
-                res = newton(prob, u0, tol=self.tol, active0=active, evaluate_last=first,
-                             max_iter=self.max_iter_first if first else self.max_iter)
-                u_new = np.asarray(res.u, float)
-                if not np.all(np.isfinite(u_new)):
-                    raise FloatingPointError("non-finite plan")
-                if r == 0:
-                    self.iterations_.append(int(res.iterations))
-            except (NumericalError, FloatingPointError, ValueError, np.linalg.LinAlgError):
-                self.fallbacks_ += 1
-                u_new = u0
-            plan[j0:j1] = u_new
-            out[r] = u_new[0]
+            out[r] = self._replan(r, k, j0, x0)
         return out
+
+    def _replan(self, r: int, k: int, j0: int, x0: np.ndarray) -> float:
+        """Re-solve run ``r``'s plan from state ``x0`` at sample ``j0`` with the gust known at sample
+        ``k``; returns the command for sample ``j0``. A cold start (no plan yet) iterates up to
+        ``max_iter_first`` times, a warm one ``max_iter``; a solve that fails numerically replays
+        the previous plan (counted in ``fallbacks_``)."""
+        from ..optimal.newton import newton
+        from ..optimal.problem import ActiveSet, Terminal
+
+        n = self.n_samples_
+        j1 = min(n, j0 + self.horizon_samples_)
+        terminal = self.terminal_ if j1 == n else Terminal.free()
+        plan = self.plan_[r]
+        first = not np.isfinite(plan[j0])
+        u0 = plan[j0:j1].copy()
+        finite = np.isfinite(u0)
+        if not finite.all():                    # the horizon moved on: extend with the last value
+            u0[~finite] = u0[finite][-1] if finite.any() else 0.0
+        try:
+            prob = self._problem(r, k, j0, j1, x0, terminal)
+            active = None
+            if not first and self.u_max_ is not None:
+                um = self.u_max_ * (1 - 1e-12)
+                active = ActiveSet(tuple(np.where(u0 >= um, 1, np.where(u0 <= -um, -1, 0)).tolist()), (0, 0))
+            res = newton(prob, u0, tol=self.tol, active0=active, evaluate_last=first,
+                         max_iter=self.max_iter_first if first else self.max_iter)
+            u_new = np.asarray(res.u, float)
+            if not np.all(np.isfinite(u_new)):
+                raise FloatingPointError("non-finite plan")
+            if r == 0:
+                self.iterations_.append(int(res.iterations))
+        except (NumericalError, FloatingPointError, ValueError, np.linalg.LinAlgError):
+            self.fallbacks_ += 1
+            u_new = u0
+        plan[j0:j1] = u_new
+        return float(u_new[0])
 
 
 def _check_horizon(horizon: Any) -> Any:
