@@ -58,6 +58,11 @@ class MPCController(Controller):
     real-time iteration). With an actuator delay of ``d`` samples the problem starts at
     ``t_{k+d}`` from the state predicted through the commands already in flight.
 
+    **Cost.** Each command is one Gauss-Newton step on the horizon (a banded KKT solve, linear
+    in the horizon's samples): on a 2-core machine with the horizon to ``t_f``, about 3 ms per
+    command at 200 Hz (a run of a 3c gust: 2.5 s) and 7 ms at 1000 Hz (40 s), see
+    ``benchmarks/bench_mpc.py``; a finite ``horizon`` costs less.
+
     Parameters
     ----------
     preview : float
