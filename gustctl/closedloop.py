@@ -55,6 +55,7 @@ from .controllers.base import Controller
 from .controllers.proportional import ProportionalController
 from .controllers.registry import make_controller
 from .errors import ClosedLoopDiverged
+from .params import TASK_PARAMETERS
 from .plant import Plant, mgk_terms
 from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors, sample_instants
 from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state, make_trajectory,
@@ -166,7 +167,7 @@ def _check_truth(plant: Plant, truth: Plant | None) -> Plant:
     if truth.gust.settings() != plant.gust.settings():
         raise ValueError("truth must fly through the same gust as the design plant: "
                          f"{truth.gust.settings()} != {plant.gust.settings()}")
-    for name in ("cl_ref", "theta_ref"):
+    for name in TASK_PARAMETERS:
         a, b = getattr(plant.params, name), getattr(truth.params, name)
         if a != b:
             raise ValueError(f"truth must keep the design plant's {name} (the task, not the physics): "

@@ -15,7 +15,7 @@ from typing import Any, Mapping
 
 from .validation import check_finite, check_range
 
-__all__ = ["MGKParams", "xu2022", "PRESETS", "preset"]
+__all__ = ["MGKParams", "xu2022", "PRESETS", "preset", "TASK_PARAMETERS", "TRUTH_PARAMETERS"]
 
 
 @dataclass(frozen=True)
@@ -144,6 +144,15 @@ class MGKParams:
         """Inverse of :meth:`to_dict` (derived entries are ignored)."""
         names = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
+
+
+#: The task of the problem (the reference the lift is held at, docs/problem.md): a truth plant
+#: (model mismatch) keeps the design's.
+TASK_PARAMETERS = ("cl_ref", "theta_ref")
+#: The parameters a truth plant may change: the fields of :class:`MGKParams` that are physics,
+#: not the task (the CLI's ``--truth`` and a study's ``truth`` take these names), the model's
+#: own first, then the wing's geometry and speed.
+TRUTH_PARAMETERS = ("tau1", "tau2", "a1", "a2", "alpha0", "sigma", "q_ref", "chord", "speed", "pitch_axis")
 
 
 def xu2022(**overrides: Any) -> MGKParams:

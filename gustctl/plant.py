@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .gusts import GustProfile, NoGust, make_gust
-from .params import MGKParams, preset
+from .params import TASK_PARAMETERS, MGKParams, preset
 
 __all__ = ["Plant", "case_plant", "MGKTerms", "MGKJacobians", "mgk_terms", "mgk_jacobians"]
 
@@ -194,6 +194,16 @@ class Plant:
 
     def __repr__(self) -> str:
         return f"Plant({self.params!r}, {self.gust!r})"
+
+    def with_model(self, **changes: Any) -> "Plant":
+        """The same gust on a wing whose model parameters differ (a *truth* plant for model
+        mismatch, ``docs/problem.md``, "Hardware and model mismatch"); names from
+        :data:`gustctl.params.TRUTH_PARAMETERS`, SI units. Raises ``ValueError`` naming a bad
+        value or a task parameter (``cl_ref``, ``theta_ref``)."""
+        task = sorted(set(changes) & set(TASK_PARAMETERS))
+        if task:
+            raise ValueError(f"a truth keeps the design's {', '.join(task)} (the task, not the physics)")
+        return Plant(self.params.replace(**changes), self.gust)
 
     # ---- time horizon -------------------------------------------------------
     @property

@@ -263,3 +263,9 @@ def test_study_and_cli_accept_the_same_truth_parameters():
 
     assert set(TRUTH_PARAMETERS) == set(CLI)
     assert "cl_ref" not in TRUTH_PARAMETERS and "theta_ref" not in TRUTH_PARAMETERS and "tau1" in TRUTH_PARAMETERS
+    # Every model field is either the task or a truth parameter (a new field must be classified).
+    import dataclasses
+
+    from gustctl.params import TASK_PARAMETERS, MGKParams
+    assert set(TRUTH_PARAMETERS) | set(TASK_PARAMETERS) == \
+        {f.name for f in dataclasses.fields(MGKParams)} - {"provenance"}

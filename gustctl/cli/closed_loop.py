@@ -9,6 +9,7 @@ from typing import Any
 
 from ..closedloop import simulate_closed_loop
 from ..controllers import make_controller
+from ..params import TRUTH_PARAMETERS
 from ..plant import Plant
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, MAX_DELAY_SAMPLES, Actuator, Sensors
 from ..simulation import TimeGrid, simulate
@@ -23,9 +24,6 @@ __all__ = ["add_sensor_options", "sensors_from_args", "actuator_from_args", "tru
 SENSOR_OPTIONS = {"--noise-cl": "noise_cl", "--noise-theta": "noise_theta",
                   "--noise-theta-dot": "noise_theta_dot", "--sample-rate": "sample_rate", "--seed": "seed"}
 
-#: Model parameters ``--truth`` may change (those of :class:`gustctl.params.MGKParams` that are
-#: physics, not the task: ``cl_ref`` and ``theta_ref`` stay the design's).
-TRUTH_PARAMETERS = ("tau1", "tau2", "a1", "a2", "alpha0", "sigma", "q_ref", "chord", "speed", "pitch_axis")
 
 
 def sample_rate(text: str):
@@ -109,7 +107,7 @@ def truth_from_args(plant: Plant, args: argparse.Namespace) -> Plant | None:
         return None
     changes = parse_truth(args.truth)
     try:
-        return Plant(plant.params.replace(**changes), plant.gust)
+        return plant.with_model(**changes)
     except ValueError as exc:
         raise UsageError(f"--truth: {exc}") from None
 

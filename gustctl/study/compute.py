@@ -34,13 +34,12 @@ def _build_plant(p: dict[str, Any]):
 def _build_truth(plant, grid, p: dict[str, Any]):
     """The plant that flies and its grid: the truth of ``p["truth"]`` (the design plant's gust
     and grid nodes, other model parameters; :mod:`.plan` module notes), or the design plant."""
-    from ..plant import Plant
     from ..simulation import TimeGrid
 
     changes = p.get("truth") or {}
     if not changes:
         return plant, grid
-    truth = Plant(plant.params.replace(**changes), plant.gust)
+    truth = plant.with_model(**changes)
     return truth, TimeGrid.from_nodes(truth, grid.t)
 
 

@@ -78,12 +78,12 @@ from __future__ import annotations
 import itertools
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
-from ..params import MGKParams
+from ..params import TASK_PARAMETERS, TRUTH_PARAMETERS, MGKParams
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE
 
 __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
@@ -96,12 +96,6 @@ FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain
 #: Row fields a ``"versus:AXIS"`` figure may plot the scores against.
 VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rate", "u_max", "delay_samples")
 
-#: The task of the problem (the reference the lift is held at): a truth plant keeps the design's
-#: (``gustctl.closedloop`` refuses a truth that changes them).
-_TASK_PARAMETERS = ("cl_ref", "theta_ref")
-#: Model parameters a case's ``truth`` may change: the fields of :class:`gustctl.params.MGKParams`
-#: that are physics, not the task.
-TRUTH_PARAMETERS = tuple(f.name for f in fields(MGKParams) if f.name not in ("provenance", *_TASK_PARAMETERS))
 #: Prefix of the results' column (and of the ``versus:`` axis) of a truth parameter: ``truth_tau1``.
 TRUTH_PREFIX = "truth_"
 
@@ -405,7 +399,7 @@ def _truths(ck: _Checker, key: str, v: Any) -> list[tuple[tuple[str, float], ...
     table = ck.table(key, v)
     for name in table:
         if name not in TRUTH_PARAMETERS:
-            why = " (the task, not the physics: a truth keeps the design's)" if name in _TASK_PARAMETERS else ""
+            why = " (the task, not the physics: a truth keeps the design's)" if name in TASK_PARAMETERS else ""
             raise StudyError(f"{ck.source}: {key}.{name}: not a model parameter a truth may change{why}; "
                              f"expected one of {', '.join(TRUTH_PARAMETERS)}")
     names = sorted(table)
