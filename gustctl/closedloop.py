@@ -263,11 +263,17 @@ def _diverged(name: str, t: float, why: str, runs=(0,)) -> ClosedLoopDiverged:
                               t, runs)
 
 
-def _timing(durations: Sequence[float], controller: Controller, **extra: Any) -> dict[str, Any]:
-    """``timing`` of a run: median and max wall time of one command call [s], calls measured."""
+def _timing(durations: Sequence[float], controller: Controller, period: float | None, **extra: Any
+            ) -> dict[str, Any]:
+    """``timing`` of a run: median, 99th percentile and max wall time of one command call [s],
+    calls measured, and ``deadline_misses``: calls that took longer than one sample period
+    ``period`` [s] (``None`` when there is no period: continuous feedback, an open-loop plan)."""
     d = np.asarray(durations, float)
-    return {"command_median_s": float(np.median(d)) if d.size else None,
-            "command_max_s": float(np.max(d)) if d.size else None, "samples": int(d.size),
+    stat = lambda f: float(f(d)) if d.size else None  # noqa: E731
+    return {"command_median_s": stat(np.median), "command_p99_s": stat(lambda v: np.percentile(v, 99)),
+            "command_max_s": stat(np.max), "samples": int(d.size),
+            "sample_period_s": period,
+            "deadline_misses": None if period is None else int(np.count_nonzero(d > period)),
             "setup_s": getattr(controller, "setup_wall_s_", None), **extra}
 
 
@@ -373,7 +379,7 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
     info["actuator"] = _actuator_meta(plan, cut)
     if meta:
         info.update(meta)
-    return make_trajectory(run_plant, plan.run_grid, run, info, timing=_timing(timing, controller), **samples)
+    return make_trajectory(run_plant, plan.run_grid, run, info, timing=_timing(timing, controller, plan.sample_period), **samples)
 
 
 def _check_actuator(actuator: Any) -> Actuator:
@@ -708,7 +714,7 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     extra = {} if open_loop else {"t_samples": plan.instants.copy(), "u_samples": u_applied.T.copy()}
     return BatchResult(grid.t.copy(), run_plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
                        cl_ref=run_plant.cl_ref, meta=meta, grid=plan.run_grid, plant=run_plant,
-                       timing=_timing(durations, controller, runs=M), **extra, **out)
+                       timing=_timing(durations, controller, plan.sample_period, runs=M), **extra, **out)
 
 
 # ---- gain sweep ------------------------------------------------------------------------

@@ -89,7 +89,9 @@ class Trajectory:
         held to the next (the record to replay); ``None`` when ``u`` on ``t`` is the record.
     timing : dict or None
         Wall time of the controller's ``command()`` calls: ``command_median_s``,
-        ``command_max_s`` [s] and ``samples`` (calls measured), plus ``setup_s`` [s].
+        ``command_p99_s``, ``command_max_s`` [s] and ``samples`` (calls measured);
+        ``sample_period_s`` [s] and ``deadline_misses`` (calls longer than one period; ``None``
+        without a period); ``setup_s`` [s].
     """
 
     t: np.ndarray

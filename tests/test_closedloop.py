@@ -213,3 +213,39 @@ def test_bad_initial_states_and_oversized_batches_are_refused_up_front():
             g.simulate(pl, n_steps=50, x0=x0)
     with pytest.raises(ValueError, match=r"100000 runs x \d+ integration steps .*batch cap of 1e\+07 .*use at most \d+ seeds"):
         simulate_batch(pl, "proportional", 100_000, n_steps=200)
+
+
+class _SlowEveryTenth(ProportionalController):
+    """A law that takes longer than the sample period on every tenth call (a slow plugin)."""
+
+    name = "slow-every-tenth"
+
+    def _reset(self, n_runs):
+        super()._reset(n_runs)
+        self.calls_ = 0
+
+    def _command(self, t, y):
+        import time
+
+        self.calls_ += 1
+        if self.calls_ % 10 == 0:
+            time.sleep(1.5 * self.sensors_.sample_period)
+        return super()._command(t, y)
+
+
+def test_deadline_misses_count_the_commands_longer_than_a_period():
+    plant = g.case_plant(gust_ratio=0.5, gust_width=1.0)
+    sensors = Sensors(sample_rate=400.0)
+    slow = simulate_closed_loop(plant, _SlowEveryTenth(gain=10.0), sensors=sensors)
+    timing = slow.timing
+    assert timing["sample_period_s"] == pytest.approx(1 / 400.0)
+    n = timing["samples"]
+    assert timing["deadline_misses"] >= n // 10                     # every slow call misses
+    assert timing["deadline_misses"] <= n // 10 + 5                 # and (nearly) nothing else does
+    assert timing["command_p99_s"] >= timing["command_median_s"]
+    assert timing["command_max_s"] >= 1.5 / 400.0
+    fast = simulate_closed_loop(plant, ProportionalController(gain=10.0), sensors=sensors).timing
+    assert fast["deadline_misses"] < timing["deadline_misses"]
+    continuous = simulate_closed_loop(plant, ProportionalController(gain=10.0),
+                                      sensors=Sensors(sample_rate="continuous")).timing
+    assert continuous["deadline_misses"] is None and continuous["sample_period_s"] is None

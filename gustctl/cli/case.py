@@ -77,5 +77,11 @@ def print_summary(traj, title: str, file=None) -> None:
     print(f"  theta_dot(tf)           {s['theta_dot_error_rad_s']:.3e} rad/s", file=file)
     timing = getattr(traj, "timing", None)
     if timing and timing.get("samples"):
-        print(f"  command time   median {timing['command_median_s'] * 1e6:.3g} us, max "
-              f"{timing['command_max_s'] * 1e6:.3g} us over {timing['samples']} calls", file=file)
+        p99 = timing.get("command_p99_s")
+        print(f"  command time   median {timing['command_median_s'] * 1e6:.3g} us"
+              + (f", p99 {p99 * 1e6:.3g} us" if p99 is not None else "")
+              + f", max {timing['command_max_s'] * 1e6:.3g} us over {timing['samples']} calls", file=file)
+        misses, period = timing.get("deadline_misses"), timing.get("sample_period_s")
+        if misses is not None and period:
+            print(f"  deadline misses {misses} of {timing['samples']} commands took longer than the "
+                  f"{period * 1e3:.3g} ms sample period", file=file)
