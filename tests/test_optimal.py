@@ -331,7 +331,7 @@ def test_actuator_bound_is_met_exactly_and_costs_more_as_it_shrinks(family):
         assert r.converged, r.message
         assert np.abs(r.u).max() <= frac * peak * (1 + 1e-12)
         assert np.all(np.abs(r.trajectory.terminal_error) < 1e-9)
-        on = np.abs(r.u) >= frac * peak * (1 - 1e-12)
+        on = np.abs(r.u) >= frac * peak * (1 - 1e-9)          # on the bound: within 1e-9 of it
         assert r.stopping["active_bounds"] == on.sum() > 0
         assert on[np.argmax(np.abs(fixed.u))]                       # active where the unbounded u peaks
         J.append(r.cost)

@@ -694,7 +694,8 @@ def test_the_p_bound_agrees_with_an_independent_solver(hardware_run):
     from scipy.optimize import minimize
 
     from gustctl.optimal import DiscreteProblem, Terminal
-    from gustctl.optimal.problem import evaluate, sampled_grid
+    from gustctl.optimal.iterate import evaluate
+    from gustctl.optimal.problem import sampled_grid
     from gustctl.plant import case_plant
 
     study, res, out = hardware_run

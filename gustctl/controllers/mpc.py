@@ -223,7 +223,7 @@ class MPCController(Controller):
 
     def _propagate(self, r: int, k: int, j: int, x: np.ndarray, u: float, P: np.ndarray | None = None):
         """State after sample ``j`` under the held command ``u`` (and the covariance, if given)."""
-        from ..optimal.problem import Terminal
+        from ..optimal.constraints import Terminal
 
         prob = self._problem(r, k, j, j + 1, x, Terminal.free())
         run = prob.rollout(np.array([u]))
@@ -278,8 +278,8 @@ class MPCController(Controller):
         ``k``; returns the command for sample ``j0``. A cold start (no plan yet) iterates up to
         ``max_iter_first`` times, a warm one ``max_iter``; a solve that fails numerically replays
         the previous plan (counted in ``fallbacks_``)."""
+        from ..optimal.constraints import ActiveSet, Terminal
         from ..optimal.newton import newton
-        from ..optimal.problem import ActiveSet, Terminal
 
         n = self.n_samples_
         j1 = min(n, j0 + self.horizon_samples_)
@@ -293,9 +293,8 @@ class MPCController(Controller):
         try:
             prob = self._problem(r, k, j0, j1, x0, terminal)
             active = None
-            if not first and self.u_max_ is not None:
-                um = self.u_max_ * (1 - 1e-12)
-                active = ActiveSet(tuple(np.where(u0 >= um, 1, np.where(u0 <= -um, -1, 0)).tolist()), (0, 0))
+            if not first and self.u_max_ is not None:      # the shifted plan's bounds, held again
+                active = ActiveSet.at(prob, prob.row_values(u0, prob.rollout(u0)))
             res = newton(prob, u0, tol=self.tol, active0=active, evaluate_last=first,
                          max_iter=self.max_iter_first if first else self.max_iter)
             u_new = np.asarray(res.u, float)

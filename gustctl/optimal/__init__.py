@@ -4,11 +4,16 @@ The entry point is :func:`solve_optimal`; it returns an :class:`OptimalResult`.
 :data:`METHODS` maps solver names to solver functions:
 
 ``"newton"`` (:func:`~gustctl.optimal.newton.newton`, default)
-    Gauss-Newton SQP; each step solves the linear-quadratic subproblem exactly
-    with one banded factorisation of its KKT system.
+    Gauss-Newton SQP (Newton where the residual is large); each step solves the
+    linear-quadratic subproblem with every constraint row (:mod:`~gustctl.optimal.qp`).
 ``"bryson-ho"`` (:func:`~gustctl.optimal.bryson_ho.bryson_ho`)
     The paper's Alg. I (Bryson & Ho's gradient method), with the correction of
-    its Eq. (23) listed in ``docs/problem.md``.
+    its Eq. (23) listed in ``docs/problem.md`` (the paper's problem only: fixed end,
+    no other constraint).
+
+Constraints (:mod:`gustctl.optimal.constraints`) are linear rows on the decision variables:
+the terminal set (:class:`Terminal`), the actuator bound (:class:`ControlBound`), a rate limit
+(:class:`RateLimit`) and the pitch envelope (:class:`Envelope`), all met exactly.
 
 A solver of one's own is any callable with the signature of the built-in ones::
 
@@ -28,12 +33,13 @@ import numpy as np
 from ..plant import Plant
 from ..simulation import DEFAULT_STEPS, TimeGrid, make_trajectory, time_grid
 from .bryson_ho import bryson_ho
+from .constraints import ControlBound, Envelope, RateLimit, Terminal
 from .newton import newton
-from .problem import DEFAULT_TOL, DiscreteProblem, Terminal, sampled_grid
+from .problem import DEFAULT_TOL, DiscreteProblem, sampled_grid
 from .result import OptimalResult
 
-__all__ = ["solve_optimal", "OptimalResult", "DiscreteProblem", "Terminal", "METHODS", "DEFAULT_TOL", "Solver",
-           "make_terminal"]
+__all__ = ["solve_optimal", "OptimalResult", "DiscreteProblem", "Terminal", "Envelope", "RateLimit", "ControlBound",
+           "METHODS", "DEFAULT_TOL", "Solver", "make_terminal", "make_envelope"]
 
 #: A solver: ``(problem, u0, *, tol, max_iter) -> OptimalResult``.
 Solver = Callable[..., OptimalResult]
@@ -65,10 +71,27 @@ def make_terminal(terminal: Any) -> Terminal:
                      f"got {terminal!r}")
 
 
+def make_envelope(envelope: Any) -> Envelope | None:
+    """An :class:`Envelope` from ``None``, an ``Envelope`` or a mapping with ``theta_max`` [rad] and/or
+    ``theta_dot_max`` [rad/s] (``ValueError`` otherwise); ``None`` for no envelope."""
+    if envelope is None or isinstance(envelope, Envelope):
+        return None if envelope is not None and envelope.is_empty else envelope
+    if isinstance(envelope, dict):
+        unknown = set(envelope) - {"theta_max", "theta_dot_max"}
+        if unknown:
+            raise ValueError(f"envelope: unknown key {sorted(unknown)[0]!r}; expected theta_max [rad], "
+                             "theta_dot_max [rad/s]")
+        env = Envelope(**envelope)
+        return None if env.is_empty else env
+    raise ValueError(f"envelope must be an Envelope or a dict with theta_max, theta_dot_max, got {envelope!r}")
+
+
 def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
                   method: str | Solver = "newton", tol: float = DEFAULT_TOL, max_iter: int | None = None,
                   u0: np.ndarray | None = None, terminal: str | Terminal = "fixed", u_max: float | None = None,
-                  sample_rate: float | None = None, u_interpolation: str | None = None) -> OptimalResult:
+                  u_rate_max: float | None = None, envelope: Envelope | dict | None = None,
+                  constraints: tuple = (), sample_rate: float | None = None,
+                  u_interpolation: str | None = None) -> OptimalResult:
     """Optimal pitch acceleration for a gust encounter (``docs/problem.md``, Section IV and
     "The family of problems a bound needs").
 
@@ -85,6 +108,14 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
         ``Terminal.tolerance(eps_theta, eps_omega)`` / ``Terminal.target(d_theta, omega)``.
     u_max : float, optional
         Actuator bound ``|u| <= u_max`` [rad/s^2], met exactly.
+    u_rate_max : float, optional
+        Rate limit ``|u_j - u_(j-1)| <= u_rate_max T`` [rad/s^3] between successive samples
+        (``u_(-1) = 0``; :class:`RateLimit`), met exactly.
+    envelope : Envelope or dict, optional
+        The pitch envelope at every node, ``|theta - theta_ref| <= theta_max`` [rad] and
+        ``|theta_dot| <= theta_dot_max`` [rad/s] (:class:`Envelope`), met exactly.
+    constraints : tuple of Constraint, optional
+        Further constraints of one's own (:class:`~gustctl.optimal.constraints.Constraint`).
     sample_rate : float, optional
         Sample rate [Hz] of a sampled actuator: ``u`` held over each sample period
         ``[kT, (k+1)T)`` (the last cut at ``t_f``), RK4 sub-steps of the grid inside.
@@ -145,8 +176,11 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
         if u_interpolation != "previous":
             raise ValueError("a sample_rate holds u over each sample: u_interpolation must be 'previous'")
         grid, sample = sampled_grid(plant, grid, sample_rate)
+    env = make_envelope(envelope)
+    extra = [*((RateLimit(u_rate_max),) if u_rate_max is not None else ()), *((env,) if env else ()),
+             *constraints]
     problem = DiscreteProblem(plant, grid, u_interpolation=u_interpolation, sample=sample, terminal=term,
-                              u_max=u_max)
+                              u_max=u_max, constraints=extra)
     n = problem.n_controls
     if u0 is None:
         u_init = np.zeros(n)
@@ -163,7 +197,8 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
     res.method, res.wall_s = name, wall
     res.stopping = {"tol": tol, **res.stopping}
     problem_meta = {"u_interpolation": u_interpolation, "sample_rate": sample_rate, "u_max": problem.u_max,
-                    "terminal": term.settings()}
+                    "u_rate_max": u_rate_max, "envelope": env.settings() if env else None,
+                    "terminal": term.settings(), "constraints": [c.name for c in problem.constraints]}
     solver_meta = {"method": name, "iterations": int(res.iterations), "converged": bool(res.converged), "tol": tol}
     res.trajectory = make_trajectory(plant, grid, problem.rollout(res.u),
                                      meta={"controller": {"name": "optimal", "method": name},

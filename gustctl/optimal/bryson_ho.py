@@ -6,7 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from .problem import DEFAULT_TOL, DiscreteProblem, backtrack, converged, evaluate, record
+from .iterate import backtrack, converged, evaluate, record
+from .problem import DEFAULT_TOL, DiscreteProblem
 from .result import OptimalResult
 
 __all__ = ["bryson_ho"]
@@ -77,9 +78,11 @@ def bryson_ho(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_
     """
     if not 0.0 < eps <= 1.0:
         raise ValueError(f"eps must be in (0, 1], got {eps!r}")
-    if not problem.terminal.is_fixed or problem.u_max is not None:
-        raise ValueError("method 'bryson-ho' is the paper's Alg. I: fixed terminal condition and no actuator "
-                         "bound only; use method 'newton' for terminal tolerances, targets, free ends or u_max")
+    if not problem.terminal.is_fixed or len(problem.constraints) > 1:
+        extra = ", ".join(c.name for c in problem.constraints[1:])
+        raise ValueError("method 'bryson-ho' is the paper's Alg. I: fixed terminal condition and no other "
+                         "constraint only; use method 'newton' for terminal tolerances, targets, free ends"
+                         + (f" and {extra}" if extra else ", u_max, rate limits or an envelope"))
     x = evaluate(problem, np.array(u0, dtype=float), tol=tol)
     dt = problem.weight               # the control's quadrature weight: the step for a held control
     history: list[dict[str, Any]] = []
@@ -96,7 +99,7 @@ def bryson_ho(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_
             record(history, it, x, step=0.0)
             break
         # Step 3 (Eq. 21) with Xi = 1: continuous co-state quantities are discrete ones / weight.
-        Fu = x.psi_u / dt[:, None]                    # R^T f_u  (t_k)
+        Fu = problem.influence(x.d) / dt[:, None]     # R^T f_u  (t_k)
         Hu = x.grad / dt                              # H_u = L_u + lambda^T f_u  (t_k)
         I_pp = (Fu * dt[:, None]).T @ Fu
         I_pJ = (Fu * dt[:, None]).T @ Hu

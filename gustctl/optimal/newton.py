@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .problem import DEFAULT_TOL, ActiveSet, DiscreteProblem, backtrack, converged, evaluate, record
+from .constraints import ActiveSet
+from .iterate import backtrack, converged, evaluate, record
+from .problem import DEFAULT_TOL, DiscreteProblem
+from .qp import solve_subproblem
 from .result import OptimalResult
 
 __all__ = ["newton"]
@@ -12,19 +15,28 @@ __all__ = ["newton"]
 
 def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL, max_iter: int = 50,
            rtol: float = 1e-6, extra_iter: int = 5, mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6,
-           armijo: float = 1e-4, active0: ActiveSet | None = None, evaluate_last: bool = True) -> OptimalResult:
-    """Gauss-Newton SQP with Levenberg regularisation; inequalities met exactly by an active set.
+           armijo: float = 1e-4, active0: ActiveSet | None = None, evaluate_last: bool = True,
+           hessian: str = "auto") -> OptimalResult:
+    """Gauss-Newton SQP with Levenberg regularisation, turning to Newton where the residual is large.
 
     Why this method: the cost is a sum of squares of the stage lift errors,
     ``J = 1/2 |r(u)|^2``, and at the optimum those residuals are small (the
     optimal manoeuvre holds ``C_L`` nearly at ``C_L,ref``), so the Gauss-Newton
     Hessian ``(dr/du)^T (dr/du)`` is nearly the exact one and the iteration
     converges in a handful of iterations without the second derivatives of the
-    model. Every constraint (terminal set, actuator bound) is linear in the
-    control, so the subproblem's constraints are exact: each step solves the
-    linear-quadratic subproblem with its inequalities by a primal-dual active
-    set on the banded KKT system (:meth:`DiscreteProblem.gauss_newton_step`),
-    warm-started from the previous step's set, and a full step is feasible.
+    model. Where a constraint keeps the lift far from ``C_L,ref`` (a binding pitch
+    envelope) the residuals are not small and Gauss-Newton converges only
+    linearly (a factor 0.93 per iteration seen); there the Hessian gains its
+    second-order term (:meth:`DiscreteProblem.curvature`), a Newton step, as in
+    Fletcher and Xu's hybrid method: once an accepted step lowers ``J`` by less
+    than 20 % before the stopping test holds, or the test holds but the next step
+    would still lower ``J`` by more than ``rtol J``. Every constraint (terminal set, actuator bound, rate limit, pitch
+    envelope: :mod:`gustctl.optimal.constraints`) is linear in the control, so the
+    subproblem's constraints are exact: each step solves the linear-quadratic
+    subproblem with its inequalities (:func:`~gustctl.optimal.qp.solve_subproblem`: an
+    active set on the banded KKT system, warm-started from the previous step's set, or
+    an interior point on the stage-wise Riccati form where many state rows bind), and a
+    full step is feasible.
 
     Robustness: the control Hessian is ``Cu^T Cu + mu w`` per control. With the
     pitch axis at mid-chord the added-mass feed-through vanishes and the problem
@@ -58,6 +70,9 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     active0 : ActiveSet, optional
         The subproblem's first active set (a warm start: e.g. the previous solve's
         ``active_set``, shifted); default empty.
+    hessian : {"auto", "gauss-newton", "exact"}
+        The subproblem's Hessian: Gauss-Newton, Gauss-Newton plus the second-order term
+        (``"exact"``, from the first step on), or the hybrid above (default).
     evaluate_last : bool
         Whether to evaluate the iterate the last allowed step reaches (its derivatives and
         stopping values). A real-time iteration (``max_iter=1``, a receding-horizon
@@ -71,9 +86,10 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         ``step``, ``mu`` and ``active_bounds``; ``active_set`` is the last subproblem's
         active set (to warm-start a neighbouring solve).
     """
-    u = np.array(u0, dtype=float)
-    if problem.u_max is not None:
-        u = np.clip(u, -problem.u_max, problem.u_max)
+    if hessian not in ("auto", "gauss-newton", "exact"):
+        raise ValueError(f"hessian must be 'auto', 'gauss-newton' or 'exact', got {hessian!r}")
+    exact = hessian == "exact"
+    u = problem.clip(np.array(u0, dtype=float))
     x = evaluate(problem, u, tol=tol)
     history: list[dict] = []
     mu = mu0
@@ -86,19 +102,26 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
             record(history, it, x, step=0.0, mu=mu, active_bounds=x.stop["active_bounds"])
             break
         step = None
+        Q = problem.curvature(x.run, x.d, x.lam) if exact else None
         for _attempt in range(8):
-            du, nu, active, mu = problem.gauss_newton_step(x.d, x.u, x.psi, mu, active)
+            du, mult, active, mu = solve_subproblem(problem, x.d, x.u, x.values, mu, active, curvature=Q)
+            if du is None:               # not convex with the second-order term: Gauss-Newton here
+                Q = None
+                continue
             if not np.all(np.isfinite(du)):
                 mu = min(mu * 100.0, mu_max)
                 active = ActiveSet.empty(problem)
                 continue
-            rho = 2.0 * float(np.max(np.abs(nu))) + 1.0
+            rho = 2.0 * float(np.max(np.abs(mult), initial=0.0)) + 1.0
             # Directional derivative of the merit along the step (the constraints are linear in u).
-            slope = float(x.grad @ du) - rho * float(np.sum(problem.violation(x.psi)))
+            slope = float(x.grad @ du) - rho * float(np.sum(problem.violation(x.values)))
             if converged(x, tol):
                 met_since = it if met_since is None else met_since
                 if -slope <= rtol * x.cost or it - met_since >= extra_iter:
                     break                # KKT met and the next step would not change J (or is crawling)
+                if hessian == "auto" and not exact:       # Gauss-Newton would crawl from here
+                    exact, Q = True, problem.curvature(x.run, x.d, x.lam)
+                    continue
             u_cur = x.u
             step = backtrack(problem, x, lambda a: u_cur + a * du, alpha=1.0, slope=slope, rho=rho,
                              armijo=armijo, halvings=30)
@@ -115,6 +138,8 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
             message = "line search found no decrease (round-off level)"
             break
         mu = max(mu / 10.0, mu_min) if step[0] == 1.0 else min(mu * 10.0, mu_max)
+        if hessian == "auto" and not exact and x.cost - step[2].cost < 0.2 * x.cost and not converged(x, tol):
+            exact = True                 # Gauss-Newton's progress is linear and slow: a large residual
         if not evaluate_last and it + 1 == max_iter:
             return OptimalResult(u=step[1], converged=False, iterations=len(history), history=history,
                                  message=f"iteration limit {max_iter} reached (last iterate not evaluated)",

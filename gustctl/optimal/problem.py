@@ -6,7 +6,7 @@ needs"; paper Eqs. 14, 24-27)::
     minimise  J(u) = 1/2 int_{t0}^{tf} (C_L - C_L,ref)^2 dt          [s]
     subject to the mGK dynamics, x(t0) = [theta_ref, 0, q_ref],
                lo <= psi = [theta(tf) - theta_ref, theta_dot(tf)] <= hi   (q(tf) free)
-               |u(t)| <= u_max
+               and the constraints' rows: |u| <= u_max, a rate limit, a pitch envelope
 
 is solved *on its discretisation*: the states follow the one RK4 integrator
 :func:`~gustctl.simulation.rk4_run` and the cost is the one it integrates
@@ -27,82 +27,40 @@ through the four RK4 stages, with the model's analytic Jacobians
 
 A structural fact used throughout: the pitch kinematics ``theta_dot' = u``,
 ``theta' = theta_dot`` are integrated exactly by RK4 with a held or linear
-``u``, so ``psi`` is *affine* in ``p``: every constraint of the problem is linear
-in the decision variables, the influence co-states ``R`` of Eq. (20) are the same
-at every iterate, and a linearised constraint correction is achieved exactly.
+``u``, so ``psi``, the pitch and the pitch rate at every node are *affine* in ``p``:
+every constraint of the problem (:mod:`gustctl.optimal.constraints`) is linear in the
+decision variables, and a linearised constraint correction is achieved exactly.
+
+The modules of :mod:`gustctl.optimal`: this one (the problem: discretisation, derivatives,
+co-states), :mod:`~gustctl.optimal.constraints` (the rows and the active set),
+:mod:`~gustctl.optimal.kkt` (the banded KKT linear algebra), :mod:`~gustctl.optimal.iterate`
+(an evaluated iterate, the optimality test, the line search), :mod:`~gustctl.optimal.newton` and
+:mod:`~gustctl.optimal.bryson_ho` (the iterations).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Sequence
 
 import numpy as np
 
 from ..plant import Plant, in_namespace, mgk_equations, mgk_jacobian_entries
-from ..simulation import RK4Result, TimeGrid, code_hash, compile_on_first_call, rk4_run
+from ..simulation import RK4Result, TimeGrid, code_hash, compile_on_first_call, rk4_linear_step, rk4_run
 from ..sensors import sample_instants
 from ..validation import check_range
+from .constraints import ControlBound, Rows, Terminal, stack_rows
+from .kkt import KKTSystem
+from .riccati import StageForm
 
-__all__ = ["DiscreteProblem", "Terminal", "ActiveSet", "StepDerivatives", "Iterate", "evaluate", "backtrack",
-           "converged", "record", "sampled_grid", "DEFAULT_TOL"]
+__all__ = ["DiscreteProblem", "Terminal", "StepDerivatives", "sampled_grid", "DEFAULT_TOL"]
 
 #: The paper's stopping tolerance for Alg. I (on |psi| and on I_JJ - I_psiJ I_psipsi^-1 I_psiJ).
 DEFAULT_TOL = 5e-8
 
 #: RK4 stage weights of the cost quadrature ``h/6 (e1^2 + 2 e2^2 + 2 e3^2 + e4^2) / 2``.
 _STAGE_WEIGHTS = np.array([1.0, 2.0, 2.0, 1.0])
-
-
-# ---------------------------------------------------------------------------
-# Terminal conditions
-# ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Terminal:
-    """The terminal set ``lo <= psi <= hi``, ``psi = [theta(tf) - theta_ref, theta_dot(tf)]`` [rad, rad/s].
-
-    Build one with :meth:`fixed` (the paper's ``psi = 0``), :meth:`tolerance`
-    (a box), :meth:`target` (``psi = [d_theta, omega]``) or :meth:`free`.
-    """
-
-    kind: str
-    lo: tuple[float, float]
-    hi: tuple[float, float]
-
-    @classmethod
-    def fixed(cls) -> "Terminal":
-        """``theta(tf) = theta_ref``, ``theta_dot(tf) = 0`` (paper Eq. 27)."""
-        return cls("fixed", (0.0, 0.0), (0.0, 0.0))
-
-    @classmethod
-    def free(cls) -> "Terminal":
-        """No terminal condition."""
-        return cls("free", (-math.inf, -math.inf), (math.inf, math.inf))
-
-    @classmethod
-    def tolerance(cls, eps_theta: float, eps_omega: float | None = None) -> "Terminal":
-        """``|theta(tf) - theta_ref| <= eps_theta`` [rad], ``|theta_dot(tf)| <= eps_omega`` [rad/s]
-        (``eps_omega=None``: ``theta_dot(tf)`` free)."""
-        e0 = check_range("eps_theta", eps_theta, ge=0)
-        e1 = math.inf if eps_omega is None else check_range("eps_omega", eps_omega, ge=0)
-        return cls("tolerance", (-e0, -e1), (e0, e1))
-
-    @classmethod
-    def target(cls, d_theta: float, omega: float) -> "Terminal":
-        """``theta(tf) - theta_ref = d_theta`` [rad], ``theta_dot(tf) = omega`` [rad/s]."""
-        d = check_range("d_theta", d_theta)
-        w = check_range("omega", omega)
-        return cls("target", (d, w), (d, w))
-
-    @property
-    def is_fixed(self) -> bool:
-        return self.lo == (0.0, 0.0) and self.hi == (0.0, 0.0)
-
-    def settings(self) -> dict[str, Any]:
-        """JSON-ready description (infinite bounds as ``None``)."""
-        fin = lambda v: [None if math.isinf(x) else x for x in v]  # noqa: E731
-        return {"kind": self.kind, "lo": fin(self.lo), "hi": fin(self.hi)}
 
 
 # ---------------------------------------------------------------------------
@@ -143,7 +101,7 @@ def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[Time
 
 
 # ---------------------------------------------------------------------------
-# The discrete problem
+# The derivative kernels
 # ---------------------------------------------------------------------------
 @compile_on_first_call
 def _costate_recursion(A: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -252,86 +210,40 @@ def _derivative_kernel():
     return _DERIVATIVE_KERNEL[0]
 
 
+
 @compile_on_first_call
-def _scatter_add(index: np.ndarray, values: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """``out[index] += values`` with repeated indices summed in order (``np.bincount``, without its
-    pass over the mostly empty band storage)."""
-    for i in range(index.size):
-        out[index[i]] += values[i]
+def _row_adjoints(A: np.ndarray, B: np.ndarray, nodes: np.ndarray, cx: np.ndarray) -> np.ndarray:
+    """``d (cx_r . x[nodes_r]) / d w``, shape (R, N + 1), for rows on the state at a node:
+    ``mu = cx_r`` at the node, ``mu_k = A_k^T mu_{k+1}`` backwards, and step ``k`` adds
+    ``B_k0 . mu_{k+1}`` to ``w_k`` and ``B_k1 . mu_{k+1}`` to ``w_{k+1}``."""
+    n_rows, nx = cx.shape
+    out = np.zeros((n_rows, A.shape[0] + 1))
+    lam = np.zeros(nx)
+    nxt = np.zeros(nx)
+    for r in range(n_rows):
+        for a in range(nx):
+            lam[a] = cx[r, a]
+        for k in range(nodes[r] - 1, -1, -1):
+            s0 = 0.0
+            s1 = 0.0
+            for a in range(nx):
+                s0 += B[k, 0, a] * lam[a]
+                s1 += B[k, 1, a] * lam[a]
+            out[r, k] += s0
+            out[r, k + 1] += s1
+            for b in range(nx):
+                v = 0.0
+                for a in range(nx):
+                    v += A[k, a, b] * lam[a]
+                nxt[b] = v
+            for b in range(nx):
+                lam[b] = nxt[b]
     return out
 
 
-@compile_on_first_call
-def _band_solve(ab: np.ndarray, kl: int, ku: int, b: np.ndarray) -> int:
-    """LAPACK ``gbsv`` in place: LU with partial pivoting of the band matrix ``ab`` (``gbsv`` storage,
-    ``kl`` spare rows on top), then ``b`` overwritten by the solution. Returns ``info`` (``j > 0``:
-    the pivot ``U[j-1, j-1]`` is exactly zero, ``b`` not solved).
-
-    The unblocked algorithm LAPACK itself uses for a band this narrow (``dgbtf2``, ``dgbtrs``),
-    compiled: the ~8 N columns cost four small BLAS calls each in LAPACK."""
-    m = ab.shape[1]
-    kv = kl + ku
-    ipiv = np.empty(m, np.int64)
-    rows = np.empty(kl + 1, np.int64)
-    ju = 0
-    info = 0
-    for j in range(m):
-        if j + kv < m:
-            for i in range(kl):
-                ab[i, j + kv] = 0.0                 # fill-in space of a later column
-        km = min(kl, m - 1 - j)
-        jp = 0
-        best = abs(ab[kv, j])
-        for i in range(1, km + 1):
-            v = abs(ab[kv + i, j])
-            if v > best:
-                best = v
-                jp = i
-        ipiv[j] = j + jp
-        if ab[kv + jp, j] != 0.0:
-            ju = max(ju, min(j + ku + jp, m - 1))
-            if jp != 0:
-                for c in range(j, ju + 1):
-                    t = ab[kv + jp + j - c, c]
-                    ab[kv + jp + j - c, c] = ab[kv + j - c, c]
-                    ab[kv + j - c, c] = t
-            if km > 0:
-                rp = 1.0 / ab[kv, j]
-                nnz = 0                              # the KKT band is itself sparse: skip zero multipliers
-                for i in range(1, km + 1):
-                    ab[kv + i, j] *= rp
-                    if ab[kv + i, j] != 0.0:
-                        rows[nnz] = i
-                        nnz += 1
-                for c in range(j + 1, ju + 1):
-                    t = ab[kv + j - c, c]
-                    if t != 0.0:
-                        for r in range(nnz):
-                            i = rows[r]
-                            ab[kv + i + j - c, c] -= ab[kv + i, j] * t
-        elif info == 0:
-            info = j + 1
-    if info > 0:
-        return info
-    for j in range(m - 1):                          # L y = P b
-        lm = min(kl, m - 1 - j)
-        p = ipiv[j]
-        if p != j:
-            t = b[p]
-            b[p] = b[j]
-            b[j] = t
-        t = b[j]
-        for i in range(1, lm + 1):
-            b[j + i] -= ab[kv + i, j] * t
-    for j in range(m - 1, -1, -1):                  # U x = y
-        if b[j] != 0.0:
-            b[j] /= ab[kv, j]
-            t = b[j]
-            for i in range(max(0, j - kv), j):
-                b[i] -= t * ab[kv + i - j, j]
-    return 0
-
-
+# ---------------------------------------------------------------------------
+# The discrete problem
+# ---------------------------------------------------------------------------
 @dataclass
 class StepDerivatives:
     """Exact derivatives of one RK4 step of the state and the cost, for all ``N`` steps.
@@ -363,6 +275,7 @@ class StepDerivatives:
     Cu: np.ndarray
 
 
+
 class DiscreteProblem:
     """The optimal-control problem on the RK4 discretisation of ``grid``.
 
@@ -378,26 +291,47 @@ class DiscreteProblem:
     terminal : Terminal, optional
         Default :meth:`Terminal.fixed`.
     u_max : float, optional
-        Actuator bound ``|u| <= u_max`` [rad/s^2]; default none.
+        Actuator bound ``|u| <= u_max`` [rad/s^2]; default none. The same as a
+        :class:`~gustctl.optimal.constraints.ControlBound` among ``constraints``.
+    constraints : sequence of Constraint, optional
+        Further constraints (:mod:`gustctl.optimal.constraints`: ``ControlBound``,
+        ``RateLimit``, ``Envelope``, or any object with ``name`` and ``rows(problem)``).
     x0 : array of 3 floats, optional
-        Initial state ``[theta, theta_dot, q]`` [rad, rad/s, -] at ``grid.t[0]``; default
-        the reference ``plant.reference_state`` (Eq. 24). A receding-horizon controller starts
+        Initial state ``[theta, theta_dot, q]`` [rad, rad/s, -] at ``grid.t[0]``; default the
+        reference ``plant.reference_state`` (Eq. 24). A receding-horizon controller starts
         each solve from its state estimate.
+
+    Attributes
+    ----------
+    rows : Rows
+        Every constraint row, the terminal set's first (:func:`~gustctl.optimal.constraints.stack_rows`).
+    families : tuple of str
+        The name of each constraint family, in the order of their rows.
+    row_family : ndarray of int
+        The family of each row (an index into ``families``).
+    equality : ndarray of bool
+        Rows with ``lo == hi`` (always held).
+    kkt : KKTSystem
+        The subproblems' banded KKT system (built on first use).
     """
 
     #: ``E``: the constrained components of the state (theta, theta_dot) (paper Sec. III).
     E = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    #: The state size ``[theta, theta_dot, q]``.
+    nx = 3
 
     def __init__(self, plant: Plant, grid: TimeGrid, *, u_interpolation: str = "linear",
                  sample: np.ndarray | None = None, terminal: Terminal | None = None,
-                 u_max: float | None = None, x0: np.ndarray | None = None) -> None:
+                 u_max: float | None = None, constraints: Sequence[Any] = (),
+                 x0: np.ndarray | None = None) -> None:
         if u_interpolation not in ("linear", "previous"):
             raise ValueError(f"u_interpolation must be 'linear' or 'previous', got {u_interpolation!r}")
         self.plant = plant
         self.grid = grid
         self.u_interpolation = u_interpolation
         self.terminal = Terminal.fixed() if terminal is None else terminal
-        self.u_max = None if u_max is None else check_range("u_max", u_max, gt=0)
+        if not isinstance(self.terminal, Terminal):
+            raise ValueError(f"terminal must be a Terminal, got {type(self.terminal).__name__}")
         self.x0 = plant.reference_state if x0 is None else np.array(x0, dtype=float).reshape(3)
         self.target = plant.terminal_target
         n = self.n = grid.n_steps
@@ -418,13 +352,90 @@ class DiscreteProblem:
             self.weight = np.bincount(s, weights=self.dt)                          # sample lengths [s]
         self.lo = np.array(self.terminal.lo, dtype=float)
         self.hi = np.array(self.terminal.hi, dtype=float)
+        self.constraints = self._collect(u_max, constraints)
+        bound = [c for c in self.constraints if isinstance(c, ControlBound)]
+        self.u_max = min(c.u_max for c in bound) if bound else None
+        self._set_rows()
         # Gust averages at the four stages of every step: nodes, midpoint, midpoint, next node.
         self._G = np.column_stack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]])
         self._G_dot = np.column_stack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]])
         self._sqrt_w = np.sqrt(self.dt[:, None] * _STAGE_WEIGHTS / 6.0)   # (N, 4)
         self._influence: np.ndarray | None = None
-        self._kkt: _KKTPattern | None = None
+        self._kkt = None
+        self._stages = None
+        self._cone_duals = None          # the optimality test's last projection duals (a warm start)
         self._runs: list[tuple[bytes, RK4Result]] = []
+
+    def _collect(self, u_max, constraints) -> tuple:
+        """The terminal set, then the bound ``u_max``, then ``constraints``, each checked."""
+        out: list = [self.terminal]
+        if u_max is not None:
+            out.append(ControlBound(u_max))
+        for c in constraints:
+            if c is None:
+                continue
+            if not (hasattr(c, "rows") and hasattr(c, "name")):
+                raise ValueError(f"a constraint must have a name and rows(problem), got {type(c).__name__}")
+            out.append(c)
+        return tuple(out)
+
+    def _set_rows(self) -> None:
+        families: list[Rows] = []
+        for c in self.constraints:
+            fams = c.families(self) if hasattr(c, "families") else [c.rows(self)]
+            families.extend(f for f in fams if f is not None and f.size)
+        for f in families:
+            if np.any((f.node == 0) | (f.node > self.n)):
+                raise ValueError(f"constraint {f.name!r}: rows must act on nodes 1 .. {self.n} "
+                                 "(the initial state is given)")
+            if np.any(f.lo > f.hi):
+                raise ValueError(f"constraint {f.name!r}: a row has lo > hi")
+        if not families:            # a free end and nothing else: one row that never binds
+            families = [Rows("none", "", np.array([-1]), np.zeros((1, self.nx)), np.array([[0, -1]]),
+                             np.array([[1.0, 0.0]]), np.array([-np.inf]), np.array([np.inf]))]
+        self.families = tuple(f.name for f in families)
+        self.rows = stack_rows(families)
+        self.row_family = np.concatenate([np.full(f.size, i) for i, f in enumerate(families)])
+        self.equality = self.rows.lo == self.rows.hi
+        # State rows test their activity to the solver's tolerance, control rows to round-off.
+        self.state_row = self.rows.node >= 0
+        # Bounds on one control value (|u| <= u_max, the first rate row): the optimality test
+        # projects them out by dropping their control.
+        R = self.rows
+        n_w = np.count_nonzero((R.wstep >= 0) & (R.wc != 0), axis=1)
+        self.simple_row = (R.node < 0) & (n_w == 1)
+        m = np.argmax((R.wstep >= 0) & (R.wc != 0), axis=1)
+        step = R.wstep[np.arange(R.size), m]
+        coef = R.wc[np.arange(R.size), m]
+        control = step if self.u_interpolation == "linear" else self.j0[np.minimum(step, self.n - 1)]
+        self.simple_control = np.where(self.simple_row, control, -1)
+        self.simple_sign = np.where(self.simple_row, np.sign(coef), 0.0)
+
+    @property
+    def check_nodes(self) -> np.ndarray:
+        """The nodes where state rows (the envelope) are checked: for a held control the first node
+        of every sample after the first, and the last node (the sample instants and ``t_f``); for
+        a piecewise-linear control every node after the first."""
+        if self.u_interpolation == "linear":
+            return np.arange(1, self.n + 1)
+        return np.r_[np.flatnonzero(np.diff(self.j0) > 0) + 1, self.n]
+
+    def family_index(self, name: str) -> int:
+        """Index of the family ``name`` in :attr:`families` (-1 if the problem has none)."""
+        return self.families.index(name) if name in self.families else -1
+
+    @property
+    def kkt(self):
+        if self._kkt is None:
+            self._kkt = KKTSystem(self)
+        return self._kkt
+
+    @property
+    def stages(self):
+        """The subproblems' stage-wise form (:class:`~gustctl.optimal.riccati.StageForm`, built on first use)."""
+        if self._stages is None:
+            self._stages = StageForm(self)
+        return self._stages
 
     @property
     def n_controls(self) -> int:
@@ -434,6 +445,16 @@ class DiscreteProblem:
     def expand(self, p: np.ndarray) -> np.ndarray:
         """The control as :func:`~gustctl.simulation.rk4_run` plays it (N + 1 nodes or N steps)."""
         return np.asarray(p, float) if self.u_interpolation == "linear" else np.asarray(p, float)[self.j0]
+
+    def step_controls(self, p: np.ndarray) -> np.ndarray:
+        """``w``: the control seen at the start of each step, N + 1 values (for a held control
+        the last, a placeholder, is 0)."""
+        p = np.asarray(p, float)
+        return p if self.u_interpolation == "linear" else np.r_[p[self.j0], 0.0]
+
+    def clip(self, p: np.ndarray) -> np.ndarray:
+        """``p`` clipped to the actuator bound (unchanged without one)."""
+        return p if self.u_max is None else np.clip(p, -self.u_max, self.u_max)
 
     # ---- evaluation -----------------------------------------------------------
     def rollout(self, p: np.ndarray) -> RK4Result:
@@ -454,7 +475,15 @@ class DiscreteProblem:
         """``[theta_N - theta_ref, theta_dot_N]`` [rad, rad/s] (Eq. 27)."""
         return self.E @ run.x[-1] - self.target
 
-    def violation(self, psi: np.ndarray) -> np.ndarray:
+    def row_values(self, p: np.ndarray, run: RK4Result) -> np.ndarray:
+        """Every constraint row's value at the control ``p`` and its run."""
+        return self.rows.values(run.x, self.step_controls(p))
+
+    def violation(self, values: np.ndarray) -> np.ndarray:
+        """Distance of each row's value to its bounds (in the row's unit)."""
+        return np.maximum(0.0, np.maximum(values - self.rows.hi, self.rows.lo - values))
+
+    def terminal_violation(self, psi: np.ndarray) -> np.ndarray:
         """Distance of ``psi`` to the terminal set, per component [rad, rad/s]."""
         return np.maximum(0.0, np.maximum(psi - self.hi, self.lo - psi))
 
@@ -466,11 +495,64 @@ class DiscreteProblem:
         ``du_i/dp = stage_w[:, i]``; the model derivatives at the ``4 N`` stage points
         are :func:`~gustctl.plant.mgk_jacobian_entries`. Compiled (:func:`_derivative_kernel`).
         """
+        return self._derivatives_at(run.stages, run.stage_u)
+
+    def curvature(self, run: RK4Result, d: StepDerivatives, lam: np.ndarray, *, convex: bool = False) -> np.ndarray:
+        """The second-order term the Gauss-Newton Hessian leaves out, per step, shape (N, nx + 2, nx + 2).
+
+        For step ``k``, with ``z = (x_k, u_k0, u_k1)`` (the state and the step's two control
+        inputs), the Hessian of the Lagrangian ``1/2 |r_k(z)|^2 + lambda_{k+1} . F_k(z)`` is
+        ``Cr^T Cr + Q_k``; ``Q_k = d/dz (Cr(z)^T r_k + dF_k(z)^T lambda_{k+1})`` at fixed ``r_k``,
+        ``lambda_{k+1}``, by central differences of the exact step Jacobians (steps re-integrated from
+        the perturbed ``z``, all steps at once). Large where the lift error is large (a binding
+        envelope), where Gauss-Newton alone converges only linearly. ``convex=True`` keeps each
+        ``Q_k``'s non-negative eigenvalues only (a convex subproblem whatever the term; but it is
+        the negative curvature that Gauss-Newton misses where the envelope binds).
+        """
+        n, nx = self.n, self.nx
+        c = self.plant.coefficients
+        x = run.x[:-1]
+        u0, u1 = run.stage_u[:, 0], run.stage_u[:, 3]
+        G, Gd = self._G, self._G_dot
+        Q = np.zeros((n, nx + 2, nx + 2))
+        held = self.u_interpolation == "previous"
+        for a in range(nx + 2):
+            if held and a == nx + 1:
+                continue                          # a held step has one input
+            scale = np.maximum(1.0, np.abs(x[:, a])) if a < nx else np.maximum(1.0, np.abs(u0 if a == nx else u1))
+            eps = 1e-5 * scale
+            cols = []
+            for sign in (1.0, -1.0):
+                xs = [x[:, b] + (sign * eps if b == a else 0.0) for b in range(nx)]
+                v0 = u0 + (sign * eps if a == nx else 0.0)
+                v1 = (v0 if held else u1 + (sign * eps if a == nx + 1 else 0.0))
+                *_, stages = rk4_linear_step(c, *xs, v0, v1, self.dt, G[:, 0], Gd[:, 0], G[:, 1], Gd[:, 1],
+                                             G[:, 3], Gd[:, 3], self.plant.cl_ref, xp=np)
+                S = np.stack([np.stack(st, axis=-1) for st in stages], axis=1)      # (N, 4, nx)
+                vm = 0.5 * (v0 + v1)
+                SU = np.stack([v0, vm, vm, v1], axis=1)
+                dd = self._derivatives_at(S, SU)
+                cols.append(self._stage_gradient(dd, d.r, lam))
+            Q[:, :, a] = (cols[0] - cols[1]) / (2.0 * eps[:, None])
+        Q = 0.5 * (Q + np.swapaxes(Q, 1, 2))
+        if not convex:
+            return Q
+        lam_q, V = np.linalg.eigh(Q)
+        return np.einsum("kab,kb,kcb->kac", V, np.maximum(lam_q, 0.0), V)
+
+    def _stage_gradient(self, d: StepDerivatives, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``Cr^T r + dF^T lambda_{k+1}`` per step, shape (N, nx + 2), at fixed ``r`` and ``lambda``."""
+        lam1 = lam[1:]
+        gx = np.einsum("kia,ki->ka", d.Cx, r) + np.einsum("kab,ka->kb", d.A, lam1)
+        gu = np.einsum("kji,ki->kj", d.Cu, r) + np.einsum("kja,ka->kj", d.B, lam1)
+        return np.concatenate([gx, gu], axis=1)
+
+    def _derivatives_at(self, stages: np.ndarray, stage_u: np.ndarray) -> StepDerivatives:
         n = self.n
         A, B = np.empty((n, 3, 3)), np.empty((n, 2, 3))
         r, Cx, Cu = np.empty((n, 4)), np.empty((n, 4, 3)), np.empty((n, 2, 4))
-        _derivative_kernel()(self.plant.coefficients, np.ascontiguousarray(run.stages, dtype=float),
-                             np.ascontiguousarray(run.stage_u, dtype=float), self._G, self._G_dot, self.dt,
+        _derivative_kernel()(self.plant.coefficients, np.ascontiguousarray(stages, dtype=float),
+                             np.ascontiguousarray(stage_u, dtype=float), self._G, self._G_dot, self.dt,
                              self._sqrt_w, self.stage_w, self.plant.cl_ref, A, B, r, Cx, Cu)
         return StepDerivatives(A, B, r, Cx, Cu)
 
@@ -479,6 +561,14 @@ class DiscreteProblem:
         m = self.n_controls
         return (np.bincount(self.j0, weights=per_input[:, 0], minlength=m)
                 + np.bincount(self.j1, weights=per_input[:, 1], minlength=m))
+
+    def step_to_controls(self, per_step: np.ndarray) -> np.ndarray:
+        """Values per step control ``w`` (..., N + 1) summed onto ``p`` (..., n_controls)."""
+        if self.u_interpolation == "linear":
+            return per_step
+        out = np.zeros(per_step.shape[:-1] + (self.n_controls,))
+        np.add.at(out, (..., self.j0), per_step[..., :-1])
+        return out
 
     # ---- co-states ------------------------------------------------------------
     def costates(self, d: StepDerivatives) -> tuple[np.ndarray, np.ndarray]:
@@ -513,365 +603,23 @@ class DiscreteProblem:
             self._influence = np.column_stack([self.to_controls(d_theta), self.to_controls(d_omega)])
         return self._influence
 
+    def row_gradients(self, d: StepDerivatives, rows: np.ndarray) -> np.ndarray:
+        """``d row_i / d p`` for the rows ``rows`` (indices), shape (len(rows), n_controls)."""
+        R = self.rows
+        rows = np.asarray(rows, int)
+        on_x = rows[R.node[rows] >= 0]
+        gw = np.zeros((rows.size, self.n + 1))
+        if on_x.size:
+            gx = _row_adjoints(d.A, d.B, R.node[on_x].astype(np.int64), np.ascontiguousarray(R.cx[on_x]))
+            gw[R.node[rows] >= 0] = gx
+        for m in range(2):
+            step = R.wstep[rows, m]
+            used = step >= 0
+            gw[np.flatnonzero(used), step[used]] += R.wc[rows[used], m]
+        return self.step_to_controls(gw)
+
     def linear_response(self, d: StepDerivatives, dp: np.ndarray) -> np.ndarray:
         """Residual change ``(dr/dp) dp`` of the linearised discrete map, shape (N, 4)."""
         v = np.column_stack([dp[self.j0], dp[self.j1]])          # (N, 2)
         dx = _sensitivity_recursion(d.A, np.einsum("kja,kj->ka", d.B, v))
         return np.einsum("kia,ka->ki", d.Cx, dx) + np.einsum("kji,kj->ki", d.Cu, v)
-
-    # ---- first-order optimality -------------------------------------------------
-    def stopping_values(self, p: np.ndarray, grad: np.ndarray, psi_u: np.ndarray, psi: np.ndarray,
-                        tol: float = DEFAULT_TOL) -> dict[str, float]:
-        """First-order optimality of ``p``: the paper's stopping quantities, with bounds.
-
-        With ``H_u = (dJ/dp) / w`` and ``R^T f_u = (dpsi/dp) / w`` (``w``: the
-        control's quadrature weight, the step for a held control; discrete co-states
-        divided by it are the continuous ones), the paper's
-        ``I_JJ - I_psiJ I_psipsi^-1 I_psiJ = int (H_u + nu^T R^T f_u)^2 dt`` is the
-        squared norm [s^5/rad^2] of the gradient projected on the constraints'
-        tangent space. Here the projection is on the *active* constraints: the
-        terminal components on their bound (within ``tol``) and the controls on
-        ``+-u_max``; ``nu`` are least-squares multipliers over the free controls,
-        and a constraint whose multiplier has the wrong sign is released (its
-        gradient then counts), so a zero value is the KKT conditions, complementarity
-        included.
-
-        Returns
-        -------
-        dict
-            ``psi_norm`` (distance to the terminal set) [rad, rad/s],
-            ``projected_gradient`` [s^5/rad^2], ``active_bounds`` (controls on the bound).
-        """
-        viol = self.violation(psi)
-        w = self.weight
-        on_bound = np.zeros(p.size) if self.u_max is None else \
-            np.where(p >= self.u_max * (1 - 1e-12), 1.0, np.where(p <= -self.u_max * (1 - 1e-12), -1.0, 0.0))
-        term = np.where(psi >= self.hi - tol, 1.0, 0.0) + np.where(psi <= self.lo + tol, -1.0, 0.0)
-        equality = self.lo == self.hi
-        for _ in range(4):
-            free = on_bound == 0
-            act = np.flatnonzero((term != 0) | equality)
-            nu = np.zeros(2)
-            if act.size:
-                Gf = psi_u[free][:, act] / np.sqrt(w[free])[:, None]
-                nu[act] = np.linalg.lstsq(Gf, -grad[free] / np.sqrt(w[free]), rcond=None)[0]
-            resid = grad + psi_u @ nu                        # = -(bound multipliers) where on a bound
-            wrong_bound = (on_bound != 0) & (on_bound * resid > 0)        # multiplier -resid must have sign on_bound
-            wrong_term = (~equality) & (term != 0) & (term * nu < 0)
-            if not wrong_bound.any() and not wrong_term.any():
-                break
-            on_bound[wrong_bound] = 0.0
-            term[wrong_term] = 0.0
-        free = on_bound == 0
-        return {"psi_norm": float(np.linalg.norm(viol)),
-                "projected_gradient": float(np.sum(resid[free] ** 2 / w[free])),
-                "active_bounds": int(np.count_nonzero(on_bound))}
-
-    # ---- the Gauss-Newton / SQP subproblem ---------------------------------------
-    def gauss_newton_step(self, d: StepDerivatives, p: np.ndarray, psi: np.ndarray, mu: float,
-                          active: "ActiveSet") -> tuple[np.ndarray, np.ndarray, "ActiveSet", float]:
-        """Solve the linear-quadratic subproblem of one Gauss-Newton SQP step, inequalities included.
-
-        ::
-
-            minimise   sum_k 1/2 |r_k + Cx_k dx_k + Cu_k dp|^2 + mu w dp^2 / 2
-            subject to dx_{k+1} = A_k dx_k + B_k dp,  dx_0 = 0,
-                       lo <= psi + E dx_N <= hi,  |p + dp| <= u_max
-
-        by a primal-dual active-set method (Hintermueller, Ito & Kunisch 2002): solve
-        the equality problem with the active constraints held at their bounds, then
-        activate the violated inactive ones and release the active ones with a
-        wrong-signed multiplier, until the set repeats (usually 1-3 solves, starting
-        from the previous step's set). Each solve is one LU of the banded KKT system
-        (:class:`_KKTPattern`), ``O(N)``. The method converges for diagonally dominant
-        Hessians but can cycle on this ill-conditioned one when many bounds change at
-        once; every 5 passes without settling the Levenberg weight ``mu`` is raised
-        tenfold (a shorter, still descending step), which makes it settle.
-
-        Returns
-        -------
-        dp : ndarray
-            Control step [rad/s^2].
-        nu : ndarray, shape (2,)
-            Terminal multipliers.
-        active : ActiveSet
-            The final active set (if it has not settled after 40 passes, the last pass's
-            step is clipped to the bounds and the line search takes it from there).
-        mu : float
-            The Levenberg weight used.
-        """
-        pat = self._kkt if self._kkt is not None else _KKTPattern(self)
-        self._kkt = pat
-        vals, rhs = pat.values(self, d, mu)
-        for passes in range(1, 41):
-            sol = pat.solve(vals, rhs, active, p, psi, self)
-            dw = sol[pat.iw[:-1] if self.u_interpolation == "previous" else pat.iw]
-            dp = dw if self.u_interpolation == "linear" else dw[pat.rep]
-            nu = sol[pat.inu]
-            mult = pat.bound_multipliers(vals, rhs, sol, active)
-            new = active.update(p + dp, psi + sol[pat.ix_end], nu, mult, self)
-            if new == active:
-                break
-            active = new
-            if passes % 5 == 0:
-                mu *= 10.0
-                vals, rhs = pat.values(self, d, mu)
-        if self.u_max is not None:
-            dp = np.clip(p + dp, -self.u_max, self.u_max) - p
-        return dp, nu, active, mu
-
-
-@dataclass(frozen=True)
-class ActiveSet:
-    """Which inequalities a subproblem holds at a bound: ``+1`` upper, ``-1`` lower, ``0`` free.
-
-    ``bounds`` per control (``u_max``), ``term`` per terminal component (equalities
-    ``lo == hi`` are always held).
-    """
-
-    bounds: tuple
-    term: tuple
-
-    @classmethod
-    def empty(cls, problem: DiscreteProblem) -> "ActiveSet":
-        return cls(tuple([0] * problem.n_controls), (0, 0))
-
-    def update(self, p_new, psi_new, nu, mult, problem: DiscreteProblem) -> "ActiveSet":
-        """One primal-dual active-set update (the multipliers' sign convention: ``grad + mult = 0``)."""
-        b = np.array(self.bounds)
-        if problem.u_max is not None:
-            um = problem.u_max * (1 + 1e-12)
-            keep = np.where(b > 0, mult >= 0, mult <= 0) & (b != 0)
-            b = np.where(keep, b, 0)
-            b = np.where((b == 0) & (p_new > um), 1, np.where((b == 0) & (p_new < -um), -1, b))
-        t = np.array(self.term)
-        for i in range(2):
-            if problem.lo[i] == problem.hi[i]:
-                continue
-            if t[i] != 0 and t[i] * nu[i] < 0:
-                t[i] = 0
-            elif t[i] == 0 and psi_new[i] > problem.hi[i] * (1 + 1e-12) + 1e-15:
-                t[i] = 1
-            elif t[i] == 0 and psi_new[i] < problem.lo[i] * (1 + 1e-12) - 1e-15:
-                t[i] = -1
-        return ActiveSet(tuple(b.astype(int).tolist()), tuple(t.astype(int).tolist()))
-
-
-class _KKTPattern:
-    """The banded KKT matrix of the subproblem: sparsity pattern (built once) and per-iterate values.
-
-    Kept in stage-wise form (``x`` not eliminated), variables ordered step by step
-    ``[w_k, t_k, lambda_{k+1}, dx_{k+1}]`` then ``w_N``, ``nu``: ``w_k`` the control
-    seen at the start of step ``k`` (the node value, or the step's sample value),
-    ``t_k`` the multiplier tying ``w_k = w_{k-1}`` inside a sample (an identity row
-    elsewhere), ``lambda`` the dynamics multipliers. The matrix is banded with about
-    11 sub- and super-diagonals, so one LAPACK ``gbsv`` (LU with partial pivoting; the
-    system is indefinite) costs ``O(N)``. An active inequality replaces its row:
-    ``dw_j = bound - w_j`` for a control, ``E_i dx_N = bound - psi_i`` for a terminal
-    component (an inactive one has ``nu_i = 0``).
-    """
-
-    def __init__(self, P: DiscreteProblem) -> None:
-        n = P.n
-        k = np.arange(n)
-        self.m = m = 8 * n + 3
-        self.iw = np.r_[8 * k, 8 * n]                  # w_0 .. w_N
-        it = 8 * k + 1
-        il = 8 * k[:, None] + 2 + np.arange(3)
-        ix = 8 * k[:, None] + 5 + np.arange(3)         # dx_{k+1}
-        self.inu = 8 * n + 1 + np.arange(2)
-        self.ix_end = ix[-1][:2]
-        linear = P.u_interpolation == "linear"
-        if linear:
-            self.tie = np.zeros(n)
-            self.rep = None
-            self.bound_rows = self.iw
-        else:
-            s = P.j0
-            self.tie = np.r_[0.0, (np.diff(s) == 0).astype(float)]
-            first = np.flatnonzero(np.r_[True, np.diff(s) > 0])     # the first step of each sample
-            self.rep = first
-            self.bound_rows = self.iw[first]
-        iw0, iw1 = self.iw[:-1], self.iw[1:]
-        rows, cols = [], []
-
-        def add(r, c):
-            r, c = np.broadcast_arrays(r, c)
-            rows.append(r.ravel())
-            cols.append(c.ravel())
-        # Order as the values are produced in `values`.
-        add(iw0, iw0); add(iw1, iw1); add(iw0, iw1); add(iw1, iw0)              # noqa: E702  H_ww
-        add(iw0[1:, None], ix[:-1]); add(ix[:-1], iw0[1:, None])                 # noqa: E702  H_wx, w_k
-        add(iw1[1:, None], ix[:-1]); add(ix[:-1], iw1[1:, None])                 # noqa: E702  H_wx, w_{k+1}
-        add(ix[:-1, :, None], ix[:-1, None, :])                                  # H_xx
-        add(self.iw, self.iw)                                                    # Levenberg
-        add(iw0[:, None], il); add(il, iw0[:, None])                             # noqa: E702  B0
-        add(iw1[:, None], il); add(il, iw1[:, None])                             # noqa: E702  B1
-        add(il[1:, :, None], ix[:-1, None, :]); add(ix[:-1, None, :], il[1:, :, None])   # noqa: E702  A
-        add(il, ix); add(ix, il)                                                 # noqa: E702  -I
-        add(self.inu, self.ix_end); add(self.ix_end, self.inu)                   # noqa: E702  E
-        add(it, iw0); add(iw0, it); add(it[1:], iw0[:-1]); add(iw0[:-1], it[1:]); add(it, it)  # noqa: E702 ties
-        add(self.inu, self.inu)                                                  # zero unless inactive
-        self.rows, self.cols = np.concatenate(rows), np.concatenate(cols)
-        self.band = int(np.max(np.abs(self.rows - self.cols)))
-        # Flat index of each entry in LAPACK gbsv band storage (row 2 band + i - j of a (3 band + 1, m)
-        # array), column-major: LAPACK's own order, so gbsv does not copy the matrix (half its time).
-        self.lin_gbsv = (3 * self.band + 1) * self.cols + 2 * self.band + self.rows - self.cols
-        self.irhs_x = ix[:-1].ravel()
-        self.reg_w = P.weight if linear else np.r_[P.dt, 0.0]
-        self.dummy = None if linear else 8 * n     # w_N of a held control: an identity row
-
-    def values(self, P: DiscreteProblem, d: StepDerivatives, mu: float) -> tuple[np.ndarray, np.ndarray]:
-        Cx, Cu, r, A, B = d.Cx, d.Cu, d.r, d.A, d.B
-        H00 = np.einsum("ki,ki->k", Cu[:, 0], Cu[:, 0])
-        H11 = np.einsum("ki,ki->k", Cu[:, 1], Cu[:, 1])
-        H01 = np.einsum("ki,ki->k", Cu[:, 0], Cu[:, 1])
-        Hw0x = np.einsum("ki,kia->ka", Cu[:, 0], Cx)[1:].ravel()
-        Hw1x = np.einsum("ki,kia->ka", Cu[:, 1], Cx)[1:].ravel()
-        Hxx = np.einsum("kia,kib->kab", Cx, Cx)[1:].ravel()
-        reg = mu * self.reg_w
-        if self.dummy is not None:
-            reg = reg.copy()
-            reg[-1] = 1.0
-        n = P.n
-        tie = self.tie
-        vals = np.concatenate([
-            H00, H11, H01, H01, Hw0x, Hw0x, Hw1x, Hw1x, Hxx, reg,
-            B[:, 0].ravel(), B[:, 0].ravel(), B[:, 1].ravel(), B[:, 1].ravel(),
-            A[1:].ravel(), A[1:].ravel(), np.full(3 * n, -1.0), np.full(3 * n, -1.0),
-            np.ones(2), np.ones(2),
-            tie, tie, -tie[1:], -tie[1:], 1.0 - tie, np.zeros(2),
-        ])
-        rhs = np.zeros(self.m)
-        gw = np.einsum("kji,ki->kj", Cu, r)
-        rhs[self.iw[:-1]] -= gw[:, 0]
-        rhs[self.iw[1:]] -= gw[:, 1]
-        rhs[self.irhs_x] = -np.einsum("ki,kia->ka", r, Cx)[1:].ravel()
-        return vals, rhs
-
-    def _matrix(self, vals: np.ndarray) -> np.ndarray:
-        """The band matrix in LAPACK ``gbsv`` storage: ``band`` spare rows on top for the LU's fill-in."""
-        b = self.band
-        return _scatter_add(self.lin_gbsv, vals, np.zeros((3 * b + 1) * self.m)).reshape(self.m, 3 * b + 1).T
-
-    def _replace_rows(self, ab: np.ndarray, rows: np.ndarray) -> None:
-        """Make ``rows`` identity rows of the band matrix ``ab``."""
-        if rows.size == 0:
-            return
-        b = self.band
-        offs = np.arange(-b, b + 1)
-        c = rows[:, None] + offs[None, :]
-        ok = (c >= 0) & (c < self.m)
-        ab[(2 * b - offs)[None, :].repeat(rows.size, 0)[ok], c[ok]] = 0.0
-        ab[2 * b, rows] = 1.0
-
-    def solve(self, vals, rhs, active: ActiveSet, p, psi, P: DiscreteProblem) -> np.ndarray:
-        ab = self._matrix(vals)
-        rhs = rhs.copy()
-        bnd = np.array(active.bounds)
-        on = np.flatnonzero(bnd)
-        if on.size:
-            rows = self.bound_rows[on]
-            self._replace_rows(ab, rows)
-            rhs[rows] = bnd[on] * P.u_max - p[on]
-        for i in range(2):
-            held = P.lo[i] == P.hi[i] or active.term[i] != 0
-            if held:
-                bound = P.lo[i] if (P.lo[i] == P.hi[i] or active.term[i] < 0) else P.hi[i]
-                rhs[self.inu[i]] = bound - psi[i]
-            else:
-                self._replace_rows(ab, self.inu[i:i + 1])
-                rhs[self.inu[i]] = 0.0
-        if _band_solve(ab, self.band, self.band, rhs) > 0:   # singular: let the caller raise the regularisation
-            return np.full(self.m, np.nan)
-        return rhs
-
-    def bound_multipliers(self, vals, rhs, sol, active: ActiveSet) -> np.ndarray:
-        """Multipliers of the held control bounds (convention ``grad + mult = 0``): the residual of
-        their dropped stationarity rows. For a held control that row stands for the whole sample:
-        the sample's other rows are solved exactly and its ties cancel in the sum."""
-        on = np.flatnonzero(np.array(active.bounds))
-        mult = np.zeros(len(active.bounds))
-        if on.size:
-            rows = self.bound_rows[on]
-            held = np.zeros(self.m, dtype=bool)
-            held[rows] = True
-            sel = held[self.rows]                  # np.isin(self.rows, rows), without its sort
-            Ksol = np.bincount(self.rows[sel], weights=vals[sel] * sol[self.cols[sel]], minlength=self.m)
-            mult[on] = rhs[rows] - Ksol[rows]
-        return mult
-
-
-# ---------------------------------------------------------------------------
-# What both solvers share: an evaluated iterate, the stopping test, the line search
-# ---------------------------------------------------------------------------
-@dataclass
-class Iterate:
-    """One evaluated control: the forward solve, derivatives, co-states and stopping values."""
-
-    u: np.ndarray
-    run: RK4Result
-    d: StepDerivatives
-    grad: np.ndarray
-    psi_u: np.ndarray
-    psi: np.ndarray
-    stop: dict[str, float]
-
-    @property
-    def cost(self) -> float:
-        return float(self.run.cost)
-
-
-def evaluate(problem: DiscreteProblem, u: np.ndarray, run: RK4Result | None = None,
-             tol: float = DEFAULT_TOL) -> Iterate:
-    """Alg. I steps 1-2 and the stopping quantities of step 4 at the control ``u``."""
-    run = problem.rollout(u) if run is None else run
-    d = problem.derivatives(run)
-    _, grad = problem.costates(d)
-    psi_u = problem.influence(d)
-    psi = problem.psi(run)
-    return Iterate(u, run, d, grad, psi_u, psi, problem.stopping_values(u, grad, psi_u, psi, tol))
-
-
-def _try_rollout(problem: DiscreteProblem, u: np.ndarray) -> RK4Result | None:
-    """Forward solve, or ``None`` if the trial control makes the simulation diverge."""
-    try:
-        return problem.rollout(u)
-    except (FloatingPointError, OverflowError, ValueError):
-        return None
-
-
-def record(history: list, it: int, x: Iterate, **extra: Any) -> None:
-    history.append({"iteration": it, "J": x.cost, "psi_norm": x.stop["psi_norm"],
-                    "projected_gradient": x.stop["projected_gradient"], **extra})
-
-
-def converged(x: Iterate, tol: float) -> bool:
-    return x.stop["psi_norm"] <= tol and x.stop["projected_gradient"] <= tol
-
-
-def backtrack(problem: DiscreteProblem, x: Iterate, trial: Callable[[float], np.ndarray], *, alpha: float,
-              slope: float, rho: float, armijo: float = 1e-4, halvings: int = 40
-              ) -> tuple[float, np.ndarray, RK4Result] | None:
-    """Armijo backtracking on the merit ``J + rho |violation(psi)|_1``, shared by both solvers.
-
-    ``trial(alpha)`` is the control tried at step length ``alpha``; ``slope`` is the
-    merit's directional derivative at ``alpha = 0`` (only its negative part is used).
-    A step is accepted only if it strictly lowers the merit, so the merit decreases
-    monotonically. Trial controls that make the simulation diverge count as rejected.
-
-    Returns
-    -------
-    (alpha, u, run) of the accepted step, or ``None`` when halving ``halvings`` times
-    found no decrease (round-off level: the iterate cannot be improved).
-    """
-    merit0 = x.cost + rho * float(np.sum(problem.violation(x.psi)))
-    for _ in range(halvings):
-        u = trial(alpha)
-        run = _try_rollout(problem, u)
-        if run is not None:
-            merit = run.cost + rho * float(np.sum(problem.violation(problem.psi(run))))
-            if merit < merit0 and merit <= merit0 + armijo * alpha * min(slope, 0.0):
-                return alpha, u, run
-        alpha *= 0.5
-    return None

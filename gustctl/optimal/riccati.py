@@ -1,0 +1,478 @@
+"""The subproblem in stage-wise form, solved by a Riccati recursion in ``O(N)`` with small dense blocks.
+
+The Gauss-Newton subproblem (:mod:`gustctl.optimal.qp`) is an optimal-control problem of its
+own. Written per *stage* (a sample of a held control, a step of a piecewise-linear one) it is
+
+    minimise   sum_j 1/2 [X_j; v_j]^T H_j [X_j; v_j] + h_j . [X_j; v_j] + 1/2 X_M^T H_M X_M + h_M . X_M
+    subject to X_{j+1} = F_j X_j + G_j v_j,   E X_M = e,   lo <= rows <= hi
+
+with one scalar control ``v_j`` per stage and an augmented state ``X_j = [dx, u_prev]`` (the
+state at the stage's first node and the control before it, so that a rate limit is a row of one
+stage): for a held control ``v_j = dp_j`` and ``F_j``, ``G_j``, ``H_j`` compose the RK4 steps of
+sample ``j``; for a piecewise-linear one ``X_k = [dx_k, dw_k]`` and ``v_k = dw_{k+1}`` (``dw_0``
+free). Every built-in constraint row then acts on one stage (:class:`StageForm` maps them; a
+row it cannot map leaves the banded KKT system of :mod:`gustctl.optimal.kkt` as the only
+solver).
+
+An interior point adds its barrier ``Sigma a a^T`` to the stage Hessians, so each of its
+iterations is one backward Riccati sweep (the factorisation, with the terminal multipliers
+``nu`` carried along as extra columns) and one forward sweep per right-hand side: for the
+3-state model about 0.3 ms for 2000 stages, against 3 ms for an LU of the banded system.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..simulation import compile_on_first_call
+
+__all__ = ["StageForm"]
+
+
+@compile_on_first_call
+def _assemble_held(A, B, r, Cx, Cu, Q, first, weight, mu, F, G, H, h):
+    """Stage data of a held control: compose the RK4 steps of each sample (module notes); ``Q`` the
+    steps' second-order terms (zeros for Gauss-Newton), mapped by ``z_k = (Phi X + Gam v, v, v)``."""
+    M = first.size - 1
+    nx = A.shape[1]
+    n = nx + 1
+    Phi = np.zeros((nx, nx))
+    Gam = np.zeros(nx)
+    Lx = np.zeros((4, nx))
+    Lu = np.zeros(4)
+    tmp = np.zeros((nx, nx))
+    T = np.zeros((nx + 2, n + 1))
+    QT = np.zeros((nx + 2, n + 1))
+    for j in range(M):
+        for a in range(nx):
+            Gam[a] = 0.0
+            for b in range(nx):
+                Phi[a, b] = 1.0 if a == b else 0.0
+        for k in range(first[j], first[j + 1]):
+            for a in range(nx):
+                for b in range(nx):
+                    T[a, b] = Phi[a, b]
+                T[a, n] = Gam[a]
+            T[nx, n] = 1.0
+            T[nx + 1, n] = 1.0
+            for a in range(nx + 2):
+                for b in range(n + 1):
+                    v = 0.0
+                    for c in range(nx + 2):
+                        v += Q[k, a, c] * T[c, b]
+                    QT[a, b] = v
+            for a in range(n + 1):
+                for b in range(n + 1):
+                    v = 0.0
+                    for c in range(nx + 2):
+                        v += T[c, a] * QT[c, b]
+                    H[j, a, b] += v
+            for i in range(4):
+                s = Cu[k, 0, i]
+                for b in range(nx):
+                    v = 0.0
+                    for a in range(nx):
+                        v += Cx[k, i, a] * Phi[a, b]
+                    Lx[i, b] = v
+                    s += Cx[k, i, b] * Gam[b]
+                Lu[i] = s
+            for i in range(4):
+                ri = r[k, i]
+                for a in range(nx):
+                    h[j, a] += Lx[i, a] * ri
+                    H[j, a, n] += Lx[i, a] * Lu[i]
+                    for b in range(nx):
+                        H[j, a, b] += Lx[i, a] * Lx[i, b]
+                h[j, n] += Lu[i] * ri
+                H[j, n, n] += Lu[i] * Lu[i]
+            for a in range(nx):               # Phi <- A_k Phi, Gam <- A_k Gam + B_k
+                g = B[k, 0, a]
+                for b in range(nx):
+                    g += A[k, a, b] * Gam[b]
+                    v = 0.0
+                    for c in range(nx):
+                        v += A[k, a, c] * Phi[c, b]
+                    tmp[a, b] = v
+                Lu[a] = g
+            for a in range(nx):
+                Gam[a] = Lu[a]
+                for b in range(nx):
+                    Phi[a, b] = tmp[a, b]
+        for a in range(nx):
+            H[j, n, a] = H[j, a, n]
+            G[j, a] = Gam[a]
+            for b in range(nx):
+                F[j, a, b] = Phi[a, b]
+        G[j, nx] = 1.0
+        H[j, n, n] += mu * weight[j]
+
+
+@compile_on_first_call
+def _assemble_linear(A, B, r, Cx, Cu, Q, weight, mu, F, G, H, h, HM):
+    """Stage data of a piecewise-linear control: stage ``k`` is step ``k`` (module notes); ``Q`` the
+    steps' second-order terms, in the stage's own coordinates ``(dx_k, dw_k, dw_{k+1})``."""
+    N = A.shape[0]
+    nx = A.shape[1]
+    n = nx + 1
+    L = np.zeros((4, n + 1))
+    for k in range(N):
+        for i in range(4):
+            for a in range(nx):
+                L[i, a] = Cx[k, i, a]
+            L[i, nx] = Cu[k, 0, i]
+            L[i, n] = Cu[k, 1, i]
+        for a in range(n + 1):
+            s = 0.0
+            for i in range(4):
+                s += L[i, a] * r[k, i]
+            h[k, a] = s
+            for b in range(n + 1):
+                s = 0.0
+                for i in range(4):
+                    s += L[i, a] * L[i, b]
+                H[k, a, b] = s + Q[k, a, b]
+        H[k, nx, nx] += mu * weight[k]
+        for a in range(nx):
+            for b in range(nx):
+                F[k, a, b] = A[k, a, b]
+            F[k, a, nx] = B[k, 0, a]
+            G[k, a] = B[k, 1, a]
+        G[k, nx] = 1.0
+    HM[nx, nx] += mu * weight[N]
+
+
+@compile_on_first_call
+def _add_rows(H, HM, stage, coef, weight, M):
+    """The interior point's barrier Hessian: ``H += w a a^T`` for each row (``stage == M``: the
+    terminal state; ``weight == 0``: not a barrier row)."""
+    n1 = coef.shape[1]
+    for i in range(stage.size):
+        w = weight[i]
+        if w == 0.0:
+            continue
+        j = stage[i]
+        if j < M:
+            for a in range(n1):
+                ca = coef[i, a]
+                if ca == 0.0:
+                    continue
+                for b in range(n1):
+                    H[j, a, b] += w * ca * coef[i, b]
+        else:
+            for a in range(n1 - 1):
+                ca = coef[i, a]
+                if ca == 0.0:
+                    continue
+                for b in range(n1 - 1):
+                    HM[a, b] += w * ca * coef[i, b]
+
+
+@compile_on_first_call
+def _add_targets(h, hM, stage, coef, weight, target, M):
+    """The linear part of :func:`_add_rows`: ``h -= w c a`` only."""
+    n1 = coef.shape[1]
+    for i in range(stage.size):
+        w = weight[i]
+        if w == 0.0:
+            continue
+        j = stage[i]
+        c = target[i]
+        if j < M:
+            for a in range(n1):
+                h[j, a] -= w * c * coef[i, a]
+        else:
+            for a in range(n1 - 1):
+                hM[a] -= w * c * coef[i, a]
+
+
+@compile_on_first_call
+def _factor(F, G, H, HM, Et, K, Hvv, Acl, kap, P0, Pi0):
+    """Backward Riccati sweep: feedback ``K``, pivots ``Hvv``, closed loop ``Acl = F + G K`` and the
+    terminal multipliers' columns ``kap``; ``P0``, ``Pi0`` the first stage's value function.
+    Returns False if a pivot is not positive (the subproblem is not convex there)."""
+    M, n = G.shape
+    me = Et.shape[1]
+    P = HM.copy()
+    Pi = Et.copy()
+    FG = np.zeros((n, n + 1))
+    PFG = np.zeros((n, n + 1))
+    Hb = np.zeros((n + 1, n + 1))
+    Pn = np.zeros((n, n))
+    Pin = np.zeros((n, me))
+    for j in range(M - 1, -1, -1):
+        for a in range(n):
+            for b in range(n):
+                FG[a, b] = F[j, a, b]
+            FG[a, n] = G[j, a]
+        for a in range(n):
+            for b in range(n + 1):
+                s = 0.0
+                for c in range(n):
+                    s += P[a, c] * FG[c, b]
+                PFG[a, b] = s
+        for a in range(n + 1):
+            for b in range(a, n + 1):
+                s = H[j, a, b]
+                for c in range(n):
+                    s += FG[c, a] * PFG[c, b]
+                Hb[a, b] = s
+                Hb[b, a] = s
+        hvv = Hb[n, n]
+        if not hvv > 0.0:
+            return False
+        Hvv[j] = hvv
+        for a in range(n):
+            K[j, a] = -Hb[n, a] / hvv
+        for a in range(n):
+            for b in range(n):
+                Acl[j, a, b] = F[j, a, b] + G[j, a] * K[j, b]
+        for a in range(n):
+            for b in range(a, n):
+                v = Hb[a, b] - Hb[a, n] * Hb[n, b] / hvv
+                Pn[a, b] = v
+                Pn[b, a] = v
+        for m in range(me):
+            s = 0.0
+            for a in range(n):
+                s += G[j, a] * Pi[a, m]
+            kap[j, m] = -s / hvv
+            for b in range(n):
+                s = 0.0
+                for a in range(n):
+                    s += Acl[j, a, b] * Pi[a, m]
+                Pin[b, m] = s
+        for a in range(n):
+            for b in range(n):
+                P[a, b] = Pn[a, b]
+            for m in range(me):
+                Pi[a, m] = Pin[a, m]
+    for a in range(n):
+        for b in range(n):
+            P0[a, b] = P[a, b]
+        for m in range(me):
+            Pi0[a, m] = Pi[a, m]
+    return True
+
+
+@compile_on_first_call
+def _linear(G, K, Hvv, Acl, h, hM, kff, p0):
+    """Backward sweep of the linear terms: ``kff_j`` (with ``nu = 0``) and the first stage's ``p0``."""
+    M, n = G.shape
+    p = hM.copy()
+    pn = np.zeros(n)
+    for j in range(M - 1, -1, -1):
+        hv = h[j, n]
+        s = hv
+        for a in range(n):
+            s += G[j, a] * p[a]
+        kff[j] = -s / Hvv[j]
+        for b in range(n):
+            v = h[j, b] + K[j, b] * hv
+            for a in range(n):
+                v += Acl[j, a, b] * p[a]
+            pn[b] = v
+        for b in range(n):
+            p[b] = pn[b]
+    for a in range(n):
+        p0[a] = p[a]
+
+
+@compile_on_first_call
+def _forward(K, Acl, G, kff, kap, nu, X0, X, v):
+    """``v_j = K X_j + kff_j + kap_j nu``, ``X_{j+1} = Acl X_j + G (kff_j + kap_j nu)``."""
+    M, n = G.shape
+    me = kap.shape[1]
+    for a in range(n):
+        X[0, a] = X0[a]
+    for j in range(M):
+        f = kff[j]
+        for m in range(me):
+            f += kap[j, m] * nu[m]
+        s = f
+        for b in range(n):
+            s += K[j, b] * X[j, b]
+        v[j] = s
+        for a in range(n):
+            s = G[j, a] * f
+            for b in range(n):
+                s += Acl[j, a, b] * X[j, b]
+            X[j + 1, a] = s
+    return X
+
+
+@compile_on_first_call
+def _sensitivity(Acl, G, kap, Xi0, XiM):
+    """``d X_M / d nu``: ``Xi_{j+1} = Acl Xi_j + G kap_j``."""
+    M, n = G.shape
+    me = kap.shape[1]
+    Xi = Xi0.copy()
+    Xn = np.zeros((n, me))
+    for j in range(M):
+        for a in range(n):
+            for m in range(me):
+                s = G[j, a] * kap[j, m]
+                for b in range(n):
+                    s += Acl[j, a, b] * Xi[b, m]
+                Xn[a, m] = s
+        for a in range(n):
+            for m in range(me):
+                Xi[a, m] = Xn[a, m]
+    for a in range(n):
+        for m in range(me):
+            XiM[a, m] = Xi[a, m]
+
+
+class StageForm:
+    """The stage-wise form of a problem's subproblems (module docstring), or ``supported = False``.
+
+    Parameters
+    ----------
+    problem : DiscreteProblem
+        Its control representation and constraint rows fix the stages and where each row acts.
+
+    Attributes
+    ----------
+    supported : bool
+        Whether every row acts on one stage (equalities on the last state only).
+    M : int
+        Number of stages.
+    """
+
+    def __init__(self, problem) -> None:
+        P = problem
+        self.problem = P
+        nx = P.nx
+        self.n = n = nx + 1
+        self.linear = P.u_interpolation == "linear"
+        R = P.rows
+        if self.linear:
+            self.M = M = P.n
+            node_stage = np.arange(P.n + 1)
+            control_of_step = np.arange(P.n + 1)
+        else:
+            first = np.flatnonzero(np.r_[True, np.diff(P.j0) > 0])
+            self.first = np.r_[first, P.n].astype(np.int64)
+            self.M = M = first.size
+            node_stage = np.full(P.n + 1, -1)
+            node_stage[first] = np.arange(M)
+            node_stage[P.n] = M
+            control_of_step = np.r_[P.j0, -1]
+        stage = np.full(R.size, -1)
+        coef = np.zeros((R.size, n + 1))
+        ok = np.ones(R.size, bool)
+        for i in range(R.size):
+            controls = [(int(control_of_step[s]), c) for s, c in zip(R.wstep[i], R.wc[i]) if s >= 0 and c != 0]
+            if R.node[i] >= 0:
+                j = int(node_stage[R.node[i]])
+                if j < 0:
+                    ok[i] = False
+                    continue
+                coef[i, :nx] = R.cx[i]
+            elif controls:
+                cs = [c for c, _ in controls]
+                j = min(cs) if self.linear else max(cs)
+            else:
+                ok[i] = False
+                continue
+            stage[i] = j
+            for c, w in controls:
+                # held: u_j is the stage's control, u_(j-1) its state's last entry;
+                # linear: w_k is stage k's state entry, w_(k+1) its control.
+                if (self.linear and c == j) or (not self.linear and c == j - 1):
+                    coef[i, nx] += w
+                elif (self.linear and c == j + 1) or (not self.linear and c == j):
+                    coef[i, n] += w
+                else:
+                    ok[i] = False
+            if j == M and coef[i, n] != 0:
+                ok[i] = False
+        eq = P.equality
+        self.supported = bool(ok.all() and np.all(stage[eq] == M))
+        self.stage = stage.astype(np.int64)
+        self.coef = coef
+        self.eq = np.flatnonzero(eq)
+        self.Et = np.ascontiguousarray(coef[self.eq, :n].T)          # (n, m_e)
+
+    # ---- per subproblem -----------------------------------------------------------
+    def assemble(self, d, mu: float, *, metric: bool = False, curvature: np.ndarray | None = None):
+        """The stage data ``(F, G, H, h, HM, hM)`` of the subproblem at derivatives ``d``.
+
+        ``curvature``: the steps' second-order terms (:meth:`DiscreteProblem.curvature`), added to
+        the Gauss-Newton Hessian. ``metric=True``: the Hessian is the control metric ``W`` alone
+        (``mu`` ignored), the system of the gradient's projection (the optimality test)."""
+        P, M, n = self.problem, self.M, self.n
+        F, G = np.zeros((M, n, n)), np.zeros((M, n))
+        H, h = np.zeros((M, n + 1, n + 1)), np.zeros((M, n + 1))
+        HM, hM = np.zeros((n, n)), np.zeros(n)
+        Q = np.zeros((P.n, n + 1, n + 1)) if curvature is None or metric else np.ascontiguousarray(curvature)
+        if self.linear:
+            _assemble_linear(d.A, d.B, d.r, d.Cx, d.Cu, Q, np.asarray(P.weight, float), float(mu), F, G, H, h, HM)
+        else:
+            _assemble_held(d.A, d.B, d.r, d.Cx, d.Cu, Q, self.first, np.asarray(P.weight, float), float(mu),
+                           F, G, H, h)
+        if metric:
+            H[:] = 0.0
+            HM[:] = 0.0
+            w = np.asarray(P.weight, float)
+            if self.linear:
+                H[:, n - 1, n - 1] = w[:-1]
+                HM[n - 1, n - 1] = w[-1]
+            else:
+                H[:, n, n] = w
+        return F, G, H, h, HM, hM
+
+    def row_values(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Each row's value ``a . X_j + b v_j`` on a stage trajectory (the rows' change)."""
+        j = self.stage
+        vj = np.where(j < self.M, v[np.minimum(j, self.M - 1)], 0.0)
+        return np.einsum("ra,ra->r", self.coef[:, :self.n], X[j]) + self.coef[:, self.n] * vj
+
+    def controls(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The step ``dp`` of the decision variables from a stage trajectory."""
+        return np.r_[X[0, self.n - 1], v] if self.linear else v.copy()
+
+    def factor(self, data, barrier: np.ndarray):
+        """The Riccati factorisation of the stage data with ``barrier[i] a_i a_i^T`` added for each row
+        (0: none; equalities are always held). Returns ``None`` if not convex."""
+        F, G, H, h, HM, hM = data
+        Hb, HMb = H.copy(), HM.copy()
+        _add_rows(Hb, HMb, self.stage, self.coef, np.where(barrier > 0, barrier, 0.0), self.M)
+        M, n = self.M, self.n
+        me = self.Et.shape[1]
+        K, Hvv, Acl = np.zeros((M, n)), np.zeros(M), np.zeros((M, n, n))
+        kap, P0, Pi0 = np.zeros((M, me)), np.zeros((n, n)), np.zeros((n, me))
+        if not _factor(F, G, Hb, HMb, self.Et, K, Hvv, Acl, kap, P0, Pi0):
+            return None
+        Xi0 = np.zeros((n, me))
+        if self.linear:                                 # dw_0 is free: minimise the first value function
+            if not P0[n - 1, n - 1] > 0:
+                return None
+            Xi0[n - 1] = -Pi0[n - 1] / P0[n - 1, n - 1]
+        XiM = np.zeros((n, me))
+        _sensitivity(Acl, G, kap, Xi0, XiM)
+        S = self.Et.T @ XiM
+        return {"K": K, "Hvv": Hvv, "Acl": Acl, "kap": kap, "P0": P0, "Pi0": Pi0, "Xi0": Xi0, "S": S,
+                "barrier": barrier}
+
+    def solve(self, data, fac, target: np.ndarray, e: np.ndarray):
+        """The stage trajectory for the rows' barrier targets ``target`` (``h -= barrier c a``) and the
+        terminal equalities ``E X_M = e``; returns ``(X, v, nu)``."""
+        F, G, H, h, HM, hM = data
+        hb, hMb = h.copy(), hM.copy()
+        _add_targets(hb, hMb, self.stage, self.coef, np.where(fac["barrier"] > 0, fac["barrier"], 0.0), target,
+                     self.M)
+        M, n = self.M, self.n
+        kff, p0 = np.zeros(M), np.zeros(n)
+        _linear(G, fac["K"], fac["Hvv"], fac["Acl"], hb, hMb, kff, p0)
+        me = self.Et.shape[1]
+        X0 = np.zeros(n)
+        if self.linear:
+            X0[n - 1] = -p0[n - 1] / fac["P0"][n - 1, n - 1]
+        X, v = np.zeros((M + 1, n)), np.zeros(M)
+        nu = np.zeros(me)
+        if me:
+            _forward(fac["K"], fac["Acl"], G, kff, fac["kap"], nu, X0, X, v)
+            nu = np.linalg.solve(fac["S"], e - self.Et.T @ X[M])
+            X0 = X0 + fac["Xi0"] @ nu
+        _forward(fac["K"], fac["Acl"], G, kff, fac["kap"], nu, X0, X, v)
+        return X, v, nu
