@@ -372,9 +372,9 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
             o = plan.out
             run = RK4Result(run.x[o], run.u[o], run.cl[o], run.alpha_eff[o], run.cost)
     else:
-        run, timing, applied, cut = _run_sampled(run_plant, controller, plan, x0,
-                                                 sensors.noise(plan.samples.size))
-        samples = {"t_samples": plan.instants, "u_samples": applied}
+        run, timing, applied, cut, at_samples = _run_sampled(run_plant, controller, plan, x0,
+                                                             sensors.noise(plan.samples.size))
+        samples = {"t_samples": plan.instants, "u_samples": applied, "x_samples": at_samples}
     info = _run_info(plant, plan, controller)
     info["actuator"] = _actuator_meta(plan, cut)
     if meta:
@@ -470,11 +470,13 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
     y = np.empty((1, 3))
     computed = np.empty(n_samples)
     applied = np.empty(n_samples)
+    at_samples = np.empty((n_samples, 2))
     durations = np.empty(n_samples)
     clock = time.perf_counter
     call = controller.command
 
     def command(j, k, th, thd, q, u_prev):
+        at_samples[j, 0], at_samples[j, 1] = th, thd
         # C_L is measured while the previous applied command is still held (added mass D u_prev).
         y[0] = (mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], math).cl, th, thd)
         y[0] += noise[j]
@@ -491,7 +493,7 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
 
     run = rk4_sampled(plant, g, tuple(float(v) for v in x0), plan.samples.tolist(), command,
                       keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why))
-    return run, durations, applied, _n_cut(computed, plan.actuator.u_max)
+    return run, durations, applied, _n_cut(computed, plan.actuator.u_max), at_samples
 
 
 # ---- many runs -------------------------------------------------------------------------
@@ -521,6 +523,8 @@ class BatchResult:
         Sample instants [s] of a sampled batch.
     u_samples : ndarray, shape (M, S) or None
         Command applied from each sample instant, per run [rad/s^2] (held to the next).
+    x_samples : ndarray, shape (M, S, 2) or None
+        ``[theta, theta_dot]`` [rad, rad/s] at each sample instant, per run (the true state).
     timing : dict or None
         Wall time of one call of the vectorised ``command()`` (all ``M`` runs at once):
         ``command_median_s``, ``command_max_s`` [s], ``samples`` (calls), ``runs``.
@@ -544,6 +548,7 @@ class BatchResult:
     t_samples: np.ndarray | None = None
     u_samples: np.ndarray | None = None
     timing: dict[str, Any] | None = None
+    x_samples: np.ndarray | None = None
 
     @property
     def n_runs(self) -> int:
@@ -571,7 +576,8 @@ class BatchResult:
         meta = {k: v for k, v in self.meta.items() if k in ("controller", "sensors", "actuator", "truth")}
         meta["sensors"] = {**meta["sensors"], "seed": int(self.seeds[i])}
         samples = ({} if self.t_samples is None
-                   else {"t_samples": self.t_samples.copy(), "u_samples": self.u_samples[i].copy()})
+                   else {"t_samples": self.t_samples.copy(), "u_samples": self.u_samples[i].copy(),
+                         **({} if self.x_samples is None else {"x_samples": self.x_samples[i].copy()})})
         return make_trajectory(plant, self.grid, run, meta, timing=self.timing, **samples)
 
     def __repr__(self) -> str:
@@ -652,6 +658,7 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         line = actuator.line(M)
         u_computed = np.zeros((samples.size, M))
         u_applied = np.zeros((samples.size, M))
+        at_samples = np.zeros((samples.size, M, 2))
     durations = np.zeros(samples.size)
     clock = time.perf_counter
     y = np.empty((M, 3))
@@ -681,6 +688,7 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
             flag(bad, k, tt[k])
             th, thd, q = (np.where(bad, x_init[m], v) for m, v in enumerate((th, thd, q)))
         if not open_loop:
+            at_samples[j, :, 0], at_samples[j, :, 1] = th, thd
             u_computed[j] = u
             u = np.where(alive, line.push(u), 0.0)     # the actuator: delayed, saturated
             u_applied[j] = u
@@ -711,7 +719,8 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         cost[diverged] = np.nan
     meta = {**run_meta(run_plant, grid), **_run_info(plant, plan, controller),
             "actuator": _actuator_meta(plan, _n_cut(u_computed, actuator.u_max))}
-    extra = {} if open_loop else {"t_samples": plan.instants.copy(), "u_samples": u_applied.T.copy()}
+    extra = {} if open_loop else {"t_samples": plan.instants.copy(), "u_samples": u_applied.T.copy(),
+                                  "x_samples": np.swapaxes(at_samples, 0, 1).copy()}
     return BatchResult(grid.t.copy(), run_plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
                        cl_ref=run_plant.cl_ref, meta=meta, grid=plan.run_grid, plant=run_plant,
                        timing=_timing(durations, controller, plan.sample_period, runs=M), **extra, **out)

@@ -764,12 +764,12 @@ def run_meta(plant: Plant, grid: TimeGrid) -> dict[str, Any]:
 
 def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str, Any] | None = None,
                     *, t_samples: np.ndarray | None = None, u_samples: np.ndarray | None = None,
-                    timing: dict[str, Any] | None = None) -> Trajectory:
+                    x_samples: np.ndarray | None = None, timing: dict[str, Any] | None = None) -> Trajectory:
     """Wrap an :class:`RK4Result` on ``grid`` as a :class:`~gustctl.trajectory.Trajectory`.
 
     ``t_samples`` [s] and ``u_samples`` [rad/s^2] record a sampled run's applied commands
-    (held from each instant to the next), ``timing`` the controller's command times; see
-    :class:`~gustctl.trajectory.Trajectory`.
+    (held from each instant to the next), ``x_samples`` (S, 2) its ``[theta, theta_dot]`` at the
+    instants, ``timing`` the controller's command times; see :class:`~gustctl.trajectory.Trajectory`.
     """
     x = run.x
     if x.shape != (grid.n_steps + 1, 3):
@@ -784,7 +784,9 @@ def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str
                       terminal_error=np.array([x[-1, 0] - target[0], x[-1, 1] - target[1]]), meta=info,
                       u_interpolation=run.u_interpolation,
                       t_samples=None if t_samples is None else np.asarray(t_samples, float),
-                      u_samples=None if u_samples is None else np.asarray(u_samples, float), timing=timing)
+                      u_samples=None if u_samples is None else np.asarray(u_samples, float), timing=timing,
+                      theta_samples=None if x_samples is None else np.asarray(x_samples, float)[:, 0].copy(),
+                      theta_dot_samples=None if x_samples is None else np.asarray(x_samples, float)[:, 1].copy())
 
 
 def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, *,

@@ -50,7 +50,12 @@ SAMPLE_UNITS: dict[str, str] = {
     "u_samples": "rad/s^2 (command applied from t_samples[j], held to t_samples[j+1], the last to t[-1])",
     "u": "rad/s^2 (pitch acceleration applied at t[k]; the command switches at t_samples, between "
          "the nodes: replay u_samples, held (u_interpolation 'previous'))",
+    "theta_samples": "rad (the pitch at t_samples[j], as the encoders would read it without noise)",
+    "theta_dot_samples": "rad/s (the pitch rate at t_samples[j], without noise)",
 }
+
+#: The optional sample arrays, recorded together with ``t_samples``.
+_SAMPLE_ARRAYS = ("t_samples", "u_samples", "theta_samples", "theta_dot_samples")
 
 
 @dataclass
@@ -87,6 +92,10 @@ class Trajectory:
     t_samples, u_samples : ndarray or None
         Sampled runs: the sample instants [s] and the command applied from each [rad/s^2],
         held to the next (the record to replay); ``None`` when ``u`` on ``t`` is the record.
+    theta_samples, theta_dot_samples : ndarray or None
+        Sampled runs: the pitch [rad] and pitch rate [rad/s] at each sample instant (the true
+        state, without sensor noise): where a requirement's envelope is checked
+        (:mod:`gustctl.requirement`).
     timing : dict or None
         Wall time of the controller's ``command()`` calls: ``command_median_s``,
         ``command_p99_s``, ``command_max_s`` [s] and ``samples`` (calls measured);
@@ -110,6 +119,8 @@ class Trajectory:
     t_samples: np.ndarray | None = None
     u_samples: np.ndarray | None = None
     timing: dict[str, Any] | None = None
+    theta_samples: np.ndarray | None = None
+    theta_dot_samples: np.ndarray | None = None
 
     def __repr__(self) -> str:
         ctrl = self.meta.get("controller", {})
@@ -167,9 +178,10 @@ class Trajectory:
         d["u_interpolation"] = self.u_interpolation
         d["units"] = dict(ARRAY_FIELDS, u=U_UNITS[self.u_interpolation], cost="s", terminal_error="[rad, rad/s]")
         if self.sampled:
-            d["t_samples"] = np.asarray(self.t_samples, float).tolist()
-            d["u_samples"] = np.asarray(self.u_samples, float).tolist()
-            d["units"].update(SAMPLE_UNITS)
+            for k in _SAMPLE_ARRAYS:
+                if getattr(self, k) is not None:
+                    d[k] = np.asarray(getattr(self, k), float).tolist()
+            d["units"].update({k: v for k, v in SAMPLE_UNITS.items() if k in d or k == "u"})
         if self.timing is not None:
             d["timing"] = jsonable(self.timing)
             d["units"]["timing"] = "s (wall time of one command() call: median, max; samples: calls measured)"
@@ -188,8 +200,12 @@ class Trajectory:
         arrays = {k: np.asarray(d[k], dtype=float) for k in ARRAY_FIELDS}
         if ("t_samples" in d) != ("u_samples" in d):
             raise ValueError("trajectory has one of t_samples, u_samples but not the other")
-        samples = ({k: np.asarray(d[k], dtype=float) for k in ("t_samples", "u_samples")}
-                   if "t_samples" in d else {})
+        if ("theta_samples" in d or "theta_dot_samples" in d) and "t_samples" not in d:
+            raise ValueError("trajectory has states at sample instants but no t_samples")
+        samples = {k: np.asarray(d[k], dtype=float) for k in _SAMPLE_ARRAYS if k in d}
+        for k, v in samples.items():
+            if v.shape != samples["t_samples"].shape:
+                raise ValueError(f"trajectory: {k} has {v.size} values for {samples['t_samples'].size} sample instants")
         timing = d.get("timing")
         return cls(**arrays, cost=float(d["cost"]), cl_ref=float(d["cl_ref"]),
                    terminal_error=np.asarray(d["terminal_error"], float), meta=dict(d.get("meta", {})),
@@ -215,8 +231,7 @@ class Trajectory:
                            "meta": jsonable(self.meta), "u_interpolation": self.u_interpolation,
                            **({} if self.timing is None else {"timing": jsonable(self.timing)})})
         arrays = {k: np.asarray(getattr(self, k), float) for k in ARRAY_FIELDS}
-        if self.sampled:
-            arrays.update(t_samples=np.asarray(self.t_samples, float), u_samples=np.asarray(self.u_samples, float))
+        arrays.update({k: np.asarray(getattr(self, k), float) for k in _SAMPLE_ARRAYS if getattr(self, k) is not None})
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, header=np.array(head), **arrays)
 
@@ -225,5 +240,4 @@ class Trajectory:
         """Read a trajectory written by :meth:`to_npz`."""
         with np.load(path, allow_pickle=False) as z:
             head = json.loads(str(z["header"]))
-            return cls.from_dict({**head, **{k: z[k] for k in (*ARRAY_FIELDS, "t_samples", "u_samples")
-                                             if k in z.files}})
+            return cls.from_dict({**head, **{k: z[k] for k in (*ARRAY_FIELDS, *_SAMPLE_ARRAYS) if k in z.files}})

@@ -173,3 +173,19 @@ def test_bad_constraints_are_refused_naming_them():
         solve_optimal(plant, n_steps=50, method="bryson-ho", envelope={"theta_max": 0.1})
     with pytest.raises(ValueError, match="a constraint must have a name and rows"):
         DiscreteProblem(plant, g.time_grid(plant, 20), constraints=[object()])
+
+
+def test_cli_optimize_holds_the_envelope(tmp_path, capsys):
+    import json
+
+    from gustctl.cli import main
+
+    out = tmp_path / "opt.json"
+    assert main(["optimize", "--steps", "150", "--sample-rate", "50", "--theta-dot-max", "0.6",
+                 "--terminal-tol", "1e-3,1e-2", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["solver"]["converged"] and d["meta"]["problem"]["envelope"] == {"theta_max": None, "theta_dot_max": 0.6}
+    assert max(abs(v) for v in d["theta_dot_samples"]) <= 0.6 * (1 + 1e-9)
+    assert max(abs(v) for v in d["theta_dot_samples"]) >= 0.6 * (1 - 1e-6)     # it binds
+    assert main(["optimize", "--theta-max", "-1"]) == 2
+    assert "--theta-max" in capsys.readouterr().err

@@ -16,7 +16,7 @@ import pytest
 from gustctl.cli import main
 from gustctl.report import ReportError, load_results, write_report
 from gustctl.report.results import StudyResults
-from gustctl.report.tables import format_value, score_tables
+from gustctl.report.tables import requirement_cell, format_value, score_tables
 from gustctl.study import load_study, run_study
 from gustctl.study import runner as runner_mod
 
@@ -156,38 +156,43 @@ def _digest(folder: Path) -> dict[str, tuple[str, int]]:
 
 
 # ---- tables: best marks and flags -----------------------------------------------------------
-def _row(label, n_seeds=1, below=False, **metrics):
-    """A score row as load_results returns it (only the four metrics of _results)."""
+def _row(label, n_seeds=1, rank=None, meets=True, **metrics):
+    """A score row as load_results returns it (only the metrics of _results)."""
     row = {"group": "g", "case": "c", "gust_ratio": 0.5, "gust_width": 3.0, "pitch_axis": 0.25,
            "gust": "sine-squared", "noise": 0.0, "sample_rate": None, "controller": label, "trajectories": ["k"],
-           "optimum": "o", "baseline": "b", "n_seeds": n_seeds, "below_optimum_by_constraint_violation": below,
-           "meets_terminal_constraints": not below}
-    values = {"cost": 1.0, "cost_ratio": 2.0, "efficiency": 0.5, "peak_lift_error": 0.1, **metrics}
+           "optimum": "o", "baseline": "b", "n_seeds": n_seeds, "rank": rank, "ties_with": [],
+           "meets_requirement": meets, "requirement_miss": "" if meets else "|θ(tf) − θref| = 0.002 rad > 0.001",
+           "requirement": "|θ(tf) − θref| ≤ 0.001 rad, |θ̇(tf)| ≤ 0.01 rad/s"}
+    values = {"cost": 1.0, "gap": 2.0, "cost_ratio_paper": 2.0, "peak_u": 0.1, **metrics}
     for k, v in values.items():
         row[k], row[k + "_std"] = v, 0.0
     return row
 
 
 def _results(rows):
-    metrics = {k: {"description": k, "unit": "-"} for k in ("cost", "cost_ratio", "efficiency", "peak_lift_error")}
+    metrics = {k: {"description": k, "unit": "-"} for k in ("cost", "gap", "cost_ratio_paper", "peak_u")}
     return StudyResults(path=Path("."), study={"name": "t", "controllers": []}, run={}, metrics=metrics, rows=rows,
                         failures=[])
 
 
-def test_best_marks_skip_rows_below_the_optimum_by_constraint_violation():
-    rows = [_row("none", cost=10.0, cost_ratio=10.0, efficiency=0.0, peak_lift_error=1.0),
-            _row("optimal", cost=1.0, cost_ratio=1.0, efficiency=1.0, peak_lift_error=0.05),
-            _row("cheat", cost=0.5, cost_ratio=0.5, efficiency=1.01, peak_lift_error=0.01, below=True),
-            _row("honest", cost=2.0, cost_ratio=2.0, efficiency=0.9, peak_lift_error=0.02),
-            _row("poor", cost=5.0, cost_ratio=5.0, efficiency=0.5, peak_lift_error=0.5)]
+def test_rank_one_is_marked_and_rows_that_miss_the_requirement_are_flagged():
+    rows = [_row("none", cost=10.0, gap=float("nan")),
+            _row("optimal", cost=1.0, gap=1.0),
+            _row("cheat", cost=0.5, gap=0.5, rank=3, meets=False),        # lowest J, bought by the miss
+            _row("honest", cost=2.0, gap=2.0, rank=1),
+            _row("poor", cost=5.0, gap=5.0, rank=2)]
     (t,) = score_tables(_results(rows))
     labels = [r["controller"] for r in t.rows]
     best = {k: {labels[i] for i in v} for k, v in t.best.items()}
-    # The flagged row has the lowest J and the highest efficiency but is never best on them ...
-    assert best["cost"] == best["cost_ratio"] == best["efficiency"] == {"honest"}
-    # ... while its other scores compete normally; the references stay out with >= 2 compared rows.
-    assert best["peak_lift_error"] == {"cheat"}
-    assert t.flagged == {labels.index("cheat")}
+    assert best == {"gap": {"honest"}, "cost": {"honest"}}
+    assert t.flagged == {labels.index("cheat")} and t.ranked
+    assert [t.rank_text(i) for i in range(len(rows))] == ["—", "—", "3", "1", "2"]
+    assert requirement_cell(t.rows[labels.index("cheat")]) == ("missed", "|θ(tf) − θref| = 0.002 rad > 0.001", False)
+    assert requirement_cell(t.rows[labels.index("honest")]) == ("met", "", True)
+    tied = [_row("none", cost=10.0), _row("optimal", cost=1.0), _row("A", rank=1), _row("B", rank=1)]
+    tied[2]["ties_with"], tied[3]["ties_with"] = ["B"], ["A"]
+    (t,) = score_tables(_results(tied))
+    assert [t.rank_text(i) for i in (2, 3)] == ["1=", "1="] and t.best == {}     # all tie: nothing marked
 
 
 def test_reference_only_tables_are_not_marked_and_seeds_show_spread():
@@ -364,9 +369,10 @@ def test_pdf_pages_numbers_scores_and_vector_figures(results_dir):
     assert NAME in texts[0] and "Summary" in texts[0]                     # study and summary up front
     assert "0.382" in " ".join(texts[:2])                                 # then the parameters
     data = json.loads((results_dir / "results.json").read_text())
-    assert len(data["rows"]) == sum(len(t[2]) for t in TABLES) - 2   # the 2nd noisy table repeats the references
+    # The 2nd noisy table repeats the uncontrolled row (each hardware has an optimal row of its own).
+    assert len(data["rows"]) == sum(len(t[2]) for t in TABLES) - 1
     for row in data["rows"]:
-        for key in ("cost", "terminal_theta_error", "peak_lift_error"):
+        for key in ("cost", "terminal_theta_error", "peak_u"):          # shown columns (the rest: results.csv)
             assert format_value(row[key]) in tables_text, (row["controller"], key)
         if row["n_seeds"] > 1:
             assert f"± {row['cost_std']:.2g}" in tables_text
@@ -527,12 +533,14 @@ def test_saved_figures_are_written_atomically_in_their_format(tmp_path):
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["fig.pdf", "fig.png"], "no temporary left"
 
 
-# ---- results with matched bounds (issue #10): ranking, summary, frontier, versus figures ---------------
-# Written by hand in the format gustctl/study/store.py documents, with the keys the study adds for issue #10
-# (hardware settings, bound_cost, optimality_gap, suppression_db, cost_ratio_paper; top-level frontiers).
-_RANKED_METRICS = ("optimality_gap", "suppression_db", "cost", "bound_cost", "terminal_theta_error",
-                   "terminal_theta_dot_error", "cost_ratio_paper", "peak_lift_error")
+# ---- ranked results (issue #15): one yardstick per case and hardware, ranking, summary, frontier ----------
+# Written by hand in the format gustctl/study/store.py documents: the requirement, requirement_bound and gap,
+# end_state_bound and end_state_gap, rank, meets_requirement and requirement_miss; top-level frontiers.
+_RANKED_METRICS = ("gap", "suppression_db", "cost", "requirement_bound", "terminal_theta_error",
+                   "terminal_theta_dot_error", "peak_u", "peak_theta_dot", "peak_pitch", "end_state_gap",
+                   "cost_ratio_paper", "peak_lift_error")
 _FREE_ERROR = 3e-3                                   # |theta(tf) - theta_ref| of the free end [rad]
+_REQUIREMENT = "|θ(tf) − θref| ≤ 0.001 rad, |θ̇(tf)| ≤ 0.01 rad/s"
 #: (label, hardware) variants of the GR 0.5, W = 3c, x_C = 0.25c case; the other cases run the first only.
 _HARDWARE = [
     ("1000 Hz", dict(sample_rate=1000.0)),
@@ -542,9 +550,10 @@ _HARDWARE = [
     ("1000 Hz, |u| <= 50", dict(sample_rate=1000.0, u_max=50.0)),
     ("1000 Hz, delay 2", dict(sample_rate=1000.0, delay_samples=2)),
 ]
-#: Controller label -> (optimality gap, terminal theta error [rad]); "P K=500" misses theta_ref the most and
-#: has J < J* of the paper, yet it is the best (the old dagger flag would have hidden it).
-_GAPS = {"P K=100": (3.0, 1.0e-3), "P K=500": (1.2, 2.5e-3), "LQR": (1.5, 1.5e-3)}
+#: Controller label -> (gap to the requirement optimum, terminal theta error [rad]): "P K=500" has the lowest J
+#: (gap below 1) by missing theta_ref by 2.5 mrad, beyond the requirement's 1 mrad; it ranks last.
+_GAPS = {"P K=100": (3.0, 5e-4), "P K=500": (0.8, 2.5e-3), "LQR": (1.5, 8e-4)}
+_RANKS = {"LQR": 1, "P K=100": 2, "P K=500": 3}
 
 
 def _frontier_cost(j_star: float, err):
@@ -554,7 +563,7 @@ def _frontier_cost(j_star: float, err):
 
 
 def _ranked_folder(folder: Path, figures: list[str]) -> Path:
-    """A small results folder with matched bounds and frontiers (no trajectories: these pages read none)."""
+    """A small results folder with requirement optima and frontiers (no trajectories: these pages read none)."""
     import numpy as np
 
     from gustctl.study import store
@@ -567,39 +576,45 @@ def _ranked_folder(folder: Path, figures: list[str]) -> Path:
         base = {"group": "grid", "case": case, "gust_ratio": gr, "gust_width": w, "pitch_axis": xc,
                 "gust": "sine-squared", "optimum": f"{case}-opt", "baseline": f"{case}-none", "n_seeds": 1,
                 "noise_cl": 0.0, "noise_theta": 0.0, "noise_theta_dot": 0.0, "u_max": None, "delay_samples": 0,
-                "meets_terminal_constraints": True, "below_optimum_by_constraint_violation": False}
-        for label, cost in (("none", j0), ("optimal", j_star)):
-            rows.append({**base, "controller": label, "trajectories": [f"{case}-{label}"],
-                         "sample_rate": "continuous", "hardware": "continuous", "cost": cost, "bound_cost": j_star,
-                         "optimality_gap": cost / j_star, "suppression_db": 10 * math.log10(j0 / cost),
-                         "cost_ratio_paper": cost / j_star, "terminal_theta_error": 0.0,
-                         "terminal_theta_dot_error": 0.0, "peak_lift_error": 0.1 if label == "none" else 0.01})
+                "requirement": _REQUIREMENT, "rank": None, "ties_with": [], "meets_requirement": True,
+                "requirement_miss": "", "terminal_theta_error": 0.0, "terminal_theta_dot_error": 0.0,
+                "peak_u": 0.0, "peak_theta_dot": 0.0, "peak_pitch": 0.0}
+        rows.append({**base, "controller": "none", "trajectories": [f"{case}-none"], "sample_rate": "continuous",
+                     "hardware": "continuous", "cost": j0, "suppression_db": 0.0, "cost_ratio_paper": j0 / j_star,
+                     "peak_lift_error": 0.1})
         for hw, settings in (_HARDWARE if (gr, w, xc) == cases[0] else _HARDWARE[:1]):
             slow = {"200 Hz": 1.3, "1000 Hz, |u| <= 50": 2.0, "1000 Hz, delay 2": 1.6}.get(hw, 1.0)
             eps = np.concatenate([[0.0], np.logspace(-6, math.log10(_FREE_ERROR), 9)])
             frontiers.append({"case": case, "hardware": hw, "eps_theta": eps.tolist(),
                               "cost": (slow * _frontier_cost(j_star, eps)).tolist(),
                               "theta_error": np.minimum(eps, _FREE_ERROR).tolist(), "free_theta_error": _FREE_ERROR})
+            j_req = slow * float(_frontier_cost(j_star, 1e-3))
+            rows.append({**base, **settings, "controller": "optimal", "hardware": hw, "trajectories": [f"{case}-{hw}-opt"],
+                         "cost": j_req, "requirement_bound": j_req, "gap": 1.0, "terminal_theta_error": -1e-3,
+                         "suppression_db": 10 * math.log10(j0 / j_req), "cost_ratio_paper": j_req / j_star,
+                         "peak_u": 2.0, "peak_theta_dot": 0.5, "peak_lift_error": 0.01})
             noisy = "noise_cl" in settings
             for label, (gap, err) in _GAPS.items():
                 gap = gap * (1.4 if noisy else 1.0) * (1.0 + 0.1 * gr)
-                bound = slow * float(_frontier_cost(j_star, err))
-                cost = gap * bound
+                cost = gap * j_req
+                meets = err <= 1e-3
                 row = {**base, **settings, "controller": label, "hardware": hw, "trajectories": [f"{case}-{hw}-{label}"],
-                       "cost": cost, "bound_cost": bound, "optimality_gap": gap,
+                       "cost": cost, "requirement_bound": j_req, "gap": gap, "end_state_gap": 2.0 + gap,
                        "suppression_db": 10 * math.log10(j0 / cost), "cost_ratio_paper": cost / j_star,
                        "terminal_theta_error": -err, "terminal_theta_dot_error": 1e-4, "peak_lift_error": 0.02,
-                       "meets_terminal_constraints": False, "below_optimum_by_constraint_violation": cost < j_star}
+                       "peak_u": 2.5, "peak_theta_dot": 0.6, "peak_pitch": 0.3, "rank": _RANKS[label],
+                       "meets_requirement": meets,
+                       "requirement_miss": "" if meets else f"|θ(tf) − θref| = {err:.3g} rad > 0.001"}
                 if noisy:
-                    row.update(n_seeds=3, seeds=[0, 1, 2], optimality_gap_std=0.1 * gap, cost_std=0.1 * cost,
+                    row.update(n_seeds=3, seeds=[0, 1, 2], gap_std=0.1 * gap, cost_std=0.1 * cost,
                                terminal_theta_error_std=0.3 * err, suppression_db_std=0.4)
                 rows.append(row)
-    study = {"name": "ranked", "description": "hand-written results with matched bounds", "steps": 200,
-             "sample_rate": 1000.0, "figures": figures,
+    study = {"name": "ranked", "description": "hand-written results with requirement optima", "steps": 200,
+             "sample_rate": 1000.0, "figures": figures, "requirement": {"terminal_tol": [1e-3, 1e-2]},
              "controllers": [{"label": "P K=100", "name": "proportional", "settings": {"gain": 100.0}},
                              {"label": "P K=500", "name": "proportional", "settings": {"gain": 500.0}},
                              {"label": "LQR", "name": "lqr", "settings": {"q_cl": 1e5}}]}
-    units = {"suppression_db": "dB", "cost": "s", "bound_cost": "s", "terminal_theta_error": "rad",
+    units = {"suppression_db": "dB", "cost": "s", "requirement_bound": "s", "terminal_theta_error": "rad",
              "terminal_theta_dot_error": "rad/s"}
     metrics = {m: {"description": m, "unit": units.get(m, "-")} for m in _RANKED_METRICS}
     store.prepare_folder(folder)
@@ -624,40 +639,51 @@ def _ranked_table(results, hardware="1000 Hz", case="GR0.5_W3c_xC0.25c_sine-squa
     return next(t for t in score_tables(results) if t.case == case and t.hardware == hardware)
 
 
-def test_ranking_uses_the_gap_within_one_hardware_and_hides_no_winner(ranked):
+def test_ranking_follows_the_rank_within_one_hardware_and_flags_the_misses(ranked):
     results = load_results(ranked)
     tables = score_tables(results)
     assert len(tables) == len(_HARDWARE) + 3, "one table per case and hardware"
     t = _ranked_table(results)
     labels = [r["controller"] for r in t.rows]
+    assert labels == ["none", "optimal", "P K=100", "P K=500", "LQR"]    # its own hardware's yardstick only
+    assert t.rows[1]["hardware"] == "1000 Hz" and t.requirement == _REQUIREMENT
     best = {k: {labels[i] for i in v} for k, v in t.best.items()}
-    # P K=500 has J < J* of the paper by missing theta_ref; measured against its own bound it is the best.
-    assert t.rows[labels.index("P K=500")]["cost_ratio_paper"] < 1
-    assert best == {"optimality_gap": {"P K=500"}, "suppression_db": {"P K=500"}}
-    assert t.ranked and t.flagged == set()
+    # P K=500 has the lowest J (gap 0.8) by missing theta_ref: flagged, never best; LQR, which meets it, wins.
+    assert t.rows[labels.index("P K=500")]["gap"] < 1
+    assert best == {"gap": {"LQR"}, "cost": {"LQR"}}
+    assert t.ranked and t.flagged == {labels.index("P K=500")}
     assert "u_max unbounded" in t.sensors and "noise-free" in t.sensors and "1000 Hz" in t.sensors
 
 
-def test_summary_names_the_best_controller_and_its_margin(ranked):
-    from gustctl.report.tables import default_sample_rate_text, summary_rows
+def test_summary_names_the_winner_the_runner_up_and_what_the_others_miss(ranked):
+    from gustctl.report.tables import default_sample_rate_text, summary_cells, summary_rows
 
     results = load_results(ranked)
     rows = summary_rows(score_tables(results))
     assert len(rows) == len(_HARDWARE) + 3
     first = rows[0]
-    assert (first.best, first.runner_up) == ("P K=500", "LQR")
-    assert first.margin == pytest.approx(1.5 / 1.2)
+    assert first.verdict == "LQR" and first.runner_up.label == "P K=100"
+    assert [o.label for o in first.others] == ["P K=500"] and not first.others[0].meets
+    from gustctl.report.tables import shared_requirement
+
+    assert shared_requirement(rows) == _REQUIREMENT                   # stated once, above the table
+    cells = summary_cells(first)
+    assert "requirement " + _REQUIREMENT in cells[1]
+    assert summary_cells(first, shared_requirement=True)[1] == "1000 Hz"
+    assert "J " in cells[3] and "gap 1.5" in cells[3] and "max |θ̇| 0.6" in cells[3]
+    assert "P K=500 misses: |θ(tf) − θref| = 0.0025 rad > 0.001" in cells[5]
     assert "1000 Hz" in default_sample_rate_text(results)
     html_text = (ranked / "index.html").read_text(encoding="utf-8")
     # The page leads with the summary, then the frontier figure (Figure 1), then the run and the scores.
     pos = [html_text.index(s) for s in ("id='summary'", "id='fig-frontier'", "id='run'", "id='scores'")]
     assert pos == sorted(pos)
-    assert "Figure 1: Trade-off" in html_text and "×1.25" in html_text
+    assert "Figure 1: Trade-off" in html_text and "misses: |θ(tf) − θref| = 0.0025 rad" in html_text
+    assert "<b>Requirement</b> (every run): " + _REQUIREMENT in html_text
     assert "Default sample rate of the study: 1000 Hz" in html_text
     assert "unknown axis &#x27;colour&#x27;" in html_text, "a bad versus axis is a note, not a lost report"
     texts, _ = _pdf_pages(ranked / "report.pdf")
-    assert "Summary" in texts[0] and "P K=500" in texts[0] and "×1.25" in texts[0]
-    assert "Figure 1: Trade-off" in texts[1]
+    assert "Summary" in texts[0] and "LQR" in texts[0] and "P K=100" in texts[0]
+    assert any("Figure 1: Trade-off" in t for t in texts[1:3])
 
 
 def test_every_setting_needed_to_reproduce_a_row_is_shown(ranked):
@@ -689,32 +715,3 @@ def test_frontier_and_every_versus_axis_render(ranked):
     frontier = blocks[0]
     assert len(frontier.figure.axes) >= len(_HARDWARE) + 3 and not frontier.notes
     assert frontier.figure.axes[0].get_xscale() == frontier.figure.axes[0].get_yscale() == "log"
-
-
-def test_old_results_keep_the_old_marks_and_say_why_nothing_is_ranked(results_dir):
-    """A folder from before the matched bounds (no gap, no frontiers): notes, never a crash."""
-    import dataclasses
-
-    from gustctl.report.figures import STYLE, FigureContext, controller_colors
-    from gustctl.report.figures.frontier import frontier
-    from gustctl.report.html import render_html
-    from gustctl.report.pdf import _text_pages
-
-    new = load_results(results_dir)
-    bound_keys = {"bound_cost", "optimality_gap", "suppression_db"}
-    rows = [{k: v for k, v in r.items() if k.removesuffix("_std") not in bound_keys} for r in new.rows]
-    metrics = {k: v for k, v in new.metrics.items() if k not in bound_keys}
-    old = dataclasses.replace(new, rows=rows, metrics=metrics, frontiers=[])
-    (block,) = frontier(FigureContext(old))                              # asked of an old folder: a note
-    assert block.figure is None and "store no frontiers" in block.notes[0]
-    tables = score_tables(old)
-    html_text = render_html(old, tables, [], {}, controller_colors(old))
-    assert "predate the matched bounds" in html_text
-    import matplotlib
-    with matplotlib.rc_context(STYLE):
-        pages = [fig for group in _text_pages(old, tables, controller_colors(old)) for fig in group]
-        texts = [t for fig in pages for t in fig.texts]
-    assert any("predate the matched bounds" in t.get_text() for t in texts)
-    assert "predate the matched bounds" not in (results_dir / "index.html").read_text(encoding="utf-8")
-
-

@@ -20,6 +20,7 @@ from gustctl.cli import main
 from gustctl.controllers.base import Controller
 from gustctl.controllers import registry
 from gustctl.study import StudyError, find_study, load_study, parse_study, run_study, score, shipped_studies
+from gustctl.study.scoring import BoundBelowRun
 from gustctl.study import runner as runner_mod
 from gustctl.study import store
 
@@ -120,7 +121,7 @@ def test_huge_grid_is_refused_before_it_is_expanded():
            "cases": [{"gust_ratios": [0.1 + i / 1000 for i in range(1000)], "gust_widths": [1.0 + i for i in range(60)],
                       "noise_cl": [0.0, 0.01, 0.02], "seeds": [0, 1]}]}
     t0 = time.perf_counter()
-    with pytest.raises(StudyError, match="up to 2340000 tasks, above the limit of 20000"):
+    with pytest.raises(StudyError, match="up to 2400000 tasks, above the limit of 20000"):
         parse_study(raw)
     assert time.perf_counter() - t0 < 0.5
 
@@ -143,21 +144,33 @@ def test_pitch_axis_override_is_the_default_of_pitch_axes(tmp_path):
 
 def test_score_metrics_against_closed_forms():
     from gustctl.optimal import solve_optimal
+    from gustctl.requirement import Requirement
     plant = g.Plant(g.xu2022(), g.SineSquaredGust(0.5, 0.3))
     grid = g.time_grid(plant, 200)
     base = g.simulate(plant, grid=grid)
     opt = solve_optimal(plant, grid).trajectory
-    s = score(base, opt, base)
+    req = Requirement()
+    s = score(base, opt, base, req)
     assert s["efficiency"] == 0.0 and s["cost_ratio_paper"] == pytest.approx(base.cost / opt.cost)
-    assert s["suppression_db"] == 0.0 and math.isnan(s["optimality_gap"]) and math.isnan(s["bound_cost"])
+    assert s["suppression_db"] == 0.0 and math.isnan(s["gap"]) and math.isnan(s["end_state_bound"])
     assert s["u_distance"] == pytest.approx(1.0) and s["peak_u"] == 0.0 and s["rms_u"] == 0.0
-    s2 = score(opt, opt, base)
+    assert s["meets_requirement"] and s["peak_theta_dot"] == 0.0        # the uncontrolled wing stays put
+    s2 = score(opt, opt, base, req, yardstick=opt, end_state=opt)
     assert s2["efficiency"] == 1.0 and s2["u_distance"] == 0.0 and s2["cost_ratio_paper"] == 1.0
+    assert s2["gap"] == 1.0 and s2["end_state_gap"] == 1.0 and s2["requirement_bound"] == opt.cost
     assert s2["suppression_db"] == pytest.approx(10 * math.log10(base.cost / opt.cost))
-    assert s2["meets_terminal_constraints"] and not s2["below_optimum_by_constraint_violation"]
+    assert s2["meets_requirement"] and s2["requirement_miss"] == ""
+    assert s2["peak_theta_dot"] == pytest.approx(np.max(np.abs(opt.theta_dot)))
+    # An envelope below the optimum's peak: missed, by exactly the excess, in its units.
+    tight = Requirement(theta_dot_max=0.5 * s2["peak_theta_dot"])
+    s4 = score(opt, opt, base, tight, yardstick=opt)
+    assert not s4["meets_requirement"] and s4["miss_theta_dot_max"] == pytest.approx(0.5 * s2["peak_theta_dot"])
+    assert s4["miss_terminal_theta"] == 0.0 and "max |θ̇|" in s4["requirement_miss"]
+    with pytest.raises(BoundBelowRun, match="meets the requirement"):   # feasible and below: a bug
+        score(opt, opt, base, req, yardstick=base.__class__(**{**base.__dict__, "cost": 2 * opt.cost}))
     # Half the optimal command: efficiency and distance by hand.
     half = g.simulate(plant, 0.5 * opt.u[:-1], grid=grid)
-    s3 = score(half, opt, base)
+    s3 = score(half, opt, base, req)
     assert s3["efficiency"] == pytest.approx((base.cost - half.cost) / (base.cost - opt.cost))
     assert s3["u_distance"] == pytest.approx(0.5)
     dt = np.diff(grid.t)
@@ -168,7 +181,9 @@ def test_score_metrics_against_closed_forms():
 
 
 def _table(res):
-    return [(r["case"], r["controller"], r["cost"], r["u_distance"]) for r in res.rows]
+    """The rows' headline numbers (NaN as None, so that equal tables compare equal)."""
+    nan = lambda v: None if isinstance(v, float) and math.isnan(v) else v  # noqa: E731
+    return [(r["case"], r["controller"], r["cost"], nan(r["u_distance"]), r["rank"]) for r in res.rows]
 
 
 def _stored(out):
@@ -178,19 +193,24 @@ def _stored(out):
 def test_run_caches_resumes_and_scores(small, tmp_path):
     out = tmp_path / "out"
     res = run_study(small, out, jobs=1)
-    # Per plant: optimum, uncontrolled run, frontier; per plant and gain: a run and its bound.
-    assert res.ok and res.computed == 2 * 3 + 2 * 2 * 2 and res.cached == 0
+    # Per plant: optimum, uncontrolled run, requirement optimum, frontier; per plant and gain: a run
+    # and its end-state bound.
+    assert res.ok and res.computed == 2 * 4 + 2 * 2 * 2 and res.cached == 0
     rows = {(r["case"], r["controller"]): r for r in res.rows}
     assert len(rows) == 2 * 4
     for r in res.rows:
-        if r["controller"] == "optimal":
-            assert r["efficiency"] == 1.0 and r["meets_terminal_constraints"]
+        if r["controller"] == "optimal":               # the yardstick's own row
+            assert r["gap"] == 1.0 and r["meets_requirement"] and r["rank"] is None
+            assert r["cost"] == r["requirement_bound"] and r["sample_rate"] == small.cases[0].sample_rate
         if r["controller"] == "none":
-            assert r["efficiency"] == 0.0
-    # High-gain P ends with a pitch error: J may fall below J*, flagged, never called better.
+            assert r["efficiency"] == 0.0 and r["rank"] is None
+    # High-gain P ends with a pitch error beyond the requirement's box: it misses, says by how much,
+    # and ranks after every row that meets it, whatever its J.
     hi = rows[("GR0.5_W3c_xC0.25c_sine-squared", "P gain=500")]
-    assert not hi["meets_terminal_constraints"]
-    assert hi["below_optimum_by_constraint_violation"] == (hi["cost_ratio_paper"] < 1)
+    lo = rows[("GR0.5_W3c_xC0.25c_sine-squared", "P gain=10")]
+    assert not hi["meets_requirement"] and hi["miss_terminal_theta"] > 0
+    assert hi["miss_terminal_theta"] == pytest.approx(abs(hi["terminal_theta_error"]) - 1e-3)
+    assert lo["meets_requirement"] and (lo["rank"], hi["rank"]) == (1, 2) and hi["cost"] < lo["cost"]
     data = json.loads((out / "results.json").read_text())
     assert data["format"] == store.FORMAT_VERSION
     assert data["run"]["gustctl_version"] == g.__version__ and len(data["rows"]) == 8
@@ -201,16 +221,17 @@ def test_run_caches_resumes_and_scores(small, tmp_path):
     assert not (out / "index.html").exists()                  # the study layer writes no report
     # Re-run: nothing recomputed, identical table.
     again = run_study(small, out, jobs=1)
-    assert again.computed == 0 and again.cached == 14
+    assert again.computed == 0 and again.cached == 16
     assert _table(again) == _table(res)
     # A changed setting recomputes only what it touches, and the old trajectories go.
     changed = parse_study({**small.raw, "controllers": [{"name": "proportional", "label": "P",
                                                          "gain": [10.0, 400.0]}]}, source="mem")
     part = run_study(changed, out, jobs=1)
-    assert part.computed == 2 * 2 and part.cached == 10        # the new runs and their bounds
-    keys = {k for r in part.rows for k in (*r["trajectories"], *r["bounds"], r["optimum"], r["baseline"])}
+    assert part.computed == 2 * 2 and part.cached == 12        # the new runs and their bounds
+    keys = {k for r in part.rows for k in (*r["trajectories"], *r["bounds"], *r["yardsticks"], r["optimum"],
+                                           r["baseline"])}
     keys |= {f["task"] for f in store.read_results(out)["frontiers"]}
-    assert _stored(out) == sorted(f"{k}.json" for k in keys) and len(keys) == 14
+    assert _stored(out) == sorted(f"{k}.json" for k in keys) and len(keys) == 16
 
 
 def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
@@ -230,7 +251,7 @@ def test_interrupted_run_resumes(small, tmp_path, monkeypatch):
     assert len(_stored(out)) == 3 and not [n for n in _stored(out) if n.endswith(".tmp")]
     monkeypatch.setattr(runner_mod, "execute_task", real)
     res = run_study(small, out, jobs=1)
-    assert res.ok and res.computed == 14 - 3 and res.cached == 3
+    assert res.ok and res.computed == 16 - 3 and res.cached == 3
 
 
 @pytest.mark.parametrize("damage", ["truncated", "empty", "empty object", "another task's file", "binary"])
@@ -329,9 +350,10 @@ def test_harsh_controller_failure_is_one_failed_task(tmp_path, faulty_controller
     res = run_study(study, tmp_path / "out", jobs=jobs)
     assert sorted(f["controller"] for f in res.failures) == [name, name]
     assert all(error in f["error"] for f in res.failures)
-    # Per plant: optimum, uncontrolled run, frontier, four runs, and bounds for the three that ran.
-    assert len(res.rows) == 2 * 5 and res.computed == 2 * 3 + 2 * 4 + 2 * 3
-    assert len(_stored(tmp_path / "out")) == 2 * 3 + 2 * 3 + 2 * 3
+    # Per plant: optimum, uncontrolled run, requirement optimum, frontier, four runs, and end-state
+    # bounds for the three that ran.
+    assert len(res.rows) == 2 * 5 and res.computed == 2 * 4 + 2 * 4 + 2 * 3
+    assert len(_stored(tmp_path / "out")) == 2 * 4 + 2 * 3 + 2 * 3
 
 
 def test_numerical_failure_of_the_whole_run_exits_3(tmp_path, monkeypatch, capsys):
@@ -508,9 +530,10 @@ def test_two_runs_into_one_folder_wait_for_each_other(tmp_path, slow_env):
     assert [p.returncode for p in runs] == [0, 0], results
     assert all("being written by another run; waiting" in w for w in waiting)
     summaries = sorted(o.split(", ", 1)[1].split(",")[0] for o, _ in results)
-    # optimum, uncontrolled run, frontier, 3 runs and one bound (the zero commands all end alike)
-    assert summaries == ["0 tasks computed", "7 tasks computed"]       # the second found the first's work
-    assert "0 from cache" in "".join(o for o, _ in results) and "7 from cache" in "".join(o for o, _ in results)
+    # optimum, uncontrolled run, requirement optimum, frontier, 3 runs and one end-state bound (the
+    # zero commands all end alike)
+    assert summaries == ["0 tasks computed", "8 tasks computed"]       # the second found the first's work
+    assert "0 from cache" in "".join(o for o, _ in results) and "8 from cache" in "".join(o for o, _ in results)
 
 
 def _children(pid):
@@ -547,7 +570,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     assert proc.returncode == 130 and time.monotonic() - t0 < 3, err
     assert "interrupted" in err and "Traceback" not in err
     saved = len(list((out / "trajectories").glob("*.json")))
-    assert 4 <= saved < 16
+    assert 4 <= saved < 17                  # optimum, uncontrolled, requirement optimum, frontier, 12 runs, 1 bound
     time.sleep(0.2)
     assert not [w for w in workers if _alive(w)], "no orphaned workers"
     if sig != signal.SIGINT:
@@ -558,7 +581,7 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     monkeypatch.setitem(registry._registered, "slow", namespace["Slow"])
     resumed = run_study(load_study(study), out, jobs=2)
     clean = run_study(load_study(study), tmp_path / "clean", jobs=2)
-    assert resumed.ok and resumed.computed == 16 - saved and resumed.cached == saved
+    assert resumed.ok and resumed.computed == 17 - saved and resumed.cached == saved
     assert _table(resumed) == _table(clean)
 
 
@@ -651,25 +674,37 @@ def test_every_run_is_at_least_its_matched_bound(hardware_run):
     assert res.ok
     feedback = [r for r in res.rows if r["controller"] not in ("none", "optimal")]
     assert len(feedback) == 2 * 2 + 1
+    yardsticks = {}
     for r in feedback:
-        assert r["optimality_gap"] >= 1 - GAP_TOL, r
-        assert r["optimality_gap"] == pytest.approx(r["cost"] / r["bound_cost"]) or r["n_seeds"] > 1
+        assert r["end_state_gap"] >= 1 - GAP_TOL, r
+        assert r["end_state_gap"] == pytest.approx(r["cost"] / r["end_state_bound"]) or r["n_seeds"] > 1
+        # One requirement optimum per case and hardware, the same for every controller there.
+        yardsticks.setdefault((r["case"], r["hardware"]), set()).add(r["requirement_bound"])
+        assert r["gap"] == pytest.approx(r["cost"] / r["requirement_bound"]) or r["n_seeds"] > 1
+        if r["meets_requirement"]:
+            assert r["gap"] >= 1 - GAP_TOL, r
         assert r["suppression_db"] > 0 and r["cost_ratio_paper"] > 0
         if r["u_max"] is not None:                        # no command beyond the actuator's bound
             assert r["peak_u"] <= r["u_max"] * (1 + 1e-12)
             for key in r["trajectories"]:
                 assert np.max(np.abs(store.read_trajectory(out, key).u)) <= r["u_max"] * (1 + 1e-12)
+    assert all(len(v) == 1 for v in yardsticks.values())
     noisy = next(r for r in feedback if r["noise_cl"] > 0)
-    assert noisy["n_seeds"] == 2 and len(set(noisy["bounds"])) == 2 and noisy["optimality_gap_std"] > 0
-    assert noisy["hardware"] == "50 Hz, noise_cl 0.01"
+    assert noisy["n_seeds"] == 2 and len(set(noisy["bounds"])) == 2 and noisy["end_state_gap_std"] > 0
+    assert noisy["hardware"] == "50 Hz, noise_cl 0.01" and len(noisy["seed_costs"]) == 2
     data = store.read_results(out)
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
     for col in ("sample_rate", "u_max", "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware",
-                "bound_cost", "optimality_gap", "suppression_db", "cost_ratio_paper", "optimality_gap_std"):
+                "requirement", "rank", "meets_requirement", "requirement_miss", "requirement_bound", "gap",
+                "end_state_bound", "end_state_gap", "suppression_db", "cost_ratio_paper", "gap_std",
+                "peak_theta_dot", "miss_terminal_theta"):
         assert col in header and col in data["rows"][-1]
-    assert "noise" not in header and "cost_ratio" not in header
-    refs = [r for r in data["rows"] if r["controller"] in ("none", "optimal")]
-    assert all(r["sample_rate"] == "continuous" and r["bound_cost"] is None for r in refs)
+    assert "noise" not in header and "cost_ratio" not in header and "optimality_gap" not in header
+    none = [r for r in data["rows"] if r["controller"] == "none"]
+    assert all(r["sample_rate"] == "continuous" and r["end_state_bound"] is None for r in none)
+    for r in (r for r in data["rows"] if r["controller"] == "optimal"):     # the yardstick of its hardware
+        assert r["sample_rate"] != "continuous" and r["cost"] == r["requirement_bound"] and r["gap"] == 1.0
+        assert (r["case"], r["hardware"]) in yardsticks and yardsticks[(r["case"], r["hardware"])] == {r["cost"]}
 
 
 def test_frontier_runs_from_the_fixed_to_the_free_end(hardware_run):
@@ -706,7 +741,7 @@ def test_the_p_bound_agrees_with_an_independent_solver(hardware_run):
     te = run.terminal_error
     problem = DiscreteProblem(plant, grid, u_interpolation="previous", sample=sample,
                               terminal=Terminal.target(float(te[0]), float(te[1])), u_max=1.0)
-    scale = 1.0 / row["bound_cost"]
+    scale = 1.0 / row["end_state_bound"]
 
     def fun(p):
         x = evaluate(problem, p)
@@ -724,8 +759,8 @@ def test_the_p_bound_agrees_with_an_independent_solver(hardware_run):
                    constraints=[{"type": "eq", "fun": psi, "jac": lambda p: jac}],
                    options={"maxiter": 200, "ftol": 1e-9})
     assert np.max(np.abs(problem.psi(problem.rollout(sol.x)) - te)) < 1e-8
-    assert sol.fun / scale == pytest.approx(row["bound_cost"], rel=0.02)
-    assert sol.fun / scale >= row["bound_cost"] * (1 - 1e-4)        # Newton's is the optimum
+    assert sol.fun / scale == pytest.approx(row["end_state_bound"], rel=0.02)
+    assert sol.fun / scale >= row["end_state_bound"] * (1 - 1e-4)   # Newton's is the optimum
 
 
 def test_a_run_below_its_bound_fails_loudly(small, tmp_path, monkeypatch):
@@ -754,7 +789,8 @@ def test_continuous_runs_are_bounded_up_to_discretisation(tmp_path):
     res = run_study(study, tmp_path / "out", jobs=1)
     (row,) = [r for r in res.rows if r["controller"] == "P"]
     assert res.ok and row["sample_rate"] == "continuous" and row["bound_exact"] is False
-    assert row["optimality_gap"] > 1             # a modest gain: far above the discretisation error
+    assert row["end_state_gap"] > 1              # a modest gain: far above the discretisation error
+    assert row["gap"] == pytest.approx(row["cost"] / row["requirement_bound"]) and row["requirement_bound"] > 0
 
 
 def test_study_gusts_take_options_by_name(tmp_path):

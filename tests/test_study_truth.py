@@ -136,7 +136,17 @@ def test_the_matched_bound_is_on_the_truth(truth_run):
     study, res, out = truth_run
     for label in ("P gain=100", f"P gain={GAIN:g}", "LQR"):
         for tau1, row in rows_of(res, label).items():
-            assert row["optimality_gap"] >= 1 - GAP_TOL, (label, tau1, row["optimality_gap"])
+            assert row["end_state_gap"] >= 1 - GAP_TOL, (label, tau1, row["end_state_gap"])
+            assert row["gap"] >= 1 - GAP_TOL or not row["meets_requirement"], (label, tau1, row["gap"])
+    # The requirement optimum too is the truth's: one per truth, each the wing that flew.
+    yard = {tau1: r["requirement_bound"] for tau1, r in rows_of(res, "optimal").items()}
+    assert len(set(yard.values())) == 3
+    opt_row = rows_of(res, "optimal")[TAU1[1]]
+    req = {k: v for k, v in store.read_trajectory(out, opt_row["trajectories"][0]).meta["task"].items() if k != "kind"}
+    assert req["truth"] == {"tau1": TAU1[1]}
+    assert execute_task("requirement", req)["trajectory"].cost == pytest.approx(yard[TAU1[1]], rel=1e-9)
+    assert abs(execute_task("requirement", {**req, "truth": {}})["trajectory"].cost - yard[TAU1[1]]) > \
+        1e-3 * yard[TAU1[1]]
     row = rows_of(res, f"P gain={GAIN:g}")[TAU1[1]]
     payload = store.read_trajectory(out, row["bounds"][0]).meta["task"]
     payload = {k: v for k, v in payload.items() if k != "kind"}
@@ -144,9 +154,9 @@ def test_the_matched_bound_is_on_the_truth(truth_run):
     again = execute_task("bound", payload)
     on_design = execute_task("bound", {**payload, "truth": {}})
     assert again["ok"] and on_design["ok"]
-    assert again["trajectory"].cost == pytest.approx(row["bound_cost"], rel=1e-9)
+    assert again["trajectory"].cost == pytest.approx(row["end_state_bound"], rel=1e-9)
     # The same target on the design plant is another problem with another optimum.
-    assert abs(on_design["trajectory"].cost - row["bound_cost"]) > 1e-3 * row["bound_cost"]
+    assert abs(on_design["trajectory"].cost - row["end_state_bound"]) > 1e-3 * row["end_state_bound"]
 
 
 def test_versus_a_truth_parameter_and_a_swept_setting_build(truth_run):
@@ -199,7 +209,8 @@ def test_turbulence_realisations_come_from_the_seeds_and_reproduce(tmp_path):
     by = {(r["group"], r["gust"], r["controller"]): r for r in a.rows}
     drawn_p, drawn_opt = by[("drawn", "von-karman:intensity=0.1,length_scale=4", "P")], \
         by[("drawn", "von-karman:intensity=0.1,length_scale=4", "optimal")]
-    assert drawn_p["n_seeds"] == 2 and drawn_p["cost_std"] > 0 and drawn_p["bound_cost_std"] > 0
+    assert drawn_p["n_seeds"] == 2 and drawn_p["cost_std"] > 0 and drawn_p["end_state_bound_std"] > 0
+    assert drawn_p["requirement_bound_std"] > 0 and len(set(drawn_p["yardsticks"])) == 2   # one per realisation
     assert drawn_opt["n_seeds"] == 2 and drawn_opt["cost_std"] > 0 and len(set(drawn_opt["trajectories"])) == 2
     # An explicit seed fixes the realisation: noise-free seeds then change nothing.
     fixed_p = by[("fixed", "von-karman:intensity=0.1,length_scale=4,seed=3", "P")]
@@ -212,8 +223,8 @@ def test_turbulence_realisations_come_from_the_seeds_and_reproduce(tmp_path):
     # A re-run in a new folder gives the same numbers.
     key = lambda r: (r["group"], r["gust"], r["controller"])  # noqa: E731
     assert {key(r): r["cost"] for r in a.rows} == {key(r): r["cost"] for r in b.rows}
-    assert {key(r): r["optimality_gap"] for r in a.rows if r["controller"] == "P"} == \
-        {key(r): r["optimality_gap"] for r in b.rows if r["controller"] == "P"}
+    assert {key(r): r["gap"] for r in a.rows if r["controller"] == "P"} == \
+        {key(r): r["gap"] for r in b.rows if r["controller"] == "P"}
 
 
 @pytest.mark.parametrize("truth, words", [

@@ -61,6 +61,11 @@ def add_parser(sub) -> None:
                    help="terminal target theta(tf) - theta_ref = D_THETA [rad], theta_dot(tf) = OMEGA [rad/s]")
     g.add_argument("--u-max", type=number(gt=0), default=None, metavar="U",
                    help="actuator bound |u| <= U [rad/s^2] (default: none)")
+    g.add_argument("--theta-max", type=number(gt=0), default=None, metavar="RAD",
+                   help="pitch envelope |theta - theta_ref| <= RAD [rad] at every sample instant and t_f "
+                   "(every node without --sample-rate), met exactly (default: none)")
+    g.add_argument("--theta-dot-max", type=number(gt=0), default=None, metavar="RAD_S",
+                   help="pitch-rate envelope |theta_dot| <= RAD_S [rad/s], held like --theta-max (default: none)")
     g.add_argument("--sample-rate", type=number(gt=0), default=None, metavar="HZ",
                    help="sampled actuator: u held over each sample period 1/HZ [s] (default: u piecewise "
                    "linear between the grid nodes)")
@@ -83,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     grid = time_grid(plant, args.steps)
     try:
         res = solve_optimal(plant, grid, method=args.method, tol=args.tol, max_iter=args.max_iter,
-                            terminal=terminal, u_max=args.u_max, sample_rate=args.sample_rate)
+                            terminal=terminal, u_max=args.u_max, sample_rate=args.sample_rate,
+                            envelope={"theta_max": args.theta_max, "theta_dot_max": args.theta_dot_max})
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     traj = res.trajectory
@@ -99,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
               f"{'converged' if res.converged else 'NOT converged'}, {res.wall_s:.3g} s, "
               f"terminal violation {res.stopping['psi_norm']:.2e}, projected gradient "
               f"{res.stopping['projected_gradient']:.2e} (tol {args.tol:g}), "
-              f"{res.stopping.get('active_bounds', 0)} controls on the bound")
+              f"{res.stopping.get('active_bounds', 0)} controls on the bound, "
+              f"{res.stopping.get('active_rows', 0)} constraint rows on a bound")
     if not res.converged:
         print(f"gustctl optimize: {res.method} did not converge in {res.iterations} iterations "
               f"({res.message}; terminal violation {res.stopping['psi_norm']:.2e}, projected gradient "

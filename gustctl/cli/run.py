@@ -91,12 +91,14 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks "
           f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
-    gaps = [r["optimality_gap"] for r in result.rows if math.isfinite(r.get("optimality_gap", math.nan))]
-    if gaps:
-        rate = study.sample_rate if study.sample_rate == "continuous" else f"{study.sample_rate:g} Hz"
-        print(f"gustctl run: {study.name}: optimality gap J / matched bound {min(gaps):.4g} to "
-              f"{max(gaps):.4g} over {len(gaps)} feedback rows (>= 1 by construction); feedback "
-              f"sampled at {rate} unless a case says otherwise")
+    ranked = [r for r in result.rows if r.get("rank") is not None]
+    if ranked:
+        meet = sum(bool(r["meets_requirement"]) for r in ranked)
+        firsts = sum(r["rank"] == 1 and bool(r["meets_requirement"]) for r in ranked)
+        gaps = [r["gap"] for r in ranked if r["meets_requirement"] and math.isfinite(r.get("gap", math.nan))]
+        span = f"; their gap J / requirement optimum {min(gaps):.4g} to {max(gaps):.4g}" if gaps else ""
+        print(f"gustctl run: {study.name}: {meet} of {len(ranked)} feedback rows meet the requirement{span}; "
+              f"{firsts} rank first in their case and hardware")
     _report(out, args.no_report)
     if result.all_failed_numerically:
         for line in iter_failures(result):

@@ -81,7 +81,10 @@ class MPCController(Controller):
     terminal_tol : float
         Tolerance on the end pitch [rad], >= 0. Above zero, with ``terminal="fixed"``, the box
         ``|theta(t_f) - theta_ref| <= terminal_tol`` replaces the fixed end (``theta_dot(t_f)``
-        free). Default 0.
+        free unless ``terminal_rate_tol`` bounds it). Default 0.
+    terminal_rate_tol : float
+        Tolerance on the end pitch rate ``|theta_dot(t_f)|`` [rad/s], >= 0, with a
+        ``terminal_tol`` above zero (a study's requirement box); 0 (the default) leaves it free.
     max_iter : int
         Gauss-Newton iterations per sample after the first, >= 1. Default 1.
     max_iter_first : int
@@ -111,7 +114,7 @@ class MPCController(Controller):
 
     def __init__(self, *, preview: float = 1.0, horizon: Any = "to_end", probe_noise: float = 0.0,
                  beyond: str = "zero", terminal: str = "fixed", terminal_tol: float = 0.0,
-                 max_iter: int = 1, max_iter_first: int = 50, model_noise: float = 1e-4,
+                 terminal_rate_tol: float = 0.0, max_iter: int = 1, max_iter_first: int = 50, model_noise: float = 1e-4,
                  tol: float = 5e-8) -> None:
         self.preview = check_range("preview", preview, ge=0, unit="chords")
         self.horizon = _check_horizon(horizon)
@@ -119,6 +122,7 @@ class MPCController(Controller):
         self.beyond = check_choice("beyond", beyond, BEYOND)
         self.terminal = check_choice("terminal", terminal, ("fixed", "free"))
         self.terminal_tol = check_range("terminal_tol", terminal_tol, ge=0, unit="rad")
+        self.terminal_rate_tol = check_range("terminal_rate_tol", terminal_rate_tol, ge=0, unit="rad/s")
         self.max_iter = check_integer("max_iter", max_iter, ge=1)
         self.max_iter_first = check_integer("max_iter_first", max_iter_first, ge=1)
         self.model_noise = check_range("model_noise", model_noise, ge=0)
@@ -154,7 +158,7 @@ class MPCController(Controller):
         if self.terminal == "free":
             self.terminal_ = Terminal.free()
         elif self.terminal_tol > 0:
-            self.terminal_ = Terminal.tolerance(self.terminal_tol)
+            self.terminal_ = Terminal.tolerance(self.terminal_tol, self.terminal_rate_tol or None)
         else:
             self.terminal_ = Terminal.fixed()
         self.u_max_ = self.actuator_.u_max

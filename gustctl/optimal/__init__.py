@@ -91,7 +91,7 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
                   u0: np.ndarray | None = None, terminal: str | Terminal = "fixed", u_max: float | None = None,
                   u_rate_max: float | None = None, envelope: Envelope | dict | None = None,
                   constraints: tuple = (), sample_rate: float | None = None,
-                  u_interpolation: str | None = None) -> OptimalResult:
+                  u_interpolation: str | None = None, options: dict[str, Any] | None = None) -> OptimalResult:
     """Optimal pitch acceleration for a gust encounter (``docs/problem.md``, Section IV and
     "The family of problems a bound needs").
 
@@ -134,12 +134,17 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
     u0 : array, optional
         Initial guess [rad/s^2], one value per control (``n_controls``: N + 1 node values
         for ``"linear"``, one per sample or step for ``"previous"``); default zero (the paper's).
+    options : dict, optional
+        Further keyword options of the solver (e.g. ``{"rtol": 1e-10}`` for
+        :func:`~gustctl.optimal.newton.newton`), as ``scipy.optimize.minimize`` takes them.
 
     Returns
     -------
     OptimalResult
         With ``trajectory`` (the control simulated on the problem's grid, its
-        ``u_interpolation`` declared), ``method`` and ``wall_s`` set.
+        ``u_interpolation`` declared; with a ``sample_rate`` also the sampled record
+        ``t_samples``, ``u_samples``, ``theta_samples``, ``theta_dot_samples``), ``method``
+        and ``wall_s`` set.
 
     Raises
     ------
@@ -189,7 +194,7 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
         if u_init.shape != (n,) or not np.all(np.isfinite(u_init)):
             raise ValueError(f"u0 must be {n} finite values (one per control), got shape {u_init.shape}")
     t0 = time.perf_counter()
-    res = solver(problem, u_init, tol=tol, max_iter=int(max_iter))
+    res = solver(problem, u_init, tol=tol, max_iter=int(max_iter), **(options or {}))
     wall = time.perf_counter() - t0
     if not isinstance(res, OptimalResult):
         raise TypeError(f"solver {name!r} must return an OptimalResult, got {type(res).__name__}")
@@ -200,7 +205,12 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
                     "u_rate_max": u_rate_max, "envelope": env.settings() if env else None,
                     "terminal": term.settings(), "constraints": [c.name for c in problem.constraints]}
     solver_meta = {"method": name, "iterations": int(res.iterations), "converged": bool(res.converged), "tol": tol}
-    res.trajectory = make_trajectory(plant, grid, problem.rollout(res.u),
-                                     meta={"controller": {"name": "optimal", "method": name},
-                                           "solver": solver_meta, "problem": problem_meta})
+    run = problem.rollout(res.u)
+    samples = {}
+    if sample is not None:         # a sampled actuator: the record of a sampled run (instants, commands, states)
+        first = np.r_[0, np.flatnonzero(np.diff(sample) > 0) + 1]
+        samples = {"t_samples": grid.t[first], "u_samples": res.u, "x_samples": run.x[first, :2]}
+    res.trajectory = make_trajectory(plant, grid, run, meta={"controller": {"name": "optimal", "method": name},
+                                                             "solver": solver_meta, "problem": problem_meta},
+                                     **samples)
     return res

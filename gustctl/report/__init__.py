@@ -6,10 +6,10 @@ and writes ``index.html`` and ``report.pdf`` beside them. Nothing is
 recomputed: the report shows the stored scores and draws the stored
 trajectories, so ``gustctl report RESULTS_DIR`` can regenerate it at any time.
 
-Both formats lead with the answer: a summary naming, per case and hardware, the
-best controller on the optimality gap J / J_bound and its margin over the
-runner-up, then the frontier figure (when the study asks for it); the provenance,
-hardware, parameters, score tables and further figures follow.
+Both formats lead with the answer: a summary naming, per case, hardware and
+requirement, the winner and the runner-up among the controllers that meet the
+requirement and what the others miss, then the frontier figure (when the study asks
+for it); the provenance, hardware, parameters, score tables and further figures follow.
 
 Modules
 -------

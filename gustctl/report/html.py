@@ -16,8 +16,9 @@ from .. import __version__
 from .figures import FigureBlock
 from .results import StudyResults
 from .figures import LEADING
-from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, SummaryRow, controller_rows, default_sample_rate_text,
-                     hardware_rows, parameter_rows, run_rows, score_legend, summary_cells, summary_rows)
+from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, SUMMARY_LEGEND_TEXT, ScoreTable, SummaryRow, controller_rows,
+                     default_sample_rate_text, hardware_rows, parameter_rows, requirement_cell, run_rows, score_legend,
+                     shared_requirement, summary_cells, summary_rows)
 
 __all__ = ["render_html"]
 
@@ -94,32 +95,35 @@ def _table(head: list[str], rows: Iterable[Iterable[str]], cls: str = "") -> str
 
 
 def _score_table(t: ScoreTable, colors: dict[str, Any], idx: int) -> str:
-    head = ["<th scope='col'>controller</th>"]
+    head = ["<th scope='col'>controller</th>",
+            "<th class='num' scope='col' title='1 = best among the controllers that meet the requirement; "
+            "= marks a tie the seeds do not separate'>rank</th>",
+            f"<th scope='col' title='{_e(t.requirement)}'>requirement</th>"]
     for c in t.columns:
         unit = f"<br><span class='unit'>[{_e(c.unit)}]</span>" if c.unit else ""
         # c.html_label is fixed markup of tables.py, not user text.
         head.append(f"<th class='num' scope='col' title='{_e(c.description)}'>{c.html_label}{unit}</th>")
-        if c.key == "terminal_theta_dot_error":
-            head.append("<th scope='col' title='θ(tf) = θref and θ̇(tf) = 0 to 1e-6'>terminal<br>"
-                        "constraints</th>")
     body = []
     for i, row in enumerate(t.rows):
         label = row["controller"]
         cls = " ".join(x for x in ("ref" if t.is_reference(i) else "", "flagged" if i in t.flagged else "") if x)
         sw = f"<span class='swatch' style='background:{_css_color(colors.get(label, '#999'))}'></span>"
         cells = [f"<th scope='row' class='ctrl' title='{_e(row.get('spec', ''))}'>{sw}{_e(label)}</th>"]
+        best_rank = i in t.best.get("gap", ())
+        cells.append(f"<td class='num{' best' if best_rank else ''}'>{_e(t.rank_text(i))}</td>")
+        text, detail, met = requirement_cell(row)
+        detail_html = f"<span class='std'>{_e(detail)}</span>" if detail else ""
+        cells.append(f"<td class='{'met' if met else 'missed' if met is not None else ''} wrap'>{_e(text)}"
+                     f"{detail_html}</td>")
         for c in t.columns:
             main, std = t.cell(i, c.key)
             mark = t.mark(i, c.key)
             best = i in t.best.get(c.key, ())
             std_html = f"<span class='std'>{_e(std)}</span>" if std else ""
             cells.append(f"<td class='num{' best' if best else ''}'>{_e(main)}{mark}{std_html}</td>")
-            if c.key == "terminal_theta_dot_error":
-                met = row.get("meets_terminal_constraints")
-                cells.append(f"<td class='{'met' if met else 'missed'}'>"
-                             f"{'met' if met else 'missed' if met is not None else '—'}</td>")
         body.append(f"<tr class='{cls}' data-controller='{_e(label)}'>{''.join(cells)}</tr>")
-    sens = "".join(f" <span class='muted'>· {_e(x)}</span>" for x in (t.sensors, t.seeds_note) if x)
+    sens = "".join(f" <span class='muted'>· {_e(x)}</span>" for x in (t.sensors, t.requirement and
+                                                                      "requirement " + t.requirement, t.seeds_note) if x)
     return (f"<h4 id='scores-{idx}'>{_e(t.title)}{sens}</h4>"
             f"<div class='scroll'><table class='scores' data-case='{_e(t.case)}' data-group='{_e(t.group)}'>"
             f"<thead><tr>{''.join(head)}</tr></thead><tbody>{''.join(body)}</tbody></table></div>")
@@ -143,19 +147,20 @@ def _summary(results: StudyResults, tables: list[ScoreTable]) -> str:
     rows: list[SummaryRow] = summary_rows(tables)
     out = ["<section id='summary'><h2>Summary</h2>", f"<p>{_e(default_sample_rate_text(results))}</p>"]
     if rows:
-        out.append("<p class='legend'>Per case and hardware, the compared controller with the smallest optimality "
-                   "gap J / J<sub>bound</sub> (J<sub>bound</sub>: the optimum with the run's own sample rate, "
-                   "actuator bound and terminal state, so 1 is the best possible), its suppression "
-                   "10 log<sub>10</sub>(J<sub>0</sub>/J), and its margin: the runner-up's gap over its own.</p>")
-        head = "".join(f"<th>{_e(h)}</th>" for h in SUMMARY_HEAD)
-        body = "".join("<tr>" + "".join(f"<td class='{'num' if j in (3, 4, 6) else 'wrap'}'>{_e(x)}</td>"
-                                        for j, x in enumerate(summary_cells(r))) + "</tr>" for r in rows)
+        shared = shared_requirement(rows)
+        if shared:
+            out.append(f"<p class='requirement'><b>Requirement</b> (every run): {_e(shared)}.</p>")
+        out.append(f"<p class='legend'>{_e(SUMMARY_LEGEND_TEXT)}</p>")
+        head = "".join(f"<th>{_e(h if h != 'hardware' or shared else 'hardware; requirement')}</th>"
+                       for h in SUMMARY_HEAD)
+        body = "".join("<tr>" + "".join(f"<td class='{'best' if j == 2 and r.winners else 'wrap'}'>{_e(x)}</td>"
+                                        for j, x in enumerate(summary_cells(r, shared_requirement=bool(shared))))
+                       + "</tr>" for r in rows)
         out.append(f"<div class='scroll'><table class='summary'><thead><tr>{head}</tr></thead>"
                    f"<tbody>{body}</tbody></table></div>")
     elif any(not t.is_reference(i) for t in tables for i in range(len(t.rows))):
-        out.append("<p class='note'>These results predate the matched bounds (no optimality gap J / J_bound), "
-                   "so no controller is named best here; the score tables keep the older marks. Run the study "
-                   "again to rank.</p>")
+        out.append("<p class='note'>No table ranks controllers: every compared row failed or lacks its "
+                   "requirement optimum (see the failures).</p>")
     else:
         out.append("<p class='muted'>The study compares no controllers (references only).</p>")
     return "".join(out)

@@ -25,8 +25,9 @@ from .. import __version__
 from ..fileio import atomic_path
 from .figures import FOOT_HEIGHT, LEADING, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock, mpl_text
 from .results import StudyResults
-from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, controller_rows, default_sample_rate_text,
-                     hardware_rows, parameter_rows, run_rows, score_legend, summary_cells, summary_rows)
+from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, SUMMARY_LEGEND_TEXT, ScoreTable, controller_rows,
+                     default_sample_rate_text, hardware_rows, parameter_rows, requirement_cell, run_rows, score_legend,
+                     shared_requirement, summary_cells, summary_rows)
 
 __all__ = ["write_pdf"]
 
@@ -294,23 +295,20 @@ def _column_chars(header: list[list[str]], rows: list[list[_Cell]]) -> list[int]
 
 def _score_cells(t: ScoreTable) -> tuple[list[list[str]], list[list[_Cell]], list[str]]:
     """Header lines per column, cells per row, alignment per column of a score table."""
-    header = [["controller"]]
+    header = [["controller"], ["rank"], ["requirement"]]
     for c in t.columns:
         header.append([c.text_label, f"[{c.unit}]"] if c.unit else [c.text_label])
-        if c.key == "terminal_theta_dot_error":
-            header.append(["terminal", "constraints"])
     rows = []
     for i, row in enumerate(t.rows):
-        cells = [_Cell(row["controller"])]
+        text, detail, _ = requirement_cell(row)
+        cells = [_Cell(row["controller"]), _Cell(t.rank_text(i), bold=i in t.best.get("gap", ())),
+                 _Cell(text, sub=detail or None)]
         for c in t.columns:
             main, std = t.cell(i, c.key)
             mark = t.mark(i, c.key)
             cells.append(_Cell(main + mark, sub=std, bold=i in t.best.get(c.key, ())))
-            if c.key == "terminal_theta_dot_error":
-                met = row.get("meets_terminal_constraints")
-                cells.append(_Cell("met" if met else "missed" if met is not None else "—"))
         rows.append(cells)
-    align = ["left"] + ["left" if h == ["terminal", "constraints"] else "right" for h in header[1:]]
+    align = ["left", "right", "left"] + ["right" for _ in header[3:]]
     return header, rows, align
 
 
@@ -344,19 +342,19 @@ def _summary(results: StudyResults, tables: list[ScoreTable]) -> "_Flow":
     flow.paragraph(default_sample_rate_text(results), size=9)
     rows = summary_rows(tables)
     if rows:
-        flow.paragraph("Per case and hardware, the compared controller with the smallest optimality gap J / Jbound "
-                       "(Jbound: the optimum with the run's own sample rate, actuator bound and terminal state, so "
-                       "1 is the best possible), its suppression 10 log10(J0/J), and its margin: the runner-up's "
-                       "gap over its own.", size=8.5, color="0.25")
+        shared = shared_requirement(rows)
+        if shared:
+            flow.paragraph(f"Requirement (every run): {shared}.", size=9)
+        flow.paragraph(SUMMARY_LEGEND_TEXT, size=8.5, color="0.25")
         flow.space(0.1)
-        flow.table([_Cell(h) for h in SUMMARY_HEAD], [[_Cell(x, bold=j == 2) for j, x in enumerate(summary_cells(r))]
-                                                      for r in rows],
-                   size=8, align=["left", "left", "left", "right", "right", "left", "right"],
-                   max_widths=[3.6, 2.6, None, None, None, 2.4, None])
+        head = [h if h != "hardware" or shared else "hardware; requirement" for h in SUMMARY_HEAD]
+        flow.table([_Cell(h) for h in head], [[_Cell(x, bold=j == 2) for j, x in
+                                               enumerate(summary_cells(r, shared_requirement=bool(shared)))]
+                                              for r in rows],
+                   size=7, align=["left"] * len(SUMMARY_HEAD), max_widths=[2.0, 2.0, 1.3, 2.2, 2.2, 2.3])
     elif any(not t.is_reference(i) for t in tables for i in range(len(t.rows))):
-        flow.paragraph("These results predate the matched bounds (no optimality gap J / Jbound), so no controller "
-                       "is named best here; the score tables keep the older marks. Run the study again to rank.",
-                       size=9, color="#7a4f00")
+        flow.paragraph("No table ranks controllers: every compared row failed or lacks its requirement optimum "
+                       "(see the failures).", size=9, color="#7a4f00")
     else:
         flow.paragraph("The study compares no controllers (references only).", size=9)
     return flow

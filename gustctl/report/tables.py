@@ -3,33 +3,23 @@
 Both writers (HTML and PDF) render these same objects, so the two formats show
 the same numbers, formatted once by :func:`format_value`.
 
-One table per case and hardware
--------------------------------
+One table per case, hardware and requirement
+--------------------------------------------
 Controllers are compared only with the same hardware (sample rate, actuator bound
-``u_max``, delay and the three sensor noises: the row's ``hardware`` label), so a
-table holds one case and one hardware, with the case's references ``none`` and
-``optimal`` repeated in each.
+``u_max``, delay and the three sensor noises: the row's ``hardware``) and the same
+requirement, so a table holds one case and one hardware, with the uncontrolled wing
+``none`` and the table's yardstick ``optimal`` (the requirement optimum through that
+hardware's actuator) as references.
 
-Best values (ranked results)
-----------------------------
-Results with matched bounds (rows with ``optimality_gap`` = J / J_bound, where
-J_bound is the optimum with the run's own sample rate, ``u_max`` and terminal
-state, ``docs/problem.md``, "The family of problems a bound needs") are ranked on
-two columns only: the smallest ``optimality_gap`` and the largest
-``suppression_db``, among the compared controllers of the table (the references
-are shown, not ranked). Nothing is excluded: a run that misses the paper's fixed
-terminal state is measured against the bound of the state it did reach. The
-paper's ``J / J*`` (``cost_ratio_paper``) is shown for reference; it ranks nothing.
-:func:`summary_rows` names the best controller per table and its margin.
-
-Best values (older results)
----------------------------
-Folders without ``optimality_gap`` keep the earlier marks: in each column the
-largest ``efficiency``, the smallest magnitude of every other metric, the
-references competing only with a single compared controller, and a row whose
-``J < J*`` only because it misses the terminal constraints flagged (†) and never
-marked best on the columns derived from J. Ties are all marked; a column where
-every candidate ties is not marked.
+The ranking (``docs/problem.md``, "Scores: the requirement and its yardstick")
+------------------------------------------------------------------------------------
+Every row is scored against one yardstick per table, the requirement optimum
+``requirement_bound``: ``gap = J / requirement_bound`` orders the rows exactly as ``J``
+does. The study's ``rank`` puts the rows that meet the requirement first (by ``J``; over
+seeds one row is ahead of another only if better on every seed or by a paired t-test at
+95 %), then those that miss it, which are shown on amber with what they miss. Rank 1 is
+bold on green. :func:`summary_rows` states per table the winner and the runner-up and
+what every other row misses.
 """
 
 from __future__ import annotations
@@ -40,42 +30,35 @@ from typing import Any
 
 from .results import REFERENCES, StudyResults
 
-__all__ = ["Column", "ScoreTable", "SummaryRow", "score_tables", "summary_rows", "format_value", "score_columns",
-           "parameter_rows", "controller_rows", "run_rows", "hardware_rows", "sensor_title", "hardware_text",
-           "setting", "default_sample_rate_text", "score_legend", "J_COLUMNS", "RANKED", "PARAMETER_UNITS",
-           "SCORE_LEGEND_TEXT", "RANKED_LEGEND_TEXT", "SUMMARY_HEAD", "HARDWARE_HEAD",
-           "summary_cells"]
+__all__ = ["Column", "ScoreTable", "SummaryRow", "SummaryEntry", "score_tables", "summary_rows", "format_value",
+           "score_columns", "parameter_rows", "controller_rows", "run_rows", "hardware_rows", "sensor_title",
+           "hardware_text", "setting", "default_sample_rate_text", "score_legend", "requirement_cell",
+           "PARAMETER_UNITS", "RANKED_LEGEND_TEXT", "SUMMARY_HEAD", "HARDWARE_HEAD", "summary_cells",
+           "TABLE_COLUMNS", "SUMMARY_LEGEND_TEXT", "shared_requirement"]
 
-#: Columns derived from J; in older results a row flagged ``below_optimum_by_constraint_violation``
-#: is never best on these.
-J_COLUMNS = ("cost", "cost_ratio", "efficiency")
-
-#: The ranking columns of results with matched bounds (the only columns marked there).
-RANKED = ("optimality_gap", "suppression_db")
-
-#: Larger is better for these metrics; smaller magnitude for all others.
-HIGHER_IS_BETTER = ("efficiency", "suppression_db")
-
-#: Column order: the ranking first, then J with its bound and the terminal errors beside it.
-_ORDER = ("optimality_gap", "suppression_db", "cost", "bound_cost", "terminal_theta_error",
-          "terminal_theta_dot_error", "cost_ratio_paper", "cost_ratio", "efficiency", "peak_lift_error", "rms_u",
-          "peak_u", "peak_pitch", "u_distance")
+#: The metric columns a score table shows, in order (every metric is in results.csv): the rank
+#: and the requirement cell come first, written by the writers from :func:`requirement_cell`.
+TABLE_COLUMNS = ("gap", "suppression_db", "cost", "requirement_bound", "terminal_theta_error",
+                 "terminal_theta_dot_error", "peak_u", "peak_theta_dot", "peak_pitch", "end_state_gap",
+                 "cost_ratio_paper")
 
 # metric -> (HTML label, plain-text label for the PDF); units come from results.json.
 _LABELS = {
     "cost": ("J", "J"),
+    "gap": ("gap<br>J / J<sub>req</sub>", "gap J / Jreq"),
+    "requirement_bound": ("J<sub>req</sub>", "Jreq"),
     "terminal_theta_error": ("θ(t<sub>f</sub>) − θ<sub>ref</sub>", "θ(tf) − θref"),
     "terminal_theta_dot_error": ("θ̇(t<sub>f</sub>)", "dθ/dt(tf)"),
-    "cost_ratio": ("J / J*", "J / J*"),
-    "optimality_gap": ("J / J<sub>bound</sub>", "J / Jbound"),
     "suppression_db": ("suppression<br>10 log<sub>10</sub>(J<sub>0</sub>/J)", "suppression"),
-    "bound_cost": ("J<sub>bound</sub>", "Jbound"),
+    "end_state_gap": ("end-state gap<br>J / J<sub>end</sub>", "end-state gap"),
+    "end_state_bound": ("J<sub>end</sub>", "Jend"),
     "cost_ratio_paper": ("J / J* (paper)", "J / J* (paper)"),
     "efficiency": ("efficiency", "efficiency"),
     "peak_lift_error": ("max |C<sub>L</sub> − C<sub>L,ref</sub>|", "max |CL − CL,ref|"),
     "rms_u": ("RMS u", "RMS u"),
     "peak_u": ("max |u|", "max |u|"),
     "peak_pitch": ("max |θ − θ<sub>ref</sub>|", "max |θ − θref|"),
+    "peak_theta_dot": ("max |θ̇|", "max |dθ/dt|"),
     "u_distance": ("‖u − u*‖ / ‖u*‖", "‖u − u*‖ / ‖u*‖"),
 }
 
@@ -88,33 +71,41 @@ PARAMETER_UNITS = {
 _ANGLES = {"alpha0", "sigma", "theta_ref"}
 
 
-#: How to read a ranked score table (results with matched bounds), plain text for both writers.
+#: How to read a score table, plain text for both writers.
 RANKED_LEGEND_TEXT = (
-    "One table per case and hardware (sample rate, actuator bound, delay and sensor noises); controllers as rows. "
-    "Bold on green: the best compared controller of the table on the optimality gap J / Jbound (smallest; Jbound is "
-    "the optimum with the run's own sample rate, actuator bound and terminal state, so every noise-free run scores "
-    ">= 1) and on the suppression 10 log10(J0/J) (largest). Only these two columns rank; the references none (J0) "
-    "and optimal (J*) are shown, not ranked. J / J* (paper) is the cost over the optimum of the paper's problem "
-    "(fixed terminal state, unbounded actuator, continuous time): a value below 1 is bought by missing the fixed "
-    "terminal state, not a better controller. Rows over several noise seeds show the mean with ± one standard "
-    "deviation below it.")
+    "One table per case, hardware (sample rate, actuator bound, delay, sensor noises) and requirement; controllers "
+    "as rows. Every row divides by the same yardstick, Jreq: the optimum through that hardware's actuator on the "
+    "wing that flew, subject to the requirement (the terminal box and any envelope); its own row is 'optimal'. "
+    "So the gap J / Jreq orders the rows as J does, and is >= 1 for every row that meets the requirement. Rank: the "
+    "rows that meet the requirement first, by J (over seeds, ahead only if better on every seed or by a paired "
+    "t-test at 95 %; otherwise tied); rank 1 bold on green. Rows on amber miss the requirement (the requirement "
+    "column says by how much); a gap below 1 is bought by that miss. The end-state gap J / Jend is a diagnostic: "
+    "the optimum ending exactly where the run ended, a denominator of its own per row, so it does not order "
+    "controllers. J / J* (paper) is the cost over the paper's optimum (fixed end, unbounded, continuous time). "
+    "Rows over several noise seeds show the mean with ± one standard deviation below it.")
 
-#: How to read a score table of older results (no matched bounds).
-SCORE_LEGEND_TEXT = (
-    "One table per case and sensor set-up; controllers as rows. Bold on green: the best value of its column "
-    "(largest efficiency, smallest magnitude otherwise) among the compared controllers; the references none (J0) "
-    "and optimal (J*) compete only with a single compared controller, and tables of the references alone are not "
-    "marked. † on an amber row: J < J* only because the run misses the terminal constraints θ(tf) = θref, "
-    "dθ/dt(tf) = 0 (see the terminal errors beside J) - not an improvement on the optimum, never marked best on "
-    "J, J/J* or efficiency. Rows over several noise seeds show the mean with ± one standard deviation below it.")
+#: How to read the summary, plain text for both writers.
+SUMMARY_LEGEND_TEXT = (
+    "Per case, hardware and requirement: the best controller among those that meet the requirement (rank 1; "
+    "controllers the seeds do not separate share it) and the runner-up, each with J, the gap J / Jreq to the "
+    "requirement optimum, the suppression 10 log10(J0/J), the terminal errors, max |u| and max |dθ/dt|; then what "
+    "every other controller misses.")
 
 
 def score_legend(tables: list["ScoreTable"]) -> str:
-    """The legend of the score tables: ranked (matched bounds) or the older marks."""
-    if any(t.ranked for t in tables):
-        return RANKED_LEGEND_TEXT
-    return SCORE_LEGEND_TEXT + (" These results predate the matched bounds (no optimality gap): run the study "
-                                "again to rank controllers by J / Jbound." if tables else "")
+    """The legend of the score tables."""
+    return RANKED_LEGEND_TEXT
+
+
+def requirement_cell(row: dict[str, Any]) -> tuple[str, str, bool | None]:
+    """The requirement cell of a row: ``(text, detail, met)``: ``("met", "", True)``, ``("missed",
+    "|θ(tf) − θref| = 0.00238 rad > 0.001", False)``, or ``("—", "", None)`` when not checked."""
+    met = row.get("meets_requirement")
+    if met is None:
+        return "—", "", None
+    if met:
+        return "met", "", True
+    return "missed", str(row.get("requirement_miss") or "").strip(), False
 
 
 def format_value(v: Any) -> str:
@@ -152,8 +143,9 @@ class Column:
 
 
 def score_columns(results: StudyResults) -> list[Column]:
-    """The metric columns of the score tables, in display order."""
-    keys = [k for k in _ORDER if k in results.metrics] + [k for k in results.metrics if k not in _ORDER]
+    """The metric columns of the score tables, in display order (:data:`TABLE_COLUMNS`; the rest are in
+    results.csv)."""
+    keys = [k for k in TABLE_COLUMNS if k in results.metrics]
     cols = []
     for k in keys:
         meta = results.metrics[k]
@@ -182,15 +174,17 @@ class ScoreTable:
         Score rows, references first.
     columns : list of Column
     best : dict
-        Column key -> indices of rows holding the best value.
+        Column key -> indices of the rank-1 rows (marked on ``gap`` and ``cost``).
     flagged : set of int
-        Older results only: rows with ``J < J*`` only by violating the terminal constraints.
+        Rows that miss the requirement.
     seeded : bool
         Whether any row is a mean over several seeds.
     ranked : bool
-        Whether the rows carry ``optimality_gap`` (ranked on :data:`RANKED` only).
+        Whether the table ranks controllers (it has a yardstick and compared rows).
     hardware : str
-        The rows' ``hardware`` label ("" in older results).
+        The rows' ``hardware`` label.
+    requirement : str
+        The requirement in force (its text).
     """
 
     group: str
@@ -204,6 +198,7 @@ class ScoreTable:
     seeded: bool = False
     ranked: bool = False
     hardware: str = ""
+    requirement: str = ""
 
     @property
     def anchor(self) -> str:
@@ -229,8 +224,16 @@ class ScoreTable:
         return self.rows[i]["controller"] in REFERENCES
 
     def mark(self, i: int, key: str) -> str:
-        """`` †`` on the J columns of a flagged row (older results), else ""."""
-        return " †" if i in self.flagged and key in J_COLUMNS else ""
+        """A mark after a cell's value (none: the requirement cell says what a row misses)."""
+        return ""
+
+    def rank_text(self, i: int) -> str:
+        """The rank cell: ``1``, ``2=`` for a tie, ``—`` for the references."""
+        row = self.rows[i]
+        rank = row.get("rank")
+        if rank is None or self.is_reference(i):
+            return "—"
+        return f"{int(rank)}" + ("=" if row.get("ties_with") else "")
 
 
 # ---- hardware: every setting of a row's sensors and actuator -----------------------------------
@@ -304,101 +307,123 @@ def _mark_best(table: ScoreTable) -> None:
     rows = table.rows
     table.seeded = any(r["n_seeds"] > 1 for r in rows)
     compared = [i for i in range(len(rows)) if not table.is_reference(i)]
-    table.ranked = any(_finite(rows[i], "optimality_gap") for i in compared)
-    if table.ranked:                       # matched bounds: rank on the gap and the suppression, flag nothing
-        for key in RANKED:
-            if key in {c.key for c in table.columns}:
-                _mark_column(table, key, [i for i in compared if _finite(rows[i], key)])
-        return
-    table.flagged = {i for i, r in enumerate(rows) if r.get("below_optimum_by_constraint_violation")}
-    if not compared:
-        return
-    pool = compared if len(compared) >= 2 else list(range(len(rows)))
-    for col in table.columns:
-        _mark_column(table, col.key, [i for i in pool if _finite(rows[i], col.key)
-                                      and not (col.key in J_COLUMNS and i in table.flagged)])
-
-
-def _mark_column(table: ScoreTable, key: str, cand: list[int]) -> None:
-    """Mark the best of ``cand`` in column ``key`` (ties to round-off all marked; nothing if all tie)."""
-    if len(cand) < 2:
-        return
-    rows = table.rows
-    vals = {i: (-rows[i][key] if key in HIGHER_IS_BETTER else abs(rows[i][key])) for i in cand}
-    best = min(vals.values())
-    tol = 1e-9 * abs(best) + 1e-12           # ties to round-off (e.g. terminal errors of 1e-16)
-    winners = {i for i in cand if vals[i] <= best + tol}
-    if len(winners) < len(cand):
-        table.best[key] = winners
+    table.flagged = {i for i in compared if rows[i].get("meets_requirement") is False}
+    table.ranked = any(rows[i].get("rank") is not None for i in compared)
+    first = {i for i in compared if rows[i].get("rank") == 1 and rows[i].get("meets_requirement")}
+    if table.ranked and first and len(first) < len(compared):
+        for key in ("gap", "cost"):
+            table.best[key] = first
 
 
 def score_tables(results: StudyResults) -> list[ScoreTable]:
-    """One table per (group, case, hardware), in study order.
+    """One table per (group, case, hardware, requirement), in study order.
 
-    The references of a case (``none``, ``optimal``) are repeated in each hardware's
-    table so that every table reads on its own.
+    The uncontrolled wing of a case is repeated in each of its tables; each table's
+    ``optimal`` row is the requirement optimum through its hardware (the paper's optimum in a
+    table of references alone).
     """
     columns = score_columns(results)
     cases = {c.case: c for c in results.cases()}
     order = {label: i for i, label in enumerate(results.controller_labels)}
     by_case: dict[tuple[str, str], dict[str, Any]] = {}
     for row in results.rows:
-        entry = by_case.setdefault((row["group"], row["case"]), {"refs": [], "setups": {}})
-        if row["controller"] in REFERENCES:
-            entry["refs"].append(row)
+        entry = by_case.setdefault((row["group"], row["case"]), {"none": [], "optimal": {}, "setups": {}})
+        key = (_hardware_key(row), str(row.get("requirement") or ""))
+        if row["controller"] == "none":
+            entry["none"].append(row)
+        elif row["controller"] == "optimal":
+            entry["optimal"][key] = row
         else:
-            entry["setups"].setdefault(_hardware_key(row), []).append(row)
+            entry["setups"].setdefault(key, []).append(row)
     tables = []
     for (group, case), entry in by_case.items():
-        refs = sorted(entry["refs"], key=lambda r: order.get(r["controller"], len(order)))
         setups = entry["setups"] or {None: []}
         for key, others in setups.items():
-            others = sorted(others, key=lambda r: order.get(r["controller"], len(order)))
+            others = sorted(others, key=lambda r: (order.get(r["controller"], len(order))))
+            optimal = ([entry["optimal"][key]] if key in entry["optimal"] else []) if key is not None else \
+                list(entry["optimal"].values())
             t = ScoreTable(group=group, case=case, title=cases[case].title,
-                           sensors="" if key is None else sensor_title(others[0]), rows=refs + others,
-                           columns=columns, hardware="" if key is None else str(others[0].get("hardware") or ""))
+                           sensors="" if key is None else sensor_title(others[0]), rows=entry["none"] + optimal + others,
+                           columns=columns, hardware="" if key is None else str(others[0].get("hardware") or ""),
+                           requirement="" if key is None else key[1])
             _mark_best(t)
             tables.append(t)
     return tables
 
 
-# ---- the summary: the best controller of each table and its margin ------------------------------
+# ---- the summary: the winner of each table, the runner-up, and what the others miss ------------------
+@dataclass(frozen=True)
+class SummaryEntry:
+    """One controller as the summary states it: label and its headline numbers (means over seeds)."""
+
+    label: str
+    cost: float
+    gap: float
+    suppression_db: float
+    terminal_theta_error: float
+    terminal_theta_dot_error: float
+    peak_u: float
+    peak_theta_dot: float
+    meets: bool
+    miss: str
+
+    @classmethod
+    def of(cls, row: dict[str, Any]) -> "SummaryEntry":
+        f = lambda k: float(row.get(k, math.nan)) if _finite(row, k) else math.nan  # noqa: E731
+        return cls(str(row["controller"]), f("cost"), f("gap"), f("suppression_db"), f("terminal_theta_error"),
+                   f("terminal_theta_dot_error"), f("peak_u"), f("peak_theta_dot"),
+                   bool(row.get("meets_requirement")), str(row.get("requirement_miss") or ""))
+
+    def text(self) -> str:
+        """``J 3.4e-07 s, gap 1.2e+04, 51.6 dB; end −8e-06 rad, 1e-05 rad/s; max |u| 2.1 rad/s², max |θ̇| 0.62 rad/s``
+        (the end: ``θ(tf) − θref`` and ``θ̇(tf)``)."""
+        return (f"J {format_value(self.cost)} s, gap {format_value(self.gap)}, {format_value(self.suppression_db)} dB; "
+                f"end {format_value(self.terminal_theta_error)} rad, {format_value(self.terminal_theta_dot_error)} "
+                f"rad/s; max |u| {format_value(self.peak_u)} rad/s², max |θ̇| {format_value(self.peak_theta_dot)} rad/s")
+
+
 @dataclass(frozen=True)
 class SummaryRow:
-    """The winner of one score table on the optimality gap.
+    """The verdict of one score table.
 
     Attributes
     ----------
-    group, case, title, hardware : str
-        Where: the table's group, case id, readable case and hardware label (or settings).
-    best : str
-        The compared controller with the smallest ``optimality_gap``.
-    gap, gap_std : float
-        Its gap J / J_bound [-] (std over seeds, 0 for one seed).
-    suppression_db : float
-        Its suppression 10 log10(J0/J) [dB].
-    runner_up : str
-        The next controller ("" when the table compares only one).
-    runner_up_gap : float
-    margin : float
-        ``runner_up_gap / gap`` (>= 1; NaN without a runner-up).
+    group, case, title, hardware, requirement : str
+        Where: the table's group, case id, readable case, hardware label and requirement.
+    winners : list of SummaryEntry
+        Rank 1 among the rows that meet the requirement (several: the seeds do not separate them).
+    runner_up : SummaryEntry or None
+        The best of the rest that meet it (``None`` if none does).
+    others : list of SummaryEntry
+        Every other compared row, in rank order (what they miss, if they do).
+    seeds : int
+        Seeds per row (1: deterministic).
     """
 
     group: str
     case: str
     title: str
     hardware: str
-    best: str
-    gap: float
-    gap_std: float
-    suppression_db: float
-    runner_up: str
-    runner_up_gap: float
-    margin: float
+    requirement: str
+    winners: list[SummaryEntry]
+    runner_up: SummaryEntry | None
+    others: list[SummaryEntry]
+    seeds: int = 1
+
+    @property
+    def verdict(self) -> str:
+        """The winner in words: ``"P K=500"``, ``"no significant difference: A, B (3 seeds)"`` or
+        ``"none meets the requirement"``."""
+        if not self.winners:
+            return "none meets the requirement"
+        if len(self.winners) == 1:
+            return self.winners[0].label
+        return (f"no significant difference: {', '.join(w.label for w in self.winners)}"
+                + (f" ({self.seeds} seeds)" if self.seeds > 1 else ""))
 
 
 def summary_rows(tables: list[ScoreTable]) -> list[SummaryRow]:
-    """Per ranked table (case and hardware), the best controller on the gap and its margin over the runner-up.
+    """Per ranked table (case, hardware, requirement): winner, runner-up and the others.
 
     The case title names the group too when the study has several (a case may be run in more than one).
     """
@@ -407,34 +432,45 @@ def summary_rows(tables: list[ScoreTable]) -> list[SummaryRow]:
     for t in tables:
         if not t.ranked:
             continue
-        ranked = sorted((r for i, r in enumerate(t.rows) if not t.is_reference(i) and _finite(r, "optimality_gap")),
-                        key=lambda r: r["optimality_gap"])
-        if not ranked:
+        compared = sorted((r for i, r in enumerate(t.rows) if not t.is_reference(i) and r.get("rank") is not None),
+                          key=lambda r: (int(r["rank"]), r.get("cost", math.inf)))
+        if not compared:
             continue
-        first, second = ranked[0], (ranked[1] if len(ranked) > 1 else None)
-        gap = float(first["optimality_gap"])
-        gap2 = float(second["optimality_gap"]) if second is not None else math.nan
+        meeting = [r for r in compared if r.get("meets_requirement")]
+        top = meeting[0]["rank"] if meeting else None
+        winners = [r for r in meeting if r["rank"] == top]
+        rest = [r for r in meeting if r["rank"] != top]
+        runner = rest[0] if rest else None
+        others = [r for r in compared if r not in winners and r is not runner]
         title = f"{t.group}: {t.title}" if several else t.title
         out.append(SummaryRow(group=t.group, case=t.case, title=title, hardware=t.hardware or t.sensors,
-                              best=str(first["controller"]), gap=gap,
-                              gap_std=float(first.get("optimality_gap_std") or 0.0),
-                              suppression_db=float(first.get("suppression_db", math.nan)),
-                              runner_up="" if second is None else str(second["controller"]), runner_up_gap=gap2,
-                              margin=gap2 / gap if second is not None and gap > 0 else math.nan))
+                              requirement=t.requirement, winners=[SummaryEntry.of(r) for r in winners],
+                              runner_up=None if runner is None else SummaryEntry.of(runner),
+                              others=[SummaryEntry.of(r) for r in others],
+                              seeds=max(int(r.get("n_seeds") or 1) for r in compared)))
     return out
 
 
-def summary_cells(s: SummaryRow) -> list[str]:
-    """The text cells of a summary row (both writers): case, hardware, best, gap, suppression, runner-up, margin."""
-    gap = format_value(s.gap) + (f" ± {s.gap_std:.2g}" if s.gap_std else "")
-    return [s.title, s.hardware, s.best, gap, format_value(s.suppression_db),
-            f"{s.runner_up} ({format_value(s.runner_up_gap)})" if s.runner_up else "— (only one compared)",
-            f"×{s.margin:.4g}" if math.isfinite(s.margin) else "—"]
+def summary_cells(s: SummaryRow, *, shared_requirement: bool = False) -> list[str]:
+    """The text cells of a summary row (both writers): case, hardware (and the requirement unless every
+    row shares it: :func:`shared_requirement`), best, its numbers, runner-up with its numbers, and what
+    the others miss."""
+    best = " | ".join(f"{w.label}: {w.text()}" if len(s.winners) > 1 else w.text() for w in s.winners) or "—"
+    runner = f"{s.runner_up.label}: {s.runner_up.text()}" if s.runner_up else "— (no other controller meets it)"
+    others = "; ".join(f"{o.label} {'misses: ' + o.miss if not o.meets else 'meets it, J ' + format_value(o.cost) + ' s'}"
+                       for o in s.others) or "—"
+    where = s.hardware if shared_requirement else f"{s.hardware}; requirement {s.requirement}"
+    return [s.title, where, s.verdict, best, runner, others]
+
+
+def shared_requirement(rows: list[SummaryRow]) -> str:
+    """The requirement every summary row shares ("" if they differ): stated once above the summary."""
+    reqs = {r.requirement for r in rows}
+    return next(iter(reqs)) if len(reqs) == 1 else ""
 
 
 #: Column heads of :func:`summary_cells`.
-SUMMARY_HEAD = ["case", "hardware", "best controller", "J / Jbound [-]", "suppression [dB]",
-                "runner-up (J / Jbound)", "margin (gap ratio)"]
+SUMMARY_HEAD = ["case", "hardware", "best", "its scores", "runner-up", "the others"]
 
 
 def default_sample_rate_text(results: StudyResults) -> str:

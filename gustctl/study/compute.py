@@ -86,11 +86,21 @@ def _compute(kind: str, payload: dict[str, Any]):
         actuator = Actuator(u_max=a["u_max"], delay_samples=a["delay_samples"])
         return simulate_closed_loop(plant, ctrl, grid, sensors=sensors, actuator=actuator, meta=meta,
                                     truth=None if truth is plant else truth)
+    if kind == "requirement":
+        from ..requirement import Requirement
+
+        req = Requirement.from_mapping(payload["requirement"])
+        env = req.envelope()
+        traj = _solve(truth, truth_grid, {**payload, "optimal": {**payload["optimal"], "method": "newton"}},
+                      req.terminal(), "requirement optimum", constraints=(env,) if env else (),
+                      options={"rtol": payload["rtol"]})
+        traj.meta.update({**meta, **_truth_meta(plant, truth)})
+        return traj
     if kind == "bound":
         from ..optimal import Terminal
 
         d_theta, omega = payload["target"]
-        traj = _solve(truth, truth_grid, payload, Terminal.target(d_theta, omega), "matched bound",
+        traj = _solve(truth, truth_grid, payload, Terminal.target(d_theta, omega), "end-state bound",
                       _start(payload.get("_u0"), truth, truth_grid, payload))
         traj.meta.update({**meta, **_truth_meta(plant, truth)})
         return traj
@@ -99,16 +109,17 @@ def _compute(kind: str, payload: dict[str, Any]):
     raise ValueError(f"unknown task kind {kind!r}")
 
 
-def _solve(plant, grid, payload: dict[str, Any], terminal, what: str, u0=None, *, full: bool = False):
+def _solve(plant, grid, payload: dict[str, Any], terminal, what: str, u0=None, *, full: bool = False,
+           constraints: tuple = (), options: dict[str, Any] | None = None):
     """The optimum for the payload's sample rate and ``u_max`` (held ``u``; piecewise linear
-    in continuous mode), with this terminal condition; raises NotConverged."""
+    in continuous mode), with this terminal condition and further ``constraints``; raises NotConverged."""
     from ..optimal import solve_optimal
 
     opt = payload["optimal"]
     rate = payload["sample_rate"]
     res = solve_optimal(plant, grid, method=opt["method"], tol=opt["tol"], max_iter=opt.get("max_iter"),
-                        terminal=terminal, u_max=payload["u_max"], u0=u0,
-                        sample_rate=None if rate == "continuous" else rate)
+                        terminal=terminal, u_max=payload["u_max"], u0=u0, constraints=constraints,
+                        sample_rate=None if rate == "continuous" else rate, options=options)
     if not res.converged:
         raise NotConverged(f"{what} ({res.method}) did not converge in {res.iterations} iterations: "
                            f"{res.stopping}", res)

@@ -16,15 +16,29 @@ problem" and "The family of problems a bound needs"):
 
 ``optimal``
     The paper's problem: fixed terminal state, no actuator bound, ``u`` piecewise linear
-    (the continuous-time optimum). Its cost is ``J*`` of ``cost_ratio_paper``.
+    (the continuous-time optimum), on the design model. Its cost is ``J*`` of
+    ``cost_ratio_paper``; the paper's figures draw it.
+``requirement``
+    The yardstick of every controller of a case and hardware: the optimum on the plant that
+    flies (its truth, its gust realisation), through the same actuator (sample rate, ``u_max``;
+    ``u`` held over each sample, piecewise linear in continuous mode), subject to the case's
+    requirement (the terminal box and the envelope, :class:`~gustctl.requirement.Requirement`).
+    A run that meets the requirement is a feasible point of this problem, so ``gap = J /
+    requirement_bound >= 1`` for it, and every row of the case and hardware divides by the same
+    number. It does not depend on the sensors (one task for all noise levels) nor on the delay
+    (which moves when a command acts, not which held commands the actuator can apply: the
+    problem without it is a relaxation, so still a bound). Solved with a relative tolerance of
+    :data:`YARDSTICK_RTOL` on ``J`` (the stopping test alone leaves up to 1e-6 of ``J``).
+    Its trajectory is the ``optimal`` row of the case and hardware.
 ``frontier``
     The tolerance family ``|theta(tf) - theta_ref| <= eps_theta`` (``theta_dot(tf)`` free)
     for the run's sample rate (``u`` held over each sample) and ``u_max``, ``eps_theta``
     from 0 to the free end's error (:data:`FRONTIER_POINTS` points, log-spaced).
 ``bound``
-    The matched bound of one run, on the plant the run flew (its truth): the same sample
-    rate and ``u_max``, and as terminal target the state the run ended in. The run's own command is feasible for it, so a
-    noise-free or noisy run never has a lower ``J`` (``optimality_gap >= 1``). Its task
+    The end-state bound of one run (a diagnostic: ``end_state_gap``), on the plant the run
+    flew (its truth): the same sample rate and ``u_max``, and as terminal target the state the
+    run ended in. The run's own command is feasible for it, so a
+    noise-free or noisy run never has a lower ``J`` (``end_state_gap >= 1``). Its task
     is made from the finished run (:func:`bound_task`), so it runs in a second phase:
     its key hashes the end state, and a re-run whose run is cached finds its bound cached
     too. (Computing it inside the run's task would tie the solve to the run's worker and
@@ -46,15 +60,20 @@ from typing import Any
 from .. import __version__
 from .spec import Study, StudyCase
 
-__all__ = ["Task", "ScoreRow", "plan_tasks", "bound_task", "CACHE_SCHEMA", "TASK_KINDS", "FRONTIER_POINTS"]
+__all__ = ["Task", "ScoreRow", "plan_tasks", "bound_task", "requirement_task", "CACHE_SCHEMA", "TASK_KINDS", "FRONTIER_POINTS",
+           "YARDSTICK_RTOL"]
 
 #: Part of every task key: bump it whenever a change to the numerics (grid, integrator,
 #: solvers, controllers) changes what a task computes, so that old caches are not reused.
-CACHE_SCHEMA = 5
+CACHE_SCHEMA = 6
 
 #: Task kinds, in the order they are run: optimum solves first (the slowest); ``bound``
 #: tasks are made from finished runs (:func:`bound_task`) and run after them.
-TASK_KINDS = ("optimal", "frontier", "controller", "none", "bound")
+TASK_KINDS = ("optimal", "requirement", "frontier", "controller", "none", "bound")
+
+#: Relative tolerance on ``J`` of the requirement optimum (Newton's ``rtol``): the yardstick
+#: every row divides by must not be above the optimum by more than the gap's own slack.
+YARDSTICK_RTOL = 1e-10
 
 #: Points of a frontier: ``eps_theta = 0``, then log-spaced up to the free end's error.
 FRONTIER_POINTS = 8
@@ -85,7 +104,12 @@ class Task:
 
 @dataclass(frozen=True)
 class ScoreRow:
-    """One row to score: a case, a controller label and the keys of the three tasks it needs."""
+    """One row to score: a case, a controller label and the keys of the tasks it needs.
+
+    ``task`` is the row's own trajectory, ``optimum`` the paper's optimum ``J*``, ``baseline``
+    the uncontrolled run, ``yardstick`` the requirement optimum of its case and hardware (None
+    for the uncontrolled wing and the paper's optimum of a case without feedback rows).
+    """
 
     case: StudyCase
     controller: str
@@ -94,11 +118,18 @@ class ScoreRow:
     optimum: str
     baseline: str
     frontier: str | None = None
+    yardstick: str | None = None
 
     @property
     def is_reference(self) -> bool:
-        """The uncontrolled run or the optimum (no sensors)."""
+        """The uncontrolled run or an optimum (not ranked)."""
         return self.controller in ("none", "optimal")
+
+    @property
+    def has_hardware(self) -> bool:
+        """Whether the row flew the case's hardware: a controller, or the requirement optimum
+        through that actuator (not the uncontrolled wing, nor the paper's optimum)."""
+        return self.controller != "none" and not (self.controller == "optimal" and self.yardstick is None)
 
 
 def _design_payload(study: Study, case: StudyCase) -> dict[str, Any]:
@@ -122,13 +153,19 @@ def _actuator_payload(case: StudyCase) -> dict[str, Any]:
     return {"u_max": case.u_max, "delay_samples": case.delay_samples}
 
 
+def requirement_task(plant: dict[str, Any], case: StudyCase, optimal: dict[str, Any]) -> Task:
+    """The requirement optimum of a case and hardware (module notes), on the plant payload ``plant``."""
+    return Task("requirement", {**plant, "optimal": optimal, "sample_rate": case.sample_rate, "u_max": case.u_max,
+                                "requirement": case.requirement.to_dict(), "rtol": YARDSTICK_RTOL})
+
+
 def _plant_of(payload: dict[str, Any]) -> dict[str, Any]:
     keys = ("preset", "overrides", "steps", "gust_ratio", "gust_width_chords", "pitch_axis_chords", "gust", "truth")
     return {k: payload[k] for k in keys}
 
 
 def bound_task(run: Task, trajectory: Any, optimal: dict[str, Any]) -> Task:
-    """The matched bound of a finished controller run (module notes).
+    """The end-state bound of a finished controller run (module notes).
 
     ``trajectory`` is the run's; its end state ``[theta(tf) - theta_ref, theta_dot(tf)]``
     is the bound's target, and its applied command the solver's start (a hint: that
@@ -167,6 +204,7 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
     references_listed: set[tuple] = set()
     plants: dict[tuple, tuple[dict[str, Any], str, str]] = {}
     frontiers: dict[tuple, str] = {}
+    spec_opt = f"optimal:method={study.optimal['method']}"
     for case in study.cases:
         if case.plant_key not in plants:
             plant = _plant_payload(study, case)
@@ -176,10 +214,16 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
         if (case.group, case.plant_key) not in references_listed:
             references_listed.add((case.group, case.plant_key))
             rows.append(ScoreRow(case, "none", "none", k_none, k_opt, k_none))
-            rows.append(ScoreRow(case, "optimal", f"optimal:method={study.optimal['method']}", k_opt, k_opt,
-                                 k_none))
-        k_front = None
+            if not case.controllers:              # no feedback to measure: the paper's optimum
+                rows.append(ScoreRow(case, "optimal", spec_opt, k_opt, k_opt, k_none))
+        k_front = k_req = None
         if case.controllers:
+            k_req = add(requirement_task(plant, case, study.optimal))
+            ident = (case.group, case.plant_key, case.hardware, case.requirement.key)
+            if ident not in references_listed:     # the yardstick's own row, once per case and hardware
+                references_listed.add(ident)
+                rows.append(ScoreRow(case, "optimal", f"optimal:{case.requirement.spec()}", k_req,
+                                     k_opt, k_none, yardstick=k_req))
             fkey = (case.plant_key, case.sample_rate, case.u_max)
             if fkey not in frontiers:
                 frontiers[fkey] = add(Task("frontier", {**plant, "optimal": study.optimal,
@@ -190,6 +234,6 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
             c = study.controller(label)
             k = add(Task("controller", {**plant, "controller": c.name, "settings": c.settings,
                                         "sensors": _sensor_payload(case), "actuator": _actuator_payload(case)}))
-            rows.append(ScoreRow(case, label, c.spec, k, k_opt, k_none, k_front))
+            rows.append(ScoreRow(case, label, c.spec, k, k_opt, k_none, k_front, yardstick=k_req))
     order = {kind: i for i, kind in enumerate(TASK_KINDS)}
     return sorted(tasks.values(), key=lambda t: order[t.kind]), rows

@@ -33,7 +33,7 @@ from .compute import execute_task
 from .executors import EXECUTORS, check_scheduler_address
 from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
-from .scoring import METRICS, BoundBelowRun, aggregate, score
+from .scoring import METRICS, BoundBelowRun, aggregate, rank_rows, score
 from .spec import TRUTH_PREFIX, Study, hardware_label
 
 __all__ = ["StudyResult", "run_study", "default_out_dir", "iter_failures"]
@@ -172,7 +172,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
         counts["computed"] += len(todo)
 
     execute(tasks)
-    # Phase two: the matched bounds, each made from its finished run (plan module notes).
+    # Phase two: the end-state bounds, each made from its finished run (plan module notes).
     bounds: dict[str, str] = {}                   # run key -> its bound's key
     unique: dict[str, Task] = {}                  # runs that end alike share one bound
     for t in tasks:
@@ -210,7 +210,7 @@ def _identity(row: ScoreRow, study: Study) -> dict[str, Any]:
     case's mismatch, ``{name: value}``.
     """
     case = row.case
-    ref = row.is_reference        # the paper's optimum and the uncontrolled wing: no sensors, no actuator
+    ref = not row.has_hardware    # the uncontrolled wing and the paper's optimum: no sensors, no actuator
     rate = "continuous" if ref else case.sample_rate
     u_max = None if ref else case.u_max
     delay = 0 if ref else case.delay_samples
@@ -221,14 +221,16 @@ def _identity(row: ScoreRow, study: Study) -> dict[str, Any]:
             "noise_cl": noises[0], "noise_theta": noises[1], "noise_theta_dot": noises[2],
             "sample_rate": rate, "u_max": u_max, "delay_samples": delay,
             "hardware": hardware_label(rate, u_max, delay, *noises),
+            "requirement": case.requirement.text(),
             "controller": row.controller, "spec": row.spec}
 
 
 def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], errors: dict[str, dict[str, Any]],
                 bounds: dict[str, str], study: Study):
-    """Score every row from this run's trajectories; aggregate seeds.
+    """Score every row from this run's trajectories; aggregate seeds; rank the controllers of each
+    case, hardware and requirement (:func:`~gustctl.study.scoring.rank_rows`).
 
-    A run below its own matched bound (:class:`~gustctl.study.scoring.BoundBelowRun`) is
+    A run below a bound it is feasible for (:class:`~gustctl.study.scoring.BoundBelowRun`) is
     never scored: it is a failure of the row, with the numbers in its error.
     """
     groups: dict[tuple, list[dict[str, Any]]] = {}
@@ -246,23 +248,27 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
         ident = _identity(row, study)
         k_bound = None if row.is_reference else bounds.get(row.task)
         roles = {row.task: "run", row.optimum: "optimum", row.baseline: "uncontrolled run"}
+        if row.yardstick is not None:
+            roles.setdefault(row.yardstick, "requirement optimum")
         if k_bound is not None:
-            roles.setdefault(k_bound, "matched bound")
+            roles.setdefault(k_bound, "end-state bound")
         missing = [k for k in roles if k in errors]
         if missing:
             fail(ident, row, roles[missing[0]], errors[missing[0]])
             continue
         bound = trajectories[k_bound] if k_bound is not None else None
+        yardstick = trajectories[row.yardstick] if row.yardstick is not None else None
         try:
-            sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline], bound,
-                       exact_bound=row.case.sample_rate != "continuous")
+            sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline],
+                       row.case.requirement, yardstick, bound, exact_bound=row.case.sample_rate != "continuous")
         except BoundBelowRun as exc:
             fail(ident, row, "bound check", {"error": f"BoundBelowRun: {exc}", "numerical": True,
                                              "task": k_bound})
             continue
         groups.setdefault(_freeze(ident), []).append(
             {**sc, "seed": row.case.seed, "trajectory": row.task, "optimum": row.optimum,
-             "baseline": row.baseline, "bound": k_bound, "frontier": row.frontier})
+             "baseline": row.baseline, "bound": k_bound, "frontier": row.frontier, "yardstick": row.yardstick,
+             "reference": row.is_reference, "requirement_settings": row.case.requirement.to_dict()})
     table = []
     for key, scs in groups.items():
         bound_keys = [s["bound"] for s in scs]
@@ -271,11 +277,19 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
                       "trajectories": [s["trajectory"] for s in scs], "optimum": scs[0]["optimum"],
                       "baseline": scs[0]["baseline"],
                       "bounds": bound_keys if any(b is not None for b in bound_keys) else [],
-                      "frontier": scs[0]["frontier"],
+                      "yardsticks": [s["yardstick"] for s in scs] if scs[0]["yardstick"] is not None else [],
+                      "frontier": scs[0]["frontier"], "rank": None, "ties_with": [],
+                      "requirement_settings": scs[0]["requirement_settings"],
                       # continuous mode: the piecewise-linear optimum bounds a run only up to the
                       # discretisation error (plan module notes); null for the references
                       "bound_exact": None if scs[0]["bound"] is None else ident["sample_rate"] != "continuous",
                       "status": "ok"})
+    ranked: dict[tuple, list[dict[str, Any]]] = {}
+    for key, entry in zip(groups, table):
+        if not dict(key)["controller"] in ("none", "optimal"):
+            ranked.setdefault((entry["group"], entry["case"], entry["hardware"], entry["requirement"]), []).append(entry)
+    for members in ranked.values():
+        rank_rows(members)
     return table, failures
 
 

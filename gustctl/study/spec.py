@@ -16,6 +16,12 @@ A study is a TOML file (see ``studies/*.toml``)::
     method = "newton"                   # or "bryson-ho"
     tol = 5e-8
 
+    [requirement]                       # what every run must achieve (default: this box, no envelope)
+    terminal_tol = [1e-3, 1e-2]         # |theta(tf) - theta_ref| <= 1e-3 rad, |theta_dot(tf)| <= 1e-2 rad/s;
+                                        # "free" for none
+    theta_max = 0.5                     # optional envelope, held at all times: |theta - theta_ref| <= [rad]
+    theta_dot_max = 0.8                 # |theta_dot| <= [rad/s]
+
     [[controllers]]                     # scored against the optimum (none and optimal always are)
     name = "proportional"               # a registered controller
     label = "P"                         # optional; a list-valued setting makes one label per value
@@ -37,6 +43,7 @@ A study is a TOML file (see ``studies/*.toml``)::
     seeds = [0]                         # noise seeds (several: mean and spread are reported); also the
                                         # realisation of a turbulent gust given without seed=
     truth = { tau1 = [0.30, 0.38] }     # optional: the wing that flies differs from the design model
+    requirement = { theta_dot_max = 1.0 }   # optional: this group's requirement (keys not given: the study's)
     controllers = ["P"]                 # labels or names to run here (default: all)
 
     [report]
@@ -52,12 +59,19 @@ axis); ``truth`` names the model parameters in which the wing that flies differs
 :data:`TRUTH_PARAMETERS` (SI units, radians; the task, ``cl_ref`` and ``theta_ref``, stays the
 design's), each a scalar or a list (lists expand as a Cartesian product with the rest of the
 grid). The truth keeps the design model's gust and time window. The controller runs, the
-uncontrolled baseline ``none``, the matched bounds and the frontier are all computed on the
-truth plant (the wing that flies: the bound is the best any controller could do on it, so
-``optimality_gap >= 1`` still holds); ``J*`` of ``cost_ratio_paper`` and the ``optimal`` row
-stay the design model's optimum. The case id and labels carry the truth values
+uncontrolled baseline ``none``, the requirement optimum (the ``optimal`` row), the end-state
+bounds and the frontier are all computed on the truth plant (the wing that flies: the yardstick
+is the best any controller could do on it, so ``gap >= 1`` still holds for the runs that meet
+the requirement); ``J*`` of ``cost_ratio_paper`` stays the design model's optimum. The case id and labels carry the truth values
 (``truth tau1=0.3``), and the results have one column ``truth_NAME`` per parameter that any case
 of the study mismatches (the design value where a case does not).
+
+**The requirement** (``docs/problem.md``, "Scores: the requirement and its yardstick",
+:class:`gustctl.requirement.Requirement`) says what a run must achieve: the terminal box and
+an optional pitch envelope. Every row is checked against it (``meets_requirement``) and scored
+against the *requirement optimum* of its case and hardware (``requirement_bound``, ``gap``); the
+ranking puts the rows that meet it first. A group's ``requirement = {...}`` replaces the keys it
+gives; ``theta_max = "none"`` removes a bound, ``terminal_tol = "free"`` the terminal box.
 
 **Turbulence realisations.** A turbulent gust (``von-karman:...``, ``dryden:...``) written
 without ``seed=`` takes the case's seed: ``seeds = [0, 1, 2, 3]`` draws four realisations, each
@@ -84,6 +98,7 @@ from pathlib import Path
 from typing import Any
 
 from ..params import TASK_PARAMETERS, TRUTH_PARAMETERS, MGKParams
+from ..requirement import Requirement
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE
 
 __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
@@ -99,9 +114,11 @@ VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rat
 #: Prefix of the results' column (and of the ``versus:`` axis) of a truth parameter: ``truth_tau1``.
 TRUTH_PREFIX = "truth_"
 
-_TOP_KEYS = {"name", "description", "preset", "steps", "sample_rate", "overrides", "optimal", "controllers", "cases", "report"}
+_TOP_KEYS = {"name", "description", "preset", "steps", "sample_rate", "overrides", "optimal", "requirement",
+             "controllers", "cases", "report"}
 _CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise_cl", "noise_theta",
-              "noise_theta_dot", "sample_rate", "u_max", "delay_samples", "seeds", "controllers", "truth"}
+              "noise_theta_dot", "sample_rate", "u_max", "delay_samples", "seeds", "controllers", "truth",
+              "requirement"}
 _OPTIMAL_KEYS = {"method", "tol", "max_iter"}
 #: Keys that were renamed: old name -> new name (the old one is refused, naming the new one).
 _RENAMED_CASE_KEYS = {"noise": "noise_cl"}
@@ -157,6 +174,7 @@ class StudyCase:
     from (a turbulent gust without ``seed=`` with the case's seed added; empty: ``gust``
     itself). ``truth`` holds the model parameters in which the wing that flies differs from
     the design model, ``(name, value)`` pairs sorted by name (SI units, radians).
+    ``requirement`` is what every run of the case must achieve (its group's, or the study's).
     """
 
     group: str
@@ -174,6 +192,7 @@ class StudyCase:
     delay_samples: int = 0
     realisation: str = ""
     truth: tuple[tuple[str, float], ...] = ()
+    requirement: Requirement = Requirement()
 
     @property
     def realised_gust(self) -> str:
@@ -274,6 +293,8 @@ class Study:
         Upper bound on the tasks the study plans (counted before expansion).
     sample_rate : float or "continuous"
         The study's default sample rate [Hz] (top-level ``sample_rate``; 1000 Hz if not given).
+    requirement : Requirement
+        The study's requirement (top-level ``[requirement]``; a group may override it).
     figures : tuple of str
     truth_parameters : tuple of str
         The model parameters any case's ``truth`` mismatches, in :data:`TRUTH_PARAMETERS` order
@@ -299,6 +320,7 @@ class Study:
     task_bound: int = 0
     sample_rate: float | str = DEFAULT_SAMPLE_RATE
     truth_parameters: tuple[str, ...] = ()
+    requirement: Requirement = Requirement()
 
     def design_params(self, case: StudyCase) -> MGKParams:
         """The design model of a case: the preset with the overrides and the case's pitch axis."""
@@ -393,6 +415,15 @@ def _sample_rates(ck: _Checker, key: str, v: Any) -> list[float | str]:
     return out
 
 
+def _requirement(ck: _Checker, key: str, v: Any, base: Requirement) -> Requirement:
+    """A requirement table (:meth:`Requirement.from_mapping`, the one validator), its keys merged onto ``base``."""
+    table = ck.table(key, v)
+    try:
+        return Requirement.from_mapping(table, base)
+    except ValueError as exc:
+        raise StudyError(f"{ck.source}: {key}: {exc}") from None
+
+
 def _truths(ck: _Checker, key: str, v: Any) -> list[tuple[tuple[str, float], ...]]:
     """The truth plants of a ``truth`` table: one ``((name, value), ...)`` per point of the
     Cartesian product of its lists (``[()]``: no mismatch)."""
@@ -475,6 +506,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     steps = ck.integer("steps", raw.get("steps", 1000), ge=2)
     (default_rate,) = _sample_rates(ck, "sample_rate", [raw.get("sample_rate", DEFAULT_SAMPLE_RATE)])
 
+    requirement = _requirement(ck, "requirement", raw.get("requirement", {}), Requirement())
     opt = dict(ck.table("optimal", raw.get("optimal", {})))
     ck.unknown("optimal", opt, _OPTIMAL_KEYS)
     optimal = {"method": opt.get("method", "newton"), "tol": opt.get("tol", 5e-8),
@@ -585,6 +617,8 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
             ck.fail(f"{key}.seeds", "a non-empty list of integers >= 0", seeds_raw)
         seeds = [ck.integer(f"{key}.seeds[{j}]", s) for j, s in enumerate(seeds_raw)]
         truths = _truths(ck, f"{key}.truth", grp.get("truth", {}))
+        group_requirement = _requirement(ck, f"{key}.requirement", grp["requirement"], requirement) \
+            if "requirement" in grp else requirement
         chosen = grp.get("controllers")
         if chosen is None:
             run_labels = tuple(labels)
@@ -613,16 +647,18 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         # Each plant: its optimum and uncontrolled run, plus one run per controller, sensor set-up and seed.
         n_plants = len(grs) * len(widths) * len(axes) * len(gusts) * len(truths) * (
             len(seeds) if any(realised_gust(gname, 0) != gname for gname in gusts) else 1)
-        # A run and its matched bound per controller, hardware, noise and seed; a frontier per hardware.
-        task_bound += n_plants * (2 + (len(hardware) * (len(noises) * len(seeds) * 2 * len(run_labels) + 1)
+        # A run and its end-state bound per controller, hardware, noise and seed; a requirement
+        # optimum and a frontier per hardware.
+        task_bound += n_plants * (2 + (len(hardware) * (len(noises) * len(seeds) * 2 * len(run_labels) + 2)
                                          if run_labels else 0))
         grids.append((glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware,
-                      run_labels, truths))
+                      run_labels, truths, group_requirement))
     if max_tasks is not None and task_bound > max_tasks:
         raise StudyError(f"{source}: cases: the study has up to {task_bound} tasks, above the limit of "
                          f"{max_tasks}; shrink the grid or raise the limit (gustctl run --max-tasks N)")
     mismatched: set[str] = set()
-    for glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels, truths in grids:
+    for (glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels, truths,
+         group_requirement) in grids:
         for gr, w, xc, gname, truth, (rate, u_max, delay), noise, seed in itertools.product(
                 grs, widths, axes, gusts, truths, hardware, noises, seeds):
             real = realised_gust(gname, seed)
@@ -630,7 +666,8 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
             cases.append(StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
                                    noise_cl=noise, noise_theta=n_theta, noise_theta_dot=n_theta_dot,
                                    sample_rate=rate, seed=seed, controllers=run_labels, u_max=u_max,
-                                   delay_samples=delay, realisation="" if real == gname else real, truth=truth))
+                                   delay_samples=delay, realisation="" if real == gname else real, truth=truth,
+                                   requirement=group_requirement))
 
     rep = dict(ck.table("report", raw.get("report", {})))
     ck.unknown("report", rep, {"figures"})
@@ -652,4 +689,4 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     return Study(name=name, description=description, path=path, preset=preset_name,
                  overrides=overrides, steps=steps, sample_rate=default_rate, optimal=optimal, controllers=tuple(controllers),
                  cases=tuple(cases), figures=tuple(figures), raw=raw, text=text, task_bound=task_bound,
-                 truth_parameters=tuple(n for n in TRUTH_PARAMETERS if n in mismatched))
+                 truth_parameters=tuple(n for n in TRUTH_PARAMETERS if n in mismatched), requirement=requirement)

@@ -22,19 +22,33 @@ One study run writes one folder::
 * the hardware: ``sample_rate`` (Hz, or ``"continuous"``), ``u_max`` (rad/s^2, or null: none),
   ``delay_samples`` (int), ``noise_cl`` [-], ``noise_theta`` [rad], ``noise_theta_dot`` [rad/s],
   and ``hardware``, a short label of these, equal exactly for rows with equal hardware
-  (:func:`gustctl.study.spec.hardware_label`). The references (``none``, ``optimal``) have no
-  sensors and no actuator: ``"continuous"``, null, 0, noise-free;
+  (:func:`gustctl.study.spec.hardware_label`). The uncontrolled wing ``none`` (and the paper's
+  optimum, the ``optimal`` row of a case without feedback rows) has no sensors and no actuator:
+  ``"continuous"``, null, 0, noise-free; the ``optimal`` row of a case with feedback rows is the
+  requirement optimum through one hardware's actuator and carries that hardware;
+* the requirement: ``requirement``, the text of what every run of the case must achieve, and in
+  ``results.json`` also ``requirement_settings`` (``terminal_tol`` [rad, rad/s] or ``"free"``,
+  ``theta_max`` [rad], ``theta_dot_max`` [rad/s]; :class:`gustctl.requirement.Requirement`);
 * the controller: ``controller`` (label), ``spec``, ``n_seeds``, ``seeds``;
+* the verdict: ``rank`` (1 = best among the controllers of its case, hardware and requirement; ties
+  share a rank; the rows that meet the requirement first; null for the references ``none`` and
+  ``optimal``), ``ties_with`` (``results.json`` only: the labels it ties with),
+  ``meets_requirement`` (every seed meets it) and ``requirement_miss`` (the worst miss in words);
 * every metric of ``metrics`` (:data:`gustctl.study.scoring.METRICS`) and its ``_std`` over
-  seeds (0 for one seed), among them ``cost`` [s], ``bound_cost`` [s] (the matched bound,
-  null for the references), ``optimality_gap`` [-] (``cost / bound_cost``, >= 1),
-  ``suppression_db`` [dB] (``10 log10(J0 / J)``) and ``cost_ratio_paper`` [-] (``J / J*``
-  of the paper's problem: fixed terminal state, unbounded, continuous-time optimum);
-  ``bound_exact`` (true for sampled runs; false in continuous mode, where the piecewise-linear
-  optimum on the run's grid bounds the run only up to the discretisation error, so a gap
-  slightly below 1 can occur there; null for the references);
-* ``trajectories``, ``bounds`` (per seed), ``optimum``, ``baseline``: trajectory keys;
-  ``meets_terminal_constraints``, ``below_optimum_by_constraint_violation``, ``status``.
+  seeds (0 for one seed), among them ``cost`` [s], ``requirement_bound`` [s] (the requirement
+  optimum of the case and hardware; the ``optimal`` row is its trajectory, null for ``none``),
+  ``gap`` [-] (``cost / requirement_bound``), ``end_state_bound`` [s] and ``end_state_gap`` [-]
+  (the optimum ending where the run ended: a diagnostic), ``suppression_db`` [dB]
+  (``10 log10(J0 / J)``), ``cost_ratio_paper`` [-] (``J / J*`` of the paper's problem: fixed
+  terminal state, unbounded, continuous-time optimum), ``peak_pitch`` [rad] and ``peak_theta_dot``
+  [rad/s] (at the points the requirement is checked), and ``miss_NAME`` (by how much each part of
+  the requirement is missed, the largest over seeds; :data:`gustctl.requirement.MISS_FIELDS`);
+  ``seed_costs`` (``results.json`` only: ``J`` per seed, in ``seeds`` order); ``bound_exact``
+  (true for sampled runs; false in continuous mode, where the piecewise-linear optimum on the
+  run's grid bounds the run only up to the discretisation error, so a gap slightly below 1 can
+  occur there; null for the references);
+* ``trajectories``, ``bounds`` (end-state bounds per seed), ``yardsticks`` (requirement optima per
+  seed), ``optimum`` (the paper's), ``baseline``: trajectory keys; ``status``.
 
 ``frontiers`` is a list with one entry per case and ``hardware`` label of the feedback
 rows: ``{"case", "hardware", "sample_rate", "u_max", "eps_theta": [rad], "cost": [s],
@@ -72,7 +86,7 @@ __all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJE
            "read_results", "csv_columns"]
 
 #: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6
 
 STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
     "study.toml", "results.json", "results.csv", "trajectories", ".lock")
@@ -80,9 +94,9 @@ _SUFFIX = ".json"
 
 #: Columns of ``results.csv`` before the metrics, and after them.
 _CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "sample_rate", "u_max",
-             "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware", "controller", "spec",
-             "n_seeds"]
-_CSV_TAIL = ["meets_terminal_constraints", "below_optimum_by_constraint_violation", "status"]
+             "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware", "requirement", "controller",
+             "spec", "n_seeds", "rank", "meets_requirement", "requirement_miss"]
+_CSV_TAIL = ["status"]
 
 _REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
 _ROW_KEYS = ("group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "controller", "trajectories",

@@ -28,7 +28,7 @@ frontier
     ``frontier``: J against the terminal pitch error, the optimal frontier of the tolerance
     family with every controller's runs as points.
 versus
-    ``versus:AXIS``: optimality gap and cost against any case or hardware axis of
+    ``versus:AXIS``: the gap to the requirement optimum and the cost against any case or hardware axis of
     ``VERSUS_AXES`` (a parameterised kind, resolved by :func:`builder`).
 
 Conventions (``docs/problem.md``, "Units and conventions"): convective time

@@ -5,8 +5,10 @@ For each case and hardware the study stores the frontier of the tolerance family
 with ``|theta(tf) - theta_ref| <= eps_theta``, eps log-spaced from 0 (the fixed end;
 for continuous, unbounded hardware the paper's J*) to the free end's error. Drawn as
 J against the terminal error reached, log-log, with every controller's runs as
-points: a point on the curve is as good as any controller that lands there; its
-height above the curve is its optimality gap.
+points: a point on the curve is as good as any controller that lands there. The
+requirement's terminal tolerance is drawn as the edge of a shaded band (the runs beyond
+it miss the requirement, drawn as crosses), and the requirement optimum, the yardstick
+every row of the case and hardware divides by, as a diamond.
 """
 
 from __future__ import annotations
@@ -43,8 +45,11 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
     case_of = {c.case: c for c in ctx.cases}
     refs: dict[str, dict[str, dict]] = {}
     runs: dict[tuple[str, str], list[dict]] = {}
+    yardsticks: dict[tuple[str, str], dict] = {}
     for row in ctx.results.rows:
-        if row["controller"] in REFERENCES:
+        if row["controller"] == "optimal" and row.get("requirement_bound") is not None:
+            yardsticks[(row["case"], str(row.get("hardware") or ""))] = row
+        elif row["controller"] in REFERENCES:
             refs.setdefault(row["case"], {})[row["controller"]] = row
         else:
             runs.setdefault((row["case"], str(row.get("hardware") or "")), []).append(row)
@@ -76,7 +81,8 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
             c = case_of[f["case"]]
             hw = str(f.get("hardware", ""))
             rows = runs.get((f["case"], hw), [])
-            floor_used |= _panel(ctx, ax, f, rows, refs.get(f["case"], {}), handles)
+            floor_used |= _panel(ctx, ax, f, rows, refs.get(f["case"], {}), handles,
+                                 yardsticks.get((f["case"], hw)))
             row_i, col = divmod(k, ncols)
             ax.set_xlabel(_X_LABEL if row_i == nrows - 1 or k + ncols >= len(chunk) else "")
             ax.set_ylabel(_Y_LABEL if col == 0 else "")
@@ -88,9 +94,15 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
                         bbox=dict(boxstyle="round,pad=0.25", fc="white", ec="0.75", lw=0.5), zorder=6)
         for ax in axes[len(chunk):]:
             ax.set_visible(False)
+        from matplotlib.patches import Patch
+
         legend = [Line2D([], [], color=FRONTIER_COLOR, lw=1.6, label="optimal frontier $J^*(\\varepsilon)$"),
                   Line2D([], [], color=FRONTIER_COLOR, ls="none", marker="*", ms=9,
                          label="$\\varepsilon = 0$: fixed end"),
+                  Line2D([], [], color=OPTIMAL_COLOR, ls="none", marker="D", ms=6, mfc="white",
+                         label="requirement optimum $J_\\mathrm{req}$"),
+                  Patch(fc=_MISS_COLOR, ec="none", label="beyond the requirement's\nterminal tolerance"),
+                  Line2D([], [], color="0.3", ls="none", marker="X", ms=6, label="a run that misses\nthe requirement"),
                   Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9, label="$J^*$ of the paper"),
                   Line2D([], [], color=NONE_COLOR, ls=":", lw=1.1, label="$J_0$ uncontrolled"),
                   Line2D([], [], color="0.5", ls="-.", lw=0.9, label="free-end error")]
@@ -98,12 +110,13 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
         legend_right(axes[ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
         caption = ("For each case and hardware, the optimal frontier J*(ε): the least cost of any control through "
                    "that actuator (sample rate, bound) that ends with |θ(tf) − θ_ref| ≤ ε, ε log-spaced from 0 "
-                   "(star: the fixed end; for continuous, unbounded hardware the paper's J*, also dashed) to the "
-                   "error of the free end (dash-dotted). Points: each controller's runs at the terminal error they "
-                   "reached and their cost J, the mean over seeds with error bars of one standard deviation for "
-                   "noisy rows. A point's height above the curve is what it gives away; a point left of the "
-                   "free-end error that lies below the paper's J* has bought it with its terminal error. Dotted: "
-                   "J0 of the uncontrolled wing. Log-log axes.")
+                   "(star: the fixed end) to the error of the free end (dash-dotted). Shaded: terminal errors beyond "
+                   "the requirement's tolerance; the diamond is the requirement optimum J_req, the yardstick of every "
+                   "controller of the panel (it meets the whole requirement, θ̇(tf) and any envelope included, so it "
+                   "can lie above the frontier). Points: each controller's runs at the terminal error they reached "
+                   "and their cost J, the mean over seeds with error bars of one standard deviation for noisy rows; "
+                   "crosses: runs that miss the requirement (a cost below J_req is bought by that miss). Dashed: "
+                   "J* of the paper's problem; dotted: J0 of the uncontrolled wing. Log-log axes.")
         if floor_used:
             caption += (" Errors below the axis (zero to round-off, as at ε = 0) are drawn on its left edge, "
                         "with open markers for runs.")
@@ -114,7 +127,7 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
 
 
 def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, dict],
-           handles: dict[str, Any]) -> bool:
+           handles: dict[str, Any], yardstick: dict | None = None) -> bool:
     """One case and hardware; returns whether some value sits on the axis floor."""
     from matplotlib.lines import Line2D
 
@@ -140,9 +153,18 @@ def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, di
         zero = np.flatnonzero(ok & (eps == 0)) if eps.size == cost.size else np.array([], int)
         end = zero[0] if zero.size else int(np.flatnonzero(ok)[np.argmin(err[ok])])
         ax.plot(max(err[end], floor), cost[end], color=FRONTIER_COLOR, marker="*", ms=10, ls="none", zorder=4)
-    paper = refs.get("optimal", {}).get("cost")
+    paper = _paper_cost(refs, rows, yardstick)
     if paper is not None and math.isfinite(paper) and paper > 0:
         ax.axhline(paper, color=OPTIMAL_COLOR, ls="--", lw=0.9, zorder=1)
+    tol = _terminal_tol(yardstick if yardstick is not None else (rows[0] if rows else {}))
+    if tol is not None:
+        ax.axvspan(max(tol, floor), 1e3, color=_MISS_COLOR, lw=0, zorder=0)
+        ax.axvline(max(tol, floor), color="#b4482f", lw=0.9, zorder=1)
+    if yardstick is not None and _positive([yardstick.get("cost")]):
+        xr = abs(float(yardstick.get("terminal_theta_error") or 0.0))
+        floor_used |= xr < floor
+        ax.plot(max(xr, floor), float(yardstick["cost"]), color=OPTIMAL_COLOR, marker="D", ms=6, mfc="white",
+                ls="none", zorder=6)
     j0 = refs.get("none", {}).get("cost")
     if j0 is not None and math.isfinite(j0) and j0 > 0:
         ax.axhline(j0, color=NONE_COLOR, ls=":", lw=1.1, zorder=1)
@@ -157,13 +179,38 @@ def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, di
         # Error bars on log axes: the lower arm stops short of zero.
         xerr = [[min(xe, 0.9 * xp)], [xe]] if xe > 0 and not on_floor else None
         yerr = [[min(ye, 0.9 * y)], [ye]] if ye > 0 else None
-        ax.errorbar([xp], [y], xerr=xerr, yerr=yerr, color=color, marker="o", ms=5, capsize=2.5, lw=0.9,
-                    mfc="white" if on_floor else color, mec=color, ls="none", zorder=5)
+        miss = r.get("meets_requirement") is False
+        ax.errorbar([xp], [y], xerr=xerr, yerr=yerr, color=color, marker="X" if miss else "o", ms=6 if miss else 5,
+                    capsize=2.5, lw=0.9, mfc="white" if on_floor else color, mec=color, ls="none", zorder=5)
         handles.setdefault(lab, Line2D([], [], color=color, marker="o", ms=5, ls="none", label=label(lab)))
     ax.set_xscale("log")
     ax.set_yscale("log")
     log_axis(ax.xaxis)
     log_axis(ax.yaxis)
     lo = floor / 1.6
-    ax.set_xlim(left=lo)
+    hi = max(xs) * 3.0 if xs else None
+    ax.set_xlim(left=lo, right=hi)
     return floor_used
+
+
+_MISS_COLOR = "#f6ddd6"
+
+
+def _terminal_tol(row: dict) -> float | None:
+    """The requirement's ``|theta(tf) - theta_ref|`` tolerance [rad] of a row (None: free end or unknown)."""
+    tol = (row.get("requirement_settings") or {}).get("terminal_tol")
+    if isinstance(tol, (list, tuple)) and tol and tol[0] is not None and float(tol[0]) > 0:
+        return float(tol[0])
+    return None
+
+
+def _paper_cost(refs: dict[str, dict], rows: list[dict], yardstick: dict | None) -> float | None:
+    """``J*`` of the paper's problem: the case's paper optimum row, else any row's ``J / cost_ratio_paper``."""
+    paper = refs.get("optimal", {}).get("cost")
+    if paper is not None:
+        return paper
+    for r in [*([yardstick] if yardstick else []), *rows]:
+        j, ratio = r.get("cost"), r.get("cost_ratio_paper")
+        if j is not None and ratio and math.isfinite(float(ratio)) and float(ratio) > 0:
+            return float(j) / float(ratio)
+    return None

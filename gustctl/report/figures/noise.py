@@ -49,10 +49,7 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
     height = min(2.6 * len(keys) + 0.3, 6.4)
     fig, gs = new_figure(height, len(keys), 4)
     axes = axes_grid(fig, gs, len(keys), 4)
-    ranked = "optimality_gap" in ctx.results.metrics
-    first = (("optimality_gap", r"optimality gap $J/J_\mathrm{bound}$ [-]") if ranked
-             else ("efficiency", "efficiency [-]"))
-    metrics = [first, ("peak_lift_error", r"max $|C_L-C_{L,\mathrm{ref}}|$ [-]"),
+    metrics = [("gap", r"gap $J/J_\mathrm{req}$ [-]"), ("peak_lift_error", r"max $|C_L-C_{L,\mathrm{ref}}|$ [-]"),
                ("rms_u", r"RMS $u$ [rad/s$^2$]")]
     from matplotlib.lines import Line2D
 
@@ -73,7 +70,7 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
                 x, y, e = (np.array(v) for v in zip(*pts))
                 ax.errorbar(x, y, yerr=e, color=ctx.colors[lab], marker="o", ms=4, capsize=3, lw=1.3)
                 handles.setdefault(lab, Line2D([], [], color=ctx.colors[lab], marker="o", ms=4, label=label(lab)))
-            if m == "optimality_gap":          # the matched bound of each run scores 1
+            if m == "gap":                     # the requirement optimum scores 1
                 ax.axhline(1.0, color=OPTIMAL_COLOR, ls="--", lw=0.9)
             elif opt_row is not None and math.isfinite(opt_row.get(m, math.nan)):
                 ax.axhline(opt_row[m], color=OPTIMAL_COLOR, ls="--", lw=0.9)
@@ -109,9 +106,8 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
     hs = list(handles.values()) + [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9,
                                           label="optimum (noise-free)")] + gust_handles()
     legend_right(axes[0, 3], hs)
-    first_txt = ("optimality gap J / J_bound (1 = the matched bound: the optimum with the run's sample rate, "
-                 "actuator bound and terminal state; dashed)" if ranked
-                 else "efficiency (1 = optimal, 0 = no better than no control)")
+    first_txt = ("gap J / J_req (1 = the requirement optimum: the optimum through the run's actuator subject to "
+                 "the requirement; dashed)")
     caption = ("Mean over the seeds with error bars of one standard deviation, against the standard deviation of "
                f"the C_L sensor noise: {first_txt}, peak lift error, "
                "RMS pitch acceleration; dashed: the noise-free optimum. Right: the lift of each controller at the "

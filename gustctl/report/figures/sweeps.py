@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ..results import REFERENCES
-from ..tables import J_COLUMNS, setting
+from ..tables import setting
 from .context import FigureContext
 from .layout import (OPTIMAL_COLOR, PALETTE, FigureBlock, clip_spikes, decorate, empty, gust_handles, label,
                      legend_right, log_axis, new_figure, ref_line, t_end)
@@ -136,18 +136,12 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         handles += [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=1.6, label="optimal")] + gust_handles()
         legend_right(last_ax, handles, title=label(group), ncol=1 if len(handles) <= 12 else 2)
 
-        # Summary panels: one line per case; open markers where J < J* only by missing the constraints.
+        # Summary panels: one line per case; open markers where a run misses the requirement.
         xs = [value[lab] for lab in labels]
         logx = min(xs) > 0 and max(xs) / min(xs) >= 10
-        ranked = "optimality_gap" in ctx.results.metrics
-        if ranked:                             # matched bounds: the gap ranks; the paper's J/J* for reference
-            metrics = [("optimality_gap", r"(c) optimality gap $J/J_\mathrm{bound}$ [-]", True),
-                       ("cost_ratio_paper", "(d) $J/J^*$ of the paper's problem [-]", True),
-                       ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
-        else:
-            metrics = [("efficiency", "(c) efficiency $(J_0-J)/(J_0-J^*)$ [-]", False),
-                       ("cost_ratio", "(d) cost ratio $J/J^*$ [-]", True),
-                       ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
+        metrics = [("gap", r"(c) gap $J/J_\mathrm{req}$ [-]", True),
+                   ("cost_ratio_paper", "(d) $J/J^*$ of the paper's problem [-]", True),
+                   ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
         sum_row = 1 if nt == 1 else 2
         sum_axes = [fig.add_subplot(gs[sum_row, 2 * i:2 * i + 2]) for i in range(3)]
         by_gr = len({case_of[o[0]].gust_ratio for o in order}) == len(order) > 1
@@ -160,7 +154,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
             lab_case = c.title.split(", x_C")[0] + ("" if not s[1] else f", σ = {s[1]:g}")
             for ax, (m, ylabel, logy) in zip(sum_axes, metrics):
                 pts = [(value[lab], rows[lab][m], rows[lab].get(m + "_std", 0.0),
-                        bool(rows[lab].get("below_optimum_by_constraint_violation")))
+                        rows[lab].get("meets_requirement") is False)
                        for lab in labels if lab in rows and math.isfinite(rows[lab].get(m, math.nan))]
                 if not pts:
                     continue
@@ -171,7 +165,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
                 ax.plot(x, y, color=color, lw=1.2, label=lab_case)
                 if np.any(e > 0):
                     ax.errorbar(x, y, yerr=e, fmt="none", ecolor=color, capsize=2, lw=0.8)
-                hollow = flag if (m in J_COLUMNS and not ranked) else np.zeros_like(flag)
+                hollow = flag.astype(bool)
                 ax.plot(x[~hollow], y[~hollow], "o", color=color, ms=4)
                 if np.any(hollow):
                     flagged_any = True
@@ -191,16 +185,13 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         legend_handles.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8, label="optimum"))
         if flagged_any:
             legend_handles.append(Line2D([], [], ls="none", marker="o", mfc="white", mec="0.2",
-                                         label="J < J* only by missing\nthe terminal constraints"))
+                                         label="misses the\nrequirement"))
         legend_right(sum_axes[2], legend_handles)
-        scores = ("(c)-(e) scores: the optimality gap J / J_bound (1 = the matched bound, the optimum with the "
-                  "run's sample rate, actuator bound and terminal state), J / J* of the paper's problem (fixed "
-                  "terminal state, unbounded, continuous: below 1 only by missing the fixed end; not a ranking) "
-                  "and the distance of u from the optimal u*." if ranked else
-                  "(c)-(e) scores against the optimum: efficiency (1 = optimal, 0 = no better than no control), "
-                  "J/J* and the distance of u from the optimal u*. Open markers: J below J* only because the "
-                  "run misses the terminal constraints θ(tf) = θ_ref, θ̇(tf) = 0 - not an improvement on the "
-                  "optimum.")
+        scores = ("(c)-(e) scores: the gap J / J_req (J_req: the requirement optimum through the run's actuator, "
+                  "one per case and hardware), J / J* of the paper's problem (fixed terminal state, unbounded, "
+                  "continuous: below 1 only by missing the fixed end; not a ranking) and the distance of u from "
+                  "the paper's optimal u*. Open markers: runs that miss the requirement (their gap may fall "
+                  "below 1: bought by the miss).")
         caption = (f"{group}: {key} swept over {', '.join(f'{v:g}' for v in xs)}. (a) lift and (b) pitch "
                    "acceleration of each setting (light to dark as the setting grows) with the optimum dashed; "
                    + scores + _within_caption(setups, labels, value, case_of, key))

@@ -1,4 +1,4 @@
-"""``versus:AXIS`` figures: the optimality gap and the cost against one case, hardware, truth or
+"""``versus:AXIS`` figures: the gap to the requirement optimum and the cost against one case, hardware, truth or
 controller-setting axis.
 
 A study asks for ``versus:gust_ratio`` (or any of :data:`VERSUS_AXES`), ``versus:truth_tau1``
@@ -159,9 +159,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
     keys = list(groups)
     pages = _pages(keys, notes)
     design = _design_value(ctx, axis) if truth_axis else None
-    ranked = "optimality_gap" in ctx.results.metrics
-    gap_key = "optimality_gap" if ranked else "cost_ratio"
-    gap_label = r"optimality gap $J/J_\mathrm{bound}$ [-]" if ranked else r"cost ratio $J/J^*$ [-]"
+    gap_key = "gap"
+    gap_label = r"gap $J/J_\mathrm{req}$ [-]"
     blocks = []
     from matplotlib.lines import Line2D
 
@@ -200,12 +199,12 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
             group_txt = titles[j]
-            metric = "optimality gap" if ranked else "cost ratio"
+            metric = "gap to the requirement optimum"
             axes[0, j].set_title(mpl_text(f"{group_txt}\n{metric}" if group_txt else metric), fontsize=7.5)
             axes[1, j].set_title("cost", fontsize=8.5)
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8,
-                             label="matched bound (gap 1)" if ranked else "J* (ratio 1)"))
+                             label="requirement optimum (gap 1)"))
         if with_refs:
             legend += [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=1.0, marker="s", ms=3,
                               label="$J^*$ of the paper" + (" (design)" if truth_axis else "")),
@@ -214,9 +213,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         if design is not None:
             legend.append(Line2D([], [], color="0.55", ls=":", lw=0.9, label="design model's value"))
         legend_right(axes[0, ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
-        what = ("the optimality gap J / J_bound (J_bound: the optimum with the run's own sample rate, actuator "
-                "bound and terminal state; 1 is the best any controller on that hardware can do)" if ranked else
-                "the cost ratio J / J* (these results predate the matched bounds)")
+        what = ("the gap J / J_req (J_req: the optimum through the run's actuator subject to the requirement, one "
+                "per case and hardware; 1 is the best any controller that meets the requirement can do)")
         caption = (f"Top: {what}; bottom: the cost J, both against the {axis.replace('_', ' ')}, one line per "
                    "controller setting, mean over seeds with error bars of one standard deviation. Columns: groups "
                    "of runs equal in every other axis" + (f" (all: {fixed_txt})" if fixed_txt else "") + ".")
@@ -224,7 +222,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
             caption += " Bottom, also: J* of the paper's problem (dashed) and J0 of the uncontrolled wing (dotted)."
         if truth_axis:
             caption += (" Every controller is designed on the design model (its value dotted) and flies the truth; "
-                        "the matched bound is the optimum on the truth, so the gap stays >= 1. Bottom, also: J* of "
+                        "the requirement optimum is the optimum on the truth, so the gap stays >= 1 for runs that "
+                        "meet the requirement. Bottom, also: J* of "
                         "the design model's optimum (dashed) and J0 of the uncontrolled truth (dotted).")
         if axis in ("sample_rate", "u_max"):
             caption += (" Continuous sampling and the unbounded actuator are drawn one step right of the largest "
@@ -403,7 +402,7 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
     keys = list(panels)
     notes: list[str] = []
     pages = _pages(keys, notes)
-    gap_label = r"optimality gap $J/J_\mathrm{bound}$ [-]"
+    gap_label = r"gap $J/J_\mathrm{req}$ [-]"
     xlabel = _setting_label(ctx, setting)
     blocks = []
     for n, page in enumerate(pages):
@@ -419,7 +418,7 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
             positive = [x for x in all_x if x > 0]
             symlog = positive[0] if (not logx and 0.0 in all_x and len(positive) > 1
                                      and positive[-1] / positive[0] >= 8) else None
-            for ax, metric in ((axes[0, j], "optimality_gap"), (axes[1, j], "cost")):
+            for ax, metric in ((axes[0, j], "gap"), (axes[1, j], "cost")):
                 for (group, rest), pts in p["lines"].items():
                     data = sorted((x, r.get(metric, math.nan), r.get(metric + "_std") or 0.0) for x, r in pts)
                     data = [d for d in data if math.isfinite(d[1]) and d[1] > 0]
@@ -445,7 +444,7 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                         ax.axhspan(max(y - e, 0.1 * y), y + e, color=color, alpha=0.12, lw=0)
                     handles.setdefault("flat:" + lab, Line2D([], [], color=color, ls="--", lw=1.2,
                                                              label=label(f"{lab} (fixed)", 40)))
-                if metric == "optimality_gap":
+                if metric == "gap":
                     ax.axhline(1.0, color=OPTIMAL_COLOR, ls=":", lw=0.8)
                 if logx:
                     ax.set_xscale("log")
@@ -458,14 +457,14 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
             group_txt = titles[j]
-            axes[0, j].set_title(mpl_text(f"{group_txt}\noptimality gap" if group_txt else "optimality gap"),
-                                 fontsize=7.5)
+            axes[0, j].set_title(mpl_text(f"{group_txt}\ngap to the requirement optimum" if group_txt
+                                          else "gap to the requirement optimum"), fontsize=7.5)
             axes[1, j].set_title("cost", fontsize=8.5)
         legend = list(handles.values())
-        legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls=":", lw=0.8, label="matched bound (gap 1)"))
+        legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls=":", lw=0.8, label="requirement optimum (gap 1)"))
         legend_right(axes[0, ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
-        caption = (f"Top: the optimality gap J / J_bound (J_bound: the optimum with the run's own sample rate, "
-                   "actuator bound and terminal state); bottom: the cost J, both against the controller setting "
+        caption = (f"Top: the gap J / J_req (J_req: the optimum through the run's actuator subject to the "
+                   "requirement, one per case and hardware); bottom: the cost J, both against the controller setting "
                    f"{setting}: one line per controller that sweeps it (mean over seeds, error bars one standard "
                    "deviation), the controllers that do not as dashed horizontal lines (shaded: one standard "
                    "deviation). Columns: groups of runs equal in every case, truth and hardware axis"
