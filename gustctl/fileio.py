@@ -1,12 +1,15 @@
-"""One way to write files: atomically, through symlinks, refusing what is not a regular file.
+"""One way to write files: atomically, never through a symlink unless asked, refusing what is not a
+regular file.
 
 Every file gustctl writes (trajectories, study results, the cache, HTML and PDF reports) goes
 through :func:`atomic_path`: the content is written to a uniquely named temporary file in the
 target's folder and moved over the target with ``os.replace``, so a reader never sees half a
-file and two writers never share a temporary name. A symlink is written through (its target is
-replaced, the link kept); a target that exists but is not a regular file (a device such as
-``/dev/full``, a FIFO, a folder) is refused with :class:`OutputPathError` instead of being
-replaced by a regular file.
+file and two writers never share a temporary name. A symlink at the target is replaced by the
+new file (the link goes, what it pointed to is left alone), so that nothing gustctl writes into
+a folder lands outside it; a path the user names to be written through (the CLI's ``--json``)
+is resolved first with :func:`resolve_output_path` (or ``follow_symlinks=True``). A target that
+exists but is not a regular file (a device such as ``/dev/full``, a FIFO, a folder) is refused
+with :class:`OutputPathError` instead of being replaced by a regular file.
 """
 
 from __future__ import annotations
@@ -57,7 +60,12 @@ def resolve_output_path(path: str | os.PathLike, *, make_parents: bool = True) -
     if st is not None and not stat.S_ISREG(st.st_mode):
         kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
         raise OutputPathError(f"cannot write {str(raw)!r}: it is {kind}")
-    parent = real.parent
+    _check_folder(raw, real.parent, make_parents)
+    return real
+
+
+def _check_folder(raw: Path, parent: Path, make_parents: bool) -> None:
+    """Refuse a ``parent`` of ``raw`` that is not a writable folder (create it if asked)."""
     if parent.exists() and not parent.is_dir():
         raise OutputPathError(f"cannot write {str(raw)!r}: {str(parent)!r} is not a folder")
     if not parent.exists():
@@ -70,18 +78,40 @@ def resolve_output_path(path: str | os.PathLike, *, make_parents: bool = True) -
                                   f"{exc.strerror or exc}") from None
     if not os.access(parent, os.W_OK):
         raise OutputPathError(f"cannot write {str(raw)!r}: folder {str(parent)!r} is not writable")
-    return real
+
+
+def _entry_path(path: str | os.PathLike) -> Path:
+    """The directory entry to replace for ``path``, without following a symlink at it.
+
+    The folder is resolved (and created); the entry itself may be missing, a regular file or a
+    symlink (which will be replaced, not written through); anything else is refused.
+    """
+    raw = Path(path)
+    parent = Path(os.path.realpath(Path(os.path.abspath(raw)).parent))
+    _check_folder(raw, parent, True)
+    entry = parent / raw.name
+    try:
+        st = os.lstat(entry)
+    except FileNotFoundError:
+        return entry
+    except OSError as exc:
+        raise OutputPathError(f"cannot write {str(raw)!r}: {exc.strerror}") from None
+    if not (stat.S_ISREG(st.st_mode) or stat.S_ISLNK(st.st_mode)):
+        kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+        raise OutputPathError(f"cannot write {str(raw)!r}: it is {kind}")
+    return entry
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, *, follow_symlinks: bool = False) -> Iterator[Path]:
     """Context manager yielding a unique temporary path; on success it replaces ``path``.
 
     ``with atomic_path("report.pdf") as tmp: figure.savefig(tmp)``. On an exception the
     temporary file is removed and ``path`` is untouched. Permissions follow the umask (as for
-    ``open``), not ``mkstemp``'s 0600.
+    ``open``), not ``mkstemp``'s 0600. A symlink at ``path`` is replaced by the file (its target
+    is left alone) unless ``follow_symlinks``, which writes through it.
     """
-    real = resolve_output_path(path)
+    real = resolve_output_path(path) if follow_symlinks else _entry_path(path)
     try:
         fd, tmp = tempfile.mkstemp(dir=real.parent, prefix=f".{real.name}.", suffix=".tmp")
     except OSError as exc:
@@ -99,9 +129,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+def write_text_atomic(path: str | os.PathLike, text: str, *, follow_symlinks: bool = False) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_path`)."""
-    with atomic_path(path) as tmp:
+    with atomic_path(path, follow_symlinks=follow_symlinks) as tmp:
         with open(tmp, "w", encoding="utf-8") as fh:
             fh.write(text)
 
@@ -132,6 +162,6 @@ def json_text(data: Any) -> str:
     return json.dumps(jsonable(data), allow_nan=False) + "\n"
 
 
-def write_json_atomic(path: str | os.PathLike, data: Any) -> None:
+def write_json_atomic(path: str | os.PathLike, data: Any, *, follow_symlinks: bool = False) -> None:
     """Write ``data`` as JSON to ``path`` atomically (see :func:`atomic_path`)."""
-    write_text_atomic(path, json_text(data))
+    write_text_atomic(path, json_text(data), follow_symlinks=follow_symlinks)

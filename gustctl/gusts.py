@@ -34,9 +34,14 @@ import numpy as np
 from .validation import check_range
 
 __all__ = [
-    "GustProfile", "SineSquaredGust", "TopHatGust", "TurbulentGust", "TabulatedGust",
+    "MAX_GUST_RATIO", "GustProfile", "SineSquaredGust", "TopHatGust", "TurbulentGust", "TabulatedGust",
     "NoGust", "GUSTS", "TURBULENCE", "make_gust", "parse_gust_spec", "gust_options", "gust_spec",
 ]
+
+
+#: Largest gust ratio ``|GR| = |V_max| / U`` accepted: a million times the flight speed is beyond
+#: any gust, and beyond it the lift (``~ GR``) and the cost (``~ GR^2``) keep no digits of the flow.
+MAX_GUST_RATIO = 1e6
 
 
 class GustProfile(ABC):
@@ -45,7 +50,8 @@ class GustProfile(ABC):
     Parameters
     ----------
     gust_ratio : float
-        ``GR = V_max / U`` [-]. Negative values give a downward gust, zero no gust.
+        ``GR = V_max / U`` [-], ``|GR| <=`` :data:`MAX_GUST_RATIO`. Negative values give a downward
+        gust, zero no gust.
     width : float
         Gust width ``W`` [m], > 0.
 
@@ -67,7 +73,7 @@ class GustProfile(ABC):
     oscillations: float = 1.0
 
     def __init__(self, gust_ratio: float, width: float) -> None:
-        self.gust_ratio = check_range("gust_ratio", gust_ratio)
+        self.gust_ratio = check_range("gust_ratio", gust_ratio, ge=-MAX_GUST_RATIO, le=MAX_GUST_RATIO)
         self.width = check_range("gust_width", width, gt=0, unit="m")
 
     # ---- to implement -----------------------------------------------------

@@ -5,6 +5,13 @@ default; the CLI passes ``argparse.ArgumentTypeError``, the study loader its ``S
 with one line naming the field, the bad value and what is allowed, e.g.
 ``"tau1 must be > 0 s, got -1.0"``. Booleans are never numbers here: ``gain=True`` is refused,
 not read as 1.
+
+Every number is also refused when its magnitude is beyond what the problem can hold: at most
+:data:`MAX_MAGNITUDE` in absolute value, and a quantity that must be positive (a ``gt=0`` range:
+a time constant, a width, a rate, a bound, a tolerance) at least :data:`MIN_MAGNITUDE`. No
+physical quantity of the problem needs more, and beyond it the model's products, squares and
+reciprocals overflow (``tau1 = 1e-308`` makes ``1/tau1`` infinite), which would surface later as
+an overflow in some unrelated place instead of as the bad value.
 """
 
 from __future__ import annotations
@@ -12,11 +19,16 @@ from __future__ import annotations
 import math
 from typing import Any, Iterable
 
-__all__ = ["check_finite", "check_range", "check_integer", "check_choice", "check_bool"]
+__all__ = ["check_finite", "check_range", "check_integer", "check_choice", "check_bool", "check_sample_count",
+           "MAX_MAGNITUDE", "MIN_MAGNITUDE", "MAX_INT"]
 
 #: Integers above this are refused by :func:`check_integer` unless a tighter ``le`` is given:
 #: beyond it a count cannot be anything but a typo (and would exhaust memory or loop for ever).
 MAX_INT = 2 ** 53
+#: Largest magnitude of a number gustctl accepts (module notes).
+MAX_MAGNITUDE = 1e30
+#: Smallest value of a quantity that must be positive (module notes).
+MIN_MAGNITUDE = 1e-30
 
 
 def _bounds_text(gt, ge, lt, le, unit: str) -> str:
@@ -46,6 +58,8 @@ def check_finite(name: str, value: Any, *, error: type[Exception] = ValueError) 
         raise error(f"{name} must be a finite number, got {value!r}") from None
     if not math.isfinite(x):
         raise error(f"{name} must be a finite number, got {value!r}")
+    if abs(x) > MAX_MAGNITUDE:
+        raise error(f"{name} must be a finite number of magnitude at most {MAX_MAGNITUDE:g}, got {value!r}")
     return x
 
 
@@ -62,6 +76,10 @@ def check_range(name: str, value: Any, *, gt: float | None = None, ge: float | N
           and (le is None or x <= le))
     if not ok:
         raise error(f"{name} must be {_bounds_text(gt, ge, lt, le, unit)}, got {value!r}")
+    if gt is not None and gt >= 0 and x < MIN_MAGNITUDE:
+        u = f" {unit}" if unit else ""
+        raise error(f"{name} must be >= {MIN_MAGNITUDE:g}{u} (a smaller positive value is numerically zero), "
+                    f"got {value!r}")
     return x
 
 
@@ -118,3 +136,22 @@ def check_bool(name: str, value: Any, *, error: type[Exception] = ValueError) ->
     if isinstance(value, int) and value in (0, 1):
         return bool(value)
     raise error(f"{name} must be true or false, got {value!r}")
+
+
+def check_sample_count(name: str, rate: float, span: float, n_steps: int, max_steps: int, substeps: int = 1, *,
+                       error: type[Exception] = ValueError) -> float:
+    """Check that a sample rate [Hz] gives at least one sample period on a horizon of ``span``
+    seconds and, with the ``n_steps`` (times ``substeps``) steps of the grid, no more than
+    ``max_steps`` integration steps (the sample instants are nodes of the grid). Returns ``rate``.
+
+    The one statement of the closed loop's limits on the sample rate, so that a study file is
+    refused at load by the same rule a run applies.
+    """
+    if rate * span < 1.0 - 1e-12:
+        raise error(f"{name} must be >= {1.0 / span:.6g} Hz (one sample period within the "
+                    f"{span:.6g} s horizon), got {rate!r}")
+    if rate * span + n_steps * substeps > max_steps:
+        most = (max_steps - n_steps * substeps) / span
+        raise error(f"{name} = {rate:g} Hz gives {int(rate * span)} samples on the {span:.6g} s "
+                    f"horizon, more integration steps than the cap of {max_steps}; use {name} <= {most:.4g} Hz")
+    return rate

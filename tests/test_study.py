@@ -408,7 +408,7 @@ def test_cli_help_states_exit_codes(capsys):
 
 def test_no_report_removes_a_stale_report(small, tmp_path, capsys):
     out = tmp_path / "out"
-    out.mkdir()
+    store.prepare_folder(out)                 # a results folder from an earlier run (an unmarked one is refused)
     (out / "index.html").write_text("old")
     (out / "report.pdf").write_text("old")
     path = write(tmp_path, SMALL)

@@ -3,7 +3,11 @@
 Each sub-command lives in its own module of this package and provides
 ``add_parser(subparsers)`` (which registers it and sets ``func``). Conventions:
 ``--help`` everywhere; errors are one line on stderr, never a traceback (set
-``GUSTCTL_DEBUG=1`` to see one), with the exit status of :data:`EXIT_CODES`.
+``GUSTCTL_DEBUG=1`` to see one), with the exit status of :data:`EXIT_CODES`. Warnings are one
+line too (``gustctl: warning: ...``): a plugin that failed to load is named once, and a NumPy
+floating-point warning (an overflow, a division by zero) is raised as the numerical error it
+announces instead of being printed. Values that start with ``-`` are values, not options, when
+they read as numbers (``--gust-ratio -inf``, ``--terminal-target -1e-3,4e-3``).
 """
 
 from __future__ import annotations
@@ -11,16 +15,18 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import signal
 import sys
 import traceback
+import warnings
 from typing import Sequence
 
 import numpy as np
 
 from ..errors import NumericalError
 
-__all__ = ["main", "UsageError", "Parser", "HelpFormatter", "EXIT_CODES"]
+__all__ = ["main", "UsageError", "PluginFailure", "Parser", "HelpFormatter", "EXIT_CODES"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("simulate", "optimize", "controllers", "run", "report")
@@ -44,6 +50,16 @@ class UsageError(Exception):
     """A bad command-line value; the message names the option and the allowed range."""
 
 
+class PluginFailure(Exception):
+    """A controller plugin failed in its own code (raised, exited, returned a bad command): the
+    message names the plugin; the exit status is that of a numerical failure, 3."""
+
+
+#: What reads as a number (so that argparse takes ``-inf`` or ``-1e-3,4e-3`` as a value).
+_NEGATIVE_NUMBER = re.compile(r"^-(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?(?:,.*)?$|^-(?:inf(?:inity)?|nan)(?:,.*)?$",
+                              re.IGNORECASE)
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows defaults, except ``None`` (an option with no default) and ones the help states."""
 
@@ -54,7 +70,12 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 
 class Parser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are one line on stderr and exit status 2."""
+    """ArgumentParser whose errors are one line on stderr and exit status 2, and which takes
+    values that read as negative numbers (``-inf``, ``-1e-3,4e-3``) as values."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str) -> None:  # noqa: D401 (argparse API)
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
@@ -97,14 +118,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     name = f"gustctl {args.command}"
     try:
-        previous = signal.signal(signal.SIGTERM, _terminate)
+        previous = signal.signal(signal.SIGTERM, _terminate), signal.signal(signal.SIGINT, _terminate)
     except ValueError:                      # not the main thread: leave the signals alone
         previous = None
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            _one_line_warnings()
+            return int(args.func(args) or 0)
     except UsageError as exc:
         return _fail(name, exc, EXIT_USAGE)
-    except (NumericalError, np.linalg.LinAlgError, OverflowError, ZeroDivisionError, MemoryError) as exc:
+    except PluginFailure as exc:
+        return _fail(name, exc, EXIT_NUMERICAL)
+    except (NumericalError, np.linalg.LinAlgError, OverflowError, ZeroDivisionError, MemoryError,
+            RuntimeWarning) as exc:
         return _fail(name, exc, EXIT_NUMERICAL)
     except (ValueError, OSError) as exc:    # bad values, unwritable paths (OutputPathError is a ValueError)
         if isinstance(exc, BrokenPipeError):
@@ -117,12 +143,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(name, exc, EXIT_FAILURE, internal=True)
     finally:
         if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+            signal.signal(signal.SIGTERM, previous[0])
+            signal.signal(signal.SIGINT, previous[1])
 
 
 def _terminate(signum, frame) -> None:
-    """SIGTERM ends a command as Ctrl-C does: finished work is kept, exit status 130."""
-    raise KeyboardInterrupt
+    """SIGTERM ends a command as Ctrl-C does: finished work is kept, exit status 130. The
+    interrupt is marked as coming from a signal, so that one raised by a plugin's own code is
+    told apart (it is the plugin's failure, not the user's Ctrl-C)."""
+    exc = KeyboardInterrupt()
+    exc.from_signal = True
+    raise exc
+
+
+def _one_line_warnings() -> None:
+    """Inside ``warnings.catch_warnings()``: warnings as one line ``gustctl: warning: ...``, and
+    NumPy's floating-point RuntimeWarnings raised as errors (exit status 3, naming the overflow)."""
+    from ..controllers.registry import PluginLoadWarning
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        print(f"gustctl: warning: {' '.join(str(message).split())}", file=sys.stderr if file is None else file)
+
+    warnings.showwarning = show
+    warnings.simplefilter("error", RuntimeWarning)
+    for module in ("distributed", "tornado", "asyncio", "dask"):        # their own, in their own threads
+        warnings.filterwarnings("ignore", category=RuntimeWarning, module=module)
+    warnings.filterwarnings("default", category=PluginLoadWarning)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -9,12 +9,14 @@ from typing import Any
 
 from ..closedloop import simulate_closed_loop
 from ..controllers import make_controller
+from ..controllers.registry import BUILTINS, controller_identity
+from ..errors import NumericalError
 from ..params import TRUTH_PARAMETERS
 from ..plant import Plant
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, MAX_DELAY_SAMPLES, Actuator, Sensors
 from ..simulation import TimeGrid, simulate
 from ..validation import check_range
-from . import UsageError
+from . import PluginFailure, UsageError
 from .types import integer, number
 
 __all__ = ["add_sensor_options", "sensors_from_args", "actuator_from_args", "truth_from_args",
@@ -125,7 +127,10 @@ def simulate_with_controller(plant, grid, args: argparse.Namespace, meta: dict[s
     The sensors, the actuator (``--u-max``, ``--delay-samples``) and ``--truth`` are the same
     for every controller; ``--u-max`` also saturates the ``optimal`` plan and ``none`` (which
     commands nothing). Numerical failures (:class:`~gustctl.errors.NumericalError`: a diverged
-    loop, an unconverged optimum) propagate; the CLI exits with status 3.
+    loop, an unconverged optimum) propagate; the CLI exits with status 3. A controller plugin
+    that fails in its own code (raises anything, even ``SystemExit`` or ``KeyboardInterrupt``,
+    returns a bad command, makes the loop diverge) is a :class:`~gustctl.cli.PluginFailure`
+    naming the plugin (status 3), never an internal error of gustctl.
     """
     try:
         controller = make_controller(args.controller)
@@ -146,10 +151,48 @@ def simulate_with_controller(plant, grid, args: argparse.Namespace, meta: dict[s
                                   "truth": {"overrides": parse_truth(args.truth), "params": truth.params.to_dict()}})
     sensors = sensors_from_args(args)
     actuator = actuator_from_args(args)
+    plugin = type(controller) is not BUILTINS.get(controller.name)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)   # divergence is raised, not warned
             return simulate_closed_loop(plant, controller, grid, sensors=sensors, actuator=actuator,
                                         truth=truth, meta=meta)
     except ValueError as exc:
+        if plugin and _raised_in(exc, type(controller)):
+            raise _plugin_failure(controller, exc) from None
         raise UsageError(f"--controller {args.controller}: {exc}") from None
+    except KeyboardInterrupt as exc:
+        if not plugin or getattr(exc, "from_signal", False):
+            raise                                             # Ctrl-C or SIGTERM: exit status 130
+        raise _plugin_failure(controller, exc) from None
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plugin's own failure, named
+        if not plugin:
+            raise
+        raise _plugin_failure(controller, exc) from None
+
+
+def _raised_in(exc: BaseException, cls: type) -> bool:
+    """Whether ``exc`` was raised in the code of the module that defines ``cls``."""
+    from ..controllers.registry import _namespace
+
+    space = _namespace(cls)
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_globals is space:
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def _plugin_failure(controller, exc: BaseException) -> PluginFailure:
+    """The one-line failure of a plugin: its name, distribution and what it did."""
+    ident = controller_identity(type(controller))
+    dist, version = ident.get("distribution"), ident.get("version")
+    where = f" ({dist}{' ' + version if version else ''})" if dist else ""
+    if isinstance(exc, SystemExit):
+        what = f"it called sys.exit({exc.code!r})"
+    elif isinstance(exc, KeyboardInterrupt):
+        what = "it raised KeyboardInterrupt"
+    else:
+        what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    return PluginFailure(f"controller plugin {controller.name!r}{where} failed: {' '.join(what.split())}")

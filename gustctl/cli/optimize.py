@@ -78,6 +78,9 @@ def add_parser(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .simulate import json_target
+
+    target = json_target(args)                     # an unwritable --json fails now, before any work
     plant = plant_from_args(args)
     terminal = _terminal(args)
     grid = time_grid(plant, args.steps)
@@ -89,8 +92,8 @@ def run(args: argparse.Namespace) -> int:
     traj = res.trajectory
     traj.meta.update(case_meta(args))
     solver = res.solver_info()
-    if args.json:
-        traj.to_json(args.json, extra={"solver": solver})
+    if target is not None:
+        traj.to_json(target, extra={"solver": solver})
     else:
         print_summary(traj, f"gustctl optimize: GR {plant.gust.gust_ratio:g}, W {args.gust_width:g}c, "
                       f"x_C {args.pitch_axis:g}c, {plant.gust.name}, {traj.n_steps} steps, "

@@ -2,8 +2,10 @@
 
 This is where the two layers meet: :func:`gustctl.study.run_study` computes and
 writes the results folder, then :func:`gustctl.report.write_report` reads it and
-writes the report beside it. With ``--no-report`` an older report in the folder is
-removed, so that nothing there contradicts the new results.
+writes the report beside it, both under the folder's lock (so that a second run into the
+folder waits for the report too, and never leaves its results beside another study's
+report). With ``--no-report`` an older report in the folder is removed, so that nothing
+there contradicts the new results. The folder's path is made absolute first.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import textwrap
 from pathlib import Path
 
 from . import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_NUMERICAL, UsageError
-from .types import integer
+from .types import integer, number
 
 __all__ = ["add_parser", "run"]
 
@@ -26,8 +28,9 @@ _EPILOG = """\
 exit status:
   0    every case ok
   1    some study cases failed (listed on stderr, recorded in results.json)
-  2    bad input: unknown study, invalid study file, bad option, --out not a folder,
-       unreachable scheduler, too many tasks
+  2    bad input: unknown study, invalid study file, bad option, --out not a folder or an
+       existing folder that is not a gustctl results folder, unreachable scheduler, too many
+       tasks, an unknown --recompute label
   3    numerical failure of the whole run: no case could be scored, every failure numerical
   130  interrupted (SIGINT or SIGTERM); finished tasks are saved, run again to resume
 """
@@ -35,6 +38,7 @@ exit status:
 
 def add_parser(sub) -> None:
     from ..study import EXECUTORS, MAX_TASKS
+    from ..study.executors import DEFAULT_TASK_TIMEOUT_S, MAX_TASK_TIMEOUT_S
 
     p = sub.add_parser("run", help="run a study and write its results and report",
                        description="Run a study: every case and controller, scored against the case's "
@@ -45,7 +49,8 @@ def add_parser(sub) -> None:
                        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("study", nargs="?", metavar="STUDY", help="a study file, or a shipped study's name")
     p.add_argument("--list", action="store_true", help="list the shipped studies and exit")
-    p.add_argument("--out", metavar="DIR", help="results folder (default: reports/<study name>)")
+    p.add_argument("--out", metavar="DIR", help="results folder (default: reports/<study name>): a new or empty "
+                   "folder, or one gustctl wrote (it holds the marker .gustctl-results)")
     p.add_argument("--jobs", type=integer(ge=1), default=None, metavar="N",
                    help=f"worker processes (default: the machine's cores, {os.cpu_count()})")
     p.add_argument("--executor", choices=tuple(EXECUTORS), default="local",
@@ -54,6 +59,13 @@ def add_parser(sub) -> None:
                    "tcp://host:port (implies --executor dask)")
     p.add_argument("--max-tasks", type=integer(ge=1), default=MAX_TASKS, metavar="N",
                    help=f"refuse a study with more tasks than this (default {MAX_TASKS})")
+    p.add_argument("--task-timeout", type=number(gt=0, le=MAX_TASK_TIMEOUT_S, unit="s"), default=None, metavar="S",
+                   help="time limit of one task [s]; a task still running after it fails and the rest go on "
+                        f"(default: the study's task_timeout, else {DEFAULT_TASK_TIMEOUT_S:g} s)")
+    p.add_argument("--force", action="store_true", help="recompute every task, whatever the folder holds")
+    p.add_argument("--recompute", action="append", default=[], metavar="LABEL",
+                   help="recompute the runs (and matched bounds) of this controller label or [[controllers]] "
+                        "entry label (none, optimal: the references); may be repeated")
     p.add_argument("--no-report", action="store_true",
                    help="skip the HTML and PDF report (and remove an older one from the folder)")
     p.set_defaults(func=run)
@@ -73,7 +85,9 @@ def _list() -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..study import default_out_dir, find_study, iter_failures, run_study
+    from ..study import default_out_dir, find_study, store
+    from ..study.executors import check_scheduler_address
+    from ..study.runner import check_recompute
 
     if args.list:
         return _list()
@@ -81,14 +95,28 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("STUDY is required (a study file or a shipped study's name; see --list)")
     # ValueError (a StudyError, a bad folder or scheduler, a report error) is exit 2 and SIGTERM
     # an interrupt, as for every command (gustctl.cli.main).
+    if args.out is not None and not args.out.strip():
+        raise UsageError("--out: expected a folder name, got ''")
     study = find_study(args.study, max_tasks=args.max_tasks)
-    out = Path(args.out) if args.out else default_out_dir(study)
+    if args.scheduler:
+        check_scheduler_address(args.scheduler)
+    check_recompute(study, args.recompute)           # before anything is written
+    out = store.prepare_folder(Path(args.out) if args.out else default_out_dir(study))
     try:
-        result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler)
+        with store.locked(out):
+            return _run_and_report(study, out, args)
     except KeyboardInterrupt:
         print(f"gustctl run: interrupted; finished tasks are saved in {out}; run again to resume",
               file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def _run_and_report(study, out: Path, args: argparse.Namespace) -> int:
+    """Run the study into ``out`` and write its report (holding the folder's lock)."""
+    from ..study import iter_failures, run_study
+
+    result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
+                       task_timeout=args.task_timeout, force=args.force, recompute=args.recompute)
     print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks "
           f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
     gaps = [r["optimality_gap"] for r in result.rows if math.isfinite(r.get("optimality_gap", math.nan))]

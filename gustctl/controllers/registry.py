@@ -9,17 +9,25 @@ A third-party package makes a controller available by subclassing
 The entry-point name is the registry name. Plugins are loaded on first use of the registry; a
 plugin that fails to import, is not a ``Controller`` subclass, or would shadow a built-in is
 skipped with a :class:`PluginLoadWarning` naming it, and listed by :func:`load_errors`; the
-other controllers stay available. Setting the environment variable
+other controllers stay available. The warning is one line, given once per process (the command
+line prints it as ``gustctl: warning: ...``). Setting the environment variable
 ``GUSTCTL_DISABLE_PLUGIN_AUTOLOAD=1`` turns entry-point loading off (built-ins and controllers
 added with :func:`register_controller` remain).
+
+:func:`controller_identity` names the code behind a controller (for a plugin: its module, its
+distribution and version, and a hash of its code), which the study cache keys results on.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
+import inspect
 import math
 import os
 import re
+import sys
+import types
 import warnings
 from typing import Any
 
@@ -32,7 +40,7 @@ from .tvlqr import TVLQRController
 
 __all__ = ["ENTRY_POINT_GROUP", "DISABLE_ENV", "BUILTINS", "PluginLoadWarning", "available_controllers",
            "get_controller", "parse_controller_spec", "make_controller", "register_controller",
-           "load_errors", "reload_plugins"]
+           "load_errors", "reload_plugins", "controller_identity"]
 
 ENTRY_POINT_GROUP = "gustctl.controllers"
 DISABLE_ENV = "GUSTCTL_DISABLE_PLUGIN_AUTOLOAD"
@@ -53,6 +61,8 @@ class PluginLoadWarning(RuntimeWarning):
 _plugins: dict[str, type[Controller]] | None = None
 _errors: dict[str, str] = {}
 _registered: dict[str, type[Controller]] = {}
+#: The distribution (name, version) each entry-point plugin came from.
+_dists: dict[str, tuple[str, str]] = {}
 
 
 def _autoload_disabled() -> bool:
@@ -65,6 +75,7 @@ def _load_plugins() -> dict[str, type[Controller]]:
         return _plugins
     plugins: dict[str, type[Controller]] = {}
     _errors.clear()
+    _dists.clear()
     if not _autoload_disabled():
         for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
             try:
@@ -77,17 +88,28 @@ def _load_plugins() -> dict[str, type[Controller]]:
                 obj = ep.load()
                 if not (isinstance(obj, type) and issubclass(obj, Controller)):
                     raise TypeError(f"{ep.value} is not a gustctl Controller subclass")
-            except Exception as exc:  # noqa: BLE001 (a broken plugin must not break the others)
+            except BaseException as exc:  # noqa: BLE001 (a broken plugin must not break the others, even by exiting)
+                if isinstance(exc, KeyboardInterrupt) and not _raised_by_plugin(exc):
+                    raise
                 dist = getattr(ep, "dist", None)
                 where = f" (from {dist.name})" if dist is not None and getattr(dist, "name", None) else ""
-                msg = f"{type(exc).__name__}: {exc}"
+                msg = " ".join(f"{type(exc).__name__}: {exc}".split())
                 _errors[ep.name] = f"{ep.value}{where}: {msg}"
-                warnings.warn(f"gustctl controller plugin {ep.name!r}{where} failed to load: {msg}",
-                              PluginLoadWarning, stacklevel=3)
+                warnings.warn(f"controller plugin {ep.name!r}{where} failed to load: {msg}; it is skipped "
+                              "(gustctl controllers lists it)", PluginLoadWarning, stacklevel=3)
                 continue
             plugins[ep.name] = obj
+            dist = getattr(ep, "dist", None)
+            if dist is not None and getattr(dist, "name", None):
+                _dists[ep.name] = (dist.name, dist.version)
     _plugins = plugins
     return plugins
+
+
+def _raised_by_plugin(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt was raised by code (not by Ctrl-C): the command line's SIGINT
+    handler marks the interrupts it raises."""
+    return not getattr(exc, "from_signal", False)
 
 
 def reload_plugins() -> dict[str, str]:
@@ -220,3 +242,125 @@ def make_controller(spec: str | Controller | type[Controller], **settings: Any) 
         return cls(**cls.check_setting_types(given))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"controller {cls.name!r}: {exc}") from None
+
+
+# ---- the identity of a controller's code ---------------------------------------------------------
+_SIMPLE = (int, float, complex, str, bytes, bool, type(None))
+
+
+def _hash_value(h, value: Any, depth: int = 0) -> None:
+    """Feed a constant into ``h``: simple values by repr, code objects by :func:`_hash_code`,
+    containers element by element (sets sorted, so the hash does not depend on hash seeds)."""
+    if isinstance(value, types.CodeType):
+        _hash_code(h, value)
+    elif isinstance(value, _SIMPLE):
+        h.update(f"{type(value).__name__}:{value!r};".encode())
+    elif isinstance(value, (tuple, list)) and depth < 8:
+        h.update(f"{type(value).__name__}[".encode())
+        for v in value:
+            _hash_value(h, v, depth + 1)
+        h.update(b"]")
+    elif isinstance(value, (set, frozenset)) and depth < 8:
+        h.update(("set" + repr(sorted(repr(v) for v in value))).encode())
+    elif isinstance(value, dict) and depth < 8:
+        h.update(b"{")
+        for k in sorted(value, key=repr):
+            _hash_value(h, k, depth + 1)
+            _hash_value(h, value[k], depth + 1)
+        h.update(b"}")
+    else:
+        h.update(f"<{type(value).__module__}.{type(value).__qualname__}>;".encode())
+
+
+def _hash_code(h, code: types.CodeType) -> None:
+    """Feed a code object into ``h`` by what it does (bytecode, names, constants), not by where it
+    is written (file name and line numbers are left out)."""
+    h.update(code.co_code)
+    h.update(repr((code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars, code.co_argcount,
+                   code.co_kwonlyargcount, code.co_flags)).encode())
+    for const in code.co_consts:
+        _hash_value(h, const)
+
+
+def _hash_object(h, name: str, obj: Any, seen: set[int]) -> None:
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
+    h.update(f"<{name}>".encode())
+    if isinstance(obj, (staticmethod, classmethod)):
+        obj = obj.__func__
+    if isinstance(obj, property):
+        for f in (obj.fget, obj.fset, obj.fdel):
+            if f is not None:
+                _hash_object(h, name, f, seen)
+    elif inspect.isfunction(obj):
+        _hash_code(h, obj.__code__)
+        _hash_value(h, obj.__defaults__)
+        _hash_value(h, obj.__kwdefaults__)
+    elif inspect.isclass(obj):
+        h.update(obj.__qualname__.encode())
+        for key in sorted(vars(obj)):
+            if key not in ("__dict__", "__weakref__", "__module__", "__doc__", "__qualname__"):
+                _hash_object(h, f"{name}.{key}", vars(obj)[key], seen)
+    else:
+        _hash_value(h, obj)
+
+
+def _namespace(cls: type) -> dict[str, Any]:
+    """The globals the class's methods run in (its module's, or the dict it was executed in)."""
+    for value in vars(cls).values():
+        func = value.__func__ if isinstance(value, (staticmethod, classmethod)) else value
+        if inspect.isfunction(func):
+            return func.__globals__
+    module = sys.modules.get(cls.__module__)
+    return vars(module) if module is not None else {}
+
+
+def _code_hash(cls: type) -> str:
+    """SHA-256 (16 hex digits) of the code of the module that defines ``cls`` (its functions,
+    classes and simple constants) and of the other loaded modules of its package."""
+    h = hashlib.sha256()
+    seen: set[int] = set()
+    spaces = [_namespace(cls)]
+    package = cls.__module__.partition(".")[0]
+    if "." in cls.__module__:
+        spaces += [vars(m) for n, m in sorted(sys.modules.items())
+                   if m is not None and n.startswith(package + ".") and n != cls.__module__]
+    for space in spaces:
+        for key in sorted(space):
+            obj = space[key]
+            if key.startswith("__") or inspect.ismodule(obj):
+                continue
+            if inspect.isfunction(obj) or inspect.isclass(obj):
+                if getattr(obj, "__module__", None) != space.get("__name__", cls.__module__):
+                    continue                      # imported from elsewhere (gustctl's own: keyed by its source)
+                _hash_object(h, key, obj, seen)
+            elif isinstance(obj, _SIMPLE + (tuple, list, dict, set, frozenset)):
+                _hash_object(h, key, obj, seen)
+    return h.hexdigest()[:16]
+
+
+def _distribution(name: str, cls: type) -> tuple[str | None, str | None]:
+    if name in _dists:
+        return _dists[name]
+    top = cls.__module__.partition(".")[0]
+    try:
+        dists = importlib.metadata.packages_distributions().get(top) or []
+        if dists:
+            return dists[0], importlib.metadata.version(dists[0])
+    except Exception:  # noqa: BLE001 - metadata is provenance, never a reason to fail
+        pass
+    return None, None
+
+
+def controller_identity(cls: type[Controller]) -> dict[str, Any]:
+    """What code a controller runs: ``{"name", "builtin": True}`` for gustctl's own (keyed by
+    gustctl's source), else ``{"name", "module", "class", "distribution", "version", "code"}``
+    with ``code`` a hash of its module's code (functions, classes, constants; not file names or
+    line numbers), so that an edited plugin gets a new identity."""
+    name = next((n for n, c in available_controllers().items() if c is cls), cls.name)
+    if BUILTINS.get(name) is cls:
+        return {"name": name, "builtin": True}
+    dist, version = _distribution(name, cls)
+    return {"name": name, "module": cls.__module__, "class": cls.__qualname__, "distribution": dist,
+            "version": version, "code": _code_hash(cls)}

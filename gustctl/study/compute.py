@@ -2,14 +2,17 @@
 
 :func:`execute_task` is a pure function of the task's payload and never raises for
 a failing case: a plugin raising anything, even ``SystemExit``, or a solver not
-converging, comes back as a failed result naming the error, so that the rest of
-the study completes. Only ``KeyboardInterrupt`` passes through.
+converging, comes back as a failed result naming the error (on one line), so that the
+rest of the study completes. A NumPy floating-point warning in a task (an overflow, an
+invalid value) is its numerical failure, not a line on stderr. Only ``KeyboardInterrupt``
+passes through (the executors run plugin code where one cannot end the run).
 """
 
 from __future__ import annotations
 
 import time
 import traceback
+import warnings
 from typing import Any
 
 from ..errors import NotConverged, NumericalError
@@ -19,9 +22,16 @@ from .store import trajectory_text
 __all__ = ["execute_task", "failed_result"]
 
 
+#: Most characters of a failure's message kept (a plugin may raise with a book as its message).
+MAX_ERROR_CHARS = 1000
+
+
 def failed_result(error: str, *, numerical: bool = False, tb: str = "", wall_s: float = 0.0) -> dict[str, Any]:
-    """A task result saying the task failed with ``error`` (``"Type: message"``)."""
-    return {"ok": False, "error": error, "numerical": numerical, "traceback": tb, "wall_s": wall_s}
+    """A task result saying the task failed with ``error`` (``"Type: message"``, made one line)."""
+    text = " ".join(str(error).split())
+    if len(text) > MAX_ERROR_CHARS:
+        text = text[:MAX_ERROR_CHARS - 3] + "..."
+    return {"ok": False, "error": text, "numerical": numerical, "traceback": tb, "wall_s": wall_s}
 
 
 def _build_plant(p: dict[str, Any]):
@@ -173,12 +183,21 @@ def execute_task(kind: str, payload: dict[str, Any]) -> dict[str, Any]:
         ``{"ok": False, "error": "Type: message", "numerical": bool, "traceback": str,
         "wall_s": s}``; ``numerical`` says whether it was a :class:`~gustctl.errors.NumericalError`.
     """
+    from ..controllers.registry import PluginLoadWarning
+
     t0 = time.perf_counter()
     try:
-        traj = _compute(kind, payload)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)      # an overflow is the task's failure
+            warnings.filterwarnings("default", category=PluginLoadWarning)
+            traj = _compute(kind, payload)
         wall = time.perf_counter() - t0
         return {"ok": True, "trajectory": traj, "wall_s": wall,
                 "text": trajectory_text(traj, Task(kind, payload).key, task_wall_s=wall)}
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - recorded per case, the study goes on
-        return failed_result(f"{type(exc).__name__}: {exc}", numerical=isinstance(exc, NumericalError),
+        return failed_result(f"{type(exc).__name__}: {exc}", numerical=isinstance(exc, _NUMERICAL),
                              tb=traceback.format_exc(), wall_s=time.perf_counter() - t0)
+
+
+#: Failures that are numerical (the inputs were valid, the numbers went wrong).
+_NUMERICAL = (NumericalError, OverflowError, ZeroDivisionError, RuntimeWarning)

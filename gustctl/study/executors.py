@@ -1,20 +1,31 @@
 """Where a study's tasks run: :data:`EXECUTORS` maps a name to a function.
 
-Each executor is called as ``run(tasks, on_result, jobs=..., scheduler=..., compute=...)``,
-computes every task with ``compute(kind, payload)`` (normally
+Each executor is called as ``run(tasks, on_result, jobs=..., scheduler=..., compute=...,
+timeout=...)``, computes every task with ``compute(kind, payload)`` (normally
 :func:`~gustctl.study.compute.execute_task`) and calls ``on_result(task, result)`` in
 this process as each task finishes, so that a result is saved the moment it exists.
 
+Every task runs under a time limit (``timeout`` [s], :data:`DEFAULT_TASK_TIMEOUT_S` unless the
+study or ``--task-timeout`` says otherwise): a task still running after it is stopped and
+recorded as failed (``TaskTimeout``), and the rest go on. Whatever a task raises, even
+``SystemExit`` or ``KeyboardInterrupt`` from a plugin's own code, is its failure, not the run's.
+
 serial
-    In this process, one task after the other.
+    In this process, one task after the other. A task that runs plugin code (a controller that
+    is not built in) runs in a worker process of its own, as in ``local``, so that a plugin that
+    exits, crashes or hangs cannot end or stall gustctl; built-in tasks run here, their time
+    limit kept by a timer signal.
 local
     Worker processes on this machine, each fed one task at a time through its own
-    pipe. A worker that dies (a plugin calling ``os._exit``, a crash in native code)
-    fails only its task, and a new worker takes its place. Workers ignore SIGINT and
-    die with this process; on an interrupt this process kills them before passing
-    the ``KeyboardInterrupt`` on.
+    pipe. A worker that dies (a plugin calling ``os._exit``, a crash in native code) or
+    overruns the time limit (it is killed) fails only its task, and a new worker takes its
+    place. Workers ignore SIGINT and die with this process; on an interrupt this process
+    kills them before passing the ``KeyboardInterrupt`` on.
 dask
-    A Dask ``LocalCluster``, or an existing scheduler given by its address.
+    A Dask ``LocalCluster``, or an existing scheduler given by its address (one that does not
+    answer as a Dask scheduler within :data:`CONNECT_TIMEOUT_S` is refused). A task past its
+    time limit fails and its worker is restarted; if no worker is left for
+    :data:`NO_WORKER_GRACE_S`, the remaining tasks fail with that message.
 """
 
 from __future__ import annotations
@@ -24,21 +35,33 @@ import multiprocessing
 import re
 import signal
 import sys
+import threading
+import time
+import traceback
 from collections import deque
 from multiprocessing.connection import wait as connection_wait
 from typing import Any, Callable
 
+from ..validation import check_range
 from .compute import execute_task, failed_result
 from .plan import Task
 
 __all__ = ["EXECUTORS", "ExecutorError", "run_serial", "run_pool", "run_dask", "check_scheduler_address",
-           "CONNECT_TIMEOUT_S"]
+           "check_task_timeout", "CONNECT_TIMEOUT_S", "DEFAULT_TASK_TIMEOUT_S", "MAX_TASK_TIMEOUT_S",
+           "NO_WORKER_GRACE_S"]
 
 OnResult = Callable[[Task, dict[str, Any]], None]
 Compute = Callable[[str, dict[str, Any]], dict[str, Any]]
 
 #: How long to try reaching an existing Dask scheduler before giving up [s].
 CONNECT_TIMEOUT_S = 3.0
+#: Time limit of one task unless the study (``task_timeout``) or ``--task-timeout`` sets one [s]:
+#: about a hundred times the slowest task of the shipped studies.
+DEFAULT_TASK_TIMEOUT_S = 600.0
+#: Longest time limit accepted [s] (a day).
+MAX_TASK_TIMEOUT_S = 86_400.0
+#: How long a Dask run waits with no worker connected before failing what is left [s].
+NO_WORKER_GRACE_S = 30.0
 
 _ADDRESS = re.compile(r"^(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):\d{1,5}$")
 
@@ -54,10 +77,81 @@ def check_scheduler_address(address: str) -> str:
     return address.strip()
 
 
-def run_serial(tasks: list[Task], on_result: OnResult, *, compute: Compute = execute_task, **_: Any) -> None:
-    """Compute the tasks in this process."""
-    for t in tasks:
-        on_result(t, compute(t.kind, t.payload))
+def check_task_timeout(value: Any, name: str = "task_timeout") -> float:
+    """A task time limit [s]: a number > 0 and at most :data:`MAX_TASK_TIMEOUT_S`."""
+    return check_range(name, value, gt=0, le=MAX_TASK_TIMEOUT_S, unit="s")
+
+
+def _timed_out(timeout: float) -> dict[str, Any]:
+    return failed_result(f"TaskTimeout: still running after the task time limit of {timeout:g} s; it was "
+                         "stopped (raise the limit with task_timeout in the study or --task-timeout)",
+                         wall_s=timeout)
+
+
+def _guarded(compute: Compute, kind: str, payload: dict[str, Any]) -> dict[str, Any]:
+    """``compute`` with anything it raises (``KeyboardInterrupt`` from a task's own code, in a
+    process where SIGINT is ignored) returned as the task's failure."""
+    try:
+        return compute(kind, payload)
+    except BaseException as exc:  # noqa: BLE001 - a worker's task may not end the worker's loop
+        return failed_result(" ".join(f"{type(exc).__name__}: {exc}".split()), tb=traceback.format_exc())
+
+
+def _runs_plugin(task: Task) -> bool:
+    from .identity import plugin_name
+
+    return plugin_name(task.kind, task.payload) is not None
+
+
+# ---- serial ------------------------------------------------------------------------------
+class _Expired(BaseException):
+    """Raised by the timer signal in a task past its time limit (a BaseException, so that no
+    ``except Exception`` in the task swallows it)."""
+
+
+def _in_process(compute: Compute, task: Task, timeout: float | None) -> dict[str, Any]:
+    """Compute in this process, stopped by SIGALRM after ``timeout`` (main thread only)."""
+    use_timer = timeout is not None and threading.current_thread() is threading.main_thread()
+    if not use_timer:
+        return compute(task.kind, task.payload)
+
+    def expire(signum, frame):
+        raise _Expired
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, timeout)
+    try:
+        return compute(task.kind, task.payload)
+    except _Expired:
+        return _timed_out(timeout)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def run_serial(tasks: list[Task], on_result: OnResult, *, compute: Compute = execute_task,
+               timeout: float | None = None, **_: Any) -> None:
+    """Compute the tasks in this process; plugin tasks in a worker process of their own."""
+    ctx = multiprocessing.get_context()
+    worker: _Worker | None = None
+    started = 0
+    try:
+        for t in tasks:
+            if not _runs_plugin(t):
+                on_result(t, _in_process(compute, t, timeout))
+                continue
+            if worker is None:
+                worker = _Worker(ctx, compute, started)
+                started += 1
+            worker.give(t)
+            result = worker.wait(timeout)
+            if worker.dead:
+                worker.stop()
+                worker = None
+            on_result(t, result)
+    finally:
+        if worker is not None:
+            worker.stop()
 
 
 # ---- process pool ------------------------------------------------------------------------
@@ -91,11 +185,16 @@ class _Worker:
         self.proc.start()
         child.close()            # only the worker holds its end: its death is EOF here
         self.task: Task | None = None
+        self.since = 0.0
         self.dead = False
 
     def give(self, task: Task) -> None:
         self.task = task
+        self.since = time.monotonic()
         self.conn.send((task.kind, task.payload))
+
+    def overdue(self, timeout: float | None, now: float) -> bool:
+        return timeout is not None and self.task is not None and now - self.since > timeout
 
     def receive(self) -> dict[str, Any]:
         """The result of its task, or a failed result if the worker died computing it."""
@@ -104,8 +203,25 @@ class _Worker:
         except (EOFError, OSError):
             self.proc.join()
             self.dead = True
-            return failed_result(f"WorkerDied: the process computing this task died "
-                                 f"(exit code {self.proc.exitcode})")
+            code = self.proc.exitcode
+            how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            return failed_result(f"WorkerDied: the process computing this task died ({how})")
+        except Exception as exc:  # noqa: BLE001 - a result that cannot be unpickled
+            return failed_result(f"WorkerError: the task's result could not be read back ({type(exc).__name__})")
+
+    def expire(self, timeout: float) -> dict[str, Any]:
+        """Kill the worker whose task overran its time limit; its task's failed result."""
+        self.stop()
+        self.dead = True
+        return _timed_out(timeout)
+
+    def wait(self, timeout: float | None) -> dict[str, Any]:
+        """Wait for the result of its task, at most ``timeout`` seconds."""
+        remaining = None if timeout is None else max(0.0, timeout - (time.monotonic() - self.since))
+        ready = connection_wait([self.conn, self.proc.sentinel], remaining)
+        result = self.receive() if ready else self.expire(timeout)
+        self.task = None
+        return result
 
     def stop(self) -> None:
         self.proc.kill()          # it holds nothing worth saving: results are written here
@@ -118,18 +234,26 @@ def _worker_loop(conn, compute: Compute) -> None:
     while True:
         try:
             kind, payload = conn.recv()
-        except EOFError:          # the parent has gone
+        except (EOFError, OSError):          # the parent has gone
             return
-        conn.send(compute(kind, payload))
+        result = _guarded(compute, kind, payload)
+        try:
+            conn.send(result)
+        except (EOFError, OSError):
+            return
+        except Exception as exc:  # noqa: BLE001 - e.g. a result that cannot be pickled
+            conn.send(failed_result(f"WorkerError: the task's result could not be sent back "
+                                    f"({type(exc).__name__}: {exc})"))
 
 
 def run_pool(tasks: list[Task], on_result: OnResult, *, jobs: int, compute: Compute = execute_task,
-             **_: Any) -> None:
-    """Compute the tasks on ``jobs`` local worker processes, surviving dying workers.
+             timeout: float | None = None, **_: Any) -> None:
+    """Compute the tasks on ``jobs`` local worker processes, surviving dying and hanging workers.
 
     Each worker has a pipe of its own and computes one task at a time, so a worker that
-    dies is known with its task: that task is recorded as failed and a new worker takes
-    its place. No threads are involved, so nothing can be left waiting on a dead worker.
+    dies or overruns ``timeout`` is known with its task: that task is recorded as failed and
+    a new worker takes its place. No threads are involved, so nothing can be left waiting on
+    a dead worker.
     """
     ctx = multiprocessing.get_context()
     queue = deque(tasks)
@@ -141,11 +265,19 @@ def run_pool(tasks: list[Task], on_result: OnResult, *, jobs: int, compute: Comp
         started = len(workers)
         while any(w.task is not None for w in workers):
             busy = {w.conn: w for w in workers if w.task is not None}
-            ready = connection_wait([*busy, *(w.proc.sentinel for w in busy.values())])
+            wait_s = None
+            if timeout is not None:
+                now = time.monotonic()
+                wait_s = max(0.0, min(w.since + timeout - now for w in busy.values()))
+            ready = connection_wait([*busy, *(w.proc.sentinel for w in busy.values())], wait_s)
+            now = time.monotonic()
             for w in list(busy.values()):
-                if w.conn not in ready and w.proc.sentinel not in ready:
+                if w.conn in ready or w.proc.sentinel in ready:
+                    task, result = w.task, w.receive()
+                elif w.overdue(timeout, now):
+                    task, result = w.task, w.expire(timeout)
+                else:
                     continue
-                task, result = w.task, w.receive()
                 w.task = None
                 if w.dead:
                     w.stop()
@@ -160,37 +292,109 @@ def run_pool(tasks: list[Task], on_result: OnResult, *, jobs: int, compute: Comp
 
 
 # ---- dask ----------------------------------------------------------------------------------
+def _connect(address: str):
+    """A Client of the scheduler at ``address``, or ExecutorError within about CONNECT_TIMEOUT_S.
+
+    The connection is made in a thread joined with a deadline: a TCP service that accepts the
+    connection but never speaks Dask's protocol must not hang the run.
+    """
+    from distributed import Client
+
+    box: dict[str, Any] = {}
+
+    def attempt() -> None:
+        try:
+            box["client"] = Client(address, timeout=CONNECT_TIMEOUT_S)
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            box["error"] = exc
+
+    thread = threading.Thread(target=attempt, daemon=True, name="gustctl-dask-connect")
+    thread.start()
+    thread.join(CONNECT_TIMEOUT_S + 2.0)
+    if "client" in box:
+        return box["client"]
+    exc = box.get("error")
+    if exc is None:
+        raise ExecutorError(f"cannot connect to the Dask scheduler at {address}: no answer as one within "
+                            f"{CONNECT_TIMEOUT_S:g} s (is it a Dask scheduler?)")
+    if isinstance(exc, (OSError, TimeoutError)):
+        raise ExecutorError(f"cannot reach the Dask scheduler at {address} within "
+                            f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__})")
+    raise ExecutorError(f"cannot connect to the Dask scheduler at {address}: it does not answer "
+                        f"as one ({type(exc).__name__})")
+
+
+def _executing(dask_worker) -> list[str]:
+    """The keys a Dask worker is executing now (run on each worker through ``Client.run``)."""
+    try:
+        return [str(ts.key) for ts in dask_worker.state.executing]
+    except AttributeError:              # an older distributed: no time limit there
+        return []
+
+
 def run_dask(tasks: list[Task], on_result: OnResult, *, jobs: int, scheduler: str | None = None,
-             compute: Compute = execute_task, **_: Any) -> None:
+             compute: Compute = execute_task, timeout: float | None = None, **_: Any) -> None:
     """Compute the tasks on Dask: a LocalCluster of ``jobs`` workers, or the given scheduler."""
     try:
-        from distributed import Client, LocalCluster, as_completed
+        from distributed import Client, LocalCluster, wait
     except ImportError:  # pragma: no cover - dask is an optional extra
         raise ExecutorError("the dask executor needs dask.distributed: pip install 'gustctl[dask]'") from None
     cluster = None
     if scheduler:
-        address = check_scheduler_address(scheduler)
-        try:
-            client = Client(address, timeout=CONNECT_TIMEOUT_S)
-        except (OSError, TimeoutError) as exc:
-            raise ExecutorError(f"cannot reach the Dask scheduler at {address} within "
-                                f"{CONNECT_TIMEOUT_S:g} s ({type(exc).__name__})") from None
-        except Exception as exc:  # noqa: BLE001 - something answered, but not a Dask scheduler
-            raise ExecutorError(f"cannot connect to the Dask scheduler at {address}: it does not answer "
-                                f"as one ({type(exc).__name__})") from None
+        client = _connect(check_scheduler_address(scheduler))
     else:
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
     try:
-        futures = {client.submit(compute, t.kind, t.payload, key=f"gustctl-{t.key}", pure=False): t
+        futures = {client.submit(_guarded, compute, t.kind, t.payload, key=f"gustctl-{t.key}", pure=False): t
                    for t in tasks}
+        by_key = {f.key: f for f in futures}
+        pending = set(futures)
+        started: dict[str, float] = {}
+        no_workers_since: float | None = None
         try:
-            for fut in as_completed(list(futures)):
+            while pending:
                 try:
-                    result = fut.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the task killed its workers
-                    result = failed_result(f"{type(exc).__name__}: {exc}")
-                on_result(futures[fut], result)
+                    done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
+                except TimeoutError:                # nothing finished this second
+                    done = set()
+                for fut in done:
+                    try:
+                        result = fut.result()
+                    except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the task killed its workers
+                        result = failed_result(" ".join(f"{type(exc).__name__}: {exc}".split()))
+                    on_result(futures[fut], result)
+                if not pending:
+                    break
+                now = time.monotonic()
+                try:
+                    running = client.run(_executing) if timeout is not None else {}
+                    workers = client.scheduler_info().get("workers", {})
+                except Exception:  # noqa: BLE001 - a worker going away mid-call: look again next second
+                    continue
+                if not workers:
+                    no_workers_since = no_workers_since or now
+                    if now - no_workers_since > NO_WORKER_GRACE_S:
+                        for fut in list(pending):
+                            on_result(futures[fut], failed_result(
+                                f"NoWorkers: no Dask worker was connected for {NO_WORKER_GRACE_S:g} s; "
+                                "the task could not run"))
+                        client.cancel(list(pending))
+                        pending = set()
+                    continue
+                no_workers_since = None
+                for address, keys in running.items():
+                    for key in keys:
+                        started.setdefault(key, now)
+                        fut = by_key.get(key)
+                        if fut in pending and now - started[key] > timeout:
+                            pending.discard(fut)
+                            client.cancel([fut])
+                            on_result(futures[fut], _timed_out(timeout))
+                            try:                  # the task's thread cannot be stopped: its process can
+                                client.restart_workers([address], timeout=30)
+                            except Exception:  # noqa: BLE001 - a worker without a nanny keeps running
+                                pass
         except BaseException:
             client.cancel(list(futures))
             raise

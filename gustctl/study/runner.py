@@ -3,13 +3,17 @@
 A run writes one results folder (its format: :mod:`gustctl.study.store`). Each
 task's trajectory is stored the moment the task finishes, under a key that hashes
 the task's content (model parameters, gust, grid, controller settings, sensors,
-seed, gustctl version): a re-run recomputes nothing, a changed setting recomputes
-only the tasks it touches, and a run that was interrupted resumes where it
-stopped. A stored trajectory that is damaged or belongs to another task is
-recomputed, with a warning. A task that fails (a plugin raising or killing its
-worker, a solver not converging) is recorded with its error and the rest of the
-study completes. After a complete run the folder holds exactly the current
-tasks' trajectories. One run at a time writes a folder; a second one waits.
+seed) and the code that computes it (gustctl's version and source, a plugin's code:
+:mod:`.identity`): a re-run recomputes nothing, a changed setting or an edited law
+recomputes only the tasks it touches, and a run that was interrupted resumes where it
+stopped; ``force`` recomputes everything, ``recompute`` the tasks of some controllers. A
+stored trajectory that is damaged, changed or belongs to another task is recomputed, with
+a warning. A task that fails (a plugin raising, exiting or killing its worker, a task past
+its time limit, a solver not converging) is recorded with its error and the rest of the
+study completes. After a complete run the folder holds exactly the current tasks'
+trajectories. One run at a time writes a folder; a second one waits. The folder's path is
+made absolute before anything runs, so a plugin that changes the working directory moves
+nothing.
 
 The report is not written here: :mod:`gustctl.cli.run` runs the study, then the
 report (:func:`gustctl.report.write_report`) reads the folder.
@@ -30,13 +34,14 @@ from .. import __version__
 from ..trajectory import Trajectory
 from . import store
 from .compute import execute_task
-from .executors import EXECUTORS, check_scheduler_address
+from .executors import DEFAULT_TASK_TIMEOUT_S, EXECUTORS, check_scheduler_address, check_task_timeout
+from .identity import plugin_text, study_identities
 from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
 from .scoring import METRICS, BoundBelowRun, aggregate, score
 from .spec import TRUTH_PREFIX, Study, hardware_label
 
-__all__ = ["StudyResult", "run_study", "default_out_dir", "iter_failures"]
+__all__ = ["StudyResult", "run_study", "default_out_dir", "iter_failures", "check_recompute"]
 
 
 @dataclass
@@ -78,7 +83,8 @@ class StudyResult:
 
 def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, executor: str = "local",
               scheduler: str | None = None, progress: bool | None = None,
-              stream: TextIO | None = None) -> StudyResult:
+              stream: TextIO | None = None, task_timeout: float | None = None, force: bool = False,
+              recompute: Iterable[str] = ()) -> StudyResult:
     """Run a study into ``out_dir`` (created), reusing what the folder already holds.
 
     Parameters
@@ -96,6 +102,14 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
         Progress bar on ``stream``; default only when it is a terminal.
     stream : text stream, optional
         Where warnings and the progress bar go (default stderr).
+    task_timeout : float, optional
+        Time limit of one task [s]: a task still running after it is stopped and recorded as
+        failed. Default the study's ``task_timeout``, else :data:`~.executors.DEFAULT_TASK_TIMEOUT_S`.
+    force : bool
+        Recompute every task, whatever the folder holds.
+    recompute : iterable of str
+        Controller labels (or ``[[controllers]]`` entry labels, or ``none`` / ``optimal``) whose
+        tasks are recomputed (their runs and matched bounds).
 
     Returns
     -------
@@ -104,8 +118,8 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
     Raises
     ------
     ValueError
-        Bad ``jobs``, ``executor`` or ``scheduler``, an unreachable scheduler, or an
-        ``out_dir`` that is not a folder.
+        Bad ``jobs``, ``executor``, ``scheduler``, ``task_timeout`` or ``recompute`` label, an
+        unreachable scheduler, or an ``out_dir`` that is not a folder or not a results folder.
     KeyboardInterrupt
         Passed on after the finished tasks are saved; a re-run resumes.
     """
@@ -119,16 +133,44 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
     jobs = jobs if jobs is not None else (os.cpu_count() or 1)
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    if task_timeout is None:
+        task_timeout = study.task_timeout if study.task_timeout is not None else DEFAULT_TASK_TIMEOUT_S
+    task_timeout = check_task_timeout(task_timeout)
+    chosen = check_recompute(study, recompute)
     out = store.prepare_folder(out_dir)
     with store.locked(out, stream=stream):
-        return _run_locked(study, out, jobs, executor, scheduler, progress, stream, t_start)
+        return _run_locked(study, out, jobs, executor, scheduler, progress, stream, t_start,
+                           {"timeout": task_timeout, "force": bool(force), "recompute": chosen})
+
+
+def check_recompute(study: Study, labels: Iterable[str]) -> set[str]:
+    """The controller labels whose tasks ``recompute`` names (an entry's label names all its sweep);
+    ``ValueError`` for a label the study does not have."""
+    chosen: set[str] = set()
+    valid = {c.label for c in study.controllers} | {c.group for c in study.controllers} | {"none", "optimal"}
+    for label in labels:
+        if label not in valid:
+            raise ValueError(f"recompute: no controller labelled {label!r} in study {study.name!r}; "
+                             f"labels: {', '.join(sorted(valid))}")
+        chosen |= {c.label for c in study.controllers if label in (c.label, c.group)} | (
+            {label} if label in ("none", "optimal") else set())
+    return chosen
+
+
+def _forced_keys(rows: list[ScoreRow], labels: set[str]) -> set[str]:
+    """Keys of the tasks of these controller labels: their runs (``none``: the uncontrolled runs,
+    ``optimal``: the optima)."""
+    keys: set[str] = set()
+    for row in rows:
+        if row.controller in labels:
+            keys.add(row.task)
+    return keys
 
 
 def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: str | None,
-                progress: bool | None, stream: TextIO, t_start: float) -> StudyResult:
-    if study.text is not None:
-        store.write_study_file(out, study.text)
+                progress: bool | None, stream: TextIO, t_start: float, how: dict[str, Any]) -> StudyResult:
     tasks, rows = plan_tasks(study)
+    forced = {t.key for t in tasks} if how["force"] else _forced_keys(rows, how["recompute"])
     trajectories: dict[str, Trajectory] = {}        # this run's, never kept beyond it
     recomputed: list[str] = []
     errors: dict[str, dict[str, Any]] = {}
@@ -138,6 +180,9 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
         """Take what the folder holds, compute the rest (storing each result as it comes)."""
         todo: list[Task] = []
         for t in batch:
+            if t.key in forced:
+                todo.append(t)
+                continue
             try:
                 trajectories[t.key] = store.read_trajectory(out, t.key)
             except FileNotFoundError:
@@ -153,8 +198,13 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
                 store.write_trajectory(out, task.key, result["text"])
                 trajectories[task.key] = result["trajectory"]
             else:
-                errors[task.key] = {"task": task.key, "kind": task.kind, "error": result["error"],
-                                    "numerical": bool(result.get("numerical")), "traceback": result["traceback"]}
+                error = " ".join(str(result["error"]).split())
+                plugin = plugin_text(task.kind, task.payload)
+                if plugin and plugin not in error:
+                    error = f"{error} [{plugin}]"
+                errors[task.key] = {"task": task.key, "kind": task.kind, "error": error,
+                                    "numerical": bool(result.get("numerical")),
+                                    "traceback": result.get("traceback", "")}
             bar.update(result["ok"])
 
         name = executor
@@ -164,7 +214,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
             if todo:
                 # Looked up here, not bound at import, so a test can swap the computation.
                 EXECUTORS[name](todo, on_result, jobs=min(jobs, len(todo)), scheduler=scheduler,
-                                compute=execute_task)
+                                compute=execute_task, timeout=how["timeout"])
                 if counts["computed"] == 0:          # the executor of the first batch that ran
                     counts["executor"] = name
         finally:
@@ -180,6 +230,8 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
             b = bound_task(t, trajectories[t.key], study.optimal)
             bounds[t.key] = b.key
             unique.setdefault(b.key, b)
+            if t.key in forced:                   # a run recomputed: its bound too
+                forced.add(b.key)
     bound_tasks = list(unique.values())
     execute(bound_tasks)
     all_tasks = [*tasks, *bound_tasks]
@@ -190,9 +242,14 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     result = StudyResult(out, table, failures, computed=counts["computed"],
                          cached=len(all_tasks) - counts["computed"], wall_s=time.perf_counter() - t_start,
                          recomputed=recomputed)
+    # The study beside its results, written with them (not before the run: a run stopped midway
+    # leaves the previous study.toml with the previous results.json).
+    if study.text is not None:
+        store.write_study_file(out, study.text)
     store.write_results(out, study=_study_record(study), run={**_provenance(study), "executor": name,
                         "jobs": jobs, "computed": result.computed, "cached": result.cached,
-                        "wall_s": result.wall_s}, metrics={k: {"description": d, "unit": u}
+                        "task_timeout_s": how["timeout"], "wall_s": result.wall_s},
+                        metrics={k: {"description": d, "unit": u}
                                                            for k, (d, u) in METRICS.items()},
                         rows=result.rows, failures=result.failures,
                         frontiers=_frontiers(rows, trajectories, study),
@@ -312,7 +369,7 @@ def _study_record(study: Study) -> dict[str, Any]:
     return {"name": study.name, "description": study.description, "preset": study.preset,
             "overrides": study.overrides, "steps": study.steps, "optimal": study.optimal,
             "sample_rate": study.sample_rate, "truth_parameters": list(study.truth_parameters),
-            "figures": list(study.figures), "source": study.raw,
+            "figures": list(study.figures), "source": study.raw, "task_timeout": study.task_timeout,
             "controllers": [{"label": c.label, "name": c.name, "settings": c.settings,
                              "sweep": c.sweep, "group": c.group} for c in study.controllers]}
 
@@ -324,7 +381,7 @@ def _provenance(study: Study) -> dict[str, Any]:
     from ..params import preset
 
     params = preset(study.preset, **study.overrides)
-    return {"gustctl_version": __version__, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    return {"gustctl_version": __version__, "code": study_identities([c.name for c in study.controllers]), "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "machine": {"platform": platform.platform(), "python": platform.python_version(),
                         "processor": platform.machine(), "cpus": os.cpu_count()},
             "numpy": numpy.__version__, "scipy": scipy.__version__,

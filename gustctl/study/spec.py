@@ -8,6 +8,7 @@ A study is a TOML file (see ``studies/*.toml``)::
     steps = 1000                        # RK4 steps per encounter (default 1000)
     sample_rate = 1000.0                # the study's default sample rate [Hz] or "continuous"
                                         # (default gustctl.sensors.DEFAULT_SAMPLE_RATE, 1000 Hz)
+    task_timeout = 600.0                # time limit of one task [s] (default 600; --task-timeout)
 
     [overrides]                         # optional: any MGKParams field, SI units / radians
     tau1 = 0.4                          # (pitch_axis here, in chords, is the default of pitch_axes)
@@ -34,8 +35,8 @@ A study is a TOML file (see ``studies/*.toml``)::
     sample_rate = [500.0, 1000.0]       # Hz or "continuous"; default the study's sample_rate
     u_max = [2.0]                       # actuator bound |u| <= u_max [rad/s^2]; omitted: unbounded
     delay_samples = 0                   # actuator delay [samples]
-    seeds = [0]                         # noise seeds (several: mean and spread are reported); also the
-                                        # realisation of a turbulent gust given without seed=
+    seeds = [0]                         # noise seeds, distinct (several: mean and spread are reported); also
+                                        # the realisation of a turbulent gust given without seed=
     truth = { tau1 = [0.30, 0.38] }     # optional: the wing that flies differs from the design model
     controllers = ["P"]                 # labels or names to run here (default: all)
 
@@ -70,13 +71,21 @@ truth parameter ``truth_NAME`` (NAME in :data:`TRUTH_PARAMETERS`), or against a 
 setting that a ``[[controllers]]`` entry sweeps (``versus:gain``).
 
 Validation happens on load and raises :class:`StudyError`, whose message names
-the file, the key and what was expected.
+the file, the key and what was expected. Every value is checked there by the object that uses
+it in the run (the gust, the plant and its preset, the time grid and RK4's stability limit, the
+sensors, the actuator, the closed loop's sample-count limit, the controller's own settings), so
+a study that loads does not fail later, task by task, on a value it holds. The file itself is
+limited: a regular file (a FIFO or device is refused without being read) of at most
+:data:`MAX_STUDY_BYTES` bytes, whose arrays and tables nest at most :data:`MAX_NESTING` deep and
+whose keys have at most :data:`MAX_KEY_PARTS` dotted parts.
 """
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib.resources.abc import Traversable
@@ -85,10 +94,11 @@ from typing import Any
 
 from ..params import TASK_PARAMETERS, TRUTH_PARAMETERS, MGKParams
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE
+from ..validation import check_integer, check_range
 
 __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
            "VERSUS_AXES", "MAX_TASKS", "hardware_label", "TRUTH_PARAMETERS", "TRUTH_PREFIX", "truth_text",
-           "realised_gust"]
+           "realised_gust", "MAX_STUDY_BYTES", "MAX_NESTING", "MAX_KEY_PARTS"]
 
 #: Figure kinds a study may ask its report for (besides ``"versus:AXIS"``, AXIS in :data:`VERSUS_AXES`).
 FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift",
@@ -99,16 +109,27 @@ VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rat
 #: Prefix of the results' column (and of the ``versus:`` axis) of a truth parameter: ``truth_tau1``.
 TRUTH_PREFIX = "truth_"
 
-_TOP_KEYS = {"name", "description", "preset", "steps", "sample_rate", "overrides", "optimal", "controllers", "cases", "report"}
+_TOP_KEYS = {"name", "description", "preset", "steps", "sample_rate", "overrides", "optimal", "controllers", "cases",
+             "report", "task_timeout"}
 _CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise_cl", "noise_theta",
               "noise_theta_dot", "sample_rate", "u_max", "delay_samples", "seeds", "controllers", "truth"}
 _OPTIMAL_KEYS = {"method", "tol", "max_iter"}
+#: Most solver iterations a study may ask for (``optimal.max_iter``).
+_MAX_ITER = 100_000
+#: Combinations of swept controller settings checked at load (each swept value is always checked).
+_COMBOS_CHECKED = 64
 #: Keys that were renamed: old name -> new name (the old one is refused, naming the new one).
 _RENAMED_CASE_KEYS = {"noise": "noise_cl"}
 
 #: Default upper limit on the tasks of one study (raise it with ``max_tasks``, ``--max-tasks``):
 #: above it a grid is almost always a typo, and would plan and run for hours.
 MAX_TASKS = 20_000
+#: Largest study file read [bytes] (the shipped studies are about 2 kB).
+MAX_STUDY_BYTES = 1 << 20
+#: Deepest nesting of arrays and inline tables in a study file.
+MAX_NESTING = 16
+#: Most dotted parts of one key (``a.b.c`` has three).
+MAX_KEY_PARTS = 16
 
 
 class StudyError(ValueError):
@@ -272,6 +293,8 @@ class Study:
         Expanded (one per grid point and seed).
     task_bound : int
         Upper bound on the tasks the study plans (counted before expansion).
+    task_timeout : float or None
+        Time limit of one task [s] (top-level ``task_timeout``); ``None``: the runner's default.
     sample_rate : float or "continuous"
         The study's default sample rate [Hz] (top-level ``sample_rate``; 1000 Hz if not given).
     figures : tuple of str
@@ -299,6 +322,7 @@ class Study:
     task_bound: int = 0
     sample_rate: float | str = DEFAULT_SAMPLE_RATE
     truth_parameters: tuple[str, ...] = ()
+    task_timeout: float | None = None
 
     def design_params(self, case: StudyCase) -> MGKParams:
         """The design model of a case: the preset with the overrides and the case's pitch axis."""
@@ -331,6 +355,13 @@ class _Checker:
     def fail(self, key: str, expected: str, got: Any) -> None:
         raise StudyError(f"{self.source}: {key}: expected {expected}, got {got!r}")
 
+    def owner(self, key: str, check, *args, **kwargs) -> Any:
+        """Call the owner of a value (the check the run applies); its ValueError names ``key``."""
+        try:
+            return check(*args, **kwargs)
+        except ValueError as exc:
+            raise StudyError(f"{self.source}: {key}: {' '.join(str(exc).split())}") from None
+
     def number(self, key: str, v: Any, *, gt: float | None = None, ge: float | None = None) -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             self.fail(key, "a finite number", v)
@@ -338,12 +369,12 @@ class _Checker:
             self.fail(key, f"a number > {gt:g}", v)
         if ge is not None and not v >= ge:
             self.fail(key, f"a number >= {ge:g}", v)
-        return float(v)
+        return self.owner(key, check_range, key.rsplit(".", 1)[-1], v, gt=gt, ge=ge)
 
     def integer(self, key: str, v: Any, *, ge: int = 0) -> int:
         if isinstance(v, bool) or not isinstance(v, int) or v < ge:
             self.fail(key, f"an integer >= {ge}", v)
-        return int(v)
+        return self.owner(key, check_integer, key.rsplit(".", 1)[-1], v, ge=ge)
 
     def string(self, key: str, v: Any) -> str:
         if not isinstance(v, str) or not v.strip():
@@ -419,24 +450,127 @@ def load_study(path: str | Path | Traversable, *, max_tasks: int | None = MAX_TA
     Raises
     ------
     StudyError
-        If the file is missing, not UTF-8 text, not valid TOML, too large, or fails validation.
+        If the file is missing, not a regular file (a folder, FIFO or device is not read), not
+        UTF-8 text, larger than :data:`MAX_STUDY_BYTES`, nested deeper than :data:`MAX_NESTING`
+        or with keys of more than :data:`MAX_KEY_PARTS` parts, not valid TOML, or fails validation.
     """
     if isinstance(path, str):
         path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise StudyError(f"{path}: cannot read study file: {exc.strerror or exc}") from None
+    data = _read_study_bytes(path)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise StudyError(f"{path}: not a text (UTF-8) study file: undecodable byte at offset {exc.start}") from None
+    _check_structure(text, str(path))
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise StudyError(f"{path}: nested too deeply (at most {MAX_NESTING} levels)") from None
     return parse_study(raw, source=str(path), path=path if isinstance(path, Path) else None, text=text,
                        max_tasks=max_tasks)
+
+
+def _read_study_bytes(path: Path | Traversable) -> bytes:
+    """The file's bytes: a regular file of at most MAX_STUDY_BYTES, opened without blocking."""
+    import os
+    import stat
+
+    too_big = f"{path}: the study file is larger than {MAX_STUDY_BYTES} bytes, the limit for a study"
+    if not isinstance(path, Path):                     # a shipped study inside a package
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise StudyError(f"{path}: cannot read study file: {exc.strerror or exc}") from None
+        if len(data) > MAX_STUDY_BYTES:
+            raise StudyError(too_big)
+        return data
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot read study file: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else \
+                "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a regular file"
+            raise StudyError(f"{path}: cannot read study file: it is {kind}, not a file")
+        if st.st_size > MAX_STUDY_BYTES:
+            raise StudyError(too_big)
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(MAX_STUDY_BYTES + 1)
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot read study file: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_STUDY_BYTES:
+        raise StudyError(too_big)
+    return data
+
+
+def _check_structure(text: str, source: str) -> None:
+    """Refuse, before parsing, arrays and inline tables nested deeper than MAX_NESTING and keys of
+    more than MAX_KEY_PARTS dotted parts (the TOML parser recurses on the first and takes memory
+    quadratic in the second). A scan of brackets, braces and dots outside strings and comments."""
+    parts = 0
+    in_key = True                       # at the start of a line or after '{' / ',' in an inline table
+    stack: list[str] = []
+    pos, n = 0, len(text)
+    while True:
+        m = _STRUCTURE.search(text, pos)
+        if m is None:
+            return
+        i, ch = m.start(), m.group()
+        pos = i + 1
+        if ch in "\"'":
+            quote = text[i:i + 3] if text[i:i + 3] in ('"""', "'''") else ch
+            end = i + len(quote)
+            while True:
+                j = text.find(quote, end)
+                if j < 0:
+                    return                          # unterminated: the parser says so
+                if quote[0] == '"' and _escaped(text, j):
+                    end = j + 1
+                    continue
+                break
+            pos = j + len(quote)
+        elif ch == "#":
+            j = text.find("\n", i)
+            pos = n if j < 0 else j
+        elif ch == "\n":
+            if not stack:
+                in_key, parts = True, 0
+        elif ch in "[{":
+            stack.append(ch)
+            if len(stack) > MAX_NESTING:
+                raise StudyError(f"{source}: arrays or tables nested more than {MAX_NESTING} deep, the limit "
+                                 "for a study file")
+            in_key, parts = (ch == "{") or (len(stack) <= 2 and in_key and ch == "["), 0
+        elif ch in "]}":
+            if stack:
+                stack.pop()
+        elif ch == "=":
+            in_key, parts = False, 0
+        elif ch == ",":
+            if stack and stack[-1] == "{":
+                in_key, parts = True, 0
+        elif in_key:                                # a dot in a key
+            parts += 1
+            if parts >= MAX_KEY_PARTS:
+                raise StudyError(f"{source}: a key with more than {MAX_KEY_PARTS} dotted parts, the limit for a "
+                                 "study file")
+
+
+_STRUCTURE = re.compile(r"[\"'#\n\[\]{}=,.]")
+
+
+def _escaped(text: str, j: int) -> bool:
+    """Whether the quote at ``text[j]`` is escaped by an odd number of backslashes."""
+    k = j - 1
+    while k >= 0 and text[k] == "\\":
+        k -= 1
+    return (j - 1 - k) % 2 == 1
 
 
 def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | None = None,
@@ -446,10 +580,12 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     ``text`` is the file's content (stored with the results); ``max_tasks`` as for
     :func:`load_study`: the limit is checked before the grids are expanded.
     """
-    from ..controllers.registry import available_controllers
+    from ..controllers.registry import available_controllers, make_controller
     from ..gusts import GUSTS, make_gust, parse_gust_spec
     from ..optimal import METHODS
     from ..params import PRESETS, preset
+    from ..simulation import check_steps
+    from .executors import check_task_timeout
 
     ck = _Checker(source)
     ck.table("", raw)
@@ -461,32 +597,40 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     if not isinstance(description, str):
         ck.fail("description", "a string", description)
     preset_name = raw.get("preset", "xu2022")
-    if preset_name not in PRESETS:
+    if not isinstance(preset_name, str) or preset_name not in PRESETS:
         ck.fail("preset", f"one of {', '.join(sorted(PRESETS))}", preset_name)
     overrides = dict(ck.table("overrides", raw.get("overrides", {})))
     try:
         preset(preset_name, **overrides)
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         raise StudyError(f"{source}: overrides: {exc}") from None
     # Every case sets its own pitch axis, so an override of it can only be the default of
     # pitch_axes; taken out of the overrides so that the results record what was computed.
     default_axis = ck.number("overrides.pitch_axis", overrides.pop("pitch_axis")) \
         if "pitch_axis" in overrides else 0.25
-    steps = ck.integer("steps", raw.get("steps", 1000), ge=2)
+    steps = ck.owner("steps", check_steps, ck.integer("steps", raw.get("steps", 1000), ge=2), "steps")
     (default_rate,) = _sample_rates(ck, "sample_rate", [raw.get("sample_rate", DEFAULT_SAMPLE_RATE)])
+    task_timeout = None
+    if "task_timeout" in raw:
+        v = raw["task_timeout"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            ck.fail("task_timeout", "a time limit [s], a number > 0", v)
+        task_timeout = ck.owner("task_timeout", check_task_timeout, v)
 
     opt = dict(ck.table("optimal", raw.get("optimal", {})))
     ck.unknown("optimal", opt, _OPTIMAL_KEYS)
     optimal = {"method": opt.get("method", "newton"), "tol": opt.get("tol", 5e-8),
                "max_iter": opt.get("max_iter")}
-    if optimal["method"] not in METHODS:
+    if not isinstance(optimal["method"], str) or optimal["method"] not in METHODS:
         ck.fail("optimal.method", f"one of {', '.join(METHODS)}", optimal["method"])
     ck.number("optimal.tol", optimal["tol"], gt=0)
     if optimal["max_iter"] is not None:
         ck.integer("optimal.max_iter", optimal["max_iter"], ge=1)
+        ck.owner("optimal.max_iter", check_integer, "max_iter", optimal["max_iter"], ge=1, le=_MAX_ITER)
 
     registry = available_controllers()
     controllers: list[ControllerEntry] = []
+    combos_checked: list[str] = []
     entries = raw.get("controllers", [])
     if not isinstance(entries, list):
         ck.fail("controllers", "an array of tables [[controllers]]", entries)
@@ -509,10 +653,26 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         ck.string(f"{key}.label", group_label)
         swept = {k: v for k, v in settings.items() if isinstance(v, list)}
         fixed = {k: v for k, v in settings.items() if not isinstance(v, list)}
+        for k, v in {**fixed, **swept}.items():
+            for j, x in enumerate(v if isinstance(v, list) else [v]):
+                if not isinstance(x, (bool, int, float, str)):
+                    ck.fail(f"{key}.{k}" + (f"[{j}]" if isinstance(v, list) else ""),
+                            "a number, string or boolean (a list of them sweeps the setting)", x)
         for k, v in swept.items():
             if not v:
                 ck.fail(f"{key}.{k}", "a non-empty list (a sweep)", v)
-        combos = list(itertools.product(*swept.values())) if swept else [()]
+        n_combos = math.prod(len(v) for v in swept.values())
+        if max_tasks is not None and len(controllers) + n_combos > max_tasks:
+            raise StudyError(f"{source}: {key}: the sweep has {len(controllers) + n_combos} controller settings, "
+                             f"each at least one task per case, above the limit of {max_tasks} tasks; shrink "
+                             "the sweep or raise the limit (gustctl run --max-tasks N)")
+        for k, v in swept.items():          # each swept value checked once, by the controller itself
+            for j, x in enumerate(v):
+                try:
+                    make_controller(cls, **{**{f: w[0] for f, w in swept.items()}, **fixed, k: x})
+                except ValueError as exc:
+                    raise StudyError(f"{source}: {key}.{k}[{j}]: invalid setting for {cname!r}: {exc}") from None
+        combos = itertools.product(*swept.values()) if swept else [()]
         for combo in combos:
             sweep = dict(zip(swept, combo))
             label = group_label if not sweep else group_label + " " + " ".join(
@@ -520,13 +680,16 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 for k, v in sweep.items())
             spec = ControllerEntry(label=label, name=cname, settings={**fixed, **sweep}, sweep=sweep,
                                   group=group_label)
-            try:
-                cls(**spec.settings)
-            except (TypeError, ValueError) as exc:
-                raise StudyError(f"{source}: {key}: invalid settings for {cname!r}: {exc}") from None
+            if len(combos_checked) < _COMBOS_CHECKED:     # each value was checked above; combinations, a few
+                combos_checked.append(label)
+                try:
+                    make_controller(cls, **spec.settings)
+                except (TypeError, ValueError) as exc:
+                    raise StudyError(f"{source}: {key}: invalid settings for {cname!r}: {exc}") from None
             controllers.append(spec)
     labels = [c.label for c in controllers]
-    dup = sorted({x for x in labels if labels.count(x) > 1})
+    counts = collections.Counter(labels)
+    dup = sorted(x for x, k in counts.items() if k > 1)
     if dup:
         raise StudyError(f"{source}: controllers: labels must be unique, {dup[0]!r} appears twice "
                          "(give each entry a distinct label)")
@@ -542,6 +705,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     cases: list[StudyCase] = []
     checked_axes: set[float] = set()
     grids = []
+    rate_keys: list[str] = []
     task_bound = 0
     for i, grp in enumerate(groups):
         key = f"cases[{i}]"
@@ -573,6 +737,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         if not delays_raw:
             ck.fail(f"{key}.delay_samples", "a non-empty list of integers >= 0", delays_raw)
         delays = [ck.integer(f"{key}.delay_samples[{j}]", d) for j, d in enumerate(delays_raw)]
+        delays = list(dict.fromkeys(delays))
         if "continuous" in rates and any(delays):
             ck.fail(f"{key}.delay_samples", "0 with sample_rate 'continuous' (a delay counts samples)", delays_raw)
         if "continuous" in rates and (any(noises) or n_theta or n_theta_dot):
@@ -584,6 +749,10 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         if not seeds_raw:
             ck.fail(f"{key}.seeds", "a non-empty list of integers >= 0", seeds_raw)
         seeds = [ck.integer(f"{key}.seeds[{j}]", s) for j, s in enumerate(seeds_raw)]
+        for j, sd in enumerate(seeds):
+            if sd in seeds[:j]:
+                ck.fail(f"{key}.seeds[{j}]", "distinct seeds (each seed is one realisation; a repeated one "
+                        "would be counted twice)", sd)
         truths = _truths(ck, f"{key}.truth", grp.get("truth", {}))
         chosen = grp.get("controllers")
         if chosen is None:
@@ -618,6 +787,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                                          if run_labels else 0))
         grids.append((glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware,
                       run_labels, truths))
+        rate_keys.append(f"{key}.sample_rate" if "sample_rate" in grp else "sample_rate")
     if max_tasks is not None and task_bound > max_tasks:
         raise StudyError(f"{source}: cases: the study has up to {task_bound} tasks, above the limit of "
                          f"{max_tasks}; shrink the grid or raise the limit (gustctl run --max-tasks N)")
@@ -634,7 +804,9 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
 
     rep = dict(ck.table("report", raw.get("report", {})))
     ck.unknown("report", rep, {"figures"})
-    figures = ck.string_list("report.figures", rep.get("figures", ["lift"])) if "figures" in rep else ["lift"]
+    figures = rep.get("figures", ["lift"])
+    if figures != []:                              # [] asks for no figures
+        figures = ck.string_list("report.figures", figures)
     swept = sorted({k for c in controllers for k in c.sweep})
     for j, fig in enumerate(figures):
         if fig.startswith("versus:"):
@@ -649,7 +821,80 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                         f"({', '.join(swept) or 'none in this study'})", fig)
         elif fig not in FIGURES:
             ck.fail(f"report.figures[{j}]", f"one of {', '.join(FIGURES)} or versus:AXIS", fig)
-    return Study(name=name, description=description, path=path, preset=preset_name,
-                 overrides=overrides, steps=steps, sample_rate=default_rate, optimal=optimal, controllers=tuple(controllers),
-                 cases=tuple(cases), figures=tuple(figures), raw=raw, text=text, task_bound=task_bound,
-                 truth_parameters=tuple(n for n in TRUTH_PARAMETERS if n in mismatched))
+    study = Study(name=name, description=description, path=path, preset=preset_name,
+                  overrides=overrides, steps=steps, sample_rate=default_rate, optimal=optimal,
+                  controllers=tuple(controllers), cases=tuple(cases), figures=tuple(figures), raw=raw, text=text,
+                  task_bound=task_bound, truth_parameters=tuple(n for n in TRUTH_PARAMETERS if n in mismatched),
+                  task_timeout=task_timeout)
+    _check_with_owners(ck, study, grids, rate_keys)
+    return study
+
+
+#: What the owners of a study's values raise for a value they cannot take (a numerical overflow is
+#: a bad value too, at load: it names the key instead of surfacing in every task).
+_OWNER_ERRORS = (ValueError, TypeError, OverflowError, ZeroDivisionError, FloatingPointError)
+
+
+def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[str]) -> None:
+    """Check every value of every case group with the object the run gives it to: the gust and the
+    plant (:func:`gustctl.plant.case_plant`), the time grid and RK4's stability limit on it for the
+    design model and each truth, the sensors, the actuator and the closed loop's limits on the
+    sample rate. Each value is checked once (alone, with the group's first other values); a failure
+    is a StudyError naming the file and the key."""
+    import warnings
+
+    from ..plant import case_plant
+    from ..sensors import Actuator, Sensors
+    from ..simulation import MAX_STEPS, check_stable_step, time_grid
+    from ..validation import check_sample_count
+
+    def owner(key: str, check, *args, **kwargs):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", RuntimeWarning)
+                return check(*args, **kwargs)
+        except _OWNER_ERRORS + (RuntimeWarning,) as exc:
+            raise StudyError(f"{ck.source}: {key}: {' '.join(str(exc).split()) or type(exc).__name__}") from None
+
+    grids_of: dict[tuple, Any] = {}
+    base = {"preset_name": study.preset, "overrides": study.overrides}
+    for i, (glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels,
+            truths) in enumerate(grids):
+        key = f"cases[{i}]"
+        first = (grs[0], widths[0], axes[0], realised_gust(gusts[0], seeds[0]))
+        for name, values, at in (("gust_ratios", grs, 0), ("gust_widths", widths, 1), ("pitch_axes", axes, 2),
+                                 ("gusts", [realised_gust(g, seeds[0]) for g in gusts], 3)):
+            for j, v in enumerate(values):
+                owner(f"{key}.{name}[{j}]", case_plant, *first[:at], v, *first[at + 1:], **base)
+        spans = []
+        for j, w in enumerate(widths):
+            for gname in gusts:
+                plant = case_plant(first[0], w, first[2], realised_gust(gname, seeds[0]), **base)
+                cache = (w, gname, first[2])
+                if cache not in grids_of:
+                    grids_of[cache] = owner(f"{key}.gust_widths[{j}]", time_grid, plant, study.steps)
+                grid = grids_of[cache]
+                owner("steps", check_stable_step, plant, grid)
+                for truth in truths:
+                    if truth:
+                        names = ", ".join(n for n, _ in truth)
+                        truth_plant = owner(f"{key}.truth.{names}", plant.with_model, **dict(truth))
+                        owner(f"{key}.truth.{names}", check_stable_step, truth_plant, grid)
+                spans.append(float(grid.t[-1] - grid.t[0]))
+        for name, values in (("noise_cl", noises), ("seeds", seeds)):
+            field_ = {"noise_cl": "noise_cl", "seeds": "seed"}[name]
+            for j, v in enumerate(values):
+                owner(f"{key}.{name}[{j}]", Sensors, **{field_: v})
+        owner(f"{key}.noise_theta", Sensors, noise_theta=n_theta)
+        owner(f"{key}.noise_theta_dot", Sensors, noise_theta_dot=n_theta_dot)
+        rates = list(dict.fromkeys(r for r, _, _ in hardware))
+        for r in rates:
+            if r != CONTINUOUS:
+                owner(rate_keys[i], Sensors, sample_rate=r)
+                if run_labels:                # feedback runs sample at it
+                    for span in spans:
+                        owner(rate_keys[i], check_sample_count, "sample_rate", r, span, study.steps, MAX_STEPS)
+        for b in dict.fromkeys(b for _, b, _ in hardware):
+            owner(f"{key}.u_max", Actuator, u_max=b)
+        for d in dict.fromkeys(d for _, _, d in hardware):
+            owner(f"{key}.delay_samples", Actuator, delay_samples=d)

@@ -2,11 +2,21 @@
 
 One study run writes one folder::
 
+    .gustctl-results        the marker: this folder is gustctl's to rewrite (see below)
     study.toml              the study as given
-    trajectories/KEY.json   one trajectory per task, with its ``task_key`` (the cache)
+    trajectories/KEY.json   one trajectory per task, with its ``task_key`` and a checksum (the cache)
     results.json            study, run provenance, metrics, score rows, failures
     results.csv             the score table
-    .lock                   held while a run writes the folder
+    .lock                   held while a run writes the folder (and draws its report)
+
+**What gustctl may touch.** A folder is a results folder if it holds the marker
+:data:`MARKER_FILE` (or, written by an older gustctl, a ``results.json`` that says so); an existing
+folder that is neither empty nor a results folder is refused (:func:`prepare_folder`), so that a
+mistyped ``--out`` never has its files replaced or deleted. Inside one, gustctl deletes only what
+it wrote: trajectories named ``KEY.json`` (16 hex digits) that no current task needs, and its own
+leftover temporary files (:func:`remove_stale`). It never writes through a symlink: a symlink in
+the folder is replaced by the file gustctl writes (its target is left alone), and a
+``trajectories/`` that is a symlink is refused.
 
 ``results.json`` holds ``format``, ``study``, ``run``, ``metrics``, ``rows``,
 ``failures`` and ``frontiers``. Each row (also a line of ``results.csv``) names
@@ -54,10 +64,14 @@ rather than scored.
 from __future__ import annotations
 
 import csv
+import errno
 import fcntl
+import hashlib
 import io
 import json
 import os
+import re
+import stat
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -67,16 +81,27 @@ from ..fileio import OutputPathError, json_text, write_json_atomic, write_text_a
 from ..trajectory import Trajectory
 
 __all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJECTORIES", "LOCK_FILE",
-           "ResultsFormatError", "prepare_folder", "locked", "trajectory_path", "trajectory_text",
-           "write_trajectory", "read_trajectory", "remove_stale", "write_study_file", "write_results",
-           "read_results", "csv_columns"]
+           "MARKER_FILE", "ResultsFormatError", "prepare_folder", "is_results_folder", "locked", "trajectory_path",
+           "trajectory_text", "write_trajectory", "read_trajectory", "remove_stale", "write_study_file",
+           "write_results", "read_results", "csv_columns", "csv_safe", "read_regular_file"]
 
 #: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
 FORMAT_VERSION = 5
 
 STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
     "study.toml", "results.json", "results.csv", "trajectories", ".lock")
+#: The file that makes a folder a gustctl results folder (see the module notes).
+MARKER_FILE = ".gustctl-results"
 _SUFFIX = ".json"
+#: What gustctl writes in ``trajectories/`` (a task key is 16 hex digits), and the temporary
+#: files of its atomic writes (:func:`gustctl.fileio.atomic_path`): the only names it deletes.
+_KEY_FILE = re.compile(r"^[0-9a-f]{16}\.json$")
+_KEY_TMP = re.compile(r"^\.[0-9a-f]{16}\.json\..+\.tmp$")
+_ROOT_TMP = re.compile(r"^\.(?:study\.toml|results\.json|results\.csv|\.gustctl-results)\..+\.tmp$")
+#: A stored trajectory starts with its checksum: ``{"checksum": "<sha256 of the rest>", ...``.
+_CHECKSUM_HEAD = b'{"checksum": "'
+#: Largest stored file read back [bytes]: a trajectory of MAX_STEPS nodes is about 200 MB.
+_MAX_FILE_BYTES = 1 << 30
 
 #: Columns of ``results.csv`` before the metrics, and after them.
 _CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "sample_rate", "u_max",
@@ -100,16 +125,77 @@ def csv_columns(metrics: list[str], truth: list[str] | tuple[str, ...] = ()) -> 
     return [*_CSV_HEAD[:at], *truth, *_CSV_HEAD[at:], *[m for k in metrics for m in (k, k + "_std")], *_CSV_TAIL]
 
 
-def prepare_folder(folder: str | Path) -> Path:
-    """Create the results folder (and ``trajectories/``); refuse a path that is not a folder."""
+def is_results_folder(folder: str | Path) -> bool:
+    """Whether ``folder`` is a gustctl results folder: it holds :data:`MARKER_FILE` (a regular
+    file), or a ``results.json`` written by gustctl (an older folder, from before the marker)."""
     out = Path(folder)
+    try:
+        if stat.S_ISREG(os.lstat(out / MARKER_FILE).st_mode):
+            return True
+    except OSError:
+        pass
+    try:
+        data = json.loads(read_regular_file(out / RESULTS_JSON, limit=256 << 20))
+    except (OSError, ValueError, ResultsFormatError):
+        return False
+    return (isinstance(data, dict) and isinstance(data.get("format"), int) and isinstance(data.get("run"), dict)
+            and "gustctl_version" in data["run"])
+
+
+def prepare_folder(folder: str | Path) -> Path:
+    """Make ``folder`` a results folder (created, or adopted if empty) and return its absolute path.
+
+    Refused with :class:`~gustctl.fileio.OutputPathError`: a path that is not a folder, an
+    existing folder that is neither empty nor a results folder (:func:`is_results_folder`), and a
+    ``trajectories/`` that is not a plain folder (a symlink would have gustctl write, and delete,
+    elsewhere). The path is made absolute here, once, so that nothing a plugin does to the working
+    directory later moves where the results go.
+    """
+    if not str(folder):
+        raise OutputPathError("cannot write results to '': give a folder name")
+    out = Path(os.path.abspath(folder))
     if out.exists() and not out.is_dir():
         raise OutputPathError(f"cannot write results to {str(out)!r}: it is a file, not a folder")
     try:
-        (out / TRAJECTORIES).mkdir(parents=True, exist_ok=True)
+        fresh = not out.exists()
+        if fresh:
+            out.mkdir(parents=True, exist_ok=True)
+        elif not is_results_folder(out):
+            if any(os.scandir(out)):
+                raise OutputPathError(f"cannot write results to {str(out)!r}: the folder exists, is not empty and is "
+                                      f"not a gustctl results folder (no {MARKER_FILE}); give a new or empty folder")
+            fresh = True
+        traj = out / TRAJECTORIES
+        if os.path.lexists(traj) and (os.path.islink(traj) or not traj.is_dir()):
+            what = "a symlink" if os.path.islink(traj) else "not a folder"
+            raise OutputPathError(f"cannot write results to {str(out)!r}: {TRAJECTORIES} is {what}; gustctl "
+                                  "writes and deletes trajectories only in a folder of its own")
+        traj.mkdir(exist_ok=True)
+        if fresh or not os.path.lexists(out / MARKER_FILE):
+            from .. import __version__
+
+            write_text_atomic(out / MARKER_FILE, json_text(
+                {"gustctl": __version__, "about": "a gustctl results folder: `gustctl run` rewrites the files it "
+                 "wrote here and deletes trajectories no current task needs"}))
     except OSError as exc:
         raise OutputPathError(f"cannot create results folder {str(out)!r}: {exc.strerror or exc}") from None
     return out
+
+
+#: Folders whose lock this process holds (real path -> depth): :func:`locked` is re-entrant.
+_HELD: dict[str, int] = {}
+
+
+def _open_lock(path: Path) -> int:
+    """Open (create) the lock file without following a symlink: a symlink there is replaced."""
+    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC
+    try:
+        return os.open(path, flags, 0o666)
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+    os.unlink(path)                                    # a symlink named .lock: ours to replace
+    return os.open(path, flags, 0o666)
 
 
 @contextmanager
@@ -118,11 +204,20 @@ def locked(folder: str | Path, *, stream: TextIO | None = None) -> Iterator[None
 
     A second run waits (saying so on ``stream``, default stderr) until the first has
     finished, then finds its results in the cache. The lock is an ``flock`` on
-    ``.lock``, released by the kernel if the holder dies.
+    ``.lock``, released by the kernel if the holder dies. Re-entrant within a process: the
+    command line holds it over the run and the report, and the run takes it again.
     """
+    key = os.path.realpath(folder)
+    if key in _HELD:
+        _HELD[key] += 1
+        try:
+            yield
+        finally:
+            _HELD[key] -= 1
+        return
     path = Path(folder) / LOCK_FILE
     try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        fd = _open_lock(path)
     except OSError as exc:
         raise OutputPathError(f"cannot write results to {str(folder)!r}: {exc.strerror or exc}") from None
     try:
@@ -132,7 +227,11 @@ def locked(folder: str | Path, *, stream: TextIO | None = None) -> Iterator[None
             print(f"gustctl: {folder} is being written by another run; waiting for it to finish",
                   file=stream or sys.stderr, flush=True)
             fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
+        _HELD[key] = 1
+        try:
+            yield
+        finally:
+            del _HELD[key]
     finally:
         os.close(fd)                                   # releases the lock
 
@@ -143,11 +242,14 @@ def trajectory_path(folder: str | Path, key: str) -> Path:
 
 
 def trajectory_text(trajectory: Trajectory, key: str, **extra: Any) -> str:
-    """The stored form of a task's trajectory: its JSON with ``task_key`` (and ``extra``) added.
+    """The stored form of a task's trajectory: its JSON with ``task_key`` (and ``extra``) added,
+    led by a checksum of the rest (checked by :func:`read_trajectory`).
 
     Made where the task ran, so that the process collecting results only writes bytes.
     """
-    return json_text({**trajectory.to_dict(), "task_key": key, **extra})
+    body = json_text({**trajectory.to_dict(), "task_key": key, **extra})
+    digest = hashlib.sha256(body.encode()).hexdigest()
+    return f'{_CHECKSUM_HEAD.decode()}{digest}", {body[1:]}'
 
 
 def write_trajectory(folder: str | Path, key: str, text: str) -> None:
@@ -155,23 +257,107 @@ def write_trajectory(folder: str | Path, key: str, text: str) -> None:
     write_text_atomic(trajectory_path(folder, key), text)
 
 
+def read_regular_file(path: str | Path, *, limit: int = _MAX_FILE_BYTES) -> bytes:
+    """The bytes of a regular file, opened without following a symlink and without blocking.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is nothing at ``path``.
+    ResultsFormatError
+        If it is a symlink, a FIFO, a device or a folder, larger than ``limit`` bytes, or unreadable.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        why = "a symlink" if exc.errno == errno.ELOOP else (exc.strerror or str(exc))
+        raise ResultsFormatError(f"{path}: cannot read: {why}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+            raise ResultsFormatError(f"{path}: cannot read: {kind}")
+        if st.st_size > limit:
+            raise ResultsFormatError(f"{path}: cannot read: {st.st_size} bytes, more than {limit}")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            return fh.read(limit + 1)
+    except OSError as exc:
+        raise ResultsFormatError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+
+
+def _checked_payload(path: Path, data: bytes) -> bytes:
+    """The JSON of a stored trajectory after checking its leading checksum."""
+    n = len(_CHECKSUM_HEAD)
+    digest, sep = data[n:n + 64], data[n + 64:n + 67]
+    if not data.startswith(_CHECKSUM_HEAD) or sep != b'", ':
+        raise ResultsFormatError(f"{path}: no checksum (not written by this gustctl, or damaged)")
+    if hashlib.sha256(b"{" + data[n + 67:]).hexdigest().encode() != digest:
+        raise ResultsFormatError(f"{path}: checksum mismatch (the file was changed or damaged)")
+    return data
+
+
+def _check_contents(traj: Trajectory) -> str | None:
+    """What is wrong with a parsed trajectory's arrays and scalars (``None``: nothing)."""
+    import numpy as np
+
+    from ..trajectory import ARRAY_FIELDS
+
+    t = np.asarray(traj.t)
+    if t.ndim != 1 or t.size < 2:
+        return f"t has shape {t.shape}, expected at least two nodes"
+    for name in ARRAY_FIELDS:
+        a = np.asarray(getattr(traj, name))
+        if a.shape != t.shape:
+            return f"{name} has shape {a.shape}, expected {t.shape} (one value per node)"
+        if not np.all(np.isfinite(a)):
+            return f"{name} has non-finite values"
+    if not np.all(np.diff(t) > 0):
+        return "t does not increase"
+    if not (np.isfinite(traj.cost) and np.isfinite(traj.cl_ref)):
+        return "cost or cl_ref is not finite"
+    te = np.asarray(traj.terminal_error)
+    if te.shape != (2,) or not np.all(np.isfinite(te)):
+        return "terminal_error is not two finite numbers"
+    if traj.sampled:
+        ts, us = np.asarray(traj.t_samples), np.asarray(traj.u_samples)
+        if ts.ndim != 1 or ts.shape != us.shape or not (np.all(np.isfinite(ts)) and np.all(np.isfinite(us))):
+            return "t_samples and u_samples are not finite arrays of one length"
+    front = traj.meta.get("frontier")
+    if front is not None:
+        try:
+            series = [np.asarray(front[k], dtype=float) for k in ("eps_theta", "cost", "theta_error")]
+            ok = (len({s.shape for s in series}) == 1 and series[0].ndim == 1
+                  and all(np.all(np.isfinite(s)) for s in series) and np.isfinite(float(front["free_theta_error"])))
+        except (KeyError, TypeError, ValueError):
+            ok = False
+        if not ok:
+            return "meta.frontier is not finite series of one length"
+    return None
+
+
 def read_trajectory(folder: str | Path, key: str) -> Trajectory:
     """Read and check the stored trajectory of task ``key``.
+
+    The file must be a regular file (a symlink, FIFO or device is not read), carry a checksum
+    that matches its content, name the task it was stored for, and hold finite arrays of one
+    length per node.
 
     Raises
     ------
     FileNotFoundError
         If nothing is stored for it.
     ResultsFormatError
-        If the file is unreadable, not JSON, not a trajectory, or stored for another task.
+        If the file is unreadable, not JSON, not a trajectory, changed since it was written, or
+        stored for another task.
     """
     path = trajectory_path(folder, key)
+    raw = read_regular_file(path)
     try:
-        data = json.loads(path.read_bytes())
-    except FileNotFoundError:
-        raise
-    except OSError as exc:
-        raise ResultsFormatError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        data = json.loads(_checked_payload(path, raw))
     except ValueError as exc:                     # also UnicodeDecodeError
         raise ResultsFormatError(f"{path}: not valid JSON: {exc}") from None
     if not isinstance(data, dict):
@@ -179,26 +365,34 @@ def read_trajectory(folder: str | Path, key: str) -> Trajectory:
     if data.get("task_key") != key:
         raise ResultsFormatError(f"{path}: stored for task {data.get('task_key')!r}, not {key!r}")
     try:
-        return Trajectory.from_dict(data)
+        traj = Trajectory.from_dict(data)
     except (ValueError, TypeError, KeyError) as exc:
         raise ResultsFormatError(f"{path}: not a trajectory: {exc}") from None
+    problem = _check_contents(traj)
+    if problem:
+        raise ResultsFormatError(f"{path}: not a valid trajectory: {problem}")
+    return traj
 
 
 def remove_stale(folder: str | Path, keep: set[str]) -> int:
-    """Delete stored trajectories of tasks not in ``keep``, and leftover temporary files.
+    """Delete what gustctl wrote and no longer needs: stored trajectories (``KEY.json``) of tasks
+    not in ``keep``, and leftover temporary files of its own writes. Nothing else is touched.
 
     Call it holding :func:`locked`. Returns how many files were removed.
     """
     removed = 0
-    for path in (Path(folder) / TRAJECTORIES).iterdir():
-        name = path.name
-        stale_tmp = name.startswith(".") and name.endswith(".tmp")
-        if stale_tmp or (name.endswith(_SUFFIX) and name[: -len(_SUFFIX)] not in keep):
-            try:
-                path.unlink()
-                removed += 1
-            except FileNotFoundError:
-                pass
+    out = Path(folder)
+    candidates = [(out / TRAJECTORIES, e) for e in os.scandir(out / TRAJECTORIES)
+                  if _KEY_TMP.match(e.name) or (_KEY_FILE.match(e.name) and e.name[: -len(_SUFFIX)] not in keep)]
+    candidates += [(out, e) for e in os.scandir(out) if _ROOT_TMP.match(e.name)]
+    for where, entry in candidates:
+        if entry.is_dir(follow_symlinks=False):
+            continue
+        try:
+            os.unlink(where / entry.name)            # a symlink: the link goes, not its target
+            removed += 1
+        except FileNotFoundError:
+            pass
     return removed
 
 
@@ -222,10 +416,23 @@ def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, A
     w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for row in rows:
-        w.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
+        w.writerow({k: csv_safe("" if row.get(k) is None else row.get(k)) for k in columns})
     for f in failures:
-        w.writerow({**{k: f.get(k, "") for k in columns}, "status": f"failed ({f['failed']}): {f['error']}"})
+        w.writerow({**{k: csv_safe(f.get(k, "")) for k in columns},
+                    "status": csv_safe(f"failed ({f['failed']}): {f['error']}")})
     write_text_atomic(out / RESULTS_CSV, buf.getvalue())
+
+
+#: First characters that make a spreadsheet read a text cell as a formula.
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_safe(value: Any) -> Any:
+    """A text cell that a spreadsheet would run as a formula (``=``, ``+``, ``-``, ``@``, tab or
+    carriage return first) with a leading ``'``, so it stays text; numbers are unchanged."""
+    if isinstance(value, str) and value.startswith(_FORMULA_START):
+        return "'" + value
+    return value
 
 
 def _wrong_format(file: Path, found: Any) -> None:
@@ -251,10 +458,12 @@ def read_results(folder: str | Path) -> dict[str, Any]:
         raise ResultsFormatError(f"{path}: not a results folder (no such folder)")
     file = path / RESULTS_JSON
     try:
-        data = json.loads(file.read_bytes())
+        data = json.loads(read_regular_file(file))
     except FileNotFoundError:
         raise ResultsFormatError(f"{path}: not a results folder (no {RESULTS_JSON}; run `gustctl run` first)") \
             from None
+    except ResultsFormatError:
+        raise
     except OSError as exc:
         raise ResultsFormatError(f"{file}: cannot read: {exc.strerror or exc}") from None
     except ValueError as exc:
