@@ -34,14 +34,24 @@ import numpy as np
 from .validation import check_range
 
 __all__ = [
-    "MAX_GUST_RATIO", "GustProfile", "SineSquaredGust", "TopHatGust", "TurbulentGust", "TabulatedGust",
+    "MAX_GUST_RATIO", "check_gust_ratio", "GustProfile", "SineSquaredGust", "TopHatGust", "TurbulentGust", "TabulatedGust",
     "NoGust", "GUSTS", "TURBULENCE", "make_gust", "parse_gust_spec", "gust_options", "gust_spec",
 ]
 
 
-#: Largest gust ratio ``|GR| = |V_max| / U`` accepted: a million times the flight speed is beyond
-#: any gust, and beyond it the lift (``~ GR``) and the cost (``~ GR^2``) keep no digits of the flow.
+#: Times per block of the chord quadrature (memory: about 200 doubles per time per array).
+_CHUNK = 4096
+
+#: Largest gust ratio ``|GR| = |V_max| / U`` a user may give: a million times the flight speed is
+#: beyond any gust, and beyond it the lift (``~ GR``) and the cost (``~ GR^2``) keep no digits of the flow.
 MAX_GUST_RATIO = 1e6
+
+
+def check_gust_ratio(name: str, value: Any) -> float:
+    """A gust ratio given by a user (the command line, a study file): finite, ``|GR| <=``
+    :data:`MAX_GUST_RATIO`. (:class:`GustProfile` itself takes any finite ratio, so that a run
+    blown up on purpose can be asked for.)"""
+    return check_range(name, value, ge=-MAX_GUST_RATIO, le=MAX_GUST_RATIO)
 
 
 class GustProfile(ABC):
@@ -50,8 +60,8 @@ class GustProfile(ABC):
     Parameters
     ----------
     gust_ratio : float
-        ``GR = V_max / U`` [-], ``|GR| <=`` :data:`MAX_GUST_RATIO`. Negative values give a downward
-        gust, zero no gust.
+        ``GR = V_max / U`` [-]. Negative values give a downward gust, zero no gust (a user's value
+        is checked by :func:`check_gust_ratio`).
     width : float
         Gust width ``W`` [m], > 0.
 
@@ -73,7 +83,7 @@ class GustProfile(ABC):
     oscillations: float = 1.0
 
     def __init__(self, gust_ratio: float, width: float) -> None:
-        self.gust_ratio = check_range("gust_ratio", gust_ratio, ge=-MAX_GUST_RATIO, le=MAX_GUST_RATIO)
+        self.gust_ratio = check_range("gust_ratio", gust_ratio)
         self.width = check_range("gust_width", width, gt=0, unit="m")
 
     # ---- to implement -----------------------------------------------------
@@ -155,10 +165,20 @@ class GustProfile(ABC):
         t = np.asarray(t, dtype=float)
         shape = t.shape
         t = t.ravel()
-        b = 0.5 * chord
+        G, G_dot = np.zeros(t.size), np.zeros(t.size)
         if self.gust_ratio == 0.0:
-            z = np.zeros(shape)
-            return z, z.copy()
+            return G.reshape(shape), G_dot.reshape(shape)
+        # The gust is on the chord only between the front reaching the leading edge and the tail
+        # leaving the trailing edge; elsewhere both averages are exactly zero.
+        on = np.flatnonzero((speed * t > 0.0) & (speed * t - self.width < chord))
+        for i in range(0, on.size, _CHUNK):     # in blocks: the quadrature holds (times, pieces, nodes) arrays
+            idx = on[i:i + _CHUNK]
+            G[idx], G_dot[idx] = self._chord_averages(t[idx], chord, speed)
+        return G.reshape(shape), G_dot.reshape(shape)
+
+    def _chord_averages(self, t: np.ndarray, chord: float, speed: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`chord_averages` of a 1-D array of times (one block)."""
+        b = 0.5 * chord
         s_breaks = np.array([0.0, *self.interior_breakpoints, 1.0])
         # Chord stations where s crosses a breakpoint: x = U t - s_i W, inside (0, c).
         x_breaks = speed * t[:, None] - s_breaks[None, :] * self.width
@@ -184,7 +204,7 @@ class GustProfile(ABC):
         G = -vmax * np.sum(np.where(inside, self.shape(sc), 0.0) * weight, axis=(1, 2))
         G_dot = -vmax * (speed / self.width) * np.sum(
             np.where(inside, self.shape_slope(sc), 0.0) * weight, axis=(1, 2))
-        return G.reshape(shape), G_dot.reshape(shape)
+        return G, G_dot
 
 
 class NoGust(GustProfile):

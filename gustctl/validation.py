@@ -6,12 +6,13 @@ with one line naming the field, the bad value and what is allowed, e.g.
 ``"tau1 must be > 0 s, got -1.0"``. Booleans are never numbers here: ``gain=True`` is refused,
 not read as 1.
 
-Every number is also refused when its magnitude is beyond what the problem can hold: at most
-:data:`MAX_MAGNITUDE` in absolute value, and a quantity that must be positive (a ``gt=0`` range:
-a time constant, a width, a rate, a bound, a tolerance) at least :data:`MIN_MAGNITUDE`. No
-physical quantity of the problem needs more, and beyond it the model's products, squares and
-reciprocals overflow (``tau1 = 1e-308`` makes ``1/tau1`` infinite), which would surface later as
-an overflow in some unrelated place instead of as the bad value.
+A number a user gives (on the command line, in a study file) is also refused when its magnitude
+is beyond what the problem can hold (:func:`check_input_number`): at most :data:`MAX_MAGNITUDE` in
+absolute value and, unless zero, at least :data:`MIN_MAGNITUDE`. No physical quantity of the
+problem needs more, and beyond it the model's products, squares and reciprocals overflow
+(``tau1 = 1e-308`` makes ``1/tau1`` infinite), which would surface later as an overflow in some
+unrelated place instead of as the bad value. The library's own checks stay wider, so that its
+failure modes (a diverging run, an unreachable tolerance) can still be asked for on purpose.
 """
 
 from __future__ import annotations
@@ -20,14 +21,14 @@ import math
 from typing import Any, Iterable
 
 __all__ = ["check_finite", "check_range", "check_integer", "check_choice", "check_bool", "check_sample_count",
-           "MAX_MAGNITUDE", "MIN_MAGNITUDE", "MAX_INT"]
+           "check_input_number", "MAX_MAGNITUDE", "MIN_MAGNITUDE", "MAX_INT"]
 
 #: Integers above this are refused by :func:`check_integer` unless a tighter ``le`` is given:
 #: beyond it a count cannot be anything but a typo (and would exhaust memory or loop for ever).
 MAX_INT = 2 ** 53
-#: Largest magnitude of a number gustctl accepts (module notes).
+#: Largest magnitude of a number a user may give (module notes).
 MAX_MAGNITUDE = 1e30
-#: Smallest value of a quantity that must be positive (module notes).
+#: Smallest magnitude of a nonzero number a user may give (module notes).
 MIN_MAGNITUDE = 1e-30
 
 
@@ -58,8 +59,16 @@ def check_finite(name: str, value: Any, *, error: type[Exception] = ValueError) 
         raise error(f"{name} must be a finite number, got {value!r}") from None
     if not math.isfinite(x):
         raise error(f"{name} must be a finite number, got {value!r}")
-    if abs(x) > MAX_MAGNITUDE:
-        raise error(f"{name} must be a finite number of magnitude at most {MAX_MAGNITUDE:g}, got {value!r}")
+    return x
+
+
+def check_input_number(name: str, value: Any, *, error: type[Exception] = ValueError) -> float:
+    """A number given by a user: finite, of magnitude at most :data:`MAX_MAGNITUDE` and, unless
+    zero, at least :data:`MIN_MAGNITUDE` (module notes). Returns it as a float."""
+    x = check_finite(name, value, error=error)
+    if abs(x) > MAX_MAGNITUDE or (x != 0.0 and abs(x) < MIN_MAGNITUDE):
+        raise error(f"{name} must be 0 or of magnitude between {MIN_MAGNITUDE:g} and {MAX_MAGNITUDE:g} (beyond, "
+                    f"the model overflows), got {value!r}")
     return x
 
 
@@ -76,10 +85,6 @@ def check_range(name: str, value: Any, *, gt: float | None = None, ge: float | N
           and (le is None or x <= le))
     if not ok:
         raise error(f"{name} must be {_bounds_text(gt, ge, lt, le, unit)}, got {value!r}")
-    if gt is not None and gt >= 0 and x < MIN_MAGNITUDE:
-        u = f" {unit}" if unit else ""
-        raise error(f"{name} must be >= {MIN_MAGNITUDE:g}{u} (a smaller positive value is numerically zero), "
-                    f"got {value!r}")
     return x
 
 

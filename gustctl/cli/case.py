@@ -10,8 +10,9 @@ from ..gusts import GUSTS, gust_options, parse_gust_spec
 from ..params import PRESETS
 from ..plant import Plant, case_plant
 from ..simulation import DEFAULT_STEPS, MAX_STEPS
+from ..validation import check_input_number
 from . import UsageError
-from .types import integer, number
+from .types import gust_ratio, integer, number
 
 __all__ = ["add_case_options", "plant_from_args", "print_summary"]
 
@@ -21,7 +22,7 @@ def add_case_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("case")
     g.add_argument("--preset", default="xu2022", choices=sorted(PRESETS),
                    help="parameter preset (default: %(default)s)")
-    g.add_argument("--gust-ratio", type=number(), default=1.25, metavar="GR",
+    g.add_argument("--gust-ratio", type=gust_ratio, default=1.25, metavar="GR",
                    help="gust ratio V_max/U; negative for a downward gust, 0 for none (default: %(default)s)")
     g.add_argument("--gust-width", type=number(), default=3.0, metavar="W",
                    help="gust width in chords, > 0 (default: %(default)s)")
@@ -43,7 +44,10 @@ def plant_from_args(args: argparse.Namespace) -> Plant:
     if not args.gust_width > 0:
         raise UsageError(f"--gust-width must be > 0 chords, got {args.gust_width:g}")
     try:
-        profile, _ = parse_gust_spec(args.gust)
+        profile, options = parse_gust_spec(args.gust)
+        for key, value in options.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                check_input_number(key, value)
     except ValueError as exc:
         raise UsageError(f"--gust: {exc}") from None
     try:

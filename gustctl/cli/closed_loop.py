@@ -9,13 +9,13 @@ from typing import Any
 
 from ..closedloop import simulate_closed_loop
 from ..controllers import make_controller
-from ..controllers.registry import BUILTINS, controller_identity
+from ..controllers.registry import BUILTINS, controller_identity, parse_controller_spec
 from ..errors import NumericalError
 from ..params import TRUTH_PARAMETERS
 from ..plant import Plant
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, MAX_DELAY_SAMPLES, Actuator, Sensors
 from ..simulation import TimeGrid, simulate
-from ..validation import check_range
+from ..validation import check_input_number, check_range
 from . import PluginFailure, UsageError
 from .types import integer, number
 
@@ -53,7 +53,7 @@ def parse_truth(text: str) -> dict[str, float]:
         if key in out:
             raise UsageError(f"--truth: {key} given twice")
         try:
-            out[key] = check_range(key, value)
+            out[key] = check_input_number(key, check_range(key, value))
         except ValueError as exc:
             raise UsageError(f"--truth: {exc}") from None
     return out
@@ -133,6 +133,10 @@ def simulate_with_controller(plant, grid, args: argparse.Namespace, meta: dict[s
     naming the plugin (status 3), never an internal error of gustctl.
     """
     try:
+        _, settings = parse_controller_spec(args.controller)
+        for key, value in settings.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                check_input_number(key, value)
         controller = make_controller(args.controller)
     except ValueError as exc:
         raise UsageError(f"--controller: {exc}") from None

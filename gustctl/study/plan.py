@@ -44,6 +44,7 @@ from functools import cached_property
 from typing import Any
 
 from .. import __version__
+from .identity import task_code
 from .spec import Study, StudyCase
 
 __all__ = ["Task", "ScoreRow", "plan_tasks", "bound_task", "CACHE_SCHEMA", "TASK_KINDS", "FRONTIER_POINTS"]
@@ -75,9 +76,12 @@ class Task:
         """Content hash of the task (16 hex digits): the name of its stored trajectory.
 
         Payload entries whose name starts with ``_`` are hints (a solver's starting point):
-        they change how fast a result is found, not what it is, and stay out of the key.
+        they change how fast a result is found, not what it is, and stay out of the key. The
+        identity of the code that computes the task (:func:`.identity.task_code`: gustctl's
+        source, a plugin's code) is in it, so an edited law is recomputed.
         """
         blob = json.dumps({"schema": CACHE_SCHEMA, "version": __version__, "kind": self.kind,
+                           "code": task_code(self.kind, self.payload),
                            **{k: v for k, v in self.payload.items() if not k.startswith("_")}},
                           sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -94,7 +94,7 @@ from typing import Any
 
 from ..params import TASK_PARAMETERS, TRUTH_PARAMETERS, MGKParams
 from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE
-from ..validation import check_integer, check_range
+from ..validation import MAX_INT, check_input_number, check_integer, check_range
 
 __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
            "VERSUS_AXES", "MAX_TASKS", "hardware_label", "TRUTH_PARAMETERS", "TRUTH_PREFIX", "truth_text",
@@ -589,6 +589,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
 
     ck = _Checker(source)
     ck.table("", raw)
+    _check_numbers(ck, "", raw)
     ck.unknown("", raw, _TOP_KEYS)
     if "name" not in raw:
         raise StudyError(f"{source}: name: missing; expected a non-empty string naming the study")
@@ -671,7 +672,8 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 try:
                     make_controller(cls, **{**{f: w[0] for f, w in swept.items()}, **fixed, k: x})
                 except ValueError as exc:
-                    raise StudyError(f"{source}: {key}.{k}[{j}]: invalid setting for {cname!r}: {exc}") from None
+                    raise StudyError(f"{source}: {key}.{k}[{j}]: invalid setting for {cname!r}: "
+                                     f"{_without_prefix(exc, cname)}") from None
         combos = itertools.product(*swept.values()) if swept else [()]
         for combo in combos:
             sweep = dict(zip(swept, combo))
@@ -685,7 +687,8 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 try:
                     make_controller(cls, **spec.settings)
                 except (TypeError, ValueError) as exc:
-                    raise StudyError(f"{source}: {key}: invalid settings for {cname!r}: {exc}") from None
+                    raise StudyError(f"{source}: {key}: invalid settings for {cname!r}: "
+                                     f"{_without_prefix(exc, cname)}") from None
             controllers.append(spec)
     labels = [c.label for c in controllers]
     counts = collections.Counter(labels)
@@ -835,6 +838,25 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
 _OWNER_ERRORS = (ValueError, TypeError, OverflowError, ZeroDivisionError, FloatingPointError)
 
 
+def _check_numbers(ck: _Checker, key: str, value: Any) -> None:
+    """Every number of the study, wherever it is, of a magnitude the model can hold
+    (:func:`gustctl.validation.check_input_number`), before any of them is used."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _check_numbers(ck, f"{key}.{k}" if key else str(k), v)
+    elif isinstance(value, list):
+        for j, v in enumerate(value):
+            _check_numbers(ck, f"{key}[{j}]", v)
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not (isinstance(value, int) and abs(value) <= MAX_INT):
+            ck.owner(key, check_input_number, re.sub(r"\[\d+\]$", "", key).rsplit(".", 1)[-1], value)
+
+
+def _without_prefix(exc: Exception, name: str) -> str:
+    """A controller's error without the ``controller 'name': `` that the registry puts first."""
+    return str(exc).removeprefix(f"controller {name!r}: ")
+
+
 def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[str]) -> None:
     """Check every value of every case group with the object the run gives it to: the gust and the
     plant (:func:`gustctl.plant.case_plant`), the time grid and RK4's stability limit on it for the
@@ -843,6 +865,7 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
     is a StudyError naming the file and the key."""
     import warnings
 
+    from ..gusts import check_gust_ratio
     from ..plant import case_plant
     from ..sensors import Actuator, Sensors
     from ..simulation import MAX_STEPS, check_stable_step, time_grid
@@ -861,6 +884,8 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
     for i, (glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels,
             truths) in enumerate(grids):
         key = f"cases[{i}]"
+        for j, gr in enumerate(grs):
+            owner(f"{key}.gust_ratios[{j}]", check_gust_ratio, "gust_ratio", gr)
         first = (grs[0], widths[0], axes[0], realised_gust(gusts[0], seeds[0]))
         for name, values, at in (("gust_ratios", grs, 0), ("gust_widths", widths, 1), ("pitch_axes", axes, 2),
                                  ("gusts", [realised_gust(g, seeds[0]) for g in gusts], 3)):

@@ -253,8 +253,22 @@ def trajectory_text(trajectory: Trajectory, key: str, **extra: Any) -> str:
 
 
 def write_trajectory(folder: str | Path, key: str, text: str) -> None:
-    """Store a task's trajectory text (from :func:`trajectory_text`) atomically."""
-    write_text_atomic(trajectory_path(folder, key), text)
+    """Store a task's trajectory text (from :func:`trajectory_text`) atomically.
+
+    Whatever else holds the entry's name (a FIFO, an empty folder: never a trajectory, and read as
+    damaged) is removed first; a symlink is replaced, not written through.
+    """
+    path = trajectory_path(folder, key)
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    if mode is not None and not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+        try:
+            os.rmdir(path) if stat.S_ISDIR(mode) else os.unlink(path)
+        except OSError as exc:
+            raise OutputPathError(f"cannot store {path}: {exc.strerror or exc} (it is not a file)") from None
+    write_text_atomic(path, text)
 
 
 def read_regular_file(path: str | Path, *, limit: int = _MAX_FILE_BYTES) -> bytes:
