@@ -528,7 +528,7 @@ def _edited_plugin(ctx: Ctx) -> str | None:
         return f"first run exit {first.returncode}: {first.stderr}"
     cost1 = {r["controller"]: r["cost"] for r in json.loads((ctx.work / "out" / "results.json").read_text())["rows"]}
     site = Path(ctx.env["PYTHONPATH"].split(os.pathsep)[-1])
-    (site / "gustctl_hostile_plugins.py").write_text(PLUGINS.format(gain=50.0))
+    (site / "gustctl_hostile_plugins.py").write_text(PLUGINS.format(gain=2.0))
     second = ctx.gustctl(*RUN)
     if second.returncode != 0:
         return f"second run exit {second.returncode}: {second.stderr}"

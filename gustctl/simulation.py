@@ -614,7 +614,11 @@ def _rk4_sampled_float(plant, grid, x0, starts, command, keep, store_stages, che
     n = grid.n_steps
     args = (grid.dt, grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid, plant.cl_ref)
     X, CL, AL = np.empty((n + 1, 3)), np.empty(n + 1), np.empty(n + 1)
-    S, SU = np.empty((n, 4, 3)), np.empty((n, 4))
+    if store_stages:
+        S, SU = np.empty((n, 4, 3)), np.empty((n, 4))
+    else:       # nobody asks for the stages: every step writes them into one scratch row (stride 0)
+        S = np.lib.stride_tricks.as_strided(np.empty((4, 3)), shape=(n, 4, 3), strides=(0, 24, 8))
+        SU = np.lib.stride_tricks.as_strided(np.empty(4), shape=(n, 4), strides=(0, 8))
     th, thd, q = (float(v) for v in x0)
     if callable(command):
         ua = np.empty(n)

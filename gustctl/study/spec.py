@@ -724,7 +724,10 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         gusts = ck.string_list(f"{key}.gusts", grp.get("gusts", ["sine-squared"]))
         for j, gname in enumerate(gusts):
             try:
-                profile, _ = parse_gust_spec(gname)
+                profile, options = parse_gust_spec(gname)
+                for name_, value in options.items():   # a number in the spec is a number of the study
+                    if isinstance(value, (int, float)) and not isinstance(value, bool):
+                        check_input_number(name_, value)
                 make_gust(gname, 1.0, 1.0)            # option values checked by the profile itself
             except ValueError as exc:
                 ck.fail(f"{key}.gusts[{j}]", f"a gust profile with options ({exc})", gname)
