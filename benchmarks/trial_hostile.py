@@ -287,7 +287,7 @@ def _file_links(names: list[str], command: str = "run") -> Callable[[Ctx], None]
         out = ctx.work / "out"
         out.mkdir(exist_ok=True)
         if command == "run":
-            (out / ".gustctl-results").touch()
+            (out / "gustctl-results").touch()
         for n in names:
             target = ctx.outside / f"target-{n.strip('.')}"
             target.write_text(f"precious {n}")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 from pathlib import Path
 
@@ -18,7 +17,7 @@ def add_parser(sub) -> None:
                        "RESULTS_DIR) from its results.json and stored trajectories: a summary (the best "
                        "controller per case and hardware on J / J_bound, and its margin), the frontier, the "
                        "settings of every run, the score tables and the figures. Nothing is recomputed; "
-                       "several reports of one directory may run at once (one after the other: a report waits for a run, or another report, writing the folder). Only a folder written by gustctl run is written into; a symlink in it is replaced, never written through. Exit status: 0 written; 2 bad input "
+                       "several reports of one directory may run at once (a report waits for a run writing the folder). Only a folder whose results.json gustctl run wrote is written into; a symlink in it is replaced, never written through. Exit status: 0 written; 2 bad input "
                        "(no such directory, no results.json, an unreadable or corrupt results.json, an output "
                        "file that cannot be written), with one line on stderr; 130 interrupted.")
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="a directory written by `gustctl run`")
@@ -35,13 +34,13 @@ def run(args: argparse.Namespace) -> int:
 
     timings: dict[str, float] = {}
     folder = Path(os.path.abspath(args.results_dir))
-    if folder.is_dir() and not store.is_results_folder(folder):
-        raise UsageError(f"{args.results_dir}: not a gustctl results folder (no {store.MARKER_FILE} and no "
-                         f"{store.RESULTS_JSON} written by gustctl run); nothing written")
     try:
-        # Under the folder's lock: a run writing the folder finishes first (a second report waits too).
-        with store.locked(folder) if folder.is_dir() else contextlib.nullcontext():
+        store.read_results(folder)                  # a folder gustctl run wrote, or nothing is written
+        # Under the folder's lock, shared: a run writing the folder finishes first; reports run together.
+        with store.locked(folder, shared=True):
             html_path, pdf_path = write_report(folder, parallel=False if args.serial else None, timings=timings)
+    except store.ResultsFormatError as exc:
+        raise UsageError(str(exc)) from None
     except (ReportError, OutputPathError) as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:                      # e.g. the disk filled up while writing

@@ -50,7 +50,7 @@ def add_parser(sub) -> None:
     p.add_argument("study", nargs="?", metavar="STUDY", help="a study file, or a shipped study's name")
     p.add_argument("--list", action="store_true", help="list the shipped studies and exit")
     p.add_argument("--out", metavar="DIR", help="results folder (default: reports/<study name>): a new or empty "
-                   "folder, or one gustctl wrote (it holds the marker .gustctl-results)")
+                   "folder, or one gustctl wrote (it holds the marker file gustctl-results)")
     p.add_argument("--jobs", type=integer(ge=1), default=None, metavar="N",
                    help=f"worker processes (default: the machine's cores, {os.cpu_count()})")
     p.add_argument("--executor", choices=tuple(EXECUTORS), default="local",

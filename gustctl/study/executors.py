@@ -310,7 +310,7 @@ def _connect(address: str):
 
     thread = threading.Thread(target=attempt, daemon=True, name="gustctl-dask-connect")
     thread.start()
-    thread.join(CONNECT_TIMEOUT_S + 2.0)
+    thread.join(CONNECT_TIMEOUT_S + 0.25)
     if "client" in box:
         return box["client"]
     exc = box.get("error")

@@ -2,7 +2,7 @@
 
 One study run writes one folder::
 
-    .gustctl-results        the marker: this folder is gustctl's to rewrite (see below)
+    gustctl-results         the marker: this folder is gustctl's to rewrite (see below)
     study.toml              the study as given
     trajectories/KEY.json   one trajectory per task, with its ``task_key`` and a checksum (the cache)
     results.json            study, run provenance, metrics, score rows, failures
@@ -91,13 +91,13 @@ FORMAT_VERSION = 5
 STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
     "study.toml", "results.json", "results.csv", "trajectories", ".lock")
 #: The file that makes a folder a gustctl results folder (see the module notes).
-MARKER_FILE = ".gustctl-results"
+MARKER_FILE = "gustctl-results"
 _SUFFIX = ".json"
 #: What gustctl writes in ``trajectories/`` (a task key is 16 hex digits), and the temporary
 #: files of its atomic writes (:func:`gustctl.fileio.atomic_path`): the only names it deletes.
 _KEY_FILE = re.compile(r"^[0-9a-f]{16}\.json$")
 _KEY_TMP = re.compile(r"^\.[0-9a-f]{16}\.json\..+\.tmp$")
-_ROOT_TMP = re.compile(r"^\.(?:study\.toml|results\.json|results\.csv|\.gustctl-results)\..+\.tmp$")
+_ROOT_TMP = re.compile(r"^\.(?:study\.toml|results\.json|results\.csv|gustctl-results)\..+\.tmp$")
 #: A stored trajectory starts with its checksum: ``{"checksum": "<sha256 of the rest>", ...``.
 _CHECKSUM_HEAD = b'{"checksum": "'
 #: Largest stored file read back [bytes]: a trajectory of MAX_STEPS nodes is about 200 MB.
@@ -199,13 +199,15 @@ def _open_lock(path: Path) -> int:
 
 
 @contextmanager
-def locked(folder: str | Path, *, stream: TextIO | None = None) -> Iterator[None]:
+def locked(folder: str | Path, *, stream: TextIO | None = None, shared: bool = False) -> Iterator[None]:
     """Hold the folder's lock: one run writes a results folder at a time.
 
     A second run waits (saying so on ``stream``, default stderr) until the first has
     finished, then finds its results in the cache. The lock is an ``flock`` on
     ``.lock``, released by the kernel if the holder dies. Re-entrant within a process: the
     command line holds it over the run and the report, and the run takes it again.
+    ``shared``: a reader's lock (``gustctl report``), held by any number of readers at once
+    and never together with a run's.
     """
     key = os.path.realpath(folder)
     if key in _HELD:
@@ -220,13 +222,14 @@ def locked(folder: str | Path, *, stream: TextIO | None = None) -> Iterator[None
         fd = _open_lock(path)
     except OSError as exc:
         raise OutputPathError(f"cannot write results to {str(folder)!r}: {exc.strerror or exc}") from None
+    mode = fcntl.LOCK_SH if shared else fcntl.LOCK_EX
     try:
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, mode | fcntl.LOCK_NB)
         except BlockingIOError:
             print(f"gustctl: {folder} is being written by another run; waiting for it to finish",
                   file=stream or sys.stderr, flush=True)
-            fcntl.flock(fd, fcntl.LOCK_EX)
+            fcntl.flock(fd, mode)
         _HELD[key] = 1
         try:
             yield
