@@ -167,6 +167,21 @@ class NanLaw(_Zero):
         return np.full(len(y), np.nan)
 
 
+class Segfault(_Zero):
+    name = "segfault"
+
+    def _command(self, t, y):
+        import signal
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+
+class InfLaw(_Zero):
+    name = "inflaw"
+
+    def _command(self, t, y):
+        return np.full(len(y), np.inf)
+
+
 class Editable(_Zero):
     name = "editable"
 
@@ -176,7 +191,7 @@ class Editable(_Zero):
 
 ENTRY_POINTS = {"sleepy": "Sleepy", "exit9": "Exit9", "kbint": "KbInt", "sysexit7": "SysExit7",
                 "setupraise": "SetupRaise", "wrongshape": "WrongShape", "chdir": "Chdir", "nanlaw": "NanLaw",
-                "editable": "Editable"}
+                "editable": "Editable", "segfault": "Segfault", "inflaw": "InfLaw"}
 
 
 def make_site(where: Path, *, gain: float = 0.0, broken: bool = False) -> Path:
@@ -431,7 +446,7 @@ trial("a plugin that sleeps for ever times out (--task-timeout)", 2,
       ["run", "s.toml", "--out", "out", "--no-report", "--jobs", "2", "--task-timeout", "3"], (1,),
       _plugin_study("sleepy"), _plugin_failed("sleepy", "time"), plugins=True, timeout=60)
 for _name, _words in (("exit9", "9"), ("kbint", "KeyboardInterrupt"), ("sysexit7", "7"), ("setupraise", "plugin bug"),
-                      ("wrongshape", "shape"), ("nanlaw", "")):
+                      ("wrongshape", "shape"), ("nanlaw", ""), ("segfault", "signal 11"), ("inflaw", "")):
     for _jobs in ("1", "2"):
         trial(f"plugin {_name} fails alone (--jobs {_jobs})", 2,
               ["run", "s.toml", "--out", "out", "--no-report", "--jobs", _jobs], (1,),
@@ -776,6 +791,10 @@ trial("gust ratio 0 scores as undefined", 8, RUN, (0, 1), lambda c: base(c, stud
       _gr0)
 trial("optimize --u-max 1e-12 converges (u = 0 is optimal)", 8,
       ["optimize", "--u-max", "1e-12", "--terminal", "free", "--steps", "200"], (0,), None)
+trial("optimize --u-max 1e-12 with the fixed terminal state converges (u = 0 is optimal)", 8,
+      ["optimize", "--u-max", "1e-12", "--steps", "200"], (0,), None)
+trial("a study with u_max = [1e-12] scores its matched bound", 8, RUN, (0,),
+      lambda c: base(c, study_with("cases.0.u_max", [1e-12])))
 
 # -- 9. output safety ---------------------------------------------------------------------------
 
@@ -794,6 +813,31 @@ for _label in ("=HYPERLINK(\"http://x\")", "+1+1", "-2+3", "@SUM(A1)"):
           lambda c, lab=_label: base(c, study_with("controllers.0.label", lab)), _no_formula)
 trial("a case label =cmd stays text in results.csv", 9, RUN, (0,),
       lambda c: base(c, study_with("cases.0.label", "=cmd|' /C calc'!A0")), _no_formula)
+
+# -- more hostile paths and options ----------------------------------------------------------
+for _value in ("0", "-1", "inf", "nan", "1e9", "x"):
+    trial(f"--task-timeout {_value} is refused", 2, [*RUN, f"--task-timeout={_value}"], (2,), base)
+trial("--recompute of a swept label recomputes it", 4, [*RUN, "--recompute", "P gain=20"], (0,),
+      lambda c: (base(c, study_with("controllers.0.gain", [10.0, 20.0])),
+                 c.gustctl(*RUN)), _counted("2 tasks computed"))
+trial("report of a folder that is not a results folder writes nothing", 1, ["report", "mine"], (2,),
+      lambda c: ((c.work / "mine").mkdir(), (c.work / "mine" / "notes.txt").write_text("x")), allowed=())
+trial("report of a folder whose results.json is a FIFO is refused without waiting", 6, ["report", "out"], (2,),
+      lambda c: (first_run(c), (c.work / "out" / "results.json").unlink(), os.mkfifo(c.work / "out" / "results.json")),
+      timeout=20)
+trial("a study path that is a symlink to /dev/zero is refused", 6, ["run", "z.toml", "--no-report"], (2,),
+      lambda c: (c.work / "z.toml").symlink_to("/dev/zero"), timeout=15, allowed=("z.toml",))
+for _what, _make in (("a FIFO", lambda p: os.mkfifo(p)), ("a folder", lambda p: p.mkdir())):
+    trial(f"simulate --json at {_what} is refused, left alone", 1, ["simulate", "--steps", "100", "--json", "t.json"],
+          (2,), lambda c, m=_make: m(c.work / "t.json"), timeout=20, allowed=("t.json",))
+trial("simulate --json through a symlink writes its target (documented)", 1,
+      ["simulate", "--steps", "100", "--json", "link.json"], (0,),
+      lambda c: (c.work / "link.json").symlink_to(c.work / "real.json"),
+      lambda c: None if (c.work / "real.json").is_file() and (c.work / "link.json").is_symlink() else "not written through",
+      allowed=("link.json", "real.json"))
+if os.geteuid() != 0:                   # root writes into a read-only folder
+    trial("run --out under a read-only folder is refused", 1, ["run", "s.toml", "--out", "ro/out", "--no-report"],
+          (2,), lambda c: (base(c), (c.work / "ro").mkdir(), os.chmod(c.work / "ro", 0o555)), allowed=("ro",))
 
 # -- 10. the small ones -------------------------------------------------------------------------
 trial("--gust-ratio -inf is refused as a value (not an option)", 10, ["simulate", "--gust-ratio", "-inf"], (2,),

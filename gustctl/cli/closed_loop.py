@@ -9,7 +9,7 @@ from typing import Any
 
 from ..closedloop import simulate_closed_loop
 from ..controllers import make_controller
-from ..controllers.registry import BUILTINS, controller_identity, parse_controller_spec
+from ..controllers.registry import BUILTINS, describe_plugin, parse_controller_spec
 from ..errors import NumericalError
 from ..params import TRUTH_PARAMETERS
 from ..plant import Plant
@@ -190,13 +190,10 @@ def _raised_in(exc: BaseException, cls: type) -> bool:
 
 def _plugin_failure(controller, exc: BaseException) -> PluginFailure:
     """The one-line failure of a plugin: its name, distribution and what it did."""
-    ident = controller_identity(type(controller))
-    dist, version = ident.get("distribution"), ident.get("version")
-    where = f" ({dist}{' ' + version if version else ''})" if dist else ""
     if isinstance(exc, SystemExit):
         what = f"it called sys.exit({exc.code!r})"
     elif isinstance(exc, KeyboardInterrupt):
         what = "it raised KeyboardInterrupt"
     else:
         what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-    return PluginFailure(f"controller plugin {controller.name!r}{where} failed: {' '.join(what.split())}")
+    return PluginFailure(f"{describe_plugin(type(controller))} failed: {' '.join(what.split())}")

@@ -38,7 +38,7 @@ exit status:
 
 def add_parser(sub) -> None:
     from ..study import EXECUTORS, MAX_TASKS
-    from ..study.executors import DEFAULT_TASK_TIMEOUT_S, MAX_TASK_TIMEOUT_S
+    from ..study.limits import DEFAULT_TASK_TIMEOUT_S, MAX_TASK_TIMEOUT_S
 
     p = sub.add_parser("run", help="run a study and write its results and report",
                        description="Run a study: every case and controller, scored against the case's "

@@ -40,7 +40,7 @@ from .tvlqr import TVLQRController
 
 __all__ = ["ENTRY_POINT_GROUP", "DISABLE_ENV", "BUILTINS", "PluginLoadWarning", "available_controllers",
            "get_controller", "parse_controller_spec", "make_controller", "register_controller",
-           "load_errors", "reload_plugins", "controller_identity"]
+           "load_errors", "reload_plugins", "controller_identity", "describe_plugin"]
 
 ENTRY_POINT_GROUP = "gustctl.controllers"
 DISABLE_ENV = "GUSTCTL_DISABLE_PLUGIN_AUTOLOAD"
@@ -364,3 +364,11 @@ def controller_identity(cls: type[Controller]) -> dict[str, Any]:
     dist, version = _distribution(name, cls)
     return {"name": name, "module": cls.__module__, "class": cls.__qualname__, "distribution": dist,
             "version": version, "code": _code_hash(cls)}
+
+
+def describe_plugin(cls: type[Controller]) -> str:
+    """``"controller plugin 'x' (its-distribution 1.0)"``: how errors name a plugin."""
+    ident = controller_identity(cls)
+    dist, version = ident.get("distribution"), ident.get("version")
+    where = f" ({dist}{' ' + version if version else ''})" if dist else ""
+    return f"controller plugin {ident['name']!r}{where}"

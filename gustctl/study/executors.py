@@ -5,7 +5,7 @@ timeout=...)``, computes every task with ``compute(kind, payload)`` (normally
 :func:`~gustctl.study.compute.execute_task`) and calls ``on_result(task, result)`` in
 this process as each task finishes, so that a result is saved the moment it exists.
 
-Every task runs under a time limit (``timeout`` [s], :data:`DEFAULT_TASK_TIMEOUT_S` unless the
+Every task runs under a time limit (``timeout`` [s], :data:`.limits.DEFAULT_TASK_TIMEOUT_S` unless the
 study or ``--task-timeout`` says otherwise): a task still running after it is stopped and
 recorded as failed (``TaskTimeout``), and the rest go on. Whatever a task raises, even
 ``SystemExit`` or ``KeyboardInterrupt`` from a plugin's own code, is its failure, not the run's.
@@ -42,8 +42,8 @@ from collections import deque
 from multiprocessing.connection import wait as connection_wait
 from typing import Any, Callable
 
-from ..validation import check_range
 from .compute import execute_task, failed_result
+from .limits import DEFAULT_TASK_TIMEOUT_S, MAX_TASK_TIMEOUT_S, check_task_timeout
 from .plan import Task
 
 __all__ = ["EXECUTORS", "ExecutorError", "run_serial", "run_pool", "run_dask", "check_scheduler_address",
@@ -55,11 +55,6 @@ Compute = Callable[[str, dict[str, Any]], dict[str, Any]]
 
 #: How long to try reaching an existing Dask scheduler before giving up [s].
 CONNECT_TIMEOUT_S = 3.0
-#: Time limit of one task unless the study (``task_timeout``) or ``--task-timeout`` sets one [s]:
-#: about a hundred times the slowest task of the shipped studies.
-DEFAULT_TASK_TIMEOUT_S = 600.0
-#: Longest time limit accepted [s] (a day).
-MAX_TASK_TIMEOUT_S = 86_400.0
 #: How long a Dask run waits with no worker connected before failing what is left [s].
 NO_WORKER_GRACE_S = 30.0
 
@@ -75,11 +70,6 @@ def check_scheduler_address(address: str) -> str:
     if not isinstance(address, str) or not _ADDRESS.match(address.strip()):
         raise ExecutorError(f"scheduler: expected an address such as tcp://host:8786, got {address!r}")
     return address.strip()
-
-
-def check_task_timeout(value: Any, name: str = "task_timeout") -> float:
-    """A task time limit [s]: a number > 0 and at most :data:`MAX_TASK_TIMEOUT_S`."""
-    return check_range(name, value, gt=0, le=MAX_TASK_TIMEOUT_S, unit="s")
 
 
 def _timed_out(timeout: float) -> dict[str, Any]:

@@ -71,13 +71,15 @@ def task_code(kind: str, payload: dict[str, Any]) -> dict[str, Any]:
 
 def plugin_text(kind: str, payload: dict[str, Any]) -> str:
     """``"controller plugin 'x' (dist 1.0)"`` for a task that runs a plugin, else ``""``."""
+    from ..controllers.registry import describe_plugin, get_controller
+
     plugin = plugin_name(kind, payload)
     if plugin is None:
         return ""
-    ident = _identity(plugin)
-    dist, version = ident.get("distribution"), ident.get("version")
-    where = f" ({dist}{' ' + version if version else ''})" if dist else ""
-    return f"controller plugin {plugin!r}{where}"
+    try:
+        return describe_plugin(get_controller(plugin))
+    except ValueError:                   # not loadable here
+        return f"controller plugin {plugin!r}"
 
 
 def study_identities(names: list[str]) -> dict[str, Any]:

@@ -34,8 +34,9 @@ from .. import __version__
 from ..trajectory import Trajectory
 from . import store
 from .compute import execute_task
-from .executors import DEFAULT_TASK_TIMEOUT_S, EXECUTORS, check_scheduler_address, check_task_timeout
+from .executors import EXECUTORS, check_scheduler_address
 from .identity import plugin_text, study_identities
+from .limits import DEFAULT_TASK_TIMEOUT_S, check_task_timeout
 from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
 from .scoring import METRICS, BoundBelowRun, aggregate, score
@@ -104,7 +105,7 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
         Where warnings and the progress bar go (default stderr).
     task_timeout : float, optional
         Time limit of one task [s]: a task still running after it is stopped and recorded as
-        failed. Default the study's ``task_timeout``, else :data:`~.executors.DEFAULT_TASK_TIMEOUT_S`.
+        failed. Default the study's ``task_timeout``, else :data:`~.limits.DEFAULT_TASK_TIMEOUT_S`.
     force : bool
         Recompute every task, whatever the folder holds.
     recompute : iterable of str

@@ -585,7 +585,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     from ..optimal import METHODS
     from ..params import PRESETS, preset
     from ..simulation import check_steps
-    from .executors import check_task_timeout
+    from .limits import check_task_timeout
 
     ck = _Checker(source)
     ck.table("", raw)
