@@ -189,7 +189,7 @@ def execute_task(kind: str, payload: dict[str, Any]) -> dict[str, Any]:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", RuntimeWarning)      # an overflow is the task's failure
-            warnings.filterwarnings("default", category=PluginLoadWarning)
+            warnings.filterwarnings("ignore", category=PluginLoadWarning)   # the command said so, once
             traj = _compute(kind, payload)
         wall = time.perf_counter() - t0
         return {"ok": True, "trajectory": traj, "wall_s": wall,
