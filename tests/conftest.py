@@ -63,9 +63,19 @@ SLOW = (
 
 
 def pytest_collection_modifyitems(config, items):
+    """Mark the SLOW tests; leave them out unless asked for (``-m slow``, any ``-m``, or a test
+    named by its node id)."""
+    slow = []
     for item in items:
-        if item.nodeid.startswith(SLOW):
+        if item.nodeid.startswith(SLOW) or item.get_closest_marker("slow"):
             item.add_marker(pytest.mark.slow)
+            slow.append(item)
+    if config.getoption("markexpr") or any("::" in str(a) for a in config.args):
+        return
+    if slow:
+        chosen = set(map(id, slow))
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if id(item) not in chosen]
 
 
 @pytest.fixture(scope="session")
