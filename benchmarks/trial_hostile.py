@@ -182,6 +182,13 @@ class InfLaw(_Zero):
         return np.full(len(y), np.inf)
 
 
+class InitExit(_Zero):
+    name = "initexit"
+
+    def __init__(self, *, tag=0):
+        sys.exit(5)
+
+
 class Editable(_Zero):
     name = "editable"
 
@@ -191,7 +198,8 @@ class Editable(_Zero):
 
 ENTRY_POINTS = {"sleepy": "Sleepy", "exit9": "Exit9", "kbint": "KbInt", "sysexit7": "SysExit7",
                 "setupraise": "SetupRaise", "wrongshape": "WrongShape", "chdir": "Chdir", "nanlaw": "NanLaw",
-                "editable": "Editable", "segfault": "Segfault", "inflaw": "InfLaw"}
+                "editable": "Editable", "segfault": "Segfault", "inflaw": "InfLaw",
+                "initexit": "InitExit"}
 
 
 def make_site(where: Path, *, gain: float = 0.0, broken: bool = False) -> Path:
@@ -468,6 +476,13 @@ for _name in ("setupraise", "wrongshape", "sysexit7", "nanlaw", "kbint"):
     trial(f"simulate with plugin {_name}: one line blaming it, exit 3", 2,
           ["simulate", "--controller", _name, "--steps", "100", "--sample-rate", "100"], (3,),
           None, _simulate_blames(_name), plugins=True)
+
+
+trial("a plugin whose constructor exits is refused at load, one line", 2, RUN, (2,),
+      lambda c: base(c, study_with("controllers", [{"name": "initexit"}])),
+      lambda c: None if "controllers[0]" in c.proc.stderr and "initexit" in c.proc.stderr else "not named", plugins=True)
+trial("simulate with a plugin whose constructor exits: one line, exit 3", 2,
+      ["simulate", "--controller", "initexit", "--steps", "100"], (3,), None, plugins=True)
 
 
 def _broken_env(ctx: Ctx) -> None:

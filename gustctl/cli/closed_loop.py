@@ -140,6 +140,14 @@ def simulate_with_controller(plant, grid, args: argparse.Namespace, meta: dict[s
         controller = make_controller(args.controller)
     except ValueError as exc:
         raise UsageError(f"--controller: {exc}") from None
+    except KeyboardInterrupt as exc:
+        if getattr(exc, "from_signal", False):
+            raise
+        raise PluginFailure(f"--controller {args.controller}: its constructor raised KeyboardInterrupt") from None
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plugin's constructor, named
+        what = f"sys.exit({exc.code!r})" if isinstance(exc, SystemExit) else f"{type(exc).__name__}: {exc}"
+        raise PluginFailure(f"--controller {args.controller}: its constructor failed: {' '.join(what.split())}") \
+            from None
     truth = truth_from_args(plant, args)
     if not controller.reads_sensors():
         unused = _unused_sensor_options(args)

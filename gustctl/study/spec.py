@@ -580,7 +580,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     ``text`` is the file's content (stored with the results); ``max_tasks`` as for
     :func:`load_study`: the limit is checked before the grids are expanded.
     """
-    from ..controllers.registry import available_controllers, make_controller
+    from ..controllers.registry import available_controllers
     from ..gusts import GUSTS, make_gust, parse_gust_spec
     from ..optimal import METHODS
     from ..params import PRESETS, preset
@@ -669,11 +669,8 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                              "the sweep or raise the limit (gustctl run --max-tasks N)")
         for k, v in swept.items():          # each swept value checked once, by the controller itself
             for j, x in enumerate(v):
-                try:
-                    make_controller(cls, **{**{f: w[0] for f, w in swept.items()}, **fixed, k: x})
-                except ValueError as exc:
-                    raise StudyError(f"{source}: {key}.{k}[{j}]: invalid setting for {cname!r}: "
-                                     f"{_without_prefix(exc, cname)}") from None
+                _build(ck, f"{key}.{k}[{j}]", "invalid setting", cls,
+                       {**{f: w[0] for f, w in swept.items()}, **fixed, k: x})
         combos = itertools.product(*swept.values()) if swept else [()]
         for combo in combos:
             sweep = dict(zip(swept, combo))
@@ -684,11 +681,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                                   group=group_label)
             if len(combos_checked) < _COMBOS_CHECKED:     # each value was checked above; combinations, a few
                 combos_checked.append(label)
-                try:
-                    make_controller(cls, **spec.settings)
-                except (TypeError, ValueError) as exc:
-                    raise StudyError(f"{source}: {key}: invalid settings for {cname!r}: "
-                                     f"{_without_prefix(exc, cname)}") from None
+                _build(ck, key, "invalid settings", cls, spec.settings)
             controllers.append(spec)
     labels = [c.label for c in controllers]
     counts = collections.Counter(labels)
@@ -855,9 +848,25 @@ def _check_numbers(ck: _Checker, key: str, value: Any) -> None:
             ck.owner(key, check_input_number, re.sub(r"\[\d+\]$", "", key).rsplit(".", 1)[-1], value)
 
 
-def _without_prefix(exc: Exception, name: str) -> str:
-    """A controller's error without the ``controller 'name': `` that the registry puts first."""
-    return str(exc).removeprefix(f"controller {name!r}: ")
+def _build(ck: _Checker, key: str, what: str, cls: type, settings: dict[str, Any]) -> None:
+    """Build the controller with these settings (its own checks); any failure names ``key``. A
+    plugin's ``__init__`` that raises anything else (even ``SystemExit``) is refused the same way."""
+    from ..controllers.registry import make_controller
+
+    name = cls.name
+    try:
+        make_controller(cls, **settings)
+    except (TypeError, ValueError) as exc:
+        raise StudyError(f"{ck.source}: {key}: {what} for {name!r}: "
+                         f"{str(exc).removeprefix(f'controller {name!r}: ')}") from None
+    except KeyboardInterrupt as exc:
+        if getattr(exc, "from_signal", False):
+            raise
+        raise StudyError(f"{ck.source}: {key}: controller {name!r} raised KeyboardInterrupt when built "
+                         "with its settings") from None
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - a plugin's constructor, named
+        raise StudyError(f"{ck.source}: {key}: controller {name!r} failed when built with its settings: "
+                         f"{' '.join(f'{type(exc).__name__}: {exc}'.split())}") from None
 
 
 def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[str]) -> None:
