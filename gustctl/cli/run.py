@@ -54,7 +54,8 @@ def add_parser(sub) -> None:
     p.add_argument("--jobs", type=integer(ge=1), default=None, metavar="N",
                    help=f"worker processes (default: the machine's cores, {os.cpu_count()})")
     p.add_argument("--executor", choices=tuple(EXECUTORS), default="local",
-                   help="serial (this process), local process pool (default) or a Dask LocalCluster")
+                   help="serial (this process; a plugin's tasks in a worker process), local process pool "
+                        "(default) or a Dask LocalCluster")
     p.add_argument("--scheduler", metavar="ADDR", help="address of an existing Dask scheduler, "
                    "tcp://host:port (implies --executor dask)")
     p.add_argument("--max-tasks", type=integer(ge=1), default=MAX_TASKS, metavar="N",
