@@ -116,7 +116,7 @@ def test_the_lock_is_reentrant_and_the_command_holds_it_over_the_report(tmp_path
     from gustctl.cli import run as run_cli
 
     held = []
-    monkeypatch.setattr(run_cli, "_report", lambda folder, skip: held.append(os.path.realpath(folder) in store._HELD))
+    monkeypatch.setattr(run_cli, "_report", lambda folder, skip: held.append(os.path.realpath(folder) in store._held()))
     assert main(["run", str(_write(tmp_path, SMALL)), "--out", str(out), "--jobs", "1"]) == 0
     assert held == [True]
 

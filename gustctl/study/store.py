@@ -73,6 +73,7 @@ import os
 import re
 import stat
 import sys
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, TextIO
@@ -182,8 +183,14 @@ def prepare_folder(folder: str | Path) -> Path:
     return out
 
 
-#: Folders whose lock this process holds (real path -> depth): :func:`locked` is re-entrant.
-_HELD: dict[str, int] = {}
+#: Folders whose lock this thread holds (real path -> depth): :func:`locked` is re-entrant.
+_LOCAL = threading.local()
+
+
+def _held() -> dict[str, int]:
+    if not hasattr(_LOCAL, "held"):
+        _LOCAL.held = {}
+    return _LOCAL.held
 
 
 def _open_lock(path: Path) -> int:
@@ -204,18 +211,18 @@ def locked(folder: str | Path, *, stream: TextIO | None = None, shared: bool = F
 
     A second run waits (saying so on ``stream``, default stderr) until the first has
     finished, then finds its results in the cache. The lock is an ``flock`` on
-    ``.lock``, released by the kernel if the holder dies. Re-entrant within a process: the
+    ``.lock``, released by the kernel if the holder dies. Re-entrant within a thread: the
     command line holds it over the run and the report, and the run takes it again.
     ``shared``: a reader's lock (``gustctl report``), held by any number of readers at once
     and never together with a run's.
     """
-    key = os.path.realpath(folder)
-    if key in _HELD:
-        _HELD[key] += 1
+    key, held = os.path.realpath(folder), _held()
+    if key in held:
+        held[key] += 1
         try:
             yield
         finally:
-            _HELD[key] -= 1
+            held[key] -= 1
         return
     path = Path(folder) / LOCK_FILE
     try:
@@ -230,11 +237,11 @@ def locked(folder: str | Path, *, stream: TextIO | None = None, shared: bool = F
             print(f"gustctl: {folder} is being written by another run; waiting for it to finish",
                   file=stream or sys.stderr, flush=True)
             fcntl.flock(fd, mode)
-        _HELD[key] = 1
+        held[key] = 1
         try:
             yield
         finally:
-            del _HELD[key]
+            del held[key]
     finally:
         os.close(fd)                                   # releases the lock
 
