@@ -122,10 +122,10 @@ def _run_and_report(study, out: Path, args: argparse.Namespace) -> int:
           f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
     gaps = [r["optimality_gap"] for r in result.rows if math.isfinite(r.get("optimality_gap", math.nan))]
     if gaps:
-        rate = study.sample_rate if study.sample_rate == "continuous" else f"{study.sample_rate:g} Hz"
+        rate = "continuous" if study.sample_rate == "continuous" else f"sampled at {study.sample_rate:g} Hz"
         print(f"gustctl run: {study.name}: optimality gap J / matched bound {min(gaps):.4g} to "
               f"{max(gaps):.4g} over {len(gaps)} feedback rows (>= 1 by construction); feedback "
-              f"sampled at {rate} unless a case says otherwise")
+              f"{rate} unless a case says otherwise")
     _report(out, args.no_report)
     if result.all_failed_numerically:
         for line in iter_failures(result):

@@ -877,6 +877,7 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
     is a StudyError naming the file and the key."""
     import warnings
 
+    from ..controllers.registry import available_controllers
     from ..gusts import check_gust_ratio
     from ..plant import case_plant
     from ..sensors import Actuator, Sensors
@@ -893,6 +894,7 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
 
     grids_of: dict[tuple, Any] = {}
     base = {"preset_name": study.preset, "overrides": study.overrides}
+    registry = available_controllers()
     for i, (glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels,
             truths) in enumerate(grids):
         key = f"cases[{i}]"
@@ -925,6 +927,12 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
         owner(f"{key}.noise_theta", Sensors, noise_theta=n_theta)
         owner(f"{key}.noise_theta_dot", Sensors, noise_theta_dot=n_theta_dot)
         rates = list(dict.fromkeys(r for r, _, _ in hardware))
+        if CONTINUOUS in rates:
+            for label in run_labels:            # the closed loop refuses a law without a continuous mode
+                cls = registry[study.controller(label).name]
+                if not (cls.open_loop or cls.supports_continuous):
+                    raise StudyError(f"{ck.source}: {rate_keys[i]}: controller {cls.name!r} ({label}) has no "
+                                     "continuous mode; give a sample rate [Hz] for it, or run it in another group")
         for r in rates:
             if r != CONTINUOUS:
                 owner(rate_keys[i], Sensors, sample_rate=r)
