@@ -1,4 +1,5 @@
-"""The optimum with constraint rows (terminal box, pitch envelope, rate limit) against CasADi + IPOPT.
+"""The optimum with constraint rows (terminal box, pitch envelope, rate limit) and an actuator lag
+against CasADi + IPOPT.
 
 Not part of the test run. On GR 1.25, W = 3c, x_C = 0.25c with the control held at 500 Hz (the
 issue's independent reference), for each problem:
@@ -8,7 +9,9 @@ issue's independent reference), for each problem:
 * CasADi + IPOPT, direct multiple shooting on the *same* discretisation: the sampled grid of
   :func:`gustctl.optimal.problem.sampled_grid`, one control per sample, the RK4 step built from
   :func:`gustctl.plant.mgk_terms` with ``xp=casadi`` (no second copy of the model), the envelope
-  at the same check nodes (sample instants and t_f), exact Hessian, tol 1e-10. J of both, their
+  at the same check nodes (sample instants and t_f), the rate limit on successive samples, the
+  lag ``a' = (u - a) / tau`` as a fourth state integrated exactly over each step (its own
+  exponential formula here, not gustctl's), exact Hessian, tol 1e-10. J of both, their
   relative difference, and how far IPOPT's control, replayed by gustctl's integrator, violates the
   rows (IPOPT meets them to its tolerance: a violation of 5e-9 rad of a terminal box is worth
   ~1e-5 of J there, which gustctl, meeting the rows exactly, cannot have).
@@ -42,6 +45,10 @@ PROBLEMS = {
     "box, |u| <= 2": {"terminal": Terminal.tolerance(1e-3, 1e-2), "u_max": 2.0},
     "box, |u| <= 2, |theta_dot| <= 0.8": {"terminal": Terminal.tolerance(1e-3, 1e-2), "u_max": 2.0,
                                           "envelope": {"theta_dot_max": 0.8}},
+    "lag 0.02 s": {"actuator_tau": 0.02},                                        # 5.2817e-5 s
+    "lag 0.02 s, |u| <= 2": {"actuator_tau": 0.02, "u_max": 2.0},                # 9.880e-2 s
+    "|u| <= 2, rate <= 30": {"u_max": 2.0, "u_rate_max": 30.0},
+    "lag 0.02 s, |u| <= 2, rate <= 30": {"actuator_tau": 0.02, "u_max": 2.0, "u_rate_max": 30.0},
 }
 
 
@@ -51,46 +58,56 @@ def ipopt_build(plant, grid, sample, problem_kw):
 
     term = problem_kw.get("terminal", Terminal.fixed())
     env = problem_kw.get("envelope") or {}
-    u_max = problem_kw.get("u_max")
+    tau = problem_kw.get("actuator_tau")
+    rate = problem_kw.get("u_rate_max")
+    extra = ([Envelope(**env)] if env else []) + ([RateLimit(rate)] if rate else [])
     P = DiscreteProblem(plant, grid, u_interpolation="previous", sample=sample, terminal=term,
-                        constraints=[Envelope(**env)] if env else [])
+                        u_max=problem_kw.get("u_max"), constraints=extra, actuator_tau=tau)
     c = plant.coefficients
-    x, u, h = ca.SX.sym("x", 3), ca.SX.sym("u"), ca.SX.sym("h")
+    nx = 3 if tau is None else 4
+    x, u, h = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("h")
     Gs, Gds = ca.SX.sym("G", 4), ca.SX.sym("Gd", 4)
+    if tau is None:
+        acc = (u, u, u, u)
+    else:             # the lag's exact response to the held u from a = x[3]: u + (a - u) exp(-s / tau)
+        acc = (x[3], u + (x[3] - u) * ca.exp(-h / (2 * tau)), u + (x[3] - u) * ca.exp(-h / (2 * tau)),
+               u + (x[3] - u) * ca.exp(-h / tau))
 
     def f(xx, i):
-        r = mgk_terms(c, xx[0], xx[1], xx[2], u, Gs[i], Gds[i], xp=ca)
-        return ca.vertcat(r.theta_rate, r.theta_dot_rate, r.q_rate), r.cl - plant.cl_ref
+        r = mgk_terms(c, xx[0], xx[1], xx[2], acc[i], Gs[i], Gds[i], xp=ca)
+        return ca.vertcat(r.theta_rate, acc[i], r.q_rate), r.cl - plant.cl_ref
 
-    k1, e1 = f(x, 0)
-    k2, e2 = f(x + h / 2 * k1, 1)
-    k3, e3 = f(x + h / 2 * k2, 2)
-    k4, e4 = f(x + h * k3, 3)
-    step = ca.Function("step", [x, u, h, Gs, Gds], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
+    x3 = x[:3]
+    k1, e1 = f(x3, 0)
+    k2, e2 = f(x3 + h / 2 * k1, 1)
+    k3, e3 = f(x3 + h / 2 * k2, 2)
+    k4, e4 = f(x3 + h * k3, 3)
+    nxt = x3 + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("step", [x, u, h, Gs, Gds], [nxt if tau is None else ca.vertcat(nxt, acc[3]),
                                                     h / 12 * (e1 ** 2 + 2 * e2 ** 2 + 2 * e3 ** 2 + e4 ** 2)])
     n, m = grid.n_steps, int(sample[-1]) + 1
-    X, U = ca.SX.sym("X", 3, n + 1), ca.SX.sym("U", 1, m)
+    X, U = ca.SX.sym("X", nx, n + 1), ca.SX.sym("U", 1, m)
     Gst = np.vstack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]])
     Gdst = np.vstack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]])
     Us = ca.horzcat(*[U[:, int(j)] for j in sample])
     XN, JK = step.map(n)(X[:, :-1], Us, np.diff(grid.t)[None, :], Gst, Gdst)
-    x0 = plant.reference_state
-    cons, lo, hi = [ca.vec(X[:, 0] - x0), ca.vec(X[:, 1:] - XN)], [0.0] * (3 * (n + 1)), [0.0] * (3 * (n + 1))
+    x0 = P.x0
+    cons, lo, hi = [ca.vec(X[:, 0] - x0), ca.vec(X[:, 1:] - XN)], [0.0] * (nx * (n + 1)), [0.0] * (nx * (n + 1))
     R = P.rows                                   # the same rows at the same nodes: the problem's own
     for i in range(R.size):
-        if R.node[i] < 0:
+        if np.isinf(R.lo[i]) and np.isinf(R.hi[i]):
             continue
-        cons.append(ca.dot(ca.DM(R.cx[i]), X[:, int(R.node[i])]))
+        if R.node[i] >= 0:                       # on the state at a node
+            cons.append(ca.dot(ca.DM(R.cx[i]), X[:, int(R.node[i])]))
+        else:                                    # on the controls of one or two steps (bound, rate)
+            cons.append(sum(R.wc[i, j] * Us[int(R.wstep[i, j])] for j in range(2) if R.wstep[i, j] >= 0))
         lo.append(R.lo[i])
         hi.append(R.hi[i])
     z = ca.vertcat(ca.vec(X), ca.vec(U))
     solver = ca.nlpsol("ms", "ipopt", {"x": z, "f": ca.sum2(JK), "g": ca.vertcat(*cons)},
                        {"ipopt.print_level": 0, "print_time": 0, "ipopt.tol": 1e-10, "ipopt.sb": "yes",
                         "ipopt.max_iter": 3000})
-    bound = np.inf if u_max is None else u_max
-    args = {"x0": np.concatenate([np.tile(x0, n + 1), np.zeros(m)]), "lbg": np.array(lo), "ubg": np.array(hi),
-            "lbx": np.r_[np.full(3 * (n + 1), -np.inf), np.full(m, -bound)],
-            "ubx": np.r_[np.full(3 * (n + 1), np.inf), np.full(m, bound)]}
+    args = {"x0": np.concatenate([np.tile(x0, n + 1), np.zeros(m)]), "lbg": np.array(lo), "ubg": np.array(hi)}
     return solver, args, P
 
 
@@ -133,7 +150,7 @@ def main(argv=None):
             sol = solver(**sargs)
             ti = time.perf_counter() - t0
             z = np.asarray(sol["x"]).ravel()
-            ui = z[3 * (grid.n_steps + 1):]
+            ui = z[P.nx * (grid.n_steps + 1):]
             run = P.rollout(ui)                  # IPOPT's control replayed by gustctl's integrator
             ji, viol = run.cost, float(np.max(P.violation(P.row_values(ui, run))))
             row += (f" | {solver.stats().get('iter_count'):8d} {ti * 1e3:8.1f} {ji:12.6e} {res.cost / ji - 1:+9.1e}"

@@ -58,8 +58,8 @@ from .errors import ClosedLoopDiverged
 from .params import TASK_PARAMETERS
 from .plant import Plant, mgk_terms
 from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors, sample_instants
-from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state, make_trajectory,
-                         rk4_run, rk4_sampled, run_meta, time_grid)
+from .simulation import (DEFAULT_STEPS, LAG_STEP_FRACTION, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state,
+                         lag_substeps, make_trajectory, rk4_run, rk4_sampled, run_meta, subdivided_nodes, time_grid)
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer
 
@@ -125,11 +125,7 @@ def _internal_grid(plant: Plant, grid: TimeGrid, n_sub=1, extra: np.ndarray | No
     hit = _REFINED.get(key)
     if hit is not None and hit[0] is plant and hit[1] is grid:
         return hit[2], hit[3]
-    start = np.concatenate([[0], np.cumsum(counts)])
-    step = np.repeat(np.arange(n), counts)
-    frac = (np.arange(start[-1]) - start[step]) / counts[step]
-    nodes = np.concatenate([grid.t[step] + grid.dt[step] * frac, grid.t[-1:]])
-    nodes[start] = grid.t                      # caller nodes bitwise unchanged
+    nodes, _ = subdivided_nodes(grid.t, counts)    # caller nodes bitwise unchanged
     if extra is not None and extra.size:
         tol = 1e-9 * float(np.min(np.diff(nodes)))
         pos = np.clip(np.searchsorted(nodes, extra), 1, nodes.size - 1)
@@ -195,6 +191,12 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
                              f"sample rate [Hz] (default {DEFAULT_SAMPLE_RATE:g} Hz)")
         if actuator.delay_samples:
             raise ValueError("delay_samples counts samples: a continuous loop has none; give a sample rate")
+        if actuator.u_rate_max is not None:
+            raise ValueError("u_rate_max limits the change between samples: a continuous loop has none; "
+                             "give a sample rate")
+        if actuator.actuator_tau is not None:
+            raise ValueError("actuator_tau: the lag is integrated from held commands; a continuous loop "
+                             "has none, give a sample rate")
         mode = "continuous"
     else:
         mode = "sampled"
@@ -220,9 +222,14 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
         controller.setup(plant, grid, sensors, actuator)
         controller.setup_wall_s_ = time.perf_counter() - t_setup
     none = np.array([0])
+    lag = lag_substeps(grid.dt, actuator.actuator_tau)
+    if lag.sum() > MAX_STEPS:
+        raise ValueError(f"actuator_tau = {actuator.actuator_tau:g} s needs integration steps of at most "
+                         f"{LAG_STEP_FRACTION:g} tau: {int(lag.sum())} on the {span:.6g} s horizon, more than "
+                         f"the cap of {MAX_STEPS}; a lag this short against the grid step is no lag (leave it out)")
     if mode == "open-loop":
-        return _RunPlan(mode, run_grid, np.arange(n + 1), none, np.array([t0]), None, sensors, actuator,
-                        run_plant, run_grid)
+        fine, out = _internal_grid(run_plant, run_grid, lag)
+        return _RunPlan(mode, fine, out, out[:-1], fine.t[out[:-1]], None, sensors, actuator, run_plant, run_grid)
     if mode == "continuous":
         if substeps is None:
             rate = float(controller.closed_loop_rate() or 0.0)
@@ -243,7 +250,7 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
     period = sensors.sample_period
     # Sample instants exactly t0 + k T, whatever the grid; a sample at tf commands nothing.
     instants = sample_instants(t0, tf, period)
-    fine, out = _internal_grid(run_plant, run_grid, 1 if substeps is None else substeps, instants)
+    fine, out = _internal_grid(run_plant, run_grid, np.maximum(1 if substeps is None else substeps, lag), instants)
     pos = np.clip(np.searchsorted(fine.t, instants), 1, fine.n_steps)
     samples = np.where(np.abs(fine.t[pos - 1] - instants) <= np.abs(fine.t[pos] - instants), pos - 1, pos)
     return _RunPlan(mode, fine, out, samples, fine.t[samples], period, sensors, actuator, run_plant, run_grid)
@@ -284,9 +291,16 @@ def _n_cut(computed: np.ndarray, u_max: float | None) -> int:
         return int(np.sum(np.abs(computed) > u_max))
 
 
-def _actuator_meta(plan: _RunPlan, cut: int) -> dict[str, Any]:
-    """``meta["actuator"]``: the settings and how many commands the bound cut."""
-    return {**plan.actuator.to_dict(), "saturated_commands": int(cut),
+def _n_rate_limited(computed: np.ndarray, applied: np.ndarray, actuator: Actuator) -> int:
+    """Commands of a schedule the rate limit changed (beyond what the bound alone does)."""
+    if actuator.u_rate_max is None:
+        return 0
+    return int(np.count_nonzero(applied != np.asarray(actuator.saturate(np.asarray(computed, float)))))
+
+
+def _actuator_meta(plan: _RunPlan, cut: int, limited: int = 0) -> dict[str, Any]:
+    """``meta["actuator"]``: the settings and how many commands the bound and the rate limit cut."""
+    return {**plan.actuator.to_dict(), "saturated_commands": int(cut), "rate_limited_commands": int(limited),
             "delay_s": (plan.actuator.delay_samples * plan.sample_period) if plan.sample_period else 0.0,
             "applies_to": "plan" if plan.mode == "open-loop" else plan.mode}
 
@@ -365,18 +379,19 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
     x0 = run_plant.reference_state if x0 is None else check_state(x0)
     samples: dict[str, np.ndarray] = {}
     if plan.mode == "open-loop":
-        run, timing, applied, cut = _run_open_loop(run_plant, controller, plan, x0)
+        run, timing, applied, cut, limited = _run_open_loop(run_plant, controller, plan, x0)
     elif plan.mode == "continuous":
         run, timing, applied, cut = _run_continuous(run_plant, controller, plan, x0)
+        limited = 0
         if plan.grid is not plan.run_grid:
             o = plan.out
             run = RK4Result(run.x[o], run.u[o], run.cl[o], run.alpha_eff[o], run.cost)
     else:
-        run, timing, applied, cut, at_samples = _run_sampled(run_plant, controller, plan, x0,
+        run, timing, applied, cut, limited, at_samples = _run_sampled(run_plant, controller, plan, x0,
                                                              sensors.noise(plan.samples.size))
         samples = {"t_samples": plan.instants, "u_samples": applied, "x_samples": at_samples}
     info = _run_info(plant, plan, controller)
-    info["actuator"] = _actuator_meta(plan, cut)
+    info["actuator"] = _actuator_meta(plan, cut, limited)
     if meta:
         info.update(meta)
     return make_trajectory(run_plant, plan.run_grid, run, info, timing=_timing(timing, controller, plan.sample_period), **samples)
@@ -393,14 +408,13 @@ def _check_actuator(actuator: Any) -> Actuator:
 def _run_open_loop(plant: Plant, controller: Controller, plan: _RunPlan, x0):
     """The plan, saturated, held over each step of the grid it was made on."""
     computed = controller.plan()
-    saturate = plan.actuator.saturate
-    applied = np.asarray(saturate(computed), float)
+    applied = plan.actuator.apply_schedule(computed, plan.run_grid.dt)
     table = applied.tolist()
     durations = []
     clock = time.perf_counter
     tt = plan.grid.t.tolist()
 
-    def command(j, k, th, thd, q, u_prev):
+    def command(j, k, th, thd, q, u_prev, a):
         start = clock()
         u = table[j]                           # playing a plan: one look-up per step
         durations.append(clock() - start)
@@ -408,8 +422,10 @@ def _run_open_loop(plant: Plant, controller: Controller, plan: _RunPlan, x0):
             raise _diverged(controller.name, tt[k], f"planned u = {u:.3g} rad/s^2 beyond {U_LIMIT:g}")
         return u, th, thd, q
 
-    run = rk4_sampled(plant, plan.grid, tuple(float(v) for v in x0), range(plan.grid.n_steps), command)
-    return run, durations, applied, _n_cut(computed, plan.actuator.u_max)
+    run = rk4_sampled(plant, plan.grid, tuple(float(v) for v in x0), plan.samples.tolist(), command,
+                      keep=plan.keep, actuator_tau=plan.actuator.actuator_tau)
+    return (run, durations, applied, _n_cut(computed, plan.actuator.u_max),
+            _n_rate_limited(computed, applied, plan.actuator))
 
 
 def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0):
@@ -465,8 +481,8 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
     G, Gd, tt = g.G.tolist(), g.G_dot.tolist(), g.t.tolist()
     n_samples = plan.samples.size
     name = controller.name
-    controller.reset(1)
-    line = plan.actuator.line(1)
+    line = plan.actuator.line(1, plan.sample_period)      # the one actuator of the run
+    controller.reset(1, line=line)
     y = np.empty((1, 3))
     computed = np.empty(n_samples)
     applied = np.empty(n_samples)
@@ -475,10 +491,12 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
     clock = time.perf_counter
     call = controller.command
 
-    def command(j, k, th, thd, q, u_prev):
+    def command(j, k, th, thd, q, u_prev, a):
         at_samples[j, 0], at_samples[j, 1] = th, thd
-        # C_L is measured while the previous applied command is still held (added mass D u_prev).
-        y[0] = (mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], math).cl, th, thd)
+        # C_L is measured while the previous applied command is still held: the added mass feels
+        # the acceleration the actuator applies now (D a; a = u_prev without a lag).
+        line.a[0] = a
+        y[0] = (mgk_terms(c, th, thd, q, a, G[k], Gd[k], math).cl, th, thd)
         y[0] += noise[j]
         start = clock()
         u_new = call(tt[k], y)
@@ -487,13 +505,14 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
         if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT and math.isfinite(q)):
             raise _diverged(name, tt[k], f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad, q = {q:.3g} "
                             f"(sample {j + 1} of {n_samples})")
-        u_app = float(line.push(u_new)[0])      # the actuator: delayed, saturated
+        u_app = float(line.push(u_new)[0])      # the actuator: delayed, rate-limited, saturated
         computed[j], applied[j] = u, u_app
         return u_app, th, thd, q
 
     run = rk4_sampled(plant, g, tuple(float(v) for v in x0), plan.samples.tolist(), command,
-                      keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why))
-    return run, durations, applied, _n_cut(computed, plan.actuator.u_max), at_samples
+                      keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why),
+                      actuator_tau=plan.actuator.actuator_tau)
+    return run, durations, applied, line.saturated, line.rate_limited, at_samples
 
 
 # ---- many runs -------------------------------------------------------------------------
@@ -528,6 +547,9 @@ class BatchResult:
     timing : dict or None
         Wall time of one call of the vectorised ``command()`` (all ``M`` runs at once):
         ``command_median_s``, ``command_max_s`` [s], ``samples`` (calls), ``runs``.
+    a : ndarray, shape (M, N + 1) or None
+        The pitch acceleration the wing felt [rad/s^2] with an actuator lag (``u`` is the
+        command); ``None`` without one.
     """
 
     t: np.ndarray
@@ -549,6 +571,7 @@ class BatchResult:
     u_samples: np.ndarray | None = None
     timing: dict[str, Any] | None = None
     x_samples: np.ndarray | None = None
+    a: np.ndarray | None = None
 
     @property
     def n_runs(self) -> int:
@@ -572,7 +595,7 @@ class BatchResult:
             raise ValueError(f"run {i} (seed {int(self.seeds[i])}) diverged; it has no trajectory")
         x = np.column_stack([self.theta[i], self.theta_dot[i], self.q[i]])
         run = RK4Result(x, self.u[i].copy(), self.cl[i].copy(), self.alpha_eff[i].copy(),
-                        float(self.cost[i]))
+                        float(self.cost[i]), a=None if self.a is None else self.a[i].copy())
         meta = {k: v for k, v in self.meta.items() if k in ("controller", "sensors", "actuator", "truth")}
         meta["sensors"] = {**meta["sensors"], "seed": int(self.seeds[i])}
         samples = ({} if self.t_samples is None
@@ -649,13 +672,13 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     open_loop = plan.mode == "open-loop"
     if open_loop:
         u_computed = controller.plan()                # open loop: integrated on the caller's grid
-        u_plan = np.asarray(actuator.saturate(u_computed), float).tolist()
-        samples = np.arange(g.n_steps)
+        u_plan = actuator.apply_schedule(u_computed, plan.run_grid.dt).tolist()
+        samples = plan.samples
     else:
         samples = plan.samples
         noise = np.stack([sensors.noise(samples.size, int(sd)) for sd in seeds], axis=1)
-        controller.reset(M, seeds=seeds)
-        line = actuator.line(M)
+        line = actuator.line(M, plan.sample_period)      # the one actuator of the runs
+        controller.reset(M, seeds=seeds, line=line)
         u_computed = np.zeros((samples.size, M))
         u_applied = np.zeros((samples.size, M))
         at_samples = np.zeros((samples.size, M, 2))
@@ -670,13 +693,14 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         alive[bad] = False
         dead_from[bad] = np.minimum(dead_from[bad], int(np.searchsorted(plan.out, k)))
 
-    def command(j, k, th, thd, q, u_prev):
+    def command(j, k, th, thd, q, u_prev, a):
         if open_loop:
             start = clock()
             u = np.full(M, u_plan[j])
             durations[j] = clock() - start
         else:
-            y[:, 0] = mgk_terms(c, th, thd, q, u_prev, G[k], Gd[k], np).cl
+            line.a[:] = a
+            y[:, 0] = mgk_terms(c, th, thd, q, a, G[k], Gd[k], np).cl
             y[:, 1], y[:, 2] = th, thd
             y[:] += noise[j]
             start = clock()
@@ -690,16 +714,17 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         if not open_loop:
             at_samples[j, :, 0], at_samples[j, :, 1] = th, thd
             u_computed[j] = u
-            u = np.where(alive, line.push(u), 0.0)     # the actuator: delayed, saturated
+            u = np.where(alive, line.push(u), 0.0)     # the actuator: delayed, rate-limited, saturated
             u_applied[j] = u
         return np.where(alive, u, 0.0), th, thd, q
 
     start_state = tuple(np.full(M, v) for v in x_init)
     with np.errstate(over="ignore", invalid="ignore"):     # runs that blow up are flagged by command
         run = rk4_sampled(run_plant, g, start_state, samples.tolist(), command, xp=np, keep=plan.keep,
-                          check=False)
+                          check=False, actuator_tau=actuator.actuator_tau)
     out = {"theta": run.x[:, :, 0].T, "theta_dot": run.x[:, :, 1].T, "q": run.x[:, :, 2].T,
-           "u": run.u.T, "cl": run.cl.T, "alpha_eff": run.alpha_eff.T}
+           "u": run.u.T, "cl": run.cl.T, "alpha_eff": run.alpha_eff.T,
+           "a": None if run.a is None else run.a.T}
     cost = np.array(run.cost, dtype=float)
     # A run that blew up after its last sample: non-finite, or q out of range.
     q = out["q"]
@@ -715,10 +740,13 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     if diverged.any():
         cols = np.arange(grid.n_steps + 1)
         for arr in out.values():
-            arr[cols[None, :] >= dead_from[:, None]] = np.nan
+            if arr is not None:
+                arr[cols[None, :] >= dead_from[:, None]] = np.nan
         cost[diverged] = np.nan
     meta = {**run_meta(run_plant, grid), **_run_info(plant, plan, controller),
-            "actuator": _actuator_meta(plan, _n_cut(u_computed, actuator.u_max))}
+            "actuator": (_actuator_meta(plan, _n_cut(u_computed, actuator.u_max),
+                                        _n_rate_limited(u_computed, np.asarray(u_plan), actuator)) if open_loop
+                         else _actuator_meta(plan, line.saturated, line.rate_limited))}
     extra = {} if open_loop else {"t_samples": plan.instants.copy(), "u_samples": u_applied.T.copy(),
                                   "x_samples": np.swapaxes(at_samples, 0, 1).copy()}
     return BatchResult(grid.t.copy(), run_plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,

@@ -50,6 +50,10 @@ DEFAULT_STEPS = 1000
 #: Most steps of one integration grid (caller's grid or a closed loop's refined one): beyond it a
 #: run takes minutes and gigabytes, and is a mistake (a typo, or a stiff loop to be sampled).
 MAX_STEPS = 10 ** 6
+#: With an actuator lag, no integration step is longer than this fraction of its time constant:
+#: RK4 is 4th order in ``h / actuator_tau`` for the lag's exponential (C_L within ~5e-8 of scipy's
+#: DOP853 at 1/4 on the preset, 8e-7 at 1/2; ``tests/test_actuator.py``).
+LAG_STEP_FRACTION = 0.25
 #: Real-axis stability limit of classical RK4: ``|R(z)| <= 1`` for real ``z`` in ``[-2.785, 0]``.
 RK4_STABILITY = 2.785
 #: A separation variable ``q`` outside this range is a blown-up run: the model keeps ``q``
@@ -262,9 +266,11 @@ class RK4Result:
 
     ``x`` (N+1, 3) states; ``u`` (N+1,) node commands; ``cl``, ``alpha_eff``
     (N+1,) at the nodes; ``cost`` [s]; ``stages`` (N, 4, 3) stage states and
-    ``stage_u`` (N, 4) stage commands when requested; ``u_interpolation`` how
-    ``u`` is played between the nodes (:data:`U_INTERPOLATIONS`). Runs on arrays (``xp=numpy``)
-    have one more trailing axis, the run: ``x`` (N+1, M, 3), ``u`` (N+1, M), ``cost`` (M,).
+    ``stage_u`` (N, 4) the pitch acceleration applied at the stages when requested;
+    ``u_interpolation`` how ``u`` is played between the nodes (:data:`U_INTERPOLATIONS`); ``a``
+    (N+1,) the acceleration the actuator applied at the nodes when it has a lag (``None``: the
+    command itself). Runs on arrays (``xp=numpy``) have one more trailing axis, the run: ``x``
+    (N+1, M, 3), ``u`` (N+1, M), ``cost`` (M,).
     """
 
     x: np.ndarray
@@ -275,6 +281,7 @@ class RK4Result:
     stages: np.ndarray | None = None
     stage_u: np.ndarray | None = None
     u_interpolation: str = "previous"
+    a: np.ndarray | None = None
 
     def __repr__(self) -> str:
         cost = f"{self.cost:.6g}" if np.ndim(self.cost) == 0 else f"array of {np.size(self.cost)}"
@@ -306,34 +313,91 @@ def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref,
     first : :class:`~gustctl.plant.MGKTerms` at the start of the step
     stages : the four stage states ``((theta, theta_dot, q), ...)``
     """
-    step = _STEPS.get(id(xp))
-    if step is None:
-        step = _STEPS[id(xp)] = in_namespace(_rk4_step, xp, _equations=in_namespace(mgk_equations, xp))
-    th_new, thd_new, q_new, dcost, r1, stages = step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref)
+    step = _step_in(xp)
+    th_new, thd_new, q_new, dcost, r1, stages = step(c, th, thd, q, u0, 0.5 * (u0 + u1), u1, h, G0, Gd0, Gm, Gdm,
+                                                     G1, Gd1, cl_ref)
     return th_new, thd_new, q_new, dcost, MGKTerms(*r1), stages
 
 
+def lag_substeps(dt: np.ndarray, actuator_tau: float | None) -> np.ndarray:
+    """Equal sub-steps per step of length ``dt`` [s] so that none is longer than
+    :data:`LAG_STEP_FRACTION` of the lag ``actuator_tau`` [s] (ones without a lag)."""
+    dt = np.asarray(dt, dtype=float)
+    if actuator_tau is None:
+        return np.ones(dt.size, dtype=int)
+    return np.maximum(1, np.ceil(dt / (LAG_STEP_FRACTION * actuator_tau) - 1e-9)).astype(int)
+
+
+def subdivided_nodes(t: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes ``t`` with step ``k`` split into ``counts[k]`` equal steps, and the index of each
+    old node among them (old nodes bitwise unchanged). The one refinement of the closed loop and
+    of the optimum with a lag, so that both integrate on the same nodes."""
+    t = np.asarray(t, dtype=float)
+    counts = np.asarray(counts, dtype=int)
+    n = t.size - 1
+    start = np.concatenate([[0], np.cumsum(counts)])
+    step = np.repeat(np.arange(n), counts)
+    frac = (np.arange(start[-1]) - start[step]) / counts[step]
+    dt = np.diff(t)
+    nodes = np.concatenate([t[step] + dt[step] * frac, t[-1:]])
+    nodes[start] = t
+    return nodes, start
+
+
+def _step_in(xp) -> Callable:
+    """:func:`_rk4_step` on the math namespace ``xp`` (``math`` floats or NumPy arrays)."""
+    step = _STEPS.get(id(xp))
+    if step is None:
+        step = _STEPS[id(xp)] = in_namespace(_rk4_step, xp, _equations=in_namespace(mgk_equations, xp))
+    return step
+
+
 _equations = mgk_equations   # rebound per namespace by in_namespace (compiled for the kernel)
+_xp = math                   # rebound per namespace by in_namespace
 
 
-def _rk4_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
-    """:func:`rk4_linear_step` on the equations bound as ``_equations``, model terms as plain tuples."""
+def _rk4_step(c, th, thd, q, s0, sm, s1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
+    """One RK4 step on the equations bound as ``_equations``, model terms as plain tuples.
+
+    ``s0``, ``sm``, ``s1``: the pitch acceleration applied at the start, the midpoint (the second
+    and third stages) and the end of the step (:func:`stage_accelerations`). For a command linear
+    over the step, ``sm`` is the mean of the ends and ``theta_dot`` is integrated exactly; with an
+    actuator lag they are the lag's exact output."""
     half = 0.5 * h
-    um = 0.5 * (u0 + u1)
-    r1 = _equations(c, th, thd, q, u0, G0, Gd0)
-    a2, b2, c2 = th + half * r1[0], thd + half * u0, q + half * r1[2]
-    r2 = _equations(c, a2, b2, c2, um, Gm, Gdm)
-    a3, b3, c3 = th + half * r2[0], thd + half * um, q + half * r2[2]
-    r3 = _equations(c, a3, b3, c3, um, Gm, Gdm)
-    a4, b4, c4 = th + h * r3[0], thd + h * um, q + h * r3[2]
-    r4 = _equations(c, a4, b4, c4, u1, G1, Gd1)
+    r1 = _equations(c, th, thd, q, s0, G0, Gd0)
+    a2, b2, c2 = th + half * r1[0], thd + half * s0, q + half * r1[2]
+    r2 = _equations(c, a2, b2, c2, sm, Gm, Gdm)
+    a3, b3, c3 = th + half * r2[0], thd + half * sm, q + half * r2[2]
+    r3 = _equations(c, a3, b3, c3, sm, Gm, Gdm)
+    a4, b4, c4 = th + h * r3[0], thd + h * sm, q + h * r3[2]
+    r4 = _equations(c, a4, b4, c4, s1, G1, Gd1)
     e1, e2, e3, e4 = r1[3] - cl_ref, r2[3] - cl_ref, r3[3] - cl_ref, r4[3] - cl_ref
     dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
     sixth = h / 6.0
     th_new = th + sixth * (r1[0] + 2.0 * (r2[0] + r3[0]) + r4[0])
-    thd_new = thd + h * um
+    # RK4 on theta_dot' = s: h/6 (s0 + 4 sm + s1), written so that it is h sm to the bit for a
+    # linear command (s0 + s1 - 2 sm is then exactly 0).
+    thd_new = thd + h * sm + sixth * (s0 + s1 - 2.0 * sm)
     q_new = q + sixth * (r1[2] + 2.0 * (r2[2] + r3[2]) + r4[2])
     return th_new, thd_new, q_new, dcost, r1, ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
+
+
+def stage_accelerations(u0, u1, a, h, inv_tau):
+    """The pitch acceleration applied over one step: at its start, midpoint and end.
+
+    The command is linear from ``u0`` to ``u1`` over the step of length ``h`` [s] (held:
+    ``u0 = u1``). Without an actuator lag (``inv_tau = 0``) the wing feels the command itself:
+    ``(u0, (u0 + u1) / 2, u1)``. With a first-order lag ``a' = (u - a) / tau`` (``inv_tau =
+    1 / tau`` [1/s]) from ``a`` at the start, its exact solution ``a(s) = u0 + m s - tau m +
+    (a - u0 + tau m) exp(-s / tau)``, ``m = (u1 - u0) / h``: the lag is integrated exactly, the
+    plant by RK4 with these values at its stages. Floats or arrays (``_xp``)."""
+    if inv_tau == 0.0:
+        return u0, 0.5 * (u0 + u1), u1
+    tau = 1.0 / inv_tau
+    m = (u1 - u0) / h
+    e1 = _xp.exp(-0.5 * h * inv_tau)
+    free = a - u0 + tau * m
+    return a, u0 + 0.5 * h * m - tau * m + free * e1, u1 - tau * m + free * e1 * e1
 
 
 _STEPS: dict[int, Callable] = {}
@@ -342,34 +406,38 @@ _STEPS: dict[int, Callable] = {}
 def _rk4_steps_keyed(code_hash: str) -> Callable:
     """The float kernel, a closure over ``code_hash`` (see :func:`_kernel`)."""
 
-    def _rk4_steps(c, th, thd, q, cost, ua, ub, k0, k1, steps, G, Gd, Gm, Gdm, cl_ref, X, CL, AL, S, SU):
-        """Steps ``k0 .. k1 - 1`` of a float run: ``u`` from ``ua[k]`` to ``ub[k]`` over step ``k``.
+    def _rk4_steps(c, th, thd, q, a, cost, ua, ub, k0, k1, steps, G, Gd, Gm, Gdm, cl_ref, inv_tau, X, CL, AL, AA,
+                   S, SU):
+        """Steps ``k0 .. k1 - 1`` of a float run: the command from ``ua[k]`` to ``ub[k]`` over step ``k``,
+        through an actuator lag ``1 / inv_tau`` (none: ``inv_tau = 0``) whose output is ``a``.
 
-        Records the start node of each step in ``X`` (N+1, 3), ``CL``, ``AL`` and its stages in
-        ``S`` (N, 4, 3), ``SU`` (N, 4); returns the state after the last step and the cost so far.
-        ``_step`` is the compiled :func:`_rk4_step`."""
+        Records the start node of each step in ``X`` (N+1, 3), ``CL``, ``AL``, the applied acceleration
+        in ``AA`` and the stages in ``S`` (N, 4, 3), ``SU`` (N, 4); returns the state after the last
+        step, the applied acceleration there and the cost so far. ``_step`` is the compiled
+        :func:`_rk4_step`, ``_stage`` the compiled :func:`stage_accelerations`."""
         code_hash  # noqa: B018  (a closure cell: numba's cache key)
         for k in range(k0, k1):
-            u0, u1 = ua[k], ub[k]
-            th1, thd1, q1, dcost, r1, stage = _step(c, th, thd, q, u0, u1, steps[k], G[k], Gd[k], Gm[k], Gdm[k],
+            h = steps[k]
+            s0, sm, s1 = _stage(ua[k], ub[k], a, h, inv_tau)
+            th1, thd1, q1, dcost, r1, stage = _step(c, th, thd, q, s0, sm, s1, h, G[k], Gd[k], Gm[k], Gdm[k],
                                                    G[k + 1], Gd[k + 1], cl_ref)
             X[k, 0] = th
             X[k, 1] = thd
             X[k, 2] = q
             CL[k] = r1[3]
             AL[k] = r1[4]
+            AA[k] = s0
             for i in range(4):
                 S[k, i, 0] = stage[i][0]
                 S[k, i, 1] = stage[i][1]
                 S[k, i, 2] = stage[i][2]
-            um = 0.5 * (u0 + u1)
-            SU[k, 0] = u0
-            SU[k, 1] = um
-            SU[k, 2] = um
-            SU[k, 3] = u1
+            SU[k, 0] = s0
+            SU[k, 1] = sm
+            SU[k, 2] = sm
+            SU[k, 3] = s1
             cost += dcost
-            th, thd, q = th1, thd1, q1
-        return th, thd, q, cost
+            th, thd, q, a = th1, thd1, q1, s1
+        return th, thd, q, a, cost
 
     return _rk4_steps
 
@@ -410,10 +478,11 @@ def _kernel() -> Callable:
     if not _KERNEL:
         from numba import njit
 
-        stamp = code_hash(mgk_equations, _rk4_step)
+        stamp = code_hash(mgk_equations, _rk4_step, stage_accelerations)
         equations = njit(in_namespace(mgk_equations, np))
         step = njit(in_namespace(_rk4_step, np, _equations=equations))
-        _KERNEL.append(njit(cache=True)(in_namespace(_rk4_steps_keyed(stamp), np, _step=step)))
+        stage = njit(in_namespace(stage_accelerations, np))
+        _KERNEL.append(njit(cache=True)(in_namespace(_rk4_steps_keyed(stamp), np, _step=step, _stage=stage)))
     return _KERNEL[0]
 
 
@@ -475,7 +544,7 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
                 command: Sequence[Any] | Callable, *, xp=math, keep: Sequence[bool] | None = None,
                 store_stages: bool = False, check: bool = True,
                 diverged: Callable[[float, str], Exception] = _diverged,
-                u_interpolation: str = "previous") -> RK4Result:
+                u_interpolation: str = "previous", actuator_tau: float | None = None, a0: Any = 0.0) -> RK4Result:
     """Integrate with classical RK4 on ``grid``, the command held from each sample to the next
     (or, with ``u_interpolation="linear"``, linear between node values).
 
@@ -494,17 +563,19 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
         Node index where each held command starts, increasing, ``starts[0] == 0``; the last is
         held to ``t_N``.
     command : sequence or callable
-        The commands [rad/s^2], one per sample, or ``command(j, k, theta, theta_dot, q, u_prev)
-        -> (u, theta, theta_dot, q)`` called at sample ``j`` (node ``k``) with the state and the
-        command held so far (``0`` at the first sample): the feedback law. It may also replace
-        the state (a batch restarts a diverged run) and raise to stop the run.
+        The commands [rad/s^2], one per sample, or ``command(j, k, theta, theta_dot, q, u_prev, a)
+        -> (u, theta, theta_dot, q)`` called at sample ``j`` (node ``k``) with the state, the
+        command held so far (``0`` at the first sample) and the pitch acceleration the actuator
+        applies there (``a``; ``u_prev`` itself without a lag): the feedback law. It may also
+        replace the state (a batch restarts a diverged run) and raise to stop the run.
     xp : module
         ``math`` (floats, the fast path) or ``numpy`` (arrays of runs).
     keep : sequence of N+1 bool, optional
         The nodes to record (default all; the last node always is): a closed loop integrated
         on a refined grid records only the caller's nodes.
     store_stages : bool
-        Keep the stage states and commands (for the optimal-control derivatives).
+        Keep the stage states and the applied accelerations at the stages (for the
+        optimal-control derivatives).
     check : bool
         Raise ``diverged`` on a non-finite or runaway state or cost (float runs only).
     diverged : callable ``(t, why) -> Exception``
@@ -512,12 +583,18 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     u_interpolation : {"previous", "linear"}
         ``"linear"``: ``command`` is a sequence of N + 1 node values, ``starts`` one per step,
         and ``u`` is linear over each step (:func:`rk4_linear_step`).
+    actuator_tau : float, optional
+        Time constant [s] of a first-order actuator lag ``a' = (u - a) / tau`` between the command
+        and the pitch acceleration the wing feels (``theta'' = a``; the added mass feels ``a``),
+        integrated exactly (:func:`stage_accelerations`); ``None``: no lag.
+    a0 : float or array
+        The applied acceleration at ``t0`` with a lag [rad/s^2] (the wing at rest: 0).
 
     Returns
     -------
     RK4Result
         At the recorded nodes; ``u[k]`` is the command held from node ``k`` (the last repeats
-        the last held value).
+        the last held value); with a lag ``a[k]`` the acceleration applied at node ``k``.
     """
     c = plant.coefficients
     n = grid.n_steps
@@ -530,6 +607,7 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
         starts = s_arr.tolist()
     check_stable_step(plant, grid)
     linear = check_choice("u_interpolation", u_interpolation, U_INTERPOLATIONS) == "linear"
+    inv_tau = 0.0 if actuator_tau is None else 1.0 / check_range("actuator_tau", actuator_tau, gt=0, unit="s")
     seq = None if callable(command) else (command if isinstance(command, np.ndarray) else list(command))
     if linear and (seq is None or len(starts) != n):
         raise ValueError("a linear control is a sequence of node values with one sample per step")
@@ -538,7 +616,7 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
                          f"({len(starts) + linear}), got {len(seq)}")
     if xp is math:
         return _rk4_sampled_float(plant, grid, x0, starts, command if seq is None else seq, keep, store_stages,
-                                  check, diverged, linear, u_interpolation)
+                                  check, diverged, linear, u_interpolation, inv_tau, float(a0))
     if isinstance(seq, np.ndarray):
         seq = list(seq)
     G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid,
@@ -546,44 +624,49 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     ref = plant.cl_ref
     bounds = [*starts, n]
     keep_list = None if keep is None else [bool(v) for v in keep]
-    TH, THD, Q, U, CL, AL = [], [], [], [], [], []
-    add_th, add_thd, add_q, add_u, add_cl, add_al = (v.append for v in (TH, THD, Q, U, CL, AL))
+    TH, THD, Q, U, CL, AL, AA = [], [], [], [], [], [], []
+    add_th, add_thd, add_q, add_u, add_cl, add_al, add_aa = (v.append for v in (TH, THD, Q, U, CL, AL, AA))
     record_all = keep_list is None
     stages: list = []
     stage_u: list = []
+    step_fn = _step_in(xp)
+    accel = in_namespace(stage_accelerations, xp)
     th, thd, q = x0
     u = 0.0 * th
+    a = a0 + 0.0 * th
     cost = 0.0 * th
     for j in range(len(starts)):
         i, i_next = bounds[j], bounds[j + 1]
         if seq is not None:
             u = seq[j]
         else:
-            u, th, thd, q = command(j, i, th, thd, q, u)
+            u, th, thd, q = command(j, i, th, thd, q, u, a if inv_tau else u)
         u_end = seq[j + 1] if linear else u
         k = i
         try:
             for k in range(i, i_next):
-                th1, thd1, q1, dcost, r1, stage = rk4_linear_step(
-                    c, th, thd, q, u, u_end, steps[k], G[k], Gd[k], Gm[k], Gdm[k], G[k + 1], Gd[k + 1], ref, xp)
+                s0, sm, s1 = accel(u, u_end, a, steps[k], inv_tau)
+                th1, thd1, q1, dcost, r1, stage = step_fn(c, th, thd, q, s0, sm, s1, steps[k], G[k], Gd[k], Gm[k],
+                                                          Gdm[k], G[k + 1], Gd[k + 1], ref)
                 if record_all or keep_list[k]:
                     add_th(th)
                     add_thd(thd)
                     add_q(q)
                     add_u(u)
-                    add_cl(r1.cl)
-                    add_al(r1.alpha_eff)
+                    add_cl(r1[3])
+                    add_al(r1[4])
+                    add_aa(s0)
                 if store_stages:
                     stages.append(stage)
-                    stage_u.append((u, 0.5 * (u + u_end), 0.5 * (u + u_end), u_end))
+                    stage_u.append((s0, sm, sm, s1))
                 cost += dcost
-                th, thd, q = th1, thd1, q1
+                th, thd, q, a = th1, thd1, q1, s1
         except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
             raise diverged(tt[k], f"step {k + 1} of {n}: {exc}") from None
     if linear:
         u = seq[n]
     try:
-        r = mgk_terms(c, th, thd, q, u, G[n], Gd[n], xp)
+        r = mgk_terms(c, th, thd, q, a if inv_tau else u, G[n], Gd[n], xp)
     except (OverflowError, ValueError) as exc:
         raise diverged(tt[n], f"at the last node: {exc}") from None
     add_th(th)
@@ -592,10 +675,11 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     add_u(u)
     add_cl(r.cl)
     add_al(r.alpha_eff)
+    add_aa(a if inv_tau else u)
     x = np.stack([np.array(TH, dtype=float), np.array(THD, dtype=float), np.array(Q, dtype=float)], axis=-1)
     run = RK4Result(x, np.array(U, dtype=float), np.array(CL, dtype=float), np.array(AL, dtype=float),
                     float(cost) if xp is math else np.asarray(cost, dtype=float),
-                    u_interpolation=u_interpolation)
+                    u_interpolation=u_interpolation, a=np.array(AA, dtype=float) if inv_tau else None)
     if store_stages:
         run.stages = np.array(stages, dtype=float)
         run.stage_u = np.array(stage_u, dtype=float)
@@ -606,20 +690,21 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
 
 
 def _rk4_sampled_float(plant, grid, x0, starts, command, keep, store_stages, check, diverged, linear,
-                       u_interpolation) -> RK4Result:
+                       u_interpolation, inv_tau=0.0, a0=0.0) -> RK4Result:
     """:func:`rk4_sampled` on floats: the steps run in the compiled kernel (:func:`_kernel`), one
     call for a control sequence, one per sample for a feedback ``command``."""
     kernel = _kernel()
     c = plant.coefficients
     n = grid.n_steps
-    args = (grid.dt, grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid, plant.cl_ref)
-    X, CL, AL = np.empty((n + 1, 3)), np.empty(n + 1), np.empty(n + 1)
+    args = (grid.dt, grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid, plant.cl_ref, inv_tau)
+    X, CL, AL, AA = np.empty((n + 1, 3)), np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
     if store_stages:
         S, SU = np.empty((n, 4, 3)), np.empty((n, 4))
     else:       # nobody asks for the stages: every step writes them into one scratch row (stride 0)
         S = np.lib.stride_tricks.as_strided(np.empty((4, 3)), shape=(n, 4, 3), strides=(0, 24, 8))
         SU = np.lib.stride_tricks.as_strided(np.empty(4), shape=(n, 4), strides=(0, 8))
     th, thd, q = (float(v) for v in x0)
+    a = a0
     if callable(command):
         ua = np.empty(n)
         ub = ua
@@ -627,30 +712,31 @@ def _rk4_sampled_float(plant, grid, x0, starts, command, keep, store_stages, che
         u, cost = 0.0, 0.0
         for j in range(len(starts)):
             i, i_next = bounds[j], bounds[j + 1]
-            u, th, thd, q = command(j, i, th, thd, q, u)
+            u, th, thd, q = command(j, i, th, thd, q, u, a if inv_tau else u)
             ua[i:i_next] = u
-            th, thd, q, cost = kernel(c, float(th), float(thd), float(q), cost, ua, ub, i, i_next, *args,
-                                      X, CL, AL, S, SU)
+            th, thd, q, a, cost = kernel(c, float(th), float(thd), float(q), float(a), cost, ua, ub, i, i_next,
+                                         *args, X, CL, AL, AA, S, SU)
     else:
         seq = np.asarray(command, dtype=float)
         if linear:
             ua, ub = seq[:-1], seq[1:]
         else:
             ua = ub = np.repeat(seq, np.diff([*starts, n]))
-        th, thd, q, cost = kernel(c, th, thd, q, 0.0, ua, ub, 0, n, *args, X, CL, AL, S, SU)
+        th, thd, q, a, cost = kernel(c, th, thd, q, a, 0.0, ua, ub, 0, n, *args, X, CL, AL, AA, S, SU)
         u = float(seq[n] if linear else seq[-1])
     X[n] = th, thd, q
     U = np.append(ua, u)
+    AA[n] = a if inv_tau else u
     try:
-        r = mgk_terms(c, th, thd, q, u, float(grid.G[n]), float(grid.G_dot[n]), math)
+        r = mgk_terms(c, th, thd, q, AA[n], float(grid.G[n]), float(grid.G_dot[n]), math)
         CL[n], AL[n] = r.cl, r.alpha_eff
     except (OverflowError, ValueError):          # a state already non-finite: reported below
         CL[n] = AL[n] = math.nan
     t_rec = grid.t
     if keep is not None:
         nodes = np.flatnonzero(np.append(np.asarray(keep, dtype=bool)[:n], True))
-        X, U, CL, AL, t_rec = X[nodes], U[nodes], CL[nodes], AL[nodes], grid.t[nodes]
-    run = RK4Result(X, U, CL, AL, float(cost), u_interpolation=u_interpolation)
+        X, U, CL, AL, AA, t_rec = X[nodes], U[nodes], CL[nodes], AL[nodes], AA[nodes], grid.t[nodes]
+    run = RK4Result(X, U, CL, AL, float(cost), u_interpolation=u_interpolation, a=AA if inv_tau else None)
     if store_stages:
         run.stages, run.stage_u = S, SU
     if check:
@@ -660,7 +746,7 @@ def _rk4_sampled_float(plant, grid, x0, starts, command, keep, store_stages, che
 
 def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence[float] | None = None,
             law: ControlLaw | None = None, store_stages: bool = False, *,
-            u_interpolation: str = "previous") -> RK4Result:
+            u_interpolation: str = "previous", actuator_tau: float | None = None, a0: float = 0.0) -> RK4Result:
     """Integrate the plant with classical RK4 on ``grid``.
 
     Parameters
@@ -678,6 +764,11 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     u_interpolation : {"previous", "linear"}
         How ``u_steps`` is played: ``"previous"``, N values held over their steps;
         ``"linear"``, N + 1 node values, linear in between (:func:`rk4_linear_step`).
+    actuator_tau : float, optional
+        First-order actuator lag [s] between ``u_steps`` and the acceleration the wing feels
+        (:func:`rk4_sampled`); not with a continuous ``law``.
+    a0 : float
+        The applied acceleration at ``t0`` with a lag [rad/s^2].
 
     Returns
     -------
@@ -710,7 +801,10 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
                 raise ValueError("u_steps must be finite")
             u_seq = u_arr.tolist()
         return rk4_sampled(plant, grid, x0, range(n), u_seq, store_stages=store_stages,
-                           u_interpolation=u_interpolation)
+                           u_interpolation=u_interpolation, actuator_tau=actuator_tau, a0=a0)
+    if actuator_tau is not None:
+        raise ValueError("an actuator lag needs held or linear commands: a continuous law evaluated at every "
+                         "stage has no command to lag (give the sensors a sample rate)")
     check_stable_step(plant, grid)
     c = plant.coefficients
     Gn, Gdn = grid.G.tolist(), grid.G_dot.tolist()
@@ -790,13 +884,14 @@ def make_trajectory(plant: Plant, grid: TimeGrid, run: RK4Result, meta: dict[str
                       t_samples=None if t_samples is None else np.asarray(t_samples, float),
                       u_samples=None if u_samples is None else np.asarray(u_samples, float), timing=timing,
                       theta_samples=None if x_samples is None else np.asarray(x_samples, float)[:, 0].copy(),
-                      theta_dot_samples=None if x_samples is None else np.asarray(x_samples, float)[:, 1].copy())
+                      theta_dot_samples=None if x_samples is None else np.asarray(x_samples, float)[:, 1].copy(),
+                      a=None if run.a is None else np.asarray(run.a, float).copy())
 
 
 def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, *,
              n_steps: int = DEFAULT_STEPS, grid: TimeGrid | None = None,
              x0: Sequence[float] | None = None, meta: dict[str, Any] | None = None,
-             u_interpolation: str = "previous") -> Trajectory:
+             u_interpolation: str = "previous", actuator_tau: float | None = None) -> Trajectory:
     """Simulate a gust encounter from the reference state.
 
     Parameters
@@ -817,6 +912,11 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
     u_interpolation : {"previous", "linear"}
         For an array ``control``: held per step (N values) or piecewise linear
         between the nodes (N + 1 values); see :func:`rk4_run`.
+    actuator_tau : float, optional
+        First-order actuator lag [s] between an array ``control`` (the command) and the pitch
+        acceleration the wing feels (recorded as the trajectory's ``a``). The steps of ``grid``
+        are split so that none is longer than :data:`LAG_STEP_FRACTION` of it (the run is
+        recorded on ``grid``'s nodes).
 
     Returns
     -------
@@ -834,6 +934,36 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
     x0 = plant.reference_state if x0 is None else check_state(x0)
     if callable(control):
         run = rk4_run(plant, grid, x0, law=control)
+    elif actuator_tau is not None and lag_substeps(grid.dt, actuator_tau).max() > 1:
+        run = _run_resolving_lag(plant, grid, x0, control, u_interpolation, actuator_tau)
     else:
-        run = rk4_run(plant, grid, x0, u_steps=control, u_interpolation=u_interpolation)
+        run = rk4_run(plant, grid, x0, u_steps=control, u_interpolation=u_interpolation,
+                      actuator_tau=actuator_tau)
     return make_trajectory(plant, grid, run, meta)
+
+
+def _run_resolving_lag(plant: Plant, grid: TimeGrid, x0, control, u_interpolation: str, actuator_tau: float
+                       ) -> RK4Result:
+    """:func:`rk4_run` of ``control`` on ``grid`` with its steps split for the lag
+    (:func:`lag_substeps`), recorded on ``grid``'s nodes."""
+    check_range("actuator_tau", actuator_tau, gt=0, unit="s")
+    check_choice("u_interpolation", u_interpolation, U_INTERPOLATIONS)
+    linear = u_interpolation == "linear"
+    n = grid.n_steps
+    u = np.zeros(n + linear) if control is None else np.asarray(control, dtype=float)
+    if u.shape != (n + linear,) or not np.all(np.isfinite(u)):
+        raise ValueError(f"control must be {n + linear} finite values (one per {'node' if linear else 'step'}), "
+                         f"got shape {u.shape}")
+    counts = lag_substeps(grid.dt, actuator_tau)
+    if counts.sum() > MAX_STEPS:
+        raise ValueError(f"actuator_tau = {actuator_tau:g} s needs steps of at most {LAG_STEP_FRACTION:g} tau: "
+                         f"{int(counts.sum())}, more than the cap of {MAX_STEPS}")
+    nodes, start = subdivided_nodes(grid.t, counts)
+    fine = TimeGrid.from_nodes(plant, nodes)
+    keep = np.zeros(fine.n_steps + 1, dtype=bool)
+    keep[start] = True
+    x0 = tuple(check_state(x0).tolist())
+    if linear:           # the same piecewise-linear command, at the finer nodes
+        return rk4_sampled(plant, fine, x0, range(fine.n_steps), np.interp(nodes, grid.t, u).tolist(),
+                           keep=keep, u_interpolation="linear", actuator_tau=actuator_tau)
+    return rk4_sampled(plant, fine, x0, start[:-1].tolist(), u.tolist(), keep=keep, actuator_tau=actuator_tau)

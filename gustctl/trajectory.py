@@ -54,6 +54,15 @@ SAMPLE_UNITS: dict[str, str] = {
     "theta_dot_samples": "rad/s (the pitch rate at t_samples[j], without noise)",
 }
 
+#: Units of the applied acceleration of a run through a lagging actuator (``u`` is then the command).
+A_UNITS: dict[str, str] = {
+    "a": "rad/s^2 (pitch acceleration the wing feels at t[k], theta'' = a: the actuator lag's output, "
+         "a' = (u - a) / actuator_tau, a(t0) = 0)",
+    "u": "rad/s^2 (the command at t[k], sent to the actuator's lag; the wing feels a, its output)",
+    "u_samples": "rad/s^2 (command applied from t_samples[j], held to t_samples[j+1], the last to t[-1]; "
+                 "the input of the actuator's lag, whose output a the wing feels)",
+}
+
 #: The optional sample arrays, recorded together with ``t_samples``.
 _SAMPLE_ARRAYS = ("t_samples", "u_samples", "theta_samples", "theta_dot_samples")
 
@@ -96,6 +105,10 @@ class Trajectory:
         Sampled runs: the pitch [rad] and pitch rate [rad/s] at each sample instant (the true
         state, without sensor noise): where a requirement's envelope is checked
         (:mod:`gustctl.requirement`).
+    a : ndarray or None
+        Through an actuator with a lag: the pitch acceleration the wing feels at ``t[k]``
+        [rad/s^2] (``theta'' = a``, the lag's output); ``u`` is then the command. ``None``: the
+        wing feels the command itself.
     timing : dict or None
         Wall time of the controller's ``command()`` calls: ``command_median_s``,
         ``command_p99_s``, ``command_max_s`` [s] and ``samples`` (calls measured);
@@ -121,6 +134,7 @@ class Trajectory:
     timing: dict[str, Any] | None = None
     theta_samples: np.ndarray | None = None
     theta_dot_samples: np.ndarray | None = None
+    a: np.ndarray | None = None
 
     def __repr__(self) -> str:
         ctrl = self.meta.get("controller", {})
@@ -182,6 +196,9 @@ class Trajectory:
                 if getattr(self, k) is not None:
                     d[k] = np.asarray(getattr(self, k), float).tolist()
             d["units"].update({k: v for k, v in SAMPLE_UNITS.items() if k in d or k == "u"})
+        if self.a is not None:
+            d["a"] = np.asarray(self.a, float).tolist()
+            d["units"].update({k: v for k, v in A_UNITS.items() if k != "u_samples" or "u_samples" in d})
         if self.timing is not None:
             d["timing"] = jsonable(self.timing)
             d["units"]["timing"] = "s (wall time of one command() call: median, max; samples: calls measured)"
@@ -207,9 +224,14 @@ class Trajectory:
             if v.shape != samples["t_samples"].shape:
                 raise ValueError(f"trajectory: {k} has {v.size} values for {samples['t_samples'].size} sample instants")
         timing = d.get("timing")
+        a = None
+        if "a" in d:
+            a = np.asarray(d["a"], dtype=float)
+            if a.shape != arrays["t"].shape:
+                raise ValueError(f"trajectory: a has {a.size} values for {arrays['t'].size} nodes")
         return cls(**arrays, cost=float(d["cost"]), cl_ref=float(d["cl_ref"]),
                    terminal_error=np.asarray(d["terminal_error"], float), meta=dict(d.get("meta", {})),
-                   u_interpolation=kind, **samples, timing=None if timing is None else dict(timing))
+                   u_interpolation=kind, **samples, timing=None if timing is None else dict(timing), a=a)
 
     def to_json(self, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> None:
         """Write the JSON form atomically (``extra`` keys are added at top level)."""
@@ -231,7 +253,8 @@ class Trajectory:
                            "meta": jsonable(self.meta), "u_interpolation": self.u_interpolation,
                            **({} if self.timing is None else {"timing": jsonable(self.timing)})})
         arrays = {k: np.asarray(getattr(self, k), float) for k in ARRAY_FIELDS}
-        arrays.update({k: np.asarray(getattr(self, k), float) for k in _SAMPLE_ARRAYS if getattr(self, k) is not None})
+        arrays.update({k: np.asarray(getattr(self, k), float) for k in (*_SAMPLE_ARRAYS, "a")
+                       if getattr(self, k) is not None})
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, header=np.array(head), **arrays)
 
@@ -240,4 +263,4 @@ class Trajectory:
         """Read a trajectory written by :meth:`to_npz`."""
         with np.load(path, allow_pickle=False) as z:
             head = json.loads(str(z["header"]))
-            return cls.from_dict({**head, **{k: z[k] for k in (*ARRAY_FIELDS, *_SAMPLE_ARRAYS) if k in z.files}})
+            return cls.from_dict({**head, **{k: z[k] for k in (*ARRAY_FIELDS, *_SAMPLE_ARRAYS, "a") if k in z.files}})

@@ -449,7 +449,7 @@ def test_a_huge_grid_is_refused_before_any_case_is_built(monkeypatch):
     raw = {"name": "huge", "controllers": [{"name": "proportional", "gain": [1.0, 2.0, 3.0]}],
            "cases": [{"gust_ratios": [0.1 + i / 1000 for i in range(1000)], "gust_widths": [1.0 + i for i in range(60)],
                       "noise_cl": [0.0, 0.01, 0.02], "seeds": [0, 1]}]}
-    with pytest.raises(StudyError, match="up to 2340000 tasks, above the limit of 20000"):
+    with pytest.raises(StudyError, match="up to 2400000 tasks, above the limit of 20000"):
         parse_study(raw)
     assert built == []
 

@@ -9,7 +9,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from ..errors import ClosedLoopDiverged
-from ..sensors import Actuator, Sensors
+from ..sensors import Actuator, ActuatorLine, Sensors
 from ..validation import check_bool, check_finite, check_integer
 
 __all__ = ["Controller", "ControllerError", "ClosedLoopDiverged", "SENSOR_NAMES", "SettingInfo"]
@@ -89,8 +89,9 @@ class Controller:
        plant), ``grid`` the :class:`gustctl.simulation.TimeGrid` of the run, ``sensors`` the
        :class:`gustctl.sensors.Sensors` (noise levels, and the sample rate:
        ``sensors.sample_period`` [s], ``None`` in continuous mode). The actuator
-       (:class:`gustctl.sensors.Actuator`: ``u_max`` [rad/s^2], ``delay_samples``) is stored
-       as ``self.actuator_`` before ``_setup`` is called. A feedback design may
+       (:class:`gustctl.sensors.Actuator`: ``u_max`` [rad/s^2], ``delay_samples``, ``u_rate_max``
+       [rad/s^3], ``actuator_tau`` [s]) is stored as ``self.actuator_`` before ``_setup`` is
+       called; a design that models the plant should model the actuator with it. A feedback design may
        use the model (``plant.params``, ``plant.linearize()``, the added-mass gain
        ``plant.params.added_mass_gain``) and the sensor specification, but **not** the gust:
        only the ``optimal`` planner reads ``plant.gust`` (and ``mpc``, through its probe). Store results in attributes ending
@@ -101,11 +102,14 @@ class Controller:
        the measurements ``y``, an array of shape ``(n_runs, 3)`` whose columns are ``C_L`` [-],
        ``theta`` [rad], ``theta_dot`` [rad/s] (:data:`SENSOR_NAMES`), possibly noisy. ``C_L`` is
        measured while the previous command is still held, so it contains its added-mass term
-       ``D u_prev``, with ``u_prev = self.u_applied_`` (shape ``(n_runs,)``): the command the
-       actuator applied over the last sample period, saturated and delayed as
-       ``self.actuator_`` says (the base class keeps it, from the commands returned so far).
-       Return the new commands, shape ``(n_runs,)`` [rad/s^2]; the actuator saturates and
-       delays them, the law need not. The law never sees the true state, the time of gust
+       ``D a``, with ``a = self.a_applied_`` (shape ``(n_runs,)``): the pitch acceleration the
+       actuator applies at the sample instant, the command it applied over the last sample
+       period (``self.u_applied_``: delayed, rate-limited and saturated as ``self.actuator_``
+       says) seen through its lag (equal to it without one). Both are read from the run's
+       :class:`~gustctl.sensors.ActuatorLine`, ``self.actuator_line_``, the one object that
+       applies the commands (also :meth:`~gustctl.sensors.ActuatorLine.in_flight`, the commands
+       not yet applied). Return the new commands, shape ``(n_runs,)`` [rad/s^2]; the actuator
+       delays, rate-limits and saturates them, the law need not. The law never sees the true state, the time of gust
        entry or the gust itself.
     6. Optionally, a continuous (every Runge-Kutta stage, noise-free) mode: set
        ``supports_continuous = True`` and implement ``_command_continuous(self, t, cl_free,
@@ -263,8 +267,12 @@ class Controller:
         self.reset()
         return self
 
-    def reset(self, n_runs: int = 1, seeds=None) -> None:
+    def reset(self, n_runs: int = 1, seeds=None, line: ActuatorLine | None = None) -> None:
         """Clear the run state for ``n_runs`` simultaneous runs (integer >= 1).
+
+        ``line`` is the run's :class:`~gustctl.sensors.ActuatorLine`, the one object that applies
+        the commands (the closed loop passes its own); without one the controller makes a line
+        of ``actuator_`` and pushes its commands through it itself (a controller driven by hand).
 
         ``seeds`` are the runs' noise seeds (a batch's, one per run); default the sensors'
         seed for every run. They are kept as ``run_seeds_`` for a law that draws noise of its
@@ -279,9 +287,29 @@ class Controller:
         if len(seeds) != self.n_runs_:
             raise ValueError(f"reset: {len(seeds)} seeds for {self.n_runs_} runs")
         self.run_seeds_ = tuple(seeds)
-        self._actuator_model = getattr(self, "actuator_", Actuator()).line(self.n_runs_)
-        self.u_applied_ = np.zeros(self.n_runs_)
+        if line is None:
+            sensors = getattr(self, "sensors_", None)
+            period = None if sensors is None else sensors.sample_period
+            line = getattr(self, "actuator_", Actuator()).line(self.n_runs_, period)
+            self._owns_line = True
+        else:
+            if not isinstance(line, ActuatorLine) or line.applied.shape != (self.n_runs_,):
+                raise ValueError(f"reset: line must be an ActuatorLine for {self.n_runs_} runs")
+            self._owns_line = False
+        self.actuator_line_ = line
         self._reset(self.n_runs_)
+
+    @property
+    def u_applied_(self) -> np.ndarray:
+        """The command the actuator applied over the last sample period [rad/s^2], per run
+        (``actuator_line_.applied``: delayed, rate-limited, saturated)."""
+        return self.actuator_line_.applied
+
+    @property
+    def a_applied_(self) -> np.ndarray:
+        """The pitch acceleration the wing feels at the current sample instant [rad/s^2], per run
+        (``actuator_line_.a``: the lag's output; ``u_applied_`` without a lag)."""
+        return self.actuator_line_.a
 
     def command(self, t: float, y) -> np.ndarray:
         """The sampled control law: new held command(s) from the measurements.
@@ -296,9 +324,8 @@ class Controller:
         Returns
         -------
         ndarray, shape (n_runs,)
-            Pitch acceleration the law commands [rad/s^2]. The actuator applies it saturated
-            and delayed (``actuator_``); afterwards ``u_applied_`` is the command applied from
-            this sample on.
+            Pitch acceleration the law commands [rad/s^2]. The actuator applies it delayed,
+            rate-limited and saturated (``actuator_``, through ``actuator_line_``).
         """
         self._require_setup()
         y = np.asarray(y, dtype=float)
@@ -311,7 +338,9 @@ class Controller:
         if u.shape != (self.n_runs_,):
             raise ControllerError(f"controller {self.name!r} returned shape {u.shape}, "
                                   f"expected ({self.n_runs_},)")
-        self.u_applied_ = self._actuator_model.push(u)
+        if self._owns_line:
+            self.actuator_line_.push(u)
+            self.actuator_line_.advance()
         return u
 
     def command_continuous(self, t: float, cl_free: float, theta: float, theta_dot: float) -> float:

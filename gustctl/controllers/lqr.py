@@ -61,7 +61,12 @@ class LQRController(Controller):
     cross term ``N = q_cl C^T D``. ``q_theta`` lets the wing hold the pitch offset that cancels a
     gust and brings it back to ``theta_ref`` afterwards. The command is ``u_k = -K [dx, w]_est``.
 
-    **Actuator.** With a delay of ``d`` samples (``actuator_.delay_samples``) the command
+    **Actuator.** With a first-order lag (``actuator_.actuator_tau``) the model gains the applied
+    acceleration ``a`` as a state after ``dx`` (``a' = (u - a) / tau``; the lift's added mass
+    feels ``a``, so ``D`` moves from the command into the lift row and the cross term vanishes);
+    the filter knows ``a`` exactly (the actuator line's ``a``), with no variance. A rate limit is
+    not modelled by the linear design (the actuator applies it). With a delay of ``d`` samples
+    (``actuator_.delay_samples``) the command
     computed at sample ``k`` acts from sample ``k + d``; the law (class attribute
     ``delay_compensation``, true; not a setting, so subclasses keep lqr's settings) regulates
     the state predicted for then, ``x_{k+d|k}``, propagated through the ``d``
@@ -120,33 +125,64 @@ class LQRController(Controller):
                                                  gt=0, unit="s")
 
     # ---- design ------------------------------------------------------------------
+    @property
+    def n_plant_(self) -> int:
+        """States of the plant model: ``[dtheta, dtheta_dot, dq]``, with an actuator lag also the
+        applied acceleration ``a`` (the disturbance states follow)."""
+        return 3 if self._lag is None else 4
+
+    @property
+    def _lag(self) -> float | None:
+        act = getattr(self, "actuator_", None)
+        return None if act is None else act.actuator_tau
+
     def _augmented(self, A, B, decay: float):
-        """Continuous augmented ``(A_aug, B_u_aug)`` with disturbance decay rate ``decay`` [1/s]."""
+        """Continuous augmented ``(A_aug, B_u_aug)`` on ``[dx, (a), w]`` with disturbance decay rate
+        ``decay`` [1/s]; with an actuator lag ``tau`` the command drives ``a' = (u - a) / tau`` and
+        the wing feels ``a`` (``actuator_``, stored before ``_setup``)."""
         if self.disturbance == "walk":
             Aw = np.array([[-decay]])
             Ex = B[:, [1]]
         else:
             Aw = np.array([[-decay, 1.0], [0.0, -decay]])
             Ex = B[:, 1:3]
-        nw = Aw.shape[0]
-        Aa = np.block([[A, Ex], [np.zeros((nw, 3)), Aw]])
-        Ba = np.concatenate([B[:, 0], np.zeros(nw)])[:, None]
+        nw, m = Aw.shape[0], self.n_plant_
+        Aa = np.zeros((m + nw, m + nw))
+        Ba = np.zeros((m + nw, 1))
+        Aa[:3, :3], Aa[:3, m:], Aa[m:, m:] = A, Ex, Aw
+        if self._lag is None:
+            Ba[:3, 0] = B[:, 0]
+        else:
+            Aa[:3, 3] = B[:, 0]
+            Aa[3, 3] = -1.0 / self._lag
+            Ba[3, 0] = 1.0 / self._lag
         return Aa, Ba
 
-    def _stage_cost(self, plant):
-        """The stage cost on the augmented state ``[dx, w]`` (class notes, "Regulator").
+    def _stage_cost(self, plant, T: float | None = None):
+        """The stage cost on the augmented state ``z = [dx, (a), w]`` (class notes, "Regulator").
 
-        Returns ``Cz`` (the lift row on ``[dx, w]``), ``Q`` (n, n), ``R`` (float) and the cross
-        term ``N`` (n,): ``q_cl (Cz z + D u)^2 + q_theta dtheta^2 + q_theta_dot dtheta_dot^2 + r u^2``.
+        Returns ``Cz`` (the lift row on ``z``), ``Q`` (n, n), ``R`` (float) and the cross term
+        ``N`` (n,): ``q_cl (Cz z + D u)^2 + q_theta dtheta^2 + q_theta_dot dtheta_dot^2 + r u^2``.
+        With an actuator lag the added mass feels ``a``, a state (``D`` moves into ``Cz``), and
+        the command reaches the lift only over the period that follows: the stage cost is then
+        that cost integrated over the sample period ``T`` [s] under the design model with the
+        command held, divided by ``T`` (Van Loan's method, as for the process noise), which
+        tends to the lag-free stage cost as the lag vanishes.
         """
         _, _, C, Dm = plant.linear_matrices()
         D = float(Dm[0, 0])
         nw = 1 if self.disturbance == "walk" else 2
-        Cz = np.concatenate([C[0], Dm[0, 1:1 + nw]])
+        lag = self._lag is not None
+        Cz = np.concatenate([C[0], [D] if lag else [], Dm[0, 1:1 + nw]])
         Q = self.q_cl * np.outer(Cz, Cz)
         Q[0, 0] += self.q_theta
         Q[1, 1] += self.q_theta_dot
-        return Cz, Q, self.r + self.q_cl * D * D, self.q_cl * Cz * D
+        if not lag:
+            return Cz, Q, self.r + self.q_cl * D * D, self.q_cl * Cz * D
+        A, B, _, _ = plant.linear_matrices()
+        Aa, Ba = self._augmented(A, B, 1.0 / self.disturbance_timescale)
+        Qd, Nd, Rd = _integrated_cost(Aa, Ba, Q, self.r, T)
+        return Cz, Qd, Rd, Nd
 
     @staticmethod
     def _zoh(Aa, Ba, T):
@@ -163,7 +199,7 @@ class LQRController(Controller):
         if T is None:
             raise ValueError("the lqr controller is sampled: give the sensors a sample rate")
         A, B, _, _ = plant.linear_matrices()
-        Cz, Q, R, N = self._stage_cost(plant)
+        Cz, Q, R, N = self._stage_cost(plant, T)
         n = Cz.size
         # Regulator on the design model (slowly decaying disturbance).
         Ad_reg, Bd_reg = self._zoh(*self._augmented(A, B, 1.0 / self.disturbance_timescale), T)
@@ -177,6 +213,8 @@ class LQRController(Controller):
         self.F_, self.B_ = self._zoh(Aa, Ba, T)
         H = np.zeros((3, n))
         H[0] = Cz
+        if self.n_plant_ == 4:
+            H[0, 3] = 0.0            # the added-mass part D a is known: removed from the measurement
         H[1, 0] = H[2, 1] = 1.0
         self.H_ = H
         std = np.maximum(sensors.noise_std, [1e-4, 1e-5, 1e-4])
@@ -185,7 +223,8 @@ class LQRController(Controller):
         Qc[:3, :3] = np.eye(3) * self.model_noise ** 2
         Qc[n - 1, n - 1] = self.gust_intensity ** 2
         self.Q_ = _discrete_noise(Aa, Qc, T)
-        self.P0_ = np.full(n, 1e-8) * np.eye(n)
+        # The applied acceleration a (a lag's state) is known exactly: no variance, no noise.
+        self.P0_ = np.diag([0.0 if i == 3 and self.n_plant_ == 4 else 1e-8 for i in range(n)])
         self.cl_ref_ = float(plant.cl_ref)
         self.theta_ref_ = float(plant.params.theta_ref)
         self._kf_class = KalmanFilter
@@ -203,15 +242,18 @@ class LQRController(Controller):
     # ---- law ---------------------------------------------------------------------
     def _command(self, t, y):
         D = self.added_mass_gain_
-        u_held = self.u_applied_                # applied over the last period (base class)
+        u_held = self.u_applied_                # applied over the last period (the actuator line)
+        a_now = self.a_applied_                 # felt by the wing now: u_held seen through the lag
         kf = self.estimator_
         X = self.x_est_
         if self._predict:
             # Predict over the last period with the command the actuator applied in it.
             X = X @ self.F_.T + u_held[:, None] * self.B_[:, 0]
             kf.predict(u=np.zeros((1, 1)))
+        if self.n_plant_ == 4:
+            X[:, 3] = a_now                     # the lag's state, known exactly
         z = np.empty_like(y)
-        z[:, 0] = y[:, 0] - self.cl_ref_ - D * u_held   # known added-mass part removed
+        z[:, 0] = y[:, 0] - self.cl_ref_ - D * a_now    # known added-mass part removed
         z[:, 1] = y[:, 1] - self.theta_ref_
         z[:, 2] = y[:, 2]
         kf.x = np.zeros((self.gain_.size, 1))
@@ -222,24 +264,47 @@ class LQRController(Controller):
         if self.delay_compensation:
             # The command takes effect delay_samples later: regulate the state predicted for
             # then, through the commands already in flight (known to the actuator model).
-            for u_next in self._actuator_model.in_flight():
+            for u_next in self.actuator_line_.in_flight():
                 X = X @ self.F_.T + u_next[:, None] * self.B_[:, 0]
         return -(X @ self.gain_)
 
     @property
     def estimate_(self) -> np.ndarray:
-        """Filtered augmented state per run at the latest sample, ``[dtheta, dtheta_dot, dq, w...]``."""
+        """Filtered augmented state per run at the latest sample, ``[dtheta, dtheta_dot, dq, (a), w...]``."""
         return self.x_est_.copy()
+
+
+def _gramian(A: np.ndarray, Q: np.ndarray, T: float) -> np.ndarray:
+    """``int_0^T exp(A s) Q exp(A^T s) ds`` (Van Loan 1978), by doubling from a step with
+    ``|A| h <= 1``, so that a stiff ``A`` (a short actuator lag) does not overflow ``exp(-A h)``."""
+    n = A.shape[0]
+    m = max(0, int(np.ceil(np.log2(max(1.0, float(np.linalg.norm(A, 1)) * T)))))
+    h = T / 2 ** m
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A
+    M[:n, n:] = Q
+    M[n:, n:] = A.T
+    E = scipy.linalg.expm(M * h)
+    Phi = E[n:, n:].T
+    W = Phi @ E[:n, n:]
+    for _ in range(m):
+        W = W + Phi @ W @ Phi.T
+        Phi = Phi @ Phi
+    return 0.5 * (W + W.T)
+
+
+def _integrated_cost(Ac: np.ndarray, Bc: np.ndarray, Qc: np.ndarray, r: float, T: float):
+    """``(Q, N, R)`` with ``z_k^T Q z_k + 2 z_k^T N u_k + R u_k^2 = 1/T int_0^T (z^T Qc z + r u_k^2) dt``
+    along ``z' = Ac z + Bc u_k`` from ``z_k`` (the cost of a held command, Van Loan 1978)."""
+    n = Ac.shape[0]
+    Ax = np.zeros((n + 1, n + 1))
+    Ax[:n, :n], Ax[:n, n:] = Ac, Bc
+    Qx = np.zeros((n + 1, n + 1))
+    Qx[:n, :n], Qx[n, n] = Qc, r
+    W = _gramian(Ax.T, Qx, T) / T
+    return W[:n, :n], W[:n, n], float(W[n, n])
 
 
 def _discrete_noise(Ac: np.ndarray, Qc: np.ndarray, T: float) -> np.ndarray:
     """Discrete process-noise covariance of ``dx = Ac x dt + dW``, ``E dW dW^T = Qc dt`` (Van Loan)."""
-    n = Ac.shape[0]
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -Ac
-    M[:n, n:] = Qc
-    M[n:, n:] = Ac.T
-    E = scipy.linalg.expm(M * T)
-    F = E[n:, n:].T
-    Qd = F @ E[:n, n:]
-    return 0.5 * (Qd + Qd.T)
+    return _gramian(Ac, Qc, T)

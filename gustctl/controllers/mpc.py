@@ -10,7 +10,7 @@ import numpy as np
 from ..errors import NumericalError
 from ..preview import BEYOND, GustProbe
 from ..sensors import sample_instants
-from ..simulation import TimeGrid
+from ..simulation import TimeGrid, lag_substeps
 from ..validation import check_choice, check_integer, check_range
 from .base import Controller
 
@@ -142,6 +142,9 @@ class MPCController(Controller):
         self.probe_ = GustProbe(plant.gust, p.chord, p.speed, preview=self.preview, period=T, t0=t0,
                                 n_samples=n, beyond=self.beyond, noise=self.probe_noise)
         S = max(1, int(math.ceil(T / _MAX_MODEL_STEP - 1e-9)))
+        tau = self.actuator_.actuator_tau
+        if tau is not None:                   # resolve the lag as the simulation does
+            S = max(S, int(lag_substeps(np.array([T]), tau)[0]))
         self.substeps_ = S
         # The prediction lattice: S steps per sample, the last sample cut at t_f.
         frac = np.arange(S) / S
@@ -161,18 +164,23 @@ class MPCController(Controller):
             self.terminal_ = Terminal.tolerance(self.terminal_tol, self.terminal_rate_tol or None)
         else:
             self.terminal_ = Terminal.fixed()
-        self.u_max_ = self.actuator_.u_max
-        self.delay_ = int(self.actuator_.delay_samples)
+        act = self.actuator_
+        self.u_max_ = act.u_max
+        self.delay_ = int(act.delay_samples)
+        self.tau_ = act.actuator_tau
+        self.nx_ = 3 if self.tau_ is None else 4
         self.R_ = np.diag(np.maximum(sensors.noise_std, _NOISE_FLOOR) ** 2)
-        self.Q_ = np.eye(3) * self.model_noise ** 2 * T
+        # Process noise on the plant states; a lag's state a is known exactly (no variance).
+        self.Q_ = np.diag([self.model_noise ** 2 * T] * 3 + [0.0] * (self.nx_ - 3))
 
     def _reset(self, n_runs):
         n = self.n_samples_
         # The probe's noise: its own stream of each run's seed (independent of the sensors' noise).
         rngs = [np.random.default_rng([seed, _PROBE_STREAM]) for seed in self.run_seeds_]
         self.readings_ = [self.probe_.readings(rng) for rng in rngs]
-        self.x_est_ = np.tile(self.plant_.reference_state, (n_runs, 1))
-        self.P_ = np.tile(np.eye(3) * 1e-12, (n_runs, 1, 1))
+        x_ref = np.r_[self.plant_.reference_state, [0.0] * (self.nx_ - 3)]
+        self.x_est_ = np.tile(x_ref, (n_runs, 1))
+        self.P_ = np.tile(np.diag([1e-12] * 3 + [0.0] * (self.nx_ - 3)), (n_runs, 1, 1))
         self.plan_ = np.full((n_runs, n), np.nan)
         self.fallbacks_ = 0
         self.iterations_ = []
@@ -182,10 +190,10 @@ class MPCController(Controller):
         # that the first command is a warm-started iteration like every other.
         if self.delay_ < n:
             for r in range(n_runs):
-                x0 = self.plant_.reference_state
+                x0 = x_ref
                 for j in range(self.delay_):
                     x0, _ = self._propagate(r, -1, j, x0, 0.0)
-                self._replan(r, -1, self.delay_, x0)
+                self._replan(r, -1, self.delay_, x0, 0.0)
 
     # ---- the prediction model ----------------------------------------------------
     def _gust(self, r: int, k: int, lo: int, hi: int) -> tuple[np.ndarray, ...]:
@@ -215,15 +223,19 @@ class MPCController(Controller):
         G, Gd, Gm, Gdm = self._gust(r, k, lo, hi)
         return TimeGrid(t, np.diff(t), G, Gd, Gm, Gdm)
 
-    def _problem(self, r: int, k: int, j0: int, j1: int, x0, terminal):
-        """The problem on samples ``j0 .. j1 - 1`` from state ``x0``, with run ``r``'s gust known at ``k``."""
+    def _problem(self, r: int, k: int, j0: int, j1: int, x0, terminal, u_prev: float | None = None):
+        """The problem on samples ``j0 .. j1 - 1`` from state ``x0``, with run ``r``'s gust known at ``k``;
+        with the actuator's rate limit from the command ``u_prev`` applied before ``j0``."""
+        from ..optimal.constraints import RateLimit
         from ..optimal.problem import DiscreteProblem
 
         S = self.substeps_
         grid = self._grid(r, k, j0 * S, j1 * S)
         sample = np.repeat(np.arange(j1 - j0), S)
+        rate = self.actuator_.u_rate_max
+        rows = () if rate is None or u_prev is None else (RateLimit(rate, u_prev),)
         return DiscreteProblem(self.plant_, grid, u_interpolation="previous", sample=sample, terminal=terminal,
-                               u_max=self.u_max_, x0=x0)
+                               u_max=self.u_max_, x0=x0, actuator_tau=self.tau_, constraints=rows)
 
     def _propagate(self, r: int, k: int, j: int, x: np.ndarray, u: float, P: np.ndarray | None = None):
         """State after sample ``j`` under the held command ``u`` (and the covariance, if given)."""
@@ -231,10 +243,10 @@ class MPCController(Controller):
 
         prob = self._problem(r, k, j, j + 1, x, Terminal.free())
         run = prob.rollout(np.array([u]))
-        x_next = np.array(run.x[-1], dtype=float)
+        x_next = np.array(prob.states(run)[-1], dtype=float)
         if P is None:
             return x_next, None
-        F = np.eye(3)
+        F = np.eye(self.nx_)
         for A in prob.derivatives(run).A:
             F = A @ F
         return x_next, F @ P @ F.T + self.Q_
@@ -249,22 +261,29 @@ class MPCController(Controller):
         steps, self._last_k = k - max(self._last_k, 0), k
         plant = self.plant_
         u_held = self.u_applied_
-        in_flight = [np.asarray(v, float) for v in self._actuator_model.in_flight()]
+        a_now = self.a_applied_                     # the acceleration felt now (u_held without a lag)
+        in_flight = [np.asarray(v, float) for v in self.actuator_line_.in_flight()]
+        nx = self.nx_
         out = np.zeros(self.n_runs_)
         for r in range(self.n_runs_):
             x, P = self.x_est_[r], self.P_[r]
             for j in range(k - steps, k):           # EKF predict over the samples since the last
                 x, P = self._propagate(r, k, j, x, float(u_held[r]), P)
+            if nx == 4:
+                x = np.r_[x[:3], a_now[r]]          # the lag's state, known exactly
             G, Gd = self.probe_.averages(self.readings_[r], k, np.array([k]))
-            h = plant.terms(x, float(u_held[r]), G=G[0], G_dot=Gd[0])
-            H = np.zeros((3, 3))
-            H[0] = plant.jacobians(x, float(u_held[r]), G=G[0], G_dot=Gd[0]).cl_x
+            h = plant.terms(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
+            jac = plant.jacobians(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
+            H = np.zeros((3, nx))
+            H[0, :3] = jac.cl_x
+            if nx == 4:
+                H[0, 3] = float(jac.cl_u)           # the added mass feels a
             H[1, 0] = H[2, 1] = 1.0
             innov = y[r] - np.array([float(h.cl), x[0], x[1]])
             Sm = H @ P @ H.T + self.R_
             K = np.linalg.solve(Sm, H @ P).T
             x = x + K @ innov
-            IKH = np.eye(3) - K @ H
+            IKH = np.eye(nx) - K @ H
             P = IKH @ P @ IKH.T + K @ self.R_ @ K.T          # Joseph form
             self.x_est_[r], self.P_[r] = x, P
             # Plan from the sample the command will act at.
@@ -272,14 +291,17 @@ class MPCController(Controller):
             if j0 >= n:
                 continue
             x0 = x
+            u_prev = float(u_held[r])
             for m, u_next in enumerate(in_flight):
                 x0, _ = self._propagate(r, k, k + m, x0, float(u_next[r]))
-            out[r] = self._replan(r, k, j0, x0)
+                u_prev = float(u_next[r])
+            out[r] = self._replan(r, k, j0, x0, u_prev)
         return out
 
-    def _replan(self, r: int, k: int, j0: int, x0: np.ndarray) -> float:
+    def _replan(self, r: int, k: int, j0: int, x0: np.ndarray, u_prev: float = 0.0) -> float:
         """Re-solve run ``r``'s plan from state ``x0`` at sample ``j0`` with the gust known at sample
-        ``k``; returns the command for sample ``j0``. A cold start (no plan yet) iterates up to
+        ``k`` and the command ``u_prev`` [rad/s^2] applied before ``j0`` (for the rate limit);
+        returns the command for sample ``j0``. A cold start (no plan yet) iterates up to
         ``max_iter_first`` times, a warm one ``max_iter``; a solve that fails numerically replays
         the previous plan (counted in ``fallbacks_``)."""
         from ..optimal.constraints import ActiveSet, Terminal
@@ -295,9 +317,10 @@ class MPCController(Controller):
         if not finite.all():                    # the horizon moved on: extend with the last value
             u0[~finite] = u0[finite][-1] if finite.any() else 0.0
         try:
-            prob = self._problem(r, k, j0, j1, x0, terminal)
+            prob = self._problem(r, k, j0, j1, x0, terminal, u_prev)
             active = None
-            if not first and self.u_max_ is not None:      # the shifted plan's bounds, held again
+            if not first and (self.u_max_ is not None or self.actuator_.u_rate_max is not None):
+                # the shifted plan's held rows, held again
                 active = ActiveSet.at(prob, prob.row_values(u0, prob.rollout(u0)))
             res = newton(prob, u0, tol=self.tol, active0=active, evaluate_last=first,
                          max_iter=self.max_iter_first if first else self.max_iter)

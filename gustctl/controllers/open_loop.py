@@ -44,6 +44,9 @@ class OptimalController(Controller):
     played with a zero-order hold on that grid, which reproduces this optimum exactly; the
     piecewise-linear optimum of :func:`gustctl.optimal.solve_optimal` is a little lower).
     Measurements are ignored. It is the yardstick the feedback controllers are compared with.
+    The plan meets the actuator's constraints (``actuator_``: the bound ``u_max``, the rate limit
+    ``u_rate_max`` between successive steps) and is made through its lag (``actuator_tau``), so
+    the actuator applies it unchanged; a plan is a schedule, so the delay does not move it.
 
     Parameters
     ----------
@@ -54,8 +57,6 @@ class OptimalController(Controller):
         Stopping tolerance, > 0 (default 5e-8, the paper's).
     terminal : {"fixed", "free"}
         Terminal condition (default the paper's fixed one).
-    u_max : float
-        Actuator bound ``|u| <= u_max`` [rad/s^2], > 0 (default none).
 
     Raises
     ------
@@ -73,18 +74,17 @@ class OptimalController(Controller):
     open_loop = True
     uses_gust_foreknowledge = True
 
-    def __init__(self, *, method: str = "auto", tol: float = 5e-8, terminal: str = "fixed",
-                 u_max: float | None = None) -> None:
+    def __init__(self, *, method: str = "auto", tol: float = 5e-8, terminal: str = "fixed") -> None:
         self.method = str(method)
         self.tol = check_range("tol", tol, gt=0)
         self.terminal = check_choice("terminal", terminal, ("fixed", "free"))
-        self.u_max = None if u_max is None else check_range("u_max", u_max, gt=0)
 
     def _setup(self, plant, grid, sensors):
         from ..optimal import solve_optimal       # lazy: the OCP machinery is heavy
 
+        act = self.actuator_                       # the one owner of the actuator's constraints
         kwargs = {"tol": self.tol, "u_interpolation": "previous", "terminal": self.terminal,
-                  "u_max": self.u_max}
+                  "u_max": act.u_max, "u_rate_max": act.u_rate_max, "actuator_tau": act.actuator_tau}
         if self.method != "auto":
             kwargs["method"] = self.method
         self.result_ = solve_optimal(plant, grid, **kwargs)
@@ -92,7 +92,7 @@ class OptimalController(Controller):
             # An unconverged "optimum" is no yardstick: refuse it, as `gustctl optimize` does (exit 3).
             raise NotConverged(f"optimal controller: {self.result_.method} did not converge "
                                f"({self.result_.message}; J = {self.result_.cost:.4g} s)", self.result_)
-        self.u_steps_ = np.asarray(self.result_.u_steps, dtype=float)
+        self.u_steps_ = np.asarray(self.result_.u, dtype=float)   # one held value per step of ``grid``
 
     def _plan(self):
         return self.u_steps_

@@ -27,8 +27,10 @@ class ProportionalController(Controller):
     * sampled, ``mode="solved"`` (default): the measurement is taken while the previous command
       ``u_{k-1}`` is held, so ``u_k = -K (C_L,meas,k - D u_{k-1} - C_L,ref) / (1 + K D)``,
       which behaves like the continuous law. ``u_{k-1}`` is the command the actuator *applied*
-      (``u_applied_``: saturated at ``u_max`` and delayed by ``delay_samples``), the one whose
-      added mass is in the measured lift;
+      (``u_applied_``: delayed by ``delay_samples``, rate-limited, saturated at ``u_max``), the one
+      whose added mass is in the measured lift. With an actuator lag the added mass feels the
+      lag's output ``a_k`` (``a_applied_``) in its place: ``u_k = -K (C_L,meas,k - D a_k -
+      C_L,ref) / (1 + K D)``, the same law, which tends to the lag-free one as the lag vanishes;
     * sampled, ``mode="naive"``: ``u_k = -K (C_L,meas,k - C_L,ref)``, what a naive experiment
       does. It feeds back ``-K D u_{k-1}`` and diverges once ``K D > 1`` (K above ~10 for the
       preset at quarter chord); ``setup`` warns and the simulator raises
@@ -71,8 +73,8 @@ class ProportionalController(Controller):
         K, D, ref = self.gain, self.added_mass_gain_, self.cl_ref_
         if self.mode == "naive":
             return -K * (y[:, 0] - ref)
-        # The lift was measured with the applied command held (u_applied_, kept by the base class).
-        return -K * (y[:, 0] - D * self.u_applied_ - ref) / (1.0 + K * D)
+        # The lift was measured with the applied acceleration a_applied_ (the actuator line's).
+        return -K * (y[:, 0] - D * self.a_applied_ - ref) / (1.0 + K * D)
 
     def _command_continuous(self, t, cl_free, theta, theta_dot):
         return -self.effective_gain_ * (cl_free - self.cl_ref_)

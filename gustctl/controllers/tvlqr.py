@@ -133,7 +133,7 @@ class TVLQRController(LQRController):
         Bd = np.repeat(full[1][None], times.size, axis=0)
         Ad[-1], Bd[-1] = last
         n = Aa.shape[0]
-        _, Q, R, N = self._stage_cost(plant)                   # lqr's stage cost, the same weights
+        _, Q, R, N = self._stage_cost(plant, T)                # lqr's stage cost, the same weights
         excursion = self.excursion(plant)[:n]
         # The design test starts one convective time before tf.
         start = int(np.clip(np.searchsorted(times, tf - plant.params.chord / plant.params.speed),
@@ -161,19 +161,20 @@ class TVLQRController(LQRController):
         self.predicted_miss_ = miss
         self.gain_ = gains[0].copy()
 
-    @staticmethod
-    def excursion(plant) -> np.ndarray:
-        """Design excursion ``[dtheta, dtheta_dot, dq, G, G_dot]`` [rad, rad/s, -, m/s, m/s^2].
+    def excursion(self, plant) -> np.ndarray:
+        """Design excursion ``[dtheta, dtheta_dot, dq, (a), G, G_dot]`` [rad, rad/s, -, (rad/s^2),
+        m/s, m/s^2].
 
         The largest augmented state the terminal design guards against, from the model alone
         (the gust is not read): pitch error and rate of the order of the reference pitch
-        (``theta_ref``, ``theta_ref U / c``), the whole separation range (``|dq| = 1``) and a gust
-        as fast as the flight speed (``|G| = U``, ``|G_dot| = U^2 / c``). The ``walk`` model uses
-        the first four.
+        (``theta_ref``, ``theta_ref U / c``), the whole separation range (``|dq| = 1``), with an
+        actuator lag an applied acceleration ``theta_ref (U / c)^2``, and a gust as fast as the
+        flight speed (``|G| = U``, ``|G_dot| = U^2 / c``). The ``walk`` model leaves out ``G_dot``.
         """
         p = plant.params
         rate = p.speed / p.chord
-        return np.array([p.theta_ref, p.theta_ref * rate, 1.0, p.speed, p.speed * rate])
+        lag = [p.theta_ref * rate * rate] if self.n_plant_ == 4 else []
+        return np.array([p.theta_ref, p.theta_ref * rate, 1.0, *lag, p.speed, p.speed * rate])
 
     # ---- law ---------------------------------------------------------------------
     def _reset(self, n_runs):

@@ -31,7 +31,8 @@ from typing import Any, Callable
 import numpy as np
 
 from ..plant import Plant
-from ..simulation import DEFAULT_STEPS, TimeGrid, make_trajectory, time_grid
+from ..simulation import (DEFAULT_STEPS, LAG_STEP_FRACTION, MAX_STEPS, TimeGrid, lag_substeps, make_trajectory,
+                          subdivided_nodes, time_grid)
 from .bryson_ho import bryson_ho
 from .constraints import ControlBound, Envelope, RateLimit, Terminal
 from .newton import newton
@@ -86,11 +87,28 @@ def make_envelope(envelope: Any) -> Envelope | None:
     raise ValueError(f"envelope must be an Envelope or a dict with theta_max, theta_dot_max, got {envelope!r}")
 
 
+def _refine_for_lag(plant: Plant, grid: TimeGrid, sample, u_interpolation: str, actuator_tau: float):
+    """The grid with its steps split for the lag (:func:`~gustctl.simulation.lag_substeps`), and the
+    control of each new step: its sample's, or (held per step) its old step's."""
+    counts = lag_substeps(grid.dt, actuator_tau)
+    if counts.max() <= 1:
+        return grid, sample
+    if counts.sum() > MAX_STEPS:
+        raise ValueError(f"actuator_tau = {actuator_tau:g} s needs steps of at most {LAG_STEP_FRACTION:g} tau: "
+                         f"{int(counts.sum())}, more than the cap of {MAX_STEPS}")
+    nodes, _ = subdivided_nodes(grid.t, counts)
+    old = np.repeat(np.arange(grid.n_steps), counts)
+    fine = TimeGrid.from_nodes(plant, nodes)
+    if u_interpolation == "previous":
+        return fine, (old if sample is None else np.asarray(sample)[old])
+    return fine, None
+
+
 def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
                   method: str | Solver = "newton", tol: float = DEFAULT_TOL, max_iter: int | None = None,
                   u0: np.ndarray | None = None, terminal: str | Terminal = "fixed", u_max: float | None = None,
                   u_rate_max: float | None = None, envelope: Envelope | dict | None = None,
-                  constraints: tuple = (), sample_rate: float | None = None,
+                  constraints: tuple = (), sample_rate: float | None = None, actuator_tau: float | None = None,
                   u_interpolation: str | None = None, options: dict[str, Any] | None = None) -> OptimalResult:
     """Optimal pitch acceleration for a gust encounter (``docs/problem.md``, Section IV and
     "The family of problems a bound needs").
@@ -119,6 +137,12 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
     sample_rate : float, optional
         Sample rate [Hz] of a sampled actuator: ``u`` held over each sample period
         ``[kT, (k+1)T)`` (the last cut at ``t_f``), RK4 sub-steps of the grid inside.
+    actuator_tau : float, optional
+        First-order actuator lag [s], ``a' = (u - a) / actuator_tau``, ``a(t0) = 0``: the wing
+        feels ``a``, the control is the command ``u`` (a fourth state of the problem,
+        :class:`~gustctl.optimal.problem.DiscreteProblem`). Default none. The grid's steps are
+        split so that none is longer than ``LAG_STEP_FRACTION * actuator_tau`` (as the closed
+        loop integrates a lag); the controls stay one per step (or sample) of the given grid.
     u_interpolation : {"linear", "previous"}, optional
         Default ``"linear"`` (piecewise linear between the nodes: the continuous-time
         yardstick), ``"previous"`` with a ``sample_rate``; ``"previous"`` without one
@@ -181,11 +205,13 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
         if u_interpolation != "previous":
             raise ValueError("a sample_rate holds u over each sample: u_interpolation must be 'previous'")
         grid, sample = sampled_grid(plant, grid, sample_rate)
+    if actuator_tau is not None:
+        grid, sample = _refine_for_lag(plant, grid, sample, u_interpolation, actuator_tau)
     env = make_envelope(envelope)
     extra = [*((RateLimit(u_rate_max),) if u_rate_max is not None else ()), *((env,) if env else ()),
              *constraints]
     problem = DiscreteProblem(plant, grid, u_interpolation=u_interpolation, sample=sample, terminal=term,
-                              u_max=u_max, constraints=extra)
+                              u_max=u_max, constraints=extra, actuator_tau=actuator_tau)
     n = problem.n_controls
     if u0 is None:
         u_init = np.zeros(n)
@@ -202,7 +228,8 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
     res.method, res.wall_s = name, wall
     res.stopping = {"tol": tol, **res.stopping}
     problem_meta = {"u_interpolation": u_interpolation, "sample_rate": sample_rate, "u_max": problem.u_max,
-                    "u_rate_max": u_rate_max, "envelope": env.settings() if env else None,
+                    "u_rate_max": u_rate_max, "actuator_tau": problem.actuator_tau,
+                    "envelope": env.settings() if env else None,
                     "terminal": term.settings(), "constraints": [c.name for c in problem.constraints]}
     solver_meta = {"method": name, "iterations": int(res.iterations), "converged": bool(res.converged), "tol": tol}
     run = problem.rollout(res.u)

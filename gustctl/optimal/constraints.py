@@ -225,18 +225,22 @@ class ControlBound:
 
 @dataclass(frozen=True)
 class RateLimit:
-    """``|u_j - u_(j-1)| <= u_rate_max T_j`` between successive controls, ``u_(-1) = 0``.
+    """``|u_j - u_(j-1)| <= u_rate_max T_j`` between successive controls, ``u_(-1) = u_prev``.
 
     ``u_rate_max`` [rad/s^3], > 0. For a held control ``T_j`` is the length of sample ``j - 1``
-    (the period); for a piecewise-linear control the row bounds the slope on each step,
-    ``|u_(k+1) - u_k| <= u_rate_max h_k`` (and ``|u_0| <= u_rate_max h_0``).
+    (the period; the first sample's own length for ``j = 0``); for a piecewise-linear control the
+    row bounds the slope on each step, ``|u_(k+1) - u_k| <= u_rate_max h_k`` (and
+    ``|u_0 - u_prev| <= u_rate_max h_0``). ``u_prev`` [rad/s^2] is the command applied before the
+    problem's first (0: the wing at rest; a receding-horizon solve gives the last one applied).
     """
 
     u_rate_max: float
+    u_prev: float = 0.0
     name = "u_rate_max"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "u_rate_max", check_range("u_rate_max", self.u_rate_max, gt=0, unit="rad/s^3"))
+        object.__setattr__(self, "u_prev", check_range("u_prev", self.u_prev, unit="rad/s^2"))
 
     def rows(self, problem: "DiscreteProblem") -> Rows:
         first = _control_steps(problem)
@@ -251,8 +255,10 @@ class RateLimit:
         m = first.size
         wc = np.column_stack([np.ones(m), np.where(prev >= 0, -1.0, 0.0)])
         bound = self.u_rate_max * length
+        shift = np.zeros(m)
+        shift[0] = self.u_prev
         return _rows("u_rate_max", "rad/s^2", problem.nx, wstep=np.column_stack([first, prev]), wc=wc,
-                     lo=-bound, hi=bound)
+                     lo=shift - bound, hi=shift + bound)
 
 
 # ---------------------------------------------------------------------------

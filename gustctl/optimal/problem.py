@@ -47,7 +47,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..plant import Plant, in_namespace, mgk_equations, mgk_jacobian_entries
-from ..simulation import RK4Result, TimeGrid, code_hash, compile_on_first_call, rk4_linear_step, rk4_run
+from ..simulation import (RK4Result, TimeGrid, _step_in, code_hash, compile_on_first_call, rk4_run,
+                          stage_accelerations)
 from ..sensors import sample_instants
 from ..validation import check_range
 from .constraints import ControlBound, Rows, Terminal, stack_rows
@@ -105,31 +106,40 @@ def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[Time
 # ---------------------------------------------------------------------------
 @compile_on_first_call
 def _costate_recursion(A: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """``lambda_N = 0``, ``lambda_k = g_k + A_k^T lambda_{k+1}``, shape (N + 1, 3)."""
-    n = A.shape[0]
-    lam = np.zeros((n + 1, 3))
-    l0 = l1 = l2 = 0.0
+    """``lambda_N = 0``, ``lambda_k = g_k + A_k^T lambda_{k+1}``, shape (N + 1, nx)."""
+    n, nx = A.shape[0], A.shape[1]
+    lam = np.zeros((n + 1, nx))
+    nxt = np.zeros(nx)
     for k in range(n - 1, -1, -1):
         a = A[k]
-        l0, l1, l2 = (g[k, 0] + a[0, 0] * l0 + a[1, 0] * l1 + a[2, 0] * l2,
-                      g[k, 1] + a[0, 1] * l0 + a[1, 1] * l1 + a[2, 1] * l2,
-                      g[k, 2] + a[0, 2] * l0 + a[1, 2] * l1 + a[2, 2] * l2)
-        lam[k, 0], lam[k, 1], lam[k, 2] = l0, l1, l2
+        for b in range(nx):
+            v = g[k, b]
+            for c in range(nx):
+                v += a[c, b] * lam[k + 1, c]
+            nxt[b] = v
+        for b in range(nx):
+            lam[k, b] = nxt[b]
     return lam
 
 
 @compile_on_first_call
 def _sensitivity_recursion(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``dx_0 = 0``, ``dx_{k+1} = A_k dx_k + b_k``: the states ``dx_0 .. dx_{N-1}``, shape (N, 3)."""
-    n = A.shape[0]
-    dx = np.zeros((n, 3))
-    x0 = x1 = x2 = 0.0
+    """``dx_0 = 0``, ``dx_{k+1} = A_k dx_k + b_k``: the states ``dx_0 .. dx_{N-1}``, shape (N, nx)."""
+    n, nx = A.shape[0], A.shape[1]
+    dx = np.zeros((n, nx))
+    x = np.zeros(nx)
+    nxt = np.zeros(nx)
     for k in range(n):
-        dx[k, 0], dx[k, 1], dx[k, 2] = x0, x1, x2
+        for c in range(nx):
+            dx[k, c] = x[c]
         a = A[k]
-        x0, x1, x2 = (a[0, 0] * x0 + a[0, 1] * x1 + a[0, 2] * x2 + b[k, 0],
-                      a[1, 0] * x0 + a[1, 1] * x1 + a[1, 2] * x2 + b[k, 1],
-                      a[2, 0] * x0 + a[2, 1] * x1 + a[2, 2] * x2 + b[k, 2])
+        for r in range(nx):
+            v = b[k, r]
+            for c in range(nx):
+                v += a[r, c] * x[c]
+            nxt[r] = v
+        for c in range(nx):
+            x[c] = nxt[c]
     return dx
 
 
@@ -138,7 +148,7 @@ def _derivatives_keyed(code_hash: str):
     (numba's cache key, see :func:`~gustctl.simulation._kernel`); ``_entries`` and ``_equations``
     are the compiled :func:`~gustctl.plant.mgk_jacobian_entries` and :func:`~gustctl.plant.mgk_equations`."""
 
-    def _step_derivatives(c, S, Su, G, G_dot, h, sqrt_w, sw, cl_ref, A, B, r, Cx, Cu):
+    def _step_derivatives(c, S, Su, G, G_dot, h, sqrt_w, sw, alpha, nx, cl_ref, A, B, r, Cx, Cu):
         code_hash  # noqa: B018  (a closure cell: numba's cache key)
         n = S.shape[0]
         fx = np.zeros((3, 3))
@@ -146,15 +156,16 @@ def _derivatives_keyed(code_hash: str):
         clx = np.zeros(3)
         fx[0, 1] = 1.0
         fu[1] = 1.0
-        Xs = np.zeros((4, 3, 3))     # d x_i / d x_k at the stages
-        Us = np.zeros((4, 2, 3))     # d x_i / d p[j0], d p[j1]
-        Kx = np.zeros((4, 3, 3))
+        Xs = np.zeros((4, 3, nx))    # d (theta, theta_dot, q)_i / d x_k at the stages
+        Us = np.zeros((4, 2, 3))     # d (theta, theta_dot, q)_i / d p[j0], d p[j1]
+        Kx = np.zeros((4, 3, nx))
         Ku = np.zeros((4, 2, 3))
+        lag = nx == 4                # x_k = (theta, theta_dot, q, a): the stage accelerations follow a_k
         for k in range(n):
             hk = h[k]
             frac = (0.5 * hk, 0.5 * hk, hk)
             for a in range(3):
-                for b in range(3):
+                for b in range(nx):
                     Xs[0, a, b] = 1.0 if a == b else 0.0
             Us[0] = 0.0
             for i in range(4):
@@ -165,31 +176,41 @@ def _derivatives_keyed(code_hash: str):
                 clx[0], clx[1], clx[2] = cl0, cl1, cl2
                 w = sqrt_w[k, i]
                 r[k, i] = w * (cl - cl_ref)
-                for b in range(3):
+                for b in range(nx):
                     Cx[k, i, b] = w * (clx[0] * Xs[i, 0, b] + clx[1] * Xs[i, 1, b] + clx[2] * Xs[i, 2, b])
+                if lag:
+                    Cx[k, i, 3] += w * c.D * alpha[k, i]
                 for j in range(2):
                     Cu[k, j, i] = w * ((clx[0] * Us[i, j, 0] + clx[1] * Us[i, j, 1] + clx[2] * Us[i, j, 2])
-                                       + sw[j, i] * c.D)
+                                       + sw[k, j, i] * c.D)
                 for a in range(3):
-                    for b in range(3):
+                    for b in range(nx):
                         Kx[i, a, b] = fx[a, 0] * Xs[i, 0, b] + fx[a, 1] * Xs[i, 1, b] + fx[a, 2] * Xs[i, 2, b]
+                    if lag:
+                        Kx[i, a, 3] += fu[a] * alpha[k, i]
                     for j in range(2):
                         Ku[i, j, a] = ((fx[a, 0] * Us[i, j, 0] + fx[a, 1] * Us[i, j, 1] + fx[a, 2] * Us[i, j, 2])
-                                       + sw[j, i] * fu[a])
+                                       + sw[k, j, i] * fu[a])
                 if i < 3:
                     f = frac[i]
                     for a in range(3):
-                        for b in range(3):
+                        for b in range(nx):
                             Xs[i + 1, a, b] = (1.0 if a == b else 0.0) + f * Kx[i, a, b]
                         for j in range(2):
                             Us[i + 1, j, a] = f * Ku[i, j, a]
             h6 = hk / 6.0
             for a in range(3):
-                for b in range(3):
+                for b in range(nx):
                     A[k, a, b] = (1.0 if a == b else 0.0) + h6 * (Kx[0, a, b] + 2.0 * (Kx[1, a, b] + Kx[2, a, b])
                                                                   + Kx[3, a, b])
                 for j in range(2):
                     B[k, j, a] = h6 * (Ku[0, j, a] + 2.0 * (Ku[1, j, a] + Ku[2, j, a]) + Ku[3, j, a])
+            if lag:                  # a_{k+1}: the lag's exact response, the step's last stage value
+                for b in range(3):
+                    A[k, 3, b] = 0.0
+                A[k, 3, 3] = alpha[k, 3]
+                for j in range(2):
+                    B[k, j, 3] = sw[k, j, 3]
 
     return _step_derivatives
 
@@ -296,10 +317,15 @@ class DiscreteProblem:
     constraints : sequence of Constraint, optional
         Further constraints (:mod:`gustctl.optimal.constraints`: ``ControlBound``,
         ``RateLimit``, ``Envelope``, or any object with ``name`` and ``rows(problem)``).
-    x0 : array of 3 floats, optional
-        Initial state ``[theta, theta_dot, q]`` [rad, rad/s, -] at ``grid.t[0]``; default the
-        reference ``plant.reference_state`` (Eq. 24). A receding-horizon controller starts
-        each solve from its state estimate.
+    x0 : array of 3 (or, with a lag, 4) floats, optional
+        Initial state ``[theta, theta_dot, q]`` [rad, rad/s, -] at ``grid.t[0]`` (and the applied
+        acceleration ``a`` [rad/s^2], default 0); default the reference ``plant.reference_state``
+        (Eq. 24). A receding-horizon controller starts each solve from its state estimate.
+    actuator_tau : float, optional
+        First-order actuator lag [s] between the control and the acceleration the wing feels,
+        ``a' = (u - a) / actuator_tau`` (:class:`~gustctl.sensors.Actuator`); the state gains
+        ``a`` as a fourth component (``nx = 4``), integrated exactly over each step
+        (:func:`~gustctl.simulation.stage_accelerations`). Default none.
 
     Attributes
     ----------
@@ -315,15 +341,10 @@ class DiscreteProblem:
         The subproblems' banded KKT system (built on first use).
     """
 
-    #: ``E``: the constrained components of the state (theta, theta_dot) (paper Sec. III).
-    E = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    #: The state size ``[theta, theta_dot, q]``.
-    nx = 3
-
     def __init__(self, plant: Plant, grid: TimeGrid, *, u_interpolation: str = "linear",
                  sample: np.ndarray | None = None, terminal: Terminal | None = None,
                  u_max: float | None = None, constraints: Sequence[Any] = (),
-                 x0: np.ndarray | None = None) -> None:
+                 x0: np.ndarray | None = None, actuator_tau: float | None = None) -> None:
         if u_interpolation not in ("linear", "previous"):
             raise ValueError(f"u_interpolation must be 'linear' or 'previous', got {u_interpolation!r}")
         self.plant = plant
@@ -332,7 +353,20 @@ class DiscreteProblem:
         self.terminal = Terminal.fixed() if terminal is None else terminal
         if not isinstance(self.terminal, Terminal):
             raise ValueError(f"terminal must be a Terminal, got {type(self.terminal).__name__}")
-        self.x0 = plant.reference_state if x0 is None else np.array(x0, dtype=float).reshape(3)
+        self.actuator_tau = None if actuator_tau is None else check_range("actuator_tau", actuator_tau, gt=0,
+                                                                           unit="s")
+        self.inv_tau = 0.0 if actuator_tau is None else 1.0 / self.actuator_tau
+        #: The state size: ``[theta, theta_dot, q]``, with a lag also the applied acceleration ``a``.
+        self.nx = nx = 3 if actuator_tau is None else 4
+        #: ``E``: the constrained components of the state (theta, theta_dot) (paper Sec. III).
+        self.E = np.eye(2, nx)
+        x_init = plant.reference_state if x0 is None else np.array(x0, dtype=float).ravel()
+        if x_init.size == 3 and nx == 4:
+            x_init = np.r_[x_init, 0.0]
+        if x_init.shape != (nx,) or not np.all(np.isfinite(x_init)):
+            raise ValueError(f"x0 must be {nx} finite values {'[theta, theta_dot, q, a]' if nx == 4 else '[theta, theta_dot, q]'}, "
+                             f"got {x0!r}")
+        self.x0 = x_init
         self.target = plant.terminal_target
         n = self.n = grid.n_steps
         self.dt = np.asarray(grid.dt, dtype=float)
@@ -350,6 +384,7 @@ class DiscreteProblem:
             self.j0 = self.j1 = s
             self.stage_w = np.array([[1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
             self.weight = np.bincount(s, weights=self.dt)                          # sample lengths [s]
+        self._stage_weights()
         self.lo = np.array(self.terminal.lo, dtype=float)
         self.hi = np.array(self.terminal.hi, dtype=float)
         self.constraints = self._collect(u_max, constraints)
@@ -365,6 +400,35 @@ class DiscreteProblem:
         self._stages = None
         self._cone_duals = None          # the optimality test's last projection duals (a warm start)
         self._runs: list[tuple[bytes, RK4Result]] = []
+
+    def _stage_weights(self) -> None:
+        """``sw`` (N, 2, 4): d (stage acceleration) / d (the step's two control inputs), and ``alpha``
+        (N, 4): d (stage acceleration) / d a_k, at the four RK4 stages of every step.
+
+        Without a lag the stages see the control itself (``stage_w``, ``alpha = 0``); with one the
+        lag's exact response to a command linear from ``u0`` to ``u1`` over a step of length ``h``
+        (:func:`~gustctl.simulation.stage_accelerations`): with ``e = exp(-h / (2 tau))``, the
+        midpoint sees ``e a + (1 - e - c) u0 + c u1``, ``c = (h/2 - tau (1 - e)) / h``, and the end
+        ``e^2 a + (tau (1 - e^2) / h - e^2) u0 + (1 - tau (1 - e^2) / h) u1``.
+        """
+        n = self.n
+        sw = np.broadcast_to(self.stage_w, (n, 2, 4)).copy()
+        alpha = np.zeros((n, 4))
+        if self.inv_tau:
+            tau, h = self.actuator_tau, self.dt
+            one_e = -np.expm1(-0.5 * h / tau)                 # 1 - e
+            e = 1.0 - one_e
+            one_e2 = -np.expm1(-h / tau)                      # 1 - e^2
+            alpha[:] = np.column_stack([np.ones(n), e, e, e * e])
+            if self.u_interpolation == "previous":
+                sw[:, 0] = np.column_stack([np.zeros(n), one_e, one_e, one_e2])
+                sw[:, 1] = 0.0
+            else:
+                cm = (0.5 * h - tau * one_e) / h
+                ce = tau * one_e2 / h
+                sw[:, 0] = np.column_stack([np.zeros(n), one_e - cm, one_e - cm, ce - e * e])
+                sw[:, 1] = np.column_stack([np.zeros(n), cm, cm, 1.0 - ce])
+        self._sw, self._alpha = sw, alpha
 
     def _collect(self, u_max, constraints) -> tuple:
         """The terminal set, then the bound ``u_max``, then ``constraints``, each checked."""
@@ -466,18 +530,24 @@ class DiscreteProblem:
         for k, run in self._runs:
             if k == key:
                 return run
-        run = rk4_run(self.plant, self.grid, self.x0, u_steps=self.expand(p), store_stages=True,
-                      u_interpolation=self.u_interpolation)
+        run = rk4_run(self.plant, self.grid, self.x0[:3], u_steps=self.expand(p), store_stages=True,
+                      u_interpolation=self.u_interpolation, actuator_tau=self.actuator_tau,
+                      a0=float(self.x0[3]) if self.nx == 4 else 0.0)
         self._runs = [(key, run), *self._runs[:2]]
         return run
 
+    def states(self, run: RK4Result) -> np.ndarray:
+        """The problem's state at every node, shape (N + 1, nx): ``run.x``, with a lag and the
+        applied acceleration ``run.a`` as a fourth column."""
+        return run.x if self.nx == 3 else np.column_stack([run.x, run.a])
+
     def psi(self, run: RK4Result) -> np.ndarray:
         """``[theta_N - theta_ref, theta_dot_N]`` [rad, rad/s] (Eq. 27)."""
-        return self.E @ run.x[-1] - self.target
+        return run.x[-1, :2] - self.target
 
     def row_values(self, p: np.ndarray, run: RK4Result) -> np.ndarray:
         """Every constraint row's value at the control ``p`` and its run."""
-        return self.rows.values(run.x, self.step_controls(p))
+        return self.rows.values(self.states(run), self.step_controls(p))
 
     def violation(self, values: np.ndarray) -> np.ndarray:
         """Distance of each row's value to its bounds (in the row's unit)."""
@@ -511,11 +581,14 @@ class DiscreteProblem:
         """
         n, nx = self.n, self.nx
         c = self.plant.coefficients
-        x = run.x[:-1]
-        u0, u1 = run.stage_u[:, 0], run.stage_u[:, 3]
+        x = self.states(run)[:-1]
+        u0 = run.u[:-1]                  # the command over each step (from its start: held or linear)
+        u1 = run.u[1:] if self.u_interpolation == "linear" else u0
         G, Gd = self._G, self._G_dot
         Q = np.zeros((n, nx + 2, nx + 2))
         held = self.u_interpolation == "previous"
+        step = _step_in(np)
+        accel = in_namespace(stage_accelerations, np)
         for a in range(nx + 2):
             if held and a == nx + 1:
                 continue                          # a held step has one input
@@ -526,11 +599,11 @@ class DiscreteProblem:
                 xs = [x[:, b] + (sign * eps if b == a else 0.0) for b in range(nx)]
                 v0 = u0 + (sign * eps if a == nx else 0.0)
                 v1 = (v0 if held else u1 + (sign * eps if a == nx + 1 else 0.0))
-                *_, stages = rk4_linear_step(c, *xs, v0, v1, self.dt, G[:, 0], Gd[:, 0], G[:, 1], Gd[:, 1],
-                                             G[:, 3], Gd[:, 3], self.plant.cl_ref, xp=np)
-                S = np.stack([np.stack(st, axis=-1) for st in stages], axis=1)      # (N, 4, nx)
-                vm = 0.5 * (v0 + v1)
-                SU = np.stack([v0, vm, vm, v1], axis=1)
+                s0, sm, s1 = accel(v0, v1, xs[3] if nx == 4 else 0.0, self.dt, self.inv_tau)
+                *_, stages = step(c, *xs[:3], s0, sm, s1, self.dt, G[:, 0], Gd[:, 0], G[:, 1], Gd[:, 1],
+                                  G[:, 3], Gd[:, 3], self.plant.cl_ref)
+                S = np.stack([np.stack(st, axis=-1) for st in stages], axis=1)      # (N, 4, 3)
+                SU = np.stack([s0, sm, sm, s1], axis=1)
                 dd = self._derivatives_at(S, SU)
                 cols.append(self._stage_gradient(dd, d.r, lam))
             Q[:, :, a] = (cols[0] - cols[1]) / (2.0 * eps[:, None])
@@ -548,12 +621,12 @@ class DiscreteProblem:
         return np.concatenate([gx, gu], axis=1)
 
     def _derivatives_at(self, stages: np.ndarray, stage_u: np.ndarray) -> StepDerivatives:
-        n = self.n
-        A, B = np.empty((n, 3, 3)), np.empty((n, 2, 3))
-        r, Cx, Cu = np.empty((n, 4)), np.empty((n, 4, 3)), np.empty((n, 2, 4))
+        n, nx = self.n, self.nx
+        A, B = np.empty((n, nx, nx)), np.empty((n, 2, nx))
+        r, Cx, Cu = np.empty((n, 4)), np.empty((n, 4, nx)), np.empty((n, 2, 4))
         _derivative_kernel()(self.plant.coefficients, np.ascontiguousarray(stages, dtype=float),
                              np.ascontiguousarray(stage_u, dtype=float), self._G, self._G_dot, self.dt,
-                             self._sqrt_w, self.stage_w, self.plant.cl_ref, A, B, r, Cx, Cu)
+                             self._sqrt_w, self._sw, self._alpha, nx, self.plant.cl_ref, A, B, r, Cx, Cu)
         return StepDerivatives(A, B, r, Cx, Cu)
 
     def to_controls(self, per_input: np.ndarray) -> np.ndarray:
@@ -596,6 +669,9 @@ class DiscreteProblem:
         is ``[[1, 0], [t_f - t_k, 1], [0, 0]]`` at every iterate: ``theta_N`` gains
         ``(t_f - t_{k+1})`` per unit of ``theta_dot_{k+1}``. Computed once and cached.
         """
+        if self._influence is None and self.nx == 4:      # with a lag: the adjoint of E x_N
+            gw = _row_adjoints(d.A, d.B, np.full(2, self.n, np.int64), np.ascontiguousarray(self.E))
+            self._influence = self.step_to_controls(gw).T
         if self._influence is None:
             lever = (self.grid.t[-1] - self.grid.t[1:])[:, None]         # t_f - t_{k+1}
             d_theta = d.B[:, :, 0] + lever * d.B[:, :, 1]

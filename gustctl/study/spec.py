@@ -932,7 +932,7 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
     base = {"preset_name": study.preset, "overrides": study.overrides}
     registry = available_controllers()
     for i, (glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels,
-            truths, _requirement) in enumerate(grids):
+            truths, _group_requirement) in enumerate(grids):
         key = f"cases[{i}]"
         for j, gr in enumerate(grs):
             owner(f"{key}.gust_ratios[{j}]", check_gust_ratio, "gust_ratio", gr)
