@@ -18,7 +18,7 @@ from pathlib import Path
 
 
 def export(study_name: str, out: Path | None, figures_dir: Path) -> list[Path]:
-    """Run a study (a file or a shipped study's name) into ``out`` (default ``reports/<name>``)
+    """Run a study (a file or a shipped study's name) into ``out`` (default ``reports/<study as typed>``)
     and save its figures."""
     from gustctl.plotting import save, use_agg
 
@@ -28,7 +28,7 @@ def export(study_name: str, out: Path | None, figures_dir: Path) -> list[Path]:
     from gustctl.study import default_out_dir, find_study, run_study
 
     spec = find_study(study_name)
-    out = out or default_out_dir(spec)
+    out = out or default_out_dir(spec, as_typed=study_name)
     result = run_study(spec, out)
     if not result.ok:
         print(f"warning: {len(result.failures)} case(s) failed; see {out / 'results.json'}")
@@ -48,7 +48,7 @@ def export(study_name: str, out: Path | None, figures_dir: Path) -> list[Path]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("study", nargs="?", default="paper", help="a study file or a shipped study's name")
-    ap.add_argument("--out", type=Path, help="results directory (default: reports/<study name>)")
+    ap.add_argument("--out", type=Path, help="results directory (default: reports/STUDY, the study as typed)")
     ap.add_argument("--figures", type=Path, default=Path("reports") / "figures", help="where the PNGs go")
     args = ap.parse_args()
     args.figures.mkdir(parents=True, exist_ok=True)

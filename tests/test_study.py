@@ -771,3 +771,22 @@ gusts = ["top-hat:edge=0.3", "top-hat:edge=0.1", "dryden:intensity=0.05,seed=3"]
     assert cost[("top-hat:edge=0.3", "none")] != cost[("top-hat:edge=0.1", "none")]
     with pytest.raises(StudyError, match=r"gusts\[0\]: expected a gust profile with options \(gust 'top-hat' has no option 'edg'; valid: edge\)"):
         parse_study(tomllib.loads(text.replace("edge=0.3", "edg=0.3")), source="gusts.toml")
+
+
+def test_default_out_dir_is_named_as_the_study_was_typed(tmp_path, monkeypatch):
+    """``gustctl run gain_sweep`` writes reports/gain_sweep, not reports/gain-sweep (the study's name)."""
+    from gustctl.cli import main
+    from gustctl.study import default_out_dir, find_study
+
+    study = find_study("gain_sweep")
+    assert study.name == "gain-sweep"
+    assert default_out_dir(study) == Path("reports") / "gain-sweep"
+    for typed in ("gain_sweep", "gain_sweep.toml"):
+        assert default_out_dir(study, as_typed=typed) == Path("reports") / "gain_sweep"
+    assert default_out_dir(study, "r", as_typed=tmp_path / "my study.toml") == Path("r") / "my-study"
+    small = tmp_path / "tiny_one.toml"
+    small.write_text('name = "tiny-one"\nsteps = 100\n[[cases]]\ngust_ratios = [0.5]\n')
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "tiny_one.toml", "--no-report", "--jobs", "1"]) == 0
+    assert (tmp_path / "reports" / "tiny_one" / "results.json").is_file()
+    assert not (tmp_path / "reports" / "tiny-one").exists()

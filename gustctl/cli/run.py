@@ -45,7 +45,8 @@ def add_parser(sub) -> None:
                        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("study", nargs="?", metavar="STUDY", help="a study file, or a shipped study's name")
     p.add_argument("--list", action="store_true", help="list the shipped studies and exit")
-    p.add_argument("--out", metavar="DIR", help="results folder (default: reports/<study name>)")
+    p.add_argument("--out", metavar="DIR",
+                   help="results folder (default: reports/STUDY, the study as typed, without .toml)")
     p.add_argument("--jobs", type=integer(ge=1), default=None, metavar="N",
                    help=f"worker processes (default: the machine's cores, {os.cpu_count()})")
     p.add_argument("--executor", choices=tuple(EXECUTORS), default="local",
@@ -82,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     # ValueError (a StudyError, a bad folder or scheduler, a report error) is exit 2 and SIGTERM
     # an interrupt, as for every command (gustctl.cli.main).
     study = find_study(args.study, max_tasks=args.max_tasks)
-    out = Path(args.out) if args.out else default_out_dir(study)
+    out = Path(args.out) if args.out else default_out_dir(study, as_typed=args.study)
     try:
         result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler)
     except KeyboardInterrupt:

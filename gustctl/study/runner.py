@@ -331,9 +331,25 @@ def _provenance(study: Study) -> dict[str, Any]:
             "preset": study.preset, "params": params.to_dict(), "provenance": dict(params.provenance)}
 
 
-def default_out_dir(study: Study, root: str | Path = "reports") -> Path:
-    """``reports/<study name>`` (name made filesystem-safe)."""
-    safe = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in study.name).strip("-.") or "study"
+def default_out_dir(study: Study, root: str | Path = "reports", *, as_typed: str | Path | None = None) -> Path:
+    """``reports/<name>``: the study as the user typed it, else the study's name (filesystem-safe).
+
+    Parameters
+    ----------
+    study : Study
+    root : path
+        Folder of the results folders.
+    as_typed : str or path, optional
+        What the user named the study by (``gain_sweep``, ``gain_sweep.toml``,
+        ``path/to/my_study.toml``): its file name without ``.toml`` names the folder, so
+        ``gustctl run gain_sweep`` writes ``reports/gain_sweep`` (the study's own name,
+        ``gain-sweep``, is what the report shows). Without it, the study's name.
+    """
+    name = study.name
+    if as_typed is not None:
+        typed = Path(as_typed).name
+        name = typed[: -len(".toml")] if typed.endswith(".toml") else typed
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in name).strip("-.") or "study"
     return Path(root) / safe
 
 
