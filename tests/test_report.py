@@ -718,3 +718,28 @@ def test_old_results_keep_the_old_marks_and_say_why_nothing_is_ranked(results_di
     assert "predate the matched bounds" not in (results_dir / "index.html").read_text(encoding="utf-8")
 
 
+
+
+# ---- figure layout: inside the box, nothing over anything ------------------------------------
+def test_every_figure_fits_its_box_and_no_label_covers_another(results_dir):
+    """The drawing of every figure lies inside its box on the PDF page (so the HTML's crop of it clips
+    nothing either), every text is at least 8 pt, and no title, label, tick label or legend of one
+    panel overlaps those of another; panel letters are unique within a figure."""
+    import matplotlib
+    from matplotlib.text import Text
+
+    from gustctl.report.figures import STYLE, build_figures, overflow, overlaps
+
+    with matplotlib.rc_context(STYLE):
+        blocks = [b for b in build_figures(load_results(results_dir)) if b.figure is not None]
+        assert len(blocks) == N_FIGURES
+        for b in blocks:
+            assert max(overflow(b).values()) < 0.01, (b.key, overflow(b))
+            assert overlaps(b.figure) == [], b.key
+            texts = [t for t in b.figure.findobj(Text) if t.get_visible() and t.get_text().strip()]
+            assert min(t.get_fontsize() for t in texts) >= 8, b.key
+            letters = [t.get_text()[:3] for ax in b.figure.axes for t in (ax.title, ax._left_title)
+                       if re.match(r"\([a-z]\)", t.get_text())]
+            assert len(letters) == len(set(letters)), (b.key, letters)
+            height = b.content_height
+            assert b.crop is not None and b.crop.height <= height + 0.1

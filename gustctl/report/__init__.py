@@ -41,8 +41,9 @@ __all__ = ["write_report", "report_is_current", "load_results", "ReportError", "
 HTML_NAME, PDF_NAME = "index.html", "report.pdf"
 #: The digest of what the last report was drawn from (see :func:`report_is_current`).
 DIGEST_NAME = ".report-digest"
-#: Resolution of the figures embedded in the HTML [dpi].
-HTML_DPI = 120
+#: Resolution of the figures embedded in the HTML [dpi]: twice the CSS inch (96 px), so each PNG
+#: is shown at half its pixel size, one CSS inch per figure inch, sharp on high-DPI screens.
+HTML_DPI = 192
 
 
 def write_report(results_dir: str | Path, *, parallel: bool | None = None,
@@ -111,7 +112,8 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
             for b in blocks:                # PNGs are embedded, never written as files
                 if b.figure is not None:
                     buf = io.BytesIO()
-                    b.figure.savefig(buf, format="png", dpi=HTML_DPI, bbox_inches=content_bbox(b.content_height),
+                    crop = b.crop if b.crop is not None else content_bbox(b.content_height)
+                    b.figure.savefig(buf, format="png", dpi=HTML_DPI, bbox_inches=crop,
                                      metadata={"Software": None}, pil_kwargs={"compress_level": 1})
                     data = buf.getvalue()
                     pngs[b.key] = (data, *_png_size(data))

@@ -130,9 +130,9 @@ def _figure(block: FigureBlock, png: tuple[bytes, int, int] | None, number: int)
     img = ""
     if png is not None:
         data, w, h = png
-        # Shown at 96/120 of the pixel size: 1 CSS inch per figure inch, sharp on high-DPI screens.
+        # Shown at half the pixel size (HTML_DPI = 2 x 96): 1 CSS inch per figure inch, sharp on high-DPI screens.
         img = (f"<img src='data:image/png;base64,{base64.b64encode(data).decode('ascii')}' "
-               f"width='{round(w * 0.8)}' height='{round(h * 0.8)}' alt='{_e(block.title)}'>")
+               f"width='{round(w / 2)}' height='{round(h / 2)}' alt='{_e(block.title)}'>")
     cap = f"<figcaption><b>Figure {number}.</b> {_e(block.caption)}</figcaption>" if block.caption else ""
     return (f"<figure id='fig-{_e(block.key)}'><h3>Figure {number}: {_e(block.title)}</h3>"
             f"{img}{cap}{notes}</figure>")

@@ -17,13 +17,13 @@ from __future__ import annotations
 import datetime as _dt
 import textwrap
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Sequence
 
 from .. import __version__
 from ..fileio import atomic_path
-from .figures import FOOT_HEIGHT, LEADING, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock, mpl_text
+from .figures import (CAPTION_PITCH, CAPTION_SIZE, LEADING, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock,
+                      caption_lines, mpl_text, text_width)
 from .results import StudyResults
 from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, controller_rows, default_sample_rate_text,
                      hardware_rows, parameter_rows, run_rows, score_legend, summary_cells, summary_rows)
@@ -35,24 +35,9 @@ _TOP, _BOTTOM = 0.55, 0.6          # text area margins [in]
 _BEST_BG, _FLAG_BG, _HEAD_BG = "#e3f4e1", "#fdf0d5", "#eef1f4"
 
 
-@lru_cache(maxsize=None)
-def _char_widths(bold: bool) -> tuple[dict[str, float], float]:
-    """Advance widths [em] of the font's characters, measured once."""
-    from matplotlib.font_manager import FontProperties, findfont, get_font
-
-    font = get_font(findfont(FontProperties(weight="bold" if bold else "normal")))
-    font.set_size(100, 72)
-    cache: dict[str, float] = {}
-    for ch in "".join(chr(c) for c in range(32, 127)) + "±—†θ̇−·…²≤≥":
-        font.set_text(ch, 0.0)
-        cache[ch] = font.get_width_height()[0] / 64 / 100
-    return cache, cache.get("M", 0.8)
-
-
 def _width(s: str, size: float, bold: bool = False) -> float:
     """Approximate width of plain text [in] at ``size`` points."""
-    cache, default = _char_widths(bold)
-    return sum(cache.get(ch, default) for ch in s) * size / 72
+    return text_width(s, size, bold)
 
 
 @dataclass
@@ -427,13 +412,10 @@ def _figure_page(block: FigureBlock, number: int, header: str):
     fig.text(MARGIN_X / _W, 1 - 0.32 / _H, mpl_text(header), fontsize=7.5, color="0.45", va="baseline")
     fig.text(MARGIN_X / _W, 1 - (TITLE_HEIGHT - 0.15) / _H, mpl_text(f"Figure {number}: {block.title}"),
              fontsize=13, weight="bold", va="baseline")
-    y = TITLE_HEIGHT + min(height, _H - TITLE_HEIGHT - FOOT_HEIGHT) + 0.25   # inches from the top
-    chars = int((_W - 2 * MARGIN_X) / _width("abcdefghij klmnopqrstuvwxyz", 9) * 27)
-    lines = [(line, "0.15") for line in (textwrap.wrap(block.caption, chars) if block.caption else [])]
-    for note in block.notes:
-        lines += [(line, "#7a4f00") for line in textwrap.wrap(f"Note: {note}", chars)]
-    for k, (line, color) in enumerate(lines):
-        fig.text(MARGIN_X / _W, 1 - (y + 0.16 * k) / _H, mpl_text(line), fontsize=9, va="baseline", color=color)
+    y = TITLE_HEIGHT + height + 0.2                 # inches from the top: the caption under the drawing
+    for k, (line, color) in enumerate(caption_lines(block)):
+        fig.text(MARGIN_X / _W, 1 - (y + CAPTION_PITCH * k) / _H, mpl_text(line), fontsize=CAPTION_SIZE,
+                 va="baseline", color=color)
     return fig
 
 

@@ -47,8 +47,9 @@ from ..results import StudyResults
 from .context import FigureContext, controller_colors
 from .encounter import open_loop, optimal_cl, optimal_u, states
 from .frontier import frontier
-from .layout import (FOOT_HEIGHT, MARGIN_X, PAGE_SIZE, STYLE, TITLE_HEIGHT, FigureBlock, content_bbox, empty,
-                     mpl_text, thin_ticks)
+from .layout import (CAPTION_PITCH, CAPTION_SIZE, FOOT_HEIGHT, MARGIN_X, PAGE_SIZE, STYLE, TITLE_HEIGHT,
+                     FigureBlock, caption_lines, content_bbox, empty, fit, mpl_text, overflow, overlaps, text_width,
+                     thin_ticks)
 from .lift import lift
 from .noise import noise
 from .pitch_axis import pitch_axis
@@ -57,7 +58,8 @@ from .versus import VERSUS_AXES, versus_builder
 
 __all__ = ["FigureBlock", "FigureContext", "build_figures", "builder", "controller_colors", "BUILDERS",
            "PARAMETERISED", "VERSUS_AXES", "LEADING", "PAGE_SIZE",
-           "STYLE", "mpl_text", "content_bbox", "TITLE_HEIGHT", "MARGIN_X", "FOOT_HEIGHT"]
+           "STYLE", "mpl_text", "content_bbox", "TITLE_HEIGHT", "MARGIN_X", "FOOT_HEIGHT", "fit", "overflow", "overlaps",
+           "caption_lines", "text_width", "CAPTION_SIZE", "CAPTION_PITCH"]
 
 _BY_NAME: dict[str, Callable[[FigureContext], list[FigureBlock]]] = {
     "open_loop": open_loop, "optimal_cl": optimal_cl, "optimal_u": optimal_u, "states": states,
@@ -117,6 +119,7 @@ def build_figures(results: StudyResults) -> list[FigureBlock]:
             for blk in new:
                 if blk.figure is not None:
                     thin_ticks(blk.figure)
+                    fit(blk)
             blocks.extend(new)
         except Exception as exc:  # noqa: BLE001 - one broken figure must not lose the report
             blocks.append(FigureBlock(kind, f"Figure {kind!r}", "", None,

@@ -12,47 +12,142 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any, Iterable
+
+import numpy as np
 
 from ...plotting import gust_ratio_colors
 from ..results import CaseInfo, StudyResults
-from .layout import NONE_COLOR, OPTIMAL_COLOR, PALETTE
+from .layout import DASHES, MARKERS, NONE_COLOR, OPTIMAL_COLOR, PALETTE
 
-__all__ = ["FigureContext", "controller_colors", "middle", "most_common", "by_width"]
+__all__ = ["FigureContext", "ControllerStyle", "controller_colors", "controller_styles", "group_styles", "shade",
+           "REFERENCE_STYLES", "middle", "most_common", "by_width"]
 
-#: Sequential colour maps of swept controllers, one per swept group.
-_SWEEP_MAPS = ("plasma", "winter", "copper", "spring")
+@dataclass(frozen=True)
+class ControllerStyle:
+    """How one controller label is drawn in every figure of a report.
 
-
-def controller_colors(results: StudyResults) -> dict[str, Any]:
-    """One colour per controller label, the same in every figure.
-
-    ``none`` is blue and ``optimal`` black (as in the paper); the members of a
-    swept controller share a sequential colour map (light to dark as the swept
-    value grows); other controllers take distinct qualitative colours.
+    Attributes
+    ----------
+    color : str
+        Hex colour (the swatch of the tables too).
+    marker : str
+        Matplotlib marker of the label's entry.
+    dashes : str or tuple
+        Matplotlib line style of the label's entry.
+    order : int
+        The entry's index in the study (staggers the markers of overlapping time histories).
+    swept : bool
+        Whether the label is one member of a swept entry (its shade tells it from the others, so its
+        time histories carry no markers).
     """
-    import matplotlib
 
-    colors: dict[str, Any] = {"none": NONE_COLOR, "optimal": OPTIMAL_COLOR}
+    color: str
+    marker: str
+    dashes: Any = "-"
+    order: int = 0
+    swept: bool = False
+
+    def line(self, **kw: Any) -> dict[str, Any]:
+        """Keyword arguments of ``ax.plot`` for a time history: colour, dashes and the marker (drawn
+        at a few points only, by :meth:`plot_history`)."""
+        style = dict(color=self.color, ls=self.dashes, marker="" if self.swept else self.marker, ms=4.2,
+                     mfc="white", mew=1.0)
+        style.update(kw)
+        return style
+
+    def plot_history(self, ax, t, y, **kw: Any):
+        """Draw a time history with markers every 22 % of its time span, staggered by entry so
+        that lines drawn on top of each other stay tellable apart (noise does not crowd them)."""
+        t = np.asarray(t, float)
+        style = self.line(**kw)
+        if style.get("marker") and t.size > 1:
+            span = t[-1] - t[0]
+            at = t[0] + span * np.arange(0.03 + 0.047 * (self.order % 5), 1.0, 0.22)
+            style["markevery"] = sorted(set(np.searchsorted(t, at).clip(0, t.size - 1).tolist()))
+        return ax.plot(t, y, **style)
+
+    def points(self, **kw: Any) -> dict[str, Any]:
+        """Keyword arguments of ``ax.plot``/``ax.errorbar`` for scores joined by a line (one marker per point)."""
+        style = dict(color=self.color, ls=self.dashes, marker=self.marker, ms=4.5)
+        style.update(kw)
+        return style
+
+    def handle(self, label: str, *, points: bool = False, **kw: Any):
+        """A legend entry drawn as this style (a time history's, or with ``points`` a scored line's)."""
+        from matplotlib.lines import Line2D
+
+        style = self.points(**kw) if points else self.line(**kw)
+        style.pop("markevery", None)
+        return Line2D([], [], label=label, **style)
+
+
+#: The references: the uncontrolled wing blue, the optimum black dashed (as in the paper).
+REFERENCE_STYLES = {"none": ControllerStyle(NONE_COLOR, "", "-", 0),
+                    "optimal": ControllerStyle(OPTIMAL_COLOR, "", (0, (5, 2)), 0)}
+
+
+def shade(color: Any, t: float) -> str:
+    """``color`` mixed towards white (``t < 0``) or black (``t > 0``) by ``|t|`` (0 to 1), as hex."""
+    from matplotlib.colors import to_hex, to_rgb
+
+    rgb = np.asarray(to_rgb(color))
+    target = np.ones(3) if t < 0 else np.zeros(3)
+    return to_hex(rgb + abs(t) * (target - rgb))
+
+
+#: The lightest and darkest shade of a swept entry (mixed with white, then black).
+_SWEEP_SHADES = (-0.7, 0.6)
+
+
+def controller_styles(results: StudyResults) -> dict[str, ControllerStyle]:
+    """One :class:`ControllerStyle` per controller label, the same in every figure of a report.
+
+    ``none`` is blue and ``optimal`` black dashed (as in the paper). Every ``[[controllers]]``
+    entry (a group of labels: a sweep, or one label) takes the next hue, marker and dash
+    pattern of :data:`PALETTE`, :data:`MARKERS`, :data:`DASHES`, so two entries never share a
+    colour; the members of a swept entry share its hue, marker and dashes and are shaded from
+    light to dark as the swept value grows (study order). Labels only the rows know (no
+    study entry) come last, one hue each.
+    """
+    styles: dict[str, ControllerStyle] = dict(REFERENCE_STYLES)
     groups: dict[str, list[dict]] = {}
     for c in results.study.get("controllers", []):
         groups.setdefault(str(c.get("group") or c.get("label")), []).append(c)
-    n_plain, n_sweep = 0, 0
-    for members in groups.values():
-        if len(members) > 1 or any(m.get("sweep") for m in members):
-            cmap = matplotlib.colormaps[_SWEEP_MAPS[n_sweep % len(_SWEEP_MAPS)]]
-            n_sweep += 1
-            k = max(len(members) - 1, 1)
-            for i, m in enumerate(members):
-                colors[str(m["label"])] = cmap(0.82 * i / k) if len(members) > 1 else cmap(0.4)
-        else:
-            colors[str(members[0]["label"])] = PALETTE[n_plain % len(PALETTE)]
-            n_plain += 1
-    for lab in results.controller_labels:
-        if lab not in colors:
-            colors[lab] = PALETTE[n_plain % len(PALETTE)]
-            n_plain += 1
-    return colors
+    labels = [[str(m["label"]) for m in members] for members in groups.values()]
+    labels += [[lab] for lab in results.controller_labels
+               if lab not in styles and not any(lab in g for g in labels)]
+    for i, members in enumerate(labels):
+        base = PALETTE[i % len(PALETTE)]
+        marker, dashes = MARKERS[i % len(MARKERS)], DASHES[i % len(DASHES)]
+        k = len(members) - 1
+        lo, hi = _SWEEP_SHADES
+        for j, lab in enumerate(members):
+            color = shade(base, lo + (hi - lo) * j / k) if k else shade(base, 0.0)
+            styles.setdefault(lab, ControllerStyle(color, marker, dashes, i, swept=k > 0))
+    return styles
+
+
+def group_styles(results: StudyResults) -> dict[str, ControllerStyle]:
+    """The unshaded style of each ``[[controllers]]`` entry (group label), for a line that stands for
+    a whole sweep (``versus:SETTING``)."""
+    out: dict[str, ControllerStyle] = {}
+    seen: list[str] = []
+    for c in results.study.get("controllers", []):
+        g = str(c.get("group") or c.get("label"))
+        if g not in seen:
+            seen.append(g)
+    for i, g in enumerate(seen):
+        out[g] = ControllerStyle(shade(PALETTE[i % len(PALETTE)], 0.0), MARKERS[i % len(MARKERS)],
+                                 DASHES[i % len(DASHES)], i)
+    return out
+
+
+def controller_colors(results: StudyResults) -> dict[str, Any]:
+    """One colour per controller label, the same in every figure and table swatch
+    (:func:`controller_styles`)."""
+    return {lab: st.color for lab, st in controller_styles(results).items()}
 
 
 def middle(values: Iterable[float]) -> float:
@@ -84,6 +179,10 @@ class FigureContext:
     results : StudyResults
     colors : dict
         Controller label -> colour (:func:`controller_colors`).
+    styles : dict
+        Controller label -> :class:`ControllerStyle` (colour, marker, dashes).
+    group_styles : dict
+        Controller entry (group label) -> its unshaded style (:func:`group_styles`).
     cases : list of CaseInfo
         Physical cases in study order.
     gust : str
@@ -106,7 +205,9 @@ class FigureContext:
 
     def __init__(self, results: StudyResults) -> None:
         self.results = results
-        self.colors = controller_colors(results)
+        self.styles = controller_styles(results)
+        self.colors = {lab: st.color for lab, st in self.styles.items()}
+        self.group_styles = group_styles(results)
         self.cases = results.cases()
         self.gr_colors = gust_ratio_colors(sorted({c.gust_ratio for c in self.cases}))
         gusts = most_common(c.gust for c in self.cases)
@@ -136,6 +237,10 @@ class FigureContext:
                     found = None
             self._frontiers = [f for f in (found or []) if isinstance(f, dict)]
         return self._frontiers
+
+    def style(self, label: str) -> ControllerStyle:
+        """The style of a controller label (grey circles for a label the report does not know)."""
+        return self.styles.get(label) or ControllerStyle("#777777", "o", "-", 0)
 
     def traj(self, key: str, notes: list[str]):
         """The stored trajectory ``key``, or None with a note saying why it is not drawn."""

@@ -13,7 +13,9 @@ convective time ``t* = U t / c``, the gust region shaded from ``t* = 0`` to
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -21,9 +23,11 @@ import numpy as np
 from ...plotting import mark_gust
 
 __all__ = ["FigureBlock", "PAGE_SIZE", "MARGIN_X", "TITLE_HEIGHT", "FOOT_HEIGHT", "STYLE", "T_LABEL",
-           "NONE_COLOR", "OPTIMAL_COLOR", "PALETTE", "MAX_PANELS", "mpl_text", "label", "new_figure",
-           "axes_grid", "grid_shape", "content_bbox", "log_axis", "value_ticks", "thin_ticks", "decorate",
-           "gust_handles", "ref_line", "legend_right", "t_end", "clip_spikes", "empty"]
+           "NONE_COLOR", "OPTIMAL_COLOR", "PALETTE", "MARKERS", "DASHES", "MAX_PANELS", "MIN_FONT_SIZE",
+           "CAPTION_SIZE", "CAPTION_PITCH", "CAPTION_GAP", "mpl_text", "label", "new_figure", "axes_grid",
+           "grid_shape", "content_bbox", "drawing_box", "fit", "overflow", "overlaps", "caption_lines", "text_width",
+           "log_axis", "value_ticks", "thin_ticks", "decorate", "gust_handles", "ref_line", "legend_right",
+           "t_end", "clip_spikes", "empty"]
 
 #: A4 landscape [in].
 PAGE_SIZE = (11.69, 8.27)
@@ -39,11 +43,20 @@ STYLE = {
 }
 
 T_LABEL = r"convective time $t^* = Ut/c$ [chords]"
-#: The uncontrolled wing blue and the optimum black, as in the paper.
-NONE_COLOR, OPTIMAL_COLOR = "tab:blue", "black"
-#: Qualitative colours for controllers that are not part of a sweep.
-PALETTE = ("tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive",
-           "tab:cyan", "tab:gray")
+#: The time axis label of a narrow panel (less than :data:`NARROW` inches wide).
+T_LABEL_SHORT, NARROW = r"$t^* = Ut/c$ [chords]", 2.7
+#: The uncontrolled wing blue and the optimum black, as in the paper (Okabe-Ito blue).
+NONE_COLOR, OPTIMAL_COLOR = "#0072B2", "black"
+#: Qualitative hues for controller entries (each entry one hue; a swept entry shades it light to
+#: dark): Okabe & Ito's colour-blind-safe set without its blue, black and yellow (blue and black
+#: are the references'; yellow is unreadable on white), then Paul Tol's muted wine, green, olive
+#: and indigo, distinct from them for the common colour-vision deficiencies.
+PALETTE = ("#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#882255", "#117733", "#999933",
+           "#332288")
+#: Markers and dash patterns of controller entries, cycled with :data:`PALETTE` (entry ``i`` takes
+#: element ``i`` of each), so two entries of a figure differ in colour, marker and dashes.
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "h")
+DASHES = ("-", (0, (5, 1.5)), (0, (3, 1, 1, 1)), (0, (1, 1)), (0, (6, 1.5, 1, 1.5, 1, 1.5)), (0, (2, 1)))
 #: Panels per page in figures with one panel per case.
 MAX_PANELS = 12
 
@@ -66,6 +79,9 @@ class FigureBlock:
         Height of the drawing [in] (the content rectangle of the page).
     notes : list of str
         Problems met while drawing (missing trajectories, omitted panels).
+    crop : matplotlib.transforms.Bbox or None
+        What the HTML shows of the page [in]: the drawing's extent, set by :func:`fit`
+        (None: :func:`content_bbox` of ``content_height``).
     """
 
     key: str
@@ -74,6 +90,7 @@ class FigureBlock:
     figure: Any = None
     content_height: float = 3.0
     notes: list[str] = field(default_factory=list)
+    crop: Any = None
 
 
 def empty(key: str, title: str, why: str) -> FigureBlock:
@@ -142,6 +159,144 @@ def content_bbox(height: float):
     return Bbox([[MARGIN_X - 0.05, h - TITLE_HEIGHT - height - 0.02], [w - MARGIN_X + 0.05, h - TITLE_HEIGHT + 0.04]])
 
 
+#: Caption text of a figure page: size [pt] and line pitch [in]; the gap between drawing and caption,
+#: and the band of the page number at the foot [in].
+CAPTION_SIZE, CAPTION_PITCH, CAPTION_GAP, FOOT_BAND = 9.0, 0.16, 0.25, 0.45
+#: The smallest text of a figure [pt]: readable in print on A4 (and at the HTML's 1 CSS inch per inch).
+MIN_FONT_SIZE = 8.0
+
+
+@lru_cache(maxsize=None)
+def _char_widths(bold: bool) -> tuple[dict[str, float], float]:
+    """Advance widths [em] of the font's characters, measured once."""
+    from matplotlib.font_manager import FontProperties, findfont, get_font
+
+    font = get_font(findfont(FontProperties(weight="bold" if bold else "normal")))
+    font.set_size(100, 72)
+    cache: dict[str, float] = {}
+    for ch in "".join(chr(c) for c in range(32, 127)) + "±—†θ̇−·…²≤≥":
+        font.set_text(ch, 0.0)
+        cache[ch] = font.get_width_height()[0] / 64 / 100
+    return cache, cache.get("M", 0.8)
+
+
+def text_width(s: str, size: float, bold: bool = False) -> float:
+    """Approximate width of plain text [in] at ``size`` points (the report's sans-serif font)."""
+    cache, default = _char_widths(bold)
+    return sum(cache.get(ch, default) for ch in s) * size / 72
+
+
+def caption_lines(block: FigureBlock) -> list[tuple[str, str]]:
+    """The caption and notes of a figure page, wrapped to the page width: ``(line, colour)`` pairs."""
+    w = PAGE_SIZE[0] - 2 * MARGIN_X
+    chars = int(w / text_width("abcdefghij klmnopqrstuvwxyz", CAPTION_SIZE) * 27)
+    lines = [(line, "0.15") for line in (textwrap.wrap(block.caption, chars) if block.caption else [])]
+    for note in block.notes:
+        lines += [(line, "#7a4f00") for line in textwrap.wrap(f"Note: {note}", chars)]
+    return lines
+
+
+def drawing_box(block: FigureBlock):
+    """Where a figure's drawing may go on its page [in, from the bottom left]: between the page
+    margins, below the title band, and above its caption (as many lines as it wraps to) and the
+    page number."""
+    from matplotlib.transforms import Bbox
+
+    w, h = PAGE_SIZE
+    bottom = FOOT_BAND + CAPTION_PITCH * len(caption_lines(block)) + CAPTION_GAP
+    return Bbox([[MARGIN_X - 0.12, bottom], [w - MARGIN_X + 0.12, h - TITLE_HEIGHT + 0.05]])
+
+
+def fit(block: FigureBlock, *, passes: int = 3) -> None:
+    """Make a figure's drawing fit its box on the page (:func:`drawing_box`), then record its extent.
+
+    Every text of the figure is raised to :data:`MIN_FONT_SIZE`. The drawing's tight bounding box
+    (tick labels, titles, legends, everything) is measured; where it crosses the box, the axes
+    are moved and shrunk together, an affine map of their positions (legends and labels anchored
+    to them follow), and measured again. Afterwards ``block.content_height`` is the drawing's
+    height below the title band (the PDF puts the caption under it) and ``block.crop`` its extent
+    (what the HTML shows), so neither format clips a title, legend or label.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+    from matplotlib.transforms import Bbox
+
+    fig = block.figure
+    if fig is None:
+        return
+    for t in fig.findobj(Text):
+        if t.get_text() and t.get_fontsize() < MIN_FONT_SIZE:
+            t.set_fontsize(MIN_FONT_SIZE)
+    box = drawing_box(block)
+    canvas = FigureCanvasAgg(fig)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    w, h = PAGE_SIZE
+    bb = fig.get_tightbbox(canvas.get_renderer())
+    for _ in range(passes):
+        over = (box.x0 - bb.x0, bb.x1 - box.x1, box.y0 - bb.y0, bb.y1 - box.y1)   # left, right, bottom, top
+        if not axes or max(over) <= 0.005:
+            break
+        pos = [ax.get_position() for ax in axes]
+        x0, x1 = min(p.x0 for p in pos) * w, max(p.x1 for p in pos) * w
+        y0, y1 = min(p.y0 for p in pos) * h, max(p.y1 for p in pos) * h
+        nx0, nx1 = x0 + max(over[0], 0) + 0.02 * (over[0] > 0), x1 - max(over[1], 0) - 0.02 * (over[1] > 0)
+        ny0, ny1 = y0 + max(over[2], 0) + 0.02 * (over[2] > 0), y1 - max(over[3], 0) - 0.02 * (over[3] > 0)
+        if nx1 - nx0 < 0.3 * (x1 - x0) or ny1 - ny0 < 0.3 * (y1 - y0):
+            break                                  # no room to make: leave it to the eye (and the tests)
+        sx, sy = (nx1 - nx0) / (x1 - x0), (ny1 - ny0) / (y1 - y0)
+        for ax, p in zip(axes, pos):
+            ax.set_position([(nx0 + (p.x0 * w - x0) * sx) / w, (ny0 + (p.y0 * h - y0) * sy) / h,
+                             p.width * w * sx / w, p.height * h * sy / h])
+        bb = fig.get_tightbbox(canvas.get_renderer())
+    top = h - TITLE_HEIGHT + 0.05
+    block.content_height = max(top - bb.y0, 0.5)
+    block.crop = Bbox([[max(bb.x0, box.x0) - 0.04, max(bb.y0, box.y0) - 0.04],
+                       [min(bb.x1, box.x1) + 0.04, min(bb.y1, top) + 0.04]])
+
+
+def overlaps(fig, *, tol: float = 1.0) -> list[str]:
+    """Texts of different panels that overlap each other: the axis labels, titles and tick labels of
+    each visible axes and every legend (window extents, in pixels, overlapping by more than
+    ``tol`` in both directions). Empty when every label can be read; for tests."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    items: list[tuple[int, str, Any]] = []
+    for k, ax in enumerate(a for a in fig.axes if a.get_visible()):
+        texts = [("title", t) for t in (ax.title, ax._left_title, ax._right_title)]
+        texts += [("xlabel", ax.xaxis.label), ("ylabel", ax.yaxis.label)]
+        for name, axis in (("xtick", ax.xaxis), ("ytick", ax.yaxis)):
+            lo, hi = sorted(axis.get_view_interval())
+            span = (hi - lo) * 1e-9
+            texts += [(name, t) for t, loc in zip(axis.get_majorticklabels(), axis.get_majorticklocs())
+                      if lo - span <= loc <= hi + span]
+        for name, t in texts:
+            if t.get_visible() and t.get_text().strip():
+                items.append((k, f"axes {k} {name} {t.get_text()[:30]!r}", t.get_window_extent(renderer)))
+        leg = ax.get_legend()
+        if leg is not None:
+            items.append((k, f"axes {k} legend", leg.get_window_extent(renderer)))
+    found = []
+    for i, (ka, na, a) in enumerate(items):
+        for kb, nb, b in items[i + 1:]:
+            if ka == kb:
+                continue
+            if min(a.x1, b.x1) - max(a.x0, b.x0) > tol and min(a.y1, b.y1) - max(a.y0, b.y0) > tol:
+                found.append(f"{na} overlaps {nb}")
+    return found
+
+
+def overflow(block: FigureBlock) -> dict[str, float]:
+    """How far [in] the block's drawing crosses its box on each side (0 where it does not): the check
+    :func:`fit` makes, for tests."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    box = drawing_box(block)
+    bb = block.figure.get_tightbbox(FigureCanvasAgg(block.figure).get_renderer())
+    return {"left": max(box.x0 - bb.x0, 0.0), "right": max(bb.x1 - box.x1, 0.0),
+            "bottom": max(box.y0 - bb.y0, 0.0), "top": max(bb.y1 - box.y1, 0.0)}
+
+
 # ---- axes and ticks ----------------------------------------------------------------------------
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
@@ -196,7 +351,8 @@ def decorate(ax, width: float, ylabel: str, *, xlabel: bool = True, t_end: float
     """A ``t*`` axis: gust region and trailing-edge exit marked, labels, limits ``[0, t_end]``."""
     mark_gust(ax, width, label=False)
     if xlabel:
-        ax.set_xlabel(T_LABEL)
+        narrow = ax.get_position().width * ax.figure.get_figwidth() < NARROW
+        ax.set_xlabel(T_LABEL_SHORT if narrow else T_LABEL)
     ax.set_ylabel(ylabel)
     if t_end is not None:
         ax.set_xlim(0.0, t_end)

@@ -6,6 +6,7 @@ figure and the tables show the same runs.
 
 from __future__ import annotations
 
+import textwrap
 from typing import Any
 
 import numpy as np
@@ -38,13 +39,15 @@ def lift(ctx: FigureContext) -> list[FigureBlock]:
     case_of = {c.case: c for c in ctx.cases}
     for n, chunk in enumerate(chunks):
         rows, cols = grid_shape(len(chunk))
-        height = min(2.5 * rows + 0.2, 6.4)
-        fig, gs = new_figure(height, rows, cols, hspace=0.85)
+        titles = [panel_title(case_of[t.case], ctx.gust, t, width=128 // cols) for t in chunk]
+        lines = max(t.count("\n") + 1 for t in titles)
+        height = min((2.5 if rows > 1 else 3.2) * rows + 0.15 * lines + 0.2, 6.4)
+        fig, gs = new_figure(height, rows, cols, hspace=0.75 + 0.15 * lines, title_lines=lines, legend=2.3)
         axes = axes_grid(fig, gs, rows, cols).ravel()
         notes: list[str] = []
         handles: dict[str, Any] = {}
         clipped = False
-        for ax, t in zip(axes, chunk):
+        for ax, t, title_text in zip(axes, chunk, titles):
             c = case_of[t.case]
             trajs, compared = [], []
             for r in t.rows:
@@ -53,11 +56,11 @@ def lift(ctx: FigureContext) -> list[FigureBlock]:
                 trajs.append(tr)
                 if tr is None:
                     continue
-                style = dict(color=ctx.colors[lab], lw=1.1 if lab not in REFERENCES else 1.3)
-                if lab == "optimal":
-                    style.update(ls="--")
-                ax.plot(tr.t_star, tr.cl, **style)
-                handles.setdefault(lab, Line2D([], [], label=label(lab), **style))
+                st = ctx.style(lab)
+                style = (st.line(lw=1.3, marker="") if lab in REFERENCES else st.line(lw=1.1))
+                st.plot_history(ax, tr.t_star, tr.cl, **style)
+                handles.setdefault(lab, st.handle(label(lab, 34), lw=style["lw"],
+                                                  marker=style["marker"]))
                 if lab != "none":
                     compared.append(tr.cl)
             ref_line(ax, ctx.cl_ref)
@@ -72,15 +75,16 @@ def lift(ctx: FigureContext) -> list[FigureBlock]:
             r, col = divmod(list(axes).index(ax), cols)
             decorate(ax, c.gust_width, r"$C_L$ [-]" if col == 0 else "", xlabel=r == rows - 1 or
                       list(axes).index(ax) + cols >= len(chunk), t_end=t_end(trajs))
-            ax.set_title(mpl_text(panel_title(c, ctx.gust, t)), fontsize=8)
+            ax.set_title(mpl_text(title_text), fontsize=8.5)
         for ax in axes[len(chunk):]:
             ax.set_visible(False)
         hs = list(handles.values()) + [Line2D([], [], color="0.35", ls=":", lw=0.9,
                                               label=r"$C_{L,\mathrm{ref}}$")] + gust_handles()
-        legend_right(axes[cols - 1], hs, ncol=1 if len(hs) <= 14 else 2)
+        legend_right(axes[cols - 1], hs, ncol=1 if len(hs) <= 22 else 2)
         caption = ("Lift coefficient of every controller in every case and sensor set-up (first seed where there "
                    "are several; true lift, not the measurement). Uncontrolled blue, optimal black dashed, "
-                   "C_L,ref dotted.")
+                   "C_L,ref dotted; each controller entry its own colour, marker and dashes (a swept entry "
+                   "shaded light to dark as the swept value grows), so lines drawn over each other stay apart.")
         if clipped:
             caption += " The vertical axis is zoomed on the controlled runs, so the uncontrolled lift is clipped."
         key = "lift" if len(chunks) == 1 else f"lift-{n + 1}"
@@ -89,13 +93,15 @@ def lift(ctx: FigureContext) -> list[FigureBlock]:
     return blocks
 
 
-def panel_title(c: CaseInfo, default_gust: str, t) -> str:
-    """``GR 0.5, W = 3c, x_C = 0.25c`` with the profile if unusual and a second line for noisy sensors."""
+def panel_title(c: CaseInfo, default_gust: str, t, width: int = 60) -> str:
+    """``GR 0.5, W = 3c, x_C = 0.25c`` with the profile if unusual and a line for noisy sensors, each
+    line wrapped at ``width`` characters (the panel's width) at spaces and between a gust's options."""
     title = f"GR {c.gust_ratio:g}, W = {c.gust_width:g}c, x_C = {c.pitch_axis:g}c"
     if c.gust != default_gust:
-        title += f", {c.gust}"
+        title += ", " + c.gust.replace(":", ": ").replace(",", ", ")
+    lines = [title]
     if c.truth:
-        title += "\n" + truth_text(c.truth)
+        lines.append(truth_text(c.truth))
     rows = [r for r in t.rows if r["controller"] not in REFERENCES]
     if rows:
         hw = rows[0]
@@ -104,5 +110,5 @@ def panel_title(c: CaseInfo, default_gust: str, t) -> str:
         extra = [f"noise σ = {noise:g}" if noise else "", f"{rate:g} Hz" if rate else "",
                  f"|u| ≤ {u_max:g}" if u_max is not None else "", f"delay {delay}" if delay else ""]
         if any(extra):
-            title += "\n" + ", ".join(x for x in extra if x)
-    return title
+            lines.append(", ".join(x for x in extra if x))
+    return "\n".join(part for line in lines for part in textwrap.wrap(line, width, break_long_words=False))

@@ -71,8 +71,9 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
                 if not pts:
                     continue
                 x, y, e = (np.array(v) for v in zip(*pts))
-                ax.errorbar(x, y, yerr=e, color=ctx.colors[lab], marker="o", ms=4, capsize=3, lw=1.3)
-                handles.setdefault(lab, Line2D([], [], color=ctx.colors[lab], marker="o", ms=4, label=label(lab)))
+                st = ctx.style(lab)
+                ax.errorbar(x, y, yerr=e, capsize=3, lw=1.3, **st.points(mfc="white", mew=1.2))
+                handles.setdefault(lab, st.handle(label(lab, 34), points=True, mfc="white", mew=1.2))
             if m == "optimality_gap":          # the matched bound of each run scores 1
                 ax.axhline(1.0, color=OPTIMAL_COLOR, ls="--", lw=0.9)
             elif opt_row is not None and math.isfinite(opt_row.get(m, math.nan)):
@@ -96,7 +97,7 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
                 tr = ctx.traj(rs[0]["trajectories"][0], notes)
                 trajs.append(tr)
                 if tr is not None:
-                    ax.plot(tr.t_star, tr.cl, color=ctx.colors[lab], lw=1.0)
+                    ctx.style(lab).plot_history(ax, tr.t_star, tr.cl, lw=1.0)
         if opt_row is not None:
             tr = ctx.traj(c.optimum, notes)
             trajs.append(tr)

@@ -13,7 +13,7 @@ import numpy as np
 from ..results import REFERENCES
 from ..tables import J_COLUMNS, setting
 from .context import FigureContext
-from .layout import (OPTIMAL_COLOR, PALETTE, FigureBlock, clip_spikes, decorate, empty, gust_handles, label,
+from .layout import (MARKERS, OPTIMAL_COLOR, FigureBlock, clip_spikes, decorate, empty, gust_handles, label,
                      legend_right, log_axis, new_figure, ref_line, t_end)
 
 __all__ = ["gain_sweep", "sweeps", "traced_first", "MAX_TRACED", "WITHIN"]
@@ -94,6 +94,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
             fig, gs = new_figure(height, 3, 6, height_ratios=[1.0, 1.0, 1.1], wspace=0.62, hspace=0.72)
         span = 6 // nt
         last_ax = None
+        letters = "abcdefghijkl"
         for j, s in enumerate(traced):
             c = case_of[s[0]]
             if nt == 1:
@@ -109,8 +110,9 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
                     tr = ctx.traj(rows[lab]["trajectories"][0], notes)
                     trajs.append(tr)
                     if tr is not None:
-                        ax_cl.plot(tr.t_star, tr.cl, color=ctx.colors[lab], lw=1.1)
-                        ax_u.plot(tr.t_star, tr.u, color=ctx.colors[lab], lw=1.1)
+                        st = ctx.style(lab).line(lw=1.1, marker="")     # one family: shades, no markers
+                        ax_cl.plot(tr.t_star, tr.cl, **st)
+                        ax_u.plot(tr.t_star, tr.u, **st)
                         series.append((lab, tr.t_star, tr.u))
             opt = ctx.traj(c.optimum, notes)
             if opt is not None:
@@ -127,12 +129,14 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
             if note:
                 notes.append(f"{c.title}: {note}")
             sens = "" if not s[1] else f", noise σ = {s[1]:g}"
-            ax_cl.set_title(f"(a) lift, {c.title.split(', x_C')[0]}{sens}")
-            ax_u.set_title("(b) pitch acceleration")
+            # Letters run along the lift row, then the u row, then the scores: unique in the figure.
+            ax_cl.set_title(f"({letters[j]}) lift, {c.title.split(', x_C')[0]}{sens}")
+            ax_u.set_title(f"({letters[nt + j]}) pitch acceleration")
             last_ax = ax_u if nt == 1 else ax_cl
         from matplotlib.lines import Line2D
 
-        handles = [Line2D([], [], color=ctx.colors[lab], label=f"{key} = {value[lab]:g}") for lab in labels]
+        handles = [Line2D([], [], color=ctx.colors[lab], ls=ctx.style(lab).dashes, label=f"{key} = {value[lab]:g}")
+                   for lab in labels]
         handles += [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=1.6, label="optimal")] + gust_handles()
         legend_right(last_ax, handles, title=label(group), ncol=1 if len(handles) <= 12 else 2)
 
@@ -140,23 +144,28 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         xs = [value[lab] for lab in labels]
         logx = min(xs) > 0 and max(xs) / min(xs) >= 10
         ranked = "optimality_gap" in ctx.results.metrics
+        sc = [f"({letters[2 * nt + i]})" for i in range(3)]        # the score panels' letters
         if ranked:                             # matched bounds: the gap ranks; the paper's J/J* for reference
-            metrics = [("optimality_gap", r"(c) optimality gap $J/J_\mathrm{bound}$ [-]", True),
-                       ("cost_ratio_paper", "(d) $J/J^*$ of the paper's problem [-]", True),
-                       ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
+            metrics = [("optimality_gap", sc[0] + r" optimality gap $J/J_\mathrm{bound}$ [-]", True),
+                       ("cost_ratio_paper", sc[1] + " $J/J^*$ of the paper's problem [-]", True),
+                       ("u_distance", sc[2] + r" $\|u-u^*\|/\|u^*\|$ [-]", True)]
         else:
-            metrics = [("efficiency", "(c) efficiency $(J_0-J)/(J_0-J^*)$ [-]", False),
-                       ("cost_ratio", "(d) cost ratio $J/J^*$ [-]", True),
-                       ("u_distance", r"(e) $\|u-u^*\|/\|u^*\|$ [-]", True)]
+            metrics = [("efficiency", sc[0] + " efficiency $(J_0-J)/(J_0-J^*)$ [-]", False),
+                       ("cost_ratio", sc[1] + " cost ratio $J/J^*$ [-]", True),
+                       ("u_distance", sc[2] + r" $\|u-u^*\|/\|u^*\|$ [-]", True)]
         sum_row = 1 if nt == 1 else 2
         sum_axes = [fig.add_subplot(gs[sum_row, 2 * i:2 * i + 2]) for i in range(3)]
         by_gr = len({case_of[o[0]].gust_ratio for o in order}) == len(order) > 1
         flagged_any = False
+        case_handles: dict[str, Line2D] = {}
         for ci, s in enumerate(order):
             rows = {r["controller"]: r for r in setups[s]}
             c = case_of[s[0]]
+            # Lines here are cases, not controllers: gust-ratio colours, or greys (controller colours
+            # mean controllers in every figure), each case its own marker.
             color = "0.25" if len(order) == 1 else ctx.gr_colors[c.gust_ratio] if by_gr \
-                else PALETTE[ci % len(PALETTE)]
+                else str(round(0.1 + 0.55 * ci / max(len(order) - 1, 1), 2))
+            marker = MARKERS[ci % len(MARKERS)]
             lab_case = c.title.split(", x_C")[0] + ("" if not s[1] else f", σ = {s[1]:g}")
             for ax, (m, ylabel, logy) in zip(sum_axes, metrics):
                 pts = [(value[lab], rows[lab][m], rows[lab].get(m + "_std", 0.0),
@@ -168,14 +177,16 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
                 if logy:
                     keep = y > 0
                     x, y, e, flag = x[keep], y[keep], e[keep], flag[keep]
-                ax.plot(x, y, color=color, lw=1.2, label=lab_case)
+                ax.plot(x, y, color=color, lw=1.2)
+                case_handles.setdefault(lab_case, Line2D([], [], color=color, lw=1.2, marker=marker, ms=4,
+                                                         label=label(lab_case, 36)))
                 if np.any(e > 0):
                     ax.errorbar(x, y, yerr=e, fmt="none", ecolor=color, capsize=2, lw=0.8)
                 hollow = flag if (m in J_COLUMNS and not ranked) else np.zeros_like(flag)
-                ax.plot(x[~hollow], y[~hollow], "o", color=color, ms=4)
+                ax.plot(x[~hollow], y[~hollow], marker, color=color, ms=4)
                 if np.any(hollow):
                     flagged_any = True
-                    ax.plot(x[hollow], y[hollow], "o", mfc="white", mec=color, ms=5)
+                    ax.plot(x[hollow], y[hollow], marker, mfc="white", mec=color, ms=5)
         for ax, (m, ylabel, logy) in zip(sum_axes, metrics):
             if logx:
                 ax.set_xscale("log")
@@ -187,22 +198,25 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
                 ax.axhline(1.0, color=OPTIMAL_COLOR, lw=0.8, ls="--")
             ax.set_xlabel(_sweep_label(members[0].get("name", ""), key))
             ax.set_title(ylabel)
-        legend_handles = sum_axes[0].get_legend_handles_labels()[0]
+        legend_handles = list(case_handles.values())
         legend_handles.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8, label="optimum"))
         if flagged_any:
             legend_handles.append(Line2D([], [], ls="none", marker="o", mfc="white", mec="0.2",
                                          label="J < J* only by missing\nthe terminal constraints"))
         legend_right(sum_axes[2], legend_handles)
-        scores = ("(c)-(e) scores: the optimality gap J / J_bound (1 = the matched bound, the optimum with the "
-                  "run's sample rate, actuator bound and terminal state), J / J* of the paper's problem (fixed "
+        scores = (f"{sc[0]}-{sc[2]} scores: the optimality gap J / J_bound (1 = the matched bound, the optimum "
+                  "with the run's sample rate, actuator bound and terminal state), J / J* of the paper's problem (fixed "
                   "terminal state, unbounded, continuous: below 1 only by missing the fixed end; not a ranking) "
                   "and the distance of u from the optimal u*." if ranked else
-                  "(c)-(e) scores against the optimum: efficiency (1 = optimal, 0 = no better than no control), "
-                  "J/J* and the distance of u from the optimal u*. Open markers: J below J* only because the "
+                  f"{sc[0]}-{sc[2]} scores against the optimum: efficiency (1 = optimal, 0 = no better than no "
+                  "control), J/J* and the distance of u from the optimal u*. Open markers: J below J* only because the "
                   "run misses the terminal constraints θ(tf) = θ_ref, θ̇(tf) = 0 - not an improvement on the "
                   "optimum.")
-        caption = (f"{group}: {key} swept over {', '.join(f'{v:g}' for v in xs)}. (a) lift and (b) pitch "
-                   "acceleration of each setting (light to dark as the setting grows) with the optimum dashed; "
+        traces = (f"({letters[0]}) lift and ({letters[1]}) pitch acceleration" if nt == 1 else
+                  f"({letters[0]})-({letters[nt - 1]}) lift and ({letters[nt]})-({letters[2 * nt - 1]}) pitch "
+                  "acceleration, one column per case,")
+        caption = (f"{group}: {key} swept over {', '.join(f'{v:g}' for v in xs)}. {traces} "
+                   "of each setting (shades of one hue, light to dark as the setting grows) with the optimum dashed; "
                    + scores + _within_caption(setups, labels, value, case_of, key))
         suffix = "" if len(found) == 1 else f"-{n}"
         t = title if len(found) == 1 else f"{title}: {group}"

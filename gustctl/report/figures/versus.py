@@ -182,10 +182,10 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                     if not pts:
                         continue
                     x, y, e = (np.array(v, float) for v in zip(*pts))
-                    color = ctx.colors.get(lab, "0.4")
+                    st = ctx.style(lab)
                     yerr = np.vstack([np.minimum(e, 0.9 * y), e]) if np.any(e > 0) else None
-                    ax.errorbar(x, y, yerr=yerr, color=color, marker="o", ms=4, capsize=2.5, lw=1.3)
-                    handles.setdefault(lab, Line2D([], [], color=color, marker="o", ms=4, label=label(lab)))
+                    ax.errorbar(x, y, yerr=yerr, capsize=2.5, lw=1.3, **st.points(mfc="white", mew=1.2))
+                    handles.setdefault(lab, st.handle(label(lab, 34), points=True, mfc="white", mew=1.2))
                 if metric == "cost" and with_refs:
                     _references(ax, axis, per_ctrl, refs, place)
                 elif metric == gap_key:
@@ -199,10 +199,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                 ax.set_xlabel(_wrap_label(name, ncols) if ax is axes[1, j] else "")
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
-            group_txt = titles[j]
-            metric = "optimality gap" if ranked else "cost ratio"
-            axes[0, j].set_title(mpl_text(f"{group_txt}\n{metric}" if group_txt else metric), fontsize=7.5)
-            axes[1, j].set_title("cost", fontsize=8.5)
+            if titles[j]:
+                axes[0, j].set_title(mpl_text(titles[j]), fontsize=8.5)
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8,
                              label="matched bound (gap 1)" if ranked else "J* (ratio 1)"))
@@ -219,7 +217,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                 "the cost ratio J / J* (these results predate the matched bounds)")
         caption = (f"Top: {what}; bottom: the cost J, both against the {axis.replace('_', ' ')}, one line per "
                    "controller setting, mean over seeds with error bars of one standard deviation. Columns: groups "
-                   "of runs equal in every other axis" + (f" (all: {fixed_txt})" if fixed_txt else "") + ".")
+                   "of runs equal in every other axis" + (f" (all: {fixed_txt})" if fixed_txt else "") + "."
+                   + _noise_note(others, varying))
         if axis in _CASE_AXES:
             caption += " Bottom, also: J* of the paper's problem (dashed) and J0 of the uncontrolled wing (dotted)."
         if truth_axis:
@@ -285,15 +284,34 @@ def _page_figure(page: list, others: list[str], varying: list[int], height: floa
     return fig, axes_grid(fig, gs, 2, len(page)), titles
 
 
+#: The sensor-noise axes, named together in a column's title ("noise-free" or "noisy, σ C_L = 0.01").
+_NOISE_AXES = ("noise_cl", "noise_theta", "noise_theta_dot")
+
+
 def _group_title(others: list[str], varying: list[int], g: tuple, ncols: int) -> str:
-    """The title naming what sets a column's runs apart (the axes that vary between columns)."""
-    return "\n".join(textwrap.wrap(", ".join(f"{axis_labels(others[i])[1]} = {_fmt(others[i], g[i])}"
-                                             for i in varying), width=max(24, 96 // ncols)))
+    """The title naming what sets a column's runs apart (the axes that vary between columns), short
+    enough for its column: the three sensor noises are said together, the hardware table has each."""
+    parts = [f"{axis_labels(others[i])[1]} = {_fmt(others[i], g[i])}" for i in varying
+             if others[i] not in _NOISE_AXES]
+    noise = {others[i]: g[i] for i in varying if others[i] in _NOISE_AXES}
+    if noise:
+        first = next(((a, v) for a, v in noise.items() if v), None)
+        parts.append("noise-free" if first is None else
+                     f"noisy, {axis_labels(first[0])[1]} = {_fmt(first[0], first[1])}")
+    return "\n".join(textwrap.wrap(", ".join(parts), width=max(26, 120 // ncols)))
+
+
+def _noise_note(others: list[str], varying: list[int]) -> str:
+    """The caption's sentence for columns titled by their noise (when the noises tell columns apart)."""
+    if not any(others[i] in _NOISE_AXES for i in varying):
+        return ""
+    return (" A column titled noisy names its lift-sensor noise; its θ and θ̇ encoder noises are in the "
+            "hardware table.")
 
 
 def _title_lines(titles: list[str]) -> int:
-    """Lines of the tallest top-row title: the group title's, plus the metric's line."""
-    return 1 + max((t.count("\n") + 1 for t in titles if t), default=0)
+    """Lines of the tallest top-row title."""
+    return max((t.count("\n") + 1 for t in titles if t), default=1)
 
 
 def _y_scale(ax) -> None:
@@ -426,25 +444,25 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                     if not data:
                         continue
                     x, y, e = (np.array(v, float) for v in zip(*data))
-                    # The group's colour: its middle member's (the ends of a sweep's colour map are
-                    # dark or pale, and closer to the qualitative colours of the fixed controllers).
-                    mid = sorted(pts, key=lambda q: q[0])[len(pts) // 2][1]["controller"]
-                    color = ctx.colors.get(mid, "0.4")
+                    st = ctx.group_styles.get(group) or ctx.style(pts[0][1]["controller"])
                     name = group + ("" if not rest else " " + " ".join(f"{k}={v}" for k, v in rest))
                     yerr = np.vstack([np.minimum(e, 0.9 * y), e]) if np.any(e > 0) else None
-                    ax.errorbar(x, y, yerr=yerr, color=color, marker="o", ms=4, capsize=2.5, lw=1.3)
-                    handles.setdefault(name, Line2D([], [], color=color, marker="o", ms=4,
-                                                    label=label(f"{name}, {setting} swept", 40)))
-                for lab, r in p["flat"].items():
+                    ax.errorbar(x, y, yerr=yerr, capsize=2.5, lw=1.4, **st.points())
+                    handles.setdefault(name, st.handle(label(f"{name}, {setting} swept", 40), points=True))
+                # Fixed controllers: horizontal lines, each with its own dashes and open markers at
+                # staggered swept values, so that two lines at the same height both show.
+                xs_line = np.array([place(x) for x in all_x], float)
+                for k, (lab, r) in enumerate(p["flat"].items()):
                     y, e = r.get(metric, math.nan), r.get(metric + "_std") or 0.0
                     if not (math.isfinite(y) and y > 0):
                         continue
-                    color = ctx.colors.get(lab, "0.4")
-                    ax.axhline(y, color=color, ls="--", lw=1.2)
+                    st = ctx.style(lab)
+                    ax.plot(xs_line, np.full(xs_line.size, y), lw=1.2, mfc="white", mew=1.1,
+                            **{**st.points(ms=5), "markevery": slice(k % 2, None, 2)})
                     if e > 0:
-                        ax.axhspan(max(y - e, 0.1 * y), y + e, color=color, alpha=0.12, lw=0)
-                    handles.setdefault("flat:" + lab, Line2D([], [], color=color, ls="--", lw=1.2,
-                                                             label=label(f"{lab} (fixed)", 40)))
+                        ax.axhspan(max(y - e, 0.1 * y), y + e, color=st.color, alpha=0.12, lw=0)
+                    handles.setdefault("flat:" + lab, st.handle(label(f"{lab} (fixed)", 40), points=True,
+                                                                mfc="white", mew=1.1, ms=5))
                 if metric == "optimality_gap":
                     ax.axhline(1.0, color=OPTIMAL_COLOR, ls=":", lw=0.8)
                 if logx:
@@ -457,19 +475,18 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                 ax.set_xlabel(_wrap_label(mpl_text(xlabel), ncols) if ax is axes[1, j] else "")
             axes[0, j].set_ylabel(gap_label if j == 0 else "")
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
-            group_txt = titles[j]
-            axes[0, j].set_title(mpl_text(f"{group_txt}\noptimality gap" if group_txt else "optimality gap"),
-                                 fontsize=7.5)
-            axes[1, j].set_title("cost", fontsize=8.5)
+            if titles[j]:
+                axes[0, j].set_title(mpl_text(titles[j]), fontsize=8.5)
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls=":", lw=0.8, label="matched bound (gap 1)"))
         legend_right(axes[0, ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
         caption = (f"Top: the optimality gap J / J_bound (J_bound: the optimum with the run's own sample rate, "
                    "actuator bound and terminal state); bottom: the cost J, both against the controller setting "
                    f"{setting}: one line per controller that sweeps it (mean over seeds, error bars one standard "
-                   "deviation), the controllers that do not as dashed horizontal lines (shaded: one standard "
+                   "deviation), the controllers that do not as horizontal lines, each with its own dashes and open "
+                   "markers (staggered, so that two at the same height both show; shaded: one standard "
                    "deviation). Columns: groups of runs equal in every case, truth and hardware axis"
-                   + (f" (all: {fixed_txt})" if fixed_txt else "") + ".")
+                   + (f" (all: {fixed_txt})" if fixed_txt else "") + "." + _noise_note(others, varying))
         k = key if len(pages) == 1 else f"{key}-{n + 1}"
         t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
