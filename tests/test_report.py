@@ -743,3 +743,42 @@ def test_every_figure_fits_its_box_and_no_label_covers_another(results_dir):
             assert len(letters) == len(set(letters)), (b.key, letters)
             height = b.content_height
             assert b.crop is not None and b.crop.height <= height + 0.1
+
+
+def test_html_at_1400_px_fits_its_boxes_with_sharp_figures(results_dir):
+    """At 1400 px every table fits its box (nothing scrolls), no cell breaks a word, every figure image has
+    at least 1.5x (here 2x) the pixels it is shown at and carries its kind; the controllers table shows the
+    settings that differ from the defaults, with the full list one click away."""
+    sync_api = _chromium()
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto((results_dir / "index.html").resolve().as_uri())
+            page.wait_for_load_state("load")
+            info = page.evaluate("""() => ({
+                page: document.documentElement.scrollWidth,
+                tables: Array.from(document.querySelectorAll('table')).map(t => [t.className,
+                    t.getBoundingClientRect().width, t.parentElement.getBoundingClientRect().width]),
+                breaking: Array.from(document.querySelectorAll('td, th')).filter(c => {
+                    const s = getComputedStyle(c);
+                    return s.overflowWrap === 'anywhere' || s.wordBreak === 'break-all'; }).length,
+                images: Array.from(document.images).map(i => [i.closest('figure').dataset.kind,
+                    i.closest('figure').className, i.naturalWidth, i.getBoundingClientRect().width]),
+                details: Array.from(document.querySelectorAll('table.controllers details')).map(d => d.textContent),
+                settings: Array.from(document.querySelectorAll('table.controllers td.settings')).map(
+                    c => c.firstChild.textContent)})""")
+        finally:
+            browser.close()
+    assert info["page"] <= 1400
+    assert all(w <= box + 1 for _, w, box in info["tables"]), [t for t in info["tables"] if t[1] > t[2] + 1]
+    assert info["breaking"] == 0
+    assert len(info["images"]) == N_FIGURES
+    for kind, cls, natural, shown in info["images"]:
+        assert natural >= 1.5 * shown, (kind, natural, shown)
+        assert f"kind-{kind}" in cls.split()
+    assert {k for k, *_ in info["images"]} == {"open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis",
+                                              "gain_sweep", "noise", "lift"}
+    # gain = 10 differs from the default, 500 is the default; the full list (mode's default too) behind a click.
+    assert info["settings"][2:] == ["gain = 10.0", "the controller's defaults"]
+    assert all("mode = solved (default)" in d for d in info["details"]) and info["details"]

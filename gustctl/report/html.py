@@ -16,8 +16,9 @@ from .. import __version__
 from .figures import FigureBlock
 from .results import StudyResults
 from .figures import LEADING
-from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, SummaryRow, controller_rows, default_sample_rate_text,
-                     hardware_rows, parameter_rows, run_rows, score_legend, summary_cells, summary_rows)
+from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ControllerSettings, ScoreTable, SummaryRow, controller_settings,
+                     default_sample_rate_text, hardware_rows, parameter_rows, run_rows, score_legend, summary_cells,
+                     summary_rows)
 
 __all__ = ["render_html"]
 
@@ -26,8 +27,8 @@ _CSS = """
 * { box-sizing: border-box; }
 body { margin: 0; color: var(--fg); background: #fff; line-height: 1.45;
        font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; }
-main { max-width: 1320px; margin: 0 auto; padding: 1.2rem 1.4rem 3rem; }
-h1 { font-size: 1.7rem; margin: 0.2rem 0 0.3rem; overflow-wrap: anywhere; }
+main { max-width: 1480px; margin: 0 auto; padding: 1.2rem 1.4rem 3rem; }
+h1 { font-size: 1.7rem; margin: 0.2rem 0 0.3rem; overflow-wrap: break-word; }
 h2 { font-size: 1.3rem; margin: 2.2rem 0 0.6rem; padding-bottom: 0.2rem; border-bottom: 2px solid var(--rule); }
 h3 { font-size: 1.08rem; margin: 1.6rem 0 0.4rem; }
 h4 { font-size: 0.98rem; margin: 1.1rem 0 0.3rem; font-weight: 600; }
@@ -39,10 +40,17 @@ p { margin: 0.4rem 0; }
 nav { margin: 0.8rem 0 0; font-size: 0.95rem; }
 nav a { margin-right: 1.1rem; }
 a { color: #0b57a4; }
-.scroll { overflow-x: auto; margin: 0.3rem 0 0.6rem; }
+.scroll { overflow-x: auto; margin: 0.3rem 0 0.6rem; max-width: 100%; }
 table { border-collapse: collapse; font-size: 0.86rem; }
-table.scores { font-size: 0.83rem; }
-th, td { padding: 0.22rem 0.45rem; border-bottom: 1px solid var(--rule); vertical-align: top; text-align: left; }
+table.scores { font-size: 0.78rem; }
+table.scores th, table.scores td { padding: 0.2rem 0.32rem; }
+table.scores th.ctrl { min-width: 7rem; max-width: 13rem; }
+th, td { padding: 0.22rem 0.45rem; border-bottom: 1px solid var(--rule); vertical-align: top; text-align: left;
+         overflow-wrap: normal; word-break: normal; hyphens: manual; }
+table.hardware td, table.hardware th { white-space: nowrap; }
+table.controllers td.settings { min-width: 18rem; }
+details.all-settings { margin-top: 0.15rem; color: var(--muted); font-size: 0.92em; }
+details.all-settings summary { cursor: pointer; }
 thead th { border-bottom: 2px solid #9aa5b1; vertical-align: bottom; background: #f6f8fa; }
 td.num, th.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 td.missed { color: var(--bad); }
@@ -54,11 +62,11 @@ tr.ref td:first-child { font-style: italic; }
 .swatch { display: inline-block; width: 0.8em; height: 0.8em; border-radius: 2px; margin-right: 0.4em;
           vertical-align: -0.05em; border: 1px solid rgba(0,0,0,.25); }
 .legend { font-size: 0.88rem; color: var(--muted); max-width: 62rem; }
-.grid2 { display: grid; grid-template-columns: minmax(0, 1fr) minmax(0, 1.5fr); gap: 0 2rem; }
+.grid2 { display: grid; grid-template-columns: minmax(0, 1fr) minmax(0, 1.3fr); gap: 0 2rem; }
 @media (max-width: 980px) { .grid2 { grid-template-columns: minmax(0, 1fr); } }
 .kv th { white-space: nowrap; font-weight: 600; background: none; }
 table.params td:first-child, table.params td:nth-child(3) { white-space: nowrap; }
-.wrap { overflow-wrap: anywhere; }
+.wrap { overflow-wrap: normal; }
 .failures { border-left: 4px solid var(--bad); background: #fcefee; padding: 0.5rem 1rem 0.7rem; margin: 1rem 0; }
 .failures h2 { border: 0; margin-top: 0.4rem; color: var(--bad); }
 .failures td.error { font-family: ui-monospace, "DejaVu Sans Mono", monospace; font-size: 0.82rem; }
@@ -81,8 +89,14 @@ def _css_color(c: Any) -> str:
     return to_hex(c)
 
 
+def _breakable(s: Any) -> str:
+    """Escaped text that may break after a path separator (a long path wraps between its parts, never
+    inside a word)."""
+    return _e(s).replace("/", "/<wbr>")
+
+
 def _kv_table(rows: Iterable[tuple[str, str]], cls: str = "kv") -> str:
-    body = "".join(f"<tr><th>{_e(k)}</th><td class='wrap'>{_e(v)}</td></tr>" for k, v in rows)
+    body = "".join(f"<tr><th>{_e(k)}</th><td class='wrap'>{_breakable(v)}</td></tr>" for k, v in rows)
     return f"<div class='scroll'><table class='{cls}'><tbody>{body}</tbody></table></div>"
 
 
@@ -134,8 +148,26 @@ def _figure(block: FigureBlock, png: tuple[bytes, int, int] | None, number: int)
         img = (f"<img src='data:image/png;base64,{base64.b64encode(data).decode('ascii')}' "
                f"width='{round(w / 2)}' height='{round(h / 2)}' alt='{_e(block.title)}'>")
     cap = f"<figcaption><b>Figure {number}.</b> {_e(block.caption)}</figcaption>" if block.caption else ""
-    return (f"<figure id='fig-{_e(block.key)}'><h3>Figure {number}: {_e(block.title)}</h3>"
+    kind = block.key.split("-")[0]
+    return (f"<figure id='fig-{_e(block.key)}' class='figure kind-{_e(kind)}' data-kind='{_e(kind)}'>"
+            f"<h3>Figure {number}: {_e(block.title)}</h3>"
             f"{img}{cap}{notes}</figure>")
+
+
+def _controllers_table(rows: list[ControllerSettings], colors: dict[str, Any]) -> str:
+    """Label, controller and the settings that differ from its defaults; every setting one click away."""
+    body = []
+    for c in rows:
+        sw = f"<span class='swatch' style='background:{_css_color(colors.get(c.label, '#999'))}'></span>"
+        more = ("" if c.full == c.changed else
+                f"<details class='all-settings'><summary>all {c.n_settings} settings</summary>{_e(c.full)}"
+                "</details>")
+        body.append(f"<tr data-controller='{_e(c.label)}'><td>{sw}{_e(c.label)}</td><td>{_e(c.name)}</td>"
+                    f"<td class='settings'>{_e(c.changed)}{more}</td></tr>")
+    return ("<h3>Controllers</h3><p class='legend'>Each entry's settings that differ from its controller's "
+            "defaults; every setting, defaults included, one click away.</p><div class='scroll'>"
+            "<table class='controllers'><thead><tr><th>label</th><th>controller</th><th>settings</th></tr>"
+            f"</thead><tbody>{''.join(body)}</tbody></table></div>")
 
 
 def _summary(results: StudyResults, tables: list[ScoreTable]) -> str:
@@ -214,22 +246,17 @@ def render_html(results: StudyResults, tables: list[ScoreTable], blocks: list[Fi
                      f"<th>error</th></tr></thead><tbody>{body}</tbody></table></div></section>")
 
     parts.append("<section id='run'><h2>Run and parameters</h2><div class='grid2'><div>"
-                 "<h3>Run</h3>" + _kv_table(run_rows(results)))
-    ctrl = controller_rows(results)
-    ctrl_html = "".join(
-        f"<tr><td><span class='swatch' style='background:{_css_color(colors.get(lab, '#999'))}'></span>"
-        f"{_e(lab)}</td><td>{_e(nm)}</td><td class='wrap'>{_e(st)}</td></tr>" for lab, nm, st in ctrl)
-    parts.append("<h3>Controllers</h3><div class='scroll'><table><thead><tr><th>label</th><th>controller</th>"
-                 f"<th>settings</th></tr></thead><tbody>{ctrl_html}</tbody></table></div>")
+                 "<h3>Run</h3>" + _kv_table(run_rows(results)) + "</div><div>")
+    preset = results.study.get("preset", run.get("preset", "?"))
+    parts.append(f"<h3>Model parameters <span class='muted'>(preset {_e(preset)})</span></h3>"
+                 + _table(["parameter", "value", "unit", "provenance"], parameter_rows(results), cls="params"))
+    parts.append("</div></div>")
+    parts.append(_controllers_table(controller_settings(results), colors))
     hw = hardware_rows(results)
     if hw:
         parts.append("<h3>Hardware</h3><p class='legend'>Every sensor and actuator setting of the compared runs; "
                      f"{_e(default_sample_rate_text(results))}</p>" + _table(HARDWARE_HEAD, hw, cls="hardware"))
-    parts.append("</div><div>")
-    preset = results.study.get("preset", run.get("preset", "?"))
-    parts.append(f"<h3>Model parameters <span class='muted'>(preset {_e(preset)})</span></h3>"
-                 + _table(["parameter", "value", "unit", "provenance"], parameter_rows(results), cls="params"))
-    parts.append("</div></div></section>")
+    parts.append("</section>")
 
     parts.append("<section id='scores'><h2>Scores</h2>")
     metric_rows = [(c.html_label, c.unit, c.description) for c in (tables[0].columns if tables else [])]

@@ -25,7 +25,8 @@ from ..fileio import atomic_path
 from .figures import (CAPTION_PITCH, CAPTION_SIZE, LEADING, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock,
                       caption_lines, mpl_text, text_width)
 from .results import StudyResults
-from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, controller_rows, default_sample_rate_text,
+from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, ScoreTable, controller_defaults, controller_settings,
+                     default_sample_rate_text,
                      hardware_rows, parameter_rows, run_rows, score_legend, summary_cells, summary_rows)
 
 __all__ = ["write_pdf"]
@@ -126,18 +127,28 @@ class _Flow:
                 widths.append(w + 2 * pad)
             if max_widths:
                 widths = [min(w, m) if m else w for w, m in zip(widths, max_widths)]
+            # No column narrower than its longest word (a cell wraps between words, never inside one).
+            words = [max([_width(x, size, True) for x in header[j].text.split()]
+                         + [_width(x, size, r[j].bold) for r in rows for x in r[j].text.split()] + [0.0])
+                     + 2 * pad + (0.16 if any(r[j].swatch is not None for r in rows) else 0.0) for j in range(n)]
+            widths = [max(w, m) for w, m in zip(widths, words)]
             if sum(widths) <= avail or size <= 5.5:
                 break
             size = max(5.5, size * avail / sum(widths))
-        if sum(widths) > avail:                   # still too wide: give the excess to wrapping columns
-            widths = [w * avail / sum(widths) for w in widths]
+        if sum(widths) > avail:                   # still too wide: take the excess from the wrapping columns
+            slack = [max(w - m, 0.0) for w, m in zip(widths, words)]
+            excess = sum(widths) - avail
+            if sum(slack) > 0:
+                widths = [w - excess * sl / sum(slack) if excess < sum(slack) else m
+                          for w, sl, m in zip(widths, slack, words)]
         line = size / 72 * 1.3
 
         def wrap(text: str, w: float, bold: bool) -> list[str]:
             if _width(text, size, bold) <= w - 2 * pad:
                 return [text]
             chars = max(8, int((w - 2 * pad) / (_width("abcdefghijklmnopqrstuvwxyz", size, bold) / 26)))
-            return textwrap.wrap(text, chars, break_long_words=True) or [""]
+            # At spaces only: never inside a word (the column is at least its longest word wide).
+            return textwrap.wrap(text, chars, break_long_words=False, break_on_hyphens=False) or [""]
 
         head_lines = [h.text.split("\n") for h in header]
         head_h = line * max(len(x) for x in head_lines) + 0.06
@@ -353,10 +364,15 @@ def _details(flow: "_Flow", results: StudyResults, tables: list[ScoreTable], col
     flow.table([_Cell("what"), _Cell("value")], [[_Cell(k), _Cell(v)] for k, v in run_rows(results)],
                size=8, max_widths=[None, 8.5])
     flow.heading("Controllers", 12)
-    flow.table([_Cell("label"), _Cell("controller"), _Cell("settings")],
-               [[_Cell(lab, swatch=colors.get(lab, "0.6")), _Cell(nm), _Cell(st)]
-                for lab, nm, st in controller_rows(results)],
-               size=8, max_widths=[3.0, 1.5, 6.0])
+    entries = controller_settings(results)
+    flow.table([_Cell("label"), _Cell("controller"), _Cell("settings that differ from the controller's defaults")],
+               [[_Cell(c.label, swatch=colors.get(c.label, "0.6")), _Cell(c.name), _Cell(c.changed)]
+                for c in entries], size=8, max_widths=[3.0, 1.5, 6.0])
+    defaults = dict(controller_defaults(results))
+    if defaults:
+        flow.paragraph("Every other setting of an entry is its controller's default:", size=8.5, color="0.25")
+        flow.table([_Cell("controller"), _Cell("defaults")], [[_Cell(n), _Cell(d)] for n, d in defaults.items()],
+                   size=7.5, max_widths=[1.5, 8.0])
     hw = hardware_rows(results)
     if hw:
         flow.heading("Hardware", 12)

@@ -44,7 +44,7 @@ __all__ = ["Column", "ScoreTable", "SummaryRow", "score_tables", "summary_rows",
            "parameter_rows", "controller_rows", "run_rows", "hardware_rows", "sensor_title", "hardware_text",
            "setting", "default_sample_rate_text", "score_legend", "J_COLUMNS", "RANKED", "PARAMETER_UNITS",
            "SCORE_LEGEND_TEXT", "RANKED_LEGEND_TEXT", "SUMMARY_HEAD", "HARDWARE_HEAD",
-           "summary_cells"]
+           "summary_cells", "ControllerSettings", "controller_settings", "controller_defaults"]
 
 #: Columns derived from J; in older results a row flagged ``below_optimum_by_constraint_violation``
 #: is never best on these.
@@ -531,6 +531,82 @@ def parameter_rows(results: StudyResults) -> list[tuple[str, str, str, str]]:
     return out
 
 
+@dataclass(frozen=True)
+class ControllerSettings:
+    """One row of the controllers table: what a reader needs to reproduce an entry.
+
+    Attributes
+    ----------
+    label, name : str
+        The entry's label and registry name.
+    changed : str
+        The settings whose value is not the controller's default (what tells this entry apart),
+        ``k = v, ...``; ``"the controller's defaults"`` when none, or the reference's description.
+    full : str
+        Every setting with its value: the study's, then ``k = v (default)`` for the rest
+        (:func:`controller_rows`); equal to ``changed`` for the references.
+    n_settings : int
+        How many settings ``full`` lists.
+    """
+
+    label: str
+    name: str
+    changed: str
+    full: str
+    n_settings: int = 0
+
+
+def controller_settings(results: StudyResults) -> list[ControllerSettings]:
+    """The controllers table (references first): per entry its non-default settings and the full list.
+
+    A setting the study gave at the controller's default value (``mode = "solved"``) is in the
+    full list but not among the changed ones; a controller this gustctl cannot load (a plugin
+    not installed) shows every setting the study gave.
+    """
+    opt = results.study.get("optimal", {}) or {}
+    refs = [("none", "none", "the wing holds θ = θ_ref (uncontrolled, cost J0)"),
+            ("optimal", "optimal", f"reference optimum J* ({opt.get('method', '?')}), "
+                                   "meets θ(tf) = θ_ref, θ̇(tf) = 0")]
+    out = [ControllerSettings(lab, nm, text, text) for lab, nm, text in refs]
+    for c in results.study.get("controllers", []):
+        given = dict(c.get("settings") or {})
+        name = str(c.get("name", ""))
+        defaults = _default_settings(name)
+        parts = [f"{k} = {v}" for k, v in given.items()]
+        if defaults is None:
+            parts.append("other settings: the defaults of this controller (not installed here, not listed)")
+            changed = [f"{k} = {v}" for k, v in given.items()]
+        else:
+            parts += [f"{k} = {v} (default)" for k, v in defaults.items() if k not in given]
+            changed = [f"{k} = {v}" for k, v in given.items() if k not in defaults or not _same(v, defaults[k])]
+        n = len(given) + (len([k for k in defaults if k not in given]) if defaults else 0)
+        out.append(ControllerSettings(str(c.get("label", "?")), str(c.get("name", "?")),
+                                      ", ".join(changed) or "the controller's defaults", ", ".join(parts) or
+                                      "no settings", n))
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether a given setting equals the default (``500`` and ``500.0`` are the same number)."""
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) \
+            and not isinstance(b, bool):
+        return float(a) == float(b)
+    return a == b
+
+
+def controller_defaults(results: StudyResults) -> list[tuple[str, str]]:
+    """(registry name, every setting's default ``k = v (default), ...``) of each controller the study
+    uses, once per name; a controller this gustctl cannot load says so."""
+    out: dict[str, str] = {}
+    for c in results.study.get("controllers", []):
+        name = str(c.get("name", ""))
+        if name not in out:
+            defaults = _default_settings(name)
+            out[name] = ("not installed here: its defaults are not known" if defaults is None else
+                         ", ".join(f"{k} = {v} (default)" for k, v in defaults.items()) or "no settings")
+    return list(out.items())
+
+
 def controller_rows(results: StudyResults) -> list[tuple[str, str, str]]:
     """(label, registry name, settings) of the references and the study's controllers.
 
@@ -538,20 +614,7 @@ def controller_rows(results: StudyResults) -> list[tuple[str, str, str]]:
     controller's defaults for the rest (read from its class, when this gustctl has it),
     so that a row can be reproduced from the report alone.
     """
-    opt = results.study.get("optimal", {}) or {}
-    rows = [("none", "none", "the wing holds θ = θ_ref (uncontrolled, cost J0)"),
-            ("optimal", "optimal", f"reference optimum J* ({opt.get('method', '?')}), "
-                                   "meets θ(tf) = θ_ref, θ̇(tf) = 0")]
-    for c in results.study.get("controllers", []):
-        given = dict(c.get("settings") or {})
-        parts = [f"{k} = {v}" for k, v in given.items()]
-        defaults = _default_settings(str(c.get("name", "")))
-        if defaults is None:
-            parts.append("other settings: the defaults of this controller (not installed here, not listed)")
-        else:
-            parts += [f"{k} = {v} (default)" for k, v in defaults.items() if k not in given]
-        rows.append((str(c.get("label", "?")), str(c.get("name", "?")), ", ".join(parts) or "no settings"))
-    return rows
+    return [(c.label, c.name, c.full) for c in controller_settings(results)]
 
 
 def _default_settings(name: str) -> dict[str, Any] | None:
