@@ -148,6 +148,9 @@ def _figure(block: FigureBlock, png: tuple[bytes, int, int] | None, number: int)
         img = (f"<img src='data:image/png;base64,{base64.b64encode(data).decode('ascii')}' "
                f"width='{round(w / 2)}' height='{round(h / 2)}' alt='{_e(block.title)}'>")
     cap = f"<figcaption><b>Figure {number}.</b> {_e(block.caption)}</figcaption>" if block.caption else ""
+    if block.table:
+        head, rows = block.table
+        cap += _table(head, rows, cls="figure-table")
     kind = block.key.split("-")[0]
     return (f"<figure id='fig-{_e(block.key)}' class='figure kind-{_e(kind)}' data-kind='{_e(kind)}'>"
             f"<h3>Figure {number}: {_e(block.title)}</h3>"

@@ -53,12 +53,16 @@ class _Cell:
 class _Flow:
     """Typesets text pages onto matplotlib figures (units: inches from the top-left)."""
 
-    def __init__(self, header: str, *, title_page: bool = True) -> None:
+    def __init__(self, header: str, *, title_page: bool = True, start: tuple[Any, float] | None = None) -> None:
         self.header = header
         self.title_page = title_page          # a title page carries no running header
         self.pages: list[Any] = []
         self.y = 0.0
-        self._new_page()
+        if start is None:
+            self._new_page()
+        else:                                 # continue on a page already drawn (a figure's), at y [in]
+            self.fig, self.y = start
+            self.pages.append(self.fig)
 
     # -- pages
     def _new_page(self) -> None:
@@ -415,8 +419,9 @@ def _details(flow: "_Flow", results: StudyResults, tables: list[ScoreTable], col
         flow.score_table(t, colors, min_widths=common[tuple(map(tuple, _score_cells(t)[0]))])
 
 
-def _figure_page(block: FigureBlock, number: int, header: str):
-    """The block's figure with page title and caption; a text page when there is no figure."""
+def _figure_page(block: FigureBlock, number: int, header: str) -> list[Any]:
+    """The block's figure with page title and caption (and its table, continued on further pages if
+    long); a text page when there is no figure."""
     fig = block.figure
     if fig is None:
         from matplotlib.figure import Figure
@@ -429,10 +434,16 @@ def _figure_page(block: FigureBlock, number: int, header: str):
     fig.text(MARGIN_X / _W, 1 - (TITLE_HEIGHT - 0.15) / _H, mpl_text(f"Figure {number}: {block.title}"),
              fontsize=13, weight="bold", va="baseline")
     y = TITLE_HEIGHT + height + 0.2                 # inches from the top: the caption under the drawing
-    for k, (line, color) in enumerate(caption_lines(block)):
+    lines = caption_lines(block)
+    for k, (line, color) in enumerate(lines):
         fig.text(MARGIN_X / _W, 1 - (y + CAPTION_PITCH * k) / _H, mpl_text(line), fontsize=CAPTION_SIZE,
                  va="baseline", color=color)
-    return fig
+    if not block.table:
+        return [fig]
+    head, rows = block.table                         # the figure's numbers, under its caption
+    flow = _Flow(header, title_page=False, start=(fig, y + CAPTION_PITCH * len(lines) - 0.1))
+    flow.table([_Cell(h) for h in head], [[_Cell(str(x)) for x in r] for r in rows], size=7.5)
+    return flow.pages
 
 
 def write_pdf(results: StudyResults, tables: list[ScoreTable], blocks: list[FigureBlock],
@@ -449,8 +460,8 @@ def write_pdf(results: StudyResults, tables: list[ScoreTable], blocks: list[Figu
     lead = [b for b in blocks if b.key.split("-")[0] in LEADING]
     rest = [b for b in blocks if b not in lead]
     summary, details = _text_pages(results, tables, colors, split=bool(lead))
-    pages = (summary + [_figure_page(b, n, header) for n, b in enumerate(lead, 1)] + details
-             + [_figure_page(b, n, header) for n, b in enumerate(rest, len(lead) + 1)])
+    pages = (summary + [p for n, b in enumerate(lead, 1) for p in _figure_page(b, n, header)] + details
+             + [p for n, b in enumerate(rest, len(lead) + 1) for p in _figure_page(b, n, header)])
     total = len(pages)
     now = _dt.datetime.now(_dt.timezone.utc)
     meta = {"Title": f"{results.name}: gustctl study report", "Creator": f"gustctl {__version__}",

@@ -92,7 +92,7 @@ __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", 
 
 #: Figure kinds a study may ask its report for (besides ``"versus:AXIS"``, AXIS in :data:`VERSUS_AXES`).
 FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift",
-           "frontier")
+           "frontier", "margins", "timing", "spectra")
 #: Row fields a ``"versus:AXIS"`` figure may plot the scores against.
 VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rate", "u_max", "delay_samples")
 

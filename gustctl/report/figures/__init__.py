@@ -27,6 +27,15 @@ lift
 frontier
     ``frontier``: J against the terminal pitch error, the optimal frontier of the tolerance
     family with every controller's runs as points.
+margins
+    ``margins``: Bode diagrams and margins of the linear loops (P, LQR, TVLQR at three instants),
+    broken at the actuator input (:mod:`gustctl.margins`), with the gust-to-C_L sensitivity.
+timing
+    ``timing``: each controller's command time (median, 99th percentile, max) against the sample
+    period, the runs that missed a deadline, the machine that ran them.
+spectra
+    ``spectra``: for turbulent cases, the realised gust spectrum against the von Karman / Dryden
+    target, and the lift spectra with and without control.
 versus
     ``versus:AXIS``: optimality gap and cost against any case or hardware axis of
     ``VERSUS_AXES`` (a parameterised kind, resolved by :func:`builder`).
@@ -48,22 +57,27 @@ from .context import FigureContext, controller_colors
 from .encounter import open_loop, optimal_cl, optimal_u, states
 from .frontier import frontier
 from .layout import (CAPTION_PITCH, CAPTION_SIZE, FOOT_HEIGHT, MARGIN_X, PAGE_SIZE, STYLE, TITLE_HEIGHT,
-                     FigureBlock, caption_lines, content_bbox, empty, fit, mpl_text, overflow, overlaps, text_width,
+                     FigureBlock, caption_lines, content_bbox, empty, fit, mpl_text, overflow, overlaps, table_height,
+                     text_width,
                      thin_ticks)
 from .lift import lift
+from .margins import margins
 from .noise import noise
 from .pitch_axis import pitch_axis
+from .spectra import spectra
 from .sweeps import gain_sweep
+from .timing import timing
 from .versus import VERSUS_AXES, versus_builder
 
 __all__ = ["FigureBlock", "FigureContext", "build_figures", "builder", "controller_colors", "BUILDERS",
            "PARAMETERISED", "VERSUS_AXES", "LEADING", "PAGE_SIZE",
            "STYLE", "mpl_text", "content_bbox", "TITLE_HEIGHT", "MARGIN_X", "FOOT_HEIGHT", "fit", "overflow", "overlaps",
-           "caption_lines", "text_width", "CAPTION_SIZE", "CAPTION_PITCH"]
+           "caption_lines", "text_width", "table_height", "CAPTION_SIZE", "CAPTION_PITCH"]
 
 _BY_NAME: dict[str, Callable[[FigureContext], list[FigureBlock]]] = {
     "open_loop": open_loop, "optimal_cl": optimal_cl, "optimal_u": optimal_u, "states": states,
     "pitch_axis": pitch_axis, "gain_sweep": gain_sweep, "noise": noise, "lift": lift, "frontier": frontier,
+    "margins": margins, "timing": timing, "spectra": spectra,
 }
 #: Figure kind -> builder, in the order of :data:`gustctl.study.spec.FIGURES` (the one list of kinds;
 #: the tests require exactly its kinds here, none missing and none extra).

@@ -25,7 +25,7 @@ from ...plotting import mark_gust
 __all__ = ["FigureBlock", "PAGE_SIZE", "MARGIN_X", "TITLE_HEIGHT", "FOOT_HEIGHT", "STYLE", "T_LABEL",
            "NONE_COLOR", "OPTIMAL_COLOR", "PALETTE", "MARKERS", "DASHES", "MAX_PANELS", "MIN_FONT_SIZE",
            "CAPTION_SIZE", "CAPTION_PITCH", "CAPTION_GAP", "mpl_text", "label", "new_figure", "axes_grid",
-           "grid_shape", "content_bbox", "drawing_box", "fit", "overflow", "overlaps", "caption_lines", "text_width",
+           "grid_shape", "content_bbox", "drawing_box", "extent", "fit", "overflow", "overlaps", "caption_lines", "text_width", "table_height", "TABLE_PITCH",
            "log_axis", "value_ticks", "thin_ticks", "decorate", "gust_handles", "ref_line", "legend_right",
            "t_end", "clip_spikes", "empty"]
 
@@ -82,6 +82,9 @@ class FigureBlock:
     crop : matplotlib.transforms.Bbox or None
         What the HTML shows of the page [in]: the drawing's extent, set by :func:`fit`
         (None: :func:`content_bbox` of ``content_height``).
+    table : tuple or None
+        ``(head, rows)``: a table of text that belongs to the figure (the numbers it draws), shown
+        under its caption as a real table in both formats (searchable, copyable).
     """
 
     key: str
@@ -91,6 +94,7 @@ class FigureBlock:
     content_height: float = 3.0
     notes: list[str] = field(default_factory=list)
     crop: Any = None
+    table: Any = None
 
 
 def empty(key: str, title: str, why: str) -> FigureBlock:
@@ -164,6 +168,17 @@ def content_bbox(height: float):
 CAPTION_SIZE, CAPTION_PITCH, CAPTION_GAP, FOOT_BAND = 9.0, 0.16, 0.25, 0.45
 #: The smallest text of a figure [pt]: readable in print on A4 (and at the HTML's 1 CSS inch per inch).
 MIN_FONT_SIZE = 8.0
+#: A figure's table on its PDF page: line pitch [in] and the most of the page it may take below the caption
+#: (longer tables continue on the next page).
+TABLE_PITCH, TABLE_MAX_HEIGHT = 0.2, 2.4
+
+
+def table_height(block: "FigureBlock") -> float:
+    """The room [in] a figure's table takes on its page, below the caption (0 without a table)."""
+    if not block.table:
+        return 0.0
+    head, rows = block.table
+    return min(TABLE_PITCH * (len(rows) + 2) + 0.3, TABLE_MAX_HEIGHT)
 
 
 @lru_cache(maxsize=None)
@@ -203,8 +218,33 @@ def drawing_box(block: FigureBlock):
     from matplotlib.transforms import Bbox
 
     w, h = PAGE_SIZE
-    bottom = FOOT_BAND + CAPTION_PITCH * len(caption_lines(block)) + CAPTION_GAP
+    bottom = FOOT_BAND + CAPTION_PITCH * len(caption_lines(block)) + CAPTION_GAP + table_height(block)
     return Bbox([[MARGIN_X - 0.12, bottom], [w - MARGIN_X + 0.12, h - TITLE_HEIGHT + 0.05]])
+
+
+def extent(fig, renderer=None):
+    """The drawing's bounding box [in]: every axes with its ticks, labels, titles, legend and texts,
+    and the figure's own texts and legends. Artists clipped to their axes (the data) stay inside them,
+    so they are not measured one by one (that is what makes matplotlib's own tight box slow)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.transforms import Bbox
+
+    renderer = renderer or FigureCanvasAgg(fig).get_renderer()
+    boxes = []
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        extra = [a for a in (ax.get_legend(), *ax.texts) if a is not None and a.get_visible()]
+        extra += [a for a in ax.get_children() if not a.get_clip_on() and a.get_visible()
+                  and a not in extra and hasattr(a, "get_window_extent") and not hasattr(a, "axis_name")]
+        bb = ax.get_tightbbox(renderer, bbox_extra_artists=extra)
+        if bb is not None and bb.width and bb.height:
+            boxes.append(bb)
+    for a in (*fig.legends, *fig.texts):
+        if a.get_visible():
+            boxes.append(a.get_window_extent(renderer))
+    return Bbox.union(boxes).transformed(fig.dpi_scale_trans.inverted()) if boxes else \
+        Bbox([[0, 0], list(fig.get_size_inches())])
 
 
 def fit(block: FigureBlock, *, passes: int = 3) -> None:
@@ -231,7 +271,7 @@ def fit(block: FigureBlock, *, passes: int = 3) -> None:
     canvas = FigureCanvasAgg(fig)
     axes = [ax for ax in fig.axes if ax.get_visible()]
     w, h = PAGE_SIZE
-    bb = fig.get_tightbbox(canvas.get_renderer())
+    bb = extent(fig, canvas.get_renderer())
     for _ in range(passes):
         over = (box.x0 - bb.x0, bb.x1 - box.x1, box.y0 - bb.y0, bb.y1 - box.y1)   # left, right, bottom, top
         if not axes or max(over) <= 0.005:
@@ -247,7 +287,7 @@ def fit(block: FigureBlock, *, passes: int = 3) -> None:
         for ax, p in zip(axes, pos):
             ax.set_position([(nx0 + (p.x0 * w - x0) * sx) / w, (ny0 + (p.y0 * h - y0) * sy) / h,
                              p.width * w * sx / w, p.height * h * sy / h])
-        bb = fig.get_tightbbox(canvas.get_renderer())
+        bb = extent(fig, canvas.get_renderer())
     top = h - TITLE_HEIGHT + 0.05
     block.content_height = max(top - bb.y0, 0.5)
     block.crop = Bbox([[max(bb.x0, box.x0) - 0.04, max(bb.y0, box.y0) - 0.04],
@@ -292,7 +332,7 @@ def overflow(block: FigureBlock) -> dict[str, float]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     box = drawing_box(block)
-    bb = block.figure.get_tightbbox(FigureCanvasAgg(block.figure).get_renderer())
+    bb = block.figure.get_tightbbox(FigureCanvasAgg(block.figure).get_renderer())      # everything, slowly
     return {"left": max(box.x0 - bb.x0, 0.0), "right": max(bb.x1 - box.x1, 0.0),
             "bottom": max(box.y0 - bb.y0, 0.0), "top": max(bb.y1 - box.y1, 0.0)}
 
