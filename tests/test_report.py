@@ -126,7 +126,8 @@ class _Regeneration:
         self.results_json = (folder / "results.json").read_bytes()
         ctx = multiprocessing.get_context("fork")
         self.logs = [folder.parent / f"regen{i}" for i in range(2)]
-        argvs = [["report", str(folder), "--serial"], ["report", str(folder)]]
+        # No progress lines: stderr must hold nothing else (a loaded machine makes a report last > 10 s).
+        argvs = [["report", str(folder), "--serial", "--no-progress"], ["report", str(folder), "--no-progress"]]
         children = [ctx.Process(target=_report_child, args=(argv, log)) for argv, log in zip(argvs, self.logs)]
         for child in children:
             child.start()

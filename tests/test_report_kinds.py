@@ -135,3 +135,28 @@ def test_timing_reads_runs_stored_before_the_percentile_and_deadline(folder, tmp
     for ct in found.values():
         assert ct.runs == 2 and ct.periods == {0.005} and ct.p99 == []
         assert ct.unknown + sum(1 for m in ct.maxima if m <= 0.005) == ct.runs
+
+
+@pytest.mark.slow
+def test_the_report_writer_reports_its_progress(folder, monkeypatch):
+    """Two labelled phases (the figures, then the HTML and PDF): bars on a terminal, lines otherwise."""
+    import io
+
+    import gustctl.study.progress as progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    write_report(folder, parallel=False, stream=tty)
+    text = tty.getvalue()
+    assert "report figures" in text and "3/3 done, 0 failed" in text
+    assert "report HTML, PDF" in text and "2/2 done, 0 failed" in text and text.endswith("\n")
+    monkeypatch.setitem(progress.Progress.__init__.__kwdefaults__, "interval", 0.05)
+    monkeypatch.setattr(progress, "_LAST_LINE", [])
+    log = io.StringIO()
+    write_report(folder, parallel=False, stream=log)
+    lines = log.getvalue().splitlines()
+    assert lines and all(line.startswith(("gustctl: report figures: ", "gustctl: report HTML, PDF: "))
+                         for line in lines)

@@ -790,3 +790,47 @@ def test_default_out_dir_is_named_as_the_study_was_typed(tmp_path, monkeypatch):
     assert main(["run", "tiny_one.toml", "--no-report", "--jobs", "1"]) == 0
     assert (tmp_path / "reports" / "tiny_one" / "results.json").is_file()
     assert not (tmp_path / "reports" / "tiny-one").exists()
+
+
+def test_progress_without_a_terminal_writes_a_line_at_least_every_interval():
+    """Not a terminal: a plain line (phase, done/total, elapsed) whenever the interval passes without one,
+    even while no step finishes, and one saying the phase finished; a short phase stays silent."""
+    import io
+    import time as _time
+
+    from gustctl.study.progress import INTERVAL, Progress
+
+    assert INTERVAL == 10.0
+    log = io.StringIO()
+    bar = Progress(5, stream=log, label="matched bounds", interval=0.2)
+    bar.update(True)
+    _time.sleep(0.75)                             # no step finishes: the clock still writes
+    bar.update(False)
+    bar.close()
+    lines = log.getvalue().splitlines()
+    assert len(lines) >= 3 and all(line.startswith("gustctl: matched bounds: ") for line in lines)
+    assert "1/5 done, 0 failed" in lines[0] and " s elapsed" in lines[0]
+    assert lines[-1].startswith("gustctl: matched bounds: 2/5 done, 1 failed, finished in ")
+    assert Progress(3, stream=io.StringIO(), enabled=False).enabled is False
+
+
+def test_a_study_run_with_stderr_to_a_file_writes_progress_lines(tmp_path, monkeypatch):
+    """`gustctl run` with stderr redirected: the run's phases report, labelled, at least every interval."""
+    import subprocess
+
+    study = tmp_path / "tiny.toml"
+    study.write_text('name = "tiny"\nsteps = 200\n[[controllers]]\nname = "proportional"\nlabel = "P"\n'
+                     '[[cases]]\ngust_ratios = [0.5, 1.0]\n')
+    err = tmp_path / "err.log"
+    tree = str(Path(__file__).resolve().parents[1])
+    code = ("import gustctl.study.progress as p, sys; p.INTERVAL = 0.05; "
+            "p.Progress.__init__.__kwdefaults__['interval'] = 0.05; "
+            "from gustctl.cli import main; sys.exit(main(sys.argv[1:]))")
+    with err.open("w") as fh:
+        proc = subprocess.run([sys.executable, "-c", code, "run", str(study), "--out", str(tmp_path / "out"),
+                               "--jobs", "1", "--no-report"], stderr=fh, stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": tree}, timeout=300)
+    assert proc.returncode == 0, err.read_text()
+    text = err.read_text()
+    assert "gustctl: tasks: " in text and " done, 0 failed, " in text and " s elapsed" in text
+    assert "\r" not in text, "no bar drawn into a file"

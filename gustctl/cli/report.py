@@ -21,6 +21,8 @@ def add_parser(sub) -> None:
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="a directory written by `gustctl run`")
     p.add_argument("--serial", action="store_true",
                    help="write the HTML and the PDF one after the other (default: in parallel where possible)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress on stderr (default: a bar on a terminal, else a line at least every 10 s)")
     p.set_defaults(func=run)
 
 
@@ -31,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     timings: dict[str, float] = {}
     try:
         html_path, pdf_path = write_report(args.results_dir, parallel=False if args.serial else None,
-                                           timings=timings)
+                                           timings=timings, progress=False if args.no_progress else None)
     except (ReportError, OutputPathError) as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:                      # e.g. the disk filled up while writing

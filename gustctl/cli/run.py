@@ -55,6 +55,9 @@ def add_parser(sub) -> None:
                    "tcp://host:port (implies --executor dask)")
     p.add_argument("--max-tasks", type=integer(ge=1), default=MAX_TASKS, metavar="N",
                    help=f"refuse a study with more tasks than this (default {MAX_TASKS})")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress on stderr (default: a labelled bar per phase on a terminal, else a plain "
+                   "line at least every 10 s)")
     p.add_argument("--no-report", action="store_true",
                    help="skip the HTML and PDF report (and remove an older one from the folder)")
     p.set_defaults(func=run)
@@ -85,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     study = find_study(args.study, max_tasks=args.max_tasks)
     out = Path(args.out) if args.out else default_out_dir(study, as_typed=args.study)
     try:
-        result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler)
+        result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
+                           progress=False if args.no_progress else None)
     except KeyboardInterrupt:
         print(f"gustctl run: interrupted; finished tasks are saved in {out}; run again to resume",
               file=sys.stderr)
@@ -98,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"gustctl run: {study.name}: optimality gap J / matched bound {min(gaps):.4g} to "
               f"{max(gaps):.4g} over {len(gaps)} feedback rows (>= 1 by construction); feedback "
               f"sampled at {rate} unless a case says otherwise")
-    _report(out, args.no_report)
+    _report(out, args.no_report, args.no_progress)
     if result.all_failed_numerically:
         for line in iter_failures(result):
             print(f"gustctl run: failed: {line}", file=sys.stderr)
@@ -113,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _report(out: Path, skip: bool) -> None:
+def _report(out: Path, skip: bool, quiet: bool = False) -> None:
     """Write the report of the results folder, or remove an older one that no longer matches."""
     from ..report import DIGEST_NAME, HTML_NAME, PDF_NAME, report_is_current, write_report
 
@@ -125,5 +129,5 @@ def _report(out: Path, skip: bool) -> None:
     if report_is_current(out):
         print(f"gustctl run: report {out / HTML_NAME} and {out / PDF_NAME} are up to date (results unchanged)")
         return
-    html_path, pdf_path = write_report(out)
+    html_path, pdf_path = write_report(out, progress=False) if quiet else write_report(out)
     print(f"gustctl run: report {html_path} and {pdf_path}")

@@ -32,6 +32,7 @@ import gc
 import io
 import time
 from pathlib import Path
+from typing import TextIO
 
 from .results import ReportError, StudyResults, load_results
 
@@ -47,7 +48,8 @@ HTML_DPI = 192
 
 
 def write_report(results_dir: str | Path, *, parallel: bool | None = None,
-                 timings: dict[str, float] | None = None) -> tuple[Path, Path]:
+                 timings: dict[str, float] | None = None, progress: bool | None = None,
+                 stream: TextIO | None = None) -> tuple[Path, Path]:
     """Write ``index.html`` and ``report.pdf`` into a results directory.
 
     Parameters
@@ -62,6 +64,12 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
     timings : dict, optional
         Filled with the seconds spent per stage (``load``, ``figures``, ``html``,
         ``pdf`` - the last two overlap when run in parallel - and ``total``).
+    progress : bool, optional
+        Report the two phases (the figures, one step per figure kind; then the HTML and the PDF) on
+        ``stream``: a labelled bar on a terminal, else a plain line at least every 10 s
+        (:class:`gustctl.study.progress.Progress`). ``False``: silent. Default on.
+    stream : text stream, optional
+        Where progress goes (default stderr).
 
     Returns
     -------
@@ -86,6 +94,7 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
     from .figures import STYLE, build_figures, content_bbox, controller_colors
     from .html import render_html
     from .pdf import write_pdf
+    from ..study.progress import Progress
     from .tables import score_tables
 
     t_start = time.perf_counter()
@@ -103,8 +112,10 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise ReportError(f"{out / 'results.json'}: malformed content ({type(exc).__name__}: {exc})") from None
         timings["load"] = time.perf_counter() - t_start
-        blocks = build_figures(results)
+        with Progress(len(results.figures), progress, stream, label="report figures") as bar:
+            blocks = build_figures(results, on_kind=lambda kind: bar.update(True))
         timings["figures"] = time.perf_counter() - t_start - timings["load"]
+        bar = Progress(2, progress, stream, label="report HTML, PDF")
 
         def html_job() -> None:
             t0 = time.perf_counter()
@@ -119,6 +130,7 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
                     pngs[b.key] = (data, *_png_size(data))
             write_text_atomic(html_path, render_html(results, tables, blocks, pngs, colors))
             timings["html"] = time.perf_counter() - t0
+            bar.update(True)
 
         def pdf_job() -> None:
             t0 = time.perf_counter()
@@ -127,31 +139,40 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
 
         if parallel is None:
             parallel = _can_fork()
-        if parallel:
-            import multiprocessing
-
-            t0 = time.perf_counter()
-            child = multiprocessing.get_context("fork").Process(target=_quietly, args=(pdf_job,),
-                                                                 name="gustctl-report-pdf")
-            gc.freeze()                     # keep the collector from touching (and so copying) shared pages
-            try:
-                child.start()
-                html_job()
-                child.join()
-            finally:
-                gc.unfreeze()
-                if child.is_alive():        # interrupted or failed here: do not leave the child writing
-                    child.terminate()
-                    child.join()
-            timings["pdf"] = time.perf_counter() - t0      # child start to finish (overlaps html)
-            if child.exitcode != 0:          # the child failed: write the PDF here, where errors surface
-                pdf_job()
-        else:
-            html_job()
-            pdf_job()
+        try:
+            _html_and_pdf(parallel, html_job, pdf_job, bar, timings)
+        finally:
+            bar.close()
     write_text_atomic(out / DIGEST_NAME, _inputs_digest(out) + "\n")
     timings["total"] = time.perf_counter() - t_start
     return html_path, pdf_path
+
+
+def _html_and_pdf(parallel: bool, html_job, pdf_job, bar, timings: dict[str, float]) -> None:
+    """The HTML here and the PDF in a forked child at once, or one after the other."""
+    if parallel:
+        import multiprocessing
+
+        t0 = time.perf_counter()
+        child = multiprocessing.get_context("fork").Process(target=_quietly, args=(pdf_job,),
+                                                             name="gustctl-report-pdf")
+        gc.freeze()                     # keep the collector from touching (and so copying) shared pages
+        try:
+            child.start()
+            html_job()
+            child.join()
+        finally:
+            gc.unfreeze()
+            if child.is_alive():        # interrupted or failed here: do not leave the child writing
+                child.terminate()
+                child.join()
+        timings["pdf"] = time.perf_counter() - t0      # child start to finish (overlaps html)
+        if child.exitcode != 0:          # the child failed: write the PDF here, where errors surface
+            pdf_job()
+    else:
+        html_job()
+        pdf_job()
+    bar.update(True)
 
 
 def _inputs_digest(out: Path) -> str:
@@ -188,11 +209,15 @@ def report_is_current(results_dir: str | Path) -> bool:
 
 
 def _can_fork() -> bool:
-    """Whether forking is safe here: POSIX ``fork`` and no other threads (whose locks a child could inherit)."""
+    """Whether forking is safe here: POSIX ``fork`` and no other threads (whose locks a child could
+    inherit) but progress clocks, which write only under a lock every fork takes."""
     import multiprocessing
     import threading
 
-    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+    from ..study.progress import THREAD_NAME
+
+    others = [t for t in threading.enumerate() if t is not threading.current_thread() and t.name != THREAD_NAME]
+    return "fork" in multiprocessing.get_all_start_methods() and not others
 
 
 def _quietly(job) -> None:

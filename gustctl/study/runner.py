@@ -93,7 +93,9 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
     scheduler : str, optional
         Address of an existing Dask scheduler (implies ``executor="dask"``).
     progress : bool, optional
-        Progress bar on ``stream``; default only when it is a terminal.
+        Progress of each phase (the tasks, then the matched bounds) on ``stream``: a labelled bar on
+        a terminal, otherwise a plain line at least every 10 s (:mod:`gustctl.study.progress`);
+        ``False``: none. Default on.
     stream : text stream, optional
         Where warnings and the progress bar go (default stderr).
 
@@ -134,7 +136,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     errors: dict[str, dict[str, Any]] = {}
     counts = {"computed": 0, "executor": "serial"}
 
-    def execute(batch: list[Task]) -> None:
+    def execute(batch: list[Task], label: str) -> None:
         """Take what the folder holds, compute the rest (storing each result as it comes)."""
         todo: list[Task] = []
         for t in batch:
@@ -146,7 +148,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
                 print(f"gustctl: warning: {exc}; computing it again", file=stream)
                 recomputed.append(t.key)
                 todo.append(t)
-        bar = Progress(len(todo), progress, stream)
+        bar = Progress(len(todo), progress, stream, label=label)
 
         def on_result(task: Task, result: dict[str, Any]) -> None:
             if result["ok"]:
@@ -171,7 +173,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
             bar.close()
         counts["computed"] += len(todo)
 
-    execute(tasks)
+    execute(tasks, "tasks")
     # Phase two: the matched bounds, each made from its finished run (plan module notes).
     bounds: dict[str, str] = {}                   # run key -> its bound's key
     unique: dict[str, Task] = {}                  # runs that end alike share one bound
@@ -181,7 +183,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
             bounds[t.key] = b.key
             unique.setdefault(b.key, b)
     bound_tasks = list(unique.values())
-    execute(bound_tasks)
+    execute(bound_tasks, "matched bounds")
     all_tasks = [*tasks, *bound_tasks]
     name = counts["executor"] if counts["computed"] else ("serial" if executor == "local" and jobs == 1
                                                            else executor)

@@ -111,8 +111,10 @@ def builder(kind: str) -> Callable[[FigureContext], list[FigureBlock]]:
                      + ")")
 
 
-def build_figures(results: StudyResults) -> list[FigureBlock]:
+def build_figures(results: StudyResults, on_kind: Callable[[str], None] | None = None) -> list[FigureBlock]:
     """The figure blocks a study asks for (``study.figures``), in its order.
+
+    ``on_kind(kind)`` is called after each kind is drawn (the report's progress).
 
     A figure that cannot be drawn (an unknown kind, or an error while drawing)
     becomes a block with ``figure=None`` and the reason in ``notes``, so that
@@ -127,6 +129,8 @@ def build_figures(results: StudyResults) -> list[FigureBlock]:
             build = builder(kind)
         except ValueError as exc:
             blocks.append(empty(kind.replace(":", "-"), f"Figure {kind!r}", str(exc)))
+            if on_kind is not None:
+                on_kind(kind)
             continue
         try:
             new = build(ctx)
@@ -138,4 +142,7 @@ def build_figures(results: StudyResults) -> list[FigureBlock]:
         except Exception as exc:  # noqa: BLE001 - one broken figure must not lose the report
             blocks.append(FigureBlock(kind, f"Figure {kind!r}", "", None,
                                       notes=[f"could not be drawn: {type(exc).__name__}: {exc}"]))
+        finally:
+            if on_kind is not None:
+                on_kind(kind)
     return blocks
