@@ -29,6 +29,7 @@ _LAZY = {
     "check_controller": "testing", "controller_checks": "testing",
     "load_study": "study", "run_study": "study",
     "write_report": "report",
+    "load_results": "dataframe",
 }
 
 __all__ = [
