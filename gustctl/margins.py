@@ -37,7 +37,13 @@ exactly, ``u = -K/(1 + K D) C_L,free``: ``L(s) = K/(1 + K D) C (sI - A)^-1 B`` (
 
 What is stated
 --------------
-* gain margin (factor and dB) and the phase-crossover frequency where it is measured;
+Every crossing is found on python-control's frequency response of ``L`` and refined
+(:func:`crossovers`); python-control's polynomial root finding is not used, as it loses the
+crossovers of these finely sampled, lightly damped loops.
+
+* gain margin (factor and dB) and the phase-crossover frequency where it is measured (a sampled
+  loop's upper gain margin is often at the Nyquist frequency, where ``L(-1)`` is real), and the
+  range of factors on the loop gain that keep it stable;
 * phase margin and the gain-crossover frequency;
 * delay margin: the smallest extra delay at the actuator input that puts ``L`` on -1, over the gain
   crossovers: (phase margin modulo 360 deg) / crossover frequency [s] (and in samples). A stable
@@ -155,7 +161,8 @@ class LoopMargins:
         """The scalar margins, JSON-ready (non-finite as None)."""
         out = {}
         for k in ("controller", "sample_period_s", "delay_samples", "instant_s", "gain_margin", "gain_margin_db",
-                  "gain_margin_lower", "gain_margin_upper", "phase_crossover_hz", "phase_margin_deg", "gain_crossover_hz", "delay_margin_s",
+                  "gain_margin_lower", "gain_margin_upper", "phase_crossover_hz", "phase_margin_deg",
+                  "gain_crossover_hz", "delay_margin_s",
                   "delay_margin_samples", "peak_sensitivity", "gust_sensitivity_low", "gust_sensitivity_peak",
                   "gust_sensitivity_peak_hz", "stable", "unstable_loop_poles"):
             v = getattr(self, k)

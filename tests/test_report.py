@@ -783,3 +783,31 @@ def test_html_at_1400_px_fits_its_boxes_with_sharp_figures(results_dir):
     # gain = 10 differs from the default, 500 is the default; the full list (mode's default too) behind a click.
     assert info["settings"][2:] == ["gain = 10.0", "the controller's defaults"]
     assert all("mode = solved (default)" in d for d in info["details"]) and info["details"]
+
+
+def test_new_kinds_on_results_without_trajectories_or_turbulence(ranked):
+    """margins rebuilds each loop from the stored settings (continuous, 200 Hz, a 2-sample delay, noisy
+    sensors: one column each); timing and spectra have nothing to draw and say why."""
+    import matplotlib
+
+    from gustctl.report.figures import STYLE, build_figures
+
+    results = load_results(ranked)
+    results.study["figures"] = ["margins", "timing", "spectra"]
+    with matplotlib.rc_context(STYLE):
+        blocks = build_figures(results)
+    margins = [b for b in blocks if b.key.startswith("margins")]
+    assert margins and all(b.figure is not None for b in margins)
+    rows = [r for b in margins for r in b.table[1]]
+    loops = {r[0] for r in rows}                    # two pitch axes: each loop names its own
+    for loop in ("x_C = 0.25c, continuous, noise-free", "x_C = 0.25c, 200 Hz, noise-free",
+                 "x_C = 0.25c, 1000 Hz, delay 2, noise-free", "x_C = 0.25c, 1000 Hz, noisy, σ C_L = 0.01",
+                 "x_C = 0c, 1000 Hz, noise-free"):
+        assert loop in loops, loops
+    assert {r[1] for r in rows} == {"P K=100", "P K=500", "LQR"}
+    # LQR is sampled: its continuous loop does not exist, and the note says why.
+    assert not [r for r in rows if r[1] == "LQR" and "continuous" in r[0]]
+    assert any("LQR" in n and "sample rate" in n for b in margins for n in b.notes)
+    timing, spectra = blocks[-2:]
+    assert timing.figure is None and "records its command times" in timing.notes[-1]
+    assert spectra.figure is None and "no turbulent case" in spectra.notes[0]

@@ -91,7 +91,8 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
     import matplotlib
 
     from ..fileio import resolve_output_path, write_text_atomic
-    from .figures import STYLE, build_figures, content_bbox, controller_colors
+    from . import figures as figures_mod
+    from .figures import STYLE, content_bbox, controller_colors
     from .html import render_html
     from .pdf import write_pdf
     from ..study.progress import Progress
@@ -113,7 +114,11 @@ def write_report(results_dir: str | Path, *, parallel: bool | None = None,
             raise ReportError(f"{out / 'results.json'}: malformed content ({type(exc).__name__}: {exc})") from None
         timings["load"] = time.perf_counter() - t_start
         with Progress(len(results.figures), progress, stream, label="report figures") as bar:
-            blocks = build_figures(results, on_kind=lambda kind: bar.update(True))
+            token = figures_mod.ON_KIND.set(lambda kind: bar.update(True))
+            try:
+                blocks = figures_mod.build_figures(results)
+            finally:
+                figures_mod.ON_KIND.reset(token)
         timings["figures"] = time.perf_counter() - t_start - timings["load"]
         bar = Progress(2, progress, stream, label="report HTML, PDF")
 

@@ -49,6 +49,7 @@ per gust ratio in the figures that compare gust ratios.
 
 from __future__ import annotations
 
+from contextvars import ContextVar
 from typing import Callable
 
 from ...study.spec import FIGURES
@@ -69,9 +70,10 @@ from .sweeps import gain_sweep
 from .timing import timing
 from .versus import VERSUS_AXES, versus_builder
 
-__all__ = ["FigureBlock", "FigureContext", "build_figures", "builder", "controller_colors", "BUILDERS",
+__all__ = ["FigureBlock", "FigureContext", "build_figures", "ON_KIND", "builder", "controller_colors", "BUILDERS",
            "PARAMETERISED", "VERSUS_AXES", "LEADING", "PAGE_SIZE",
-           "STYLE", "mpl_text", "content_bbox", "TITLE_HEIGHT", "MARGIN_X", "FOOT_HEIGHT", "fit", "overflow", "overlaps",
+           "STYLE", "mpl_text", "content_bbox", "TITLE_HEIGHT", "MARGIN_X", "FOOT_HEIGHT", "fit", "overflow",
+           "overlaps",
            "caption_lines", "text_width", "table_height", "CAPTION_SIZE", "CAPTION_PITCH"]
 
 _BY_NAME: dict[str, Callable[[FigureContext], list[FigureBlock]]] = {
@@ -111,16 +113,23 @@ def builder(kind: str) -> Callable[[FigureContext], list[FigureBlock]]:
                      + ")")
 
 
+#: Called with each figure kind once it is drawn, unless :func:`build_figures` is given its own
+#: ``on_kind`` (the report writer sets it for its progress bar, around its call).
+ON_KIND: ContextVar[Callable[[str], None] | None] = ContextVar("gustctl_figures_on_kind", default=None)
+
+
 def build_figures(results: StudyResults, on_kind: Callable[[str], None] | None = None) -> list[FigureBlock]:
     """The figure blocks a study asks for (``study.figures``), in its order.
 
-    ``on_kind(kind)`` is called after each kind is drawn (the report's progress).
+    ``on_kind(kind)`` (default :data:`ON_KIND`'s value) is called after each kind is drawn (the
+    report's progress).
 
     A figure that cannot be drawn (an unknown kind, or an error while drawing)
     becomes a block with ``figure=None`` and the reason in ``notes``, so that
     the rest of the report is still written. The kinds of :data:`LEADING` come
     first (the report leads with them), the rest in the study's order.
     """
+    on_kind = on_kind or ON_KIND.get()
     ctx = FigureContext(results)
     blocks: list[FigureBlock] = []
     kinds = [k for k in results.figures if k in LEADING] + [k for k in results.figures if k not in LEADING]

@@ -25,7 +25,8 @@ from ...plotting import mark_gust
 __all__ = ["FigureBlock", "PAGE_SIZE", "MARGIN_X", "TITLE_HEIGHT", "FOOT_HEIGHT", "STYLE", "T_LABEL",
            "NONE_COLOR", "OPTIMAL_COLOR", "PALETTE", "MARKERS", "DASHES", "MAX_PANELS", "MIN_FONT_SIZE",
            "CAPTION_SIZE", "CAPTION_PITCH", "CAPTION_GAP", "mpl_text", "label", "new_figure", "axes_grid",
-           "grid_shape", "content_bbox", "drawing_box", "extent", "fit", "overflow", "overlaps", "caption_lines", "text_width", "table_height", "TABLE_PITCH",
+           "grid_shape", "content_bbox", "drawing_box", "extent", "fit", "overflow", "overlaps", "caption_lines",
+           "text_width", "table_height", "TABLE_PITCH",
            "log_axis", "value_ticks", "thin_ticks", "decorate", "gust_handles", "ref_line", "legend_right",
            "t_end", "clip_spikes", "empty"]
 

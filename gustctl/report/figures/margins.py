@@ -107,10 +107,11 @@ def _gm_text(m: LoopMargins) -> str:
 def _row_cells(title: str, name: str, m: LoopMargins) -> list[str]:
     pm = "∞ (no crossover)" if not math.isfinite(m.phase_margin_deg) else \
         f"{m.phase_margin_deg:.1f} at {format_value(m.gain_crossover_hz)} Hz"
+    samples = m.delay_margin_samples
     dm = "∞" if not math.isfinite(m.delay_margin_s) else (
-        f"{1e3 * m.delay_margin_s:.3g} ms" + ("" if m.delay_margin_samples is None else
-                                             f" ({m.delay_margin_samples:.2g} of a sample)"
-                                             if m.delay_margin_samples < 1 else f" ({m.delay_margin_samples:.2g} samples)"))
+        f"{1e3 * m.delay_margin_s:.3g} ms" + ("" if samples is None else
+                                             f" ({samples:.2g} of a sample)" if samples < 1 else
+                                             f" ({samples:.2g} samples)"))
     return [title, name, _gm_text(m), pm, dm, format_value(m.peak_sensitivity),
             format_value(m.gust_sensitivity_low),
             f"{format_value(m.gust_sensitivity_peak)} at {format_value(m.gust_sensitivity_peak_hz)} Hz",
@@ -149,7 +150,7 @@ def margins(ctx: FigureContext) -> list[FigureBlock]:
             ax_ph = fig.add_subplot(gs[1, j], sharex=ax_mag)
             ax_gust = fig.add_subplot(gs[2, j], sharex=ax_mag)
             loop_title = _loop_title(key, several_axes)
-            for name, lab, t, m in _analyse(ctx, key, loops[key], notes if n == 0 else []):
+            for name, lab, t, m in _analyse(ctx, key, loops[key], notes):
                 st = ctx.style(lab)
                 color = shade(st.color, t) if t else st.color
                 kw = dict(color=color, ls=st.dashes, lw=1.3)
@@ -199,7 +200,8 @@ def margins(ctx: FigureContext) -> list[FigureBlock]:
                    "gustctl.margins.loop_margins returns the same numbers.")
         k = "margins" if len(pages) == 1 else f"margins-{n + 1}"
         t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
-        blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else [], table=(TABLE_HEAD, rows)))
+        blocks.append(FigureBlock(k, t, caption, fig, height, [], table=(TABLE_HEAD, rows)))
+    blocks[0].notes = notes                    # every page's notes, on the first
     return blocks
 
 

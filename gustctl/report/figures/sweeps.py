@@ -205,8 +205,8 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
                                          label="J < J* only by missing\nthe terminal constraints"))
         legend_right(sum_axes[2], legend_handles)
         scores = (f"{sc[0]}-{sc[2]} scores: the optimality gap J / J_bound (1 = the matched bound, the optimum "
-                  "with the run's sample rate, actuator bound and terminal state), J / J* of the paper's problem (fixed "
-                  "terminal state, unbounded, continuous: below 1 only by missing the fixed end; not a ranking) "
+                  "with the run's sample rate, actuator bound and terminal state), J / J* of the paper's problem "
+                  "(fixed terminal state, unbounded, continuous: below 1 only by missing the fixed end; not a ranking) "
                   "and the distance of u from the optimal u*." if ranked else
                   f"{sc[0]}-{sc[2]} scores against the optimum: efficiency (1 = optimal, 0 = no better than no "
                   "control), J/J* and the distance of u from the optimal u*. Open markers: J below J* only because the "

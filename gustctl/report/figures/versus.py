@@ -201,6 +201,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
             if titles[j]:
                 axes[0, j].set_title(mpl_text(titles[j]), fontsize=8.5)
+            axes[1, j].set_title("cost", fontsize=8.5)
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8,
                              label="matched bound (gap 1)" if ranked else "J* (ratio 1)"))
@@ -477,6 +478,7 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
             axes[1, j].set_ylabel(r"cost $J$ [s]" if j == 0 else "")
             if titles[j]:
                 axes[0, j].set_title(mpl_text(titles[j]), fontsize=8.5)
+            axes[1, j].set_title("cost", fontsize=8.5)
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls=":", lw=0.8, label="matched bound (gap 1)"))
         legend_right(axes[0, ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
