@@ -374,6 +374,8 @@ def _frequency_grid(T: float | None, n: int = 400) -> np.ndarray:
 
 def _gust_responses(plant, Kc, L_resp, f_hz, T, delay):
     """``C_L / G`` of the uncontrolled and the controlled wing on ``f_hz`` (module notes)."""
+    import control
+
     A, B, C, Dm = plant.linear_matrices()
     w = 2 * math.pi * f_hz
     n = A.shape[0]
@@ -391,7 +393,7 @@ def _gust_responses(plant, Kc, L_resp, f_hz, T, delay):
         u = -K * open_ / (1 + L_resp)
         return open_, open_ + Pu * u
     z = np.exp(1j * w * T)
-    Kz = np.array([np.asarray(Kc(zi)).reshape(1, 3)[0] for zi in z])      # K_c(e^{jwT}), 1 x 3
+    Kz = np.asarray(control.frequency_response(Kc, w).complex, complex).reshape(3, -1).T   # K_c(e^{jwT})
     u = np.einsum("ij,ij->i", Kz, Pg) / (1 + L_resp)     # command samples per unit gust
     hold = (1 - np.exp(-1j * w * T)) / (1j * w * T) * np.exp(-1j * w * T * delay)
     return open_, open_ + Pu * hold * u
@@ -410,7 +412,7 @@ def _evaluator(L):
     return at
 
 
-def crossovers(L, *, points: int = 6000) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+def crossovers(L, *, points: int = 2400) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
     """Every gain crossover and phase crossover of a SISO loop ``L`` (python-control system).
 
     Found on ``points`` log-spaced frequencies (python-control's frequency response) from 1e-4 Hz to

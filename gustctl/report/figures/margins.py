@@ -85,9 +85,12 @@ def _analyse(ctx: FigureContext, key: tuple, loop: dict[str, Any], notes: list[s
         if entry["name"] == "tvlqr":
             t0, tf = float(grid.t[0]), float(grid.t[-1])
             instants = [t0, min(plant.t_exit, tf - conv), tf - conv]
+        ctrl = None
         for k, t in enumerate(instants):
             try:
-                ctrl = make_controller(str(entry["name"]), **(entry.get("settings") or {}))
+                if ctrl is None:                    # one design serves every instant
+                    ctrl = make_controller(str(entry["name"]), **(entry.get("settings") or {}))
+                    ctrl.setup(plant, grid, sensors, actuator)
                 m = loop_margins(plant, ctrl, grid=grid, sensors=sensors, actuator=actuator, instant=t)
             except Exception as exc:  # noqa: BLE001 - one loop that cannot be built must not lose the figure
                 notes.append(f"{lab} ({_loop_title(key, True)}): no loop ({type(exc).__name__}: {exc})")
