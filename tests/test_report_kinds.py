@@ -107,7 +107,7 @@ def test_html_and_pdf_show_every_kind(folder):
     assert html.count("<table class='figure-table'>") == 2                 # margins and timing state numbers
     text = " ".join(p.extract_text() or "" for p in pypdf.PdfReader(str(folder / "report.pdf")).pages)
     for needle in ("Loop margins of the linear controllers", "Time per command", "Turbulence: the realised gust",
-                   "phase margin [deg]", "real time (99 % on time)"):
+                   "phase margin [deg]", "real time (typical run 99 % on time)"):
         assert needle in text
 
 
@@ -160,3 +160,13 @@ def test_the_report_writer_reports_its_progress(folder, monkeypatch):
     lines = log.getvalue().splitlines()
     assert lines and all(line.startswith(("gustctl: report figures: ", "gustctl: report HTML, PDF: "))
                          for line in lines)
+
+
+def test_real_time_is_the_typical_run_and_every_late_command_is_counted():
+    from gustctl.report.figures.timing import ControllerTiming
+
+    ct = ControllerTiming("x", periods={0.005}, runs=5, late_runs=1, late_commands=3, tails=[0.1, 0.1, 0.2, 0.1, 3.0])
+    assert ct.real_time is True and ct.every_deadline is False          # one bad run is the machine's
+    ct.tails = [1.5, 2.0, 0.1, 3.0, 0.2]
+    assert ct.real_time is False                                        # the typical run is late
+    assert ControllerTiming("y", periods={0.005}, runs=2).every_deadline is True

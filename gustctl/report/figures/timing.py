@@ -38,6 +38,7 @@ class ControllerTiming:
     runs: int = 0
     late_runs: int = 0                                  # runs with at least one command over the period
     tail_runs: int = 0                                  # runs whose 99th percentile is over the period
+    tails: list = field(default_factory=list)           # each run's 99th percentile over its period
     late_commands: int = 0
     commands: int = 0
     unknown: int = 0                                    # runs whose misses cannot be told (older results)
@@ -53,13 +54,15 @@ class ControllerTiming:
 
     @property
     def real_time(self) -> bool | None:
-        """Whether it runs in real time: in every run at least 99 % of the commands within the period
-        (a rare late command is the machine's, a late tail the law's; None when nothing says)."""
+        """Whether it runs in real time: in the typical run (the median over runs) at least 99 % of the
+        commands within the period. A rare late command, or a rare run with a late tail, is the
+        machine's (another process took the core); a typical late tail is the law's. None when the
+        records cannot tell."""
         if not self.runs or not self.periods:
             return None
-        if self.tail_runs:
-            return False
-        return True if self.p99 or self.every_deadline else None
+        if self.tails:
+            return bool(np.median(self.tails) <= 1.0)
+        return True if self.every_deadline else None
 
 
 def _num(v: Any) -> float:
@@ -97,6 +100,8 @@ def controller_timing(ctx: FigureContext, notes: list[str]) -> dict[str, Control
                 continue
             ct.periods.add(period)
             ct.tail_runs += bool(math.isfinite(p99) and p99 > period)
+            if math.isfinite(p99):
+                ct.tails.append(p99 / period)
             misses = t.get("deadline_misses")
             if misses is None:
                 if math.isfinite(mx) and mx <= period:
@@ -191,9 +196,10 @@ def timing(ctx: FigureContext) -> list[FigureBlock]:
     verdict = ("In real time there: " + (", ".join(strict) + " (every command of every run within its "
                                                              "period)" if strict else "")
                + ("; " if strict and on_time else "")
-               + (", ".join(on_time) + " (99 % of the commands of every run within the period, a few late)"
-                  if on_time else "") + ("none" if not strict and not on_time else "") + "."
-               + (f" Not in real time: {', '.join(late)} (the 99th percentile of some run over the period)."
+               + (", ".join(on_time) + " (in the typical run 99 % of the commands within the period; the "
+                                       "table counts the late ones)" if on_time else "")
+               + ("none" if not strict and not on_time else "") + "."
+               + (f" Not in real time: {', '.join(late)} (the typical run's 99th percentile over the period)."
                   if late else ""))
     caption = (f"Measured on {machine}, with the study's {ctx.results.run.get('jobs', '?')} worker processes "
                "(a loaded or shared machine lengthens the tail: the maximum and the deadline misses say more "
@@ -213,5 +219,5 @@ def timing(ctx: FigureContext) -> list[FigureBlock]:
                      {True: "yes", False: "no", None: "unknown"}[ct.real_time]
                      + (" (every deadline)" if ct.every_deadline else "")])
     head = ["controller", "sample period [ms]", "runs", "median [ms]", "99th percentile [ms]", "max [ms]",
-            "runs with a late command", "commands late", "real time (99 % on time)"]
+            "runs with a late command", "commands late", "real time (typical run 99 % on time)"]
     return [FigureBlock("timing", title, caption, fig, height, notes, table=(head, rows))]
