@@ -126,7 +126,8 @@ class _Regeneration:
         self.results_json = (folder / "results.json").read_bytes()
         ctx = multiprocessing.get_context("fork")
         self.logs = [folder.parent / f"regen{i}" for i in range(2)]
-        argvs = [["report", str(folder), "--serial"], ["report", str(folder)]]
+        # No progress lines: stderr must hold nothing else (a loaded machine makes a report last > 10 s).
+        argvs = [["report", str(folder), "--serial", "--no-progress"], ["report", str(folder), "--no-progress"]]
         children = [ctx.Process(target=_report_child, args=(argv, log)) for argv, log in zip(argvs, self.logs)]
         for child in children:
             child.start()
@@ -715,3 +716,95 @@ def test_frontier_and_every_versus_axis_render(ranked):
     frontier = blocks[0]
     assert len(frontier.figure.axes) >= len(_HARDWARE) + 3 and not frontier.notes
     assert frontier.figure.axes[0].get_xscale() == frontier.figure.axes[0].get_yscale() == "log"
+
+
+# ---- figure layout: inside the box, nothing over anything ------------------------------------
+def test_every_figure_fits_its_box_and_no_label_covers_another(results_dir):
+    """The drawing of every figure lies inside its box on the PDF page (so the HTML's crop of it clips
+    nothing either), every text is at least 8 pt, and no title, label, tick label or legend of one
+    panel overlaps those of another; panel letters are unique within a figure."""
+    import matplotlib
+    from matplotlib.text import Text
+
+    from gustctl.report.figures import STYLE, build_figures, overflow, overlaps
+
+    with matplotlib.rc_context(STYLE):
+        blocks = [b for b in build_figures(load_results(results_dir)) if b.figure is not None]
+        assert len(blocks) == N_FIGURES
+        for b in blocks:
+            assert max(overflow(b).values()) < 0.01, (b.key, overflow(b))
+            assert overlaps(b.figure) == [], b.key
+            texts = [t for t in b.figure.findobj(Text) if t.get_visible() and t.get_text().strip()]
+            assert min(t.get_fontsize() for t in texts) >= 8, b.key
+            letters = [t.get_text()[:3] for ax in b.figure.axes for t in (ax.title, ax._left_title)
+                       if re.match(r"\([a-z]\)", t.get_text())]
+            assert len(letters) == len(set(letters)), (b.key, letters)
+            height = b.content_height
+            assert b.crop is not None and b.crop.height <= height + 0.1
+
+
+def test_html_at_1400_px_fits_its_boxes_with_sharp_figures(results_dir):
+    """At 1400 px every table fits its box (nothing scrolls), no cell breaks a word, every figure image has
+    at least 1.5x (here 2x) the pixels it is shown at and carries its kind; the controllers table shows the
+    settings that differ from the defaults, with the full list one click away."""
+    sync_api = _chromium()
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto((results_dir / "index.html").resolve().as_uri())
+            page.wait_for_load_state("load")
+            info = page.evaluate("""() => ({
+                page: document.documentElement.scrollWidth,
+                tables: Array.from(document.querySelectorAll('table')).map(t => [t.className,
+                    t.getBoundingClientRect().width, t.parentElement.getBoundingClientRect().width]),
+                breaking: Array.from(document.querySelectorAll('td, th')).filter(c => {
+                    const s = getComputedStyle(c);
+                    return s.overflowWrap === 'anywhere' || s.wordBreak === 'break-all'; }).length,
+                images: Array.from(document.images).map(i => [i.closest('figure').dataset.kind,
+                    i.closest('figure').className, i.naturalWidth, i.getBoundingClientRect().width]),
+                details: Array.from(document.querySelectorAll('table.controllers details')).map(d => d.textContent),
+                settings: Array.from(document.querySelectorAll('table.controllers td.settings')).map(
+                    c => c.firstChild.textContent)})""")
+        finally:
+            browser.close()
+    assert info["page"] <= 1400
+    assert all(w <= box + 1 for _, w, box in info["tables"]), [t for t in info["tables"] if t[1] > t[2] + 1]
+    assert info["breaking"] == 0
+    assert len(info["images"]) == N_FIGURES
+    for kind, cls, natural, shown in info["images"]:
+        assert natural >= 1.5 * shown, (kind, natural, shown)
+        assert f"kind-{kind}" in cls.split()
+    assert {k for k, *_ in info["images"]} == {"open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis",
+                                              "gain_sweep", "noise", "lift"}
+    # gain = 10 differs from the default, 500 is the default; the full list (mode's default too) behind a click.
+    assert info["settings"][2:] == ["gain = 10.0", "the controller's defaults"]
+    assert all("mode = solved (default)" in d for d in info["details"]) and info["details"]
+
+
+def test_new_kinds_on_results_without_trajectories_or_turbulence(ranked):
+    """margins rebuilds each loop from the stored settings (continuous, 200 Hz, a 2-sample delay, noisy
+    sensors: one column each); timing and spectra have nothing to draw and say why."""
+    import matplotlib
+
+    from gustctl.report.figures import STYLE, build_figures
+
+    results = load_results(ranked)
+    results.study["figures"] = ["margins", "timing", "spectra"]
+    with matplotlib.rc_context(STYLE):
+        blocks = build_figures(results)
+    margins = [b for b in blocks if b.key.startswith("margins")]
+    assert margins and all(b.figure is not None for b in margins)
+    rows = [r for b in margins for r in b.table[1]]
+    loops = {r[0] for r in rows}                    # two pitch axes: each loop names its own
+    for loop in ("x_C = 0.25c, continuous, noise-free", "x_C = 0.25c, 200 Hz, noise-free",
+                 "x_C = 0.25c, 1000 Hz, delay 2, noise-free", "x_C = 0.25c, 1000 Hz, noisy, σ C_L = 0.01",
+                 "x_C = 0c, 1000 Hz, noise-free"):
+        assert loop in loops, loops
+    assert {r[1] for r in rows} == {"P K=100", "P K=500", "LQR"}
+    # LQR is sampled: its continuous loop does not exist, and the note says why.
+    assert not [r for r in rows if r[1] == "LQR" and "continuous" in r[0]]
+    assert any("LQR" in n and "sample rate" in n for b in margins for n in b.notes)
+    timing, spectra = blocks[-2:]
+    assert timing.figure is None and "records its command times" in timing.notes[-1]
+    assert spectra.figure is None and "no turbulent case" in spectra.notes[0]

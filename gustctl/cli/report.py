@@ -23,6 +23,8 @@ def add_parser(sub) -> None:
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="a directory written by `gustctl run`")
     p.add_argument("--serial", action="store_true",
                    help="write the HTML and the PDF one after the other (default: in parallel where possible)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress on stderr (default: a bar on a terminal, else a line at least every 10 s)")
     p.set_defaults(func=run)
 
 
@@ -38,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
         store.read_results(folder)                  # a folder gustctl run wrote, or nothing is written
         # Under the folder's lock, shared: a run writing the folder finishes first; reports run together.
         with store.locked(folder, shared=True):
-            html_path, pdf_path = write_report(folder, parallel=False if args.serial else None, timings=timings)
+            html_path, pdf_path = write_report(folder, parallel=False if args.serial else None, timings=timings,
+                                               progress=False if args.no_progress else None)
     except store.ResultsFormatError as exc:
         raise UsageError(str(exc)) from None
     except (ReportError, OutputPathError) as exc:

@@ -49,8 +49,8 @@ def add_parser(sub) -> None:
                        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("study", nargs="?", metavar="STUDY", help="a study file, or a shipped study's name")
     p.add_argument("--list", action="store_true", help="list the shipped studies and exit")
-    p.add_argument("--out", metavar="DIR", help="results folder (default: reports/<study name>): a new or empty "
-                   "folder, or one gustctl wrote (it holds the marker file gustctl-results)")
+    p.add_argument("--out", metavar="DIR", help="results folder (default: reports/STUDY, the study as typed, without "
+                   ".toml): a new or empty folder, or one gustctl wrote (it holds the marker file gustctl-results)")
     p.add_argument("--jobs", type=integer(ge=1), default=None, metavar="N",
                    help=f"worker processes (default: the machine's cores, {os.cpu_count()})")
     p.add_argument("--executor", choices=tuple(EXECUTORS), default="local",
@@ -67,6 +67,9 @@ def add_parser(sub) -> None:
     p.add_argument("--recompute", action="append", default=[], metavar="LABEL",
                    help="recompute the runs (and matched bounds) of this controller label or [[controllers]] "
                         "entry label (none, optimal: the references); may be repeated")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress on stderr (default: a labelled bar per phase on a terminal, else a plain "
+                   "line at least every 10 s)")
     p.add_argument("--no-report", action="store_true",
                    help="skip the HTML and PDF report (and remove an older one from the folder)")
     p.set_defaults(func=run)
@@ -102,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scheduler:
         check_scheduler_address(args.scheduler)
     check_recompute(study, args.recompute)           # before anything is written
-    out = store.prepare_folder(Path(args.out) if args.out else default_out_dir(study))
+    out = store.prepare_folder(Path(args.out) if args.out else default_out_dir(study, as_typed=args.study))
     try:
         with store.locked(out):
             return _run_and_report(study, out, args)
@@ -117,7 +120,8 @@ def _run_and_report(study, out: Path, args: argparse.Namespace) -> int:
     from ..study import iter_failures, run_study
 
     result = run_study(study, out, jobs=args.jobs, executor=args.executor, scheduler=args.scheduler,
-                       task_timeout=args.task_timeout, force=args.force, recompute=args.recompute)
+                       task_timeout=args.task_timeout, force=args.force, recompute=args.recompute,
+                       progress=False if args.no_progress else None)
     print(f"gustctl run: {study.name}: {len(result.rows)} scored rows, {result.computed} tasks "
           f"computed, {result.cached} from cache, {result.wall_s:.1f} s -> {out}")
     ranked = [r for r in result.rows if r.get("rank") is not None]
@@ -128,7 +132,7 @@ def _run_and_report(study, out: Path, args: argparse.Namespace) -> int:
         span = f"; their gap J / requirement optimum {min(gaps):.4g} to {max(gaps):.4g}" if gaps else ""
         print(f"gustctl run: {study.name}: {meet} of {len(ranked)} feedback rows meet the requirement{span}; "
               f"{firsts} rank first in their case and hardware")
-    _report(out, args.no_report)
+    _report(out, args.no_report, args.no_progress)
     if result.all_failed_numerically:
         for line in iter_failures(result):
             print(f"gustctl run: failed: {line}", file=sys.stderr)
@@ -143,7 +147,7 @@ def _run_and_report(study, out: Path, args: argparse.Namespace) -> int:
     return 0
 
 
-def _report(out: Path, skip: bool) -> None:
+def _report(out: Path, skip: bool, quiet: bool = False) -> None:
     """Write the report of the results folder, or remove an older one that no longer matches."""
     from ..report import DIGEST_NAME, HTML_NAME, PDF_NAME, report_is_current, write_report
 
@@ -155,5 +159,5 @@ def _report(out: Path, skip: bool) -> None:
     if report_is_current(out):
         print(f"gustctl run: report {out / HTML_NAME} and {out / PDF_NAME} are up to date (results unchanged)")
         return
-    html_path, pdf_path = write_report(out)
+    html_path, pdf_path = write_report(out, progress=False) if quiet else write_report(out)
     print(f"gustctl run: report {html_path} and {pdf_path}")

@@ -17,17 +17,17 @@ from __future__ import annotations
 import datetime as _dt
 import textwrap
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Sequence
 
 from .. import __version__
 from ..fileio import atomic_path
-from .figures import FOOT_HEIGHT, LEADING, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock, mpl_text
+from .figures import (CAPTION_PITCH, CAPTION_SIZE, LEADING, MARGIN_X, PAGE_SIZE, TITLE_HEIGHT, FigureBlock,
+                      caption_lines, mpl_text, text_width)
 from .results import StudyResults
-from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, SUMMARY_LEGEND_TEXT, ScoreTable, controller_rows,
-                     default_sample_rate_text, hardware_rows, parameter_rows, requirement_cell, run_rows, score_legend,
-                     shared_requirement, summary_cells, summary_rows)
+from .tables import (HARDWARE_HEAD, SUMMARY_HEAD, SUMMARY_LEGEND_TEXT, ScoreTable, controller_defaults,
+                     controller_settings, default_sample_rate_text, hardware_rows, parameter_rows, requirement_cell,
+                     run_rows, score_legend, shared_requirement, summary_cells, summary_rows)
 
 __all__ = ["write_pdf"]
 
@@ -36,24 +36,9 @@ _TOP, _BOTTOM = 0.55, 0.6          # text area margins [in]
 _BEST_BG, _FLAG_BG, _HEAD_BG = "#e3f4e1", "#fdf0d5", "#eef1f4"
 
 
-@lru_cache(maxsize=None)
-def _char_widths(bold: bool) -> tuple[dict[str, float], float]:
-    """Advance widths [em] of the font's characters, measured once."""
-    from matplotlib.font_manager import FontProperties, findfont, get_font
-
-    font = get_font(findfont(FontProperties(weight="bold" if bold else "normal")))
-    font.set_size(100, 72)
-    cache: dict[str, float] = {}
-    for ch in "".join(chr(c) for c in range(32, 127)) + "±—†θ̇−·…²≤≥":
-        font.set_text(ch, 0.0)
-        cache[ch] = font.get_width_height()[0] / 64 / 100
-    return cache, cache.get("M", 0.8)
-
-
 def _width(s: str, size: float, bold: bool = False) -> float:
     """Approximate width of plain text [in] at ``size`` points."""
-    cache, default = _char_widths(bold)
-    return sum(cache.get(ch, default) for ch in s) * size / 72
+    return text_width(s, size, bold)
 
 
 @dataclass
@@ -68,12 +53,16 @@ class _Cell:
 class _Flow:
     """Typesets text pages onto matplotlib figures (units: inches from the top-left)."""
 
-    def __init__(self, header: str, *, title_page: bool = True) -> None:
+    def __init__(self, header: str, *, title_page: bool = True, start: tuple[Any, float] | None = None) -> None:
         self.header = header
         self.title_page = title_page          # a title page carries no running header
         self.pages: list[Any] = []
         self.y = 0.0
-        self._new_page()
+        if start is None:
+            self._new_page()
+        else:                                 # continue on a page already drawn (a figure's), at y [in]
+            self.fig, self.y = start
+            self.pages.append(self.fig)
 
     # -- pages
     def _new_page(self) -> None:
@@ -142,18 +131,28 @@ class _Flow:
                 widths.append(w + 2 * pad)
             if max_widths:
                 widths = [min(w, m) if m else w for w, m in zip(widths, max_widths)]
+            # No column narrower than its longest word (a cell wraps between words, never inside one).
+            words = [max([_width(x, size, True) for x in header[j].text.split()]
+                         + [_width(x, size, r[j].bold) for r in rows for x in r[j].text.split()] + [0.0])
+                     + 2 * pad + (0.16 if any(r[j].swatch is not None for r in rows) else 0.0) for j in range(n)]
+            widths = [max(w, m) for w, m in zip(widths, words)]
             if sum(widths) <= avail or size <= 5.5:
                 break
             size = max(5.5, size * avail / sum(widths))
-        if sum(widths) > avail:                   # still too wide: give the excess to wrapping columns
-            widths = [w * avail / sum(widths) for w in widths]
+        if sum(widths) > avail:                   # still too wide: take the excess from the wrapping columns
+            slack = [max(w - m, 0.0) for w, m in zip(widths, words)]
+            excess = sum(widths) - avail
+            if sum(slack) > 0:
+                widths = [w - excess * sl / sum(slack) if excess < sum(slack) else m
+                          for w, sl, m in zip(widths, slack, words)]
         line = size / 72 * 1.3
 
         def wrap(text: str, w: float, bold: bool) -> list[str]:
             if _width(text, size, bold) <= w - 2 * pad:
                 return [text]
             chars = max(8, int((w - 2 * pad) / (_width("abcdefghijklmnopqrstuvwxyz", size, bold) / 26)))
-            return textwrap.wrap(text, chars, break_long_words=True) or [""]
+            # At spaces only: never inside a word (the column is at least its longest word wide).
+            return textwrap.wrap(text, chars, break_long_words=False, break_on_hyphens=False) or [""]
 
         head_lines = [h.text.split("\n") for h in header]
         head_h = line * max(len(x) for x in head_lines) + 0.06
@@ -366,10 +365,15 @@ def _details(flow: "_Flow", results: StudyResults, tables: list[ScoreTable], col
     flow.table([_Cell("what"), _Cell("value")], [[_Cell(k), _Cell(v)] for k, v in run_rows(results)],
                size=8, max_widths=[None, 8.5])
     flow.heading("Controllers", 12)
-    flow.table([_Cell("label"), _Cell("controller"), _Cell("settings")],
-               [[_Cell(lab, swatch=colors.get(lab, "0.6")), _Cell(nm), _Cell(st)]
-                for lab, nm, st in controller_rows(results)],
-               size=8, max_widths=[3.0, 1.5, 6.0])
+    entries = controller_settings(results)
+    flow.table([_Cell("label"), _Cell("controller"), _Cell("settings that differ from the controller's defaults")],
+               [[_Cell(c.label, swatch=colors.get(c.label, "0.6")), _Cell(c.name), _Cell(c.changed)]
+                for c in entries], size=8, max_widths=[3.0, 1.5, 6.0])
+    defaults = dict(controller_defaults(results))
+    if defaults:
+        flow.paragraph("Every other setting of an entry is its controller's default:", size=8.5, color="0.25")
+        flow.table([_Cell("controller"), _Cell("defaults")], [[_Cell(n), _Cell(d)] for n, d in defaults.items()],
+                   size=7.5, max_widths=[1.5, 8.0])
     hw = hardware_rows(results)
     if hw:
         flow.heading("Hardware", 12)
@@ -412,8 +416,9 @@ def _details(flow: "_Flow", results: StudyResults, tables: list[ScoreTable], col
         flow.score_table(t, colors, min_widths=common[tuple(map(tuple, _score_cells(t)[0]))])
 
 
-def _figure_page(block: FigureBlock, number: int, header: str):
-    """The block's figure with page title and caption; a text page when there is no figure."""
+def _figure_page(block: FigureBlock, number: int, header: str) -> list[Any]:
+    """The block's figure with page title and caption (and its table, continued on further pages if
+    long); a text page when there is no figure."""
     fig = block.figure
     if fig is None:
         from matplotlib.figure import Figure
@@ -425,14 +430,17 @@ def _figure_page(block: FigureBlock, number: int, header: str):
     fig.text(MARGIN_X / _W, 1 - 0.32 / _H, mpl_text(header), fontsize=7.5, color="0.45", va="baseline")
     fig.text(MARGIN_X / _W, 1 - (TITLE_HEIGHT - 0.15) / _H, mpl_text(f"Figure {number}: {block.title}"),
              fontsize=13, weight="bold", va="baseline")
-    y = TITLE_HEIGHT + min(height, _H - TITLE_HEIGHT - FOOT_HEIGHT) + 0.25   # inches from the top
-    chars = int((_W - 2 * MARGIN_X) / _width("abcdefghij klmnopqrstuvwxyz", 9) * 27)
-    lines = [(line, "0.15") for line in (textwrap.wrap(block.caption, chars) if block.caption else [])]
-    for note in block.notes:
-        lines += [(line, "#7a4f00") for line in textwrap.wrap(f"Note: {note}", chars)]
+    y = TITLE_HEIGHT + height + 0.2                 # inches from the top: the caption under the drawing
+    lines = caption_lines(block)
     for k, (line, color) in enumerate(lines):
-        fig.text(MARGIN_X / _W, 1 - (y + 0.16 * k) / _H, mpl_text(line), fontsize=9, va="baseline", color=color)
-    return fig
+        fig.text(MARGIN_X / _W, 1 - (y + CAPTION_PITCH * k) / _H, mpl_text(line), fontsize=CAPTION_SIZE,
+                 va="baseline", color=color)
+    if not block.table:
+        return [fig]
+    head, rows = block.table                         # the figure's numbers, under its caption
+    flow = _Flow(header, title_page=False, start=(fig, y + CAPTION_PITCH * len(lines) - 0.1))
+    flow.table([_Cell(h) for h in head], [[_Cell(str(x)) for x in r] for r in rows], size=7.5)
+    return flow.pages
 
 
 def write_pdf(results: StudyResults, tables: list[ScoreTable], blocks: list[FigureBlock],
@@ -449,8 +457,8 @@ def write_pdf(results: StudyResults, tables: list[ScoreTable], blocks: list[Figu
     lead = [b for b in blocks if b.key.split("-")[0] in LEADING]
     rest = [b for b in blocks if b not in lead]
     summary, details = _text_pages(results, tables, colors, split=bool(lead))
-    pages = (summary + [_figure_page(b, n, header) for n, b in enumerate(lead, 1)] + details
-             + [_figure_page(b, n, header) for n, b in enumerate(rest, len(lead) + 1)])
+    pages = (summary + [p for n, b in enumerate(lead, 1) for p in _figure_page(b, n, header)] + details
+             + [p for n, b in enumerate(rest, len(lead) + 1) for p in _figure_page(b, n, header)])
     total = len(pages)
     now = _dt.datetime.now(_dt.timezone.utc)
     meta = {"Title": f"{results.name}: gustctl study report", "Creator": f"gustctl {__version__}",

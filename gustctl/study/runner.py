@@ -100,7 +100,9 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
     scheduler : str, optional
         Address of an existing Dask scheduler (implies ``executor="dask"``).
     progress : bool, optional
-        Progress bar on ``stream``; default only when it is a terminal.
+        Progress of each phase (the tasks, then the matched bounds) on ``stream``: a labelled bar on
+        a terminal, otherwise a plain line at least every 10 s (:mod:`gustctl.study.progress`);
+        ``False``: none. Default on.
     stream : text stream, optional
         Where warnings and the progress bar go (default stderr).
     task_timeout : float, optional
@@ -177,7 +179,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     errors: dict[str, dict[str, Any]] = {}
     counts = {"computed": 0, "executor": "serial"}
 
-    def execute(batch: list[Task]) -> None:
+    def execute(batch: list[Task], label: str) -> None:
         """Take what the folder holds, compute the rest (storing each result as it comes)."""
         todo: list[Task] = []
         for t in batch:
@@ -192,7 +194,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
                 print(f"gustctl: warning: {exc}; computing it again", file=stream)
                 recomputed.append(t.key)
                 todo.append(t)
-        bar = Progress(len(todo), progress, stream)
+        bar = Progress(len(todo), progress, stream, label=label)
 
         def on_result(task: Task, result: dict[str, Any]) -> None:
             if result["ok"]:
@@ -222,7 +224,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
             bar.close()
         counts["computed"] += len(todo)
 
-    execute(tasks)
+    execute(tasks, "tasks")
     # Phase two: the end-state bounds, each made from its finished run (plan module notes).
     bounds: dict[str, str] = {}                   # run key -> its bound's key
     unique: dict[str, Task] = {}                  # runs that end alike share one bound
@@ -234,7 +236,7 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
             if t.key in forced:                   # a run recomputed: its bound too
                 forced.add(b.key)
     bound_tasks = list(unique.values())
-    execute(bound_tasks)
+    execute(bound_tasks, "matched bounds")
     all_tasks = [*tasks, *bound_tasks]
     name = counts["executor"] if counts["computed"] else ("serial" if executor == "local" and jobs == 1
                                                            else executor)
@@ -403,9 +405,25 @@ def _provenance(study: Study) -> dict[str, Any]:
             "preset": study.preset, "params": params.to_dict(), "provenance": dict(params.provenance)}
 
 
-def default_out_dir(study: Study, root: str | Path = "reports") -> Path:
-    """``reports/<study name>`` (name made filesystem-safe)."""
-    safe = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in study.name).strip("-.") or "study"
+def default_out_dir(study: Study, root: str | Path = "reports", *, as_typed: str | Path | None = None) -> Path:
+    """``reports/<name>``: the study as the user typed it, else the study's name (filesystem-safe).
+
+    Parameters
+    ----------
+    study : Study
+    root : path
+        Folder of the results folders.
+    as_typed : str or path, optional
+        What the user named the study by (``gain_sweep``, ``gain_sweep.toml``,
+        ``path/to/my_study.toml``): its file name without ``.toml`` names the folder, so
+        ``gustctl run gain_sweep`` writes ``reports/gain_sweep`` (the study's own name,
+        ``gain-sweep``, is what the report shows). Without it, the study's name.
+    """
+    name = study.name
+    if as_typed is not None:
+        typed = Path(as_typed).name
+        name = typed[: -len(".toml")] if typed.endswith(".toml") else typed
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in name).strip("-.") or "study"
     return Path(root) / safe
 
 
