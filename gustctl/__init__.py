@@ -24,7 +24,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "solve_optimal": "optimal", "OptimalResult": "optimal",
     "simulate_closed_loop": "closedloop", "simulate_batch": "closedloop", "gain_sweep": "closedloop",
-    "Sensors": "sensors", "Actuator": "sensors",
+    "Sensors": "sensors", "Actuator": "sensors", "Hardware": "hardware",
     "Controller": "controllers", "make_controller": "controllers", "available_controllers": "controllers",
     "check_controller": "testing", "controller_checks": "testing",
     "load_study": "study", "run_study": "study",

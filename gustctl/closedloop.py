@@ -58,8 +58,8 @@ from .errors import ClosedLoopDiverged
 from .params import TASK_PARAMETERS
 from .plant import Plant, mgk_terms
 from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors, sample_instants
-from .simulation import (DEFAULT_STEPS, LAG_STEP_FRACTION, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state,
-                         lag_substeps, make_trajectory, rk4_run, rk4_sampled, run_meta, subdivided_nodes, time_grid)
+from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state,
+                         check_lag_steps, lag_substeps, make_trajectory, rk4_run, rk4_sampled, run_meta, subdivided_nodes, time_grid)
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer
 
@@ -222,11 +222,9 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
         controller.setup(plant, grid, sensors, actuator)
         controller.setup_wall_s_ = time.perf_counter() - t_setup
     none = np.array([0])
+    if actuator.actuator_tau is not None:
+        check_lag_steps(actuator.actuator_tau, grid.dt)
     lag = lag_substeps(grid.dt, actuator.actuator_tau)
-    if lag.sum() > MAX_STEPS:
-        raise ValueError(f"actuator_tau = {actuator.actuator_tau:g} s needs integration steps of at most "
-                         f"{LAG_STEP_FRACTION:g} tau: {int(lag.sum())} on the {span:.6g} s horizon, more than "
-                         f"the cap of {MAX_STEPS}; a lag this short against the grid step is no lag (leave it out)")
     if mode == "open-loop":
         fine, out = _internal_grid(run_plant, run_grid, lag)
         return _RunPlan(mode, fine, out, out[:-1], fine.t[out[:-1]], None, sensors, actuator, run_plant, run_grid)

@@ -294,6 +294,9 @@ def _prepare(plant, controller, grid, sensors, actuator):
                          f"{', '.join(LINEAR_CONTROLLERS)})")
     sensors = sensors if sensors is not None else getattr(ctrl, "sensors_", None) or Sensors()
     actuator = actuator if actuator is not None else getattr(ctrl, "actuator_", None) or Actuator()
+    if actuator.actuator_tau is not None:
+        raise ValueError(f"actuator_tau = {actuator.actuator_tau:g} s: the margins of a loop through a lagging "
+                         "actuator are not modelled here (only its delay is)")
     if not ctrl.is_setup:
         ctrl.setup(plant, grid if grid is not None else time_grid(plant), sensors, actuator)
     return ctrl, ctrl.sensors_, ctrl.actuator_

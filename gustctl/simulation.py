@@ -328,6 +328,18 @@ def lag_substeps(dt: np.ndarray, actuator_tau: float | None) -> np.ndarray:
     return np.maximum(1, np.ceil(dt / (LAG_STEP_FRACTION * actuator_tau) - 1e-9)).astype(int)
 
 
+def check_lag_steps(actuator_tau: float, dt: np.ndarray) -> int:
+    """The integration steps a lag ``actuator_tau`` [s] needs on steps ``dt`` [s] (:func:`lag_substeps`);
+    ``ValueError`` naming it when they exceed :data:`MAX_STEPS` (the closed loop and the optimum refuse
+    such a lag; a study refuses it on load)."""
+    total = int(lag_substeps(dt, actuator_tau).sum())
+    if total > MAX_STEPS:
+        raise ValueError(f"actuator_tau = {actuator_tau:g} s needs integration steps of at most "
+                         f"{LAG_STEP_FRACTION:g} tau: {total}, more than the cap of {MAX_STEPS}; a lag this "
+                         "short against the grid step is no lag (leave it out)")
+    return total
+
+
 def subdivided_nodes(t: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The nodes ``t`` with step ``k`` split into ``counts[k]`` equal steps, and the index of each
     old node among them (old nodes bitwise unchanged). The one refinement of the closed loop and
@@ -954,10 +966,8 @@ def _run_resolving_lag(plant: Plant, grid: TimeGrid, x0, control, u_interpolatio
     if u.shape != (n + linear,) or not np.all(np.isfinite(u)):
         raise ValueError(f"control must be {n + linear} finite values (one per {'node' if linear else 'step'}), "
                          f"got shape {u.shape}")
+    check_lag_steps(actuator_tau, grid.dt)
     counts = lag_substeps(grid.dt, actuator_tau)
-    if counts.sum() > MAX_STEPS:
-        raise ValueError(f"actuator_tau = {actuator_tau:g} s needs steps of at most {LAG_STEP_FRACTION:g} tau: "
-                         f"{int(counts.sum())}, more than the cap of {MAX_STEPS}")
     nodes, start = subdivided_nodes(grid.t, counts)
     fine = TimeGrid.from_nodes(plant, nodes)
     keep = np.zeros(fine.n_steps + 1, dtype=bool)

@@ -45,7 +45,7 @@ def test_simulate_writes_json(tmp_path):
     (["--noise-cl", "0.01"], "--noise-cl: controller 'none' reads no sensors"),
     (["--controller", "optimal", "--sample-rate", "100"], "--sample-rate: controller 'optimal' reads no"),
     (["--json", "/dev/full"], "--json: cannot write '/dev/full': it is not a regular file"),
-    (["--controller", "proportional", "--sample-rate", "fast"], "--sample-rate: must be a finite number, got 'fast' (or 'continuous')"),
+    (["--controller", "proportional", "--sample-rate", "fast"], "--sample-rate: must be a number > 0 Hz or 'continuous', got 'fast'"),
     (["--controller", "proportional", "--sample-rate", "0"], "--sample-rate: must be > 0 Hz"),
     (["--controller", "lqr", "--sample-rate", "continuous"], "controller 'lqr' has no continuous mode"),
     (["--controller", "proportional", "--u-max", "0"], "--u-max: must be > 0 rad/s^2, got '0'"),

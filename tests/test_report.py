@@ -167,7 +167,18 @@ def _row(label, n_seeds=1, rank=None, meets=True, **metrics):
     values = {"cost": 1.0, "gap": 2.0, "cost_ratio_paper": 2.0, "peak_u": 0.1, **metrics}
     for k, v in values.items():
         row[k], row[k + "_std"] = v, 0.0
-    return row
+    return _with_hardware(row)
+
+
+def _with_hardware(row):
+    """The row with every hardware field and the key rows are grouped by (as the study stores them)."""
+    from gustctl.hardware import FIELDS, Hardware
+
+    values = {f.name: row.get(f.name, f.default) for f in FIELDS}
+    if values["sample_rate"] is None:
+        values["sample_rate"] = "continuous"
+    hw = Hardware(**values)
+    return {**row, **hw.to_dict(), "hardware_key": hw.key, "hardware": row.get("hardware", hw.label())}
 
 
 def _results(rows):
@@ -550,6 +561,8 @@ _HARDWARE = [
     ("continuous", dict(sample_rate="continuous")),
     ("1000 Hz, |u| <= 50", dict(sample_rate=1000.0, u_max=50.0)),
     ("1000 Hz, delay 2", dict(sample_rate=1000.0, delay_samples=2)),
+    ("1000 Hz, rate <= 30", dict(sample_rate=1000.0, u_rate_max=30.0)),
+    ("1000 Hz, lag 0.02 s", dict(sample_rate=1000.0, actuator_tau=0.02)),
 ]
 #: Controller label -> (gap to the requirement optimum, terminal theta error [rad]): "P K=500" has the lowest J
 #: (gap below 1) by missing theta_ref by 2.5 mrad, beyond the requirement's 1 mrad; it ranks last.
@@ -618,6 +631,10 @@ def _ranked_folder(folder: Path, figures: list[str]) -> Path:
     units = {"suppression_db": "dB", "cost": "s", "requirement_bound": "s", "terminal_theta_error": "rad",
              "terminal_theta_dot_error": "rad/s"}
     metrics = {m: {"description": m, "unit": units.get(m, "-")} for m in _RANKED_METRICS}
+    rows = [_with_hardware(r) for r in rows]
+    keys = {r["hardware"]: r["hardware_key"] for r in rows}
+    for f in frontiers:
+        f["hardware_key"] = keys[f["hardware"]]
     store.prepare_folder(folder)
     store.write_results(folder, study=study, run={"params": {"cl_ref": 0.382}}, metrics=metrics, rows=rows,
                         failures=[])
@@ -653,7 +670,8 @@ def test_ranking_follows_the_rank_within_one_hardware_and_flags_the_misses(ranke
     assert t.rows[labels.index("P K=500")]["gap"] < 1
     assert best == {"gap": {"LQR"}, "cost": {"LQR"}}
     assert t.ranked and t.flagged == {labels.index("P K=500")}
-    assert "u_max unbounded" in t.sensors and "noise-free" in t.sensors and "1000 Hz" in t.sensors
+    assert "u_max ∞" in t.sensors and "actuator_tau none" in t.sensors and "noise_cl 0," in t.sensors \
+        and "1000 Hz" in t.sensors
 
 
 def test_summary_names_the_winner_the_runner_up_and_what_the_others_miss(ranked):
@@ -689,13 +707,14 @@ def test_summary_names_the_winner_the_runner_up_and_what_the_others_miss(ranked)
 
 def test_every_setting_needed_to_reproduce_a_row_is_shown(ranked):
     html_text = (ranked / "index.html").read_text(encoding="utf-8")
-    for head in ("noise σ C_L", "noise σ θ [rad]", "noise σ θ̇ [rad/s]", "u_max", "delay [samples]"):
+    for head in ("noise σ C_L", "noise σ θ [rad]", "noise σ θ̇ [rad/s]", "u_max", "delay [samples]",
+                 "rate limit [rad/s³]", "lag τ [s]"):
         assert head in html_text
     assert "gain = 500.0, mode = solved (default)" in html_text, "given settings, then the defaults"
     assert "q_cl = 100000.0, q_theta = 1.0 (default)" in html_text
     texts, _ = _pdf_pages(ranked / "report.pdf")
     body = " ".join(texts)
-    assert "Hardware" in body and "delay 2 samples" in body and "mode = solved (default)" in body
+    assert "Hardware" in body and "delay_samples 2" in body and "mode = solved (default)" in body
 
 
 def test_frontier_and_every_versus_axis_render(ranked):
@@ -706,6 +725,12 @@ def test_frontier_and_every_versus_axis_render(ranked):
     from gustctl.report.figures import STYLE, VERSUS_AXES, build_figures
 
     results = load_results(ranked)
+    # The folder's hardware varies every field but the encoder noises: copies of its 1000 Hz runs
+    # with a noisy pitch and a noisy pitch-rate encoder, each its own hardware.
+    base = [r for r in results.rows if r["hardware"] == "1000 Hz" and r["controller"] not in ("none", "optimal")]
+    for name, value in (("noise_theta", 1e-4), ("noise_theta_dot", 1e-3)):
+        results.rows.extend(_with_hardware({**{k: v for k, v in r.items() if k != "hardware"}, name: value})
+                            for r in base)
     results.study["figures"] = ["noise"] + [f"versus:{a}" for a in VERSUS_AXES] + ["frontier"]
     with matplotlib.rc_context(STYLE):
         blocks = build_figures(results)
@@ -714,7 +739,8 @@ def test_frontier_and_every_versus_axis_render(ranked):
             assert b.figure is not None, (b.key, b.notes)
             b.figure.savefig(io.BytesIO(), format="png", dpi=12)     # draws every artist (mathtext too)
     frontier = blocks[0]
-    assert len(frontier.figure.axes) >= len(_HARDWARE) + 3 and not frontier.notes
+    assert len(frontier.figure.axes) >= len(_HARDWARE) + 3
+    assert all("noise_theta" in n for n in frontier.notes)      # only the copies have no stored frontier
     assert frontier.figure.axes[0].get_xscale() == frontier.figure.axes[0].get_yscale() == "log"
 
 

@@ -201,7 +201,7 @@ def test_run_caches_resumes_and_scores(small, tmp_path):
     for r in res.rows:
         if r["controller"] == "optimal":               # the yardstick's own row
             assert r["gap"] == 1.0 and r["meets_requirement"] and r["rank"] is None
-            assert r["cost"] == r["requirement_bound"] and r["sample_rate"] == small.cases[0].sample_rate
+            assert r["cost"] == r["requirement_bound"] and r["sample_rate"] == small.cases[0].hardware.sample_rate
         if r["controller"] == "none":
             assert r["efficiency"] == 0.0 and r["rank"] is None
     # High-gain P ends with a pitch error beyond the requirement's box: it misses, says by how much,
@@ -635,15 +635,20 @@ def test_hardware_keys_expand_and_state_a_default_rate(tmp_path):
         {"gust_ratios": [0.5], "u_max": [1.0, 2.0], "delay_samples": [0, 2]},
         {"gust_ratios": [0.5], "sample_rate": ["continuous", 500.0]}]}, source="mem")
     assert study.sample_rate == 200.0
-    hw = [(c.sample_rate, c.u_max, c.delay_samples) for c in study.cases]
+    hw = [(c.hardware.sample_rate, c.hardware.u_max, c.hardware.delay_samples) for c in study.cases]
     assert hw == [(200.0, 1.0, 0), (200.0, 1.0, 2), (200.0, 2.0, 0), (200.0, 2.0, 2),
                   ("continuous", None, 0), (500.0, None, 0)]
-    assert study.cases[1].hardware == "200 Hz, |u| <= 1 rad/s^2, delay 2, noise-free"
-    assert parse_study({"name": "x", "cases": [{}]}, source="mem").cases[0].sample_rate == 1000.0
+    assert study.cases[1].hardware.label() == "200 Hz, |u| <= 1 rad/s^2, delay 2, noise-free"
+    assert parse_study({"name": "x", "cases": [{}]}, source="mem").cases[0].hardware.sample_rate == 1000.0
     for grp, words in [({"sample_rate": 0}, "cases[0].sample_rate: expected a sample rate > 0"),
-                       ({"u_max": [0.0]}, "cases[0].u_max[0]: expected a number > 0"),
-                       ({"delay_samples": -1}, "cases[0].delay_samples[0]: expected an integer >= 0"),
-                       ({"sample_rate": "continuous", "noise_cl": 0.1}, "a rate [Hz] for noisy sensors")]:
+                       ({"u_max": [0.0]}, "cases[0].u_max[0]: u_max must be > 0 rad/s^2"),
+                       ({"delay_samples": -1}, "cases[0].delay_samples: delay_samples must be an integer >= 0"),
+                       ({"delay_samples": 1.5}, "cases[0].delay_samples: expected an integer >= 0 [samples]"),
+                       ({"u_rate_max": [-1.0]}, "cases[0].u_rate_max[0]: u_rate_max must be > 0 rad/s^3"),
+                       ({"actuator_tau": 1e-9}, "cases[0].actuator_tau: actuator_tau = 1e-09 s needs integration"),
+                       ({"sample_rate": "continuous", "actuator_tau": 0.02}, "cases[0]: actuator_tau = 0.02 needs a "
+                                                                             "sample rate"),
+                       ({"sample_rate": "continuous", "noise_cl": 0.1}, "cases[0]: noise_cl = 0.1 needs a sample rate")]:
         with pytest.raises(StudyError, match=re.escape(words)):
             parse_study({"name": "x", "cases": [grp]}, source="mem")
 

@@ -13,33 +13,15 @@ from ..controllers.registry import BUILTINS, describe_plugin, parse_controller_s
 from ..errors import NumericalError
 from ..params import TRUTH_PARAMETERS
 from ..plant import Plant
-from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, MAX_DELAY_SAMPLES, Actuator, Sensors
+from ..hardware import FIELDS, Hardware, add_arguments, from_arguments
+from ..sensors import Actuator, Sensors
 from ..simulation import TimeGrid, simulate
 from ..validation import check_input_number, check_range
 from . import PluginFailure, UsageError
 from .types import integer, number
 
-__all__ = ["add_sensor_options", "sensors_from_args", "actuator_from_args", "truth_from_args",
+__all__ = ["add_sensor_options", "hardware_from_args", "sensors_from_args", "actuator_from_args", "truth_from_args",
            "simulate_with_controller"]
-
-#: The sensor options and the :class:`~gustctl.sensors.Sensors` field each sets.
-SENSOR_OPTIONS = {"--noise-cl": "noise_cl", "--noise-theta": "noise_theta",
-                  "--noise-theta-dot": "noise_theta_dot", "--sample-rate": "sample_rate", "--seed": "seed"}
-
-
-
-def sample_rate(text: str):
-    """``--sample-rate``: a rate > 0 [Hz] or ``continuous``."""
-    if text.strip().lower() == CONTINUOUS:
-        return CONTINUOUS
-    try:
-        return number(gt=0, unit="Hz")(text)
-    except argparse.ArgumentTypeError as exc:
-        raise argparse.ArgumentTypeError(f"{exc} (or 'continuous')") from None
-
-
-sample_rate.__name__ = "sample rate"
-
 
 def parse_truth(text: str) -> dict[str, float]:
     """``tau1=0.30,tau2=0.14`` -> ``{"tau1": 0.3, "tau2": 0.14}``; names and values checked."""
@@ -60,47 +42,34 @@ def parse_truth(text: str) -> dict[str, float]:
 
 
 def add_sensor_options(parser: argparse.ArgumentParser) -> None:
-    """Add ``--noise-cl --noise-theta --noise-theta-dot --sample-rate --seed``."""
-    g = parser.add_argument_group("sensors (closed loop)")
-    g.add_argument("--noise-cl", type=number(ge=0), default=0.0, metavar="SIGMA_CL",
-                   help="standard deviation of the Gaussian noise on the measured C_L [-]")
-    g.add_argument("--noise-theta", type=number(ge=0, unit="rad"), default=0.0, metavar="RAD",
-                   help="noise standard deviation of the pitch encoder [rad]")
-    g.add_argument("--noise-theta-dot", type=number(ge=0, unit="rad/s"), default=0.0, metavar="RAD_S",
-                   help="noise standard deviation of the pitch-rate signal [rad/s]")
-    g.add_argument("--sample-rate", type=sample_rate, default=DEFAULT_SAMPLE_RATE, metavar="HZ|continuous",
-                   help="sample rate of sensors and actuator [Hz], the command held between samples "
-                        "(instants t0 + k/rate, independent of --steps). 'continuous': the law at every "
-                        "RK4 stage, noise-free, for controllers that implement it (proportional)")
-    g.add_argument("--seed", type=integer(ge=0), default=0, metavar="N", help="seed of the sensor noise")
-    a = parser.add_argument_group("actuator and truth plant (closed loop)")
-    a.add_argument("--u-max", type=number(gt=0, unit="rad/s^2"), default=None, metavar="U",
-                   help="actuator bound |u| <= U on the pitch acceleration [rad/s^2]; commands saturate "
-                        "(None: no bound)")
-    a.add_argument("--delay-samples", type=integer(ge=0, le=MAX_DELAY_SAMPLES), default=0, metavar="N",
-                   help="actuator delay in whole samples: the command computed at sample k is applied "
-                        "from sample k + N, zero before")
+    """Add one option per hardware field (:data:`gustctl.hardware.FIELDS`: ``--sample-rate``, ``--u-max``,
+    ``--u-rate-max``, ``--delay-samples``, ``--actuator-tau``, ``--noise-cl``, ...), ``--seed`` and ``--truth``."""
+    add_arguments(parser, title="hardware: sensors and actuator (closed loop)")
+    a = parser.add_argument_group("noise seed and truth plant (closed loop)")
+    a.add_argument("--seed", type=integer(ge=0), default=0, metavar="N", help="seed of the sensor noise")
     a.add_argument("--truth", default=None, metavar="NAME=VALUE[,...]",
                    help="integrate a truth plant that differs from the design model (the controller's) in "
                         "these parameters, SI units and radians, e.g. tau1=0.30,tau2=0.14; valid: "
                         + ", ".join(TRUTH_PARAMETERS))
 
 
-def sensors_from_args(args: argparse.Namespace) -> Sensors:
-    """The :class:`gustctl.closedloop.Sensors` of the command line."""
-    values = {field: getattr(args, option[2:].replace("-", "_")) for option, field in SENSOR_OPTIONS.items()}
+def hardware_from_args(args: argparse.Namespace) -> Hardware:
+    """The :class:`gustctl.hardware.Hardware` of the command line (a combination it refuses, such as
+    noise with continuous feedback, is a usage error naming the option)."""
     try:
-        return Sensors(**values)
+        return from_arguments(args)
     except ValueError as exc:
-        raise UsageError(str(exc)) from None
+        raise UsageError(f"--{str(exc).split(' ', 1)[0].replace('_', '-')}: {exc}") from None
+
+
+def sensors_from_args(args: argparse.Namespace) -> Sensors:
+    """The :class:`gustctl.sensors.Sensors` of the command line (with ``--seed``)."""
+    return hardware_from_args(args).sensors(args.seed)
 
 
 def actuator_from_args(args: argparse.Namespace) -> Actuator:
     """The :class:`gustctl.sensors.Actuator` of the command line."""
-    try:
-        return Actuator(u_max=args.u_max, delay_samples=args.delay_samples)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    return hardware_from_args(args).actuator
 
 
 def truth_from_args(plant: Plant, args: argparse.Namespace) -> Plant | None:
@@ -115,18 +84,17 @@ def truth_from_args(plant: Plant, args: argparse.Namespace) -> Plant | None:
 
 
 def _unused_sensor_options(args: argparse.Namespace) -> list[str]:
-    """Sensor options given a value that an open-loop controller would silently ignore."""
-    defaults = {"--noise-cl": 0.0, "--noise-theta": 0.0, "--noise-theta-dot": 0.0,
-                "--sample-rate": DEFAULT_SAMPLE_RATE, "--delay-samples": 0}
-    return [opt for opt, default in defaults.items() if getattr(args, opt[2:].replace("-", "_")) != default]
+    """Sensor options (and the delay) given a value that an open-loop controller would silently ignore."""
+    return [f.option for f in FIELDS if (f.owner == "sensors" or f.name == "delay_samples")
+            and getattr(args, f.name) != f.default]
 
 
 def simulate_with_controller(plant, grid, args: argparse.Namespace, meta: dict[str, Any]):
     """Run ``args.controller`` (a spec) in closed loop; bad specs raise :class:`UsageError`.
 
-    The sensors, the actuator (``--u-max``, ``--delay-samples``) and ``--truth`` are the same
-    for every controller; ``--u-max`` also saturates the ``optimal`` plan and ``none`` (which
-    commands nothing). Numerical failures (:class:`~gustctl.errors.NumericalError`: a diverged
+    The hardware (one option per field of :data:`gustctl.hardware.FIELDS`) and ``--truth`` are the
+    same for every controller; the ``optimal`` plan meets the actuator's bound and rate limit and
+    is made through its lag. Numerical failures (:class:`~gustctl.errors.NumericalError`: a diverged
     loop, an unconverged optimum) propagate; the CLI exits with status 3. A controller plugin
     that fails in its own code (raises anything, even ``SystemExit`` or ``KeyboardInterrupt``,
     returns a bad command, makes the loop diverge) is a :class:`~gustctl.cli.PluginFailure`

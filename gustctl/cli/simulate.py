@@ -42,18 +42,16 @@ def json_target(args: argparse.Namespace):
 
 
 def hardware_title(traj) -> str:
-    """``", sampled at 1000 Hz, |u| <= 5 rad/s^2, delay 2 samples, truth tau1=0.3"`` for a title."""
+    """``", 1000 Hz, |u| <= 5 rad/s^2, delay 2, lag 0.02 s, noise-free, truth tau1=0.3"`` for a title:
+    the hardware's label (:meth:`gustctl.hardware.Hardware.label`) of a closed-loop run."""
+    from ..hardware import FIELD_NAMES, Hardware
+
     sensors, actuator = traj.meta.get("sensors", {}), traj.meta.get("actuator", {})
     parts = []
-    mode = sensors.get("mode")
-    if mode == "sampled":
-        parts.append(f"sampled at {sensors['sample_rate']:g} Hz")
-    elif mode == "continuous":
-        parts.append("continuous")
-    if actuator.get("u_max") is not None:
-        parts.append(f"|u| <= {actuator['u_max']:g} rad/s^2")
-    if actuator.get("delay_samples"):
-        parts.append(f"delay {actuator['delay_samples']} samples")
+    if sensors.get("mode") in ("sampled", "continuous"):
+        values = {**{k: v for k, v in sensors.items() if k in FIELD_NAMES},
+                  **{k: v for k, v in actuator.items() if k in FIELD_NAMES}}
+        parts.append(Hardware.from_dict(values).label())
     truth = traj.meta.get("truth", {}).get("overrides")
     if truth:
         parts.append("truth " + ",".join(f"{k}={v:g}" for k, v in truth.items()))

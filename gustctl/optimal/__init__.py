@@ -31,8 +31,8 @@ from typing import Any, Callable
 import numpy as np
 
 from ..plant import Plant
-from ..simulation import (DEFAULT_STEPS, LAG_STEP_FRACTION, MAX_STEPS, TimeGrid, lag_substeps, make_trajectory,
-                          subdivided_nodes, time_grid)
+from ..simulation import (DEFAULT_STEPS, TimeGrid, check_lag_steps, lag_substeps, make_trajectory, subdivided_nodes,
+                          time_grid)
 from .bryson_ho import bryson_ho
 from .constraints import ControlBound, Envelope, RateLimit, Terminal
 from .newton import newton
@@ -90,12 +90,10 @@ def make_envelope(envelope: Any) -> Envelope | None:
 def _refine_for_lag(plant: Plant, grid: TimeGrid, sample, u_interpolation: str, actuator_tau: float):
     """The grid with its steps split for the lag (:func:`~gustctl.simulation.lag_substeps`), and the
     control of each new step: its sample's, or (held per step) its old step's."""
+    check_lag_steps(actuator_tau, grid.dt)
     counts = lag_substeps(grid.dt, actuator_tau)
     if counts.max() <= 1:
         return grid, sample
-    if counts.sum() > MAX_STEPS:
-        raise ValueError(f"actuator_tau = {actuator_tau:g} s needs steps of at most {LAG_STEP_FRACTION:g} tau: "
-                         f"{int(counts.sum())}, more than the cap of {MAX_STEPS}")
     nodes, _ = subdivided_nodes(grid.t, counts)
     old = np.repeat(np.arange(grid.n_steps), counts)
     fine = TimeGrid.from_nodes(plant, nodes)

@@ -380,7 +380,7 @@ def _details(flow: "_Flow", results: StudyResults, tables: list[ScoreTable], col
         flow.paragraph("Every sensor and actuator setting of the compared runs. " + default_sample_rate_text(results),
                        size=8.5, color="0.25")
         flow.table([_Cell(h) for h in HARDWARE_HEAD], [[_Cell(x) for x in r] for r in hw], size=8,
-                   max_widths=[3.0, None, None, None, None, None, None])
+                   max_widths=[3.0] + [None] * (len(HARDWARE_HEAD) - 1))
     preset = results.study.get("preset", results.run.get("preset", "?"))
     flow.heading(f"Model parameters (preset {preset})", 12)
     flow.table([_Cell("parameter"), _Cell("value"), _Cell("unit"), _Cell("provenance")],

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..hardware import FIELD_NAMES, Hardware
+from ..hardware import field as hardware_field
 from ..study import store
 from ..study.spec import truth_text
 from ..trajectory import Trajectory
@@ -113,6 +115,14 @@ class StudyResults:
         """The study's default sample rate [Hz] or ``"continuous"`` (what the report states)."""
         return self.study.get("sample_rate", "continuous")
 
+    def hardware_keys(self) -> list[str]:
+        """The ``hardware_key`` of the feedback rows, in row order (each once): what rows are grouped by."""
+        out: list[str] = []
+        for row in self.rows:
+            if row["controller"] not in REFERENCES and row["hardware_key"] not in out:
+                out.append(row["hardware_key"])
+        return out
+
     def hardware_labels(self) -> list[str]:
         """The ``hardware`` labels of the feedback rows, in row order (each once)."""
         out: list[str] = []
@@ -121,10 +131,10 @@ class StudyResults:
                 out.append(row["hardware"])
         return out
 
-    def frontier(self, case: str, hardware: str) -> dict[str, Any] | None:
-        """The frontier of a case through a row's hardware (matched by label), or None."""
+    def frontier(self, case: str, hardware_key: str) -> dict[str, Any] | None:
+        """The frontier of a case through a row's hardware (matched by ``hardware_key``), or None."""
         for f in self.frontiers:
-            if f["case"] == case and f["hardware"] == hardware:
+            if f["case"] == case and f["hardware_key"] == hardware_key:
                 return f
         return None
 
@@ -214,12 +224,12 @@ def load_results(results_dir: str | Path) -> StudyResults:
         row["n_seeds"] = int(row.get("n_seeds") or 1)
         row["controller"] = str(row["controller"])
         row["hardware"] = str(row["hardware"])
-        for k in ("noise_cl", "noise_theta", "noise_theta_dot"):
-            row[k] = _number(row.get(k, 0.0))
-        rate = row.get("sample_rate")
-        row["sample_rate"] = rate if rate == "continuous" else _number(rate)
-        row["u_max"] = None if row.get("u_max") is None else _number(row["u_max"])
-        row["delay_samples"] = int(row.get("delay_samples") or 0)
+        try:                                  # every hardware field, as the Hardware value holds it
+            hw = Hardware.from_dict({k: row.get(k, hardware_field(k).default) for k in FIELD_NAMES})
+        except ValueError as exc:
+            raise ReportError(f"{path}: a row's hardware: {exc}") from None
+        row.update(hw.to_dict())
+        row["hardware_key"] = hw.key
         # Format 3 names, kept for report code not yet reading format 4 (drop them once none does).
         row.setdefault("noise", row["noise_cl"])
         row.setdefault("cost_ratio", row.get("cost_ratio_paper", math.nan))

@@ -28,6 +28,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..hardware import FIELDS as HARDWARE_FIELDS
+from ..hardware import field as hardware_field
 from .results import REFERENCES, StudyResults
 
 __all__ = ["Column", "ScoreTable", "SummaryRow", "SummaryEntry", "score_tables", "summary_rows", "format_value",
@@ -238,26 +240,13 @@ class ScoreTable:
 
 
 # ---- hardware: every setting of a row's sensors and actuator -----------------------------------
-#: Row key -> default where older results do not store it.
-_HARDWARE_DEFAULTS = {"noise_cl": 0.0, "noise_theta": 0.0, "noise_theta_dot": 0.0, "sample_rate": None,
-                      "u_max": None, "delay_samples": 0}
-
-
 def setting(row: dict[str, Any], key: str) -> Any:
-    """A hardware setting of a row (``noise_cl``, ``sample_rate``, ``u_max``, ...), older names understood.
-
-    ``noise_cl`` was stored as ``noise`` before; a missing setting is its default
-    (noise-free, continuous, unbounded, no delay). ``sample_rate`` is a float [Hz] or
-    None (continuous; the string ``"continuous"`` is read as None).
-    """
-    if key == "noise_cl" and "noise_cl" not in row:
-        v = row.get("noise")
-    else:
-        v = row.get(key, _HARDWARE_DEFAULTS.get(key))
+    """A hardware setting of a row (a field of :data:`gustctl.hardware.FIELDS`: ``noise_cl``,
+    ``sample_rate``, ``u_max``, ...); a missing one is its default. ``sample_rate`` is a float [Hz]
+    or None (continuous; the string ``"continuous"`` is read as None)."""
+    v = row.get(key, hardware_field(key).default)
     if key == "sample_rate" and (v in ("continuous", 0, 0.0) or v is None):
         return None
-    if key in ("noise_cl", "noise_theta", "noise_theta_dot"):
-        return float(v or 0.0)
     return v
 
 
@@ -265,38 +254,31 @@ def _rate_text(rate: Any) -> str:
     return "continuous" if rate is None else f"{float(rate):g} Hz"
 
 
+def _value_text(f, v: Any) -> str:
+    """One field's value in a table cell: ``continuous``, ``none`` (the effect is absent), a number."""
+    if f.name == "sample_rate":
+        return _rate_text(None if v in ("continuous", None) else v)
+    if v is None:
+        return f.absent
+    return f"{v:g}" if isinstance(v, (int, float)) else str(v)
+
+
 def hardware_text(row: dict[str, Any]) -> str:
-    """Every hardware setting of a row: ``200 Hz, u_max unbounded, no delay; noise σ C_L 0.01, θ 0 rad, θ̇ 0 rad/s``."""
-    u_max = setting(row, "u_max")
-    delay = int(setting(row, "delay_samples") or 0)
-    noises = [setting(row, k) for k in ("noise_cl", "noise_theta", "noise_theta_dot")]
-    parts = [_rate_text(setting(row, "sample_rate")),
-             "u_max unbounded" if u_max is None else f"|u| <= {float(u_max):g} rad/s²",
-             "no delay" if delay == 0 else f"delay {delay} sample{'s' if delay != 1 else ''}"]
-    noise = ("noise-free sensors" if not any(noises) else
-             f"noise σ: C_L {noises[0]:g}, θ {noises[1]:g} rad, θ̇ {noises[2]:g} rad/s")
-    return ", ".join(parts) + "; " + noise
+    """Every hardware setting of a row, in :data:`gustctl.hardware.FIELDS` order:
+    ``sample_rate 200 Hz, u_max none, u_rate_max none, delay_samples 0, actuator_tau none, noise_cl 0.01, ...``."""
+    return ", ".join(f"{f.name} {_value_text(f, row.get(f.name, f.default))}" for f in HARDWARE_FIELDS)
 
 
-def sensor_title(row: dict[str, Any] | float, sample_rate: float | None = None) -> str:
-    """The hardware of a table's compared rows: its label (if stored) and every setting.
-
-    Also accepts ``(noise, sample_rate)`` as before: ``C_L noise σ = 0.01, sampled at 200 Hz``.
-    """
-    if not isinstance(row, dict):
-        noise_txt = f"C_L noise σ = {row:g}" if row else "noise-free"
-        rate_txt = f"sampled at {sample_rate:g} Hz" if sample_rate else "continuous"
-        return f"{noise_txt}, {rate_txt}"
+def sensor_title(row: dict[str, Any]) -> str:
+    """The hardware of a table's compared rows: its label and every setting."""
     text = hardware_text(row)
     label = str(row.get("hardware") or "")
     return f"{label}: {text}" if label and label != text else text
 
 
-def _hardware_key(row: dict[str, Any]) -> tuple:
-    """Rows with equal keys share hardware (the ``hardware`` label when stored, else every setting)."""
-    if row.get("hardware") is not None:
-        return ("label", str(row["hardware"]))
-    return tuple(setting(row, k) for k in _HARDWARE_DEFAULTS)
+def _hardware_key(row: dict[str, Any]) -> str:
+    """Rows with equal keys share hardware: the row's ``hardware_key`` (built from every field)."""
+    return str(row["hardware_key"])
 
 
 def _finite(row: dict[str, Any], key: str) -> bool:
@@ -494,24 +476,19 @@ def default_sample_rate_text(results: StudyResults) -> str:
 
 
 def hardware_rows(results: StudyResults) -> list[tuple[str, ...]]:
-    """Each distinct hardware of the compared rows: (label, sample rate, u_max, delay, noise C_L, θ, θ̇)."""
-    seen: dict[tuple, tuple[str, ...]] = {}
+    """Each distinct hardware of the compared rows: its label, then every field of
+    :data:`gustctl.hardware.FIELDS` (:data:`HARDWARE_HEAD`)."""
+    seen: dict[str, tuple[str, ...]] = {}
     for r in results.rows:
-        if r["controller"] in REFERENCES:
+        if r["controller"] in REFERENCES or r["hardware_key"] in seen:
             continue
-        key = _hardware_key(r)
-        if key in seen:
-            continue
-        u_max, delay = setting(r, "u_max"), int(setting(r, "delay_samples") or 0)
-        seen[key] = (str(r.get("hardware") or "—"), _rate_text(setting(r, "sample_rate")),
-                     "unbounded" if u_max is None else f"{float(u_max):g}", str(delay),
-                     *(f"{setting(r, k):g}" for k in ("noise_cl", "noise_theta", "noise_theta_dot")))
+        seen[r["hardware_key"]] = (str(r.get("hardware") or "—"),
+                                   *(_value_text(f, r.get(f.name, f.default)) for f in HARDWARE_FIELDS))
     return list(seen.values())
 
 
 #: Column heads of :func:`hardware_rows`.
-HARDWARE_HEAD = ["hardware", "sample rate", "u_max [rad/s²]", "delay [samples]", "noise σ C_L [-]",
-                 "noise σ θ [rad]", "noise σ θ̇ [rad/s]"]
+HARDWARE_HEAD = ["hardware", *(f.heading for f in HARDWARE_FIELDS)]
 
 
 def run_rows(results: StudyResults) -> list[tuple[str, str]]:

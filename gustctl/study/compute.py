@@ -87,15 +87,12 @@ def _compute(kind: str, payload: dict[str, Any]):
     if kind == "controller":
         from ..closedloop import simulate_closed_loop
         from ..controllers.registry import make_controller
-        from ..sensors import Actuator, Sensors
+        from ..hardware import Hardware
 
         ctrl = make_controller(payload["controller"], **payload["settings"])
-        s, a = payload["sensors"], payload["actuator"]
-        sensors = Sensors(noise_cl=s["noise_cl"], noise_theta=s["noise_theta"],
-                          noise_theta_dot=s["noise_theta_dot"], sample_rate=s["sample_rate"], seed=s["seed"])
-        actuator = Actuator(u_max=a["u_max"], delay_samples=a["delay_samples"])
-        return simulate_closed_loop(plant, ctrl, grid, sensors=sensors, actuator=actuator, meta=meta,
-                                    truth=None if truth is plant else truth)
+        hw = Hardware.from_dict(payload["hardware"])
+        return simulate_closed_loop(plant, ctrl, grid, sensors=hw.sensors(payload["seed"]), actuator=hw.actuator,
+                                    meta=meta, truth=None if truth is plant else truth)
     if kind == "requirement":
         from ..requirement import Requirement
 
@@ -121,15 +118,16 @@ def _compute(kind: str, payload: dict[str, Any]):
 
 def _solve(plant, grid, payload: dict[str, Any], terminal, what: str, u0=None, *, full: bool = False,
            constraints: tuple = (), options: dict[str, Any] | None = None):
-    """The optimum for the payload's sample rate and ``u_max`` (held ``u``; piecewise linear
-    in continuous mode), with this terminal condition and further ``constraints``; raises NotConverged."""
+    """The optimum through the payload's hardware (its constraints: the sample rate, held ``u``,
+    piecewise linear in continuous mode; the bound, the rate limit, the lag), with this terminal
+    condition and further ``constraints``; raises NotConverged."""
+    from ..hardware import Hardware
     from ..optimal import solve_optimal
 
     opt = payload["optimal"]
-    rate = payload["sample_rate"]
     res = solve_optimal(plant, grid, method=opt["method"], tol=opt["tol"], max_iter=opt.get("max_iter"),
-                        terminal=terminal, u_max=payload["u_max"], u0=u0, constraints=constraints,
-                        sample_rate=None if rate == "continuous" else rate, options=options)
+                        terminal=terminal, u0=u0, constraints=constraints, options=options,
+                        **Hardware.from_dict(payload["hardware"]).optimum_kwargs())
     if not res.converged:
         raise NotConverged(f"{what} ({res.method}) did not converge in {res.iterations} iterations: "
                            f"{res.stopping}", res)
@@ -145,12 +143,18 @@ def _start(u0, plant, grid, payload: dict[str, Any]):
 
     if u0 is None:
         return None
-    rate = payload["sample_rate"]
-    n = grid.n_steps + 1 if rate == "continuous" else sampled_grid(plant, grid, rate)[1][-1] + 1
+    hw = payload["hardware"]
+    rate = hw["sample_rate"]
+    if rate == "continuous":
+        n = grid.n_steps + 1
+        if hw.get("actuator_tau") is not None:        # more nodes, one control per node
+            return None
+    else:
+        n = sampled_grid(plant, grid, rate)[1][-1] + 1
     u0 = np.asarray(u0, float)
     if u0.shape != (n,):
         return None
-    u_max = payload["u_max"]
+    u_max = hw["u_max"]
     return u0 if u_max is None else np.clip(u0, -u_max, u_max)
 
 

@@ -4,7 +4,7 @@ Every physical case (gust ratio, width, pitch axis, profile realisation) needs i
 optimum (``J*``, computed once on the design model and shared by every controller and
 truth scored against it); every plant that flies (the case's design model, or a
 ``truth`` of it) its uncontrolled run (``J0``); every (case, truth, controller, hardware,
-seed) one closed-loop run; every (case, truth, sample rate, u_max) with feedback runs
+seed) one closed-loop run; every (case, truth, the hardware's constraints) with feedback runs
 its frontier. A truth plant (``docs/problem.md``, "Hardware and model mismatch") is the
 design plant's gust and time window with the payload's ``truth`` parameters; the
 controller is designed on the design model, and the run, the uncontrolled run, the
@@ -20,8 +20,10 @@ problem" and "The family of problems a bound needs"):
     ``cost_ratio_paper``; the paper's figures draw it.
 ``requirement``
     The yardstick of every controller of a case and hardware: the optimum on the plant that
-    flies (its truth, its gust realisation), through the same actuator (sample rate, ``u_max``;
-    ``u`` held over each sample, piecewise linear in continuous mode), subject to the case's
+    flies (its truth, its gust realisation), through the same actuator (the fields of the hardware
+    that constrain an optimum, :data:`gustctl.hardware.OPTIMUM_FIELDS`: the sample rate, ``u_max``,
+    ``u_rate_max``, ``actuator_tau``; ``u`` held over each sample, piecewise linear in continuous
+    mode), subject to the case's
     requirement (the terminal box and the envelope, :class:`~gustctl.requirement.Requirement`).
     A run that meets the requirement is a feasible point of this problem, so ``gap = J /
     requirement_bound >= 1`` for it, and every row of the case and hardware divides by the same
@@ -32,11 +34,11 @@ problem" and "The family of problems a bound needs"):
     Its trajectory is the ``optimal`` row of the case and hardware.
 ``frontier``
     The tolerance family ``|theta(tf) - theta_ref| <= eps_theta`` (``theta_dot(tf)`` free)
-    for the run's sample rate (``u`` held over each sample) and ``u_max``, ``eps_theta``
+    through the run's actuator (as ``requirement``), ``eps_theta``
     from 0 to the free end's error (:data:`FRONTIER_POINTS` points, log-spaced).
 ``bound``
     The end-state bound of one run (a diagnostic: ``end_state_gap``), on the plant the run
-    flew (its truth): the same sample rate and ``u_max``, and as terminal target the state the
+    flew (its truth): through the same actuator (as ``requirement``), and as terminal target the state the
     run ended in. The run's own command is feasible for it, so a
     noise-free or noisy run never has a lower ``J`` (``end_state_gap >= 1``). Its task
     is made from the finished run (:func:`bound_task`), so it runs in a second phase:
@@ -58,6 +60,7 @@ from functools import cached_property
 from typing import Any
 
 from .. import __version__
+from ..hardware import Hardware
 from .identity import task_code
 from .spec import Study, StudyCase
 
@@ -66,7 +69,7 @@ __all__ = ["Task", "ScoreRow", "plan_tasks", "bound_task", "requirement_task", "
 
 #: Part of every task key: bump it whenever a change to the numerics (grid, integrator,
 #: solvers, controllers) changes what a task computes, so that old caches are not reused.
-CACHE_SCHEMA = 6
+CACHE_SCHEMA = 7
 
 #: Task kinds, in the order they are run: optimum solves first (the slowest); ``bound``
 #: tasks are made from finished runs (:func:`bound_task`) and run after them.
@@ -148,18 +151,15 @@ def _plant_payload(study: Study, case: StudyCase) -> dict[str, Any]:
     return {**_design_payload(study, case), "truth": case.truth_overrides}
 
 
-def _sensor_payload(case: StudyCase) -> dict[str, Any]:
-    return {"noise_cl": case.noise_cl, "noise_theta": case.noise_theta, "noise_theta_dot": case.noise_theta_dot,
-            "sample_rate": case.sample_rate, "seed": case.seed}
-
-
-def _actuator_payload(case: StudyCase) -> dict[str, Any]:
-    return {"u_max": case.u_max, "delay_samples": case.delay_samples}
+def _optimum_hardware(hardware: Hardware) -> dict[str, Any]:
+    """What of the hardware constrains an optimum (:meth:`~gustctl.hardware.Hardware.optimum_part`):
+    the sample rate and the actuator's bound, rate limit and lag, as a payload."""
+    return hardware.optimum_part().to_dict()
 
 
 def requirement_task(plant: dict[str, Any], case: StudyCase, optimal: dict[str, Any]) -> Task:
     """The requirement optimum of a case and hardware (module notes), on the plant payload ``plant``."""
-    return Task("requirement", {**plant, "optimal": optimal, "sample_rate": case.sample_rate, "u_max": case.u_max,
+    return Task("requirement", {**plant, "optimal": optimal, "hardware": _optimum_hardware(case.hardware),
                                 "requirement": case.requirement.to_dict(), "rtol": YARDSTICK_RTOL})
 
 
@@ -182,9 +182,8 @@ def bound_task(run: Task, trajectory: Any, optimal: dict[str, Any]) -> Task:
     d_theta, omega = (float(v) for v in trajectory.terminal_error)
     start = trajectory.u_samples if trajectory.t_samples is not None else trajectory.u
     return Task("bound", {**_plant_of(run.payload), "optimal": optimal,
-                          "sample_rate": run.payload["sensors"]["sample_rate"],
-                          "u_max": run.payload["actuator"]["u_max"], "target": [d_theta, omega],
-                          "_u0": [float(v) for v in start]})
+                          "hardware": _optimum_hardware(Hardware.from_dict(run.payload["hardware"])),
+                          "target": [d_theta, omega], "_u0": [float(v) for v in start]})
 
 
 def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
@@ -228,16 +227,16 @@ def plan_tasks(study: Study) -> tuple[list[Task], list[ScoreRow]]:
                 references_listed.add(ident)
                 rows.append(ScoreRow(case, "optimal", f"optimal:{case.requirement.spec()}", k_req,
                                      k_opt, k_none, yardstick=k_req))
-            fkey = (case.plant_key, case.sample_rate, case.u_max)
+            fkey = (case.plant_key, case.hardware.optimum_part())
             if fkey not in frontiers:
                 frontiers[fkey] = add(Task("frontier", {**plant, "optimal": study.optimal,
-                                                        "sample_rate": case.sample_rate, "u_max": case.u_max,
+                                                        "hardware": _optimum_hardware(case.hardware),
                                                         "points": FRONTIER_POINTS}))
             k_front = frontiers[fkey]
         for label in case.controllers:
             c = study.controller(label)
             k = add(Task("controller", {**plant, "controller": c.name, "settings": c.settings,
-                                        "sensors": _sensor_payload(case), "actuator": _actuator_payload(case)}))
+                                        "hardware": case.hardware.to_dict(), "seed": case.seed}))
             rows.append(ScoreRow(case, label, c.spec, k, k_opt, k_none, k_front, yardstick=k_req))
     order = {kind: i for i, kind in enumerate(TASK_KINDS)}
     return sorted(tasks.values(), key=lambda t: order[t.kind]), rows

@@ -40,7 +40,8 @@ from .limits import DEFAULT_TASK_TIMEOUT_S, check_task_timeout
 from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
 from .scoring import METRICS, BoundBelowRun, aggregate, rank_rows, score
-from .spec import TRUTH_PREFIX, Study, hardware_label
+from ..hardware import FIELD_NAMES
+from .spec import REFERENCE_HARDWARE, TRUTH_PREFIX, Study
 
 __all__ = ["StudyResult", "run_study", "default_out_dir", "iter_failures", "check_recompute"]
 
@@ -270,17 +271,12 @@ def _identity(row: ScoreRow, study: Study) -> dict[str, Any]:
     case's mismatch, ``{name: value}``.
     """
     case = row.case
-    ref = not row.has_hardware    # the uncontrolled wing and the paper's optimum: no sensors, no actuator
-    rate = "continuous" if ref else case.sample_rate
-    u_max = None if ref else case.u_max
-    delay = 0 if ref else case.delay_samples
-    noises = (0.0, 0.0, 0.0) if ref else (case.noise_cl, case.noise_theta, case.noise_theta_dot)
+    # The uncontrolled wing and the paper's optimum: no sensors, no actuator.
+    hw = case.hardware if row.has_hardware else REFERENCE_HARDWARE
     return {"group": case.group, "case": case.case_id, "gust_ratio": case.gust_ratio,
             "gust_width": case.gust_width, "pitch_axis": case.pitch_axis, "gust": case.gust,
             **study.truth_columns(case), "truth": case.truth_overrides,
-            "noise_cl": noises[0], "noise_theta": noises[1], "noise_theta_dot": noises[2],
-            "sample_rate": rate, "u_max": u_max, "delay_samples": delay,
-            "hardware": hardware_label(rate, u_max, delay, *noises),
+            **hw.to_dict(), "hardware": study.hardware_label(hw), "hardware_key": hw.key,
             "requirement": case.requirement.text(),
             "controller": row.controller, "spec": row.spec}
 
@@ -298,7 +294,7 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
     seen: set[tuple] = set()
 
     def fail(ident, row, role, err) -> None:
-        k = (ident["case"], ident["hardware"], row.controller, row.case.seed, role)
+        k = (ident["case"], ident["hardware_key"], row.controller, row.case.seed, role)
         if k not in seen:                          # a failure in any seed of a row marks the row
             seen.add(k)
             failures.append({**ident, "seed": row.case.seed, "failed": role, "error": err["error"],
@@ -320,7 +316,8 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
         yardstick = trajectories[row.yardstick] if row.yardstick is not None else None
         try:
             sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline],
-                       row.case.requirement, yardstick, bound, exact_bound=row.case.sample_rate != "continuous")
+                       row.case.requirement, yardstick, bound,
+                       exact_bound=row.case.hardware.sample_rate != "continuous")
         except BoundBelowRun as exc:
             fail(ident, row, "bound check", {"error": f"BoundBelowRun: {exc}", "numerical": True,
                                              "task": k_bound})
@@ -347,7 +344,8 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
     ranked: dict[tuple, list[dict[str, Any]]] = {}
     for key, entry in zip(groups, table):
         if not dict(key)["controller"] in ("none", "optimal"):
-            ranked.setdefault((entry["group"], entry["case"], entry["hardware"], entry["requirement"]), []).append(entry)
+            ranked.setdefault((entry["group"], entry["case"], entry["hardware_key"], entry["requirement"]),
+                              []).append(entry)
     for members in ranked.values():
         rank_rows(members)
     return table, failures
@@ -363,7 +361,7 @@ def _thaw(key: tuple) -> dict[str, Any]:
 
 
 def _frontiers(rows: list[ScoreRow], trajectories: dict[str, Trajectory], study: Study) -> list[dict[str, Any]]:
-    """One frontier per case and hardware label of the feedback rows (module :mod:`.plan`); for a
+    """One frontier per case and hardware of the feedback rows (module :mod:`.plan`); for a
     turbulent gust drawn from the seeds, the first seed's realisation."""
     out: list[dict[str, Any]] = []
     seen: set[tuple] = set()
@@ -371,12 +369,12 @@ def _frontiers(rows: list[ScoreRow], trajectories: dict[str, Trajectory], study:
         if row.frontier is None or row.frontier not in trajectories:
             continue
         ident = _identity(row, study)
-        if (ident["case"], ident["hardware"]) in seen:
+        if (ident["case"], ident["hardware_key"]) in seen:
             continue
-        seen.add((ident["case"], ident["hardware"]))
+        seen.add((ident["case"], ident["hardware_key"]))
         f = trajectories[row.frontier].meta["frontier"]
-        out.append({"case": ident["case"], "hardware": ident["hardware"], "sample_rate": ident["sample_rate"],
-                    "u_max": ident["u_max"], "eps_theta": list(f["eps_theta"]), "cost": list(f["cost"]),
+        out.append({"case": ident["case"], "hardware": ident["hardware"], "hardware_key": ident["hardware_key"],
+                    **{k: ident[k] for k in FIELD_NAMES}, "eps_theta": list(f["eps_theta"]), "cost": list(f["cost"]),
                     "theta_error": list(f["theta_error"]), "free_theta_error": f["free_theta_error"],
                     "task": row.frontier})
     return out

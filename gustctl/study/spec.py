@@ -106,29 +106,36 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any
 
+from ..hardware import FIELD_NAMES, Hardware, distinct_labels
+from ..hardware import FIELD_NAMES as HARDWARE_NAMES
+from ..hardware import FIELDS as HARDWARE_FIELDS
 from ..params import TASK_PARAMETERS, TRUTH_PARAMETERS, MGKParams
 from ..requirement import Requirement
-from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE
+from ..sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Sensors
 from ..validation import MAX_INT, check_input_number, check_integer, check_range
 
 __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", "parse_study", "FIGURES",
-           "VERSUS_AXES", "MAX_TASKS", "hardware_label", "TRUTH_PARAMETERS", "TRUTH_PREFIX", "truth_text",
+           "VERSUS_AXES", "MAX_TASKS", "TRUTH_PARAMETERS", "TRUTH_PREFIX", "truth_text",
            "realised_gust", "MAX_STUDY_BYTES", "MAX_NESTING", "MAX_KEY_PARTS"]
 
 #: Figure kinds a study may ask its report for (besides ``"versus:AXIS"``, AXIS in :data:`VERSUS_AXES`).
 FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift",
            "frontier", "margins", "timing", "spectra")
 #: Row fields a ``"versus:AXIS"`` figure may plot the scores against.
-VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", "noise_cl", "sample_rate", "u_max", "delay_samples")
+VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", *FIELD_NAMES)
+
+#: The hardware of the reference rows (the uncontrolled wing, the paper's optimum): none, continuous.
+REFERENCE_HARDWARE = Hardware(sample_rate=CONTINUOUS)
 
 #: Prefix of the results' column (and of the ``versus:`` axis) of a truth parameter: ``truth_tau1``.
 TRUTH_PREFIX = "truth_"
 
 _TOP_KEYS = {"name", "description", "preset", "steps", "sample_rate", "overrides", "optimal", "requirement",
              "controllers", "cases", "report", "task_timeout"}
-_CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "noise_cl", "noise_theta",
-              "noise_theta_dot", "sample_rate", "u_max", "delay_samples", "seeds", "controllers", "truth",
-              "requirement"}
+#: A group's keys: the physical case, the seeds and controllers, and one per hardware field
+#: (:data:`gustctl.hardware.FIELDS`: a value, or a list to sweep).
+_CASE_KEYS = {"label", "gust_ratios", "gust_widths", "pitch_axes", "gusts", "seeds", "controllers", "truth",
+              "requirement", *FIELD_NAMES}
 _OPTIMAL_KEYS = {"method", "tol", "max_iter"}
 #: Most solver iterations a study may ask for (``optimal.max_iter``).
 _MAX_ITER = 100_000
@@ -185,11 +192,10 @@ class ControllerEntry:
 
 @dataclass(frozen=True)
 class StudyCase:
-    """One physical case and sensor set-up of a study (one grid point and seed).
+    """One physical case and hardware of a study (one grid point and seed).
 
-    Widths and pitch axes in chords; ``noise_cl`` is the standard deviation of the
-    C_L sensor noise; ``sample_rate`` in Hz or ``"continuous"``; ``u_max`` the actuator
-    bound [rad/s^2] or ``None``; ``delay_samples`` the actuator delay [samples].
+    Widths and pitch axes in chords; ``hardware`` the sensors and actuator
+    (:class:`~gustctl.hardware.Hardware`), ``seed`` the noise seed.
     ``gust`` is the profile as the study wrote it; ``realisation`` the spec the plant is built
     from (a turbulent gust without ``seed=`` with the case's seed added; empty: ``gust``
     itself). ``truth`` holds the model parameters in which the wing that flies differs from
@@ -202,14 +208,9 @@ class StudyCase:
     gust_width: float
     pitch_axis: float
     gust: str
-    noise_cl: float
-    noise_theta: float
-    noise_theta_dot: float
-    sample_rate: float | str
     seed: int
     controllers: tuple[str, ...]
-    u_max: float | None = None
-    delay_samples: int = 0
+    hardware: Hardware = Hardware()
     realisation: str = ""
     truth: tuple[tuple[str, float], ...] = ()
     requirement: Requirement = Requirement()
@@ -242,10 +243,9 @@ class StudyCase:
         return base + ("_" + text.replace(", ", ",").replace(" ", "_") if self.truth else "")
 
     @property
-    def hardware(self) -> str:
-        """The sensors and actuator (without the seed) as a short label (:func:`hardware_label`)."""
-        return hardware_label(self.sample_rate, self.u_max, self.delay_samples, self.noise_cl,
-                              self.noise_theta, self.noise_theta_dot)
+    def sensors(self) -> Sensors:
+        """The case's sensors, with its noise seed."""
+        return self.hardware.sensors(self.seed)
 
 
 def truth_text(truth: dict[str, float] | tuple[tuple[str, float], ...], digits: int = 6) -> str:
@@ -269,24 +269,6 @@ def realised_gust(gust: str, seed: int) -> str:
     spec = gust.strip()
     sep = "" if spec.endswith((":", ",")) else ("," if ":" in spec else ":")
     return f"{spec}{sep}seed={seed}"
-
-
-def hardware_label(sample_rate: float | str, u_max: float | None, delay_samples: int = 0,
-                   noise_cl: float = 0.0, noise_theta: float = 0.0, noise_theta_dot: float = 0.0) -> str:
-    """``"1000 Hz, |u| <= 2 rad/s^2, delay 1, noise_cl 0.01"``: equal exactly for equal hardware.
-
-    Only what is there is named (no bound, no delay, no noise: left out; all noise-free:
-    ``"noise-free"``).
-    """
-    parts = ["continuous" if sample_rate == "continuous" else f"{float(sample_rate):g} Hz"]
-    if u_max is not None:
-        parts.append(f"|u| <= {u_max:g} rad/s^2")
-    if delay_samples:
-        parts.append(f"delay {delay_samples}")
-    noises = [f"{k} {v:g}" for k, v in (("noise_cl", noise_cl), ("noise_theta", noise_theta),
-                                         ("noise_theta_dot", noise_theta_dot)) if v]
-    parts.extend(noises or ["noise-free"])
-    return ", ".join(parts)
 
 
 @dataclass(frozen=True)
@@ -350,6 +332,15 @@ class Study:
         from ..params import preset
 
         return preset(self.preset, **{**self.overrides, "pitch_axis": case.pitch_axis})
+
+    def hardware_label(self, hardware: Hardware) -> str:
+        """The label of ``hardware`` in this study: :meth:`~gustctl.hardware.Hardware.label` with the
+        digits it takes for the study's different hardware (and the references') to read differently."""
+        labels = self.__dict__.get("_hardware_labels")
+        if labels is None:
+            labels = distinct_labels([REFERENCE_HARDWARE, *(c.hardware for c in self.cases)])
+            object.__setattr__(self, "_hardware_labels", labels)
+        return labels.get(hardware.key) or hardware.label()
 
     def truth_columns(self, case: StudyCase) -> dict[str, float]:
         """``{"truth_NAME": value}`` for every parameter of :attr:`truth_parameters`: the value the
@@ -426,6 +417,36 @@ class _Checker:
         if extra:
             raise StudyError(f"{self.source}: {key}{'.' if key else ''}{extra[0]}: unknown key; "
                              f"expected one of {', '.join(sorted(allowed))}")
+
+
+def _hardware(ck: _Checker, key: str, grp: dict[str, Any], default_rate: Any) -> list[Hardware]:
+    """A group's hardware: every combination of its hardware keys (one per field of
+    :data:`gustctl.hardware.FIELDS`, a value or a list), each value checked by its owner."""
+    values: list[list[Any]] = []
+    for f in HARDWARE_FIELDS:
+        k = f"{key}.{f.name}"
+        if f.name == "sample_rate":
+            values.append(_sample_rates(ck, k, grp.get(f.name, default_rate)))
+            continue
+        raw = grp.get(f.name, f.default)
+        items = raw if isinstance(raw, list) else [raw]
+        if not items:
+            ck.fail(k, f"a value or a non-empty list of values [{f.unit}]", raw)
+        out = []
+        for j, v in enumerate(items):
+            kj = f"{k}[{j}]" if isinstance(raw, list) else k
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                ck.fail(kj, f"a number [{f.unit}]", v)
+            if isinstance(v, float) and f.name == "delay_samples":
+                ck.fail(kj, "an integer >= 0 [samples]", v)
+            if v is not None:
+                ck.owner(kj, check_input_number, f.name, v)
+            out.append(ck.owner(kj, f.check, v))
+        values.append(list(dict.fromkeys(out)))
+    combos = []
+    for combo in itertools.product(*values):
+        combos.append(ck.owner(key, Hardware, **dict(zip(HARDWARE_NAMES, combo))))
+    return combos
 
 
 def _sample_rates(ck: _Checker, key: str, v: Any) -> list[float | str]:
@@ -757,23 +778,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 ck.fail(f"{key}.gusts[{j}]", f"a gust profile with options ({exc})", gname)
             if profile == "none":
                 ck.fail(f"{key}.gusts[{j}]", f"one of {', '.join(k for k in GUSTS if k != 'none')}", gname)
-        noises = ck.number_list(f"{key}.noise_cl", grp.get("noise_cl", [0.0]), ge=0)
-        n_theta = ck.number(f"{key}.noise_theta", grp.get("noise_theta", 0.0), ge=0)
-        n_theta_dot = ck.number(f"{key}.noise_theta_dot", grp.get("noise_theta_dot", 0.0), ge=0)
-        rates = _sample_rates(ck, f"{key}.sample_rate", grp.get("sample_rate", default_rate))
-        bounds = [None] if "u_max" not in grp else ck.number_list(f"{key}.u_max", grp["u_max"], gt=0)
-        delays_raw = grp.get("delay_samples", [0])
-        delays_raw = delays_raw if isinstance(delays_raw, list) else [delays_raw]
-        if not delays_raw:
-            ck.fail(f"{key}.delay_samples", "a non-empty list of integers >= 0", delays_raw)
-        delays = [ck.integer(f"{key}.delay_samples[{j}]", d) for j, d in enumerate(delays_raw)]
-        delays = list(dict.fromkeys(delays))
-        if "continuous" in rates and any(delays):
-            ck.fail(f"{key}.delay_samples", "0 with sample_rate 'continuous' (a delay counts samples)", delays_raw)
-        if "continuous" in rates and (any(noises) or n_theta or n_theta_dot):
-            ck.fail(f"{key}.sample_rate", "a rate [Hz] for noisy sensors (noise is drawn per sample), "
-                    "not 'continuous'", grp.get("sample_rate"))
-        hardware = list(itertools.product(rates, bounds, delays))
+        hardware = _hardware(ck, key, grp, default_rate)
         seeds_raw = grp.get("seeds", [0])
         seeds_raw = seeds_raw if isinstance(seeds_raw, list) else [seeds_raw]
         if not seeds_raw:
@@ -814,27 +819,27 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         # Each plant: its optimum and uncontrolled run, plus one run per controller, sensor set-up and seed.
         n_plants = len(grs) * len(widths) * len(axes) * len(gusts) * len(truths) * (
             len(seeds) if any(realised_gust(gname, 0) != gname for gname in gusts) else 1)
-        # A run and its end-state bound per controller, hardware, noise and seed; a requirement
+        # A run and its end-state bound per controller, hardware and seed; a requirement
         # optimum and a frontier per hardware.
-        task_bound += n_plants * (2 + (len(hardware) * (len(noises) * len(seeds) * 2 * len(run_labels) + 2)
+        n_optima = len({h.optimum_part() for h in hardware})    # noise and delay share the optima
+        task_bound += n_plants * (2 + (len(hardware) * len(seeds) * 2 * len(run_labels) + 2 * n_optima
                                          if run_labels else 0))
-        grids.append((glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware,
+        grids.append((glabel, grs, widths, axes, gusts, seeds, hardware,
                       run_labels, truths, group_requirement))
         rate_keys.append(f"{key}.sample_rate" if "sample_rate" in grp else "sample_rate")
     if max_tasks is not None and task_bound > max_tasks:
         raise StudyError(f"{source}: cases: the study has up to {task_bound} tasks, above the limit of "
                          f"{max_tasks}; shrink the grid or raise the limit (gustctl run --max-tasks N)")
     mismatched: set[str] = set()
-    for (glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels, truths,
+    for (glabel, grs, widths, axes, gusts, seeds, hardware, run_labels, truths,
          group_requirement) in grids:
-        for gr, w, xc, gname, truth, (rate, u_max, delay), noise, seed in itertools.product(
-                grs, widths, axes, gusts, truths, hardware, noises, seeds):
+        for gr, w, xc, gname, truth, hw, seed in itertools.product(grs, widths, axes, gusts, truths, hardware,
+                                                                  seeds):
             real = realised_gust(gname, seed)
             mismatched.update(n for n, _ in truth)
             cases.append(StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
-                                   noise_cl=noise, noise_theta=n_theta, noise_theta_dot=n_theta_dot,
-                                   sample_rate=rate, seed=seed, controllers=run_labels, u_max=u_max,
-                                   delay_samples=delay, realisation="" if real == gname else real, truth=truth,
+                                   seed=seed, controllers=run_labels, hardware=hw,
+                                   realisation="" if real == gname else real, truth=truth,
                                    requirement=group_requirement))
 
     rep = dict(ck.table("report", raw.get("report", {})))
@@ -916,8 +921,7 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
     from ..controllers.registry import available_controllers
     from ..gusts import check_gust_ratio
     from ..plant import case_plant
-    from ..sensors import Actuator, Sensors
-    from ..simulation import MAX_STEPS, check_stable_step, time_grid
+    from ..simulation import MAX_STEPS, check_lag_steps, check_stable_step, time_grid
     from ..validation import check_sample_count
 
     def owner(key: str, check, *args, **kwargs):
@@ -931,8 +935,8 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
     grids_of: dict[tuple, Any] = {}
     base = {"preset_name": study.preset, "overrides": study.overrides}
     registry = available_controllers()
-    for i, (glabel, grs, widths, axes, gusts, noises, seeds, n_theta, n_theta_dot, hardware, run_labels,
-            truths, _group_requirement) in enumerate(grids):
+    for i, (glabel, grs, widths, axes, gusts, seeds, hardware, run_labels, truths,
+            _group_requirement) in enumerate(grids):
         key = f"cases[{i}]"
         for j, gr in enumerate(grs):
             owner(f"{key}.gust_ratios[{j}]", check_gust_ratio, "gust_ratio", gr)
@@ -941,7 +945,7 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
                                  ("gusts", [realised_gust(g, seeds[0]) for g in gusts], 3)):
             for j, v in enumerate(values):
                 owner(f"{key}.{name}[{j}]", case_plant, *first[:at], v, *first[at + 1:], **base)
-        spans = []
+        spans, steps_of = [], []
         for j, w in enumerate(widths):
             for gname in gusts:
                 plant = case_plant(first[0], w, first[2], realised_gust(gname, seeds[0]), **base)
@@ -956,13 +960,13 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
                         truth_plant = owner(f"{key}.truth.{names}", plant.with_model, **dict(truth))
                         owner(f"{key}.truth.{names}", check_stable_step, truth_plant, grid)
                 spans.append(float(grid.t[-1] - grid.t[0]))
-        for name, values in (("noise_cl", noises), ("seeds", seeds)):
-            field_ = {"noise_cl": "noise_cl", "seeds": "seed"}[name]
-            for j, v in enumerate(values):
-                owner(f"{key}.{name}[{j}]", Sensors, **{field_: v})
-        owner(f"{key}.noise_theta", Sensors, noise_theta=n_theta)
-        owner(f"{key}.noise_theta_dot", Sensors, noise_theta_dot=n_theta_dot)
-        rates = list(dict.fromkeys(r for r, _, _ in hardware))
+                steps_of.append(grid.dt)
+        for j, v in enumerate(seeds):
+            owner(f"{key}.seeds[{j}]", Sensors, seed=v)
+        for tau in dict.fromkeys(h.actuator_tau for h in hardware if h.actuator_tau is not None):
+            for dt in steps_of:               # the closed loop and the optimum split the steps for the lag
+                owner(f"{key}.actuator_tau", check_lag_steps, tau, dt)
+        rates = list(dict.fromkeys(h.sample_rate for h in hardware))
         if CONTINUOUS in rates:
             for label in run_labels:            # the closed loop refuses a law without a continuous mode
                 cls = registry[study.controller(label).name]
@@ -975,7 +979,3 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
                 if run_labels:                # feedback runs sample at it
                     for span in spans:
                         owner(rate_keys[i], check_sample_count, "sample_rate", r, span, study.steps, MAX_STEPS)
-        for b in dict.fromkeys(b for _, b, _ in hardware):
-            owner(f"{key}.u_max", Actuator, u_max=b)
-        for d in dict.fromkeys(d for _, _, d in hardware):
-            owner(f"{key}.delay_samples", Actuator, delay_samples=d)

@@ -29,13 +29,17 @@ the folder is replaced by the file gustctl writes (its target is left alone), an
   truth flew with (the design value where its case does not mismatch it; the ``optimal`` row,
   the design model's optimum, carries its case's values), and in
   ``results.json`` also ``truth``, ``{name: value}`` of the case's mismatch (``{}``: none);
-* the hardware: ``sample_rate`` (Hz, or ``"continuous"``), ``u_max`` (rad/s^2, or null: none),
-  ``delay_samples`` (int), ``noise_cl`` [-], ``noise_theta`` [rad], ``noise_theta_dot`` [rad/s],
-  and ``hardware``, a short label of these, equal exactly for rows with equal hardware
-  (:func:`gustctl.study.spec.hardware_label`). The uncontrolled wing ``none`` (and the paper's
-  optimum, the ``optimal`` row of a case without feedback rows) has no sensors and no actuator:
-  ``"continuous"``, null, 0, noise-free; the ``optimal`` row of a case with feedback rows is the
-  requirement optimum through one hardware's actuator and carries that hardware;
+* the hardware: one column per field of :data:`gustctl.hardware.FIELDS`, in its order
+  (``sample_rate`` [Hz, or ``"continuous"``], ``u_max`` [rad/s^2, null: none], ``u_rate_max``
+  [rad/s^3, null: none], ``delay_samples`` [samples], ``actuator_tau`` [s, null: none],
+  ``noise_cl`` [-], ``noise_theta`` [rad], ``noise_theta_dot`` [rad/s]); ``hardware``, its label
+  (:meth:`gustctl.hardware.Hardware.label`, with as many digits as the study's different hardware
+  need to read differently); and in ``results.json`` ``hardware_key``, the key rows are grouped by
+  (:attr:`gustctl.hardware.Hardware.key`: equal exactly for equal hardware). The uncontrolled wing
+  ``none`` (and the paper's optimum, the ``optimal`` row of a case without feedback rows) has no
+  sensors and no actuator: ``"continuous"``, no bound, no rate limit, no delay, no lag,
+  noise-free; the ``optimal`` row of a case with feedback rows is the requirement optimum through
+  one hardware's actuator and carries that hardware;
 * the requirement: ``requirement``, the text of what every run of the case must achieve, and in
   ``results.json`` also ``requirement_settings`` (``terminal_tol`` [rad, rad/s] or ``"free"``,
   ``theta_max`` [rad], ``theta_dot_max`` [rad/s]; :class:`gustctl.requirement.Requirement`);
@@ -60,12 +64,12 @@ the folder is replaced by the file gustctl writes (its target is left alone), an
 * ``trajectories``, ``bounds`` (end-state bounds per seed), ``yardsticks`` (requirement optima per
   seed), ``optimum`` (the paper's), ``baseline``: trajectory keys; ``status``.
 
-``frontiers`` is a list with one entry per case and ``hardware`` label of the feedback
-rows: ``{"case", "hardware", "sample_rate", "u_max", "eps_theta": [rad], "cost": [s],
+``frontiers`` is a list with one entry per case and hardware of the feedback
+rows: ``{"case", "hardware", "hardware_key", the hardware fields, "eps_theta": [rad], "cost": [s],
 "theta_error": [rad, |theta(tf) - theta_ref| reached], "free_theta_error": rad, "task"}``,
 :data:`gustctl.study.plan.FRONTIER_POINTS` points from ``eps_theta = 0`` (the fixed end
-through this actuator) to the free end's error, log-spaced. Rows with the same sample rate
-and ``u_max`` but other noise share the numbers (the frontier does not depend on the sensors).
+through this actuator) to the free end's error, log-spaced. Rows whose hardware differs only in
+fields that do not constrain an optimum (noise, delay) share the numbers.
 
 The study runner writes through this module and the report reads through it, so
 the format lives in one place: :data:`FORMAT_VERSION` is stored in
@@ -92,6 +96,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, TextIO
 
+from ..hardware import FIELD_NAMES
 from ..fileio import OutputPathError, json_text, write_json_atomic, write_text_atomic
 from ..trajectory import Trajectory
 
@@ -101,7 +106,7 @@ __all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJE
            "write_results", "read_results", "csv_columns", "csv_safe", "read_regular_file"]
 
 #: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
-FORMAT_VERSION = 6
+FORMAT_VERSION = 7
 
 STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
     "study.toml", "results.json", "results.csv", "trajectories", ".lock")
@@ -119,15 +124,14 @@ _CHECKSUM_HEAD = b'{"checksum": "'
 _MAX_FILE_BYTES = 1 << 30
 
 #: Columns of ``results.csv`` before the metrics, and after them.
-_CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "sample_rate", "u_max",
-             "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware", "requirement", "controller",
-             "spec", "n_seeds", "rank", "meets_requirement", "requirement_miss"]
+_CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", *FIELD_NAMES, "hardware",
+             "requirement", "controller", "spec", "n_seeds", "rank", "meets_requirement", "requirement_miss"]
 _CSV_TAIL = ["status"]
 
 _REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
 _ROW_KEYS = ("group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", "controller", "trajectories",
-             "optimum", "baseline", "hardware", "sample_rate")
-_FRONTIER_KEYS = ("case", "hardware", "eps_theta", "cost", "theta_error", "free_theta_error")
+             "optimum", "baseline", "hardware", "hardware_key", *FIELD_NAMES)
+_FRONTIER_KEYS = ("case", "hardware", "hardware_key", "eps_theta", "cost", "theta_error", "free_theta_error")
 
 
 class ResultsFormatError(ValueError):

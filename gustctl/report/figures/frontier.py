@@ -48,11 +48,11 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
     yardsticks: dict[tuple[str, str], dict] = {}
     for row in ctx.results.rows:
         if row["controller"] == "optimal" and row.get("requirement_bound") is not None:
-            yardsticks[(row["case"], str(row.get("hardware") or ""))] = row
+            yardsticks[(row["case"], row["hardware_key"])] = row
         elif row["controller"] in REFERENCES:
             refs.setdefault(row["case"], {})[row["controller"]] = row
         else:
-            runs.setdefault((row["case"], str(row.get("hardware") or "")), []).append(row)
+            runs.setdefault((row["case"], row["hardware_key"]), []).append(row)
     order = {c.case: i for i, c in enumerate(ctx.cases)}
     panels = sorted((f for f in stored if f.get("case") in case_of), key=lambda f: order[f["case"]])
     notes: list[str] = []
@@ -61,8 +61,8 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
         notes.append(f"frontiers of cases without scored rows not drawn: {', '.join(unknown)}")
     if not panels:
         return [empty("frontier", title, "no stored frontier belongs to a scored case")]
-    drawn = {(f["case"], str(f.get("hardware", ""))) for f in panels}
-    orphans = sorted(f"{k[0]} ({k[1]})" for k in runs if k not in drawn)
+    drawn = {(f["case"], f["hardware_key"]) for f in panels}
+    orphans = sorted(f"{k[0]} ({rs[0]['hardware']})" for k, rs in runs.items() if k not in drawn)
     if orphans:
         notes.append("runs on hardware without a stored frontier are not drawn: " + "; ".join(orphans))
     from matplotlib.lines import Line2D
@@ -80,9 +80,9 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
         for k, (ax, f) in enumerate(zip(axes, chunk)):
             c = case_of[f["case"]]
             hw = str(f.get("hardware", ""))
-            rows = runs.get((f["case"], hw), [])
+            rows = runs.get((f["case"], f["hardware_key"]), [])
             floor_used |= _panel(ctx, ax, f, rows, refs.get(f["case"], {}), handles,
-                                 yardsticks.get((f["case"], hw)))
+                                 yardsticks.get((f["case"], f["hardware_key"])))
             row_i, col = divmod(k, ncols)
             ax.set_xlabel(_X_LABEL if row_i == nrows - 1 or k + ncols >= len(chunk) else "")
             ax.set_ylabel(_Y_LABEL if col == 0 else "")

@@ -103,12 +103,6 @@ def panel_title(c: CaseInfo, default_gust: str, t, width: int = 60) -> str:
     if c.truth:
         lines.append(truth_text(c.truth))
     rows = [r for r in t.rows if r["controller"] not in REFERENCES]
-    if rows:
-        hw = rows[0]
-        noise, rate, u_max = setting(hw, "noise_cl"), setting(hw, "sample_rate"), setting(hw, "u_max")
-        delay = int(setting(hw, "delay_samples") or 0)
-        extra = [f"noise σ = {noise:g}" if noise else "", f"{rate:g} Hz" if rate else "",
-                 f"|u| ≤ {u_max:g}" if u_max is not None else "", f"delay {delay}" if delay else ""]
-        if any(extra):
-            lines.append(", ".join(x for x in extra if x))
+    if rows:                     # the hardware's label (every field not at its default)
+        lines.append(str(rows[0]["hardware"]).replace("<=", "≤"))
     return "\n".join(part for line in lines for part in textwrap.wrap(line, width, break_long_words=False))

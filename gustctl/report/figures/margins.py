@@ -39,6 +39,9 @@ def _loops(ctx: FigureContext) -> dict[tuple, dict[str, Any]]:
         entry = ctx.results.controller_entry(lab)
         if str(entry.get("name", "")) not in LINEAR_CONTROLLERS:
             continue
+        if setting(row, "actuator_tau") is not None:      # not modelled: said once in the notes
+            out.setdefault(("lag",), {"row": row, "labels": []})
+            continue
         rate = setting(row, "sample_rate")
         key = (float(row["pitch_axis"]), rate, int(setting(row, "delay_samples") or 0),
                *(setting(row, k) for k in ("noise_cl", "noise_theta", "noise_theta_dot")))
@@ -53,7 +56,8 @@ def _loop_title(key: tuple, several_axes: bool) -> str:
     parts = ["continuous" if rate is None else f"{rate:g} Hz"]
     if delay:
         parts.append(f"delay {delay}")
-    parts.append("noise-free" if not (n_cl or n_th or n_thd) else f"noisy, σ C_L = {n_cl:g}")
+    noisy = [f"σ {name} = {v:g}" for name, v in (("C_L", n_cl), ("θ", n_th), ("θ̇", n_thd)) if v]
+    parts.append("noisy, " + ", ".join(noisy) if noisy else "noise-free")
     if several_axes:
         parts.insert(0, f"x_C = {xc:g}c")
     return ", ".join(parts)
@@ -133,9 +137,13 @@ def margins(ctx: FigureContext) -> list[FigureBlock]:
 
     title = "Loop margins of the linear controllers (loop broken at the actuator input)"
     loops = _loops(ctx)
-    if not loops:
-        return [empty("margins", title, "the study runs no linear controller (proportional, lqr, tvlqr)")]
     notes: list[str] = []
+    if loops.pop(("lag",), None) is not None:
+        notes.append("Runs through an actuator with a lag (actuator_tau) have no margins here: the linear loops "
+                     "model the actuator's delay, not its lag.")
+    if not loops:
+        return [empty("margins", title, "the study runs no linear controller (proportional, lqr, tvlqr)"
+                      + (" without an actuator lag" if notes else ""))]
     keys = list(loops)
     if len(keys) > MAX_LOOPS * MAX_PAGES:
         notes.append(f"{len(keys) - MAX_LOOPS * MAX_PAGES} further loop configurations not drawn")

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ...hardware import FIELD_NAMES
 from ..results import REFERENCES
 from ..tables import setting
 from .context import FigureContext
@@ -30,9 +31,8 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
         if row["controller"] in REFERENCES:
             refs.setdefault(row["case"], {})[row["controller"]] = row
         else:
-            # Everything but the C_L noise fixed: (case, sample rate, u_max, delay, theta and theta_dot noise).
-            key = (row["case"], *(setting(row, k) for k in ("sample_rate", "u_max", "delay_samples", "noise_theta",
-                                                             "noise_theta_dot")))
+            # Everything but the C_L noise fixed: the case and every other hardware field.
+            key = (row["case"], *(setting(row, k) for k in FIELD_NAMES if k != "noise_cl"))
             setups.setdefault(key, {}).setdefault(row["controller"], []).append(row)
     setups = {k: v for k, v in setups.items()
               if any(len({setting(r, "noise_cl") for r in rs}) > 1 or any(setting(r, "noise_cl") > 0 for r in rs)

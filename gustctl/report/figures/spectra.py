@@ -110,18 +110,8 @@ def lift_spectrum(trajs: list, cl_ref: float, n: int = 2048):
 
 
 def _hardware(row: dict[str, Any]) -> str:
-    """A short hardware title: ``200 Hz, |u| ≤ 3, noise σ C_L = 0.01``."""
-    from ..tables import setting
-
-    rate, u_max = setting(row, "sample_rate"), setting(row, "u_max")
-    delay, noise = int(setting(row, "delay_samples") or 0), setting(row, "noise_cl")
-    parts = ["continuous" if rate is None else f"{float(rate):g} Hz"]
-    if u_max is not None:
-        parts.append(f"|u| ≤ {float(u_max):g}")
-    if delay:
-        parts.append(f"delay {delay}")
-    parts.append(f"noise σ C_L = {noise:g}" if noise else "noise-free")
-    return ", ".join(parts)
+    """A short hardware title: the row's label, ``200 Hz, |u| ≤ 3 rad/s^2, noise_cl 0.01``."""
+    return str(row.get("hardware", "")).replace("<=", "≤")
 
 
 def _y_to_view(ax) -> None:
@@ -157,7 +147,7 @@ def spectra(ctx: FigureContext) -> list[FigureBlock]:
         if row["controller"] == "none":
             entry["none"] = entry["none"] or row
         elif row["controller"] not in REFERENCES:
-            entry["hardware"].setdefault(str(row.get("hardware", "")), []).append(row)
+            entry["hardware"].setdefault(row["hardware_key"], []).append(row)
     if not cases:
         return [empty("spectra", title, "the study has no turbulent case (a von-karman:... or dryden:... gust)")]
     notes: list[str] = []

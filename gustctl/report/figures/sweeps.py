@@ -67,9 +67,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         refs: dict[str, dict[str, dict]] = {}
         for row in ctx.results.rows:
             if row["controller"] in labels:
-                setups.setdefault((row["case"], *(setting(row, k) for k in (
-                    "noise_cl", "sample_rate", "u_max", "delay_samples", "noise_theta", "noise_theta_dot"))),
-                    []).append(row)
+                setups.setdefault((row["case"], row["noise_cl"], row["hardware_key"]), []).append(row)
             elif row["controller"] in REFERENCES:
                 refs.setdefault(row["case"], {})[row["controller"]] = row
         if not setups:

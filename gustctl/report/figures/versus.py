@@ -22,6 +22,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ...hardware import FIELD_NAMES
+from ...hardware import FIELDS as HARDWARE_FIELDS
+from ...hardware import field as hardware_field
 from ...study.spec import TRUTH_PARAMETERS, TRUTH_PREFIX, VERSUS_AXES
 from ..results import REFERENCES
 from ..tables import setting
@@ -38,12 +41,8 @@ AXIS_LABELS: dict[str, tuple[str, str, str]] = {
     "gust_ratio": ("gust ratio GR [-]", "GR", ""),
     "gust_width": ("gust width $W/c$ [chords]", "W/c", ""),
     "pitch_axis": (r"pitch axis $x_C/c$ [chords from the leading edge]", "x_C/c", ""),
-    "noise_cl": (r"$C_L$ sensor noise $\sigma$ [-]", "σ C_L", ""),
-    "noise_theta": (r"$\theta$ sensor noise $\sigma$ [rad]", "σ θ", ""),
-    "noise_theta_dot": (r"$\dot\theta$ sensor noise $\sigma$ [rad/s]", "σ dθ/dt", ""),
-    "sample_rate": ("sample rate [Hz]", "rate", "cont."),
-    "u_max": (r"actuator bound $u_\mathrm{max}$ [rad/s$^2$]", "u_max", "∞"),
-    "delay_samples": ("actuator delay [samples]", "delay", ""),
+    # every hardware field (gustctl.hardware.FIELDS): its heading, its name, how its absence reads
+    **{f.name: (f.heading, f.name, f.absent) for f in HARDWARE_FIELDS},
 }
 #: Truth parameter -> (symbol, unit) for axis labels (``truth_tau1``).
 TRUTH_LABELS: dict[str, tuple[str, str]] = {
@@ -98,7 +97,7 @@ def _value(row: dict[str, Any], axis: str) -> Any:
 
 def _fmt(axis: str, v: Any) -> str:
     if v is None:
-        return {"sample_rate": "continuous", "u_max": "unbounded"}.get(axis, "—")
+        return hardware_field(axis).absent if axis in FIELD_NAMES else "—"
     return v if isinstance(v, str) else f"{v:g}"
 
 
@@ -225,9 +224,10 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                         "the requirement optimum is the optimum on the truth, so the gap stays >= 1 for runs that "
                         "meet the requirement. Bottom, also: J* of "
                         "the design model's optimum (dashed) and J0 of the uncontrolled truth (dotted).")
-        if axis in ("sample_rate", "u_max"):
-            caption += (" Continuous sampling and the unbounded actuator are drawn one step right of the largest "
-                        "value.")
+        if axis in FIELD_NAMES and any(_value(r, axis) is None for g in page for rs in groups[g].values()
+                                       for r in rs):
+            caption += (f" {axis} {hardware_field(axis).absent} (the effect absent) is drawn one step right of "
+                        "the largest value.")
         k = key if len(pages) == 1 else f"{key}-{n + 1}"
         t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
