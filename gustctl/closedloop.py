@@ -61,7 +61,7 @@ from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors, sample_
 from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state,
                          check_lag_steps, lag_substeps, make_trajectory, rk4_run, rk4_sampled, run_meta, subdivided_nodes, time_grid)
 from .trajectory import Trajectory
-from .validation import check_choice, check_integer
+from .validation import check_choice, check_integer, check_sample_count
 
 __all__ = ["Sensors", "Actuator", "simulate_closed_loop", "truth_overrides", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
            "gain_sweep", "GainSweep", "step_average", "U_LIMIT", "THETA_LIMIT", "MAX_BATCH_NODES"]
@@ -206,16 +206,8 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
     if substeps is not None and n * substeps > MAX_STEPS:
         raise ValueError(f"substeps = {substeps} on {n} steps makes {n * substeps} integration steps, "
                          f"more than the cap of {MAX_STEPS}; use substeps <= {max(1, MAX_STEPS // n)}")
-    if mode == "sampled":
-        rate = sensors.sample_rate
-        if rate * span < 1.0 - 1e-12:
-            raise ValueError(f"sample_rate must be >= {1.0 / span:.6g} Hz (one sample period within the "
-                             f"{span:.6g} s horizon), got {sensors.sample_rate!r}")
-        if rate * span + n * (substeps or 1) > MAX_STEPS:
-            most = (MAX_STEPS - n * (substeps or 1)) / span
-            raise ValueError(f"sample_rate = {rate:g} Hz gives {int(rate * span)} samples on the {span:.6g} s "
-                             f"horizon, more integration steps than the cap of {MAX_STEPS}; "
-                             f"use sample_rate <= {most:.4g} Hz")
+    if mode == "sampled":              # the one statement of these limits (a study applies it at load)
+        check_sample_count("sample_rate", sensors.sample_rate, span, n, MAX_STEPS, substeps or 1)
     if not (controller.is_setup and controller.plant_ is plant and controller.grid_ is grid
             and controller.sensors_ == sensors and getattr(controller, "actuator_", None) == actuator):
         t_setup = time.perf_counter()

@@ -170,10 +170,12 @@ def check_stable_step(plant: Plant, grid: TimeGrid) -> None:
     limit = RK4_STABILITY * tau1
     h = grid.max_step
     if h > limit:
-        need = int(math.ceil(grid.n_steps * h / limit * 1.01))
-        raise ValueError(f"n_steps = {grid.n_steps} gives steps up to {h:.3g} s on this {grid.t[-1] - grid.t[0]:.4g} s "
-                         f"horizon, beyond RK4's stability limit 2.785 tau1 = {limit:.3g} s (tau1 = {tau1:g} s): "
-                         f"use at least {need} steps")
+        head = (f"n_steps = {grid.n_steps} gives steps up to {h:.3g} s on this {grid.t[-1] - grid.t[0]:.4g} s "
+                f"horizon, beyond RK4's stability limit 2.785 tau1 = {limit:.3g} s (tau1 = {tau1:g} s)")
+        need = grid.n_steps * h / limit * 1.01
+        if not need <= MAX_STEPS:          # also inf or nan (an extreme tau1)
+            raise ValueError(f"{head}: no step count within the cap of {MAX_STEPS} is stable")
+        raise ValueError(f"{head}: use at least {int(math.ceil(need))} steps")
 
 
 def _share_steps(lengths: np.ndarray, n: int) -> np.ndarray:
@@ -912,7 +914,7 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
     control : None, array of N floats, or callable ``law(t, x) -> u``
         ``None``: no pitching (``u = 0``). An array: held pitch acceleration per
         step [rad/s^2]. A callable: continuous state feedback, evaluated at every
-        Runge-Kutta stage.
+        Runge-Kutta stage. A :class:`TimeGrid` here is taken as ``grid`` (no pitching).
     n_steps : int
         Steps on the horizon ``[0, t_exit + 5 tau1]`` (ignored if ``grid`` given).
     grid : TimeGrid, optional
@@ -942,6 +944,10 @@ def simulate(plant: Plant, control: Sequence[float] | ControlLaw | None = None, 
         If the state, the lift or the cost becomes non-finite or runs away (``q`` outside
         :data:`Q_LIMITS`): a diverged run is never returned.
     """
+    if isinstance(control, TimeGrid):      # simulate(plant, grid): the grid given in the control's place
+        if grid is not None:
+            raise ValueError("simulate: two grids given (the second argument is the control); pass grid= once")
+        grid, control = control, None
     grid = grid if grid is not None else time_grid(plant, n_steps)
     x0 = plant.reference_state if x0 is None else check_state(x0)
     if callable(control):

@@ -5,6 +5,7 @@ runs the same causes as a user would, with timings)."""
 
 import csv
 import json
+import math
 import os
 import re
 import socket
@@ -548,3 +549,41 @@ def _write(tmp_path, data):
     path = tmp_path / "s.toml"
     path.write_text(textwrap.dedent("\n".join(lines)) + "\n")
     return path
+
+
+# ---- the fixes asked for by the hostile trials (benchmarks/trial_hostile.py) --------------------------
+def test_a_bound_at_round_off_is_an_optimum_not_a_failure():
+    plant = g.case_plant()
+    res = g.solve_optimal(plant, g.time_grid(plant, 200), u_max=1e-12)
+    assert res.converged and "round-off" in res.message and np.max(np.abs(res.u)) <= 1e-12
+
+
+def test_no_gust_scores_undefined_ratios_not_round_off_ones(tmp_path):
+    from gustctl.study import parse_study, run_study
+
+    st = parse_study({"name": "calm", "steps": 100, "controllers": [{"name": "proportional", "label": "P"}],
+                      "cases": [{"gust_ratios": [0.0]}]}, source="mem")
+    res = run_study(st, tmp_path / "out", jobs=1, progress=False)
+    assert res.ok
+    p = next(r for r in res.rows if r["controller"] == "P")
+    assert math.isnan(p["gap"]) and math.isnan(p["suppression_db"]) and p["cost"] < 1e-20
+
+
+def test_mpc_refuses_work_it_cannot_finish_and_an_absurd_preview():
+    with pytest.raises(ValueError, match="preview must be >= 0 and <= 1000 chords"):
+        g.make_controller("mpc:preview=1e5")
+    with pytest.raises(ValueError, match="model steps per run, more than the cap"):
+        g.simulate_closed_loop(g.case_plant(), "mpc", n_steps=100, sensors=g.Sensors(sample_rate=20000))
+
+
+def test_simulate_takes_a_grid_in_the_controls_place_and_an_unstable_grid_is_named():
+    from gustctl.simulation import check_stable_step
+
+    plant = g.case_plant()
+    grid = g.time_grid(plant, 100)
+    assert g.simulate(plant, grid).cost == g.simulate(plant, grid=grid).cost
+    with pytest.raises(ValueError, match="two grids given"):
+        g.simulate(plant, grid, grid=grid)
+    stiff = plant.with_model(tau1=1e-300)
+    with pytest.raises(ValueError, match="no step count within the cap"):
+        check_stable_step(stiff, g.TimeGrid.from_nodes(stiff, grid.t))

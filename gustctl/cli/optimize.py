@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
                       f"x_C {args.pitch_axis:g}c, {plant.gust.name}, {traj.n_steps} steps, "
                       f"u {traj.u_interpolation}", file=sys.stdout)
         print(f"  solver         {res.method}: {res.iterations} iterations, "
-              f"{'converged' if res.converged else 'NOT converged'}, {res.wall_s:.3g} s, "
+              f"{'NOT converged' if not res.converged else 'converged' if res.message == 'stopping test met' else 'converged (' + res.message + ')'}, {res.wall_s:.3g} s, "
               f"terminal violation {res.stopping['psi_norm']:.2e}, projected gradient "
               f"{res.stopping['projected_gradient']:.2e} (tol {args.tol:g}), "
               f"{res.stopping.get('active_bounds', 0)} controls on the bound, "

@@ -9,6 +9,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from ..errors import ClosedLoopDiverged
+from ..hardware import Hardware
 from ..sensors import Actuator, ActuatorLine, Sensors
 from ..validation import check_bool, check_finite, check_integer
 
@@ -244,13 +245,18 @@ class Controller:
             The design model.
         grid : gustctl.simulation.TimeGrid
             The grid of the run (the plan of an open-loop controller lives on it).
-        sensors : gustctl.sensors.Sensors, optional
+        sensors : gustctl.sensors.Sensors or gustctl.hardware.Hardware, optional
             Sensor specification; default ``Sensors()``: noise-free, sampled at
-            :data:`gustctl.sensors.DEFAULT_SAMPLE_RATE`.
+            :data:`gustctl.sensors.DEFAULT_SAMPLE_RATE`. A :class:`~gustctl.hardware.Hardware`
+            gives the sensors and the actuator at once.
         actuator : gustctl.sensors.Actuator, optional
-            Actuator bound and delay; default ``Actuator()``: no bound, no delay. Stored as
-            ``actuator_`` before ``_setup`` runs.
+            Actuator (delay, rate limit, bound, lag); default ``Actuator()``: ideal. Stored as
+            ``actuator_`` before ``_setup`` runs; ``hardware_`` holds both as one value.
         """
+        if isinstance(sensors, Hardware):
+            if actuator is not None:
+                raise TypeError("setup: give a Hardware, or sensors and an actuator, not both")
+            sensors, actuator = sensors.sensors(), sensors.actuator
         if sensors is None:
             sensors = Sensors()
         if actuator is None:
@@ -261,6 +267,7 @@ class Controller:
         self.grid_ = grid
         self.sensors_ = sensors
         self.actuator_ = actuator
+        self.hardware_ = Hardware.from_parts(sensors, actuator)
         self.added_mass_gain_ = float(plant.params.added_mass_gain)
         self._setup(plant, grid, sensors)
         self._setup_done = True

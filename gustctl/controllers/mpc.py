@@ -20,6 +20,11 @@ __all__ = ["MPCController"]
 _MAX_MODEL_STEP = 0.005
 #: Measurement-noise floor of the estimator (as lqr): C_L [-], theta [rad], theta_dot [rad/s].
 _NOISE_FLOOR = np.array([1e-4, 1e-5, 1e-4])
+#: Longest preview [chords] accepted (the encounter is a few chords long).
+MAX_PREVIEW = 1000.0
+#: Most model steps of all the solves of one run (the receding horizons summed): about 10 minutes
+#: of commands on a 2-core machine (3.5 us per model step and sample measured at 1000 Hz).
+MAX_MODEL_WORK = 2e8
 #: Second word of the probe noise's seed: ``default_rng([seed, _PROBE_STREAM])``.
 _PROBE_STREAM = 0x9E0B
 
@@ -66,7 +71,7 @@ class MPCController(Controller):
     Parameters
     ----------
     preview : float
-        Distance of the gust probe ahead of the leading edge [chords], >= 0. Default 1.
+        Distance of the gust probe ahead of the leading edge [chords], >= 0 and <= 1000. Default 1.
     horizon : float or "to_end"
         Prediction horizon [chords], > 0 (the distance flown in it, ``U H / c``), or ``"to_end"``
         (up to ``t_f``: the default).
@@ -116,7 +121,7 @@ class MPCController(Controller):
                  beyond: str = "zero", terminal: str = "fixed", terminal_tol: float = 0.0,
                  terminal_rate_tol: float = 0.0, max_iter: int = 1, max_iter_first: int = 50, model_noise: float = 1e-4,
                  tol: float = 5e-8) -> None:
-        self.preview = check_range("preview", preview, ge=0, unit="chords")
+        self.preview = check_range("preview", preview, ge=0, le=MAX_PREVIEW, unit="chords")
         self.horizon = _check_horizon(horizon)
         self.probe_noise = check_range("probe_noise", probe_noise, ge=0, unit="m/s")
         self.beyond = check_choice("beyond", beyond, BEYOND)
@@ -158,6 +163,12 @@ class MPCController(Controller):
             self.horizon_samples_ = n
         else:
             self.horizon_samples_ = max(1, int(math.ceil(self.horizon * p.chord / p.speed / T - 1e-9)))
+        h = min(self.horizon_samples_, n)
+        work = (h * (n - h) + h * (h + 1) / 2) * S          # model steps over all the run's solves
+        if work > MAX_MODEL_WORK:
+            raise ValueError(f"mpc: {n} samples with a horizon of {h} samples ({S} model steps each) make "
+                             f"{work:.3g} model steps per run, more than the cap of {MAX_MODEL_WORK:.0e} "
+                             "(hours); lower the sample rate or shorten the horizon")
         if self.terminal == "free":
             self.terminal_ = Terminal.free()
         elif self.terminal_tol > 0:

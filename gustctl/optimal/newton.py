@@ -135,7 +135,11 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         record(history, it, x, step=step[0] if step is not None else 0.0, mu=mu,
                active_bounds=x.stop["active_bounds"])
         if step is None:
-            message = "line search found no decrease (round-off level)"
+            if x.stop["violation"] <= tol and _no_feasible_gain(problem, x, rtol):
+                done, message = True, ("no control within the bounds can lower J by more than rtol J "
+                                       "(the bound is at round-off)")
+            else:
+                message = "line search found no decrease (round-off level)"
             break
         mu = max(mu / 10.0, mu_min) if step[0] == 1.0 else min(mu * 10.0, mu_max)
         if hessian == "auto" and not exact and x.cost - step[2].cost < 0.2 * x.cost and not converged(x, tol):
@@ -147,3 +151,13 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         x = evaluate(problem, step[1], step[2], tol=tol)
     return OptimalResult(u=x.u, converged=done, iterations=len(history) - 1, history=history,
                          message=message, stopping={**x.stop, "tol": tol}, active_set=active)
+
+
+def _no_feasible_gain(problem: DiscreteProblem, x, rtol: float) -> bool:
+    """Whether no control within the actuator bound can lower ``J`` by more than ``rtol J`` to first
+    order: ``sum_j |dJ/du_j| 2 u_max <= rtol J``. Where the bound is so tight that the steps are
+    at round-off (``u_max = 1e-12``), the line search finds no decrease and this says why that is
+    the optimum (every control is bounded, the rows are met)."""
+    if problem.u_max is None:
+        return False
+    return float(np.sum(np.abs(x.grad))) * 2.0 * problem.u_max <= rtol * max(x.cost, 0.0)

@@ -180,9 +180,14 @@ def _html_and_pdf(parallel: bool, html_job, pdf_job, bar, timings: dict[str, flo
     bar.update(True)
 
 
+#: ``results.json["run"]`` entries that change with how a run was made, not with what it found.
+_VOLATILE_RUN_KEYS = ("date", "wall_s", "computed", "cached", "executor", "jobs")
+
+
 def _inputs_digest(out: Path) -> str:
-    """SHA-256 of what a report shows: results.json without the run's date and wall time (which
-    change on every re-run), the trajectory files it draws, and the gustctl version."""
+    """SHA-256 of what a report shows: results.json without what changes on every re-run and is
+    not the results (the date, the wall time, how many tasks were computed or cached, the
+    executor and its jobs), the trajectory files it draws, and the gustctl version."""
     import hashlib
     import json
 
@@ -191,7 +196,7 @@ def _inputs_digest(out: Path) -> str:
     data = json.loads((out / "results.json").read_text(encoding="utf-8"))
     run = data.get("run")
     if isinstance(run, dict):
-        data["run"] = {k: v for k, v in run.items() if k not in ("date", "wall_s")}
+        data["run"] = {k: v for k, v in run.items() if k not in _VOLATILE_RUN_KEYS}
     h = hashlib.sha256(json.dumps(data, sort_keys=True).encode())
     h.update(__version__.encode())
     for path in sorted((out / "trajectories").glob("*.json")):

@@ -78,6 +78,12 @@ def _l2(t: np.ndarray, u: np.ndarray) -> float:
     return math.sqrt(float(np.sum(dt * u[:-1] ** 2)))
 
 
+#: An uncontrolled cost [s] at or below this is no gust to alleviate (a gust ratio of 0 leaves J0 at
+#: round-off, ~1e-33 s; the weakest gust of the shipped studies, GR 0.25, has J0 ~ 1e-2 s): the
+#: ratios to J0, J* and the bounds are then undefined (NaN), and no bound is checked.
+NO_GUST_COST = 1e-20
+
+
 def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory, requirement: Requirement,
           yardstick: Trajectory | None = None, end_state: Trajectory | None = None, *,
           exact_bound: bool = True) -> dict[str, Any]:
@@ -122,6 +128,9 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory, requireme
     j_end = float(end_state.cost) if end_state is not None else math.nan
     gap = j / j_req if j_req > 0 else math.nan
     end_gap = j / j_end if j_end > 0 else math.nan
+    if not j0 > NO_GUST_COST:          # nothing to alleviate (gust ratio 0): every ratio is round-off
+        gap = end_gap = j_opt = j0 = math.nan
+        exact_bound = False
     if exact_bound and check.meets and gap < 1.0 - GAP_TOL:
         raise BoundBelowRun(f"J = {j:.9g} s meets the requirement ({requirement.text()}) yet is below its "
                             f"requirement bound {j_req:.9g} s (gap {gap:.9f} < 1 - {GAP_TOL:g}): the bound or the "
