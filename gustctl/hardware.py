@@ -69,6 +69,9 @@ class HardwareField:
     absent : str
         How a figure or a table cell says the effect is absent (``None``; ``"continuous"`` for the
         sample rate).
+    absent_side : {"right", "left"}
+        Where a figure's axis puts the absent effect: right of the largest value (an infinite
+        bound, continuous sampling) or left of the smallest (a lag of zero).
     """
 
     name: str
@@ -81,6 +84,7 @@ class HardwareField:
     optimum: bool
     metavar: str
     absent: str = "—"
+    absent_side: str = "right"
 
     @property
     def option(self) -> str:
@@ -118,7 +122,7 @@ FIELDS: tuple[HardwareField, ...] = (
                   lambda v, d: f"delay {v}" if v else None, False, "N"),
     HardwareField("actuator_tau", "s", None, "actuator lag: the wing feels a, a' = (u - a) / actuator_tau, "
                   "a(t0) = 0 (u the applied command)", "actuator", "lag τ [s]",
-                  lambda v, d: None if v is None else f"lag {_fmt(v, d)} s", True, "S", "none"),
+                  lambda v, d: None if v is None else f"lag {_fmt(v, d)} s", True, "S", "none", "left"),
     HardwareField("noise_cl", "-", 0.0, "standard deviation of the Gaussian noise on the measured C_L",
                   "sensors", "noise σ C_L [-]", _show_noise("noise_cl"), False, "SIGMA_CL"),
     HardwareField("noise_theta", "rad", 0.0, "standard deviation of the noise on the pitch encoder",

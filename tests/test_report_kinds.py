@@ -37,9 +37,9 @@ gusts = ["von-karman:intensity=0.1,length_scale=4"]
 seeds = [0, 1]
 
 [report]
-figures = ["margins", "timing", "spectra"]
+figures = ["margins", "timing", "spectra", "histories"]
 '''
-KINDS = ("margins", "timing", "spectra")
+KINDS = ("margins", "timing", "spectra", "histories")
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,12 @@ def test_each_kind_renders_inside_its_box_with_its_table(folder):
     for b in blocks:
         assert b.figure is not None, (b.key, b.notes)
         assert max(overflow(b).values()) < 0.01 and overlaps(b.figure) == [], b.key
-    margins, timing, _ = blocks
+    margins, timing, _, hist = blocks
+    axes = [ax for ax in hist.figure.axes if ax.get_visible()]
+    assert len(axes) == 4 and [ax.get_ylabel() for ax in axes][0].startswith("$u$")   # u, theta, theta_dot, C_L
+    labels = {t.get_text() for t in hist.figure.legends[0].get_texts()} if hist.figure.legends else \
+        {t.get_text() for ax in axes for leg in [ax.get_legend()] if leg for t in leg.get_texts()}
+    assert {"P K=500", "LQR", "TVLQR", "requirement optimum (yardstick)"} <= labels
     head, rows = margins.table
     labels = [r[1] for r in rows]
     assert labels[:2] == ["P K=500", "LQR"] and sum(lab.startswith("TVLQR at t* = ") for lab in labels) == 3
@@ -154,7 +159,7 @@ def test_the_report_writer_reports_its_progress(folder, monkeypatch):
     tty = Tty()
     write_report(folder, parallel=False, stream=tty)
     text = tty.getvalue()
-    assert "report figures" in text and "3/3 done, 0 failed" in text
+    assert "report figures" in text and "4/4 done, 0 failed" in text
     assert "report HTML, PDF" in text and "2/2 done, 0 failed" in text and text.endswith("\n")
     monkeypatch.setitem(progress.Progress.__init__.__kwdefaults__, "interval", 0.05)
     monkeypatch.setattr(progress, "_LAST_LINE", [])

@@ -207,3 +207,12 @@ def test_the_seeds_declare_a_tie_where_they_do_not_separate_two_controllers(done
     b = {"seed_costs": [1.1, 2.2, 2.95, 4.3, 5.2, 6.4]}           # worse on 5 of 6, consistently
     assert beats(a, b) and not beats(b, a)
     assert not math.isnan(rows[2]["rank"])
+
+
+def test_rows_with_a_failed_seed_are_ranked_on_the_seeds_they_share():
+    from gustctl.study.scoring import beats
+
+    a = {"seeds": [0, 1, 2], "seed_costs": [1.0, 2.0, 3.0]}
+    b = {"seeds": [0, 2], "seed_costs": [1.5, 3.5]}           # seed 1 failed for b
+    assert beats(a, b) and not beats(b, a)
+    assert not beats({"seeds": [3], "seed_costs": [0.1]}, b)    # nothing in common: no row ahead

@@ -64,7 +64,14 @@ class LQRController(Controller):
     **Actuator.** With a first-order lag (``actuator_.actuator_tau``) the model gains the applied
     acceleration ``a`` as a state after ``dx`` (``a' = (u - a) / tau``; the lift's added mass
     feels ``a``, so ``D`` moves from the command into the lift row and the cross term vanishes);
-    the filter knows ``a`` exactly (the actuator line's ``a``), with no variance. A rate limit is
+    the filter knows ``a`` exactly (the actuator line's ``a``), with no variance. The command then
+    reaches the lift only over the period that follows, so the stage cost is the cost integrated
+    over the period (Van Loan's method) rather than sampled at ``t_k``: a different discretisation
+    of the same continuous cost, which the lag-free design does not use (its tuned defaults and
+    documented results are on the sampled cost), so ``J`` is not continuous as the lag vanishes.
+    With the integrated cost the default ``lqr`` is better (at GR 0.5, W 3c, 200 Hz: ``J`` 5.2e-7 s
+    with a 0.5 ms lag against 1.5e-6 s lag-free), while ``tvlqr``'s default 0.3 s disturbance
+    timescale, tuned on the sampled cost, is poor (9.6e-5 s against 1.4e-5 s). A rate limit is
     not modelled by the linear design (the actuator applies it). With a delay of ``d`` samples
     (``actuator_.delay_samples``) the command
     computed at sample ``k`` acts from sample ``k + d``; the law (class attribute

@@ -30,6 +30,9 @@ class TVLQRController(LQRController):
     acts on the disturbance its model predicts *at tf*; with a 5 s decay the estimated gust ramp
     is predicted to persist past ``tf`` and the law gives up lift in the gust to prepare a return
     against it (``J/J*`` of about 20 to 140 on the paper's gust grid at 200 Hz, 1.0 to 1.6 with 0.3 s).
+    With an actuator lag the stage cost is integrated over the period (``lqr``'s class notes), on
+    which this 0.3 s default is poorly tuned: ``J/J_req`` of 50 to 90 on the shipped ``actuator``
+    study against 3.4 without a lag.
     The short decay suits the quarter-chord axis of that grid; about mid-chord, where ``D = 0``
     and the lift needs the gust-ramp feedforward of a persistent disturbance model, neither
     decay gives a law near the optimum (``J/J*`` in the hundreds with 0.3 s, about 50 with 5 s).

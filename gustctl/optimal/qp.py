@@ -109,6 +109,18 @@ def row_scale(problem: DiscreteProblem, values: np.ndarray) -> np.ndarray:
 
 def interior_point(backend, lb: np.ndarray, ub: np.ndarray, eq: np.ndarray, S: np.ndarray, n_controls: int,
                    warm: tuple | None = None, tol: float = 1e-12):
+    """:func:`_interior_point`, with an overflow or a division by zero on the way (a barrier system
+    that blew up: slacks or multipliers at the ends of the float range) a failure to converge,
+    ``None``, not a floating-point warning."""
+    try:
+        with np.errstate(over="raise", divide="raise", invalid="raise"):
+            return _interior_point(backend, lb, ub, eq, S, n_controls, warm, tol)
+    except FloatingPointError:
+        return None
+
+
+def _interior_point(backend, lb: np.ndarray, ub: np.ndarray, eq: np.ndarray, S: np.ndarray, n_controls: int,
+                    warm: tuple | None = None, tol: float = 1e-12):
     """Mehrotra's predictor-corrector on a QP whose rows' *change* must lie in ``[lb, ub]``.
 
     ``backend`` solves the barrier system (:class:`StageBackend`, or :class:`BandedBackend` for rows the

@@ -48,6 +48,7 @@ table.scores th.ctrl { min-width: 7rem; max-width: 13rem; }
 th, td { padding: 0.22rem 0.45rem; border-bottom: 1px solid var(--rule); vertical-align: top; text-align: left;
          overflow-wrap: normal; word-break: normal; hyphens: manual; }
 table.hardware td, table.hardware th { white-space: nowrap; }
+table.hardware td:first-child { white-space: normal; min-width: 14em; }
 table.controllers td.settings { min-width: 18rem; }
 details.all-settings { margin-top: 0.15rem; color: var(--muted); font-size: 0.92em; }
 details.all-settings summary { cursor: pointer; }

@@ -5,8 +5,8 @@ the same numbers, formatted once by :func:`format_value`.
 
 One table per case, hardware and requirement
 --------------------------------------------
-Controllers are compared only with the same hardware (sample rate, actuator bound
-``u_max``, delay and the three sensor noises: the row's ``hardware``) and the same
+Controllers are compared only with the same hardware (every field of
+:data:`gustctl.hardware.FIELDS`: rows with equal ``hardware_key``) and the same
 requirement, so a table holds one case and one hardware, with the uncontrolled wing
 ``none`` and the table's yardstick ``optimal`` (the requirement optimum through that
 hardware's actuator) as references.
@@ -76,7 +76,8 @@ _ANGLES = {"alpha0", "sigma", "theta_ref"}
 
 #: How to read a score table, plain text for both writers.
 RANKED_LEGEND_TEXT = (
-    "One table per case, hardware (sample rate, actuator bound, delay, sensor noises) and requirement; controllers "
+    "One table per case, hardware (every field of the hardware table: sample rate, actuator bound, rate limit, delay, "
+    "lag, sensor noises) and requirement; controllers "
     "as rows. Every row divides by the same yardstick, Jreq: the optimum through that hardware's actuator on the "
     "wing that flew, subject to the requirement (the terminal box and any envelope); its own row is 'optimal'. "
     "So the gap J / Jreq orders the rows as J does, and is >= 1 for every row that meets the requirement. Rank: the "

@@ -190,8 +190,16 @@ def aggregate(scores: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 def beats(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
     """Whether row ``a`` is ahead of row ``b`` on ``J``: lower on every shared seed, or (two seeds or
     more) lower on average with a paired two-sided t-test below :data:`SIGNIFICANCE`. One seed:
-    strictly lower (to 1e-12 of ``J``)."""
+    strictly lower (to 1e-12 of ``J``). The seeds are paired by ``seeds`` (a row whose run failed
+    for a seed is compared on the seeds both have; with none in common, no row is ahead)."""
     ja, jb = np.asarray(a["seed_costs"], float), np.asarray(b["seed_costs"], float)
+    sa, sb = a.get("seeds"), b.get("seeds")
+    if sa is not None and sb is not None and list(sa) != list(sb):
+        common = [x for x in sa if x in set(sb)]
+        if not common:
+            return False
+        ia, ib = {x: i for i, x in enumerate(sa)}, {x: i for i, x in enumerate(sb)}
+        ja, jb = ja[[ia[x] for x in common]], jb[[ib[x] for x in common]]
     if ja.shape != jb.shape:
         raise ValueError("rows compared on J must share their seeds")
     tol = 1e-12 * np.maximum(np.abs(ja), np.abs(jb))

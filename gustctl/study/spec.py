@@ -119,7 +119,7 @@ __all__ = ["StudyError", "Study", "StudyCase", "ControllerEntry", "load_study", 
            "realised_gust", "MAX_STUDY_BYTES", "MAX_NESTING", "MAX_KEY_PARTS"]
 
 #: Figure kinds a study may ask its report for (besides ``"versus:AXIS"``, AXIS in :data:`VERSUS_AXES`).
-FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift",
+FIGURES = ("open_loop", "optimal_cl", "optimal_u", "states", "pitch_axis", "gain_sweep", "noise", "lift", "histories",
            "frontier", "margins", "timing", "spectra")
 #: Row fields a ``"versus:AXIS"`` figure may plot the scores against.
 VERSUS_AXES = ("gust_ratio", "gust_width", "pitch_axis", *FIELD_NAMES)
@@ -431,12 +431,15 @@ def _hardware(ck: _Checker, key: str, grp: dict[str, Any], default_rate: Any) ->
         raw = grp.get(f.name, f.default)
         items = raw if isinstance(raw, list) else [raw]
         if not items:
-            ck.fail(k, f"a value or a non-empty list of values [{f.unit}]", raw)
+            ck.fail(k, f"a value or a non-empty list of values [{f.unit}]"
+                    + (' ("none": the effect absent)' if f.default is None else ""), raw)
         out = []
         for j, v in enumerate(items):
             kj = f"{k}[{j}]" if isinstance(raw, list) else k
+            if f.default is None and isinstance(v, str) and v.strip().lower() == "none":
+                v = None                       # TOML has no null: "none" is the effect absent
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                ck.fail(kj, f"a number [{f.unit}]", v)
+                ck.fail(kj, f"a number [{f.unit}]" + (' or "none"' if f.default is None else ""), v)
             if isinstance(v, float) and f.name == "delay_samples":
                 ck.fail(kj, "an integer >= 0 [samples]", v)
             if v is not None:

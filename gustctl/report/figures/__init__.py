@@ -24,6 +24,9 @@ noise
     ``noise``: scores against sensor noise.
 lift
     ``lift``: the lift of every controller in every case.
+histories
+    ``histories``: u, theta, theta_dot and C_L of every controller of a case, hardware and
+    requirement against its yardstick optimum, with the actuator's bound and the envelope drawn.
 frontier
     ``frontier``: J against the terminal pitch error, the optimal frontier of the tolerance
     family with every controller's runs as points.
@@ -61,6 +64,7 @@ from .layout import (CAPTION_PITCH, CAPTION_SIZE, FOOT_HEIGHT, MARGIN_X, PAGE_SI
                      FigureBlock, caption_lines, content_bbox, empty, fit, mpl_text, overflow, overlaps, table_height,
                      text_width,
                      thin_ticks)
+from .histories import histories
 from .lift import lift
 from .margins import margins
 from .noise import noise
@@ -78,8 +82,8 @@ __all__ = ["FigureBlock", "FigureContext", "build_figures", "ON_KIND", "builder"
 
 _BY_NAME: dict[str, Callable[[FigureContext], list[FigureBlock]]] = {
     "open_loop": open_loop, "optimal_cl": optimal_cl, "optimal_u": optimal_u, "states": states,
-    "pitch_axis": pitch_axis, "gain_sweep": gain_sweep, "noise": noise, "lift": lift, "frontier": frontier,
-    "margins": margins, "timing": timing, "spectra": spectra,
+    "pitch_axis": pitch_axis, "gain_sweep": gain_sweep, "noise": noise, "lift": lift, "histories": histories,
+    "frontier": frontier, "margins": margins, "timing": timing, "spectra": spectra,
 }
 #: Figure kind -> builder, in the order of :data:`gustctl.study.spec.FIGURES` (the one list of kinds;
 #: the tests require exactly its kinds here, none missing and none extra).

@@ -109,7 +109,7 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
         legend += list(handles.values())
         legend_right(axes[ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
         caption = ("For each case and hardware, the optimal frontier J*(ε): the least cost of any control through "
-                   "that actuator (sample rate, bound) that ends with |θ(tf) − θ_ref| ≤ ε, ε log-spaced from 0 "
+                   "that actuator (sample rate, bound, rate limit, lag) that ends with |θ(tf) − θ_ref| ≤ ε, ε log-spaced from 0 "
                    "(star: the fixed end) to the error of the free end (dash-dotted). Shaded: terminal errors beyond "
                    "the requirement's tolerance; the diamond is the requirement optimum J_req, the yardstick of every "
                    "controller of the panel (it meets the whole requirement, θ̇(tf) and any envelope included, so it "

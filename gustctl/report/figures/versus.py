@@ -226,8 +226,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                         "the design model's optimum (dashed) and J0 of the uncontrolled truth (dotted).")
         if axis in FIELD_NAMES and any(_value(r, axis) is None for g in page for rs in groups[g].values()
                                        for r in rs):
-            caption += (f" {axis} {hardware_field(axis).absent} (the effect absent) is drawn one step right of "
-                        "the largest value.")
+            side = "left of the smallest" if hardware_field(axis).absent_side == "left" else "right of the largest"
+            caption += f" {axis} {hardware_field(axis).absent} (the effect absent) is drawn one step {side} value."
         k = key if len(pages) == 1 else f"{key}-{n + 1}"
         t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
@@ -250,15 +250,19 @@ def _design_value(ctx: FigureContext, axis: str) -> float | None:
 
 
 def _positions(axis: str, values: list[Any]) -> tuple[Callable[[Any], float], list[tuple[float, str]], bool]:
-    """Where each axis value sits: ``(place, ticks, log)``; None one step right of the largest number."""
+    """Where each axis value sits: ``(place, ticks, log)``; None (the effect absent) one step right of
+    the largest number, or left of the smallest for a field whose absence is its zero (a lag)."""
     nums = [v for v in values if v is not None]
     logx = bool(nums) and min(nums) > 0 and max(nums) / min(nums) >= 10
+    left = axis in FIELD_NAMES and hardware_field(axis).absent_side == "left"
     if not nums:
         top = 1.0
     elif logx:
-        top = max(nums) * (max(nums) / min(nums)) ** (1 / max(len(nums) - 1, 1))
+        ratio = (max(nums) / min(nums)) ** (1 / max(len(nums) - 1, 1))
+        top = min(nums) / ratio if left else max(nums) * ratio
     else:
-        top = max(nums) + ((max(nums) - min(nums)) / max(len(nums) - 1, 1) or 1.0)
+        step = (max(nums) - min(nums)) / max(len(nums) - 1, 1) or 1.0
+        top = min(nums) - step if left else max(nums) + step
 
     def place(v: Any) -> float:
         return top if v is None else float(v)
