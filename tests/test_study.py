@@ -59,7 +59,7 @@ def test_shipped_studies_load_by_name():
         study = load_study(resource)
         assert study.cases and study.name and study.text
         assert find_study(name).name == study.name == find_study(name + ".toml").name
-    with pytest.raises(StudyError, match="no shipped study of that name; shipped: gain_sweep, noise"):
+    with pytest.raises(StudyError, match="no shipped study of that name; shipped: actuator, gain_sweep, noise"):
         find_study("papr")
 
 
@@ -395,7 +395,7 @@ def test_cli_run_list_and_errors(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["papr"], "no shipped study of that name; shipped: gain_sweep, noise, paper, pitch_axis"),
+    (["papr"], "no shipped study of that name; shipped: actuator, gain_sweep, noise, paper, pitch_axis"),
     (["{study}", "--out", "{file}"], "it is a file, not a folder"),
     (["{study}", "--scheduler", "not an address"], "expected an address such as tcp://host:8786"),
     (["{binary}"], "not a text (UTF-8) study file"),
