@@ -742,7 +742,7 @@ def _rk4_sampled_float(plant, grid, x0, starts, command, keep, store_stages, che
     U = np.append(ua, u)
     AA[n] = a if inv_tau else u
     try:
-        r = mgk_terms(c, th, thd, q, AA[n], float(grid.G[n]), float(grid.G_dot[n]), math)
+        r = mgk_terms(c, float(th), float(thd), float(q), float(AA[n]), float(grid.G[n]), float(grid.G_dot[n]), math)
         CL[n], AL[n] = r.cl, r.alpha_eff
     except (OverflowError, ValueError):          # a state already non-finite: reported below
         CL[n] = AL[n] = math.nan

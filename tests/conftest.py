@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 # One BLAS thread per test process: the suite runs on two xdist workers, and OpenBLAS's own
 # threads on top of them oversubscribe the cores (a solve then takes several times as long).
@@ -29,11 +30,15 @@ SLOW = (
     "tests/test_report.py::test_cli_report_malformed_results_content_is_one_line",
     "tests/test_report.py::test_cli_report_unwritable_output_is_one_line_and_writes_nothing",
     "tests/test_report.py::test_parallel_pdf_failure_surfaces_in_the_caller",
-    "tests/test_report.py::test_ranking_uses_the_gap_within_one_hardware_and_hides_no_winner",
-    "tests/test_report.py::test_summary_names_the_best_controller_and_its_margin",
+    "tests/test_report.py::test_ranking_follows_the_rank_within_one_hardware_and_flags_the_misses",
+    "tests/test_report.py::test_summary_names_the_winner_the_runner_up_and_what_the_others_miss",
+    "tests/test_report.py::test_every_figure_fits_its_box_and_no_label_covers_another",
+    "tests/test_report.py::test_html_at_1400_px_fits_its_boxes_with_sharp_figures",
+    "tests/test_report.py::test_new_kinds_on_results_without_trajectories_or_turbulence",
+    "tests/test_report_kinds.py::",
+    "tests/test_examples.py::",
     "tests/test_report.py::test_every_setting_needed_to_reproduce_a_row_is_shown",
     "tests/test_report.py::test_frontier_and_every_versus_axis_render",
-    "tests/test_report.py::test_old_results_keep_the_old_marks_and_say_why_nothing_is_ranked",
     "tests/test_study_truth.py::test_a_report_with_truth_figures_renders_html_and_pdf",
     "tests/test_study_truth.py::test_turbulence_realisations_come_from_the_seeds_and_reproduce",
     # runs in other processes, a Dask cluster, signals; and the wall-clock checks
@@ -48,7 +53,20 @@ SLOW = (
     "tests/test_cli_simulate.py::test_help_on_every_command",
     "tests/test_cli_simulate.py::test_usage_errors_from_a_subprocess_have_no_traceback",
     "tests/test_reliability.py::test_a_plugin_that_fails_to_load_is_one_line_once",
+    "tests/test_reliability.py::test_a_plugin_that_hangs_interrupts_or_exits_fails_alone",
+    "tests/test_reliability.py::test_an_edited_plugin_is_recomputed_and_recorded",
+    "tests/test_study.py::test_harsh_controller_failure_is_one_failed_task",
     "tests/test_readme.py::test_readme_python_blocks_run_in_order",
+    # whole studies and independent references (seconds each)
+    "tests/test_study.py::test_a_study_run_with_stderr_to_a_file_writes_progress_lines",
+    "tests/test_study.py::test_failing_case_is_recorded_and_others_complete",
+    "tests/test_requirement.py::test_the_yardstick_agrees_with_an_independent_optimum_of_the_same_problem",
+    "tests/test_hardware_value.py::test_two_rigs_that_differ_in_the_fourth_digit_stay_two_groups",
+    "tests/test_hardware_value.py::test_a_study_with_every_actuator_effect_scores_each_run_against_its_own_yardstick",
+    "tests/test_hardware_value.py::test_the_cli_takes_every_actuator_effect",
+    "tests/test_actuator.py::test_the_simulation_integrates_the_lag_as_scipy_does",
+    "tests/test_actuator.py::test_recorded_commands_replayed_through_an_independent_plant_give_the_lift",
+    "tests/test_actuator.py::test_the_optimum_with_a_lag_matches_the_independent_reference",
     # MPC and other long closed loops
     "tests/test_mpc.py::test_full_preview_reproduces_the_sampled_optimum",
     "tests/test_mpc.py::test_noisy_probe_and_sensors_are_seeded_and_bounded",
@@ -65,6 +83,11 @@ SLOW = (
 def pytest_collection_modifyitems(config, items):
     """Mark the SLOW tests; leave them out unless asked for (``-m slow``, any ``-m``, or a test
     named by its node id)."""
+    whole = all(Path(a).resolve() == config.rootpath / "tests" for a in config.args)
+    if whole and not config.getoption("keyword"):
+        stale = [entry for entry in SLOW if not any(item.nodeid.startswith(entry) for item in items)]
+        if stale:   # a renamed test would silently move back into the default run
+            raise pytest.UsageError(f"tests/conftest.py SLOW names no test: {', '.join(stale)}")
     slow = []
     for item in items:
         if item.nodeid.startswith(SLOW) or item.get_closest_marker("slow"):
