@@ -266,9 +266,14 @@ def base(ctx: Ctx, study: dict | None = None, name: str = "s.toml") -> Path:
     return ctx.write(name, study or BASE)
 
 
+#: results.csv columns that are the machine's (computation times): two clean runs differ in them.
+_MACHINE_COLUMNS = {"wall_s", *(f"{k}{s}" for k in ("command_median_s", "command_p99_s", "deadline_misses",
+                                                   "prepare_deadline_misses") for s in ("", "_std"))}
+
+
 def rows(path: Path) -> list[tuple]:
     with open(path, newline="") as fh:
-        return sorted(tuple(sorted((k, v) for k, v in r.items() if k not in ("wall_s",))) for r in csv.DictReader(fh))
+        return sorted(tuple(sorted((k, v) for k, v in r.items() if k not in _MACHINE_COLUMNS)) for r in csv.DictReader(fh))
 
 
 def clean_rows(ctx: Ctx, study_file: str = "s.toml") -> list[tuple]:
@@ -584,7 +589,8 @@ def _counted(expect: str) -> Callable[[Ctx], str | None]:
     return check
 
 
-trial("run --force recomputes everything", 4, [*RUN, "--force"], (0,), first_run, _counted("5 tasks computed"))
+trial("run --force recomputes everything", 4, [*RUN, "--force"], (0,), first_run,
+      _counted("6 tasks computed, 0 from cache"))          # 3 rows: 2 runs, 2 bounds, 2 yardsticks
 trial("run --recompute LABEL recomputes that entry (its run and bound)", 4, [*RUN, "--recompute", "P"], (0,),
       first_run, _counted("2 tasks computed"))
 trial("run --recompute of an unknown label is refused", 4, [*RUN, "--recompute", "Q"], (2,), first_run)
@@ -660,7 +666,7 @@ WRONG_TYPES = [
     ("cases.0.truth", {"tau1": []}), ("cases.0.truth", {"cl_ref": 0.3}), ("cases.0.seeds", ["a"]),
     ("cases.0.seeds", [1.5]), ("cases.0.seeds", []), ("cases.0.seeds", [True]), ("cases.0.delay_samples", "a"),
     ("cases.0.delay_samples", [1.5]), ("cases.0.u_max", "a"), ("cases.0.u_max", []),
-    ("cases.0.noise_theta", [0.1]), ("cases.0.noise_theta", "a"),
+    ("cases.0.noise_theta", [[0.1]]), ("cases.0.noise_theta", "a"),   # a list is a sweep
     ("cases.0.controllers", [1]), ("cases.0.controllers", ["Q"]), ("report", [1]),
     ("report.figures", [1]), ("report.figures", ["versus:colour"]), ("report.figures", [["lift"]]),
     ("report.extra", 1), ("task_timeout", "x"), ("task_timeout", [1.0]), ("unknown_key", 1),

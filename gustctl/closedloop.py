@@ -271,7 +271,19 @@ def _timing(durations: Sequence[float], controller: Controller, period: float | 
             "command_max_s": stat(np.max), "samples": int(d.size),
             "sample_period_s": period,
             "deadline_misses": None if period is None else int(np.count_nonzero(d > period)),
-            "setup_s": getattr(controller, "setup_wall_s_", None), **extra}
+            "setup_s": getattr(controller, "setup_wall_s_", None), **_prepare_timing(controller), **extra}
+
+
+def _prepare_timing(controller: Controller) -> dict[str, Any]:
+    """``prepare_*`` of :func:`_timing`: the preparations off the sample path (None without any)."""
+    p = getattr(controller, "prepare_durations_", None)
+    if p is None or not len(p):
+        return {"prepare_median_s": None, "prepare_p99_s": None, "prepare_max_s": None,
+                "prepare_budget_s": None, "prepare_deadline_misses": None}
+    budget = controller.prepare_budget_s
+    return {"prepare_median_s": float(np.median(p)), "prepare_p99_s": float(np.percentile(p, 99)),
+            "prepare_max_s": float(np.max(p)), "prepare_budget_s": budget,
+            "prepare_deadline_misses": None if budget is None else int(np.count_nonzero(p > budget))}
 
 
 def _n_cut(computed: np.ndarray, u_max: float | None) -> int:
@@ -478,6 +490,8 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
     applied = np.empty(n_samples)
     at_samples = np.empty((n_samples, 2))
     durations = np.empty(n_samples)
+    prepares = type(controller).prepare is not Controller.prepare
+    prep = np.zeros(n_samples if prepares else 0)
     clock = time.perf_counter
     call = controller.command
 
@@ -497,11 +511,16 @@ def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise
                             f"(sample {j + 1} of {n_samples})")
         u_app = float(line.push(u_new)[0])      # the actuator: delayed, rate-limited, saturated
         computed[j], applied[j] = u, u_app
+        if prepares:
+            start = clock()
+            controller.prepare()
+            prep[j] = clock() - start
         return u_app, th, thd, q
 
     run = rk4_sampled(plant, g, tuple(float(v) for v in x0), plan.samples.tolist(), command,
                       keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why),
                       actuator_tau=plan.actuator.actuator_tau)
+    controller.prepare_durations_ = prep if prepares else None
     return run, durations, applied, line.saturated, line.rate_limited, at_samples
 
 
@@ -673,6 +692,8 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         u_applied = np.zeros((samples.size, M))
         at_samples = np.zeros((samples.size, M, 2))
     durations = np.zeros(samples.size)
+    prepares = not open_loop and type(controller).prepare is not Controller.prepare
+    prep = np.zeros(samples.size if prepares else 0)
     clock = time.perf_counter
     y = np.empty((M, 3))
 
@@ -706,6 +727,10 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
             u_computed[j] = u
             u = np.where(alive, line.push(u), 0.0)     # the actuator: delayed, rate-limited, saturated
             u_applied[j] = u
+            if prepares:
+                start = clock()
+                controller.prepare()
+                prep[j] = clock() - start
         return np.where(alive, u, 0.0), th, thd, q
 
     start_state = tuple(np.full(M, v) for v in x_init)
@@ -715,6 +740,7 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
     out = {"theta": run.x[:, :, 0].T, "theta_dot": run.x[:, :, 1].T, "q": run.x[:, :, 2].T,
            "u": run.u.T, "cl": run.cl.T, "alpha_eff": run.alpha_eff.T,
            "a": None if run.a is None else run.a.T}
+    controller.prepare_durations_ = prep if prepares else None
     cost = np.array(run.cost, dtype=float)
     # A run that blew up after its last sample: non-finite, or q out of range.
     q = out["q"]

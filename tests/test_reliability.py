@@ -573,7 +573,7 @@ def test_mpc_refuses_work_it_cannot_finish_and_an_absurd_preview():
     with pytest.raises(ValueError, match="preview must be >= 0 and <= 1000 chords"):
         g.make_controller("mpc:preview=1e5")
     with pytest.raises(ValueError, match="model steps per run, more than the cap"):
-        g.simulate_closed_loop(g.case_plant(), "mpc", n_steps=100, sensors=g.Sensors(sample_rate=20000))
+        g.simulate_closed_loop(g.case_plant(), "mpc:plan_rate=20000", n_steps=100, sensors=g.Sensors(sample_rate=20000))
 
 
 def test_simulate_takes_a_grid_in_the_controls_place_and_an_unstable_grid_is_named():

@@ -350,6 +350,18 @@ class Controller:
             self.actuator_line_.advance()
         return u
 
+    def prepare(self) -> None:
+        """Work off the sample path: called by the sampled loop right after a command has been
+        computed and applied, before the plant is integrated over the sample. The default does
+        nothing. A law whose preparation runs on a second core (or is spread across samples)
+        reports its sample-path time as the command time and this one as ``prepare_*`` timing."""
+
+    @property
+    def prepare_budget_s(self) -> float | None:
+        """Longest a preparation may take [s] (``prepare_deadline_misses`` counts the longer ones);
+        None: no budget."""
+        return None
+
     def command_continuous(self, t: float, cl_free: float, theta: float, theta_dot: float) -> float:
         """The continuous law (every RK4 stage, one run, no noise); see item 6 of the class notes."""
         if not self.supports_continuous:

@@ -25,6 +25,8 @@ MAX_PREVIEW = 1000.0
 #: Most model steps of all the solves of one run (the receding horizons summed): about 10 minutes
 #: of commands on a 2-core machine (3.5 us per model step and sample measured at 1000 Hz).
 MAX_MODEL_WORK = 2e8
+#: A sample's own work (the feedback, the estimator's update and prediction) in model steps' time.
+_SAMPLE_WORK = 60
 #: Second word of the probe noise's seed: ``default_rng([seed, _PROBE_STREAM])``.
 _PROBE_STREAM = 0x9E0B
 
@@ -32,12 +34,34 @@ _PROBE_STREAM = 0x9E0B
 class MPCController(Controller):
     """Receding-horizon optimal control with a gust preview from an upstream probe.
 
-    At every sample ``t_k`` the law solves the optimal-control problem of ``docs/problem.md``
-    (Section IV: minimise ``1/2 int (C_L - C_L,ref)^2 dt`` with the mGK model) from its state
-    estimate over the horizon ``[t_k, t_k + H]``, with the actuator's bound and the command held
-    over each sample, applies the first command and repeats. Once the horizon reaches ``t_f`` the
-    case's terminal condition is enforced (the paper's ``theta(t_f) = theta_ref``,
-    ``theta_dot(t_f) = 0``, or a tolerance); before that the horizon's end is free.
+    The law re-plans the optimal-control problem of ``docs/problem.md`` (Section IV: minimise
+    ``1/2 int (C_L - C_L,ref)^2 dt`` with the mGK model) from its state estimate over the horizon
+    ``[t, t + H]``, with the actuator's bound, rate limit and lag and the command held over each
+    sample, and commands from the plan. Once the horizon reaches ``t_f`` the case's terminal
+    condition is enforced (the paper's ``theta(t_f) = theta_ref``, ``theta_dot(t_f) = 0``, or a
+    tolerance); before that the horizon's end is free.
+
+    **Real time: two phases** (docs/problem.md, "MPC in real time"). A real-time iteration split
+    as in Diehl's RTI scheme:
+
+    * the *feedback* phase, on the sample path (:meth:`command`): the estimator's update with the
+      new measurement, then ``u_k = u_plan,k + K_k (x_hat_k - x_pred,k)``: the prepared plan
+      corrected through its feedback gain ``K_k`` (the Riccati gain of the plan's Gauss-Newton
+      subproblem, with the rows held at the plan stiff and the terminal multipliers' response;
+      with a delay of ``d`` samples the deviation is carried to the sample the command acts at).
+      About 0.1 ms, whatever the horizon.
+    * the *preparation*, off it (:meth:`prepare`, which the closed loop calls after each command
+      and times apart; on a rig it runs on a second core): the estimator's prediction to the next
+      sample, and every ``M`` samples (``plan_samples_``, ``M = floor(sample_rate / plan_rate)``,
+      at least 1) one Gauss-Newton iteration of the plan from the state predicted ``M`` samples
+      ahead, warm-started from the previous plan and its active set. It has ``M`` sample periods
+      to finish (``prepare_budget_s``); the closed loop counts the ones that did not.
+
+    The plan's lattice: its first ``M`` samples one stage each (the samples it commands), then a
+    stage every ``M`` samples (``plan_rate``, 200 Hz by default: the 200 Hz optimum is within
+    5e-5 of J of the 1 kHz one), so a plan costs the same at 1 kHz as at 200 Hz. A plan made after
+    sample ``k`` is used from sample ``k + M``; it forecasts the probe's readings up to the middle
+    of its use (:meth:`_forecast`).
 
     **What it knows of the gust.** Only what a probe ``preview`` chords ahead of the leading
     edge has measured (:class:`gustctl.preview.GustProbe`): the frozen field up to
@@ -57,16 +81,15 @@ class MPCController(Controller):
     ``lqr`` does), process noise ``model_noise**2 T`` per state; it starts at the reference.
 
     **Solver.** The Gauss-Newton SQP of :func:`gustctl.optimal.newton.newton` on the RK4
-    discretisation of the horizon (one RK4 step per sample, or more for periods above 5 ms),
-    warm-started from the previous sample's plan shifted by one sample and its active set:
-    ``max_iter_first`` iterations at the first sample, then ``max_iter`` per sample (one is a
-    real-time iteration). With an actuator delay of ``d`` samples the problem starts at
-    ``t_{k+d}`` from the state predicted through the commands already in flight.
+    discretisation of the plan's lattice (one RK4 step per stage, or more for stages above 5 ms or
+    for a lag): ``max_iter_first`` iterations for the plan made before the encounter, then
+    ``max_iter`` per plan (one is a real-time iteration). With an actuator delay of ``d`` samples
+    the plan starts where the commands in flight end.
 
-    **Cost.** Each command is one Gauss-Newton step on the horizon (a banded KKT solve, linear
-    in the horizon's samples): on a 2-core machine with the horizon to ``t_f``, about 3 ms per
-    command at 200 Hz (a run of a 3c gust: 2.5 s) and 7 ms at 1000 Hz (40 s), see
-    ``benchmarks/bench_mpc.py``; a finite ``horizon`` costs less.
+    **Cost** (GR 1.25, W 3c, |u| <= 2, preview 1.5 chords, 2-core machine; docs/problem.md):
+    a command 0.1-0.2 ms at 200-1000 Hz; a preparation with a plan about 2-3 ms (with the horizon
+    to ``t_f``), every sample at 200 Hz and every fifth at 1 kHz. ``benchmarks/bench_mpc.py``
+    measures both against the full re-solve at every sample and peer MPC codes.
 
     Parameters
     ----------
@@ -101,13 +124,19 @@ class MPCController(Controller):
     tol : float
         Stopping tolerance of each solve (:func:`gustctl.optimal.newton.newton`), > 0.
         Default 5e-8.
+    plan_rate : float
+        Rate of the plan's lattice beyond its first ``M`` samples [Hz], > 0: a plan every
+        ``M = floor(sample_rate / plan_rate)`` samples (at least 1). Default 200. At or below
+        the sample rate of 200 Hz, a plan every sample.
 
     Attributes
     ----------
     probe_ : gustctl.preview.GustProbe
         The probe (its tabulated noise-free readings).
     fallbacks_ : int
-        Samples whose solve failed numerically and that replayed the previous plan instead.
+        Plans whose solve failed numerically (the rest of the previous plan kept instead).
+    plan_samples_ : int
+        ``M``: samples per plan (and per preparation budget).
     iterations_ : list of int
         Gauss-Newton iterations of each solve of the last run (run 0 of a batch), the plan made
         before the encounter first.
@@ -120,7 +149,7 @@ class MPCController(Controller):
     def __init__(self, *, preview: float = 1.0, horizon: Any = "to_end", probe_noise: float = 0.0,
                  beyond: str = "zero", terminal: str = "fixed", terminal_tol: float = 0.0,
                  terminal_rate_tol: float = 0.0, max_iter: int = 1, max_iter_first: int = 50, model_noise: float = 1e-4,
-                 tol: float = 5e-8) -> None:
+                 tol: float = 5e-8, plan_rate: float = 200.0) -> None:
         self.preview = check_range("preview", preview, ge=0, le=MAX_PREVIEW, unit="chords")
         self.horizon = _check_horizon(horizon)
         self.probe_noise = check_range("probe_noise", probe_noise, ge=0, unit="m/s")
@@ -132,6 +161,7 @@ class MPCController(Controller):
         self.max_iter_first = check_integer("max_iter_first", max_iter_first, ge=1)
         self.model_noise = check_range("model_noise", model_noise, ge=0)
         self.tol = check_range("tol", tol, gt=0)
+        self.plan_rate = check_range("plan_rate", plan_rate, gt=0, unit="Hz")
 
     # ---- design ------------------------------------------------------------------
     def _setup(self, plant, grid, sensors):
@@ -146,29 +176,31 @@ class MPCController(Controller):
         p = plant.params
         self.probe_ = GustProbe(plant.gust, p.chord, p.speed, preview=self.preview, period=T, t0=t0,
                                 n_samples=n, beyond=self.beyond, noise=self.probe_noise)
-        S = max(1, int(math.ceil(T / _MAX_MODEL_STEP - 1e-9)))
         tau = self.actuator_.actuator_tau
+        # The plan's lattice: M samples per plan step (a whole number, so plan nodes are instants).
+        M = max(1, int(math.floor(1.0 / (T * self.plan_rate) + 1e-9)))
+        self.plan_samples_ = M
+        S_f = max(1, int(math.ceil(T / _MAX_MODEL_STEP - 1e-9)))
+        S_c = max(1, int(math.ceil(M * T / _MAX_MODEL_STEP - 1e-9)))
         if tau is not None:                   # resolve the lag as the simulation does
-            S = max(S, int(lag_substeps(np.array([T]), tau)[0]))
-        self.substeps_ = S
-        # The prediction lattice: S steps per sample, the last sample cut at t_f.
-        frac = np.arange(S) / S
-        ends = np.r_[inst[1:], tf]
-        nodes = (inst[:, None] + (ends - inst)[:, None] * frac[None, :]).ravel()
-        self.nodes_ = np.r_[nodes, tf]
-        self.samples_ = inst
-        self.n_samples_ = n
-        self.period_ = T
+            S_f = max(S_f, int(lag_substeps(np.array([T]), tau)[0]))
+            S_c = max(S_c, int(lag_substeps(np.array([M * T]), tau)[0]))
+        self.substeps_, self.plan_substeps_ = S_f, S_c
+        self.samples_, self.n_samples_, self.period_ = inst, n, T
+        self.t0_, self.tf_ = t0, tf
         if self.horizon == "to_end":
             self.horizon_samples_ = n
         else:
             self.horizon_samples_ = max(1, int(math.ceil(self.horizon * p.chord / p.speed / T - 1e-9)))
         h = min(self.horizon_samples_, n)
-        work = (h * (n - h) + h * (h + 1) / 2) * S          # model steps over all the run's solves
+        # Model steps of a run: its plans (one every M samples over the horizon's plan steps) and
+        # the sample path and predictions (about _SAMPLE_WORK model steps' time per sample).
+        work = (h * (n - h) + h * (h + 1) / 2) * S_c / M ** 2 + n * (S_f + _SAMPLE_WORK)
         if work > MAX_MODEL_WORK:
-            raise ValueError(f"mpc: {n} samples with a horizon of {h} samples ({S} model steps each) make "
-                             f"{work:.3g} model steps per run, more than the cap of {MAX_MODEL_WORK:.0e} "
-                             "(hours); lower the sample rate or shorten the horizon")
+            raise ValueError(f"mpc: {n} samples with a horizon of {h} samples (a plan every {M} samples, "
+                             f"{S_c} model steps per plan step) make {work:.3g} model steps per run, more than "
+                             f"the cap of {MAX_MODEL_WORK:.0e} (hours); lower the sample rate or plan_rate, or "
+                             "shorten the horizon")
         if self.terminal == "free":
             self.terminal_ = Terminal.free()
         elif self.terminal_tol > 0:
@@ -183,108 +215,166 @@ class MPCController(Controller):
         self.R_ = np.diag(np.maximum(sensors.noise_std, _NOISE_FLOOR) ** 2)
         # Process noise on the plant states; a lag's state a is known exactly (no variance).
         self.Q_ = np.diag([self.model_noise ** 2 * T] * 3 + [0.0] * (self.nx_ - 3))
+        # The fine lattice (S_f steps per sample, the last cut at t_f) and the plan's (S_c steps per
+        # M samples), both as positions in sample periods from t0 (built once per run).
+        self.fine_ = _Lattice(np.arange(n + 1), S_f)
+
+    @property
+    def prepare_budget_s(self) -> float | None:
+        """Time a preparation may take [s]: the plan made after the command at sample ``k`` is first
+        used ``M`` samples later (``plan_samples_``): ``M T``."""
+        return getattr(self, "plan_samples_", None) and self.plan_samples_ * self.period_
 
     def _reset(self, n_runs):
-        n = self.n_samples_
+        n, nx = self.n_samples_, self.nx_
         # The probe's noise: its own stream of each run's seed (independent of the sensors' noise).
         rngs = [np.random.default_rng([seed, _PROBE_STREAM]) for seed in self.run_seeds_]
         self.readings_ = [self.probe_.readings(rng) for rng in rngs]
-        x_ref = np.r_[self.plant_.reference_state, [0.0] * (self.nx_ - 3)]
-        self.x_est_ = np.tile(x_ref, (n_runs, 1))
-        self.P_ = np.tile(np.diag([1e-12] * 3 + [0.0] * (self.nx_ - 3)), (n_runs, 1, 1))
-        self.plan_ = np.full((n_runs, n), np.nan)
+        x_ref = np.r_[self.plant_.reference_state, [0.0] * (nx - 3)]
+        self.x_est_ = np.tile(x_ref, (n_runs, 1))          # the estimate at the last sample commanded
+        self.P_ = np.tile(np.diag([1e-12] * 3 + [0.0] * (nx - 3)), (n_runs, 1, 1))
+        self.x_pred_ = self.x_est_.copy()                   # ... predicted to the next sample
+        self.P_pred_ = self.P_.copy()
+        self.plan_ = np.full((n_runs, n), np.nan)           # the plan per sample (held per plan step)
+        self.gain_ = np.zeros((n_runs, n, nx))              # its feedback gain per sample [rad/s^2 per state]
+        # The current window (the samples since the last plan was made and those it predicted
+        # through): from sample w0_[r], its predicted states, commands and their transitions.
+        W = self.plan_samples_ + self.delay_ + 1
+        self.w0_ = np.zeros(n_runs, int)
+        self.x_nom_ = np.full((n_runs, W + 1, nx), np.nan)
+        self.u_nom_ = np.zeros((n_runs, W))
+        self.phi_ = np.zeros((n_runs, W, nx, nx))
+        self.gam_ = np.zeros((n_runs, W, nx))
         self.fallbacks_ = 0
         self.iterations_ = []
-        self._last_k = 0
+        self._last_k = self._prepared_k = -1
+        self._last_u = np.zeros(n_runs)
         # The first plan is made before the encounter (the wing flies steadily towards the gust
-        # with the controller running), from the reference and the readings taken before t0, so
-        # that the first command is a warm-started iteration like every other.
-        if self.delay_ < n:
+        # with the controller running), from the reference and the readings before t0, so that the
+        # first command is a feedback on a prepared plan like every other.
+        d = self.delay_
+        if d < n:
             for r in range(n_runs):
-                x0 = x_ref
-                for j in range(self.delay_):
-                    x0, _ = self._propagate(r, -1, j, x0, 0.0)
-                self._replan(r, -1, self.delay_, x0, 0.0)
+                self._window(r, -1, 0, x_ref, np.zeros(min(d, n)))
+                self._replan(r, -1, d, self.x_nom_[r, d], 0.0)
+                W = min(n, self.plan_samples_ + d)
+                self._window(r, -1, 0, x_ref, np.r_[np.zeros(d), self.plan_[r, d:W]][:W])
 
     # ---- the prediction model ----------------------------------------------------
-    def _gust(self, r: int, k: int, lo: int, hi: int) -> tuple[np.ndarray, ...]:
-        """``G``, ``G_dot`` at the lattice nodes ``lo..hi`` and the midpoints of the steps between,
-        as known at sample ``k`` by run ``r``."""
-        S, n, probe, rd = self.substeps_, self.n_samples_, self.probe_, self.readings_[r]
-        q = np.arange(lo, hi + 1)
-        out = [np.empty(q.size), np.empty(q.size), np.empty(q.size - 1), np.empty(q.size - 1)]
-        last = (n - 1) * S                                   # first node of the cut last sample
-        for which, shift in ((0, 0.0), (2, 0.5)):          # the nodes, then the step midpoints
-            qq = q if which == 0 else q[:-1]
-            on = qq < last                                   # on the lattice t0 + (m + phase) T
-            for s in range(S):
-                sel = on & (qq % S == s)
-                if sel.any():
-                    G, Gd = probe.averages(rd, k, qq[sel] // S, (s + shift) / S)
-                    out[which][sel], out[which + 1][sel] = G, Gd
-            off = ~on
-            if off.any():
-                t = self.nodes_[qq[off]] if shift == 0.0 else 0.5 * (self.nodes_[qq[off]] + self.nodes_[qq[off] + 1])
-                G, Gd = probe.averages_at(rd, k, t)
-                out[which][off], out[which + 1][off] = G, Gd
-        return tuple(out)
-
-    def _grid(self, r: int, k: int, lo: int, hi: int) -> TimeGrid:
-        t = self.nodes_[lo:hi + 1]
-        G, Gd, Gm, Gdm = self._gust(r, k, lo, hi)
+    def _grid(self, r: int, k: int, lattice: "_Lattice", lo: int, hi: int) -> TimeGrid:
+        """The lattice's nodes ``lo..hi`` with run ``r``'s gust averages as known at sample ``k``."""
+        pos = lattice.pos[lo:hi + 1]
+        mid = 0.5 * (pos[:-1] + pos[1:])
+        t = self._times(pos)
+        G, Gd = self._averages(r, k, pos)
+        Gm, Gdm = self._averages(r, k, mid)
         return TimeGrid(t, np.diff(t), G, Gd, Gm, Gdm)
 
-    def _problem(self, r: int, k: int, j0: int, j1: int, x0, terminal, u_prev: float | None = None):
-        """The problem on samples ``j0 .. j1 - 1`` from state ``x0``, with run ``r``'s gust known at ``k``;
-        with the actuator's rate limit from the command ``u_prev`` applied before ``j0``."""
+    def _times(self, pos: np.ndarray) -> np.ndarray:
+        """Times [s] of positions [sample periods from t0]; the last sample is cut at t_f."""
+        n, T = self.n_samples_, self.period_
+        last = self.samples_[-1]
+        return np.where(pos < n - 1, self.t0_ + pos * T, last + (pos - (n - 1)) * (self.tf_ - last))
+
+    def _forecast(self, r: int, k: int) -> tuple[np.ndarray, int]:
+        """Run ``r``'s readings as a plan made after sample ``k`` assumes them.
+
+        The plan is first used ``M`` samples later (``plan_samples_``) and then for ``M`` samples;
+        a re-solve at each of them would know the readings up to then. The plan forecasts the
+        readings up to the middle of its use, ``k + M + (M - 1) // 2``, on the line fitted to the last
+        ``M + 1`` readings (the field is smooth over a few samples; a noisy probe's noise is
+        averaged by the fit); beyond them ``beyond`` stands, as for every law with a preview."""
+        rd, M, n = self.readings_[r], self.plan_samples_, self.n_samples_
+        if k < 0:
+            return rd, k
+        jb = self.probe_.j_back
+        j = jb + k
+        k_f = min(n - 1, k + M + (M - 1) // 2)
+        if k_f == k:
+            return rd, k
+        out = rd.copy()
+        past = np.arange(-M, 1.0)
+        slope = float(np.polyfit(past, rd[j - M:j + 1], 1)[0])
+        ahead = np.arange(1, k_f - k + 1)
+        out[j + 1:j + 1 + ahead.size] = rd[j] + slope * ahead
+        return out, k_f
+
+    def _averages(self, r: int, k: int, pos: np.ndarray):
+        """``G``, ``G_dot`` at positions ``pos`` [sample periods] as a plan made after sample ``k`` by run
+        ``r`` knows them (:meth:`_forecast`)."""
+        probe, n = self.probe_, self.n_samples_
+        rd, k = self._forecast(r, k)
+        G, Gd = np.empty(pos.size), np.empty(pos.size)
+        m = np.floor(pos + 1e-9).astype(int)
+        phase = np.round(pos - m, 9)
+        on = m < n - 1
+        for ph in np.unique(phase[on]):
+            sel = on & (phase == ph)
+            G[sel], Gd[sel] = probe.averages(rd, k, m[sel], float(ph))
+        if not on.all():
+            G[~on], Gd[~on] = probe.averages_at(rd, k, self._times(pos[~on]))
+        return G, Gd
+
+    def _problem(self, r: int, k: int, lattice: "_Lattice", s0: int, s1: int, x0, terminal,
+                 u_prev: float | None = None):
+        """The problem on samples ``s0 .. s1 - 1`` of ``lattice`` (its steps there) from state ``x0``,
+        with run ``r``'s gust known at ``k``; the rate limit from the command ``u_prev`` before ``s0``."""
         from ..optimal.constraints import RateLimit
         from ..optimal.problem import DiscreteProblem
 
-        S = self.substeps_
-        grid = self._grid(r, k, j0 * S, j1 * S)
-        sample = np.repeat(np.arange(j1 - j0), S)
+        lo, hi = lattice.node_of(s0), lattice.node_of(s1)
+        grid = self._grid(r, k, lattice, lo, hi)
+        sample = lattice.stage[lo:hi] - lattice.stage[lo]
         rate = self.actuator_.u_rate_max
         rows = () if rate is None or u_prev is None else (RateLimit(rate, u_prev),)
         return DiscreteProblem(self.plant_, grid, u_interpolation="previous", sample=sample, terminal=terminal,
                                u_max=self.u_max_, x0=x0, actuator_tau=self.tau_, constraints=rows)
 
-    def _propagate(self, r: int, k: int, j: int, x: np.ndarray, u: float, P: np.ndarray | None = None):
-        """State after sample ``j`` under the held command ``u`` (and the covariance, if given)."""
+    def _window(self, r: int, k: int, s0: int, x0: np.ndarray, u: np.ndarray) -> None:
+        """Predict run ``r`` from ``x0`` at sample ``s0`` under the held commands ``u`` (one per sample):
+        the states ``x_nom_``, the commands ``u_nom_`` and the transitions ``phi_``, ``gam_``."""
         from ..optimal.constraints import Terminal
 
-        prob = self._problem(r, k, j, j + 1, x, Terminal.free())
-        run = prob.rollout(np.array([u]))
-        x_next = np.array(prob.states(run)[-1], dtype=float)
-        if P is None:
-            return x_next, None
-        F = np.eye(self.nx_)
-        for A in prob.derivatives(run).A:
-            F = A @ F
-        return x_next, F @ P @ F.T + self.Q_
-
-    # ---- law ---------------------------------------------------------------------
+        W = u.size
+        self.w0_[r] = s0
+        self.x_nom_[r, 0] = x0
+        if W == 0:
+            return
+        prob = self._problem(r, k, self.fine_, s0, s0 + W, x0, Terminal.free())
+        run = prob.rollout(np.asarray(u, float))
+        S = self.substeps_
+        X = np.asarray(prob.states(run), float)
+        self.x_nom_[r, 1:W + 1] = X[S::S]
+        self.u_nom_[r, :W] = u
+        d = prob.derivatives(run)
+        _transitions(d.A, d.B[:, 0], np.repeat(np.arange(W), S), self.phi_[r, :W], self.gam_[r, :W])
+    # ---- the law: feedback on the sample path ---------------------------------------
     def _command(self, t, y):
         T, n = self.period_, self.n_samples_
         # The sample the time falls in (the closed loop calls at the instants themselves).
         k = int(np.clip(np.floor((t - self.samples_[0]) / T + 1e-6), 0, n - 1))
         if k < self._last_k:
             raise ValueError(f"mpc: t = {t!r} s is before the previous command's sample (reset() first)")
-        steps, self._last_k = k - max(self._last_k, 0), k
-        plant = self.plant_
-        u_held = self.u_applied_
-        a_now = self.a_applied_                     # the acceleration felt now (u_held without a lag)
-        in_flight = [np.asarray(v, float) for v in self.actuator_line_.in_flight()]
-        nx = self.nx_
+        if k == self._last_k:                        # again within the sample: its command
+            return self._last_u.copy()
+        # A caller that does not call prepare() (the closed loop does) has it done here; a sample
+        # without a command holds the last one, its estimate the prediction.
+        for j in range(self._last_k, k):
+            if j >= 0 and self._prepared_k < j:
+                self._prepare_after(j)
+            if j + 1 < k:
+                self.x_est_[:], self.P_[:] = self.x_pred_, self.P_pred_
+        self._last_k = k
+        a_now = self.a_applied_                      # the acceleration felt now (u_held without a lag)
+        nx, d = self.nx_, self.delay_
         out = np.zeros(self.n_runs_)
         for r in range(self.n_runs_):
-            x, P = self.x_est_[r], self.P_[r]
-            for j in range(k - steps, k):           # EKF predict over the samples since the last
-                x, P = self._propagate(r, k, j, x, float(u_held[r]), P)
+            x, P = self.x_pred_[r], self.P_pred_[r]
             if nx == 4:
                 x = np.r_[x[:3], a_now[r]]          # the lag's state, known exactly
             G, Gd = self.probe_.averages(self.readings_[r], k, np.array([k]))
-            h = plant.terms(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
-            jac = plant.jacobians(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
+            h = self.plant_.terms(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
+            jac = self.plant_.jacobians(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
             H = np.zeros((3, nx))
             H[0, :3] = jac.cl_x
             if nx == 4:
@@ -295,56 +385,187 @@ class MPCController(Controller):
             K = np.linalg.solve(Sm, H @ P).T
             x = x + K @ innov
             IKH = np.eye(nx) - K @ H
-            P = IKH @ P @ IKH.T + K @ self.R_ @ K.T          # Joseph form
-            self.x_est_[r], self.P_[r] = x, P
-            # Plan from the sample the command will act at.
-            j0 = k + self.delay_
-            if j0 >= n:
+            self.x_est_[r], self.P_[r] = x, IKH @ P @ IKH.T + K @ self.R_ @ K.T     # Joseph form
+            s = k + d                                # the sample this command acts at
+            if s >= n:
                 continue
-            x0 = x
-            u_prev = float(u_held[r])
-            for m, u_next in enumerate(in_flight):
-                x0, _ = self._propagate(r, k, k + m, x0, float(u_next[r]))
-                u_prev = float(u_next[r])
-            out[r] = self._replan(r, k, j0, x0, u_prev)
+            w = k - self.w0_[r]
+            dev = x - self.x_nom_[r, w]
+            for j in range(k, s):                    # through the commands in flight
+                dev = self.phi_[r, j - self.w0_[r]] @ dev
+            out[r] = self.plan_[r, s] + self.gain_[r, s] @ dev
+        self._last_u = out
         return out
 
-    def _replan(self, r: int, k: int, j0: int, x0: np.ndarray, u_prev: float = 0.0) -> float:
-        """Re-solve run ``r``'s plan from state ``x0`` at sample ``j0`` with the gust known at sample
-        ``k`` and the command ``u_prev`` [rad/s^2] applied before ``j0`` (for the rate limit);
-        returns the command for sample ``j0``. A cold start (no plan yet) iterates up to
-        ``max_iter_first`` times, a warm one ``max_iter``; a solve that fails numerically replays
-        the previous plan (counted in ``fallbacks_``)."""
+    # ---- the law: preparation off the sample path -----------------------------------
+    def prepare(self) -> None:
+        """The preparation after each command (off the sample path: on a second core, or in the rest
+        of the period): the estimator's prediction to the next sample and, every ``M`` samples
+        (``plan_samples_``), one Gauss-Newton iteration of the plan ``M`` samples ahead and its
+        feedback gain."""
+        if self.is_setup and getattr(self, "_prepared_k", 0) < self._last_k:
+            self._prepare_after(self._last_k)
+
+    def _prepare_after(self, k: int) -> None:
+        """:meth:`prepare` after the command at sample ``k``."""
+        self._prepared_k = k
+        n, M, d = self.n_samples_, self.plan_samples_, self.delay_
+        if k + 1 >= n:
+            return
+        u_app = self.u_applied_
+        for r in range(self.n_runs_):
+            x = self.x_est_[r]
+            if (k + d) % M == 0:                     # a new window, and the plan beyond it
+                W = min(n - k, M + d)
+                u = np.r_[u_app[r], [float(v[r]) for v in self.actuator_line_.in_flight()],
+                          self.plan_[r, k + d + 1:k + W]][:W]
+                self._window(r, k, k, x, u)
+                if k + W < n:
+                    self._replan(r, k, k + W, self.x_nom_[r, W], float(u[-1]))
+            w = k - self.w0_[r]
+            F = self.phi_[r, w]
+            x_pred = self.x_nom_[r, w + 1] + F @ (x - self.x_nom_[r, w]) \
+                + self.gam_[r, w] * (float(u_app[r]) - self.u_nom_[r, w])
+            self.x_pred_[r], self.P_pred_[r] = x_pred, F @ self.P_[r] @ F.T + self.Q_
+
+    def _replan(self, r: int, k: int, s0: int, x0: np.ndarray, u_prev: float = 0.0) -> None:
+        """One plan of run ``r`` from state ``x0`` at sample ``s0`` with the gust known at sample ``k``
+        and the command ``u_prev`` [rad/s^2] applied before ``s0`` (for the rate limit): the plan
+        ``plan_[r, s0:]`` and its feedback gain. A cold start (no plan yet) iterates up to
+        ``max_iter_first`` times, a warm one ``max_iter``; a solve that fails numerically keeps the
+        previous plan (counted in ``fallbacks_``)."""
         from ..optimal.constraints import ActiveSet, Terminal
+        from ..optimal.iterate import evaluate
         from ..optimal.newton import newton
 
         n = self.n_samples_
-        j1 = min(n, j0 + self.horizon_samples_)
-        terminal = self.terminal_ if j1 == n else Terminal.free()
+        M = self.plan_samples_
+        lat = _Lattice.plan(s0, M, self.substeps_, self.plan_substeps_, n)
+        s1 = lat.boundary_at_least(min(n, s0 + self.horizon_samples_))
+        terminal = self.terminal_ if s1 == n else Terminal.free()
+        starts = lat.starts(s0, s1)                       # each plan step's first sample
         plan = self.plan_[r]
-        first = not np.isfinite(plan[j0])
-        u0 = plan[j0:j1].copy()
+        first = not np.isfinite(plan[s0])
+        u0 = plan[starts].copy()
         finite = np.isfinite(u0)
         if not finite.all():                    # the horizon moved on: extend with the last value
             u0[~finite] = u0[finite][-1] if finite.any() else 0.0
+        ends = np.r_[starts[1:], s1]
         try:
-            prob = self._problem(r, k, j0, j1, x0, terminal, u_prev)
+            prob = self._problem(r, k, lat, s0, s1, x0, terminal, u_prev)
+            x = evaluate(prob, prob.clip(u0), tol=self.tol)
             active = None
             if not first and (self.u_max_ is not None or self.actuator_.u_rate_max is not None):
-                # the shifted plan's held rows, held again
-                active = ActiveSet.at(prob, prob.row_values(u0, prob.rollout(u0)))
+                active = ActiveSet.at(prob, x.values)      # the shifted plan's held rows, held again
+            # A warm start is a real-time iteration: Gauss-Newton steps (the hybrid's second-order
+            # term pays only over many iterations).
             res = newton(prob, u0, tol=self.tol, active0=active, evaluate_last=first,
-                         max_iter=self.max_iter_first if first else self.max_iter)
+                         max_iter=self.max_iter_first if first else self.max_iter,
+                         hessian="auto" if first else "gauss-newton", start=x)
             u_new = np.asarray(res.u, float)
             if not np.all(np.isfinite(u_new)):
                 raise FloatingPointError("non-finite plan")
+            gains = _feedback_gains(prob, x.d, res.active_set, min(M, starts.size))[:, :self.nx_]
             if r == 0:
                 self.iterations_.append(int(res.iterations))
-        except (NumericalError, FloatingPointError, ValueError, np.linalg.LinAlgError):
+        except (NumericalError, np.linalg.LinAlgError):     # FloatingPointError included
             self.fallbacks_ += 1
-            u_new = u0
-        plan[j0:j1] = u_new
-        return float(u_new[0])
+            u_new, gains = u0, np.zeros((1, self.nx_))
+        plan[s0:s1] = np.repeat(u_new, ends - starts)
+        self.gain_[r, s0:s1] = 0.0
+        self.gain_[r, starts[:len(gains)]] = gains
+
+
+class _Lattice:
+    """Steps on samples: stage boundaries ``bounds`` [sample indices], stage ``i`` cut into ``S[i]``
+    equal steps; ``pos`` the nodes [sample periods from t0], ``stage`` each step's stage."""
+
+    def __init__(self, bounds: np.ndarray, S) -> None:
+        self.bounds = b = np.asarray(bounds, int)
+        self.S = S = np.broadcast_to(np.asarray(S, int), (b.size - 1,)).copy()
+        steps = np.repeat(np.arange(b.size - 1), S)
+        first = np.r_[0, np.cumsum(S)]
+        frac = (np.arange(steps.size) - first[steps]) / S[steps]
+        self.pos = np.r_[b[steps] + (b[steps + 1] - b[steps]) * frac, b[-1]].astype(float)
+        self.stage = steps
+        self._node = {int(v): int(first[i]) for i, v in enumerate(b)}
+
+    @classmethod
+    def plan(cls, s0: int, M: int, S_f: int, S_c: int, n: int) -> "_Lattice":
+        """A plan's lattice from sample ``s0``: its first ``M`` samples one stage each (the samples
+        the plan commands before the next is ready), then a stage every ``M`` samples from the next
+        multiple of ``M`` (``S_f`` and ``S_c`` steps), to ``n``."""
+        head = np.arange(s0, min(n, s0 + M))
+        nxt = -(-(s0 + M) // M) * M
+        tail = np.arange(nxt, n, M)
+        b = np.unique(np.r_[head, min(n, s0 + M), tail, n])
+        S = np.where(np.diff(b) <= 1, S_f, S_c)
+        return cls(b, S)
+
+    def node_of(self, s: int) -> int:
+        return self._node[int(s)]
+
+    def boundary_at_least(self, s: int) -> int:
+        return int(self.bounds[np.searchsorted(self.bounds, s)])
+
+    def starts(self, s0: int, s1: int) -> np.ndarray:
+        b = self.bounds
+        return b[(b >= s0) & (b < s1)]
+
+
+def _transitions(A, b, sample, phi, gam) -> None:
+    """Compose the steps of each sample: ``phi[j]`` = d x_end / d x_start, ``gam[j]`` = d x_end / d u_j."""
+    nx = A.shape[1]
+    j_prev = -1
+    for i in range(sample.size):
+        j = int(sample[i])
+        if j != j_prev:
+            phi[j] = np.eye(nx)
+            gam[j] = 0.0
+            j_prev = j
+        phi[j] = A[i] @ phi[j]
+        gam[j] = A[i] @ gam[j] + b[i]
+
+
+def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
+    """The first ``m`` stage controls' responses to the state at their stage, ``d v_j / d X_j``
+    [rad/s^2 per state unit], shape (m, nx + 1): the Riccati sweep of the Gauss-Newton subproblem
+    (:class:`gustctl.optimal.riccati.StageForm`) with the rows held at the plan (the actuator bound,
+    the terminal box) as stiff barriers and the terminal equalities through their multipliers:
+    ``K_j - kappa_j S_j^-1 E^T Psi_j``, ``Psi_j`` the closed loop from stage ``j`` to the end and
+    ``S_j`` the terminal state's response to the multipliers from there."""
+    from ..optimal.riccati import _forward, _sensitivity
+
+    st = prob.stages
+    out = np.zeros((m, prob.nx + 1))
+    if not st.supported:
+        return out
+    data = st.assemble(d, 1e-8)
+    scale = float(np.max(np.abs(data[2]))) or 1.0
+    held = (active.state != 0) & ~prob.equality
+    fac = st.factor(data, np.where(held, 1e8 * scale, 0.0))
+    if fac is None:
+        return out
+    K, Acl, kap, G = fac["K"], fac["Acl"], fac["kap"], data[1]
+    n, M, me = st.n, st.M, st.Et.shape[1]
+    out[:] = K[:m]
+    if not me:
+        return out
+    eye = np.eye(n)
+    for j in range(min(m, M)):
+        steps = M - j
+        X, v = np.zeros((steps + 1, n)), np.zeros(steps)
+        zf, znu = np.zeros(steps), np.zeros(me)
+        Psi = np.empty((n, n))
+        for i in range(n):
+            _forward(K[j:], Acl[j:], G[j:], zf, kap[j:], znu, eye[i], X, v)
+            Psi[:, i] = X[steps]
+        XiM = np.zeros((n, me))
+        _sensitivity(Acl[j:], G[j:], kap[j:], np.zeros((n, me)), XiM)
+        S = st.Et.T @ XiM
+        coupling = np.linalg.lstsq(S, st.Et.T @ Psi, rcond=1e-12)[0]
+        out[j] = K[j] - kap[j] @ coupling
+    return out
 
 
 def _check_horizon(horizon: Any) -> Any:

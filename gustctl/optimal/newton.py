@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .constraints import ActiveSet
-from .iterate import backtrack, converged, evaluate, record
+from .iterate import Iterate, backtrack, converged, evaluate, record
 from .problem import DEFAULT_TOL, DiscreteProblem
 from .qp import solve_subproblem
 from .result import OptimalResult
@@ -16,7 +16,7 @@ __all__ = ["newton"]
 def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL, max_iter: int = 50,
            rtol: float = 1e-6, extra_iter: int = 5, mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6,
            armijo: float = 1e-4, active0: ActiveSet | None = None, evaluate_last: bool = True,
-           hessian: str = "auto") -> OptimalResult:
+           hessian: str = "auto", start: Iterate | None = None) -> OptimalResult:
     """Gauss-Newton SQP with Levenberg regularisation, turning to Newton where the residual is large.
 
     Why this method: the cost is a sum of squares of the stage lift errors,
@@ -73,6 +73,10 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     hessian : {"auto", "gauss-newton", "exact"}
         The subproblem's Hessian: Gauss-Newton, Gauss-Newton plus the second-order term
         (``"exact"``, from the first step on), or the hybrid above (default).
+    start : Iterate, optional
+        The first iterate, already evaluated (:func:`~gustctl.optimal.iterate.evaluate` at ``u0``
+        clipped, with this ``tol``): a caller that needed its derivatives anyway (a receding-horizon
+        controller's feedback gain) saves the second evaluation.
     evaluate_last : bool
         Whether to evaluate the iterate the last allowed step reaches (its derivatives and
         stopping values). A real-time iteration (``max_iter=1``, a receding-horizon
@@ -90,7 +94,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         raise ValueError(f"hessian must be 'auto', 'gauss-newton' or 'exact', got {hessian!r}")
     exact = hessian == "exact"
     u = problem.clip(np.array(u0, dtype=float))
-    x = evaluate(problem, u, tol=tol)
+    x = evaluate(problem, u, tol=tol) if start is None else start
     history: list[dict] = []
     mu = mu0
     active = ActiveSet.empty(problem) if active0 is None else active0

@@ -357,35 +357,32 @@ class StageForm:
             node_stage[first] = np.arange(M)
             node_stage[P.n] = M
             control_of_step = np.r_[P.j0, -1]
-        stage = np.full(R.size, -1)
+        # Each row's stage and its coefficients on [X_j; v_j] (vectorised over the rows: a row
+        # reads at most one node and two step controls).
+        used = (R.wstep >= 0) & (R.wc != 0)                                   # (R, 2)
+        ctrl = np.where(used, control_of_step[np.maximum(R.wstep, 0)], -1)
+        has_node = R.node >= 0
+        j_node = node_stage[np.maximum(R.node, 0)]
+        if self.linear:
+            j_ctrl = np.min(np.where(used, ctrl, np.iinfo(np.int64).max), axis=1)
+        else:
+            j_ctrl = np.max(np.where(used, ctrl, -1), axis=1)
+        any_used = used.any(axis=1)
+        j = np.where(has_node, j_node, np.where(any_used, j_ctrl, -1))
+        ok = np.where(has_node, j_node >= 0, any_used)
         coef = np.zeros((R.size, n + 1))
-        ok = np.ones(R.size, bool)
-        for i in range(R.size):
-            controls = [(int(control_of_step[s]), c) for s, c in zip(R.wstep[i], R.wc[i]) if s >= 0 and c != 0]
-            if R.node[i] >= 0:
-                j = int(node_stage[R.node[i]])
-                if j < 0:
-                    ok[i] = False
-                    continue
-                coef[i, :nx] = R.cx[i]
-            elif controls:
-                cs = [c for c, _ in controls]
-                j = min(cs) if self.linear else max(cs)
-            else:
-                ok[i] = False
-                continue
-            stage[i] = j
-            for c, w in controls:
-                # held: u_j is the stage's control, u_(j-1) its state's last entry;
-                # linear: w_k is stage k's state entry, w_(k+1) its control.
-                if (self.linear and c == j) or (not self.linear and c == j - 1):
-                    coef[i, nx] += w
-                elif (self.linear and c == j + 1) or (not self.linear and c == j):
-                    coef[i, n] += w
-                else:
-                    ok[i] = False
-            if j == M and coef[i, n] != 0:
-                ok[i] = False
+        coef[has_node & ok, :nx] = R.cx[has_node & ok]
+        for m in range(2):
+            # held: u_j is the stage's control, u_(j-1) its state's last entry;
+            # linear: w_k is stage k's state entry, w_(k+1) its control.
+            c, w, u = ctrl[:, m], R.wc[:, m], used[:, m] & ok
+            in_state = (c == j) if self.linear else (c == j - 1)
+            is_control = ((c == j + 1) if self.linear else (c == j)) & ~in_state
+            coef[:, nx] += np.where(u & in_state, w, 0.0)
+            coef[:, n] += np.where(u & is_control, w, 0.0)
+            ok = ok & ~(u & ~in_state & ~is_control)
+        ok = ok & ~((j == M) & (coef[:, n] != 0))
+        stage = np.where(ok, j, -1)
         eq = P.equality
         self.supported = bool(ok.all() and np.all(stage[eq] == M))
         self.stage = stage.astype(np.int64)

@@ -41,6 +41,15 @@ GAP_TOL = 1e-6
 #: A paired t-test over seeds ranks one row ahead of another below this p-value (two-sided).
 SIGNIFICANCE = 0.05
 
+#: The run's computation on the machine that ran it (``Trajectory.timing``): they differ between
+#: two runs of one study, so compare results without them. NaN for a law with no commands timed.
+TIMING_METRICS: dict[str, tuple[str, str]] = {
+    "command_median_s": ("median wall time of a command on the sample path (the machine's)", "s"),
+    "command_p99_s": ("99th percentile of the command time (the machine's)", "s"),
+    "deadline_misses": ("commands longer than one sample period (the machine's)", "-"),
+    "prepare_deadline_misses": ("preparations off the sample path longer than their budget (the machine's)", "-"),
+}
+
 #: Metric name -> (description, unit); the numeric columns of a study's table, in order.
 METRICS: dict[str, tuple[str, str]] = {
     "cost": ("J = 1/2 int (C_L - C_L,ref)^2 dt", "s"),
@@ -65,6 +74,7 @@ METRICS: dict[str, tuple[str, str]] = {
     "rms_u": ("RMS pitch acceleration", "rad/s^2"),
     "u_distance": ("||u - u*|| / ||u*|| (L2 in time, u* the paper's optimum)", "-"),
     **{f"miss_{k}": (f"{what} (0: met)", unit) for k, (what, unit) in MISS_FIELDS.items()},
+    **{k: v for k, v in TIMING_METRICS.items()},
 }
 
 
@@ -158,9 +168,20 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory, requireme
         "rms_u": _l2(traj.t, traj.u) / math.sqrt(traj.t[-1] - traj.t[0]),
         "u_distance": _l2(traj.t, traj.u - optimum.u) / u_star if u_star > 0 and same_grid else math.nan,
         **{f"miss_{k}": v for k, v in check.misses.items()},
+        **_timing(traj),
         "meets_requirement": check.meets,
         "requirement_miss": check.worst,
     }
+
+
+def _timing(traj: Trajectory) -> dict[str, float]:
+    """:data:`TIMING_METRICS` of a run (NaN where its timing has no such number)."""
+    t = getattr(traj, "timing", None) or {}
+    out = {}
+    for k in TIMING_METRICS:
+        v = t.get(k)
+        out[k] = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+    return out
 
 
 def aggregate(scores: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
