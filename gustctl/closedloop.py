@@ -3,43 +3,46 @@
 A controller (:class:`gustctl.controllers.Controller`) sees only the time and the sensor
 measurements ``y = [C_L, theta, theta_dot]`` (lift from a balance, pitch angle and rate from
 encoders), never the gust or the true state. The hardware (:mod:`gustctl.sensors`) is explicit
-and the same for every controller of a case:
+and the same for every controller of a case. How a run goes is decided in one place,
+:func:`loop_mode`, from the controller's class and the hardware:
 
 * **sampled** (the default, :data:`~gustctl.sensors.DEFAULT_SAMPLE_RATE` = 1000 Hz when no rate
   is given): at the sample instants ``t0 + k T`` (``T = 1 / sample_rate``, independent of the
   grid) the sensors are read while the previous command is still held, so the measured ``C_L``
-  contains its added-mass term ``D u_{k-1}``; seeded Gaussian noise is added; the controller's
-  command goes through the :class:`~gustctl.sensors.Actuator` (saturated at ``u_max``, applied
-  ``delay_samples`` samples later, zero before) and is held until the next sample. The plant is
-  integrated by :func:`gustctl.simulation.rk4_sampled`, the one held-command RK4 loop.
+  contains its added-mass term ``D a``; seeded Gaussian noise is added; the controller's
+  command goes through the :class:`~gustctl.sensors.ActuatorLine` (delayed ``delay_samples``,
+  rate-limited, saturated at ``u_max``; zero before) and is held until the next sample; then the
+  controller may do work off the sample path (:meth:`~gustctl.controllers.Controller.prepare`)
+  and the plant is integrated over the sample (:class:`gustctl.simulation.HeldRun`). One loop,
+  :func:`_run_sampled`, runs ``M`` runs at once: a single run is ``M = 1``, a batch
+  (:func:`simulate_batch`) one run per seed, so a batch row equals the single run with its seed.
 * **continuous** (asked for by name, ``Sensors(sample_rate="continuous")``: noise-free, no
-  delay, and only for controllers that ``supports_continuous``; others are refused): the law is
-  evaluated at every Runge-Kutta stage and closes the added-mass algebraic loop exactly
-  (saturated at ``u_max``). High gains make the loop stiff (at ``x_C = 0.5c``, ``K = 1000`` puts
-  a closed-loop pole near ``-1900 /s``, beyond RK4's stability limit at ``h = 4 ms``), so the
-  step is sub-divided automatically until ``h |lambda| <= 1`` for the fastest closed-loop
-  eigenvalue the controller reports (:meth:`~gustctl.controllers.Controller.closed_loop_rate`).
-* **open loop** (the controller has a plan, e.g. ``optimal``): the plan, saturated at ``u_max``,
-  is played with a zero-order hold on the grid it was designed on, which reproduces an optimum
-  exactly. A plan is a schedule made with foreknowledge, so the actuator delay does not move it.
+  delay, rate limit or lag, one run, and only for controllers that ``supports_continuous``):
+  the law is evaluated at every Runge-Kutta stage (:func:`gustctl.simulation.rk4_run`) and
+  closes the added-mass algebraic loop exactly (saturated at ``u_max``). High gains make the
+  loop stiff (at ``x_C = 0.5c``, ``K = 1000`` puts a closed-loop pole near ``-1900 /s``, beyond
+  RK4's stability limit at ``h = 4 ms``), so the step is sub-divided automatically until
+  ``h |lambda| <= 1`` for the fastest closed-loop eigenvalue the controller reports
+  (:meth:`~gustctl.controllers.Controller.closed_loop_rate`).
+* **open loop** (the controller has a plan, e.g. ``optimal``): the plan, saturated at ``u_max``
+  and rate-limited, is played with a zero-order hold on the grid it was designed on, which
+  reproduces an optimum exactly. A plan is a schedule made with foreknowledge, so the actuator
+  delay does not move it.
 
-Sample instants are integration nodes: where the caller's grid has no node there, one is added
-(so a sample period shorter than the grid step sub-divides it); the trajectory is recorded on the
-caller's nodes and, for a sampled run, the applied command of every sample is stored as arrays of
-their own (``Trajectory.t_samples``, ``u_samples``: replaying them, held, reproduces ``C_L``).
-Every run reports the wall time of its controller's command calls (``Trajectory.timing``).
-The sample rate must give one sample period within the horizon, and no run integrates more
-than :data:`~gustctl.simulation.MAX_STEPS` steps.
+A run is checked, then the controller set up (:func:`_set_up`, timed: ``timing["setup_s"]``),
+then planned (:func:`_plan_run`: the integration grid) and run. Sample instants are integration
+nodes: where the caller's grid has no node there, one is added (so a sample period shorter than
+the grid step sub-divides it); the trajectory is recorded on the caller's nodes and, for a
+sampled run, the applied command of every sample is stored as arrays of their own
+(``Trajectory.t_samples``, ``u_samples``: replaying them, held, reproduces ``C_L``). Every run
+reports the wall time of its controller's calls (``Trajectory.timing``, :func:`_timing`). The
+sample rate must give one sample period within the horizon, and no run integrates more than
+:data:`~gustctl.simulation.MAX_STEPS` steps. One divergence test (:func:`_within_limits`) serves
+every mode, at each sample, stage or recorded node.
 
 **Design model and truth.** The controller is set up on ``plant`` (the design model); a run may
 integrate another plant, ``truth`` (same gust and task, other model parameters), on the design
 plant's time window; an open-loop plan is made on the design model and played on the truth.
-
-:func:`simulate_batch` runs many noisy runs (different seeds) at once, vectorised across runs
-with NumPy: the same loop (:func:`~gustctl.simulation.rk4_sampled`), the same model equations
-(:func:`gustctl.plant.mgk_terms` on arrays) and the same RK4 formula, one run per array
-element; a run with seed ``s`` equals ``simulate_closed_loop`` with ``Sensors(seed=s)`` to
-round-off (tested).
 """
 
 from __future__ import annotations
@@ -52,19 +55,19 @@ from typing import Any, Sequence
 import numpy as np
 
 from .controllers.base import Controller
-from .controllers.proportional import ProportionalController
 from .controllers.registry import make_controller
 from .errors import ClosedLoopDiverged
 from .params import TASK_PARAMETERS
-from .plant import Plant, mgk_terms
-from .sensors import CONTINUOUS, DEFAULT_SAMPLE_RATE, Actuator, Sensors, sample_instants
-from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, RK4Result, TimeGrid, check_state,
-                         check_lag_steps, lag_substeps, make_trajectory, rk4_run, rk4_sampled, run_meta, subdivided_nodes, time_grid)
+from .plant import Plant, equations_in
+from .sensors import DEFAULT_SAMPLE_RATE, Actuator, Sensors, sample_instants
+from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, HeldRun, RK4Result, TimeGrid, check_lag_steps,
+                         check_state, compile_on_first_call, lag_substeps, make_trajectory, rk4_run, run_meta, subdivided_nodes,
+                         time_grid)
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer, check_sample_count
 
-__all__ = ["Sensors", "Actuator", "simulate_closed_loop", "truth_overrides", "simulate_batch", "BatchResult", "ClosedLoopDiverged",
-           "gain_sweep", "GainSweep", "step_average", "U_LIMIT", "THETA_LIMIT", "MAX_BATCH_NODES"]
+__all__ = ["Sensors", "Actuator", "simulate_closed_loop", "truth_overrides", "simulate_batch", "BatchResult",
+           "ClosedLoopDiverged", "loop_mode", "MODES", "U_LIMIT", "THETA_LIMIT", "MAX_BATCH_NODES"]
 
 #: A command beyond this magnitude [rad/s^2] is a divergence (the optimum needs ~10).
 U_LIMIT = 1e5
@@ -74,9 +77,60 @@ THETA_LIMIT = 0.5 * math.pi
 MAX_BATCH_NODES = 10 ** 7
 #: Continuous mode sub-steps RK4 until h * (fastest closed-loop rate) <= this.
 STIFF_STEP = 1.0
+#: The ways a closed loop runs (:func:`loop_mode`).
+MODES = ("open-loop", "continuous", "sampled")
 
 
-# ---- run planning ----------------------------------------------------------------------
+# ---- the mode: decided here, once -------------------------------------------------------
+def loop_mode(controller: Controller | type, sensors: Sensors, actuator: Actuator | None = None, *,
+              batch: bool = False) -> str:
+    """How the closed loop runs ``controller`` on this hardware: one of :data:`MODES`.
+
+    Parameters
+    ----------
+    controller : Controller or Controller subclass
+        Its class attributes decide: ``open_loop`` (a plan), ``supports_continuous``.
+    sensors : Sensors
+        ``sensors.continuous`` asks for continuous feedback.
+    actuator : Actuator, optional
+        Default ideal.
+    batch : bool
+        For :func:`simulate_batch` (always sampled, or a plan).
+
+    Returns
+    -------
+    str
+        ``"open-loop"`` (the controller plays a plan), ``"continuous"`` or ``"sampled"``.
+
+    Raises
+    ------
+    ValueError
+        Naming why the combination cannot run: continuous feedback for a law without it, in a
+        batch, or with an actuator that counts samples or lags.
+    """
+    cls = controller if isinstance(controller, type) else type(controller)
+    actuator = actuator if actuator is not None else Actuator()
+    if cls.open_loop:
+        return "open-loop"
+    if not sensors.continuous:
+        return "sampled"
+    if batch:
+        raise ValueError("a batch is sampled: give the sensors a sample rate [Hz], not 'continuous'")
+    if not cls.supports_continuous:
+        raise ValueError(f"controller {cls.name!r} has no continuous mode; give the sensors a "
+                         f"sample rate [Hz] (default {DEFAULT_SAMPLE_RATE:g} Hz)")
+    if actuator.delay_samples:
+        raise ValueError("delay_samples counts samples: a continuous loop has none; give a sample rate")
+    if actuator.u_rate_max is not None:
+        raise ValueError("u_rate_max limits the change between samples: a continuous loop has none; "
+                         "give a sample rate")
+    if actuator.actuator_tau is not None:
+        raise ValueError("actuator_tau: the lag is integrated from held commands; a continuous loop "
+                         "has none, give a sample rate")
+    return "continuous"
+
+
+# ---- checking, setting up and planning a run -------------------------------------------
 @dataclass
 class _RunPlan:
     mode: str                   # "continuous" | "sampled" | "open-loop"
@@ -101,6 +155,8 @@ class _RunPlan:
         return {**self.sensors.to_dict(), "mode": self.mode, "sample_period_s": self.sample_period,
                 "n_samples": int(self.samples.size) if self.mode == "sampled" else 0,
                 "integration_steps": int(self.grid.n_steps)}
+
+
 
 
 def _mean_step(grid: TimeGrid) -> float:
@@ -177,66 +233,59 @@ def truth_overrides(plant: Plant, truth: Plant) -> dict[str, float]:
     return {k: b[k] for k in a if a[k] != b[k]}
 
 
-def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sensors, actuator: Actuator,
-              substeps: int | None, *, batch: bool = False, truth: Plant | None = None) -> _RunPlan:
-    run_plant = _check_truth(plant, truth)
-    run_grid = grid if run_plant is plant else _truth_grid(run_plant, grid)
-    if controller.open_loop:
-        mode = "open-loop"
-    elif sensors.continuous:
-        if batch:
-            raise ValueError("a batch is sampled: give the sensors a sample rate [Hz], not 'continuous'")
-        if not controller.supports_continuous:
-            raise ValueError(f"controller {controller.name!r} has no continuous mode; give the sensors a "
-                             f"sample rate [Hz] (default {DEFAULT_SAMPLE_RATE:g} Hz)")
-        if actuator.delay_samples:
-            raise ValueError("delay_samples counts samples: a continuous loop has none; give a sample rate")
-        if actuator.u_rate_max is not None:
-            raise ValueError("u_rate_max limits the change between samples: a continuous loop has none; "
-                             "give a sample rate")
-        if actuator.actuator_tau is not None:
-            raise ValueError("actuator_tau: the lag is integrated from held commands; a continuous loop "
-                             "has none, give a sample rate")
-        mode = "continuous"
-    else:
-        mode = "sampled"
+
+def _check_run(mode: str, grid: TimeGrid, sensors: Sensors, actuator: Actuator, substeps: int | None) -> None:
+    """The size limits of a run, before any design work: the sub-step cap, the sample count
+    (the one statement of these limits; a study applies it at load) and the lag's steps."""
     n = grid.n_steps
-    t0, tf = float(grid.t[0]), float(grid.t[-1])
-    span = tf - t0
     if substeps is not None and n * substeps > MAX_STEPS:
         raise ValueError(f"substeps = {substeps} on {n} steps makes {n * substeps} integration steps, "
                          f"more than the cap of {MAX_STEPS}; use substeps <= {max(1, MAX_STEPS // n)}")
-    if mode == "sampled":              # the one statement of these limits (a study applies it at load)
-        check_sample_count("sample_rate", sensors.sample_rate, span, n, MAX_STEPS, substeps or 1)
-    if not (controller.is_setup and controller.plant_ is plant and controller.grid_ is grid
-            and controller.sensors_ == sensors and getattr(controller, "actuator_", None) == actuator):
-        t_setup = time.perf_counter()
-        controller.setup(plant, grid, sensors, actuator)
-        controller.setup_wall_s_ = time.perf_counter() - t_setup
-    none = np.array([0])
+    if mode == "sampled":
+        check_sample_count("sample_rate", sensors.sample_rate, float(grid.t[-1] - grid.t[0]), n, MAX_STEPS,
+                           substeps or 1)
     if actuator.actuator_tau is not None:
         check_lag_steps(actuator.actuator_tau, grid.dt)
+
+
+def _set_up(controller: Controller, plant: Plant, grid: TimeGrid, sensors: Sensors, actuator: Actuator) -> None:
+    """Set ``controller`` up for this case unless it already is, for this plant, grid, sensors and
+    actuator (its design, timed by :meth:`~gustctl.controllers.Controller.setup` as
+    ``setup_wall_s_``, reported as ``timing["setup_s"]``)."""
+    if not (controller.is_setup and controller.plant_ is plant and controller.grid_ is grid
+            and controller.sensors_ == sensors and getattr(controller, "actuator_", None) == actuator):
+        controller.setup(plant, grid, sensors, actuator)
+
+
+def _plan_run(plant: Plant, mode: str, grid: TimeGrid, sensors: Sensors, actuator: Actuator,
+              substeps: int | None, truth: Plant | None, closed_loop_rate: float | None = None,
+              spec: str = "") -> _RunPlan:
+    """The integration grid of a run and its sample nodes (``closed_loop_rate`` [1/s]: the
+    continuous law's, for its sub-steps)."""
+    run_plant = _check_truth(plant, truth)
+    run_grid = grid if run_plant is plant else _truth_grid(run_plant, grid)
+    t0, tf = float(grid.t[0]), float(grid.t[-1])
     lag = lag_substeps(grid.dt, actuator.actuator_tau)
     if mode == "open-loop":
         fine, out = _internal_grid(run_plant, run_grid, lag)
         return _RunPlan(mode, fine, out, out[:-1], fine.t[out[:-1]], None, sensors, actuator, run_plant, run_grid)
     if mode == "continuous":
         if substeps is None:
-            rate = float(controller.closed_loop_rate() or 0.0)
+            rate = float(closed_loop_rate or 0.0)
             with np.errstate(all="ignore"):
                 need = np.maximum(1.0, np.ceil(grid.dt * rate / STIFF_STEP - 1e-9))
             total = float(np.sum(need))
             if not total <= MAX_STEPS:          # also NaN or inf
                 raise ValueError(
-                    f"controller {controller.spec()!r} makes the continuous loop stiff (fastest closed-loop "
-                    f"rate {rate:.3g} /s): RK4 would need {total:.3g} integration steps, more than "
-                    f"the cap of {MAX_STEPS}; give the sensors a sample rate (e.g. sample_rate = "
-                    f"{DEFAULT_SAMPLE_RATE:g} Hz) or lower the gain")
+                    f"controller {spec!r} makes the continuous loop stiff (fastest closed-loop rate {rate:.3g} /s): "
+                    f"RK4 would need {total:.3g} integration steps, more than the cap of {MAX_STEPS}; give "
+                    f"the sensors a sample rate (e.g. sample_rate = {DEFAULT_SAMPLE_RATE:g} Hz) or lower the gain")
             n_sub = need.astype(int)
         else:
             n_sub = substeps
         fine, out = _internal_grid(run_plant, run_grid, n_sub)
-        return _RunPlan(mode, fine, out, none, np.array([t0]), None, sensors, actuator, run_plant, run_grid)
+        return _RunPlan(mode, fine, out, np.array([0]), np.array([t0]), None, sensors, actuator, run_plant,
+                        run_grid)
     period = sensors.sample_period
     # Sample instants exactly t0 + k T, whatever the grid; a sample at tf commands nothing.
     instants = sample_instants(t0, tf, period)
@@ -246,8 +295,31 @@ def _plan_run(plant: Plant, controller: Controller, grid: TimeGrid, sensors: Sen
     return _RunPlan(mode, fine, out, samples, fine.t[samples], period, sensors, actuator, run_plant, run_grid)
 
 
+def _start_run(controller: Controller, plant: Plant, grid: TimeGrid | None, n_steps: int, sensors: Sensors | None,
+             actuator: Any, substeps: Any, truth: Plant | None, batch: bool) -> tuple[Controller, _RunPlan]:
+    """Check, set up and plan a run: the steps every entry point takes, in this order."""
+    controller = make_controller(controller)
+    grid = grid if grid is not None else time_grid(plant, n_steps)
+    sensors = sensors if sensors is not None else Sensors()
+    actuator = _check_actuator(actuator)
+    substeps = _check_substeps(substeps)
+    mode = loop_mode(controller, sensors, actuator, batch=batch)
+    _check_run(mode, grid, sensors, actuator, substeps)
+    _set_up(controller, plant, grid, sensors, actuator)
+    rate = controller.closed_loop_rate() if mode == "continuous" and substeps is None else None
+    return controller, _plan_run(plant, mode, grid, sensors, actuator, substeps, truth, rate, controller.spec())
+
+
 def _check_substeps(substeps: Any) -> int | None:
     return None if substeps is None else check_integer("substeps", substeps, ge=1, le=MAX_STEPS)
+
+
+def _check_actuator(actuator: Any) -> Actuator:
+    if actuator is None:
+        return Actuator()
+    if not isinstance(actuator, Actuator):
+        raise ValueError(f"actuator must be a gustctl.sensors.Actuator, got {type(actuator).__name__}")
+    return actuator
 
 
 def _controller_meta(controller: Controller) -> dict[str, Any]:
@@ -260,18 +332,51 @@ def _diverged(name: str, t: float, why: str, runs=(0,)) -> ClosedLoopDiverged:
                               t, runs)
 
 
-def _timing(durations: Sequence[float], controller: Controller, period: float | None, **extra: Any
-            ) -> dict[str, Any]:
+@compile_on_first_call
+def _within_limits(u, theta, theta_dot, q, theta_ref):
+    """The one divergence test of the closed loop (floats or arrays of runs; compiled, as it runs at
+    every sample or stage): the command within :data:`U_LIMIT`, the pitch within ``theta_ref +-
+    THETA_LIMIT``, the pitch rate finite and ``q`` within :data:`~gustctl.simulation.Q_LIMITS`
+    (NaN fails every comparison)."""
+    return ((np.abs(u) <= U_LIMIT) & (np.abs(theta - theta_ref) <= THETA_LIMIT) & (np.abs(theta_dot) < math.inf)
+            & (q >= Q_LIMITS[0]) & (q <= Q_LIMITS[1]))
+
+
+def _record_divergence(run: RK4Result, theta_ref: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_within_limits` on every recorded node of ``M`` runs (``x`` (N+1, M, 3)), with the lift
+    and the cost finite: which runs diverged, and each one's first bad node (N + 1 if none)."""
+    x = run.x
+    with np.errstate(invalid="ignore"):
+        sane = (_within_limits(run.u, x[..., 0], x[..., 1], x[..., 2], theta_ref) & np.isfinite(run.cl)).T
+    n = sane.shape[1]
+    first = np.where(sane.all(axis=1), n, np.argmin(sane, axis=1))
+    bad = (first < n) | ~np.isfinite(np.asarray(run.cost))
+    return bad, np.where(first < n, first, n - 1)
+
+
+def _timing(durations: Sequence[float], controller: Controller, period: float | None,
+            prepare: Sequence[float] | None = None, **extra: Any) -> dict[str, Any]:
     """``timing`` of a run: median, 99th percentile and max wall time of one command call [s],
     calls measured, and ``deadline_misses``: calls that took longer than one sample period
-    ``period`` [s] (``None`` when there is no period: continuous feedback, an open-loop plan)."""
+    ``period`` [s] (``None`` when there is no period: continuous feedback, an open-loop plan);
+    ``setup_s``, the design's wall time [s]; and the same statistics of the
+    :meth:`~gustctl.controllers.Controller.prepare` calls, ``prepare_median_s``,
+    ``prepare_p99_s``, ``prepare_max_s`` [s] (``None`` when the controller does not override it)
+    and ``prepare_deadline_misses``, preparations longer than ``controller.prepare_budget_s``
+    (``None`` without a budget)."""
     d = np.asarray(durations, float)
-    stat = lambda f: float(f(d)) if d.size else None  # noqa: E731
-    return {"command_median_s": stat(np.median), "command_p99_s": stat(lambda v: np.percentile(v, 99)),
-            "command_max_s": stat(np.max), "samples": int(d.size),
+    stat = lambda f, v: float(f(v)) if v is not None and v.size else None  # noqa: E731
+    p99 = lambda v: np.percentile(v, 99)  # noqa: E731
+    p = None if prepare is None else np.asarray(prepare, float)
+    budget = controller.prepare_budget_s
+    return {"command_median_s": stat(np.median, d), "command_p99_s": stat(p99, d),
+            "command_max_s": stat(np.max, d), "samples": int(d.size),
             "sample_period_s": period,
             "deadline_misses": None if period is None else int(np.count_nonzero(d > period)),
-            "setup_s": getattr(controller, "setup_wall_s_", None), **extra}
+            "setup_s": getattr(controller, "setup_wall_s_", None),
+            "prepare_median_s": stat(np.median, p), "prepare_p99_s": stat(p99, p), "prepare_max_s": stat(np.max, p),
+            "prepare_deadline_misses": None if p is None or budget is None else int(np.count_nonzero(p > budget)),
+            **extra}
 
 
 def _n_cut(computed: np.ndarray, u_max: float | None) -> int:
@@ -303,6 +408,202 @@ def _run_info(plant: Plant, plan: _RunPlan, controller: Controller) -> dict[str,
     return info
 
 
+# ---- the three ways a run goes ----------------------------------------------------------
+@dataclass
+class _Runs:
+    """What a loop returns: the record of ``M`` runs on the caller's nodes and the bookkeeping."""
+
+    run: RK4Result                      # x (N+1, M, 3), u, cl, alpha_eff, a (N+1, M), cost (M,)
+    durations: np.ndarray               # wall time of each command call [s]
+    cut: int                            # commands the bound cut
+    limited: int                        # commands the rate limit changed
+    diverged: np.ndarray                # (M,) runs flagged as diverged
+    dead_from: np.ndarray               # (M,) first caller node of a diverged run's NaN rows
+    prepare: np.ndarray | None = None   # wall time of each prepare() call [s], None: not overridden
+    t_samples: np.ndarray | None = None
+    u_samples: np.ndarray | None = None  # (S, M) applied command from each sample
+    x_samples: np.ndarray | None = None  # (S, M, 2) true [theta, theta_dot] at each sample
+
+
+def _divergence_handler(name: str, seeds: np.ndarray, on_divergence: str):
+    """``flag(bad, t, why)``: raise :class:`ClosedLoopDiverged` naming the runs ``bad`` (a mask),
+    or, with ``on_divergence="flag"``, return so that the loop marks them."""
+    m = seeds.size
+
+    def flag(bad: np.ndarray, t: float, why: str) -> None:
+        if on_divergence == "raise":
+            runs = np.flatnonzero(bad)
+            which = "" if m == 1 else f" in {runs.size} of {m} runs (first: seed {int(seeds[runs[0]])})"
+            raise _diverged(name, t, why + which, runs)
+
+    return flag
+
+
+def _play_plan(controller: Controller, plan: _RunPlan, x0: np.ndarray, flag) -> _Runs:
+    """The plan, through the actuator (rate limit and bound), held over each step of the grid it
+    was made on: one run (a batch's runs all play the same)."""
+    start = time.perf_counter()
+    computed = controller.plan()
+    applied = plan.actuator.apply_schedule(computed, plan.run_grid.dt)
+    # A plan's command time: producing the schedule, shared by its held commands.
+    durations = np.full(applied.size, (time.perf_counter() - start) / applied.size)
+    run = HeldRun(plan.run_plant, plan.grid, x0[None, :], actuator_tau=plan.actuator.actuator_tau)
+    run.play(np.repeat(applied, np.diff(plan.out)))
+    rec = run.result(plan.keep)
+    bad, first = _record_divergence(rec, plan.run_plant.params.theta_ref)
+    if bad.any():
+        k = int(first[0])
+        flag(bad, float(plan.run_grid.t[k]), f"planned u = {float(rec.u[k, 0]):.3g} rad/s^2, state "
+             f"{np.array2string(rec.x[k, 0], precision=4)} at node {k}")
+    return _Runs(rec, durations, _n_cut(computed, plan.actuator.u_max),
+                 _n_rate_limited(computed, applied, plan.actuator), bad, np.where(bad, first, rec.x.shape[0]))
+
+
+def _run_continuous(controller: Controller, plan: _RunPlan, x0: np.ndarray) -> _Runs:
+    """The law at every RK4 stage (:func:`gustctl.simulation.rk4_run`), saturated; one run."""
+    plant, g = plan.run_plant, plan.grid
+    c = plant.coefficients
+    # Gust averages at the stage times, keyed exactly as rk4_run forms them (t, t + dt/2).
+    tt, steps = g.t.tolist(), g.dt.tolist()
+    table = dict(zip(tt, zip(g.G.tolist(), g.G_dot.tolist())))
+    table.update(zip([a + 0.5 * h for a, h in zip(tt, steps)], zip(g.G_mid.tolist(), g.G_dot_mid.tolist())))
+    command = controller.command_continuous
+    name, theta_ref = controller.name, plant.params.theta_ref
+    equations = equations_in(math)
+    u_max = plan.actuator.u_max
+    durations: list[float] = []
+    cut = [0]
+    clock = time.perf_counter
+
+    def law(t, x):
+        th, thd, q = x.tolist()
+        try:
+            G, Gd = table[t]
+        except KeyError:                     # not a stage time of this grid: evaluate
+            G, Gd = (float(v) for v in plant.gust_averages(t))
+        cl_free = equations(c, th, thd, q, 0.0, G, Gd)[3]
+        start = clock()
+        u = command(t, cl_free, th, thd)
+        durations.append(clock() - start)
+        if not _within_limits(u, th, thd, q, theta_ref):
+            raise _diverged(name, t, f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad, q = {q:.3g}")
+        if u_max is not None and abs(u) > u_max:
+            # The solved loop, saturated: C_L = cl_free + D u is monotone in u (1 + K D > 0), so
+            # the clipped solution is the saturated law's own fixed point.
+            cut[0] += 1
+            u = math.copysign(u_max, u)
+        return u
+
+    controller.reset(1)
+    try:
+        run = rk4_run(plant, g, x0, law=law)
+    except ClosedLoopDiverged:
+        raise
+    except FloatingPointError as exc:
+        raise _diverged(name, getattr(exc, "t", math.nan), str(exc)) from None
+    o = plan.out
+    rec = RK4Result(run.x[o][:, None, :], run.u[o][:, None], run.cl[o][:, None], run.alpha_eff[o][:, None],
+                    np.array([run.cost]))
+    return _Runs(rec, np.asarray(durations), cut[0], 0, np.zeros(1, bool), np.array([o.size]))
+
+
+def _run_sampled(controller: Controller, plan: _RunPlan, x0: np.ndarray, seeds: np.ndarray,
+                 on_divergence: str, flag) -> _Runs:
+    """The sampled loop, ``M = seeds.size`` runs at once (a single run is ``M = 1``).
+
+    At each sample: the sensors read the true state and the lift with the applied acceleration
+    still held, plus each run's noise; the controller commands; :func:`_within_limits` tests every
+    run; the actuator line applies the commands; ``controller.prepare()`` runs (only when its class
+    overrides it, timed on its own); the runs are integrated to the next sample.
+    """
+    plant, g, act = plan.run_plant, plan.grid, plan.actuator
+    m = seeds.size
+    theta_ref = plant.params.theta_ref
+    tt = g.t.tolist()
+    samples = plan.samples.tolist()
+    bounds = [*samples[1:], g.n_steps]
+    n_s = len(samples)
+    noise = np.stack([plan.sensors.noise(n_s, int(sd)) for sd in seeds], axis=1)      # (S, M, 3)
+    line = act.line(m, plan.sample_period)      # the one actuator of the runs
+    controller.reset(m, seeds=seeds, line=line)
+    prepare = controller.prepare if type(controller).prepare is not Controller.prepare else None
+    run = HeldRun(plant, g, np.tile(x0, (m, 1)), actuator_tau=act.actuator_tau)
+    state = run.state
+    th, thd, q, a = state[:, 0], state[:, 1], state[:, 2], state[:, 3]      # views: the runs now
+    alive = np.ones(m, bool)
+    dead_at = np.full(m, g.n_steps + 1)          # integration node of each run's divergence
+    computed = np.zeros((n_s, m))
+    applied = np.zeros((n_s, m))
+    at_samples = np.zeros((n_s, m, 2))
+    durations = np.empty(n_s)
+    prepared = None if prepare is None else np.empty(n_s)
+    clock = time.perf_counter
+    command = controller.command
+    y = np.empty((m, 3))
+    all_alive = True
+    for j, k in enumerate(samples):
+        # C_L is measured while the previous command is still held: the added mass feels the
+        # acceleration the actuator applies now (D a; a = the last applied command without a lag).
+        line.a[:] = a
+        y[:, 0] = run.lift
+        y[:, 1:] = state[:, :2]
+        y += noise[j]
+        start = clock()
+        u = command(tt[k], y)
+        durations[j] = clock() - start
+        ok = _within_limits(u, th, thd, q, theta_ref)
+        if not ok.all():
+            bad = alive & ~ok
+            if bad.any():
+                i = int(np.argmax(bad))
+                flag(bad, tt[k], f"u = {u[i]:.3g} rad/s^2, theta = {th[i]:.3g} rad, theta_dot = {thd[i]:.3g} "
+                                 f"rad/s, q = {q[i]:.3g} (sample {j + 1} of {n_s})")
+                alive &= ~bad
+                all_alive = False
+                dead_at[bad] = k
+                state[bad, :4] = (*x0, 0.0)             # the run stops; its arrays are NaN from here
+        at_samples[j] = state[:, :2]
+        computed[j] = u
+        u_app = line.push(u)                            # delayed, rate-limited, saturated
+        applied[j] = u_app = u_app if all_alive else np.where(alive, u_app, 0.0)
+        if prepare is not None:
+            start = clock()
+            prepare()
+            prepared[j] = clock() - start
+        run.advance(bounds[j], u_app)
+    rec = run.result(plan.keep)
+    dead_from = np.searchsorted(plan.out, dead_at)          # caller node of the divergence
+    late, first = _record_divergence(rec, theta_ref)        # a run that blew up between samples
+    late &= alive
+    if late.any():
+        k = int(np.min(first[late]))
+        flag(late, float(plan.run_grid.t[k]), f"state {np.array2string(rec.x[k, int(np.argmax(late))], precision=4)} "
+                                              f"at node {k} (q must stay within {Q_LIMITS})")
+        dead_from[late] = np.minimum(dead_from[late], first[late])
+        alive &= ~late
+    return _Runs(rec, durations, line.saturated, line.rate_limited, ~alive, dead_from, prepared,
+                 plan.instants.copy(), applied, at_samples)
+
+
+def _runs(controller: Controller, plan: _RunPlan, x0: Any, seeds: np.ndarray, on_divergence: str) -> _Runs:
+    """``M = seeds.size`` runs of the plan, the way its mode says."""
+    x0 = plan.run_plant.reference_state if x0 is None else check_state(x0)
+    flag = _divergence_handler(controller.name, seeds, on_divergence)
+    if plan.mode == "open-loop":
+        one = _play_plan(controller, plan, x0, flag)
+        if seeds.size == 1:
+            return one
+        tile = lambda v: None if v is None else np.repeat(v, seeds.size, axis=1)  # noqa: E731
+        r = one.run
+        run = RK4Result(tile(r.x), tile(r.u), tile(r.cl), tile(r.alpha_eff), np.repeat(r.cost, seeds.size),
+                        a=tile(r.a))
+        return _Runs(run, one.durations, one.cut, one.limited, np.repeat(one.diverged, seeds.size),
+                     np.repeat(one.dead_from, seeds.size))
+    if plan.mode == "continuous":
+        return _run_continuous(controller, plan, x0)
+    return _run_sampled(controller, plan, x0, seeds, on_divergence, flag)
+
+
 # ---- single run ------------------------------------------------------------------------
 def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeGrid | None = None, *,
                          n_steps: int = DEFAULT_STEPS, sensors: Sensors | None = None,
@@ -325,7 +626,7 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
         Default ``Sensors()``: noise-free, sampled at
         :data:`~gustctl.sensors.DEFAULT_SAMPLE_RATE` (1000 Hz).
         ``Sensors(sample_rate="continuous")`` asks for continuous feedback (controllers that
-        implement it only; ``ValueError`` otherwise).
+        implement it only; ``ValueError`` otherwise, :func:`loop_mode`).
     actuator : Actuator, optional
         Bound ``u_max`` [rad/s^2] and delay ``delay_samples``; default none. The loop
         saturates and delays the commands and records the applied ones; an open-loop plan is
@@ -347,8 +648,9 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
         On ``grid``; ``u[k]`` is the applied command at ``t[k]``. A sampled run also holds
         ``t_samples`` [s] and ``u_samples`` [rad/s^2], the applied command from each sample
         instant (the record to replay, ``u_interpolation = "previous"``). ``timing`` has the
-        wall time of the ``command()`` calls. ``meta["controller"]``, ``meta["sensors"]``,
-        ``meta["actuator"]`` (and ``meta["truth"]``) record the settings.
+        wall time of the ``command()`` and ``prepare()`` calls (:func:`_timing`).
+        ``meta["controller"]``, ``meta["sensors"]``, ``meta["actuator"]`` (and ``meta["truth"]``)
+        record the settings.
 
     Raises
     ------
@@ -360,149 +662,21 @@ def simulate_closed_loop(plant: Plant, controller: Controller | str, grid: TimeG
         If a command exceeds :data:`U_LIMIT`, the pitch leaves ``theta_ref +- THETA_LIMIT``, or a
         value becomes non-finite (e.g. the naive sampled law with ``K D > 1``).
     """
-    controller = make_controller(controller)
-    grid = grid if grid is not None else time_grid(plant, n_steps)
-    sensors = sensors if sensors is not None else Sensors()
-    actuator = _check_actuator(actuator)
-    plan = _plan_run(plant, controller, grid, sensors, actuator, _check_substeps(substeps), truth=truth)
-    run_plant = plan.run_plant
-    x0 = run_plant.reference_state if x0 is None else check_state(x0)
-    samples: dict[str, np.ndarray] = {}
-    if plan.mode == "open-loop":
-        run, timing, applied, cut, limited = _run_open_loop(run_plant, controller, plan, x0)
-    elif plan.mode == "continuous":
-        run, timing, applied, cut = _run_continuous(run_plant, controller, plan, x0)
-        limited = 0
-        if plan.grid is not plan.run_grid:
-            o = plan.out
-            run = RK4Result(run.x[o], run.u[o], run.cl[o], run.alpha_eff[o], run.cost)
-    else:
-        run, timing, applied, cut, limited, at_samples = _run_sampled(run_plant, controller, plan, x0,
-                                                             sensors.noise(plan.samples.size))
-        samples = {"t_samples": plan.instants, "u_samples": applied, "x_samples": at_samples}
+    controller, plan = _start_run(controller, plant, grid, n_steps, sensors, actuator, substeps, truth,
+                                  batch=False)
+    runs = _runs(controller, plan, x0, np.array([plan.sensors.seed]), "raise")
+    r = runs.run
+    run = RK4Result(r.x[:, 0], r.u[:, 0], r.cl[:, 0], r.alpha_eff[:, 0], float(r.cost[0]),
+                    a=None if r.a is None else r.a[:, 0])
+    samples = ({} if runs.t_samples is None else
+               {"t_samples": runs.t_samples, "u_samples": runs.u_samples[:, 0], "x_samples": runs.x_samples[:, 0]})
     info = _run_info(plant, plan, controller)
-    info["actuator"] = _actuator_meta(plan, cut, limited)
+    info["actuator"] = _actuator_meta(plan, runs.cut, runs.limited)
     if meta:
         info.update(meta)
-    return make_trajectory(run_plant, plan.run_grid, run, info, timing=_timing(timing, controller, plan.sample_period), **samples)
+    return make_trajectory(plan.run_plant, plan.run_grid, run, info,
+                           timing=_timing(runs.durations, controller, plan.sample_period, runs.prepare), **samples)
 
-
-def _check_actuator(actuator: Any) -> Actuator:
-    if actuator is None:
-        return Actuator()
-    if not isinstance(actuator, Actuator):
-        raise ValueError(f"actuator must be a gustctl.sensors.Actuator, got {type(actuator).__name__}")
-    return actuator
-
-
-def _run_open_loop(plant: Plant, controller: Controller, plan: _RunPlan, x0):
-    """The plan, saturated, held over each step of the grid it was made on."""
-    computed = controller.plan()
-    applied = plan.actuator.apply_schedule(computed, plan.run_grid.dt)
-    table = applied.tolist()
-    durations = []
-    clock = time.perf_counter
-    tt = plan.grid.t.tolist()
-
-    def command(j, k, th, thd, q, u_prev, a):
-        start = clock()
-        u = table[j]                           # playing a plan: one look-up per step
-        durations.append(clock() - start)
-        if not abs(u) <= U_LIMIT:              # as for feedback: no actuator delivers this
-            raise _diverged(controller.name, tt[k], f"planned u = {u:.3g} rad/s^2 beyond {U_LIMIT:g}")
-        return u, th, thd, q
-
-    run = rk4_sampled(plant, plan.grid, tuple(float(v) for v in x0), plan.samples.tolist(), command,
-                      keep=plan.keep, actuator_tau=plan.actuator.actuator_tau)
-    return (run, durations, applied, _n_cut(computed, plan.actuator.u_max),
-            _n_rate_limited(computed, applied, plan.actuator))
-
-
-def _run_continuous(plant: Plant, controller: Controller, plan: _RunPlan, x0):
-    g = plan.grid
-    c = plant.coefficients
-    # Gust averages at the stage times, keyed exactly as rk4_run forms them (t, t + dt/2).
-    tt, steps = g.t.tolist(), g.dt.tolist()
-    table = dict(zip(tt, zip(g.G.tolist(), g.G_dot.tolist())))
-    table.update(zip([a + 0.5 * h for a, h in zip(tt, steps)], zip(g.G_mid.tolist(), g.G_dot_mid.tolist())))
-
-    command = controller._command_continuous     # hot path: checks were done by setup
-    name, theta_ref = controller.name, plant.params.theta_ref
-    terms = mgk_terms
-    u_max = plan.actuator.u_max
-    durations: list[float] = []
-    cut = [0]
-    clock = time.perf_counter
-
-    def law(t, x):
-        th, thd, q = x.tolist()
-        try:
-            G, Gd = table[t]
-        except KeyError:                     # not a stage time of this grid: evaluate
-            G, Gd = (float(v) for v in plant.gust_averages(t))
-        cl_free = terms(c, th, thd, q, 0.0, G, Gd, math).cl
-        start = clock()
-        u = command(t, cl_free, th, thd)
-        durations.append(clock() - start)
-        if not (-U_LIMIT <= u <= U_LIMIT and -THETA_LIMIT <= th - theta_ref <= THETA_LIMIT):
-            raise _diverged(name, t, f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad")
-        if u_max is not None and abs(u) > u_max:
-            # The solved loop, saturated: C_L = cl_free + D u is monotone in u (1 + K D > 0), so
-            # the clipped solution is the saturated law's own fixed point.
-            cut[0] += 1
-            u = math.copysign(u_max, u)
-        return u
-
-    controller.reset(1)
-    try:
-        run = rk4_run(plant, g, x0, law=law)
-    except ClosedLoopDiverged:
-        raise
-    except FloatingPointError as exc:
-        raise _diverged(name, getattr(exc, "t", math.nan), str(exc)) from None
-    return run, durations, run.u, cut[0]
-
-
-def _run_sampled(plant: Plant, controller: Controller, plan: _RunPlan, x0, noise):
-    """The sampled loop on the integration grid, recorded on the caller's nodes."""
-    g = plan.grid
-    c = plant.coefficients
-    theta_ref = plant.params.theta_ref
-    G, Gd, tt = g.G.tolist(), g.G_dot.tolist(), g.t.tolist()
-    n_samples = plan.samples.size
-    name = controller.name
-    line = plan.actuator.line(1, plan.sample_period)      # the one actuator of the run
-    controller.reset(1, line=line)
-    y = np.empty((1, 3))
-    computed = np.empty(n_samples)
-    applied = np.empty(n_samples)
-    at_samples = np.empty((n_samples, 2))
-    durations = np.empty(n_samples)
-    clock = time.perf_counter
-    call = controller.command
-
-    def command(j, k, th, thd, q, u_prev, a):
-        at_samples[j, 0], at_samples[j, 1] = th, thd
-        # C_L is measured while the previous applied command is still held: the added mass feels
-        # the acceleration the actuator applies now (D a; a = u_prev without a lag).
-        line.a[0] = a
-        y[0] = (mgk_terms(c, th, thd, q, a, G[k], Gd[k], math).cl, th, thd)
-        y[0] += noise[j]
-        start = clock()
-        u_new = call(tt[k], y)
-        durations[j] = clock() - start
-        u = float(u_new[0])
-        if not (abs(u) <= U_LIMIT and abs(th - theta_ref) <= THETA_LIMIT and math.isfinite(q)):
-            raise _diverged(name, tt[k], f"u = {u:.3g} rad/s^2, theta = {th:.3g} rad, q = {q:.3g} "
-                            f"(sample {j + 1} of {n_samples})")
-        u_app = float(line.push(u_new)[0])      # the actuator: delayed, rate-limited, saturated
-        computed[j], applied[j] = u, u_app
-        return u_app, th, thd, q
-
-    run = rk4_sampled(plant, g, tuple(float(v) for v in x0), plan.samples.tolist(), command,
-                      keep=plan.keep, diverged=lambda t, why: _diverged(name, t, why),
-                      actuator_tau=plan.actuator.actuator_tau)
-    return run, durations, applied, line.saturated, line.rate_limited, at_samples
 
 
 # ---- many runs -------------------------------------------------------------------------
@@ -603,12 +777,18 @@ class BatchResult:
                 f"controller {ctrl!r}, {mode}, {cost}, {int(self.diverged.sum())} diverged)")
 
 
+
+
 def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[int] | int,
                    grid: TimeGrid | None = None, *, n_steps: int = DEFAULT_STEPS,
                    sensors: Sensors | None = None, actuator: Actuator | None = None,
                    truth: Plant | None = None, x0: Sequence[float] | None = None,
                    substeps: int | None = None, on_divergence: str = "raise") -> BatchResult:
-    """Many noisy closed-loop runs of one case at once, one per seed, vectorised across runs.
+    """Many noisy closed-loop runs of one case at once, one per seed.
+
+    The loop of :func:`simulate_closed_loop` over ``M`` runs (the same code: a run with seed
+    ``s`` equals ``simulate_closed_loop`` with ``Sensors(seed=s)``), integrated by one compiled
+    kernel call per sample for all runs.
 
     Parameters
     ----------
@@ -637,205 +817,35 @@ def simulate_batch(plant: Plant, controller: Controller | str, seeds: Sequence[i
         seeds = np.arange(check_integer("seeds", seeds, ge=1, le=MAX_STEPS))
     else:
         seeds = np.array([check_integer("seed", s, ge=0) for s in np.ravel(seeds)], dtype=int)
-    M = int(seeds.size)
-    if M < 1:
+    m = int(seeds.size)
+    if m < 1:
         raise ValueError("seeds must hold at least one seed")
-    controller = make_controller(controller)
-    grid = grid if grid is not None else time_grid(plant, n_steps)
-    sensors = sensors if sensors is not None else Sensors()
-    actuator = _check_actuator(actuator)
-    plan = _plan_run(plant, controller, grid, sensors, actuator, _check_substeps(substeps), batch=True,
-                     truth=truth)
-    run_plant = plan.run_plant
+    controller, plan = _start_run(controller, plant, grid, n_steps, sensors, actuator, substeps, truth,
+                                  batch=True)
     g = plan.grid
-    if M * (g.n_steps + 1) > MAX_BATCH_NODES:
-        raise ValueError(f"{M} runs x {g.n_steps} integration steps is more than the batch cap of "
+    if m * (g.n_steps + 1) > MAX_BATCH_NODES:
+        raise ValueError(f"{m} runs x {g.n_steps} integration steps is more than the batch cap of "
                          f"{MAX_BATCH_NODES:.0e} run-steps (memory); use at most "
                          f"{max(1, MAX_BATCH_NODES // (g.n_steps + 1))} seeds per batch")
-    c = run_plant.coefficients
-    x_init = run_plant.reference_state if x0 is None else check_state(x0)
-    alive = np.ones(M, bool)
-    dead_from = np.full(M, grid.n_steps + 1)
-    theta_ref = run_plant.params.theta_ref
-    G, Gd, tt = g.G.tolist(), g.G_dot.tolist(), g.t.tolist()
-    name = controller.name
-    open_loop = plan.mode == "open-loop"
-    if open_loop:
-        u_computed = controller.plan()                # open loop: integrated on the caller's grid
-        u_plan = actuator.apply_schedule(u_computed, plan.run_grid.dt).tolist()
-        samples = plan.samples
-    else:
-        samples = plan.samples
-        noise = np.stack([sensors.noise(samples.size, int(sd)) for sd in seeds], axis=1)
-        line = actuator.line(M, plan.sample_period)      # the one actuator of the runs
-        controller.reset(M, seeds=seeds, line=line)
-        u_computed = np.zeros((samples.size, M))
-        u_applied = np.zeros((samples.size, M))
-        at_samples = np.zeros((samples.size, M, 2))
-    durations = np.zeros(samples.size)
-    clock = time.perf_counter
-    y = np.empty((M, 3))
-
-    def flag(bad: np.ndarray, k: int, t: float) -> None:
-        if on_divergence == "raise":
-            raise _diverged(name, t, f"{int(bad.sum())} of {M} runs (first: seed {int(seeds[bad][0])})",
-                            np.flatnonzero(bad))
-        alive[bad] = False
-        dead_from[bad] = np.minimum(dead_from[bad], int(np.searchsorted(plan.out, k)))
-
-    def command(j, k, th, thd, q, u_prev, a):
-        if open_loop:
-            start = clock()
-            u = np.full(M, u_plan[j])
-            durations[j] = clock() - start
-        else:
-            line.a[:] = a
-            y[:, 0] = mgk_terms(c, th, thd, q, a, G[k], Gd[k], np).cl
-            y[:, 1], y[:, 2] = th, thd
-            y[:] += noise[j]
-            start = clock()
-            u = controller.command(tt[k], y)
-            durations[j] = clock() - start
-        bad = alive & ~((np.abs(u) <= U_LIMIT) & (np.abs(th - theta_ref) <= THETA_LIMIT)
-                        & np.isfinite(q) & np.isfinite(thd))
-        if bad.any():
-            flag(bad, k, tt[k])
-            th, thd, q = (np.where(bad, x_init[m], v) for m, v in enumerate((th, thd, q)))
-        if not open_loop:
-            at_samples[j, :, 0], at_samples[j, :, 1] = th, thd
-            u_computed[j] = u
-            u = np.where(alive, line.push(u), 0.0)     # the actuator: delayed, rate-limited, saturated
-            u_applied[j] = u
-        return np.where(alive, u, 0.0), th, thd, q
-
-    start_state = tuple(np.full(M, v) for v in x_init)
-    with np.errstate(over="ignore", invalid="ignore"):     # runs that blow up are flagged by command
-        run = rk4_sampled(run_plant, g, start_state, samples.tolist(), command, xp=np, keep=plan.keep,
-                          check=False, actuator_tau=actuator.actuator_tau)
-    out = {"theta": run.x[:, :, 0].T, "theta_dot": run.x[:, :, 1].T, "q": run.x[:, :, 2].T,
-           "u": run.u.T, "cl": run.cl.T, "alpha_eff": run.alpha_eff.T,
-           "a": None if run.a is None else run.a.T}
-    cost = np.array(run.cost, dtype=float)
-    # A run that blew up after its last sample: non-finite, or q out of range.
-    q = out["q"]
-    with np.errstate(invalid="ignore"):
-        sane = (np.isfinite(run.x).all(axis=2).T & np.isfinite(out["cl"])
-                & (q >= Q_LIMITS[0]) & (q <= Q_LIMITS[1]))
-    late = alive & ~(sane.all(axis=1) & np.isfinite(cost))
-    if late.any():
-        first = np.where(sane[late].all(axis=1), grid.n_steps, np.argmin(sane[late], axis=1))
-        flag(late, int(plan.out[int(np.min(first))]), float(grid.t[int(np.min(first))]))
-        dead_from[late] = np.minimum(dead_from[late], first)
-    diverged = ~alive
-    if diverged.any():
-        cols = np.arange(grid.n_steps + 1)
+    runs = _runs(controller, plan, x0, seeds, on_divergence)
+    r = runs.run
+    out = {"theta": r.x[:, :, 0].T, "theta_dot": r.x[:, :, 1].T, "q": r.x[:, :, 2].T, "u": r.u.T, "cl": r.cl.T,
+           "alpha_eff": r.alpha_eff.T, "a": None if r.a is None else r.a.T}
+    out = {k: None if v is None else np.ascontiguousarray(v) for k, v in out.items()}
+    cost = np.array(r.cost, dtype=float)
+    if runs.diverged.any():
+        cols = np.arange(plan.run_grid.n_steps + 1)
         for arr in out.values():
             if arr is not None:
-                arr[cols[None, :] >= dead_from[:, None]] = np.nan
-        cost[diverged] = np.nan
-    meta = {**run_meta(run_plant, grid), **_run_info(plant, plan, controller),
-            "actuator": (_actuator_meta(plan, _n_cut(u_computed, actuator.u_max),
-                                        _n_rate_limited(u_computed, np.asarray(u_plan), actuator)) if open_loop
-                         else _actuator_meta(plan, line.saturated, line.rate_limited))}
-    extra = {} if open_loop else {"t_samples": plan.instants.copy(), "u_samples": u_applied.T.copy(),
-                                  "x_samples": np.swapaxes(at_samples, 0, 1).copy()}
-    return BatchResult(grid.t.copy(), run_plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=diverged,
-                       cl_ref=run_plant.cl_ref, meta=meta, grid=plan.run_grid, plant=run_plant,
-                       timing=_timing(durations, controller, plan.sample_period, runs=M), **extra, **out)
-
-
-# ---- gain sweep ------------------------------------------------------------------------
-@dataclass
-class GainSweep:
-    """Result of :func:`gain_sweep`.
-
-    Attributes
-    ----------
-    gains : ndarray
-        ``K`` values [rad/s^2].
-    trajectories : list of Trajectory
-    lift_rms : ndarray
-        RMS of ``C_L - C_L,ref`` over the horizon, per gain [-].
-    cost : ndarray
-        ``J`` [s] per gain.
-    u_distance : ndarray or None
-        ``||u_K - u*|| / ||u*||`` per gain when ``u_ref`` was given (discrete L2 over the grid,
-        ``u_K`` averaged over each step so that it compares with the held ``u*``).
-    meta : dict
-        The sampled-law ``mode``.
-    """
-
-    gains: np.ndarray
-    trajectories: list
-    lift_rms: np.ndarray
-    cost: np.ndarray
-    u_distance: np.ndarray | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def converged_gain(self, tol: float = 0.05) -> float | None:
-        """Smallest swept K from which every larger K has ``u_distance <= tol`` (None if none)."""
-        if self.u_distance is None:
-            raise ValueError("no u_ref was given to gain_sweep")
-        order = np.argsort(self.gains)
-        g, d = self.gains[order], self.u_distance[order]
-        ok = d <= tol
-        if not ok[-1]:
-            return None
-        i = len(ok) - 1
-        while i > 0 and ok[i - 1]:
-            i -= 1
-        return float(g[i])
-
-    def __repr__(self) -> str:
-        gains = ", ".join(f"{k:g}" for k in self.gains)
-        return (f"GainSweep({self.gains.size} gains [{gains}], lift_rms {np.min(self.lift_rms):.3g}.."
-                f"{np.max(self.lift_rms):.3g}, mode {self.meta.get('mode')!r})")
-
-
-def step_average(u_nodes: np.ndarray) -> np.ndarray:
-    """Average of node commands over each step, shape (N,): comparable with held commands."""
-    u_nodes = np.asarray(u_nodes, float)
-    return 0.5 * (u_nodes[:-1] + u_nodes[1:])
-
-
-def gain_sweep(plant: Plant, gains: Sequence[float], grid: TimeGrid | None = None, *,
-               n_steps: int = DEFAULT_STEPS, sensors: Sensors | None = None, mode: str = "solved",
-               u_ref: Sequence[float] | None = None, actuator: Actuator | None = None) -> GainSweep:
-    """Proportional feedback for a sweep of gains (paper Fig. 8).
-
-    Parameters
-    ----------
-    plant : Plant
-    gains : sequence of float
-        ``K`` values [rad/s^2].
-    grid : TimeGrid, optional
-        Default the plant's horizon with ``n_steps`` steps.
-    sensors : Sensors, optional
-        Default ``Sensors(sample_rate="continuous")``, noise-free: the paper's Fig. 8 setting,
-        stated here because it differs from the closed loop's sampled default.
-    mode : {"solved", "naive"}
-        Sampled law of :class:`~gustctl.controllers.ProportionalController`.
-    u_ref : sequence of N floats, optional
-        A reference control per step (the optimal ``u*`` held per step) [rad/s^2].
-    actuator : Actuator, optional
-        As in :func:`simulate_closed_loop`; default none.
-
-    Returns
-    -------
-    GainSweep
-    """
-    grid = grid if grid is not None else time_grid(plant, n_steps)
-    sensors = sensors if sensors is not None else Sensors(sample_rate=CONTINUOUS)
-    gains = np.asarray(gains, dtype=float)
-    trajs = [simulate_closed_loop(plant, ProportionalController(gain=float(K), mode=mode), grid,
-                                  sensors=sensors, actuator=actuator) for K in gains]
-    lift_rms = np.array([float(np.sqrt(np.mean(tr.lift_error ** 2))) for tr in trajs])
-    cost = np.array([tr.cost for tr in trajs])
-    dist = None
-    if u_ref is not None:
-        u_ref = np.asarray(u_ref, float)
-        if u_ref.shape != (grid.n_steps,):
-            raise ValueError(f"u_ref must have one value per step, shape ({grid.n_steps},), got {u_ref.shape}")
-        nref = float(np.linalg.norm(u_ref))
-        dist = np.array([float(np.linalg.norm(step_average(tr.u) - u_ref)) / nref for tr in trajs])
-    return GainSweep(gains, trajs, lift_rms, cost, dist, meta={"mode": mode})
+                arr[cols[None, :] >= runs.dead_from[:, None]] = np.nan
+        cost[runs.diverged] = np.nan
+    meta = {**run_meta(plan.run_plant, plan.run_grid), **_run_info(plant, plan, controller),
+            "actuator": _actuator_meta(plan, runs.cut, runs.limited)}
+    extra = ({} if runs.t_samples is None else
+             {"t_samples": runs.t_samples, "u_samples": runs.u_samples.T.copy(),
+              "x_samples": np.swapaxes(runs.x_samples, 0, 1).copy()})
+    grid = plan.run_grid
+    return BatchResult(grid.t.copy(), plan.run_plant.t_star(grid.t), cost=cost, seeds=seeds, diverged=runs.diverged,
+                       cl_ref=plan.run_plant.cl_ref, meta=meta, grid=grid, plant=plan.run_plant,
+                       timing=_timing(runs.durations, controller, plan.sample_period, runs.prepare, runs=m),
+                       **extra, **out)

@@ -12,17 +12,16 @@ State ``x = [theta, theta_dot, q]`` (rad, rad/s, -), input ``u = theta_ddot``
 
 The gust enters only through the chord averages ``G(t)``, ``G_dot(t)``
 (:mod:`gustctl.gusts`). The equations are written once, in :func:`mgk_equations`
-(:func:`mgk_terms` names its values), for Python floats (``xp=math``), NumPy arrays,
-complex steps and CasADi alike, and compiled from the same code for the float
-integrator (:mod:`gustctl.simulation`); the analytic Jacobians
-(:func:`mgk_jacobian_entries`, :func:`mgk_jacobians`) are checked against them by
-complex step in the tests.
+(:func:`mgk_terms` names its values), made by :func:`make_equations` for a math
+namespace: Python floats (``math``), NumPy arrays, complex steps and CasADi alike, and
+compiled from the same code for the simulation kernel (:mod:`gustctl.simulation`); the
+analytic Jacobians (:func:`make_jacobian_entries`, :func:`mgk_jacobians`) are checked against
+them by complex step in the tests.
 """
 
 from __future__ import annotations
 
 import math
-import types
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -76,34 +75,41 @@ class _Coefficients(NamedTuple):
                    rate_gain=math.pi * b / p.speed, D=p.added_mass_gain)
 
 
-#: The math namespace of :func:`mgk_equations`; :func:`in_namespace` makes copies bound to others.
-_xp = np
+def make_equations(xp):
+    """The model equations on the math namespace ``xp`` (docs/problem.md, Eqs. 8-12), the one copy.
+
+    Returns ``equations(c, theta, theta_dot, q, u, G, G_dot)``, :func:`mgk_terms` as a plain tuple
+    ``(theta_rate, theta_dot_rate, q_rate, cl, alpha_eff, alpha_eff_dot)``. ``xp`` is ``math``
+    (Python floats), ``numpy`` (arrays, complex steps, and what numba compiles for the simulation
+    kernels), or any module with ``sin``, ``cos``, ``exp`` (CasADi).
+    """
+    def equations(c, theta, theta_dot, q, u, G, G_dot):
+        st, ct = xp.sin(theta), xp.cos(theta)
+        inv_U = 1.0 / c.U
+        alpha = st - G * ct * inv_U + c.k_over_U * theta_dot                              # Eq. (8)
+        alpha_dot = theta_dot * ct + (G * theta_dot * st - G_dot * ct) * inv_U + c.k_over_U * u  # Eq. (9)
+        xi = alpha - c.tau2 * alpha_dot
+        q0 = xp.exp(-xi * xi * c.inv_sigma2)
+        q_rate = (q0 - q) * c.inv_tau1                                                    # Eq. (10)
+        cl = (c.a1 * alpha * q + c.a2 * (alpha - c.alpha0) * (1.0 - q)
+              + c.rate_gain * theta_dot + c.D * u)                                        # Eq. (10), added mass
+        return theta_dot, u, q_rate, cl, alpha, alpha_dot
+
+    return equations
 
 
-def mgk_equations(c: _Coefficients, theta, theta_dot, q, u, G, G_dot):
-    """The model equations, the one copy (docs/problem.md, Eqs. 8-12): :func:`mgk_terms` as a plain
-    tuple. Written on ``_xp`` (NumPy); :func:`in_namespace` rebinds it to ``math``, CasADi or any
-    module with ``sin``, ``cos``, ``exp``, and :mod:`gustctl.simulation` compiles it for its kernel."""
-    st, ct = _xp.sin(theta), _xp.cos(theta)
-    inv_U = 1.0 / c.U
-    alpha = st - G * ct * inv_U + c.k_over_U * theta_dot                              # Eq. (8)
-    alpha_dot = theta_dot * ct + (G * theta_dot * st - G_dot * ct) * inv_U + c.k_over_U * u  # Eq. (9)
-    xi = alpha - c.tau2 * alpha_dot
-    q0 = _xp.exp(-xi * xi * c.inv_sigma2)
-    q_rate = (q0 - q) * c.inv_tau1                                                    # Eq. (10)
-    cl = (c.a1 * alpha * q + c.a2 * (alpha - c.alpha0) * (1.0 - q)
-          + c.rate_gain * theta_dot + c.D * u)                                        # Eq. (10), added mass
-    return theta_dot, u, q_rate, cl, alpha, alpha_dot
-
+#: The model equations on NumPy (:func:`make_equations`).
+mgk_equations = make_equations(np)
 
 _NAMESPACED: dict[int, Any] = {id(np): mgk_equations}
 
 
-def in_namespace(fn, xp, **bound: Any):
-    """A copy of the function ``fn`` (of this package) with its global ``_xp`` bound to ``xp`` and
-    the other ``bound`` globals replaced: the same code, another math namespace (or compiled callees)."""
-    return types.FunctionType(fn.__code__, {**fn.__globals__, "_xp": xp, **bound}, fn.__name__,
-                              fn.__defaults__, fn.__closure__)
+def equations_in(xp):
+    """:func:`make_equations` for ``xp``, made once per namespace."""
+    eqs = _NAMESPACED.get(id(xp))
+    if eqs is None:
+        eqs = _NAMESPACED[id(xp)] = make_equations(xp)
+    return eqs
 
 
 def mgk_terms(c: _Coefficients, theta, theta_dot, q, u, G, G_dot, xp=np) -> MGKTerms:
@@ -113,35 +119,43 @@ def mgk_terms(c: _Coefficients, theta, theta_dot, q, u, G, G_dot, xp=np) -> MGKT
     module with ``sin``, ``cos``, ``exp`` that accepts complex numbers) for arrays.
     The equations are :func:`mgk_equations`.
     """
-    eqs = _NAMESPACED.get(id(xp))
-    if eqs is None:
-        eqs = _NAMESPACED[id(xp)] = in_namespace(mgk_equations, xp)
-    return MGKTerms(*eqs(c, theta, theta_dot, q, u, G, G_dot))
+    return MGKTerms(*equations_in(xp)(c, theta, theta_dot, q, u, G, G_dot))
 
 
-def mgk_jacobian_entries(c: _Coefficients, theta, theta_dot, q, u, G, G_dot):
-    """The entries of :func:`mgk_jacobians` that are not constant, as a tuple
+def make_jacobian_entries(equations, xp):
+    """The entries of :func:`mgk_jacobians` that are not constant, on ``equations`` (from
+    :func:`make_equations`) and the math namespace ``xp``.
+
+    Returns ``entries(c, theta, theta_dot, q, u, G, G_dot)``, the tuple
     ``(df2/dtheta, df2/dtheta_dot, df2/du, dC_L/dtheta, dC_L/dtheta_dot, dC_L/dq)``
-    (``f2 = dq/dt``; the Appendix with the typos listed in docs/problem.md corrected).
-    Written on ``_xp`` like :func:`mgk_equations`, and compiled for the solvers' derivative kernel."""
-    alpha, alpha_dot = mgk_equations(c, theta, theta_dot, q, u, G, G_dot)[4:]
-    xi = alpha - c.tau2 * alpha_dot
-    dq0 = -2.0 * xi * c.inv_sigma2 * _xp.exp(-xi * xi * c.inv_sigma2)  # q0'(xi), at alpha - tau2 alpha_dot
-    st, ct = _xp.sin(theta), _xp.cos(theta)
-    inv_U = 1.0 / c.U
-    # Partial derivatives of alpha_eff and alpha_eff_dot.
-    da_dth = ct + G * st * inv_U
-    da_dthd = c.k_over_U
-    dad_dth = -theta_dot * st + (G * theta_dot * ct + G_dot * st) * inv_U   # typo 3: theta_dot kept
-    dad_dthd = ct + G * st * inv_U
-    dad_du = c.k_over_U
-    slope = c.a1 * q + c.a2 * (1.0 - q)                      # typo 4: the slopes a1, a2
-    return (c.inv_tau1 * dq0 * (da_dth - c.tau2 * dad_dth),
-            c.inv_tau1 * dq0 * (da_dthd - c.tau2 * dad_dthd),
-            -c.inv_tau1 * c.tau2 * dq0 * dad_du,
-            slope * da_dth,
-            slope * da_dthd + c.rate_gain,
-            c.a1 * alpha - c.a2 * (alpha - c.alpha0))         # m1(alpha) - m2(alpha)
+    (``f2 = dq/dt``; the Appendix with the typos listed in docs/problem.md corrected); the
+    solvers' derivative kernel compiles it (:mod:`gustctl.optimal.problem`).
+    """
+    def entries(c, theta, theta_dot, q, u, G, G_dot):
+        alpha, alpha_dot = equations(c, theta, theta_dot, q, u, G, G_dot)[4:]
+        xi = alpha - c.tau2 * alpha_dot
+        dq0 = -2.0 * xi * c.inv_sigma2 * xp.exp(-xi * xi * c.inv_sigma2)  # q0'(xi), at alpha - tau2 alpha_dot
+        st, ct = xp.sin(theta), xp.cos(theta)
+        inv_U = 1.0 / c.U
+        # Partial derivatives of alpha_eff and alpha_eff_dot.
+        da_dth = ct + G * st * inv_U
+        da_dthd = c.k_over_U
+        dad_dth = -theta_dot * st + (G * theta_dot * ct + G_dot * st) * inv_U   # typo 3: theta_dot kept
+        dad_dthd = ct + G * st * inv_U
+        dad_du = c.k_over_U
+        slope = c.a1 * q + c.a2 * (1.0 - q)                      # typo 4: the slopes a1, a2
+        return (c.inv_tau1 * dq0 * (da_dth - c.tau2 * dad_dth),
+                c.inv_tau1 * dq0 * (da_dthd - c.tau2 * dad_dthd),
+                -c.inv_tau1 * c.tau2 * dq0 * dad_du,
+                slope * da_dth,
+                slope * da_dthd + c.rate_gain,
+                c.a1 * alpha - c.a2 * (alpha - c.alpha0))         # m1(alpha) - m2(alpha)
+
+    return entries
+
+
+#: The Jacobian entries on NumPy (:func:`make_jacobian_entries`).
+mgk_jacobian_entries = make_jacobian_entries(mgk_equations, np)
 
 
 def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:

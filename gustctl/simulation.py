@@ -17,12 +17,15 @@ feedback), which keeps the scheme 4th-order for smooth closed loops. The cost
 ``J = 1/2 int (C_L - C_L,ref)^2 dt`` is integrated as an extra state by the same
 stages, so it is 4th-order accurate for the held control too.
 
-Every held-command run (open loop, sampled feedback, batches of runs on NumPy arrays) goes
-through one loop, :func:`rk4_sampled`: on floats its steps run compiled (numba, on the first
-simulation; :func:`_kernel`), on arrays in NumPy, both with the one RK4 step :func:`_rk4_step`.
-:func:`rk4_run` adds the continuous-feedback loop (Python: it calls the law at every stage). Both
-refuse a grid step beyond RK4's stability limit (:func:`check_stable_step`) and raise
-:class:`~gustctl.errors.SimulationDiverged` rather than return a blown-up run.
+Every held-command run (an open-loop control, a sampled closed loop of one run or a batch) is
+integrated by :class:`HeldRun`, ``M`` runs advanced sample by sample in one compiled kernel (numba,
+on the first simulation; :func:`make_kernel`); :func:`rk4_sampled` plays a control sequence on it.
+:func:`rk4_run` adds the continuous-feedback loop (Python floats: it calls the law at every stage).
+Every loop runs the one RK4 step of :func:`make_step`, on the equations of
+:func:`gustctl.plant.make_equations`; the compiled callees are passed to their factories, never
+bound behind the code's back. Both refuse a grid step beyond RK4's stability limit
+(:func:`check_stable_step`) and raise :class:`~gustctl.errors.SimulationDiverged` rather than return
+a blown-up run.
 """
 
 from __future__ import annotations
@@ -38,11 +41,13 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .errors import SimulationDiverged
-from .plant import MGKTerms, Plant, in_namespace, mgk_equations, mgk_terms
+from .plant import MGKTerms, Plant, equations_in, make_equations, mgk_equations, mgk_terms
 from .trajectory import Trajectory
 from .validation import check_choice, check_integer, check_range
 
 __all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_sampled", "rk4_held_step", "rk4_linear_step",
+           "HeldRun", "make_step", "held_step", "held_input", "make_stage_accelerations", "stage_accelerations",
+           "make_kernel",
            "RK4Result", "make_trajectory", "run_meta", "check_steps", "check_stable_step", "check_state",
            "DEFAULT_STEPS", "MAX_STEPS", "RK4_STABILITY", "Q_LIMITS", "U_INTERPOLATIONS"]
 
@@ -290,13 +295,106 @@ class RK4Result:
         return f"RK4Result(x {self.x.shape}, cost {cost} s, stages {'kept' if self.stages is not None else 'not kept'})"
 
 
+# ---- the RK4 step: one formula for every loop --------------------------------------------
+def make_stage_accelerations(xp):
+    """``stage_accelerations(u0, u1, a, h, inv_tau)`` on the math namespace ``xp``: the pitch
+    acceleration applied over one step, at its start, midpoint and end.
+
+    The command is linear from ``u0`` to ``u1`` over the step of length ``h`` [s] (held:
+    ``u0 = u1``). Without an actuator lag (``inv_tau = 0``) the wing feels the command itself:
+    ``(u0, (u0 + u1) / 2, u1)``. With a first-order lag ``a' = (u - a) / tau`` (``inv_tau =
+    1 / tau`` [1/s]) from ``a`` at the start, its exact solution ``a(s) = u0 + m s - tau m +
+    (a - u0 + tau m) exp(-s / tau)``, ``m = (u1 - u0) / h``: the lag is integrated exactly, the
+    plant by RK4 with these values at its stages.
+    """
+    def stage_accelerations(u0, u1, a, h, inv_tau):
+        if inv_tau == 0.0:
+            return u0, 0.5 * (u0 + u1), u1
+        tau = 1.0 / inv_tau
+        m = (u1 - u0) / h
+        e1 = xp.exp(-0.5 * h * inv_tau)
+        free = a - u0 + tau * m
+        return a, u0 + 0.5 * h * m - tau * m + free * e1, u1 - tau * m + free * e1 * e1
+
+    return stage_accelerations
+
+
+#: :func:`make_stage_accelerations` on NumPy (floats or arrays).
+stage_accelerations = make_stage_accelerations(np)
+
+
+def held_input(i, t, theta, theta_dot, q, s):
+    """The stage input of a held or linear command (with or without a lag): stage ``i`` of the
+    step sees ``s = (s0, sm, s1)`` from :func:`stage_accelerations`, ``sm`` at both midpoint stages."""
+    if i == 0:
+        return s[0]
+    if i == 3:
+        return s[2]
+    return s[1]
+
+
+def make_step(equations, stage_input=held_input):
+    """The classical RK4 step on the model ``equations`` (:func:`gustctl.plant.make_equations`).
+
+    ``stage_input(i, t, theta, theta_dot, q, s) -> u`` gives the pitch acceleration at stage ``i``
+    (0 to 3) from its time and state: :func:`held_input` for a held or linear command (``s`` its
+    stage values), a feedback law evaluated at every stage for continuous feedback
+    (:func:`rk4_run`). The one RK4 formula of gustctl: the compiled kernel (:func:`make_kernel`),
+    the continuous loop, NumPy arrays of runs and the optimum's derivatives all run it.
+
+    Returns
+    -------
+    step : callable
+        ``step(c, t0, t1, theta, theta_dot, q, s, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref)`` over
+        ``[t0, t1 = t0 + h]`` with the gust averages at the start, midpoint and end; returns
+        ``(theta, theta_dot, q)`` after the step, the cost increment ``h/12 (e1^2 + 2 e2^2 + 2 e3^2
+        + e4^2)`` (``e_i = C_L - C_L,ref`` at the stages), the model terms at the start (a tuple,
+        :class:`~gustctl.plant.MGKTerms` order), the four stage states and the four stage inputs.
+    """
+    def rk4_step(c, t0, t1, th, thd, q, s, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
+        half = 0.5 * h
+        u1 = stage_input(0, t0, th, thd, q, s)
+        r1 = equations(c, th, thd, q, u1, G0, Gd0)
+        a2, b2, c2 = th + half * r1[0], thd + half * u1, q + half * r1[2]
+        u2 = stage_input(1, t0 + half, a2, b2, c2, s)
+        r2 = equations(c, a2, b2, c2, u2, Gm, Gdm)
+        a3, b3, c3 = th + half * r2[0], thd + half * u2, q + half * r2[2]
+        u3 = stage_input(2, t0 + half, a3, b3, c3, s)
+        r3 = equations(c, a3, b3, c3, u3, Gm, Gdm)
+        a4, b4, c4 = th + h * r3[0], thd + h * u3, q + h * r3[2]
+        u4 = stage_input(3, t1, a4, b4, c4, s)
+        r4 = equations(c, a4, b4, c4, u4, G1, Gd1)
+        e1, e2, e3, e4 = r1[3] - cl_ref, r2[3] - cl_ref, r3[3] - cl_ref, r4[3] - cl_ref
+        dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
+        sixth = h / 6.0
+        th_new = th + sixth * (r1[0] + 2.0 * (r2[0] + r3[0]) + r4[0])
+        # RK4 on theta_dot' = u: h/6 (u1 + 2 u2 + 2 u3 + u4), written so that it is h u2 to the bit
+        # for a linear command (u2 = u3 and u1 + u4 - 2 u2 is then exactly 0).
+        thd_new = thd + h * u2 + sixth * (u1 + u4 - 2.0 * u2) + (h / 3.0) * (u3 - u2)
+        q_new = q + sixth * (r1[2] + 2.0 * (r2[2] + r3[2]) + r4[2])
+        return (th_new, thd_new, q_new, dcost, r1, ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4)),
+                (u1, u2, u3, u4))
+
+    return rk4_step
+
+
+_HELD_STEPS: dict[int, Callable] = {}
+
+
+def held_step(xp) -> Callable:
+    """:func:`make_step` with :func:`held_input` on the math namespace ``xp``, made once per namespace."""
+    step = _HELD_STEPS.get(id(xp))
+    if step is None:
+        step = _HELD_STEPS[id(xp)] = make_step(equations_in(xp), held_input)
+    return step
+
+
 def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=math):
     """One classical RK4 step of length ``h`` [s] with the command ``u`` held.
 
-    Works on Python floats (``xp=math``, the fast path of :func:`rk4_run`) and on
-    NumPy arrays (``xp=numpy``: many runs at once, as in batch simulations). ``G0``,
-    ``Gm``, ``G1`` (and the ``Gd``) are the gust averages at the start, midpoint
-    and end of the step. Returns what :func:`rk4_linear_step` returns.
+    Works on Python floats (``xp=math``) and on NumPy arrays (``xp=numpy``: many runs at once).
+    ``G0``, ``Gm``, ``G1`` (and the ``Gd``) are the gust averages at the start, midpoint and end
+    of the step. Returns what :func:`rk4_linear_step` returns.
     """
     return rk4_linear_step(c, th, thd, q, u, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp)
 
@@ -304,9 +402,8 @@ def rk4_held_step(c, th, thd, q, u, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=mat
 def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref, xp=math):
     """One classical RK4 step of length ``h`` [s] with ``u`` linear from ``u0`` to ``u1``.
 
-    The stages see ``u0``, the mean ``(u0 + u1)/2`` twice, and ``u1``, so the
-    pitch kinematics (``theta_dot' = u``) are integrated exactly; ``u0 = u1`` is
-    the held step. The step is :func:`_rk4_step`, the one the compiled kernel runs.
+    The stages see ``u0``, the mean ``(u0 + u1)/2`` twice, and ``u1``, so the pitch kinematics
+    (``theta_dot' = u``) are integrated exactly; ``u0 = u1`` is the held step (:func:`make_step`).
 
     Returns
     -------
@@ -315,9 +412,8 @@ def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref,
     first : :class:`~gustctl.plant.MGKTerms` at the start of the step
     stages : the four stage states ``((theta, theta_dot, q), ...)``
     """
-    step = _step_in(xp)
-    th_new, thd_new, q_new, dcost, r1, stages = step(c, th, thd, q, u0, 0.5 * (u0 + u1), u1, h, G0, Gd0, Gm, Gdm,
-                                                     G1, Gd1, cl_ref)
+    th_new, thd_new, q_new, dcost, r1, stages, _ = held_step(xp)(
+        c, 0.0, h, th, thd, q, (u0, 0.5 * (u0 + u1), u1), h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref)
     return th_new, thd_new, q_new, dcost, MGKTerms(*r1), stages
 
 
@@ -358,107 +454,8 @@ def subdivided_nodes(t: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.
     return nodes, start
 
 
-def _step_in(xp) -> Callable:
-    """:func:`_rk4_step` on the math namespace ``xp`` (``math`` floats or NumPy arrays)."""
-    step = _STEPS.get(id(xp))
-    if step is None:
-        step = _STEPS[id(xp)] = in_namespace(_rk4_step, xp, _equations=in_namespace(mgk_equations, xp))
-    return step
 
-
-_equations = mgk_equations   # rebound per namespace by in_namespace (compiled for the kernel)
-_xp = math                   # rebound per namespace by in_namespace
-
-
-def _rk4_step(c, th, thd, q, s0, sm, s1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
-    """One RK4 step on the equations bound as ``_equations``, model terms as plain tuples.
-
-    ``s0``, ``sm``, ``s1``: the pitch acceleration applied at the start, the midpoint (the second
-    and third stages) and the end of the step (:func:`stage_accelerations`). For a command linear
-    over the step, ``sm`` is the mean of the ends and ``theta_dot`` is integrated exactly; with an
-    actuator lag they are the lag's exact output."""
-    half = 0.5 * h
-    r1 = _equations(c, th, thd, q, s0, G0, Gd0)
-    a2, b2, c2 = th + half * r1[0], thd + half * s0, q + half * r1[2]
-    r2 = _equations(c, a2, b2, c2, sm, Gm, Gdm)
-    a3, b3, c3 = th + half * r2[0], thd + half * sm, q + half * r2[2]
-    r3 = _equations(c, a3, b3, c3, sm, Gm, Gdm)
-    a4, b4, c4 = th + h * r3[0], thd + h * sm, q + h * r3[2]
-    r4 = _equations(c, a4, b4, c4, s1, G1, Gd1)
-    e1, e2, e3, e4 = r1[3] - cl_ref, r2[3] - cl_ref, r3[3] - cl_ref, r4[3] - cl_ref
-    dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
-    sixth = h / 6.0
-    th_new = th + sixth * (r1[0] + 2.0 * (r2[0] + r3[0]) + r4[0])
-    # RK4 on theta_dot' = s: h/6 (s0 + 4 sm + s1), written so that it is h sm to the bit for a
-    # linear command (s0 + s1 - 2 sm is then exactly 0).
-    thd_new = thd + h * sm + sixth * (s0 + s1 - 2.0 * sm)
-    q_new = q + sixth * (r1[2] + 2.0 * (r2[2] + r3[2]) + r4[2])
-    return th_new, thd_new, q_new, dcost, r1, ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
-
-
-def stage_accelerations(u0, u1, a, h, inv_tau):
-    """The pitch acceleration applied over one step: at its start, midpoint and end.
-
-    The command is linear from ``u0`` to ``u1`` over the step of length ``h`` [s] (held:
-    ``u0 = u1``). Without an actuator lag (``inv_tau = 0``) the wing feels the command itself:
-    ``(u0, (u0 + u1) / 2, u1)``. With a first-order lag ``a' = (u - a) / tau`` (``inv_tau =
-    1 / tau`` [1/s]) from ``a`` at the start, its exact solution ``a(s) = u0 + m s - tau m +
-    (a - u0 + tau m) exp(-s / tau)``, ``m = (u1 - u0) / h``: the lag is integrated exactly, the
-    plant by RK4 with these values at its stages. Floats or arrays (``_xp``)."""
-    if inv_tau == 0.0:
-        return u0, 0.5 * (u0 + u1), u1
-    tau = 1.0 / inv_tau
-    m = (u1 - u0) / h
-    e1 = _xp.exp(-0.5 * h * inv_tau)
-    free = a - u0 + tau * m
-    return a, u0 + 0.5 * h * m - tau * m + free * e1, u1 - tau * m + free * e1 * e1
-
-
-_STEPS: dict[int, Callable] = {}
-
-
-def _rk4_steps_keyed(code_hash: str) -> Callable:
-    """The float kernel, a closure over ``code_hash`` (see :func:`_kernel`)."""
-
-    def _rk4_steps(c, th, thd, q, a, cost, ua, ub, k0, k1, steps, G, Gd, Gm, Gdm, cl_ref, inv_tau, X, CL, AL, AA,
-                   S, SU):
-        """Steps ``k0 .. k1 - 1`` of a float run: the command from ``ua[k]`` to ``ub[k]`` over step ``k``,
-        through an actuator lag ``1 / inv_tau`` (none: ``inv_tau = 0``) whose output is ``a``.
-
-        Records the start node of each step in ``X`` (N+1, 3), ``CL``, ``AL``, the applied acceleration
-        in ``AA`` and the stages in ``S`` (N, 4, 3), ``SU`` (N, 4); returns the state after the last
-        step, the applied acceleration there and the cost so far. ``_step`` is the compiled
-        :func:`_rk4_step`, ``_stage`` the compiled :func:`stage_accelerations`."""
-        code_hash  # noqa: B018  (a closure cell: numba's cache key)
-        for k in range(k0, k1):
-            h = steps[k]
-            s0, sm, s1 = _stage(ua[k], ub[k], a, h, inv_tau)
-            th1, thd1, q1, dcost, r1, stage = _step(c, th, thd, q, s0, sm, s1, h, G[k], Gd[k], Gm[k], Gdm[k],
-                                                   G[k + 1], Gd[k + 1], cl_ref)
-            X[k, 0] = th
-            X[k, 1] = thd
-            X[k, 2] = q
-            CL[k] = r1[3]
-            AL[k] = r1[4]
-            AA[k] = s0
-            for i in range(4):
-                S[k, i, 0] = stage[i][0]
-                S[k, i, 1] = stage[i][1]
-                S[k, i, 2] = stage[i][2]
-            SU[k, 0] = s0
-            SU[k, 1] = sm
-            SU[k, 2] = sm
-            SU[k, 3] = s1
-            cost += dcost
-            th, thd, q, a = th1, thd1, q1, s1
-        return th, thd, q, a, cost
-
-    return _rk4_steps
-
-
-_KERNEL: list = []
-
-
+# ---- compiled kernel ----------------------------------------------------------------------
 def code_hash(*functions: Callable) -> str:
     """A hash of the functions' code (the cache key of a compiled kernel that calls them)."""
     return hashlib.sha256(b"".join(marshal.dumps(f.__code__) for f in functions)).hexdigest()
@@ -481,48 +478,199 @@ def compile_on_first_call(fn: Callable) -> Callable:
     return call
 
 
-def _kernel() -> Callable:
-    """:func:`_rk4_steps` compiled by numba, on first use (not at import: ``import numba`` and the
-    compile, or the load from numba's on-disk cache, are paid by the first float simulation).
+_JITABLE: set[int] = set()
 
-    Only the kernel is cached (``cache=True``; numba falls back to its user cache directory when the
-    package's is read-only). Numba keys a cache entry on the kernel's own file and code only, so the
-    kernel is built as a closure over a hash of the code it calls (the equations in
-    :mod:`gustctl.plant` and the step): an edit there compiles afresh instead of loading stale code."""
+
+def jitable(fn: Callable) -> Callable:
+    """``fn`` itself, made callable from numba-compiled code (``numba.extending.register_jitable``,
+    once per function): a compiled kernel calls the same Python functions the float and array
+    loops call, passed to its factory."""
+    if id(fn) not in _JITABLE:
+        from numba.extending import register_jitable
+
+        register_jitable(fn)
+        _JITABLE.add(id(fn))
+    return fn
+
+
+def make_kernel(equations, step, stage, stamp: str) -> Callable:
+    """The loop of :class:`HeldRun`, to be compiled: ``M`` runs over steps ``k0 .. k1 - 1``.
+
+    ``equations``, ``step`` and ``stage`` are :func:`~gustctl.plant.make_equations`,
+    :func:`make_step` and :func:`make_stage_accelerations` on NumPy, made callable from compiled
+    code (:func:`jitable`); ``stamp`` is a hash of their code (:func:`code_hash`). Numba keys its
+    on-disk cache on the kernel's own code and closure, so the stamp, a closure cell, makes an
+    edit of the callees compile afresh instead of loading stale code.
+
+    The kernel ``kernel(c, state, ua, ub, k0, k1, steps, G, Gd, Gm, Gdm, cl_ref, inv_tau, X, CL,
+    AL, AA, S, SU, end)``: run ``m`` starts from ``state[m] = (theta, theta_dot, q, a, cost)``
+    (``a`` the applied acceleration, the lag's output) and takes the command from ``ua[k, m]`` to
+    ``ub[k, m]`` over step ``k``; it records the start node of each step in ``X`` (N+1, M, 3),
+    ``CL``, ``AL``, the applied acceleration in ``AA`` (N+1, M) and the stages in ``S`` (N, 4, 3),
+    ``SU`` (N, 4) (one run's), leaves the state after step ``k1 - 1`` in ``state[m]`` and ``C_L``,
+    ``alpha_eff`` at node ``k1`` with the acceleration applied there in ``end[m]``: the lift the
+    balance measures at that instant, the command still held.
+    """
+    def held_steps(c, state, ua, ub, k0, k1, steps, G, Gd, Gm, Gdm, cl_ref, inv_tau, X, CL, AL, AA, S, SU, end):
+        stamp  # noqa: B018  (a closure cell: numba's cache key)
+        for m in range(state.shape[0]):
+            th, thd, q, a, cost = state[m, 0], state[m, 1], state[m, 2], state[m, 3], state[m, 4]
+            for k in range(k0, k1):
+                h = steps[k]
+                s = stage(ua[k, m], ub[k, m], a, h, inv_tau)
+                th1, thd1, q1, dcost, r1, st, su = step(c, 0.0, h, th, thd, q, s, h, G[k], Gd[k], Gm[k], Gdm[k],
+                                                        G[k + 1], Gd[k + 1], cl_ref)
+                X[k, m, 0] = th
+                X[k, m, 1] = thd
+                X[k, m, 2] = q
+                CL[k, m] = r1[3]
+                AL[k, m] = r1[4]
+                AA[k, m] = su[0]
+                for i in range(4):
+                    S[k, i, 0] = st[i][0]
+                    S[k, i, 1] = st[i][1]
+                    S[k, i, 2] = st[i][2]
+                    SU[k, i] = su[i]
+                cost += dcost
+                th, thd, q, a = th1, thd1, q1, s[2]
+            state[m, 0], state[m, 1], state[m, 2], state[m, 3], state[m, 4] = th, thd, q, a, cost
+            r = equations(c, th, thd, q, a, G[k1], Gd[k1])
+            end[m, 0] = r[3]
+            end[m, 1] = r[4]
+
+    return held_steps
+
+
+_KERNEL: list = []
+
+
+def _kernel() -> Callable:
+    """:func:`make_kernel` compiled by numba (``cache=True``) on first use: not at import, so
+    ``import numba`` and the compile, or the load from numba's on-disk cache (its user cache
+    directory when the package's is read-only), are paid by the first simulation."""
     if not _KERNEL:
         from numba import njit
 
-        stamp = code_hash(mgk_equations, _rk4_step, stage_accelerations)
-        equations = njit(in_namespace(mgk_equations, np))
-        step = njit(in_namespace(_rk4_step, np, _equations=equations))
-        stage = njit(in_namespace(stage_accelerations, np))
-        _KERNEL.append(njit(cache=True)(in_namespace(_rk4_steps_keyed(stamp), np, _step=step, _stage=stage)))
+        equations = jitable(mgk_equations)
+        stage = jitable(stage_accelerations)
+        step = jitable(make_step(equations, jitable(held_input)))
+        stamp = code_hash(make_equations, make_stage_accelerations, held_input, make_step, make_kernel)
+        _KERNEL.append(njit(cache=True)(make_kernel(equations, step, stage, stamp)))
     return _KERNEL[0]
 
 
-def _rk4_law_step(c, law, t0, t1, th, thd, q, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref):
-    """One RK4 step from ``t0`` to ``t1 = t0 + h`` [s] with the feedback ``law(t, x)`` evaluated at
-    every stage (Python floats; the stage times are ``t0``, ``t0 + h/2`` twice and ``t1`` exactly)."""
-    half = 0.5 * h
-    u1 = float(law(t0, np.array((th, thd, q))))
-    r1 = mgk_terms(c, th, thd, q, u1, G0, Gd0, math)
-    a2, b2, c2 = th + half * r1.theta_rate, thd + half * u1, q + half * r1.q_rate
-    u2 = float(law(t0 + half, np.array((a2, b2, c2))))
-    r2 = mgk_terms(c, a2, b2, c2, u2, Gm, Gdm, math)
-    a3, b3, c3 = th + half * r2.theta_rate, thd + half * u2, q + half * r2.q_rate
-    u3 = float(law(t0 + half, np.array((a3, b3, c3))))
-    r3 = mgk_terms(c, a3, b3, c3, u3, Gm, Gdm, math)
-    a4, b4, c4 = th + h * r3.theta_rate, thd + h * u3, q + h * r3.q_rate
-    u4 = float(law(t1, np.array((a4, b4, c4))))
-    r4 = mgk_terms(c, a4, b4, c4, u4, G1, Gd1, math)
-    e1, e2, e3, e4 = r1.cl - cl_ref, r2.cl - cl_ref, r3.cl - cl_ref, r4.cl - cl_ref
-    dcost = h / 12.0 * (e1 * e1 + 2.0 * (e2 * e2 + e3 * e3) + e4 * e4)
-    sixth = h / 6.0
-    th_new = th + sixth * (r1.theta_rate + 2.0 * (r2.theta_rate + r3.theta_rate) + r4.theta_rate)
-    thd_new = thd + sixth * (u1 + 2.0 * (u2 + u3) + u4)
-    q_new = q + sixth * (r1.q_rate + 2.0 * (r2.q_rate + r3.q_rate) + r4.q_rate)
-    stages = ((th, thd, q), (a2, b2, c2), (a3, b3, c3), (a4, b4, c4))
-    return th_new, thd_new, q_new, dcost, r1, stages, (u1, u2, u3, u4)
+class HeldRun:
+    """``M`` runs of the plant under held (or linear) commands, integrated by RK4 sample by sample.
+
+    The one integration of every held-command run: an open-loop control (:func:`rk4_sampled`), a
+    sampled closed loop of one run or of a batch (:mod:`gustctl.closedloop`). The steps run in
+    the compiled kernel (:func:`make_kernel`), one call per :meth:`advance`.
+
+    Parameters
+    ----------
+    plant : Plant
+    grid : TimeGrid
+        Integration grid, ``N`` steps (refused beyond RK4's stability limit,
+        :func:`check_stable_step`).
+    x0 : array_like, shape (3,) or (M, 3)
+        Initial ``[theta, theta_dot, q]``: one run (the result has no run axis) or ``M``.
+    actuator_tau : float, optional
+        Time constant [s] of a first-order actuator lag ``a' = (u - a) / tau`` between the command
+        and the pitch acceleration the wing feels (``theta'' = a``; the added mass feels ``a``),
+        integrated exactly (:func:`stage_accelerations`); ``None``: no lag.
+    a0 : float
+        The applied acceleration at ``t0`` with a lag [rad/s^2] (the wing at rest: 0).
+    store_stages : bool
+        Keep the stage states and accelerations (one run only; the optimum's derivatives).
+
+    Attributes
+    ----------
+    k : int
+        The node the runs have reached.
+    state : ndarray, shape (M, 5)
+        Per run ``theta``, ``theta_dot``, ``q``, the applied acceleration ``a`` and the cost so far
+        at node ``k`` (writable: a batch restarts a diverged run there).
+    lift : ndarray, shape (M,)
+        ``C_L`` at node ``k`` with ``a`` applied: what the balance measures there.
+    """
+
+    def __init__(self, plant: Plant, grid: TimeGrid, x0: Any, *, actuator_tau: float | None = None,
+                 a0: float = 0.0, store_stages: bool = False) -> None:
+        check_stable_step(plant, grid)
+        x = np.array(x0, dtype=float)
+        self.single = x.ndim == 1
+        x = np.atleast_2d(x)
+        m, n = x.shape[0], grid.n_steps
+        if store_stages and m != 1:
+            raise ValueError("store_stages keeps the stages of one run")
+        self.plant, self.grid, self.n = plant, grid, n
+        self.inv_tau = 0.0 if actuator_tau is None else 1.0 / check_range("actuator_tau", actuator_tau, gt=0,
+                                                                           unit="s")
+        self.state = np.zeros((m, 5))
+        self.state[:, :3] = x
+        if self.inv_tau:
+            self.state[:, 3] = float(a0)
+        self.ua = np.zeros((n, m))
+        self.ub = self.ua
+        self.X, self.CL, self.AL, self.AA = (np.empty((n + 1, m, 3)), np.empty((n + 1, m)), np.empty((n + 1, m)),
+                                             np.empty((n + 1, m)))
+        if store_stages:
+            self.S, self.SU = np.empty((n, 4, 3)), np.empty((n, 4))
+        else:       # nobody asks for the stages: every step writes them into one scratch row (stride 0)
+            self.S = np.lib.stride_tricks.as_strided(np.empty((4, 3)), shape=(n, 4, 3), strides=(0, 24, 8))
+            self.SU = np.lib.stride_tricks.as_strided(np.empty(4), shape=(n, 4), strides=(0, 8))
+        self.store_stages = store_stages
+        self._end = np.empty((m, 2))
+        self._args = (grid.dt, grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid, plant.cl_ref, self.inv_tau)
+        self.k = 0
+        self._steps(0, 0)                 # the lift at t0
+
+    @property
+    def lift(self) -> np.ndarray:
+        return self._end[:, 0]
+
+    def _steps(self, k0: int, k1: int) -> None:
+        _kernel()(self.plant.coefficients, self.state, self.ua, self.ub, k0, k1, *self._args,
+                  self.X, self.CL, self.AL, self.AA, self.S, self.SU, self._end)
+
+    def advance(self, k1: int, u: Any) -> None:
+        """Hold the command ``u`` [rad/s^2] (one per run) from node :attr:`k` to node ``k1``."""
+        self.ua[self.k:k1] = u
+        self._steps(self.k, k1)
+        self.k = k1
+
+    def play(self, ua: np.ndarray, ub: np.ndarray | None = None) -> None:
+        """Every step at once: the command from ``ua[k]`` to ``ub[k]`` over step ``k`` (held: ``ub``
+        omitted), shape (N,) or (N, M)."""
+        shape = self.ua.shape          # writable copies: one compiled signature for every run
+        self.ua = np.array(np.broadcast_to(np.reshape(ua, (self.n, -1)), shape), dtype=float, order="C")
+        self.ub = self.ua if ub is None else np.array(np.broadcast_to(np.reshape(ub, (self.n, -1)), shape),
+                                                      dtype=float, order="C")
+        self._steps(0, self.n)
+        self.k = self.n
+
+    def result(self, keep: Sequence[bool] | None = None, u_interpolation: str = "previous") -> RK4Result:
+        """The runs recorded at the nodes ``keep`` (default all; the last always is), as an
+        :class:`RK4Result`: ``u[k]`` the command held (or played) from node ``k``, the last node
+        repeating the last; with a lag ``a`` the applied acceleration."""
+        if self.k != self.n:
+            raise ValueError(f"the runs reached node {self.k} of {self.n}")
+        n = self.n
+        X, CL, AL, AA = self.X, self.CL, self.AL, self.AA
+        X[n] = self.state[:, :3]
+        CL[n], AL[n] = self._end[:, 0], self._end[:, 1]
+        AA[n] = self.state[:, 3]
+        U = np.concatenate([self.ua, self.ub[-1:]])
+        if keep is not None:
+            nodes = np.flatnonzero(np.append(np.asarray(keep, dtype=bool)[:n], True))
+            X, U, CL, AL, AA = X[nodes], U[nodes], CL[nodes], AL[nodes], AA[nodes]
+        cost = self.state[:, 4].copy()
+        if self.single:
+            X, U, CL, AL, AA, cost = X[:, 0], U[:, 0], CL[:, 0], AL[:, 0], AA[:, 0], float(cost[0])
+        run = RK4Result(X, U, CL, AL, cost, u_interpolation=u_interpolation, a=AA if self.inv_tau else None)
+        if self.store_stages:
+            run.stages, run.stage_u = self.S, self.SU
+        return run
 
 
 def check_state(x0: Any, name: str = "x0") -> np.ndarray:
@@ -536,72 +684,59 @@ def check_state(x0: Any, name: str = "x0") -> np.ndarray:
     return x
 
 
+
 def _diverged(t: float, why: str) -> SimulationDiverged:
     return SimulationDiverged(f"simulation diverged at t = {t:.6g} s: {why}", t)
 
 
-def _check_finite_run(t: np.ndarray, run: RK4Result, diverged: Callable[[float, str], Exception]) -> None:
-    """Raise ``diverged(t, why)`` at the first node whose state or lift is non-finite or whose
+def _check_finite_run(t: np.ndarray, run: RK4Result) -> None:
+    """Raise :class:`SimulationDiverged` at the first node whose state or lift is non-finite or whose
     ``q`` is outside :data:`Q_LIMITS`, or if the cost is not finite (one vectorised pass)."""
     x = run.x
     q = x[:, 2]
     bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(run.cl) & (q >= Q_LIMITS[0]) & (q <= Q_LIMITS[1]))
     if bad.any():
         k = int(np.argmax(bad))
-        raise diverged(float(t[k]), f"state [theta, theta_dot, q] = {np.array2string(x[k], precision=4)} "
-                       f"at node {k} of {x.shape[0] - 1} (q must stay within {Q_LIMITS})")
+        raise _diverged(float(t[k]), f"state [theta, theta_dot, q] = {np.array2string(x[k], precision=4)} "
+                        f"at node {k} of {x.shape[0] - 1} (q must stay within {Q_LIMITS})")
     if not math.isfinite(float(run.cost)):
-        raise diverged(float(t[-1]), f"the cost J = {run.cost} is not finite")
+        raise _diverged(float(t[-1]), f"the cost J = {run.cost} is not finite")
 
 
-def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequence[int],
-                command: Sequence[Any] | Callable, *, xp=math, keep: Sequence[bool] | None = None,
-                store_stages: bool = False, check: bool = True,
-                diverged: Callable[[float, str], Exception] = _diverged,
-                u_interpolation: str = "previous", actuator_tau: float | None = None, a0: Any = 0.0) -> RK4Result:
-    """Integrate with classical RK4 on ``grid``, the command held from each sample to the next
-    (or, with ``u_interpolation="linear"``, linear between node values).
+def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[float], starts: Sequence[int],
+                commands: Sequence[float], *, keep: Sequence[bool] | None = None, store_stages: bool = False,
+                u_interpolation: str = "previous", actuator_tau: float | None = None, a0: float = 0.0
+                ) -> RK4Result:
+    """Integrate one run with classical RK4 on ``grid``, the command held from each sample to the
+    next (or, with ``u_interpolation="linear"``, linear between node values).
 
-    The one loop of every held-command run: open-loop controls (a sample per step), sampled
-    feedback (:mod:`gustctl.closedloop`) and batches of runs.
+    The playback of a control sequence (an open-loop control, a plan), on :class:`HeldRun`, the
+    integration every held-command run shares.
 
     Parameters
     ----------
     plant : Plant
     grid : TimeGrid
         Integration grid, ``N`` steps.
-    x0 : sequence of 3
-        Initial ``[theta, theta_dot, q]``: floats (``xp=math``), or arrays of ``M`` runs
-        (``xp=numpy``).
+    x0 : sequence of 3 floats
+        Initial ``[theta, theta_dot, q]``.
     starts : sequence of int
         Node index where each held command starts, increasing, ``starts[0] == 0``; the last is
         held to ``t_N``.
-    command : sequence or callable
-        The commands [rad/s^2], one per sample, or ``command(j, k, theta, theta_dot, q, u_prev, a)
-        -> (u, theta, theta_dot, q)`` called at sample ``j`` (node ``k``) with the state, the
-        command held so far (``0`` at the first sample) and the pitch acceleration the actuator
-        applies there (``a``; ``u_prev`` itself without a lag): the feedback law. It may also
-        replace the state (a batch restarts a diverged run) and raise to stop the run.
-    xp : module
-        ``math`` (floats, the fast path) or ``numpy`` (arrays of runs).
+    commands : sequence of float
+        The commands [rad/s^2], one per sample (``"linear"``: one per node).
     keep : sequence of N+1 bool, optional
-        The nodes to record (default all; the last node always is): a closed loop integrated
-        on a refined grid records only the caller's nodes.
+        The nodes to record (default all; the last node always is): a run integrated on a
+        refined grid records only the caller's nodes.
     store_stages : bool
         Keep the stage states and the applied accelerations at the stages (for the
         optimal-control derivatives).
-    check : bool
-        Raise ``diverged`` on a non-finite or runaway state or cost (float runs only).
-    diverged : callable ``(t, why) -> Exception``
-        Builds the exception raised when the run blows up; default :class:`SimulationDiverged`.
     u_interpolation : {"previous", "linear"}
-        ``"linear"``: ``command`` is a sequence of N + 1 node values, ``starts`` one per step,
-        and ``u`` is linear over each step (:func:`rk4_linear_step`).
+        ``"linear"``: ``commands`` holds N + 1 node values, ``starts`` one per step, and ``u`` is
+        linear over each step (:func:`rk4_linear_step`).
     actuator_tau : float, optional
-        Time constant [s] of a first-order actuator lag ``a' = (u - a) / tau`` between the command
-        and the pitch acceleration the wing feels (``theta'' = a``; the added mass feels ``a``),
-        integrated exactly (:func:`stage_accelerations`); ``None``: no lag.
-    a0 : float or array
+        First-order actuator lag [s] (:class:`HeldRun`); ``None``: no lag.
+    a0 : float
         The applied acceleration at ``t0`` with a lag [rad/s^2] (the wing at rest: 0).
 
     Returns
@@ -609,153 +744,32 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[Any], starts: Sequenc
     RK4Result
         At the recorded nodes; ``u[k]`` is the command held from node ``k`` (the last repeats
         the last held value); with a lag ``a[k]`` the acceleration applied at node ``k``.
+
+    Raises
+    ------
+    SimulationDiverged
+        If a state, the lift or the cost becomes non-finite, or ``q`` leaves :data:`Q_LIMITS`.
     """
-    c = plant.coefficients
     n = grid.n_steps
-    if isinstance(starts, range) and starts.start == 0 and starts.step == 1 and starts.stop == n:
-        starts = list(starts)                                  # one sample per step: valid
-    else:
-        s_arr = np.asarray(starts, dtype=int).reshape(-1)
-        if not s_arr.size or s_arr[0] != 0 or np.any(np.diff(s_arr) <= 0) or s_arr[-1] >= n:
-            raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
-        starts = s_arr.tolist()
-    check_stable_step(plant, grid)
+    s_arr = np.asarray(starts, dtype=int).reshape(-1)
+    if not s_arr.size or s_arr[0] != 0 or np.any(np.diff(s_arr) <= 0) or s_arr[-1] >= n:
+        raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
     linear = check_choice("u_interpolation", u_interpolation, U_INTERPOLATIONS) == "linear"
-    inv_tau = 0.0 if actuator_tau is None else 1.0 / check_range("actuator_tau", actuator_tau, gt=0, unit="s")
-    seq = None if callable(command) else (command if isinstance(command, np.ndarray) else list(command))
-    if linear and (seq is None or len(starts) != n):
+    seq = np.asarray(commands, dtype=float).reshape(-1)
+    if linear and s_arr.size != n:
         raise ValueError("a linear control is a sequence of node values with one sample per step")
-    if seq is not None and len(seq) != len(starts) + linear:
+    if seq.size != s_arr.size + linear:
         raise ValueError(f"command must have one value per {'node' if linear else 'sample'} "
-                         f"({len(starts) + linear}), got {len(seq)}")
-    if xp is math:
-        return _rk4_sampled_float(plant, grid, x0, starts, command if seq is None else seq, keep, store_stages,
-                                  check, diverged, linear, u_interpolation, inv_tau, float(a0))
-    if isinstance(seq, np.ndarray):
-        seq = list(seq)
-    G, Gd, Gm, Gdm, tt, steps = (a.tolist() for a in (grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid,
-                                                      grid.t, grid.dt))
-    ref = plant.cl_ref
-    bounds = [*starts, n]
-    keep_list = None if keep is None else [bool(v) for v in keep]
-    TH, THD, Q, U, CL, AL, AA = [], [], [], [], [], [], []
-    add_th, add_thd, add_q, add_u, add_cl, add_al, add_aa = (v.append for v in (TH, THD, Q, U, CL, AL, AA))
-    record_all = keep_list is None
-    stages: list = []
-    stage_u: list = []
-    step_fn = _step_in(xp)
-    accel = in_namespace(stage_accelerations, xp)
-    th, thd, q = x0
-    u = 0.0 * th
-    a = a0 + 0.0 * th
-    cost = 0.0 * th
-    for j in range(len(starts)):
-        i, i_next = bounds[j], bounds[j + 1]
-        if seq is not None:
-            u = seq[j]
-        else:
-            u, th, thd, q = command(j, i, th, thd, q, u, a if inv_tau else u)
-        u_end = seq[j + 1] if linear else u
-        k = i
-        try:
-            for k in range(i, i_next):
-                s0, sm, s1 = accel(u, u_end, a, steps[k], inv_tau)
-                th1, thd1, q1, dcost, r1, stage = step_fn(c, th, thd, q, s0, sm, s1, steps[k], G[k], Gd[k], Gm[k],
-                                                          Gdm[k], G[k + 1], Gd[k + 1], ref)
-                if record_all or keep_list[k]:
-                    add_th(th)
-                    add_thd(thd)
-                    add_q(q)
-                    add_u(u)
-                    add_cl(r1[3])
-                    add_al(r1[4])
-                    add_aa(s0)
-                if store_stages:
-                    stages.append(stage)
-                    stage_u.append((s0, sm, sm, s1))
-                cost += dcost
-                th, thd, q, a = th1, thd1, q1, s1
-        except (OverflowError, ValueError) as exc:   # math.exp/sin of inf or nan
-            raise diverged(tt[k], f"step {k + 1} of {n}: {exc}") from None
+                         f"({s_arr.size + linear}), got {seq.size}")
+    run = HeldRun(plant, grid, check_state(x0), actuator_tau=actuator_tau, a0=a0, store_stages=store_stages)
     if linear:
-        u = seq[n]
-    try:
-        r = mgk_terms(c, th, thd, q, a if inv_tau else u, G[n], Gd[n], xp)
-    except (OverflowError, ValueError) as exc:
-        raise diverged(tt[n], f"at the last node: {exc}") from None
-    add_th(th)
-    add_thd(thd)
-    add_q(q)
-    add_u(u)
-    add_cl(r.cl)
-    add_al(r.alpha_eff)
-    add_aa(a if inv_tau else u)
-    x = np.stack([np.array(TH, dtype=float), np.array(THD, dtype=float), np.array(Q, dtype=float)], axis=-1)
-    run = RK4Result(x, np.array(U, dtype=float), np.array(CL, dtype=float), np.array(AL, dtype=float),
-                    float(cost) if xp is math else np.asarray(cost, dtype=float),
-                    u_interpolation=u_interpolation, a=np.array(AA, dtype=float) if inv_tau else None)
-    if store_stages:
-        run.stages = np.array(stages, dtype=float)
-        run.stage_u = np.array(stage_u, dtype=float)
-    if check and xp is math:
-        t_rec = grid.t if keep_list is None else np.append(grid.t[:-1][np.asarray(keep_list[:n], bool)], tt[n])
-        _check_finite_run(t_rec, run, diverged)
-    return run
-
-
-def _rk4_sampled_float(plant, grid, x0, starts, command, keep, store_stages, check, diverged, linear,
-                       u_interpolation, inv_tau=0.0, a0=0.0) -> RK4Result:
-    """:func:`rk4_sampled` on floats: the steps run in the compiled kernel (:func:`_kernel`), one
-    call for a control sequence, one per sample for a feedback ``command``."""
-    kernel = _kernel()
-    c = plant.coefficients
-    n = grid.n_steps
-    args = (grid.dt, grid.G, grid.G_dot, grid.G_mid, grid.G_dot_mid, plant.cl_ref, inv_tau)
-    X, CL, AL, AA = np.empty((n + 1, 3)), np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
-    if store_stages:
-        S, SU = np.empty((n, 4, 3)), np.empty((n, 4))
-    else:       # nobody asks for the stages: every step writes them into one scratch row (stride 0)
-        S = np.lib.stride_tricks.as_strided(np.empty((4, 3)), shape=(n, 4, 3), strides=(0, 24, 8))
-        SU = np.lib.stride_tricks.as_strided(np.empty(4), shape=(n, 4), strides=(0, 8))
-    th, thd, q = (float(v) for v in x0)
-    a = a0
-    if callable(command):
-        ua = np.empty(n)
-        ub = ua
-        bounds = [*starts, n]
-        u, cost = 0.0, 0.0
-        for j in range(len(starts)):
-            i, i_next = bounds[j], bounds[j + 1]
-            u, th, thd, q = command(j, i, th, thd, q, u, a if inv_tau else u)
-            ua[i:i_next] = u
-            th, thd, q, a, cost = kernel(c, float(th), float(thd), float(q), float(a), cost, ua, ub, i, i_next,
-                                         *args, X, CL, AL, AA, S, SU)
+        run.play(seq[:-1], seq[1:])
     else:
-        seq = np.asarray(command, dtype=float)
-        if linear:
-            ua, ub = seq[:-1], seq[1:]
-        else:
-            ua = ub = np.repeat(seq, np.diff([*starts, n]))
-        th, thd, q, a, cost = kernel(c, th, thd, q, a, 0.0, ua, ub, 0, n, *args, X, CL, AL, AA, S, SU)
-        u = float(seq[n] if linear else seq[-1])
-    X[n] = th, thd, q
-    U = np.append(ua, u)
-    AA[n] = a if inv_tau else u
-    try:
-        r = mgk_terms(c, float(th), float(thd), float(q), float(AA[n]), float(grid.G[n]), float(grid.G_dot[n]), math)
-        CL[n], AL[n] = r.cl, r.alpha_eff
-    except (OverflowError, ValueError):          # a state already non-finite: reported below
-        CL[n] = AL[n] = math.nan
-    t_rec = grid.t
-    if keep is not None:
-        nodes = np.flatnonzero(np.append(np.asarray(keep, dtype=bool)[:n], True))
-        X, U, CL, AL, AA, t_rec = X[nodes], U[nodes], CL[nodes], AL[nodes], AA[nodes], grid.t[nodes]
-    run = RK4Result(X, U, CL, AL, float(cost), u_interpolation=u_interpolation, a=AA if inv_tau else None)
-    if store_stages:
-        run.stages, run.stage_u = S, SU
-    if check:
-        _check_finite_run(t_rec, run, diverged)
-    return run
+        run.play(np.repeat(seq, np.diff(np.append(s_arr, n))))
+    result = run.result(keep, u_interpolation)
+    t_rec = grid.t if keep is None else grid.t[np.append(np.asarray(keep, dtype=bool)[:n], True)]
+    _check_finite_run(t_rec, result)
+    return result
 
 
 def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence[float] | None = None,
@@ -772,7 +786,8 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     u_steps : sequence of N floats, optional
         Held pitch acceleration per step [rad/s^2]. Default zero.
     law : callable ``law(t, x) -> u``, optional
-        Continuous feedback evaluated at every stage; excludes ``u_steps``.
+        Continuous feedback evaluated at every stage; excludes ``u_steps``. The one continuous
+        loop of gustctl (Python floats; the RK4 step is :func:`make_step`'s, the law its stage input).
     store_stages : bool
         Keep the stage states (for derivative computations of the solvers).
     u_interpolation : {"previous", "linear"}
@@ -780,7 +795,7 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
         ``"linear"``, N + 1 node values, linear in between (:func:`rk4_linear_step`).
     actuator_tau : float, optional
         First-order actuator lag [s] between ``u_steps`` and the acceleration the wing feels
-        (:func:`rk4_sampled`); not with a continuous ``law``.
+        (:class:`HeldRun`); not with a continuous ``law``.
     a0 : float
         The applied acceleration at ``t0`` with a lag [rad/s^2].
 
@@ -805,7 +820,7 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     x0 = tuple(check_state(x0).tolist())
     if law is None:
         if u_steps is None:
-            u_seq = [0.0] * (n + linear)
+            u_arr = np.zeros(n + linear)
         else:
             u_arr = np.asarray(u_steps, dtype=float)
             if u_arr.shape != (n + linear,):
@@ -813,14 +828,18 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
                                  f"shape ({n + linear},), got {u_arr.shape}")
             if not np.all(np.isfinite(u_arr)):
                 raise ValueError("u_steps must be finite")
-            u_seq = u_arr.tolist()
-        return rk4_sampled(plant, grid, x0, range(n), u_seq, store_stages=store_stages,
+        return rk4_sampled(plant, grid, x0, range(n), u_arr, store_stages=store_stages,
                            u_interpolation=u_interpolation, actuator_tau=actuator_tau, a0=a0)
     if actuator_tau is not None:
         raise ValueError("an actuator lag needs held or linear commands: a continuous law evaluated at every "
                          "stage has no command to lag (give the sensors a sample rate)")
     check_stable_step(plant, grid)
     c = plant.coefficients
+
+    def law_input(i, t, th, thd, q, s):
+        return float(law(t, np.array((th, thd, q))))
+
+    step = make_step(equations_in(math), law_input)
     Gn, Gdn = grid.G.tolist(), grid.G_dot.tolist()
     Gm, Gdm = grid.G_mid.tolist(), grid.G_dot_mid.tolist()
     tt = grid.t.tolist()
@@ -834,15 +853,14 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     k = 0
     try:
         for k in range(n):
-            th1, thd1, q1, dcost, r1, stage, stage_cmd = _rk4_law_step(
-                c, law, tt[k], tt[k + 1], th, thd, q, steps[k], Gn[k], Gdn[k], Gm[k], Gdm[k],
-                Gn[k + 1], Gdn[k + 1], ref)
+            th1, thd1, q1, dcost, r1, stage, stage_cmd = step(c, tt[k], tt[k + 1], th, thd, q, None, steps[k],
+                                                              Gn[k], Gdn[k], Gm[k], Gdm[k], Gn[k + 1], Gdn[k + 1], ref)
             TH.append(th)
             THD.append(thd)
             Q.append(q)
             U.append(stage_cmd[0])
-            CL.append(r1.cl)
-            AL.append(r1.alpha_eff)
+            CL.append(r1[3])
+            AL.append(r1[4])
             if stages is not None:
                 stages.append(stage)
                 stage_u.append(stage_cmd)
@@ -862,7 +880,7 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
     if store_stages:
         run.stages = np.array(stages, dtype=float)
         run.stage_u = np.array(stage_u, dtype=float)
-    _check_finite_run(grid.t, run, _diverged)
+    _check_finite_run(grid.t, run)
     return run
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import re
+import time
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -124,6 +125,10 @@ class Controller:
     7. Optionally, an open-loop plan: set ``open_loop = True`` and implement ``_plan(self)``
        returning the held command per step of the setup grid, shape ``(N,)``. The simulator
        then plays it with a zero-order hold on that same grid and feeds no measurements.
+    8. Optionally, work off the sample path: override :meth:`prepare` (and, to have its
+       deadline counted, :attr:`prepare_budget_s`). The sampled loop calls it right after each
+       command has been computed and applied, before the plant is integrated over the sample,
+       and times it apart from the command (``timing["prepare_median_s"]`` ...).
 
     The declared exceptions to "measurements only" set ``uses_gust_foreknowledge = True``: the
     ``optimal`` controller, a planner with perfect foreknowledge of the gust (as in the paper), the
@@ -239,6 +244,9 @@ class Controller:
     def setup(self, plant, grid, sensors=None, actuator=None) -> "Controller":
         """Design the controller for a case; returns ``self``.
 
+        The wall time of the design is kept as ``setup_wall_s_`` [s] (a run reports it as
+        ``timing["setup_s"]``).
+
         Parameters
         ----------
         plant : gustctl.plant.Plant
@@ -269,7 +277,9 @@ class Controller:
         self.actuator_ = actuator
         self.hardware_ = Hardware.from_parts(sensors, actuator)
         self.added_mass_gain_ = float(plant.params.added_mass_gain)
+        start = time.perf_counter()
         self._setup(plant, grid, sensors)
+        self.setup_wall_s_ = time.perf_counter() - start
         self._setup_done = True
         self.reset()
         return self
@@ -369,6 +379,31 @@ class Controller:
             raise ControllerError(f"controller {self.name!r}: plan must be {n} finite values, "
                                   f"got shape {u.shape}")
         return u
+
+    def prepare(self) -> None:
+        """Work off the sample path; the default does nothing.
+
+        Called by the sampled loop right after a command has been computed and applied, before
+        the plant is integrated over the sample (so it may use the command just applied,
+        ``u_applied_``, and get the next command ready: a warm start, a factorisation, a
+        shifted plan). The loop calls it only when the controller's class overrides it, and
+        times it apart from :meth:`command`: ``timing["prepare_median_s"]``,
+        ``["prepare_p99_s"]``, ``["prepare_max_s"]`` [s], and
+        ``["prepare_deadline_misses"]``, the preparations longer than
+        :attr:`prepare_budget_s`.
+
+        The command time (``timing["command_median_s"]`` ...) is the time on the sample path,
+        between a measurement and its command. A law whose preparation would run on a second
+        core, or be spread across samples, does its sample-path share in :meth:`command` and
+        reports that as the command time; the time spent here is what that other core (or the
+        idle time between samples) must absorb.
+        """
+
+    @property
+    def prepare_budget_s(self) -> float | None:
+        """Time allowed to one :meth:`prepare` call [s]; ``None`` (the default): no budget, and
+        ``timing["prepare_deadline_misses"]`` is ``None``."""
+        return None
 
     def closed_loop_rate(self) -> float | None:
         """Fastest closed-loop eigenvalue magnitude [1/s] of the continuous law, if known."""

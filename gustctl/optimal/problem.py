@@ -46,8 +46,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..plant import Plant, in_namespace, mgk_equations, mgk_jacobian_entries
-from ..simulation import (RK4Result, TimeGrid, _step_in, code_hash, compile_on_first_call, rk4_run,
+from ..plant import Plant, make_equations, make_jacobian_entries, mgk_equations, mgk_jacobian_entries
+from ..simulation import (RK4Result, TimeGrid, code_hash, compile_on_first_call, held_step, jitable, rk4_run,
                           stage_accelerations)
 from ..sensors import sample_instants
 from ..validation import check_range
@@ -143,13 +143,15 @@ def _sensitivity_recursion(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return dx
 
 
-def _derivatives_keyed(code_hash: str):
-    """The derivative kernel of :meth:`DiscreteProblem.derivatives`, a closure over ``code_hash``
-    (numba's cache key, see :func:`~gustctl.simulation._kernel`); ``_entries`` and ``_equations``
-    are the compiled :func:`~gustctl.plant.mgk_jacobian_entries` and :func:`~gustctl.plant.mgk_equations`."""
+def make_derivative_kernel(equations, entries, stamp: str):
+    """The derivative kernel of :meth:`DiscreteProblem.derivatives`, to be compiled: ``equations``
+    and ``entries`` are :func:`~gustctl.plant.make_equations` and
+    :func:`~gustctl.plant.make_jacobian_entries` on NumPy, callable from compiled code
+    (:func:`~gustctl.simulation.jitable`); ``stamp``, a hash of their code, is numba's cache key
+    (see :func:`~gustctl.simulation.make_kernel`)."""
 
     def _step_derivatives(c, S, Su, G, G_dot, h, sqrt_w, sw, alpha, nx, cl_ref, A, B, r, Cx, Cu):
-        code_hash  # noqa: B018  (a closure cell: numba's cache key)
+        stamp  # noqa: B018  (a closure cell: numba's cache key)
         n = S.shape[0]
         fx = np.zeros((3, 3))
         fu = np.zeros(3)
@@ -170,8 +172,8 @@ def _derivatives_keyed(code_hash: str):
             Us[0] = 0.0
             for i in range(4):
                 th, thd, q, u = S[k, i, 0], S[k, i, 1], S[k, i, 2], Su[k, i]
-                f20, f21, fu2, cl0, cl1, cl2 = _entries(c, th, thd, q, u, G[k, i], G_dot[k, i])
-                cl = _equations(c, th, thd, q, u, G[k, i], G_dot[k, i])[3]
+                f20, f21, fu2, cl0, cl1, cl2 = entries(c, th, thd, q, u, G[k, i], G_dot[k, i])
+                cl = equations(c, th, thd, q, u, G[k, i], G_dot[k, i])[3]
                 fx[2, 0], fx[2, 1], fx[2, 2], fu[2] = f20, f21, -c.inv_tau1, fu2
                 clx[0], clx[1], clx[2] = cl0, cl1, cl2
                 w = sqrt_w[k, i]
@@ -223,10 +225,8 @@ def _derivative_kernel():
     if not _DERIVATIVE_KERNEL:
         from numba import njit
 
-        equations = njit(in_namespace(mgk_equations, np))
-        entries = njit(in_namespace(mgk_jacobian_entries, np, mgk_equations=equations))
-        kernel = in_namespace(_derivatives_keyed(code_hash(mgk_equations, mgk_jacobian_entries)), np,
-                              _entries=entries, _equations=equations)
+        stamp = code_hash(make_equations, make_jacobian_entries, make_derivative_kernel)
+        kernel = make_derivative_kernel(jitable(mgk_equations), jitable(mgk_jacobian_entries), stamp)
         _DERIVATIVE_KERNEL.append(njit(cache=True)(kernel))
     return _DERIVATIVE_KERNEL[0]
 
@@ -587,8 +587,7 @@ class DiscreteProblem:
         G, Gd = self._G, self._G_dot
         Q = np.zeros((n, nx + 2, nx + 2))
         held = self.u_interpolation == "previous"
-        step = _step_in(np)
-        accel = in_namespace(stage_accelerations, np)
+        step = held_step(np)
         for a in range(nx + 2):
             if held and a == nx + 1:
                 continue                          # a held step has one input
@@ -599,9 +598,9 @@ class DiscreteProblem:
                 xs = [x[:, b] + (sign * eps if b == a else 0.0) for b in range(nx)]
                 v0 = u0 + (sign * eps if a == nx else 0.0)
                 v1 = (v0 if held else u1 + (sign * eps if a == nx + 1 else 0.0))
-                s0, sm, s1 = accel(v0, v1, xs[3] if nx == 4 else 0.0, self.dt, self.inv_tau)
-                *_, stages = step(c, *xs[:3], s0, sm, s1, self.dt, G[:, 0], Gd[:, 0], G[:, 1], Gd[:, 1],
-                                  G[:, 3], Gd[:, 3], self.plant.cl_ref)
+                s0, sm, s1 = stage_accelerations(v0, v1, xs[3] if nx == 4 else 0.0, self.dt, self.inv_tau)
+                *_, stages, _ = step(c, 0.0, self.dt, *xs[:3], (s0, sm, s1), self.dt, G[:, 0], Gd[:, 0], G[:, 1],
+                                     Gd[:, 1], G[:, 3], Gd[:, 3], self.plant.cl_ref)
                 S = np.stack([np.stack(st, axis=-1) for st in stages], axis=1)      # (N, 4, 3)
                 SU = np.stack([s0, sm, sm, s1], axis=1)
                 dd = self._derivatives_at(S, SU)
