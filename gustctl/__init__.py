@@ -23,7 +23,7 @@ __version__ = "0.1.0"
 #: Public names loaded lazily, from the module that defines them.
 _LAZY = {
     "solve_optimal": "optimal", "OptimalResult": "optimal",
-    "simulate_closed_loop": "closedloop", "simulate_batch": "closedloop", "gain_sweep": "closedloop",
+    "simulate_closed_loop": "closedloop", "simulate_batch": "closedloop", "gain_sweep": "study.sweeps",
     "Sensors": "sensors", "Actuator": "sensors", "Hardware": "hardware",
     "Controller": "controllers", "make_controller": "controllers", "available_controllers": "controllers",
     "check_controller": "testing", "controller_checks": "testing",

@@ -10,7 +10,8 @@ import pytest
 
 import gustctl as g
 from gustctl import cli
-from gustctl.closedloop import ClosedLoopDiverged, Sensors, gain_sweep, simulate_batch, simulate_closed_loop
+from gustctl.closedloop import ClosedLoopDiverged, Sensors, simulate_batch, simulate_closed_loop
+from gustctl.study.sweeps import gain_sweep
 from gustctl.controllers import (BUILTINS, DISABLE_ENV, Controller, ControllerError, LQRController,
                                  PluginLoadWarning, ProportionalController, available_controllers,
                                  get_controller, load_errors, make_controller, parse_controller_spec,

@@ -6,7 +6,7 @@ along the optimum) and ``mpc`` (receding-horizon optimal control with a gust pre
 :class:`Controller` subclass advertised under the entry-point group ``gustctl.controllers``.
 
 The conformance suite for controller classes is :func:`gustctl.testing.check_controller`, and
-the gain sweep of proportional feedback :func:`gustctl.closedloop.gain_sweep`: both run closed
+the gain sweep of proportional feedback :func:`gustctl.study.sweeps.gain_sweep`: both run closed
 loops, a layer above this package.
 """
 

@@ -20,6 +20,8 @@ scoring
     Scores against the optimum.
 runner
     :func:`run_study`, which ties them together.
+sweeps
+    :func:`~gustctl.study.sweeps.gain_sweep`, proportional feedback for a sweep of gains (paper Fig. 8).
 """
 
 from .catalog import find_study, shipped_studies
