@@ -314,10 +314,12 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
             continue
         bound = trajectories[k_bound] if k_bound is not None else None
         yardstick = trajectories[row.yardstick] if row.yardstick is not None else None
+        # the closed loop's own decision, recorded with the run: a continuous loop is bounded by the
+        # piecewise-linear optimum only up to the discretisation error (plan module notes)
+        exact = trajectories[row.task].meta.get("sensors", {}).get("mode") != "continuous"
         try:
             sc = score(trajectories[row.task], trajectories[row.optimum], trajectories[row.baseline],
-                       row.case.requirement, yardstick, bound,
-                       exact_bound=row.case.hardware.sample_rate != "continuous")
+                       row.case.requirement, yardstick, bound, exact_bound=exact)
         except BoundBelowRun as exc:
             fail(ident, row, "bound check", {"error": f"BoundBelowRun: {exc}", "numerical": True,
                                              "task": k_bound})
@@ -325,7 +327,8 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
         groups.setdefault(_freeze(ident), []).append(
             {**sc, "seed": row.case.seed, "trajectory": row.task, "optimum": row.optimum,
              "baseline": row.baseline, "bound": k_bound, "frontier": row.frontier, "yardstick": row.yardstick,
-             "reference": row.is_reference, "requirement_settings": row.case.requirement.to_dict()})
+             "reference": row.is_reference, "requirement_settings": row.case.requirement.to_dict(),
+             "bound_exact": exact})
     table = []
     for key, scs in groups.items():
         bound_keys = [s["bound"] for s in scs]
@@ -337,9 +340,7 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
                       "yardsticks": [s["yardstick"] for s in scs] if scs[0]["yardstick"] is not None else [],
                       "frontier": scs[0]["frontier"], "rank": None, "ties_with": [],
                       "requirement_settings": scs[0]["requirement_settings"],
-                      # continuous mode: the piecewise-linear optimum bounds a run only up to the
-                      # discretisation error (plan module notes); null for the references
-                      "bound_exact": None if scs[0]["bound"] is None else ident["sample_rate"] != "continuous",
+                      "bound_exact": None if scs[0]["bound"] is None else scs[0]["bound_exact"],   # null: references
                       "status": "ok"})
     ranked: dict[tuple, list[dict[str, Any]]] = {}
     for key, entry in zip(groups, table):

@@ -921,6 +921,7 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
     is a StudyError naming the file and the key."""
     import warnings
 
+    from ..closedloop import loop_mode
     from ..controllers.registry import available_controllers
     from ..gusts import check_gust_ratio
     from ..plant import case_plant
@@ -970,12 +971,14 @@ def _check_with_owners(ck: _Checker, study: Study, grids: list, rate_keys: list[
             for dt in steps_of:               # the closed loop and the optimum split the steps for the lag
                 owner(f"{key}.actuator_tau", check_lag_steps, tau, dt)
         rates = list(dict.fromkeys(h.sample_rate for h in hardware))
-        if CONTINUOUS in rates:
-            for label in run_labels:            # the closed loop refuses a law without a continuous mode
+        for h in dict.fromkeys(h for h in hardware if h.sample_rate == CONTINUOUS):
+            for label in run_labels:            # the closed loop's own decision (loop_mode), at load
                 cls = registry[study.controller(label).name]
-                if not (cls.open_loop or cls.supports_continuous):
-                    raise StudyError(f"{ck.source}: {rate_keys[i]}: controller {cls.name!r} ({label}) has no "
-                                     "continuous mode; give a sample rate [Hz] for it, or run it in another group")
+                try:
+                    loop_mode(cls, h.sensors(), h.actuator)
+                except ValueError as exc:
+                    raise StudyError(f"{ck.source}: {rate_keys[i]}: {label}: {exc}; or run it in another "
+                                     "group") from None
         for r in rates:
             if r != CONTINUOUS:
                 owner(rate_keys[i], Sensors, sample_rate=r)
