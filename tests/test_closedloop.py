@@ -249,3 +249,60 @@ def test_deadline_misses_count_the_commands_longer_than_a_period():
     continuous = simulate_closed_loop(plant, ProportionalController(gain=10.0),
                                       sensors=Sensors(sample_rate="continuous")).timing
     assert continuous["deadline_misses"] is None and continuous["sample_period_s"] is None
+
+
+class _Preparing(Controller):
+    """A plugin-style law that does work off the sample path: ``prepare()`` after each command."""
+
+    name = "preparing"
+    description = "proportional feedback with a counted preparation"
+
+    def __init__(self, *, gain: float = 100.0, budget: float | None = None):
+        self.gain = gain
+        self.budget = budget
+
+    def _reset(self, n_runs):
+        self.commands_ = 0
+        self.prepared_ = 0
+        self.applied_seen_ = []
+
+    def _command(self, t, y):
+        assert self.prepared_ == self.commands_          # each command follows the last preparation
+        self.commands_ += 1
+        return -self.gain * (y[:, 0] - self.plant_.cl_ref)
+
+    def prepare(self):
+        self.prepared_ += 1
+        assert self.prepared_ == self.commands_          # called right after its command
+        self.applied_seen_.append(float(self.u_applied_[0]))   # ... and after the actuator applied it
+
+    @property
+    def prepare_budget_s(self):
+        return self.budget
+
+
+def test_the_sampled_loop_calls_an_overridden_prepare_once_per_sample_and_times_it():
+    pl = plant()
+    grid = time_grid(pl, 200)
+    ctrl = _Preparing(gain=5.0)
+    tr = simulate_closed_loop(pl, ctrl, grid, sensors=Sensors(sample_rate=200.0))
+    n = tr.t_samples.size
+    assert ctrl.commands_ == ctrl.prepared_ == n == tr.timing["samples"]
+    np.testing.assert_array_equal(ctrl.applied_seen_, tr.u_samples)   # the applied command, before integration
+    t = tr.timing
+    assert 0 < t["prepare_median_s"] <= t["prepare_p99_s"] <= t["prepare_max_s"] < 1.0
+    assert t["prepare_deadline_misses"] is None                      # no budget
+    # A law without the override: the same timing keys, no preparation statistics.
+    plain = simulate_closed_loop(pl, ProportionalController(gain=5.0, mode="naive"), grid,
+                                 sensors=Sensors(sample_rate=200.0))
+    assert {k: plain.timing[k] for k in ("prepare_median_s", "prepare_p99_s", "prepare_max_s",
+                                         "prepare_deadline_misses")} == dict.fromkeys(
+        ("prepare_median_s", "prepare_p99_s", "prepare_max_s", "prepare_deadline_misses"))
+    assert set(plain.timing) == set(t)
+    # A budget no preparation meets counts every one; a batch prepares once per sample for all runs.
+    strict = simulate_closed_loop(pl, _Preparing(gain=5.0, budget=1e-12), grid, sensors=Sensors(sample_rate=200.0))
+    assert strict.timing["prepare_deadline_misses"] == n
+    batch_ctrl = _Preparing(gain=5.0, budget=10.0)
+    b = simulate_batch(pl, batch_ctrl, [1, 2, 3], grid, sensors=Sensors(sample_rate=200.0, noise_cl=0.01))
+    assert batch_ctrl.prepared_ == n and b.timing["prepare_deadline_misses"] == 0
+    assert Controller.prepare(ctrl) is None and Controller().prepare_budget_s is None
