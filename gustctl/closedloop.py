@@ -159,10 +159,6 @@ class _RunPlan:
 
 
 
-def _mean_step(grid: TimeGrid) -> float:
-    return float(grid.t[-1] - grid.t[0]) / grid.n_steps
-
-
 _REFINED: dict[tuple, tuple] = {}     # recent integration grids: the gust quadrature is the costly part
 
 

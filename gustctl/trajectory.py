@@ -113,7 +113,9 @@ class Trajectory:
         Wall time of the controller's ``command()`` calls: ``command_median_s``,
         ``command_p99_s``, ``command_max_s`` [s] and ``samples`` (calls measured);
         ``sample_period_s`` [s] and ``deadline_misses`` (calls longer than one period; ``None``
-        without a period); ``setup_s`` [s].
+        without a period); ``setup_s`` [s]; ``prepare_median_s``, ``prepare_p99_s``,
+        ``prepare_max_s`` [s] and ``prepare_deadline_misses`` of the controller's
+        :meth:`~gustctl.controllers.Controller.prepare` calls (``None`` when it has none).
     """
 
     t: np.ndarray
