@@ -137,7 +137,10 @@ def write_text_atomic(path: str | os.PathLike, text: str, *, follow_symlinks: bo
 
 
 def jsonable(obj: Any) -> Any:
-    """Convert NumPy scalars/arrays (recursively) to plain Python for JSON; non-finite -> None."""
+    """Convert NumPy scalars/arrays (recursively) to plain Python for JSON; non-finite -> None.
+
+    An object whose class defines ``__json__()`` is replaced by what that returns (an estimator
+    object given as a controller setting is recorded by its name)."""
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, np.ndarray):
@@ -154,6 +157,8 @@ def jsonable(obj: Any) -> Any:
         return int(obj)
     if isinstance(obj, np.bool_):
         return bool(obj)
+    if hasattr(type(obj), "__json__"):
+        return jsonable(obj.__json__())
     return obj
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from .closedloop import simulate_closed_loop
 from .controllers.base import Controller
+from .fileio import jsonable
 from .gusts import SineSquaredGust
 from .params import xu2022
 from .plant import Plant
@@ -105,7 +106,7 @@ def _settings_stored(case: _Case) -> None:
 
 
 def _settings_json(case: _Case) -> None:
-    json.dumps(case.build().get_settings(), allow_nan=False)
+    json.dumps(jsonable(case.build().get_settings()), allow_nan=False)   # as a trajectory records them
 
 
 def _settings_described(case: _Case) -> None:

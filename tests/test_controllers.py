@@ -323,9 +323,9 @@ def test_lqr_design_is_stable_and_its_settings_shape_the_estimator():
     sensors = Sensors(sample_rate=100.0)
     c = LQRController().setup(pl, grid, sensors)
     assert np.all(np.abs(c.closed_loop_poles_) < 1)
-    assert c.gain_.shape == (5,) and c.estimator_.dim_x == 5            # ramp: [dx, G, G_dot]
+    assert c.gain_.shape == (5,) and c.estimator_.x.size == 5            # ramp: [dx, G, G_dot]
     walk = LQRController(disturbance="walk").setup(pl, grid, sensors)
-    assert walk.gain_.shape == (4,) and walk.estimator_.dim_x == 4      # walk: [dx, G]
+    assert walk.gain_.shape == (4,) and walk.estimator_.x.size == 4      # walk: [dx, G]
     assert np.all(np.abs(walk.closed_loop_poles_) < 1)
 
     def lift_gain(ctrl):

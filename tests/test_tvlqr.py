@@ -54,7 +54,7 @@ def test_tvlqr_conforms_and_is_registered():
     assert (rows["terminal_tol"].unit, rows["terminal_tol"].allowed) == ("rad", "> 0")
     assert (rows["terminal_rate_tol"].unit, rows["terminal_rate_tol"].allowed) == ("rad/s", "> 0")
     for r in rows.values():
-        assert r.description and r.allowed and (r.unit or r.name == "disturbance"), r
+        assert r.description and r.allowed and (r.unit or r.name in ("disturbance", "estimator")), r
     for bad in ("terminal_tol=0", "terminal_rate_tol=-1", "terminal_margin=0.5", "max_doublings=1.5"):
         with pytest.raises(ValueError, match=bad.split("=")[0]):
             make_controller(f"tvlqr:{bad}")

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg
 
+from ..estimators import DISTURBANCES, Estimator, ExtendedKalmanEstimator, KalmanEstimator, MGKErrorModel
 from ..validation import check_choice, check_range
 from .base import Controller
 
-__all__ = ["LQRController"]
+__all__ = ["LQRController", "ESTIMATORS"]
 
-_DISTURBANCES = ("ramp", "walk")
+#: The built-in estimators of ``lqr`` and ``tvlqr`` (the ``estimator`` setting), by name.
+ESTIMATORS = ("kalman", "ekf")
+#: Measurement-noise floor of the estimator: C_L [-], theta [rad], theta_dot [rad/s].
+_NOISE_FLOOR = np.array([1e-4, 1e-5, 1e-4])
 
 
 class LQRController(Controller):
@@ -36,18 +40,29 @@ class LQRController(Controller):
     The disturbance state also absorbs what the linear model gets wrong about a large gust (the
     separation curve ``q0`` is strongly nonlinear), which is why a linear design still works.
 
-    **Estimator.** A :class:`filterpy.kalman.KalmanFilter` on the augmented model ``[dx, w]``
-    discretised exactly (matrix exponential) over ``T``. Measurement noise covariance from the
-    sensors' standard deviations (floored at ``1e-4`` on ``C_L``, ``1e-5`` rad, ``1e-4`` rad/s so
-    that it stays positive definite without noise); process noise ``model_noise**2 T`` on the
-    plant states plus the disturbance intensity. The filter is fed the command the actuator
-    *applied* over each sample period (``u_applied_``: saturated at ``u_max``, delayed by
-    ``delay_samples``), not the one the law computed, so a saturated or delayed command does not
-    corrupt the estimate. The lift measurement, taken while that command is held, has its known
-    added-mass part ``D u_applied`` removed before the update. The
-    filter starts at the reference with a small covariance (the wing starts in still air). Its
-    covariance recursion does not depend on the data, so one filterpy filter serves every run of
-    a batch; the state update ``x += K (z - H x)`` is applied to each run.
+    **Estimator.** A component of :mod:`gustctl.estimators`, chosen by ``estimator``, estimates
+    the augmented state ``[dx, (a), w]`` from the measurement ``[C_L - C_L,ref - D a, dtheta,
+    dtheta_dot]`` (the lift with its known added-mass part ``D a`` removed):
+
+    * ``"kalman"`` (default): :class:`~gustctl.estimators.KalmanEstimator` on the augmented linear
+      model discretised exactly (matrix exponential) over ``T``;
+    * ``"ekf"``: :class:`~gustctl.estimators.ExtendedKalmanEstimator` on the nonlinear mGK model in
+      the same coordinates (:class:`~gustctl.estimators.MGKErrorModel`: RK4 over the period, exact
+      Jacobians). It is not told the gust either: the disturbance state stands for it;
+    * an :class:`~gustctl.estimators.Estimator` object of your own, stored as given: each run
+      gets its own :meth:`~gustctl.estimators.Estimator.clone`, reset to the initial estimate.
+
+    Measurement noise covariance ``R`` from the sensors' standard deviations (floored at ``1e-4``
+    on ``C_L``, ``1e-5`` rad, ``1e-4`` rad/s so that it stays positive definite without noise);
+    process noise ``Q``, ``model_noise**2 T`` on the plant states plus the disturbance intensity,
+    over one period. At each sample the law calls ``predict(u_applied, F=F, B=B, Q=Q)`` (not
+    before the first sample) and ``update(z, H=H, R=R)``, with the linear model's matrices as
+    context (``F_``, ``B_``, ``H_``, ``Q_``, ``R_``: what a user's estimator may use), and with an
+    actuator lag pins the estimate's ``a`` to the actuator line's value between the two. The
+    estimator is fed the command the actuator *applied* over each sample period
+    (``u_applied_``: saturated at ``u_max``, delayed by ``delay_samples``), not the one the law
+    computed, so a saturated or delayed command does not corrupt the estimate. It starts at the
+    reference with a small covariance ``P0_`` (the wing starts in still air).
 
     **Regulator.** ``control.dlqr`` on the augmented model, where for the design only the
     disturbance decays with time scale ``disturbance_timescale`` (an undamped random walk is not
@@ -102,13 +117,18 @@ class LQRController(Controller):
         Default 1e-4.
     disturbance_timescale : float
         Decay time [s] of the disturbance in the regulator design only, > 0. Default 5.
+    estimator : {"kalman", "ekf"} or Estimator
+        State estimator (class notes, "Estimator"): a name or a
+        :class:`gustctl.estimators.Estimator` object. Default ``"kalman"``.
 
     Attributes
     ----------
     gain_ : ndarray, shape (n,)
         LQR gain on the augmented state.
-    estimator_ : filterpy.kalman.KalmanFilter
-        The filter holding the covariance recursion (reset per run).
+    estimators_ : list of gustctl.estimators.Estimator
+        One estimator per run of the current batch (made by ``reset``).
+    estimator_ : gustctl.estimators.Estimator
+        That of run 0.
     closed_loop_poles_ : ndarray
         Discrete closed-loop eigenvalues of the regulator design.
     """
@@ -120,16 +140,18 @@ class LQRController(Controller):
 
     def __init__(self, *, q_cl: float = 1e5, q_theta: float = 1.0, q_theta_dot: float = 0.1,
                  r: float = 1.0, disturbance: str = "ramp", gust_intensity: float = 0.1,
-                 model_noise: float = 1e-4, disturbance_timescale: float = 5.0) -> None:
+                 model_noise: float = 1e-4, disturbance_timescale: float = 5.0,
+                 estimator: Any = "kalman") -> None:
         self.q_cl = check_range("q_cl", q_cl, gt=0)
         self.q_theta = check_range("q_theta", q_theta, ge=0)
         self.q_theta_dot = check_range("q_theta_dot", q_theta_dot, ge=0)
         self.r = check_range("r", r, gt=0)
-        self.disturbance = check_choice("disturbance", disturbance, _DISTURBANCES)
+        self.disturbance = check_choice("disturbance", disturbance, DISTURBANCES)
         self.gust_intensity = check_range("gust_intensity", gust_intensity, gt=0)
         self.model_noise = check_range("model_noise", model_noise, ge=0)
         self.disturbance_timescale = check_range("disturbance_timescale", disturbance_timescale,
                                                  gt=0, unit="s")
+        self.estimator = check_estimator(estimator)
 
     # ---- design ------------------------------------------------------------------
     @property
@@ -214,8 +236,6 @@ class LQRController(Controller):
         self.gain_ = np.asarray(K, float).reshape(n)
         self.closed_loop_poles_ = np.asarray(poles)
         # Estimator on the random-walk model.
-        from filterpy.kalman import KalmanFilter
-
         Aa, Ba = self._augmented(A, B, 0.0)
         self.F_, self.B_ = self._zoh(Aa, Ba, T)
         H = np.zeros((3, n))
@@ -224,7 +244,7 @@ class LQRController(Controller):
             H[0, 3] = 0.0            # the added-mass part D a is known: removed from the measurement
         H[1, 0] = H[2, 1] = 1.0
         self.H_ = H
-        std = np.maximum(sensors.noise_std, [1e-4, 1e-5, 1e-4])
+        std = np.maximum(sensors.noise_std, _NOISE_FLOOR)
         self.R_ = np.diag(std ** 2)
         Qc = np.zeros((n, n))
         Qc[:3, :3] = np.eye(3) * self.model_noise ** 2
@@ -234,38 +254,50 @@ class LQRController(Controller):
         self.P0_ = np.diag([0.0 if i == 3 and self.n_plant_ == 4 else 1e-8 for i in range(n)])
         self.cl_ref_ = float(plant.cl_ref)
         self.theta_ref_ = float(plant.params.theta_ref)
-        self._kf_class = KalmanFilter
+        if self.estimator == "kalman":
+            self._prototype = KalmanEstimator(self.F_, self.B_, self.H_, self.Q_, self.R_)
+        elif self.estimator == "ekf":
+            model = MGKErrorModel(plant, T, self.disturbance, self._lag)
+            self._prototype = ExtendedKalmanEstimator(model.transition, model.measurement, self.Q_, self.R_)
+        else:
+            self._prototype = self.estimator
 
     def _reset(self, n_runs):
         n = self.gain_.size
-        kf = self._kf_class(dim_x=n, dim_z=3, dim_u=1)
-        kf.F, kf.B, kf.H, kf.R, kf.Q = self.F_, self.B_, self.H_, self.R_, self.Q_
-        kf.P = self.P0_.copy()
-        self.estimator_ = kf
+        self.estimators_ = []
+        for _ in range(n_runs):
+            est = self._prototype.clone()
+            est.reset(np.zeros(n), self.P0_.copy())
+            self.estimators_.append(est)
         self.x_est_ = np.zeros((n_runs, n))
         self._predict = False
-        self._zero_z = np.zeros(3)
+
+    @property
+    def estimator_(self) -> Estimator:
+        """The estimator of run 0 (``estimators_[0]``)."""
+        return self.estimators_[0]
 
     # ---- law ---------------------------------------------------------------------
     def _command(self, t, y):
         D = self.added_mass_gain_
         u_held = self.u_applied_                # applied over the last period (the actuator line)
         a_now = self.a_applied_                 # felt by the wing now: u_held seen through the lag
-        kf = self.estimator_
-        X = self.x_est_
-        if self._predict:
-            # Predict over the last period with the command the actuator applied in it.
-            X = X @ self.F_.T + u_held[:, None] * self.B_[:, 0]
-            kf.predict(u=np.zeros((1, 1)))
-        if self.n_plant_ == 4:
-            X[:, 3] = a_now                     # the lag's state, known exactly
         z = np.empty_like(y)
         z[:, 0] = y[:, 0] - self.cl_ref_ - D * a_now    # known added-mass part removed
         z[:, 1] = y[:, 1] - self.theta_ref_
         z[:, 2] = y[:, 2]
-        kf.x = np.zeros((self.gain_.size, 1))
-        kf.update(self._zero_z)                 # covariance and gain of this sample (data-free)
-        X += (z - X @ self.H_.T) @ kf.K.T
+        X = np.empty_like(self.x_est_)
+        lag = self.n_plant_ == 4
+        for r, est in enumerate(self.estimators_):
+            if self._predict:
+                # Predict over the last period with the command the actuator applied in it.
+                est.predict(u_held[r], F=self.F_, B=self.B_, Q=self.Q_)
+            if lag:
+                x = est.x
+                x[3] = a_now[r]                 # the lag's state, known exactly
+                est.x = x
+            est.update(z[r], H=self.H_, R=self.R_)
+            X[r] = est.x
         self.x_est_ = X
         self._predict = True
         if self.delay_compensation:
@@ -315,3 +347,12 @@ def _integrated_cost(Ac: np.ndarray, Bc: np.ndarray, Qc: np.ndarray, r: float, T
 def _discrete_noise(Ac: np.ndarray, Qc: np.ndarray, T: float) -> np.ndarray:
     """Discrete process-noise covariance of ``dx = Ac x dt + dW``, ``E dW dW^T = Qc dt`` (Van Loan)."""
     return _gramian(Ac, Qc, T)
+
+
+def check_estimator(value: Any) -> Any:
+    """The ``estimator`` setting: a name of :data:`ESTIMATORS` or an
+    :class:`~gustctl.estimators.Estimator` object (kept as given); ``ValueError`` naming both."""
+    if isinstance(value, Estimator) or (isinstance(value, str) and value in ESTIMATORS):
+        return value
+    raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)} or a gustctl.estimators.Estimator "
+                     f"object, got {value!r}")

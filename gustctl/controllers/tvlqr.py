@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..sensors import sample_instants
@@ -25,7 +27,10 @@ class TVLQRController(LQRController):
     with the same settings meaning the same: the linearised error model augmented with the
     gust-disturbance state and discretised with a zero-order hold, the per-sample stage cost
     ``q_cl dC_L^2 + q_theta dtheta^2 + q_theta_dot dtheta_dot^2 + r u^2`` (added-mass cross term
-    included) and the same Kalman filter, fed the command actually applied. Only one default
+    included) and the same estimator (``estimator``), fed the command actually applied. The
+    estimator's model does not vary with the sample (the regulator's does): the law passes it
+    ``lqr``'s ``F_``, ``B_``, ``Q_``, ``H_``, ``R_`` at every step as context, where a
+    time-varying model would pass that step's matrices. Only one default
     differs: ``disturbance_timescale`` is 0.3 s (about ``tau1``), not 5 s. A finite-horizon law
     acts on the disturbance its model predicts *at tf*; with a 5 s decay the estimated gust ramp
     is predicted to persist past ``tf`` and the law gives up lift in the gust to prepare a return
@@ -84,6 +89,9 @@ class TVLQRController(LQRController):
     max_doublings : int
         Most raises (each at least a doubling) of the terminal-weight scale [-], >= 0 and <= 200.
         Default 60.
+    estimator : {"kalman", "ekf"} or Estimator
+        State estimator, as ``lqr``'s: a name or a :class:`gustctl.estimators.Estimator` object.
+        Default ``"kalman"``.
 
     Attributes
     ----------
@@ -109,10 +117,11 @@ class TVLQRController(LQRController):
                  r: float = 1.0, disturbance: str = "ramp", gust_intensity: float = 0.1,
                  model_noise: float = 1e-4, disturbance_timescale: float = 0.3,
                  terminal_tol: float = 1e-4, terminal_rate_tol: float = 1e-3,
-                 terminal_margin: float = 10.0, max_doublings: int = 60) -> None:
+                 terminal_margin: float = 10.0, max_doublings: int = 60, estimator: Any = "kalman") -> None:
         super().__init__(q_cl=q_cl, q_theta=q_theta, q_theta_dot=q_theta_dot, r=r,
                          disturbance=disturbance, gust_intensity=gust_intensity,
-                         model_noise=model_noise, disturbance_timescale=disturbance_timescale)
+                         model_noise=model_noise, disturbance_timescale=disturbance_timescale,
+                         estimator=estimator)
         self.terminal_tol = check_range("terminal_tol", terminal_tol, gt=0, unit="rad")
         self.terminal_rate_tol = check_range("terminal_rate_tol", terminal_rate_tol, gt=0, unit="rad/s")
         self.terminal_margin = check_range("terminal_margin", terminal_margin, ge=1)
