@@ -77,6 +77,12 @@ SLOW = (
     "tests/test_controllers.py::test_check_controller_passes_on_every_builtin[mpc]",
     "tests/test_controllers.py::test_lqr_regulates_lift_and_rejects_noise_better_than_high_gain_proportional",
     "tests/test_closedloop.py::test_high_gain_continuous_loop_matches_an_implicit_reference[0.5]",
+    # estimators: every recorded J, and the extended filter's closed loops
+    "tests/test_estimators.py::test_kalman_reproduces_every_j_recorded_before",
+    "tests/test_estimators.py::test_ekf_behind_lqr_estimates_the_gust_far_better_than_the_linear_filter",
+    "tests/test_estimators.py::test_ekf_behind_lqr_within_twice_the_linear_filters_j",
+    "tests/test_estimators.py::test_lqr_and_tvlqr_conform_with_the_ekf",
+    "tests/test_estimators.py::test_batch_rows_equal_single_runs_with_their_seeds[lqr:estimator=ekf]",
 )
 
 
