@@ -297,6 +297,9 @@ def _prepare(plant, controller, grid, sensors, actuator):
     if actuator.actuator_tau is not None:
         raise ValueError(f"actuator_tau = {actuator.actuator_tau:g} s: the margins of a loop through a lagging "
                          "actuator are not modelled here (only its delay is)")
+    if getattr(ctrl, "estimator", "kalman") != "kalman":
+        raise ValueError(f"estimator = {ctrl.estimator}: the margins are those of the linear loop, with lqr's "
+                         "linear Kalman filter (estimator=kalman)")
     if not ctrl.is_setup:
         ctrl.setup(plant, grid if grid is not None else time_grid(plant), sensors, actuator)
     return ctrl, ctrl.sensors_, ctrl.actuator_

@@ -254,6 +254,9 @@ def test_the_estimator_setting_is_validated_naming_the_allowed_values(capsys):
     assert len(err) == 1 and "estimator" in err[0] and "kalman, ekf" in err[0]
     rows = {r.name: r for r in LQRController.describe_settings()}
     assert (rows["estimator"].default, rows["estimator"].allowed) == ("kalman", "kalman, ekf")
+    from gustctl.margins import loop_margins         # the linear loop's margins are the linear filter's
+    with pytest.raises(ValueError, match="estimator = ekf: the margins are those of the linear loop"):
+        loop_margins(g.case_plant(), "lqr:estimator=ekf", sensors=Sensors(sample_rate=500.0))
 
 
 # ---- batches -------------------------------------------------------------------------------------
