@@ -457,3 +457,132 @@ class IpoptWarm(_PlanMixin, Controller):
         x0 = kn.estimate(k, y[0], float(self.a_applied_[0]))
         self._solve(k, k, x0)
         return np.array([self.U_[k]])
+
+
+class DoMPC(Controller):
+    """do-mpc's MPC class on the same model: a discrete-time do-mpc model whose step is the same RK4
+    step (gustctl's mGK equations bound to CasADi), the stage cost as do-mpc's ``lterm``, the bound
+    in ``bounds``, the fixed end in ``terminal_bounds``, IPOPT (MUMPS) as do-mpc sets it up.
+
+    **The horizon.** do-mpc needs one fixed ``n_horizon``: here the whole encounter (all samples).
+    The step length ``h`` and the gust averages are time-varying parameters (the ``tvp`` function
+    fills them from the probe at every sample); the stages past ``t_f`` get ``h = 0`` (identity, no
+    cost) and a cost ``u^2`` that pins their (otherwise free) command at 0, so the state at the end of
+    the horizon is the state at ``t_f`` and the terminal bounds are the fixed end: the same
+    problem as the shrinking horizon of the others, but of full size at every sample. Warm start:
+    do-mpc's own (the previous solution, not shifted, and its multipliers).
+
+    Parameters
+    ----------
+    preview : float
+        Probe distance ahead of the leading edge [chords].
+    max_commands : int
+        Solve only the first ``max_commands`` samples (0: all), then play the last plan: for runs
+        too long to time whole; the run's J is then not the law's.
+    """
+
+    name = "do-mpc"
+    description = "do-mpc MPC (IPOPT) on the same discrete model, fixed full-length horizon"
+    uses_gust_foreknowledge = True
+
+    def __init__(self, *, preview: float = 1.0, max_commands: int = 0) -> None:
+        self.preview = preview
+        self.max_commands = max_commands
+
+    def _setup(self, plant, grid, sensors):
+        import warnings
+
+        import casadi as ca
+        with warnings.catch_warnings():             # do-mpc's notes on its optional features
+            warnings.simplefilter("ignore", UserWarning)
+            import do_mpc
+        warnings.filterwarnings("ignore", category=FutureWarning, module="casadi")
+
+        self.know_ = kn = Knowledge(plant, grid, sensors, self.preview)
+        xs, us, ps, x_next, _, cost = casadi_step(plant, ca)
+        model = do_mpc.model.Model("discrete")
+        th = model.set_variable("_x", "theta")
+        thd = model.set_variable("_x", "theta_dot")
+        q = model.set_variable("_x", "q")
+        u = model.set_variable("_u", "u")
+        names = ("h", "G0", "Gm", "G1", "Gd0", "Gdm", "Gd1")
+        tv = [model.set_variable("_tvp", nm) for nm in names]
+        pad = model.set_variable("_tvp", "pad")
+        step = ca.Function("step", [xs, us, ps], [x_next, cost])
+        xn, J = step(ca.vertcat(th, thd, q), u, ca.vertcat(*tv))
+        model.set_rhs("theta", xn[0])
+        model.set_rhs("theta_dot", xn[1])
+        model.set_rhs("q", xn[2])
+        model.setup()
+        mpc = do_mpc.controller.MPC(model)
+        mpc.settings.n_horizon = kn.n
+        mpc.settings.t_step = kn.period
+        mpc.settings.use_terminal_bounds = True
+        mpc.settings.store_full_solution = False
+        mpc.settings.store_lagr_multiplier = False
+        mpc.settings.supress_ipopt_output()
+        # the objective on the model's own symbols after setup
+        _, J = step(ca.vertcat(model.x["theta"], model.x["theta_dot"], model.x["q"]), model.u["u"],
+                    ca.vertcat(*[model.tvp[nm] for nm in names]))
+        mpc.set_objective(lterm=J + model.tvp["pad"] * model.u["u"] ** 2, mterm=ca.DM(0.0))
+        mpc.set_rterm(u=0.0)
+        u_max = self.actuator_.u_max
+        if u_max is not None:
+            mpc.bounds["lower", "_u", "u"] = -u_max
+            mpc.bounds["upper", "_u", "u"] = u_max
+        mpc.terminal_bounds["lower", "theta"] = mpc.terminal_bounds["upper", "theta"] = kn.target[0]
+        mpc.terminal_bounds["lower", "theta_dot"] = mpc.terminal_bounds["upper", "theta_dot"] = kn.target[1]
+        self.tvp_ = mpc.get_tvp_template()
+        self._ntv = len(names) + 1
+        mpc.set_tvp_fun(lambda t_now: self.tvp_)
+        mpc.setup()
+        self.mpc_ = mpc
+        # the tvp structure's vector is stage-major, the variables in declaration order (checked)
+        probe = np.arange((kn.n + 1) * self._ntv, dtype=float)
+        self.tvp_.master = ca.DM(probe)
+        assert float(self.tvp_["_tvp", 1, "h"]) == self._ntv and float(self.tvp_["_tvp", 0, "pad"]) == self._ntv - 1
+
+    def _fill_tvp(self, k: int, j0: int) -> None:
+        import casadi as ca
+
+        kn = self.know_
+        V = np.zeros((kn.n + 1, self._ntv))
+        V[:, -1] = 1.0                                  # pad
+        P = kn.stage_params(k, j0)
+        V[:P.shape[1], :-1] = P.T
+        V[:P.shape[1], -1] = 0.0
+        self.tvp_.master = ca.DM(V.ravel())
+
+    def _reset(self, n_runs):
+        if n_runs != 1:
+            raise ValueError(f"{self.name}: one run at a time")
+        mpc, kn = self.mpc_, self.know_
+        mpc.reset_history()
+        mpc.t0 = kn.samples[0]
+        mpc.x0 = kn.x_ref
+        mpc.u0 = 0.0
+        mpc.set_initial_guess()
+        mpc.flags["initial_run"] = False                 # no multipliers of a previous run
+        self.commands_ = 0
+        self.solve_times_ = []
+        self.plan_ = None
+        self._fill_tvp(-1, 0)                           # the plan before the encounter
+        mpc.make_step(kn.x_ref)
+
+    def _command(self, t, y):
+        kn = self.know_
+        k = kn.sample_of(t)
+        if self.max_commands and self.commands_ >= self.max_commands:
+            if self.plan_ is None:                      # the last plan, from sample k on
+                scale = float(self.mpc_._u_scaling.cat[0])
+                u = np.array([float(v) for v in self.mpc_.opt_x_num["_u", :, 0]]) * scale
+                self.plan_ = (k, u)
+            k0, u = self.plan_
+            return np.array([u[min(k - k0 + 1, u.size - 1)]])
+        start = time.perf_counter()
+        x0 = kn.estimate(k, y[0], float(self.a_applied_[0]))
+        self._fill_tvp(k, k)
+        u = float(np.asarray(self.mpc_.make_step(x0)).ravel()[0])
+        self.solve_times_.append(time.perf_counter() - start)
+        self.commands_ += 1
+        return np.array([u])
