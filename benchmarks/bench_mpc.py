@@ -64,14 +64,17 @@ def make_law(name: str, preview: float, dompc_commands: int):
     raise ValueError(f"unknown law {name!r}; peers are {', '.join(PEERS)}")
 
 
-def timing_of(law, traj) -> tuple[float, float, float]:
-    """Median, p99 and max command time [s] of a run (a truncated do-mpc run: its solved commands)."""
+def timing_of(law, traj) -> tuple[float, float, float, float, float]:
+    """Median, p99 and max command time [s] of a run (a truncated do-mpc run: its solved commands),
+    and the preparation's mean and p99 [s] (gustctl's mpc prepares off the sample path; 0 for the
+    peers, which do all their work in the command)."""
     times = getattr(law, "solve_times_", None)
     if getattr(law, "max_commands", 0) and times:
         d = np.asarray(times)
-        return float(np.median(d)), float(np.percentile(d, 99)), float(np.max(d))
+        return float(np.median(d)), float(np.percentile(d, 99)), float(np.max(d)), 0.0, 0.0
     t = traj.timing
-    return t["command_median_s"], t["command_p99_s"], t["command_max_s"]
+    return (t["command_median_s"], t["command_p99_s"], t["command_max_s"], t.get("prepare_mean_s") or 0.0,
+            t.get("prepare_p99_s") or 0.0)
 
 
 def against_peers(args, preview: float) -> bool:
@@ -96,14 +99,16 @@ def against_peers(args, preview: float) -> bool:
         for name, law in laws.items():
             if name != "do-mpc":
                 run(law)
-    res = {n: {"J": [], "med": [], "p99": [], "max": [], "wall": []} for n in laws}
+    res = {n: {"J": [], "med": [], "p99": [], "max": [], "wall": [], "prep": [], "prep99": []} for n in laws}
     for _ in range(args.repeat):            # interleaved: the machine's load hits every law alike
         for name, law in laws.items():
             start = time.perf_counter()
             traj = run(law)
             res[name]["wall"].append(time.perf_counter() - start)
-            med, p99, mx = timing_of(law, traj)
+            med, p99, mx, prep, prep99 = timing_of(law, traj)
             r = res[name]
+            r["prep"].append(prep)
+            r["prep99"].append(prep99)
             r["J"].append(traj.cost)
             r["med"].append(med)
             r["p99"].append(p99)
@@ -117,7 +122,8 @@ def against_peers(args, preview: float) -> bool:
           f"{args.repeat} interleaved repeat(s)")
     print(f"sampled optimum J* = {j_star:.9e} s ({'converged' if optimum.converged else 'NOT CONVERGED'})")
     print(f"{'law':>11} | {'J [s]':>15} {'J/J_mpc-1':>10} {'J/J*-1':>10} {'|end err|':>9} | {'median ms':>9} "
-          f"{'p99 ms':>8} {'max ms':>8} {'x mpc':>7} | {'setup s':>7} {'run s':>7}")
+          f"{'p99 ms':>8} {'max ms':>8} {'x mpc':>7} | {'prep ms':>7} {'prep99':>7} {'work/T':>6} | "
+          f"{'setup s':>7} {'run s':>7}")
     for name in laws:
         r = res[name]
         J = r["J"][-1]
@@ -127,10 +133,14 @@ def against_peers(args, preview: float) -> bool:
         print(f"{name:>11} | {J:15.9e}{mark}{J / j_mpc - 1:+10.2e} {J / j_star - 1:+10.2e} "
               f"{float(np.max(np.abs(r['err']))):9.1e} | {statistics.median(r['med']) * 1e3:9.3f} "
               f"{statistics.median(r['p99']) * 1e3:8.2f} {max(r['max']) * 1e3:8.2f} {ratio:7.2f} | "
+              f"{statistics.median(r['prep']) * 1e3:7.3f} {statistics.median(r['prep99']) * 1e3:7.2f} "
+              f"{(statistics.median(r['med']) + statistics.median(r['prep'])) * rate:6.2f} | "
               f"{setup_s[name]:7.2f} {statistics.median(r['wall']):7.1f}"
               + (f"  (J varies by {spread:.1e} over repeats)" if spread > 1e-12 * abs(J) else ""))
     notes = {
-        "mpc": "gustctl: Gauss-Newton SQP, banded KKT, 1 iteration per sample, EKF on [C_L, theta, theta_dot]",
+        "mpc": "gustctl: feedback on the sample path (EKF update, the plan through its Riccati gain); off it "
+               "(prep: mean per sample, p99) the EKF prediction and every M samples one Gauss-Newton iteration "
+               "of the plan; work/T = (command median + prep mean) / period",
         "casadi-rti": "multiple shooting, 1 Gauss-Newton step per sample, qrqp, warm start from the shifted plan "
                       f"and multipliers, linearisation {'JIT-compiled (gcc)' if getattr(laws.get('casadi-rti'), 'jit_used_', False) else 'not compiled (no C compiler)'}",
         "ipopt-warm": "the same NLP solved by IPOPT (MUMPS, exact Hessian, tol 1e-10) at every sample, warm start",

@@ -357,7 +357,8 @@ def _timing(durations: Sequence[float], controller: Controller, period: float | 
     ``period`` [s] (``None`` when there is no period: continuous feedback, an open-loop plan);
     ``setup_s``, the design's wall time [s]; and the same statistics of the
     :meth:`~gustctl.controllers.Controller.prepare` calls, ``prepare_median_s``,
-    ``prepare_p99_s``, ``prepare_max_s`` [s] (``None`` when the controller does not override it)
+    ``prepare_mean_s`` (the other core's load per sample), ``prepare_p99_s``, ``prepare_max_s`` [s]
+    (``None`` when the controller does not override it)
     and ``prepare_deadline_misses``, preparations longer than ``controller.prepare_budget_s``
     (``None`` without a budget)."""
     d = np.asarray(durations, float)
@@ -370,7 +371,8 @@ def _timing(durations: Sequence[float], controller: Controller, period: float | 
             "sample_period_s": period,
             "deadline_misses": None if period is None else int(np.count_nonzero(d > period)),
             "setup_s": getattr(controller, "setup_wall_s_", None),
-            "prepare_median_s": stat(np.median, p), "prepare_p99_s": stat(p99, p), "prepare_max_s": stat(np.max, p),
+            "prepare_median_s": stat(np.median, p), "prepare_mean_s": stat(np.mean, p),
+            "prepare_p99_s": stat(p99, p), "prepare_max_s": stat(np.max, p),
             "prepare_deadline_misses": None if p is None or budget is None else int(np.count_nonzero(p > budget)),
             **extra}
 

@@ -74,6 +74,8 @@ SLOW = (
     "tests/test_mpc.py::test_delay_and_a_finite_horizon",
     "tests/test_mpc.py::test_a_free_end_costs_less_and_leaves_the_reference",
     "tests/test_mpc_preview.py::",
+    "tests/test_mpc_realtime.py::test_a_plan_every_few_samples_costs_what_a_plan_every_sample_does",
+    "tests/test_mpc_realtime.py::test_a_user_estimator_is_used_and_the_built_in_one_is_its_model",
     "tests/test_controllers.py::test_check_controller_passes_on_every_builtin[mpc]",
     "tests/test_controllers.py::test_lqr_regulates_lift_and_rejects_noise_better_than_high_gain_proportional",
     "tests/test_closedloop.py::test_high_gain_continuous_loop_matches_an_implicit_reference[0.5]",

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import NumericalError
+from ..estimators import Estimator, ExtendedKalmanEstimator
 from ..preview import BEYOND, GustProbe
 from ..sensors import sample_instants
 from ..simulation import TimeGrid, lag_substeps
@@ -73,12 +74,19 @@ class MPCController(Controller):
     interpolation error. Declared as ``uses_gust_foreknowledge``: it reads ``plant.gust``, but
     only through the probe's readings, and reading ``j`` only from sample ``j`` on.
 
-    **Estimator.** An extended Kalman filter on the mGK model with the probe's ``G``: the state
-    ``[theta, theta_dot, q]`` is predicted over each sample with the command the actuator
-    applied (the same RK4 step as the prediction), and updated with ``[C_L, theta, theta_dot]``
-    (``C_L`` measured while that command is held, its added-mass term included in the
-    measurement model). Measurement noise from the sensors' standard deviations (floored as
-    ``lqr`` does), process noise ``model_noise**2 T`` per state; it starts at the reference.
+    **Estimator.** A component of :mod:`gustctl.estimators` per run, chosen by ``estimator``:
+    by default an :class:`~gustctl.estimators.ExtendedKalmanEstimator` on the mGK model with the
+    probe's ``G``. Its prediction over a sample (in the preparation, with the command the actuator
+    applied) is the window's RK4 prediction and its exact transition ``Phi`` (to first order in the
+    estimate's distance from the predicted state, which the window restarts from every ``M``
+    samples); its update (on the sample path) takes ``[C_L, theta, theta_dot]`` (``C_L`` measured
+    while the applied acceleration is felt, its added-mass term in the measurement model), with the
+    exact Jacobian. Measurement noise from the sensors' standard deviations (floored as ``lqr``
+    does), process noise ``model_noise**2 T`` per state; it starts at the reference; a lag's
+    state ``a`` is known exactly. A user's :class:`~gustctl.estimators.Estimator` gets
+    ``predict(u, Q=, run=, k=, model=)`` and ``update(y, R=, run=, k=, a=, model=)``, ``model`` this
+    controller, whose :meth:`transition` and :meth:`measurement` (each ``(x, u, context)`` ->
+    value and exact Jacobian) are the model it may use.
 
     **Solver.** The Gauss-Newton SQP of :func:`gustctl.optimal.newton.newton` on the RK4
     discretisation of the plan's lattice (one RK4 step per stage, or more for stages above 5 ms or
@@ -124,6 +132,9 @@ class MPCController(Controller):
     tol : float
         Stopping tolerance of each solve (:func:`gustctl.optimal.newton.newton`), > 0.
         Default 5e-8.
+    estimator : "ekf" or Estimator
+        State estimator (class notes, "Estimator"): ``"ekf"`` (default) or a
+        :class:`gustctl.estimators.Estimator` object (each run gets its own clone).
     plan_rate : float
         Rate of the plan's lattice beyond its first ``M`` samples [Hz], > 0: a plan every
         ``M = floor(sample_rate / plan_rate)`` samples (at least 1). Default 200. At or below
@@ -137,6 +148,8 @@ class MPCController(Controller):
         Plans whose solve failed numerically (the rest of the previous plan kept instead).
     plan_samples_ : int
         ``M``: samples per plan (and per preparation budget).
+    estimators_ : list of gustctl.estimators.Estimator
+        One estimator per run of the current batch (made by ``reset``).
     iterations_ : list of int
         Gauss-Newton iterations of each solve of the last run (run 0 of a batch), the plan made
         before the encounter first.
@@ -149,7 +162,7 @@ class MPCController(Controller):
     def __init__(self, *, preview: float = 1.0, horizon: Any = "to_end", probe_noise: float = 0.0,
                  beyond: str = "zero", terminal: str = "fixed", terminal_tol: float = 0.0,
                  terminal_rate_tol: float = 0.0, max_iter: int = 1, max_iter_first: int = 50, model_noise: float = 1e-4,
-                 tol: float = 5e-8, plan_rate: float = 200.0) -> None:
+                 tol: float = 5e-8, plan_rate: float = 200.0, estimator: Any = "ekf") -> None:
         self.preview = check_range("preview", preview, ge=0, le=MAX_PREVIEW, unit="chords")
         self.horizon = _check_horizon(horizon)
         self.probe_noise = check_range("probe_noise", probe_noise, ge=0, unit="m/s")
@@ -162,6 +175,7 @@ class MPCController(Controller):
         self.model_noise = check_range("model_noise", model_noise, ge=0)
         self.tol = check_range("tol", tol, gt=0)
         self.plan_rate = check_range("plan_rate", plan_rate, gt=0, unit="Hz")
+        self.estimator = _check_estimator(estimator)
 
     # ---- design ------------------------------------------------------------------
     def _setup(self, plant, grid, sensors):
@@ -215,6 +229,8 @@ class MPCController(Controller):
         self.R_ = np.diag(np.maximum(sensors.noise_std, _NOISE_FLOOR) ** 2)
         # Process noise on the plant states; a lag's state a is known exactly (no variance).
         self.Q_ = np.diag([self.model_noise ** 2 * T] * 3 + [0.0] * (self.nx_ - 3))
+        self._prototype = (ExtendedKalmanEstimator(self.transition, self.measurement, self.Q_, self.R_)
+                           if self.estimator == "ekf" else self.estimator)
         # The fine lattice (S_f steps per sample, the last cut at t_f) and the plan's (S_c steps per
         # M samples), both as positions in sample periods from t0 (built once per run).
         self.fine_ = _Lattice(np.arange(n + 1), S_f)
@@ -233,8 +249,11 @@ class MPCController(Controller):
         x_ref = np.r_[self.plant_.reference_state, [0.0] * (nx - 3)]
         self.x_est_ = np.tile(x_ref, (n_runs, 1))          # the estimate at the last sample commanded
         self.P_ = np.tile(np.diag([1e-12] * 3 + [0.0] * (nx - 3)), (n_runs, 1, 1))
-        self.x_pred_ = self.x_est_.copy()                   # ... predicted to the next sample
-        self.P_pred_ = self.P_.copy()
+        self.estimators_ = []
+        for r in range(n_runs):
+            est = self._prototype.clone()
+            est.reset(x_ref.copy(), self.P_[r].copy())
+            self.estimators_.append(est)
         self.plan_ = np.full((n_runs, n), np.nan)           # the plan per sample (held per plan step)
         self.gain_ = np.zeros((n_runs, n, nx))              # its feedback gain per sample [rad/s^2 per state]
         # The current window (the samples since the last plan was made and those it predicted
@@ -362,30 +381,22 @@ class MPCController(Controller):
         for j in range(self._last_k, k):
             if j >= 0 and self._prepared_k < j:
                 self._prepare_after(j)
-            if j + 1 < k:
-                self.x_est_[:], self.P_[:] = self.x_pred_, self.P_pred_
+            if j + 1 < k:                            # no measurement: the estimate is the prediction
+                for r, est in enumerate(self.estimators_):
+                    self.x_est_[r], self.P_[r] = est.x, est.P
         self._last_k = k
         a_now = self.a_applied_                      # the acceleration felt now (u_held without a lag)
         nx, d = self.nx_, self.delay_
         out = np.zeros(self.n_runs_)
         for r in range(self.n_runs_):
-            x, P = self.x_pred_[r], self.P_pred_[r]
+            est = self.estimators_[r]
             if nx == 4:
-                x = np.r_[x[:3], a_now[r]]          # the lag's state, known exactly
-            G, Gd = self.probe_.averages(self.readings_[r], k, np.array([k]))
-            h = self.plant_.terms(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
-            jac = self.plant_.jacobians(x[:3], float(a_now[r]), G=G[0], G_dot=Gd[0])
-            H = np.zeros((3, nx))
-            H[0, :3] = jac.cl_x
-            if nx == 4:
-                H[0, 3] = float(jac.cl_u)           # the added mass feels a
-            H[1, 0] = H[2, 1] = 1.0
-            innov = y[r] - np.array([float(h.cl), x[0], x[1]])
-            Sm = H @ P @ H.T + self.R_
-            K = np.linalg.solve(Sm, H @ P).T
-            x = x + K @ innov
-            IKH = np.eye(nx) - K @ H
-            self.x_est_[r], self.P_[r] = x, IKH @ P @ IKH.T + K @ self.R_ @ K.T     # Joseph form
+                x = est.x
+                x[3] = a_now[r]                     # the lag's state, known exactly
+                est.x = x
+            est.update(y[r], R=self.R_, run=r, k=k, a=float(a_now[r]), model=self)
+            x = est.x
+            self.x_est_[r], self.P_[r] = x, est.P
             s = k + d                                # the sample this command acts at
             if s >= n:
                 continue
@@ -422,11 +433,35 @@ class MPCController(Controller):
                 self._window(r, k, k, x, u)
                 if k + W < n:
                     self._replan(r, k, k + W, self.x_nom_[r, W], float(u[-1]))
-            w = k - self.w0_[r]
-            F = self.phi_[r, w]
-            x_pred = self.x_nom_[r, w + 1] + F @ (x - self.x_nom_[r, w]) \
-                + self.gam_[r, w] * (float(u_app[r]) - self.u_nom_[r, w])
-            self.x_pred_[r], self.P_pred_[r] = x_pred, F @ self.P_[r] @ F.T + self.Q_
+            self.estimators_[r].predict(float(u_app[r]), Q=self.Q_, run=r, k=k, model=self)
+
+    # ---- the estimator's model (the callables of its ExtendedKalmanEstimator) ------------
+    def transition(self, x, u, context):
+        """State after sample ``k`` of run ``r`` (``context``) under the applied command ``u``, from the
+        estimate ``x``: the window's prediction and its exact transition, to first order in the
+        estimate's distance from it (``x_nom + Phi (x - x_nom_k) + Gamma (u - u_nom_k)``), and
+        ``Phi``."""
+        r, k = context["run"], context["k"]
+        w = k - self.w0_[r]
+        F = self.phi_[r, w]
+        x_next = self.x_nom_[r, w + 1] + F @ (np.asarray(x, float) - self.x_nom_[r, w]) \
+            + self.gam_[r, w] * (float(u) - self.u_nom_[r, w])
+        return x_next, F
+
+    def measurement(self, x, u, context):
+        """``[C_L, theta, theta_dot]`` at the estimate ``x`` while the acceleration ``a`` is felt, with the
+        probe's ``G`` at sample ``k``, and its exact Jacobian (the added mass feels a lag's ``a``)."""
+        r, k, a = context["run"], context["k"], context["a"]
+        x = np.asarray(x, float)
+        G, Gd = self.probe_.averages(self.readings_[r], k, np.array([k]))
+        h = self.plant_.terms(x[:3], a, G=G[0], G_dot=Gd[0])
+        jac = self.plant_.jacobians(x[:3], a, G=G[0], G_dot=Gd[0])
+        H = np.zeros((3, self.nx_))
+        H[0, :3] = jac.cl_x
+        if self.nx_ == 4:
+            H[0, 3] = float(jac.cl_u)
+        H[1, 0] = H[2, 1] = 1.0
+        return np.array([float(h.cl), x[0], x[1]]), H
 
     def _replan(self, r: int, k: int, s0: int, x0: np.ndarray, u_prev: float = 0.0) -> None:
         """One plan of run ``r`` from state ``x0`` at sample ``s0`` with the gust known at sample ``k``
@@ -566,6 +601,14 @@ def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
         coupling = np.linalg.lstsq(S, st.Et.T @ Psi, rcond=1e-12)[0]
         out[j] = K[j] - kap[j] @ coupling
     return out
+
+
+def _check_estimator(value: Any) -> Any:
+    """The ``estimator`` setting: ``"ekf"`` or an :class:`~gustctl.estimators.Estimator` object (kept as
+    given); ``ValueError`` naming both."""
+    if isinstance(value, Estimator) or value == "ekf":
+        return value
+    raise ValueError(f"estimator must be 'ekf' or a gustctl.estimators.Estimator object, got {value!r}")
 
 
 def _check_horizon(horizon: Any) -> Any:
