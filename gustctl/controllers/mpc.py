@@ -267,6 +267,7 @@ class MPCController(Controller):
         self.fallbacks_ = 0
         self.iterations_ = []
         self._last_k = self._prepared_k = -1
+        self._forecasts = {}
         self._last_u = np.zeros(n_runs)
         # The first plan is made before the encounter (the wing flies steadily towards the gust
         # with the controller running), from the reference and the readings before t0, so that the
@@ -306,16 +307,20 @@ class MPCController(Controller):
         rd, M, n = self.readings_[r], self.plan_samples_, self.n_samples_
         if k < 0:
             return rd, k
+        hit = self._forecasts.get(r)
+        if hit is not None and hit[0] == k:
+            return hit[1], hit[2]
         jb = self.probe_.j_back
         j = jb + k
         k_f = min(n - 1, k + M + (M - 1) // 2)
-        if k_f == k:
-            return rd, k
-        out = rd.copy()
-        past = np.arange(-M, 1.0)
-        slope = float(np.polyfit(past, rd[j - M:j + 1], 1)[0])
-        ahead = np.arange(1, k_f - k + 1)
-        out[j + 1:j + 1 + ahead.size] = rd[j] + slope * ahead
+        out = rd
+        if k_f > k:
+            past = np.arange(-M, 1.0)                         # least-squares slope over M + 1 readings
+            f = rd[j - M:j + 1]
+            slope = float(np.dot(past - past.mean(), f - f.mean()) / np.dot(past - past.mean(), past - past.mean()))
+            out = rd.copy()
+            out[j + 1:j + 1 + k_f - k] = rd[j] + slope * np.arange(1, k_f - k + 1)
+        self._forecasts[r] = (k, out, k_f)
         return out, k_f
 
     def _averages(self, r: int, k: int, pos: np.ndarray):
@@ -523,7 +528,7 @@ class _Lattice:
         frac = (np.arange(steps.size) - first[steps]) / S[steps]
         self.pos = np.r_[b[steps] + (b[steps + 1] - b[steps]) * frac, b[-1]].astype(float)
         self.stage = steps
-        self._node = {int(v): int(first[i]) for i, v in enumerate(b)}
+        self._first = first
 
     @classmethod
     def plan(cls, s0: int, M: int, S_f: int, S_c: int, n: int) -> "_Lattice":
@@ -538,7 +543,10 @@ class _Lattice:
         return cls(b, S)
 
     def node_of(self, s: int) -> int:
-        return self._node[int(s)]
+        i = int(np.searchsorted(self.bounds, s))
+        if i >= self.bounds.size or self.bounds[i] != s:
+            raise KeyError(f"sample {s} is not a stage boundary")
+        return int(self._first[i])
 
     def boundary_at_least(self, s: int) -> int:
         return int(self.bounds[np.searchsorted(self.bounds, s)])
