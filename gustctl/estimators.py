@@ -17,7 +17,8 @@ Built in:
   (:class:`filterpy.kalman.ExtendedKalmanFilter`, Joseph-form update) on callables that return
   the prediction or the measurement with its exact Jacobian;
 * :class:`MGKErrorModel`, those callables for the mGK model in the error coordinates of ``lqr``
-  (deviations from the reference, an actuator lag's output, a random-walk gust disturbance).
+  (deviations from the reference, an actuator lag's output, a random-walk gust disturbance), and
+  the map of its estimate to the equivalent disturbance of ``lqr``'s linear model.
 
 This module sits below the controllers: it imports NumPy, filterpy and the model
 (:mod:`gustctl.plant`, the lag's exact response from :mod:`gustctl.simulation`), nothing that
@@ -379,6 +380,9 @@ class MGKErrorModel:
       (:func:`gustctl.simulation.stage_accelerations`), ``G = w_0 + w_1 s`` over the period.
     * :meth:`measurement`: ``[C_L - C_L,ref - D a, dtheta, dtheta_dot]``, the lift without its
       added-mass part (``lqr`` removes the known ``D a`` from the measured lift).
+    * :meth:`linear_equivalent`: the state with its disturbance replaced by the one a *linear*
+      lift model needs to explain this model's lift (and its rate) there, which is what a
+      regulator designed on that linear model acts on (``lqr``'s ``estimator="ekf"``).
 
     The equations are :meth:`gustctl.plant.Plant.terms` (the model's one copy) and the Jacobians
     exact: the transition's by complex step of the whole RK4 step (all ``n`` directions in one
@@ -424,7 +428,8 @@ class MGKErrorModel:
         return (self.x_ref[0] + z[..., 0], z[..., 1], self.x_ref[2] + z[..., 2], a, G, G_dot)
 
     def step(self, z, u: float):
-        """The state(s) ``z`` (last axis; real or complex) one period later under the held ``u``."""
+        """The state(s) ``z`` (last axis; real or complex) one period later under the held ``u``
+        (a float, or an array of one command per state)."""
         th, thd, q, a, G, G_dot = self._split(z)
         plant, S = self.plant, self.substeps
         h = self.period / S
@@ -464,6 +469,62 @@ class MGKErrorModel:
         Z = x[None, :] + (1j * _COMPLEX_STEP) * np.eye(x.size)
         out = self.step(Z, u)
         return out[0].real.copy(), out.imag.T / _COMPLEX_STEP
+
+    def _measured_lift(self, z, u):
+        """The measured lift ``C_L - C_L,ref - D a`` of the state(s) ``z`` (last axis; real or
+        complex) and the separation rate ``q_dot``, with ``u`` held (read only without a lag)."""
+        th, thd, q, a, G, G_dot = self._split(z)
+        s = a if a is not None else u
+        r = self.plant.terms(np.stack(np.broadcast_arrays(th, thd, q), axis=-1), s, G=G, G_dot=G_dot)
+        return r.cl - self.cl_ref - self.added_mass_gain * s, r.q_rate
+
+    def linear_equivalent(self, z, u, lift_row, gust_gain: float) -> np.ndarray:
+        """The state(s) ``z`` with the disturbance replaced by a linear model's *equivalent* one.
+
+        A linear model of the lift, ``lift_row . dx + gust_gain G`` (``dx`` the plant states
+        ``[dtheta, dtheta_dot, dq, (a)]``; ``lqr``'s measured-lift row ``H_[0]``), explains a large
+        gust with a disturbance other than the gust: the separation curve is far from linear. The
+        equivalent disturbance is the one that makes that linear model's measured lift (and, for
+        ``"ramp"``, its rate) equal this model's at ``z``, the plant states left as they are:
+
+        * ``G_eq = (y(z) - lift_row . dx) / gust_gain``, ``y`` the measured lift
+          ``C_L - C_L,ref - D a`` of this model (:meth:`measurement`'s first row);
+        * ``"ramp"``: ``G_dot_eq = dG_eq/dt`` along this model (``dtheta' = theta_dot``,
+          ``dtheta_dot' = u``, ``q' = q_dot``, ``G' = G_dot``; the measured lift does not depend on
+          ``a``), i.e. the rate of the linear lift equals the model's lift rate. The directional
+          derivative is a complex step, exact to round-off.
+
+        Parameters
+        ----------
+        z : array_like, shape (..., n)
+            State(s) of this model (an estimate).
+        u : float or array_like, shape (...)
+            The command held [rad/s^2] (read only without a lag: the wing then feels it).
+        lift_row : array_like, shape (n_plant,)
+            The linear model's measured-lift row on the plant states.
+        gust_gain : float
+            The linear model's ``dC_L/dG`` [s/m], nonzero.
+
+        Returns
+        -------
+        ndarray, shape (..., n)
+            ``z`` with ``w`` replaced by ``[G_eq, (G_dot_eq)]``.
+        """
+        z = np.asarray(z, dtype=float)
+        u = np.asarray(u, dtype=float)
+        m = self.n_plant
+        row = np.asarray(lift_row, dtype=float)
+        y, q_rate = self._measured_lift(z, u)
+        out = z.copy()
+        out[..., m] = (y - z[..., :m] @ row) / gust_gain
+        if self.disturbance == "ramp":
+            th, thd, q, a, G, G_dot = self._split(z)
+            s = a if a is not None else u + 0.0 * thd
+            v = np.zeros_like(z)
+            v[..., 0], v[..., 1], v[..., 2], v[..., m] = thd, s, q_rate, G_dot
+            y_dot = np.imag(self._measured_lift(z + (1j * _COMPLEX_STEP) * v, u)[0]) / _COMPLEX_STEP
+            out[..., m + 1] = (y_dot - v[..., :m] @ row) / gust_gain
+        return out
 
     def measurement(self, x, u=0.0, context=None):
         """``(y_pred, H)``: ``[C_L - C_L,ref - D a, dtheta, dtheta_dot]`` and its exact Jacobian."""

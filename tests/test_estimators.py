@@ -119,6 +119,36 @@ def test_error_model_step_and_jacobian_match_the_plants_rk4_and_finite_differenc
     np.testing.assert_allclose(H, H_fd, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.parametrize("disturbance, tau", [("ramp", None), ("walk", None), ("ramp", 0.05)])
+def test_the_linear_equivalent_disturbance_reproduces_the_models_lift_and_its_rate(disturbance, tau):
+    plant = g.case_plant(1.25, 3.0, 0.25)
+    model = MGKErrorModel(plant, 0.004, disturbance, tau)
+    m = model.n_plant
+    A, B, C, Dm = plant.linear_matrices()
+    row = np.r_[C[0], [0.0] * (m - 3)]                 # lqr's measured-lift row: D a removed
+    gain = Dm[0, 1]
+    lag = [1.5] if tau else []
+    z = np.array([0.03, -0.2, -0.4, *lag, 0.2, 0.3][:model.n])     # deep in the nonlinear range
+    u = 0.7
+    eq = model.linear_equivalent(z, u, row, gain)
+    np.testing.assert_array_equal(eq[:m], z[:m])       # the plant states are kept
+    y = model.measurement(z, u)[0][0]
+    assert row @ eq[:m] + gain * eq[m] == pytest.approx(y, rel=1e-12)      # the linear model's lift is the model's
+    assert abs(eq[m] - z[m]) > 0.05                    # ... with a disturbance other than the gust
+    if disturbance == "ramp":
+        # G_dot_eq is the rate of G_eq along the model: forward differences over short steps of it
+        # (Richardson-extrapolated: second order).
+        def slope(h):
+            later = MGKErrorModel(plant, h, disturbance, tau).step(z, u)
+            return (model.linear_equivalent(later, u, row, gain)[m] - eq[m]) / h
+        rate = 2.0 * slope(1e-6) - slope(2e-6)
+        assert eq[m + 1] == pytest.approx(rate, rel=1e-5)
+    # Vectorised over states (one per run), each row as alone.
+    Z = np.stack([z, 0.5 * z])
+    np.testing.assert_allclose(model.linear_equivalent(Z, np.array([u, u]), row, gain)[1],
+                               model.linear_equivalent(0.5 * z, u, row, gain), rtol=1e-14, atol=0)
+
+
 # ---- the linear filter against a hand-rolled recursion -------------------------------------------
 def test_kalman_estimator_is_the_textbook_recursion():
     F = np.array([[1.0, 0.1], [0.0, 0.95]])
