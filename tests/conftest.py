@@ -81,6 +81,8 @@ SLOW = (
     "tests/test_estimators.py::test_kalman_reproduces_every_j_recorded_before",
     "tests/test_estimators.py::test_ekf_behind_lqr_estimates_the_gust_far_better_than_the_linear_filter",
     "tests/test_estimators.py::test_ekf_behind_lqr_within_twice_the_linear_filters_j",
+    "tests/test_estimators.py::test_ekf_behind_tvlqr_within_twice_the_linear_filters_j",
+    "tests/test_estimators.py::test_ekf_within_twice_the_linear_filters_j_on_a_milder_gust",
     "tests/test_estimators.py::test_lqr_and_tvlqr_conform_with_the_ekf",
     "tests/test_estimators.py::test_batch_rows_equal_single_runs_with_their_seeds[lqr:estimator=ekf]",
 )

@@ -215,17 +215,47 @@ def test_ekf_behind_lqr_estimates_the_gust_far_better_than_the_linear_filter(cas
     assert np.isfinite(cost["ekf"])
     # The nonlinear model explains the lift with the true gust (rms error 3.7e-4 m/s against 1.3e-2):
     assert error["ekf"] < error["kalman"] / 10
-    # ... but lqr's linear regulator needs the linear model's equivalent disturbance, not the gust.
-    assert cost["ekf"] > 100 * cost["kalman"]
+    # ... and the linear regulator, given the linear model's equivalent disturbance, keeps the lift.
+    assert cost["ekf"] <= 2 * cost["kalman"]
 
 
-@pytest.mark.xfail(strict=True, reason="lqr's linear regulator acts on the linear model's equivalent "
-                   "disturbance; fed the nonlinear model's (accurate) gust estimate it loses the lift "
-                   "(J 700-1350 times the linear filter's); lqr fed the true state does as badly")
+def test_ekf_behind_lqr_regulates_the_equivalent_disturbance_of_the_linear_model(case):
+    """Fast pass: one case; the gain acts on the filter's plant states with G_eq, G_dot_eq."""
+    plant, grid = case
+    ctrl = LQRController(estimator="ekf")
+    tr = simulate_closed_loop(plant, ctrl, grid, sensors=Sensors(sample_rate=200.0, seed=0, **NOISE))
+    model = ctrl.error_model_
+    assert isinstance(model, MGKErrorModel)
+    x, reg = ctrl.x_est_[0], ctrl.x_reg_[0]
+    np.testing.assert_array_equal(reg[:3], x[:3])               # the filter's plant states
+    np.testing.assert_allclose(reg, model.linear_equivalent(x, tr.u_samples[-2], ctrl.H_[0, :3], ctrl.H_[0, 3]),
+                               rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(ctrl.H_[0] @ reg, model.measurement(x, tr.u_samples[-2])[0][0], rtol=1e-10)
+    assert tr.cost <= 2 * BEFORE["lqr/200/ideal/0"]             # 1.15 times; fed the gust itself, 1200
+
+
 def test_ekf_behind_lqr_within_twice_the_linear_filters_j(case):
+    """Every noisy 200 Hz case of BEFORE (ideal, lag 0.01 s, delay 1; seeds 0-2): at most 1.18 times."""
     keys = [k for k in BEFORE if k.startswith("lqr/200/")]
     ratios = [run_j(case, "lqr:estimator=ekf", k) / BEFORE[k] for k in keys]
     assert max(ratios) <= 2.0
+
+
+def test_ekf_behind_tvlqr_within_twice_the_linear_filters_j(case):
+    """As lqr's, for tvlqr (at most 1.12 times)."""
+    keys = [k for k in BEFORE if k.startswith("tvlqr/200/")]
+    ratios = [run_j(case, "tvlqr:estimator=ekf", k) / BEFORE[k] for k in keys]
+    assert max(ratios) <= 2.0
+
+
+@pytest.mark.parametrize("law", ["lqr", "tvlqr"])
+def test_ekf_within_twice_the_linear_filters_j_on_a_milder_gust(law):
+    """GR 0.5 (nearly linear: within 1.5 %), every actuator, seed 0."""
+    plant = g.case_plant(0.5, 3.0, 0.25)
+    mild = (plant, time_grid(plant, 200))
+    for hw in ACTUATORS:
+        key = f"{law}/200/{hw}/0"
+        assert run_j(mild, f"{law}:estimator=ekf", key) <= 2.0 * run_j(mild, law, key)
 
 
 def test_lqr_and_tvlqr_conform_with_the_ekf():

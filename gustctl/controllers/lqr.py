@@ -48,7 +48,18 @@ class LQRController(Controller):
       model discretised exactly (matrix exponential) over ``T``;
     * ``"ekf"``: :class:`~gustctl.estimators.ExtendedKalmanEstimator` on the nonlinear mGK model in
       the same coordinates (:class:`~gustctl.estimators.MGKErrorModel`: RK4 over the period, exact
-      Jacobians). It is not told the gust either: the disturbance state stands for it;
+      Jacobians). It is not told the gust either: its disturbance state is the model's gust
+      ``G`` (``G_dot``), which it tracks far better than the linear filter. The regulator's gain
+      on ``w`` is, however, right for the disturbance the *linear* model needs to explain the
+      lift (what the linear filter estimates), not for the gust: at a large gust the two differ
+      by the model's nonlinearity (the separation curve), and fed the gust itself the law loses
+      the lift (``J`` about 1000 times the linear filter's at GR 1.25, as with the true state).
+      So the law regulates the filter's plant states with the *equivalent* disturbance at the
+      estimate (:meth:`~gustctl.estimators.MGKErrorModel.linear_equivalent`): ``G_eq`` makes the
+      linear measured lift ``H_[0] z`` equal the mGK model's, ``G_dot_eq`` (``"ramp"``) is its
+      rate along the mGK model. With a delay the estimate is first predicted through the
+      commands in flight by the mGK model itself. ``x_est_`` is the filter's estimate,
+      ``x_reg_`` what the gain multiplies;
     * an :class:`~gustctl.estimators.Estimator` object of your own, stored as given: each run
       gets its own :meth:`~gustctl.estimators.Estimator.clone`, reset to the initial estimate.
 
@@ -129,6 +140,12 @@ class LQRController(Controller):
         One estimator per run of the current batch (made by ``reset``).
     estimator_ : gustctl.estimators.Estimator
         That of run 0.
+    error_model_ : gustctl.estimators.MGKErrorModel or None
+        With ``estimator="ekf"`` the extended filter's model (which also maps its estimate to the
+        regulator's equivalent disturbance); ``None`` otherwise.
+    x_reg_ : ndarray, shape (n_runs, n)
+        The augmented state the gain acted on at the latest sample: the estimate, predicted over
+        an actuator delay and, with ``"ekf"``, with the equivalent disturbance.
     closed_loop_poles_ : ndarray
         Discrete closed-loop eigenvalues of the regulator design.
     """
@@ -254,11 +271,13 @@ class LQRController(Controller):
         self.P0_ = np.diag([0.0 if i == 3 and self.n_plant_ == 4 else 1e-8 for i in range(n)])
         self.cl_ref_ = float(plant.cl_ref)
         self.theta_ref_ = float(plant.params.theta_ref)
+        self.error_model_ = None
         if self.estimator == "kalman":
             self._prototype = KalmanEstimator(self.F_, self.B_, self.H_, self.Q_, self.R_)
         elif self.estimator == "ekf":
             model = MGKErrorModel(plant, T, self.disturbance, self._lag)
             self._prototype = ExtendedKalmanEstimator(model.transition, model.measurement, self.Q_, self.R_)
+            self.error_model_ = model
         else:
             self._prototype = self.estimator
 
@@ -300,16 +319,30 @@ class LQRController(Controller):
             X[r] = est.x
         self.x_est_ = X
         self._predict = True
-        if self.delay_compensation:
-            # The command takes effect delay_samples later: regulate the state predicted for
-            # then, through the commands already in flight (known to the actuator model).
-            for u_next in self.actuator_line_.in_flight():
-                X = X @ self.F_.T + u_next[:, None] * self.B_[:, 0]
+        model = self.error_model_
+        if model is None:
+            if self.delay_compensation:
+                # The command takes effect delay_samples later: regulate the state predicted for
+                # then, through the commands already in flight (known to the actuator model).
+                for u_next in self.actuator_line_.in_flight():
+                    X = X @ self.F_.T + u_next[:, None] * self.B_[:, 0]
+        else:
+            # The extended filter's estimate, predicted (by its own model) for when the command
+            # takes effect, then given the linear model's equivalent disturbance (class notes).
+            u_last = u_held
+            if self.delay_compensation:
+                for u_next in self.actuator_line_.in_flight():
+                    X = model.step(X, u_next)
+                    u_last = u_next
+            m = self.n_plant_
+            X = model.linear_equivalent(X, u_last, self.H_[0, :m], self.H_[0, m])
+        self.x_reg_ = X
         return -(X @ self.gain_)
 
     @property
     def estimate_(self) -> np.ndarray:
-        """Filtered augmented state per run at the latest sample, ``[dtheta, dtheta_dot, dq, (a), w...]``."""
+        """Filtered augmented state per run at the latest sample, ``[dtheta, dtheta_dot, dq, (a), w...]``
+        (the estimator's own: with ``"ekf"`` ``w`` is the mGK model's gust; ``x_reg_`` is regulated)."""
         return self.x_est_.copy()
 
 

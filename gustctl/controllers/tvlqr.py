@@ -30,7 +30,9 @@ class TVLQRController(LQRController):
     included) and the same estimator (``estimator``), fed the command actually applied. The
     estimator's model does not vary with the sample (the regulator's does): the law passes it
     ``lqr``'s ``F_``, ``B_``, ``Q_``, ``H_``, ``R_`` at every step as context, where a
-    time-varying model would pass that step's matrices. Only one default
+    time-varying model would pass that step's matrices. With ``estimator="ekf"`` each sample's
+    gain acts, as ``lqr``'s, on the extended filter's plant states with the linear model's
+    equivalent disturbance (``lqr``'s class notes, "Estimator"). Only one default
     differs: ``disturbance_timescale`` is 0.3 s (about ``tau1``), not 5 s. A finite-horizon law
     acts on the disturbance its model predicts *at tf*; with a 5 s decay the estimated gust ramp
     is predicted to persist past ``tf`` and the law gives up lift in the gust to prepare a return
