@@ -373,6 +373,7 @@ def _timing(durations: Sequence[float], controller: Controller, period: float | 
             "setup_s": getattr(controller, "setup_wall_s_", None),
             "prepare_median_s": stat(np.median, p), "prepare_mean_s": stat(np.mean, p),
             "prepare_p99_s": stat(p99, p), "prepare_max_s": stat(np.max, p),
+            "prepare_budget_s": None if p is None else budget,
             "prepare_deadline_misses": None if p is None or budget is None else int(np.count_nonzero(p > budget)),
             **extra}
 

@@ -63,6 +63,61 @@ def _pdas(problem: DiscreteProblem, kkt, vals, rhs, values, active: ActiveSet, p
     return sol, active, False
 
 
+def stage_pdas_supported(problem: DiscreteProblem, stages) -> bool:
+    """Whether the active set can run on the stage form (:func:`_pdas_stages`): a held control, every
+    inequality row on one stage's control (``b != 0``: the bound, the rate limit) or on the terminal
+    state (the box), the equalities terminal."""
+    if not stages.supported or stages.linear:
+        return False
+    ineq = ~problem.equality
+    on_control = (stages.stage < stages.M) & (stages.coef[:, stages.n] != 0)
+    on_end = (stages.stage == stages.M)
+    return bool(np.all(on_control[ineq] | on_end[ineq]))
+
+
+def _pdas_stages(problem: DiscreteProblem, stages, data, values, active: ActiveSet, passes: int):
+    """The active set of :func:`_pdas` by Riccati recursion: a held control row fixes its stage's control
+    (``v_j = (bound - a . X_j) / b``), a held terminal row joins the terminal equalities. ``O(M)`` per
+    pass with small dense blocks, no banded system. Returns ``(dp, mult, active, settled)``, ``dp``
+    None when a stage holds two rows or a pass is singular (the caller takes the banded system)."""
+    lo, hi = problem.rows.lo, problem.rows.hi
+    eq = problem.equality
+    st, M, n = stages, stages.M, stages.n
+    b = st.coef[:, n]
+    for _ in range(passes):
+        held = active.state != 0
+        with np.errstate(invalid="ignore"):
+            gap = np.where(active.state > 0, hi - values, np.where(active.state < 0, lo - values, 0.0))
+        gap = np.where(eq, lo - values, gap)
+        ctrl = np.flatnonzero(held & ~eq & (st.stage < M))
+        end = np.flatnonzero((held | eq) & (st.stage == M))
+        j = st.stage[ctrl]
+        if np.unique(j).size != j.size:
+            return None, None, active, False
+        fixed = np.zeros(M, np.bool_)
+        L, c = np.zeros((M, n)), np.zeros(M)
+        fixed[j] = True
+        L[j] = -st.coef[ctrl, :n] / b[ctrl, None]
+        c[j] = gap[ctrl] / b[ctrl]
+        Et = np.ascontiguousarray(st.coef[end, :n].T)
+        fac = st.factor(data, np.zeros(values.size), fixed, L, Et)
+        if fac is None:
+            return None, None, active, False
+        try:
+            X, v, nu = st.solve(data, fac, np.zeros(values.size), gap[end], c)
+        except np.linalg.LinAlgError:
+            return None, None, active, False
+        mult = np.zeros(values.size)
+        mult[end] = nu
+        mult[ctrl] = -st.stage_gradient(fac, X, v, nu)[j] / b[ctrl]
+        change = st.row_values(X, v)
+        new = active.update(values + change, mult, problem)
+        if new == active:
+            return st.controls(X, v), mult, active, True
+        active = new
+    return st.controls(X, v), mult, active, False
+
+
 class BandedBackend:
     """The interior point's linear algebra on the banded KKT system (any rows)."""
 
@@ -265,9 +320,14 @@ def solve_subproblem(problem: DiscreteProblem, d: StepDerivatives, p: np.ndarray
             return None, np.zeros(values.size), active, mu
         dp, mult, active = out
         return problem.clip(p + dp) - p, mult, active, mu
+    warm = active.duals
+    if warm is None and stage_pdas_supported(problem, stages):
+        data = stages.assemble(d, mu)
+        dp, mult, new, settled = _pdas_stages(problem, stages, data, values, active, PDAS_PASSES)
+        if settled:
+            return problem.clip(p + dp) - p, mult, new, mu
     kkt = problem.kkt
     vals, rhs = kkt.values(problem, d, mu)
-    warm = active.duals
     if warm is None:                # the active set first, unless it needed the interior point last time
         sol, new, settled = _pdas(problem, kkt, vals, rhs, values, active, PDAS_PASSES)
         if settled:

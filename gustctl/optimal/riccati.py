@@ -186,10 +186,13 @@ def _add_targets(h, hM, stage, coef, weight, target, M):
 
 
 @compile_on_first_call
-def _factor(F, G, H, HM, Et, K, Hvv, Acl, kap, P0, Pi0):
+def _factor(F, G, H, HM, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0):
     """Backward Riccati sweep: feedback ``K``, pivots ``Hvv``, closed loop ``Acl = F + G K`` and the
     terminal multipliers' columns ``kap``; ``P0``, ``Pi0`` the first stage's value function.
-    Returns False if a pivot is not positive (the subproblem is not convex there)."""
+    A ``fixed`` stage's control is not chosen but given, ``v_j = L_j X_j + c_j`` (a held row of an
+    active set): ``K_j = L_j``, ``kap_j = 0``. ``Hbx``, ``Hvv`` and ``gpi = G_j^T Pi_(j+1)`` are kept
+    for the linear sweep and the multipliers. Returns False if a free stage's pivot is not
+    positive (the subproblem is not convex there)."""
     M, n = G.shape
     me = Et.shape[1]
     P = HM.copy()
@@ -218,24 +221,40 @@ def _factor(F, G, H, HM, Et, K, Hvv, Acl, kap, P0, Pi0):
                 Hb[a, b] = s
                 Hb[b, a] = s
         hvv = Hb[n, n]
-        if not hvv > 0.0:
-            return False
         Hvv[j] = hvv
         for a in range(n):
-            K[j, a] = -Hb[n, a] / hvv
-        for a in range(n):
-            for b in range(n):
-                Acl[j, a, b] = F[j, a, b] + G[j, a] * K[j, b]
-        for a in range(n):
-            for b in range(a, n):
-                v = Hb[a, b] - Hb[a, n] * Hb[n, b] / hvv
-                Pn[a, b] = v
-                Pn[b, a] = v
+            Hbx[j, a] = Hb[n, a]
         for m in range(me):
             s = 0.0
             for a in range(n):
                 s += G[j, a] * Pi[a, m]
-            kap[j, m] = -s / hvv
+            gpi[j, m] = s
+        if fixed[j]:
+            for a in range(n):
+                K[j, a] = L[j, a]
+            for a in range(n):
+                for b in range(a, n):
+                    v = Hb[a, b] + Hb[a, n] * L[j, b] + L[j, a] * Hb[n, b] + L[j, a] * hvv * L[j, b]
+                    Pn[a, b] = v
+                    Pn[b, a] = v
+            for m in range(me):
+                kap[j, m] = 0.0
+        else:
+            if not hvv > 0.0:
+                return False
+            for a in range(n):
+                K[j, a] = -Hb[n, a] / hvv
+            for a in range(n):
+                for b in range(a, n):
+                    v = Hb[a, b] - Hb[a, n] * Hb[n, b] / hvv
+                    Pn[a, b] = v
+                    Pn[b, a] = v
+            for m in range(me):
+                kap[j, m] = -gpi[j, m] / hvv
+        for a in range(n):
+            for b in range(n):
+                Acl[j, a, b] = F[j, a, b] + G[j, a] * K[j, b]
+        for m in range(me):
             for b in range(n):
                 s = 0.0
                 for a in range(n):
@@ -255,22 +274,33 @@ def _factor(F, G, H, HM, Et, K, Hvv, Acl, kap, P0, Pi0):
 
 
 @compile_on_first_call
-def _linear(G, K, Hvv, Acl, h, hM, kff, p0):
-    """Backward sweep of the linear terms: ``kff_j`` (with ``nu = 0``) and the first stage's ``p0``."""
+def _linear(G, K, Hvv, Hbx, Acl, fixed, c, h, hM, kff, gp, p0):
+    """Backward sweep of the linear terms: ``kff_j`` (with ``nu = 0``; a ``fixed`` stage's ``c_j``),
+    ``gp_j = G_j^T p_(j+1)`` and the first stage's ``p0``."""
     M, n = G.shape
     p = hM.copy()
     pn = np.zeros(n)
     for j in range(M - 1, -1, -1):
         hv = h[j, n]
-        s = hv
+        s = 0.0
         for a in range(n):
             s += G[j, a] * p[a]
-        kff[j] = -s / Hvv[j]
-        for b in range(n):
-            v = h[j, b] + K[j, b] * hv
-            for a in range(n):
-                v += Acl[j, a, b] * p[a]
-            pn[b] = v
+        gp[j] = s
+        if fixed[j]:
+            f = c[j]
+            kff[j] = f
+            for b in range(n):
+                v = h[j, b] + K[j, b] * hv + (Hbx[j, b] + K[j, b] * Hvv[j]) * f
+                for a in range(n):
+                    v += Acl[j, a, b] * p[a]
+                pn[b] = v
+        else:
+            kff[j] = -(hv + s) / Hvv[j]
+            for b in range(n):
+                v = h[j, b] + K[j, b] * hv
+                for a in range(n):
+                    v += Acl[j, a, b] * p[a]
+                pn[b] = v
         for b in range(n):
             p[b] = pn[b]
     for a in range(n):
@@ -428,17 +458,24 @@ class StageForm:
         """The step ``dp`` of the decision variables from a stage trajectory."""
         return np.r_[X[0, self.n - 1], v] if self.linear else v.copy()
 
-    def factor(self, data, barrier: np.ndarray):
+    def factor(self, data, barrier: np.ndarray, fixed: np.ndarray | None = None, L: np.ndarray | None = None,
+               Et: np.ndarray | None = None):
         """The Riccati factorisation of the stage data with ``barrier[i] a_i a_i^T`` added for each row
-        (0: none; equalities are always held). Returns ``None`` if not convex."""
+        (0: none; equalities are always held); the stages ``fixed`` (a held row's ``v_j = L_j X_j +
+        c_j``) and the terminal rows ``Et`` (default the equalities) as :func:`_factor` takes them.
+        Returns ``None`` if not convex."""
         F, G, H, h, HM, hM = data
         Hb, HMb = H.copy(), HM.copy()
         _add_rows(Hb, HMb, self.stage, self.coef, np.where(barrier > 0, barrier, 0.0), self.M)
         M, n = self.M, self.n
-        me = self.Et.shape[1]
+        Et = self.Et if Et is None else Et
+        me = Et.shape[1]
+        fixed = np.zeros(M, np.bool_) if fixed is None else fixed
+        L = np.zeros((M, n)) if L is None else L
         K, Hvv, Acl = np.zeros((M, n)), np.zeros(M), np.zeros((M, n, n))
+        Hbx, gpi = np.zeros((M, n)), np.zeros((M, me))
         kap, P0, Pi0 = np.zeros((M, me)), np.zeros((n, n)), np.zeros((n, me))
-        if not _factor(F, G, Hb, HMb, self.Et, K, Hvv, Acl, kap, P0, Pi0):
+        if not _factor(F, G, Hb, HMb, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0):
             return None
         Xi0 = np.zeros((n, me))
         if self.linear:                                 # dw_0 is free: minimise the first value function
@@ -447,21 +484,25 @@ class StageForm:
             Xi0[n - 1] = -Pi0[n - 1] / P0[n - 1, n - 1]
         XiM = np.zeros((n, me))
         _sensitivity(Acl, G, kap, Xi0, XiM)
-        S = self.Et.T @ XiM
-        return {"K": K, "Hvv": Hvv, "Acl": Acl, "kap": kap, "P0": P0, "Pi0": Pi0, "Xi0": Xi0, "S": S,
-                "barrier": barrier}
+        S = Et.T @ XiM
+        return {"K": K, "Hvv": Hvv, "Hbx": Hbx, "gpi": gpi, "Acl": Acl, "kap": kap, "P0": P0, "Pi0": Pi0,
+                "Xi0": Xi0, "S": S, "barrier": barrier, "fixed": fixed, "Et": Et}
 
-    def solve(self, data, fac, target: np.ndarray, e: np.ndarray):
-        """The stage trajectory for the rows' barrier targets ``target`` (``h -= barrier c a``) and the
-        terminal equalities ``E X_M = e``; returns ``(X, v, nu)``."""
+    def solve(self, data, fac, target: np.ndarray, e: np.ndarray, c: np.ndarray | None = None):
+        """The stage trajectory for the rows' barrier targets ``target`` (``h -= barrier c a``), the
+        terminal rows ``E X_M = e`` (the factorisation's ``Et``) and the fixed stages' ``c``;
+        returns ``(X, v, nu)`` (and keeps ``gp`` in ``fac`` for :meth:`multipliers`)."""
         F, G, H, h, HM, hM = data
         hb, hMb = h.copy(), hM.copy()
         _add_targets(hb, hMb, self.stage, self.coef, np.where(fac["barrier"] > 0, fac["barrier"], 0.0), target,
                      self.M)
         M, n = self.M, self.n
-        kff, p0 = np.zeros(M), np.zeros(n)
-        _linear(G, fac["K"], fac["Hvv"], fac["Acl"], hb, hMb, kff, p0)
-        me = self.Et.shape[1]
+        Et = fac["Et"]
+        kff, gp, p0 = np.zeros(M), np.zeros(M), np.zeros(n)
+        _linear(G, fac["K"], fac["Hvv"], fac["Hbx"], fac["Acl"], fac["fixed"], np.zeros(M) if c is None else c,
+                hb, hMb, kff, gp, p0)
+        fac["gp"], fac["h"] = gp, hb
+        me = Et.shape[1]
         X0 = np.zeros(n)
         if self.linear:
             X0[n - 1] = -p0[n - 1] / fac["P0"][n - 1, n - 1]
@@ -469,7 +510,15 @@ class StageForm:
         nu = np.zeros(me)
         if me:
             _forward(fac["K"], fac["Acl"], G, kff, fac["kap"], nu, X0, X, v)
-            nu = np.linalg.solve(fac["S"], e - self.Et.T @ X[M])
+            nu = np.linalg.solve(fac["S"], e - Et.T @ X[M])
             X0 = X0 + fac["Xi0"] @ nu
         _forward(fac["K"], fac["Acl"], G, kff, fac["kap"], nu, X0, X, v)
         return X, v, nu
+
+    def stage_gradient(self, fac, X: np.ndarray, v: np.ndarray, nu: np.ndarray) -> np.ndarray:
+        """``d(cost + terminal multipliers' term) / d v_j`` at a solution of :meth:`solve`, per stage: zero
+        at a free stage, what a fixed stage's held row must balance (its multiplier times its
+        coefficient, with the sign of ``grad + rows^T mult = 0``)."""
+        j = np.arange(self.M)
+        return (np.einsum("ja,ja->j", fac["Hbx"], X[:-1]) + fac["Hvv"] * v + fac["h"][j, self.n] + fac["gp"]
+                + fac["gpi"] @ nu)
