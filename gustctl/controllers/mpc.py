@@ -594,19 +594,24 @@ def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
     out[:] = K[:m]
     if not me:
         return out
-    eye = np.eye(n)
-    for j in range(min(m, M)):
-        steps = M - j
-        X, v = np.zeros((steps + 1, n)), np.zeros(steps)
-        zf, znu = np.zeros(steps), np.zeros(me)
-        Psi = np.empty((n, n))
-        for i in range(n):
-            _forward(K[j:], Acl[j:], G[j:], zf, kap[j:], znu, eye[i], X, v)
-            Psi[:, i] = X[steps]
-        XiM = np.zeros((n, me))
-        _sensitivity(Acl[j:], G[j:], kap[j:], np.zeros((n, me)), XiM)
-        S = st.Et.T @ XiM
-        coupling = np.linalg.lstsq(S, st.Et.T @ Psi, rcond=1e-12)[0]
+    # Psi_j (the closed loop from stage j to the end) and Xi_j (the end state's response to the
+    # multipliers from stage j) at the last stage wanted by forward sweeps, then back to stage 0
+    # by Psi_j = Psi_(j+1) Acl_j, Xi_j = Xi_(j+1) + Psi_(j+1) G_j kap_j.
+    last = min(m, M) - 1
+    steps = M - last
+    X, v = np.zeros((steps + 1, n)), np.zeros(steps)
+    zf, znu, eye = np.zeros(steps), np.zeros(me), np.eye(n)
+    Psi = np.empty((n, n))
+    for i in range(n):
+        _forward(K[last:], Acl[last:], G[last:], zf, kap[last:], znu, eye[i], X, v)
+        Psi[:, i] = X[steps]
+    Xi = np.zeros((n, me))
+    _sensitivity(Acl[last:], G[last:], kap[last:], np.zeros((n, me)), Xi)
+    for j in range(last, -1, -1):
+        if j < last:
+            Xi = Xi + Psi @ np.outer(G[j], kap[j])
+            Psi = Psi @ Acl[j]
+        coupling = np.linalg.lstsq(st.Et.T @ Xi, st.Et.T @ Psi, rcond=1e-12)[0]
         out[j] = K[j] - kap[j] @ coupling
     return out
 
