@@ -50,7 +50,7 @@ class MPCController(Controller):
       corrected through its feedback gain ``K_k`` (the Riccati gain of the plan's Gauss-Newton
       subproblem, with the rows held at the plan stiff and the terminal multipliers' response;
       with a delay of ``d`` samples the deviation is carried to the sample the command acts at).
-      About 0.1 ms, whatever the horizon.
+      About 0.2 ms, whatever the horizon.
     * the *preparation*, off it (:meth:`prepare`, which the closed loop calls after each command
       and times apart; on a rig it runs on a second core): the estimator's prediction to the next
       sample, and every ``M`` samples (``plan_samples_``, ``M = floor(sample_rate / plan_rate)``,
@@ -94,10 +94,11 @@ class MPCController(Controller):
     ``max_iter`` per plan (one is a real-time iteration). With an actuator delay of ``d`` samples
     the plan starts where the commands in flight end.
 
-    **Cost** (GR 1.25, W 3c, |u| <= 2, preview 1.5 chords, 2-core machine; docs/problem.md):
-    a command 0.1-0.2 ms at 200-1000 Hz; a preparation with a plan about 2-3 ms (with the horizon
-    to ``t_f``), every sample at 200 Hz and every fifth at 1 kHz. ``benchmarks/bench_mpc.py``
-    measures both against the full re-solve at every sample and peer MPC codes.
+    **Cost** (GR 1.25, W 3c, |u| <= 2, horizon to ``t_f``; a 2-core machine on which the previous
+    full re-solve per command took 8.4 ms at 200 Hz; docs/problem.md, "MPC in real time"): a
+    command 0.2 ms median, 0.25-0.31 ms p99 at 200-1000 Hz; a preparation with a plan 4-5 ms,
+    every sample at 200 Hz and every fifth at 1 kHz, against a budget of ``M T`` = 5 ms.
+    ``benchmarks/bench_mpc.py`` measures both against peer MPC codes.
 
     Parameters
     ----------
