@@ -492,6 +492,8 @@ class MPCController(Controller):
         if not finite.all():                    # the horizon moved on: extend with the last value
             u0[~finite] = u0[finite][-1] if finite.any() else 0.0
         ends = np.r_[starts[1:], s1]
+        if not first and s1 == n and terminal.kind == "fixed" and starts.size < 2:
+            return      # one held command cannot meet both end conditions: the plan made for them stands
         try:
             prob = self._problem(r, k, lat, s0, s1, x0, terminal, u_prev)
             x = evaluate(prob, prob.clip(u0), tol=self.tol)
