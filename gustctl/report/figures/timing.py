@@ -5,7 +5,8 @@ median, 99th percentile and maximum wall time of one ``command()`` call, the cal
 sample period and ``deadline_misses`` (calls longer than one period). The figure shows, per
 controller label, the spread of those over its runs against the sample period, and counts the
 runs that missed a deadline; it names the machine (``results.json`` ``run.machine``) and which
-controllers kept to real time there. Runs stored before the percentile and the deadline were
+controllers kept to real time there: a law that prepares off the sample path (``mpc``) must also
+keep its preparations within their budget (``prepare_p99_s`` against ``prepare_budget_s``). Runs stored before the percentile and the deadline were
 recorded are read too: the missing numbers are left out, and a run whose longest command is within
 its period counts as on time.
 """
@@ -42,6 +43,8 @@ class ControllerTiming:
     late_commands: int = 0
     commands: int = 0
     unknown: int = 0                                    # runs whose misses cannot be told (older results)
+    prep_tails: list = field(default_factory=list)      # each run's preparation 99th percentile over its budget
+    prep_late: int = 0                                  # preparations longer than their budget
 
     @property
     def every_deadline(self) -> bool | None:
@@ -60,6 +63,8 @@ class ControllerTiming:
         records cannot tell."""
         if not self.runs or not self.periods:
             return None
+        if self.prep_tails and np.median(self.prep_tails) > 1.0:
+            return False                # the work off the sample path does not fit its budget
         if self.tails:
             return bool(np.median(self.tails) <= 1.0)
         return True if self.every_deadline else None
@@ -99,6 +104,10 @@ def controller_timing(ctx: FigureContext, notes: list[str]) -> dict[str, Control
             if not math.isfinite(period):
                 continue
             ct.periods.add(period)
+            budget, prep99 = _num(t.get("prepare_budget_s")), _num(t.get("prepare_p99_s"))
+            if math.isfinite(budget) and math.isfinite(prep99) and budget > 0:
+                ct.prep_tails.append(prep99 / budget)
+                ct.prep_late += int(t.get("prepare_deadline_misses") or 0)
             ct.tail_runs += bool(math.isfinite(p99) and p99 > period)
             if math.isfinite(p99):
                 ct.tails.append(p99 / period)
@@ -199,8 +208,8 @@ def timing(ctx: FigureContext) -> list[FigureBlock]:
                + (", ".join(on_time) + " (in the typical run 99 % of the commands within the period; the "
                                        "table counts the late ones)" if on_time else "")
                + ("none" if not strict and not on_time else "") + "."
-               + (f" Not in real time: {', '.join(late)} (the typical run's 99th percentile over the period)."
-                  if late else ""))
+               + (f" Not in real time: {', '.join(late)} (the typical run's 99th percentile over the period, or "
+                  "its preparation off the sample path over its budget: see the table)." if late else ""))
     caption = (f"Measured on {machine}, with the study's {ctx.results.run.get('jobs', '?')} worker processes "
                "(a loaded or shared machine lengthens the tail: the maximum and the deadline misses say more "
                "about the machine than the law; the median about the law). (a) Per controller, the median "
@@ -216,8 +225,10 @@ def timing(ctx: FigureContext) -> list[FigureBlock]:
                      _ms(float(np.max(ct.maxima)) if ct.maxima else math.nan),
                      f"{ct.late_runs}" + (f" (+{ct.unknown} unknown)" if ct.unknown else ""),
                      f"{ct.late_commands} of {ct.commands}",
+                     (f"{np.median(ct.prep_tails):.2g}, {ct.prep_late} late" if ct.prep_tails else "—"),
                      {True: "yes", False: "no", None: "unknown"}[ct.real_time]
                      + (" (every deadline)" if ct.every_deadline else "")])
     head = ["controller", "sample period [ms]", "runs", "median [ms]", "99th percentile [ms]", "max [ms]",
-            "runs with a late command", "commands late", "real time (typical run 99 % on time)"]
+            "runs with a late command", "commands late",
+            "preparation: 99th percentile / budget, late", "real time (typical run 99 % on time)"]
     return [FigureBlock("timing", title, caption, fig, height, notes, table=(head, rows))]
