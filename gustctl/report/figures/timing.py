@@ -48,11 +48,12 @@ class ControllerTiming:
 
     @property
     def every_deadline(self) -> bool | None:
-        """Every command of every run within its period (None when the records cannot tell)."""
+        """Every command of every run within its period, and every preparation within its budget (None
+        when the records cannot tell)."""
         if not self.runs or not self.periods:
             return None
-        if self.late_runs:
-            return False
+        if self.late_runs or self.prep_late:
+            return False            # a late command, or a preparation over its budget
         return None if self.unknown else True
 
     @property
