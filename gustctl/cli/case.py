@@ -89,3 +89,10 @@ def print_summary(traj, title: str, file=None) -> None:
         if misses is not None and period:
             print(f"  deadline misses {misses} of {timing['samples']} commands took longer than the "
                   f"{period * 1e3:.3g} ms sample period", file=file)
+        prep = timing.get("prepare_mean_s")
+        if prep is not None:
+            budget, late = timing.get("prepare_budget_s"), timing.get("prepare_deadline_misses")
+            print(f"  preparation    mean {prep * 1e6:.3g} us per sample, p99 {timing['prepare_p99_s'] * 1e6:.3g} us, "
+                  f"max {timing['prepare_max_s'] * 1e6:.3g} us off the sample path"
+                  + (f"; {late} longer than their {budget * 1e3:.3g} ms budget" if budget and late is not None else ""),
+                  file=file)
