@@ -38,12 +38,16 @@ from .plant import Plant
 from .simulation import lag_substeps, stage_accelerations
 from .validation import check_choice, check_range
 
-__all__ = ["Estimator", "KalmanEstimator", "ExtendedKalmanEstimator", "MGKErrorModel", "DISTURBANCES"]
+__all__ = ["Estimator", "KalmanEstimator", "ExtendedKalmanEstimator", "MGKErrorModel", "DISTURBANCES",
+           "check_estimator"]
 
 #: The gust-disturbance models of :class:`MGKErrorModel` (and of ``lqr``'s ``disturbance``).
 DISTURBANCES = ("ramp", "walk")
-#: Longest RK4 step of :class:`MGKErrorModel` [s] (as ``mpc``'s prediction model).
+#: Longest RK4 step of :class:`MGKErrorModel` and of ``mpc``'s prediction model [s].
 MAX_MODEL_STEP = 0.005
+#: Measurement-noise floor of the laws' filters (``lqr``, ``tvlqr``, ``mpc``): C_L [-], theta [rad],
+#: theta_dot [rad/s]; a noise-free sensor still gets this much variance, so the update stays regular.
+MEASUREMENT_NOISE_FLOOR = np.array([1e-4, 1e-5, 1e-4])
 #: Imaginary step of the complex-step derivatives: exact to round-off for an analytic model.
 _COMPLEX_STEP = 1e-30
 
@@ -137,6 +141,15 @@ class Estimator(ABC):
     def __json__(self) -> str:
         """How a record (a trajectory's ``meta``, written by :func:`gustctl.fileio.jsonable`) shows it."""
         return str(self)
+
+
+def check_estimator(value: Any, names: tuple[str, ...]) -> Any:
+    """A law's ``estimator`` setting: one of its built-in ``names`` or an :class:`Estimator` object
+    (kept as given); ``ValueError`` naming both otherwise."""
+    if isinstance(value, Estimator) or (isinstance(value, str) and value in names):
+        return value
+    choice = f"'{names[0]}'" if len(names) == 1 else f"one of {', '.join(names)}"
+    raise ValueError(f"estimator must be {choice} or a gustctl.estimators.Estimator object, got {value!r}")
 
 
 def _column(value, name: str) -> np.ndarray:

@@ -7,7 +7,9 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.linalg
 
-from ..estimators import DISTURBANCES, Estimator, ExtendedKalmanEstimator, KalmanEstimator, MGKErrorModel
+from ..estimators import (DISTURBANCES, MEASUREMENT_NOISE_FLOOR, Estimator, ExtendedKalmanEstimator,
+                          KalmanEstimator, MGKErrorModel)
+from ..estimators import check_estimator as _check_estimator
 from ..validation import check_choice, check_range
 from .base import Controller
 
@@ -15,8 +17,6 @@ __all__ = ["LQRController", "ESTIMATORS"]
 
 #: The built-in estimators of ``lqr`` and ``tvlqr`` (the ``estimator`` setting), by name.
 ESTIMATORS = ("kalman", "ekf")
-#: Measurement-noise floor of the estimator: C_L [-], theta [rad], theta_dot [rad/s].
-_NOISE_FLOOR = np.array([1e-4, 1e-5, 1e-4])
 
 
 class LQRController(Controller):
@@ -261,7 +261,7 @@ class LQRController(Controller):
             H[0, 3] = 0.0            # the added-mass part D a is known: removed from the measurement
         H[1, 0] = H[2, 1] = 1.0
         self.H_ = H
-        std = np.maximum(sensors.noise_std, _NOISE_FLOOR)
+        std = np.maximum(sensors.noise_std, MEASUREMENT_NOISE_FLOOR)
         self.R_ = np.diag(std ** 2)
         Qc = np.zeros((n, n))
         Qc[:3, :3] = np.eye(3) * self.model_noise ** 2
@@ -384,8 +384,5 @@ def _discrete_noise(Ac: np.ndarray, Qc: np.ndarray, T: float) -> np.ndarray:
 
 def check_estimator(value: Any) -> Any:
     """The ``estimator`` setting: a name of :data:`ESTIMATORS` or an
-    :class:`~gustctl.estimators.Estimator` object (kept as given); ``ValueError`` naming both."""
-    if isinstance(value, Estimator) or (isinstance(value, str) and value in ESTIMATORS):
-        return value
-    raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)} or a gustctl.estimators.Estimator "
-                     f"object, got {value!r}")
+    :class:`~gustctl.estimators.Estimator` object (:func:`gustctl.estimators.check_estimator`)."""
+    return _check_estimator(value, ESTIMATORS)

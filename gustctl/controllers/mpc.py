@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import NumericalError
-from ..estimators import Estimator, ExtendedKalmanEstimator
+from ..estimators import MAX_MODEL_STEP, MEASUREMENT_NOISE_FLOOR, ExtendedKalmanEstimator, check_estimator
 from ..preview import BEYOND, GustProbe
 from ..sensors import sample_instants
 from ..simulation import TimeGrid, lag_substeps
@@ -17,10 +17,6 @@ from .base import Controller
 
 __all__ = ["MPCController"]
 
-#: Longest RK4 step of the prediction model [s]: a sample period longer than this is split.
-_MAX_MODEL_STEP = 0.005
-#: Measurement-noise floor of the estimator (as lqr): C_L [-], theta [rad], theta_dot [rad/s].
-_NOISE_FLOOR = np.array([1e-4, 1e-5, 1e-4])
 #: Longest preview [chords] accepted (the encounter is a few chords long).
 MAX_PREVIEW = 1000.0
 #: Most model steps of all the solves of one run (the receding horizons summed): about 10 minutes
@@ -176,7 +172,7 @@ class MPCController(Controller):
         self.model_noise = check_range("model_noise", model_noise, ge=0)
         self.tol = check_range("tol", tol, gt=0)
         self.plan_rate = check_range("plan_rate", plan_rate, gt=0, unit="Hz")
-        self.estimator = _check_estimator(estimator)
+        self.estimator = check_estimator(estimator, ("ekf",))
 
     # ---- design ------------------------------------------------------------------
     def _setup(self, plant, grid, sensors):
@@ -195,8 +191,8 @@ class MPCController(Controller):
         # The plan's lattice: M samples per plan step (a whole number, so plan nodes are instants).
         M = max(1, int(math.floor(1.0 / (T * self.plan_rate) + 1e-9)))
         self.plan_samples_ = M
-        S_f = max(1, int(math.ceil(T / _MAX_MODEL_STEP - 1e-9)))
-        S_c = max(1, int(math.ceil(M * T / _MAX_MODEL_STEP - 1e-9)))
+        S_f = max(1, int(math.ceil(T / MAX_MODEL_STEP - 1e-9)))
+        S_c = max(1, int(math.ceil(M * T / MAX_MODEL_STEP - 1e-9)))
         if tau is not None:                   # resolve the lag as the simulation does
             S_f = max(S_f, int(lag_substeps(np.array([T]), tau)[0]))
             S_c = max(S_c, int(lag_substeps(np.array([M * T]), tau)[0]))
@@ -227,7 +223,7 @@ class MPCController(Controller):
         self.delay_ = int(act.delay_samples)
         self.tau_ = act.actuator_tau
         self.nx_ = 3 if self.tau_ is None else 4
-        self.R_ = np.diag(np.maximum(sensors.noise_std, _NOISE_FLOOR) ** 2)
+        self.R_ = np.diag(np.maximum(sensors.noise_std, MEASUREMENT_NOISE_FLOOR) ** 2)
         # Process noise on the plant states; a lag's state a is known exactly (no variance).
         self.Q_ = np.diag([self.model_noise ** 2 * T] * 3 + [0.0] * (self.nx_ - 3))
         self._prototype = (ExtendedKalmanEstimator(self.transition, self.measurement, self.Q_, self.R_)
@@ -248,12 +244,11 @@ class MPCController(Controller):
         rngs = [np.random.default_rng([seed, _PROBE_STREAM]) for seed in self.run_seeds_]
         self.readings_ = [self.probe_.readings(rng) for rng in rngs]
         x_ref = np.r_[self.plant_.reference_state, [0.0] * (nx - 3)]
-        self.x_est_ = np.tile(x_ref, (n_runs, 1))          # the estimate at the last sample commanded
-        self.P_ = np.tile(np.diag([1e-12] * 3 + [0.0] * (nx - 3)), (n_runs, 1, 1))
+        P0 = np.diag([1e-12] * 3 + [0.0] * (nx - 3))        # a lag's a is known exactly
         self.estimators_ = []
         for r in range(n_runs):
             est = self._prototype.clone()
-            est.reset(x_ref.copy(), self.P_[r].copy())
+            est.reset(x_ref.copy(), P0.copy())
             self.estimators_.append(est)
         self.plan_ = np.full((n_runs, n), np.nan)           # the plan per sample (held per plan step)
         self.gain_ = np.zeros((n_runs, n, nx))              # its feedback gain per sample [rad/s^2 per state]
@@ -387,9 +382,6 @@ class MPCController(Controller):
         for j in range(self._last_k, k):
             if j >= 0 and self._prepared_k < j:
                 self._prepare_after(j)
-            if j + 1 < k:                            # no measurement: the estimate is the prediction
-                for r, est in enumerate(self.estimators_):
-                    self.x_est_[r], self.P_[r] = est.x, est.P
         self._last_k = k
         a_now = self.a_applied_                      # the acceleration felt now (u_held without a lag)
         nx, d = self.nx_, self.delay_
@@ -402,7 +394,6 @@ class MPCController(Controller):
                 est.x = x
             est.update(y[r], R=self.R_, run=r, k=k, a=float(a_now[r]), model=self)
             x = est.x
-            self.x_est_[r], self.P_[r] = x, est.P
             s = k + d                                # the sample this command acts at
             if s >= n:
                 continue
@@ -430,12 +421,13 @@ class MPCController(Controller):
         if k + 1 >= n:
             return
         u_app = self.u_applied_
+        new_window = (k + d) % M == 0                # a new window, and the plan beyond it
+        in_flight = np.array(self.actuator_line_.in_flight(), float).reshape(-1, self.n_runs_) if new_window else None
         for r in range(self.n_runs_):
-            x = self.x_est_[r]
-            if (k + d) % M == 0:                     # a new window, and the plan beyond it
+            x = self.estimators_[r].x
+            if new_window:
                 W = min(n - k, M + d)
-                u = np.r_[u_app[r], [float(v[r]) for v in self.actuator_line_.in_flight()],
-                          self.plan_[r, k + d + 1:k + W]][:W]
+                u = np.r_[u_app[r], in_flight[:, r], self.plan_[r, k + d + 1:k + W]][:W]
                 self._window(r, k, k, x, u)
                 if k + W < n:
                     self._replan(r, k, k + W, self.x_nom_[r, W], float(u[-1]))
@@ -617,14 +609,6 @@ def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
         coupling = np.linalg.lstsq(st.Et.T @ Xi, st.Et.T @ Psi, rcond=1e-12)[0]
         out[j] = K[j] - kap[j] @ coupling
     return out
-
-
-def _check_estimator(value: Any) -> Any:
-    """The ``estimator`` setting: ``"ekf"`` or an :class:`~gustctl.estimators.Estimator` object (kept as
-    given); ``ValueError`` naming both."""
-    if isinstance(value, Estimator) or value == "ekf":
-        return value
-    raise ValueError(f"estimator must be 'ekf' or a gustctl.estimators.Estimator object, got {value!r}")
 
 
 def _check_horizon(horizon: Any) -> Any:

@@ -74,7 +74,7 @@ METRICS: dict[str, tuple[str, str]] = {
     "rms_u": ("RMS pitch acceleration", "rad/s^2"),
     "u_distance": ("||u - u*|| / ||u*|| (L2 in time, u* the paper's optimum)", "-"),
     **{f"miss_{k}": (f"{what} (0: met)", unit) for k, (what, unit) in MISS_FIELDS.items()},
-    **{k: v for k, v in TIMING_METRICS.items()},
+    **TIMING_METRICS,
 }
 
 

@@ -21,8 +21,8 @@ import numpy as np
 from ...study.spec import truth_text
 from ..results import REFERENCES
 from .context import FigureContext
-from .layout import (MAX_PANELS, NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, grid_shape, label,
-                     legend_right, log_axis, mpl_text, new_figure)
+from .layout import (FigureBlock, MAX_PANELS, NONE_COLOR, OPTIMAL_COLOR, axes_grid, empty, grid_shape, label,
+                     legend_right, log_axis, mpl_text, new_figure, paged)
 
 __all__ = ["frontier", "FRONTIER_COLOR"]
 
@@ -120,8 +120,7 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
         if floor_used:
             caption += (" Errors below the axis (zero to round-off, as at ε = 0) are drawn on its left edge, "
                         "with open markers for runs.")
-        key = "frontier" if len(chunks) == 1 else f"frontier-{n + 1}"
-        t = title if len(chunks) == 1 else f"{title} ({n + 1} of {len(chunks)})"
+        key, t = paged("frontier", title, n, len(chunks))
         blocks.append(FigureBlock(key, t, caption, fig, height, notes if n == 0 else []))
     return blocks
 

@@ -19,8 +19,8 @@ import numpy as np
 from ..results import REFERENCES
 from ..tables import score_tables
 from .context import FigureContext
-from .layout import (FigureBlock, axes_grid, decorate, empty, gust_handles, label, legend_right, mpl_text,
-                     new_figure, ref_line, t_end)
+from .layout import (FigureBlock, axes_grid, decorate, empty, gust_handles, label, legend_right, mpl_text, new_figure,
+                     paged, ref_line, t_end)
 from .lift import panel_title
 
 __all__ = ["histories", "MAX_COLUMNS"]
@@ -117,7 +117,6 @@ def histories(ctx: FigureContext) -> list[FigureBlock]:
                    "set; C_L,ref dotted.")
         if lagged:
             caption += " With an actuator lag the thin line of each colour is the acceleration the wing felt."
-        key = "histories" if len(pages) == 1 else f"histories-{n + 1}"
-        ttl = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
+        key, ttl = paged("histories", title, n, len(pages))
         blocks.append(FigureBlock(key, ttl, caption, fig, height, notes if n == 0 else []))
     return blocks

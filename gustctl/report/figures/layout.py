@@ -28,7 +28,7 @@ __all__ = ["FigureBlock", "PAGE_SIZE", "MARGIN_X", "TITLE_HEIGHT", "FOOT_HEIGHT"
            "grid_shape", "content_bbox", "drawing_box", "extent", "fit", "overflow", "overlaps", "caption_lines",
            "text_width", "table_height", "TABLE_PITCH",
            "log_axis", "value_ticks", "thin_ticks", "decorate", "gust_handles", "ref_line", "legend_right",
-           "t_end", "clip_spikes", "empty"]
+           "t_end", "clip_spikes", "empty", "paged"]
 
 #: A4 landscape [in].
 PAGE_SIZE = (11.69, 8.27)
@@ -455,3 +455,11 @@ def clip_spikes(ax, series: list[tuple[str, np.ndarray, np.ndarray]], what: str,
                        f"{what} = {y[k]:.4g} {unit} at t* = {t[k]:.3g}, on grid steps as short as "
                        f"Δt* = {steps.min():.1g}")
     return ("the axis is zoomed past isolated spikes (" + "; ".join(clipped) + ")") if clipped else None
+
+
+def paged(key: str, title: str, n: int, pages: int) -> tuple[str, str]:
+    """The block key and title of page ``n`` (from 0) of a figure drawn on ``pages`` pages:
+    ``key``/``title`` alone, else ``key-2``, ``title (2 of 3)``."""
+    if pages == 1:
+        return key, title
+    return f"{key}-{n + 1}", f"{title} ({n + 1} of {pages})"

@@ -15,8 +15,8 @@ from ...study.spec import truth_text
 from ..results import REFERENCES, CaseInfo
 from ..tables import score_tables, setting
 from .context import FigureContext
-from .layout import (MAX_PANELS, FigureBlock, axes_grid, decorate, empty, grid_shape, gust_handles, label,
-                     legend_right, mpl_text, new_figure, ref_line, t_end)
+from .layout import (FigureBlock, MAX_PANELS, axes_grid, decorate, empty, grid_shape, gust_handles, label, legend_right,
+                     mpl_text, new_figure, paged, ref_line, t_end)
 
 __all__ = ["lift", "panel_title"]
 
@@ -87,8 +87,7 @@ def lift(ctx: FigureContext) -> list[FigureBlock]:
                    "shaded light to dark as the swept value grows), so lines drawn over each other stay apart.")
         if clipped:
             caption += " The vertical axis is zoomed on the controlled runs, so the uncontrolled lift is clipped."
-        key = "lift" if len(chunks) == 1 else f"lift-{n + 1}"
-        t = title if len(chunks) == 1 else f"{title} ({n + 1} of {len(chunks)})"
+        key, t = paged("lift", title, n, len(chunks))
         blocks.append(FigureBlock(key, t, caption, fig, height, notes))
     return blocks
 

@@ -21,7 +21,7 @@ from ...margins import LINEAR_CONTROLLERS, LoopMargins, loop_margins
 from ..results import REFERENCES
 from ..tables import format_value, setting
 from .context import FigureContext, shade
-from .layout import FigureBlock, empty, label, legend_right, log_axis, mpl_text, new_figure
+from .layout import FigureBlock, empty, label, legend_right, log_axis, mpl_text, new_figure, paged
 
 __all__ = ["margins", "MAX_LOOPS"]
 
@@ -209,8 +209,7 @@ def margins(ctx: FigureContext) -> list[FigureBlock]:
                    "tolerated, from every crossover's phase margin taken modulo 360 deg; peak sensitivity "
                    "|1/(1+L)|), read at every crossover of python-control's frequency response of L; "
                    "gustctl.margins.loop_margins returns the same numbers.")
-        k = "margins" if len(pages) == 1 else f"margins-{n + 1}"
-        t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
+        k, t = paged("margins", title, n, len(pages))
         blocks.append(FigureBlock(k, t, caption, fig, height, [], table=(TABLE_HEAD, rows)))
     blocks[0].notes = notes                    # every page's notes, on the first
     return blocks

@@ -29,8 +29,8 @@ from ...study.spec import TRUTH_PARAMETERS, TRUTH_PREFIX, VERSUS_AXES
 from ..results import REFERENCES
 from ..tables import setting
 from .context import FigureContext
-from .layout import (NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, label, legend_right, log_axis,
-                     mpl_text, new_figure)
+from .layout import (FigureBlock, NONE_COLOR, OPTIMAL_COLOR, axes_grid, empty, label, legend_right, log_axis, mpl_text,
+                     new_figure, paged)
 
 
 __all__ = ["versus", "versus_setting", "versus_builder", "VERSUS_AXES", "AXIS_LABELS", "TRUTH_LABELS", "MAX_GROUPS",
@@ -228,8 +228,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
                                        for r in rs):
             side = "left of the smallest" if hardware_field(axis).absent_side == "left" else "right of the largest"
             caption += f" {axis} {hardware_field(axis).absent} (the effect absent) is drawn one step {side} value."
-        k = key if len(pages) == 1 else f"{key}-{n + 1}"
-        t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
+        k, t = paged(key, title, n, len(pages))
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
     return blocks
 
@@ -492,7 +491,6 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                    "markers (staggered, so that two at the same height both show; shaded: one standard "
                    "deviation). Columns: groups of runs equal in every case, truth and hardware axis"
                    + (f" (all: {fixed_txt})" if fixed_txt else "") + "." + _noise_note(others, varying))
-        k = key if len(pages) == 1 else f"{key}-{n + 1}"
-        t = title if len(pages) == 1 else f"{title} ({n + 1} of {len(pages)})"
+        k, t = paged(key, title, n, len(pages))
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
     return blocks
