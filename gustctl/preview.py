@@ -47,6 +47,7 @@ from typing import Sequence
 import numpy as np
 
 from .gusts import GustProfile
+from .simulation import compile_on_first_call
 from .validation import check_choice, check_range
 
 __all__ = ["GustProbe", "BEYOND", "hat_kernel"]
@@ -74,6 +75,23 @@ def hat_kernel(y, delta: float, chord: float) -> tuple[np.ndarray, np.ndarray]:
     right0, right1 = m0e - m0m, m1e - m1m        # hat = 1 - (x - y)/delta on [y, y + delta]
     K = left0 + right0 + ((left1 - y * left0) - (right1 - y * right0)) / delta
     return K, (right0 - left0) / delta
+
+
+@compile_on_first_call
+def _correlate_at(f: np.ndarray, K: np.ndarray, dK: np.ndarray, pos: np.ndarray, G: np.ndarray,
+                  G_dot: np.ndarray) -> None:
+    """``np.convolve(f, K, "valid")[pos]`` (and with ``dK``), at the positions ``pos`` alone."""
+    L = K.size
+    for i in range(pos.size):
+        base = pos[i] + L - 1
+        g = 0.0
+        gd = 0.0
+        for l in range(L):
+            v = f[base - l]
+            g += K[l] * v
+            gd += dK[l] * v
+        G[i] = g
+        G_dot[i] = gd
 
 
 class GustProbe:
@@ -150,6 +168,11 @@ class GustProbe:
             hit = self._tables[phase] = (i0, K, dK)
         return hit
 
+    def reading_lag(self, phase: float = 0.0) -> int:
+        """``G`` at ``t0 + (m + phase) T`` reads the readings of samples up to ``m - reading_lag(phase)``
+        (an average that reads none after sample ``k`` is the same at every later sample)."""
+        return self._table(float(phase))[0]
+
     def averages(self, readings: np.ndarray, k: int, m: np.ndarray, phase: float = 0.0
                  ) -> tuple[np.ndarray, np.ndarray]:
         """``G`` [m/s] and ``G_dot`` [m/s^2] of the estimate known at sample ``k``, at the times
@@ -165,16 +188,23 @@ class GustProbe:
         f_virtual = readings[n_known - 1] if self.beyond == "hold" else 0.0
         # G[m] = sum_l K[l] f[m - i0 - l] (reading indices offset by j_back; never negative, as
         # j_back covers the chord at t0): a correlation over the readings m_lo - i1 .. m_hi - i0,
-        # those after sample k replaced by the assumption.
-        lo = int(m.min()) - i0 - (K.size - 1) + self.j_back
-        hi = int(m.max()) - i0 + self.j_back
-        f = np.full(hi - lo + 1, f_virtual)
-        real = readings[lo:min(hi + 1, n_known)]
-        f[:real.size] = real
-        G = np.convolve(f, K, "valid")                 # G[m] for m = m_lo .. m_hi
-        G_dot = np.convolve(f, dK, "valid")
-        pos = m - int(m.min())
-        return G[pos], self.speed * G_dot[pos]
+        # those after sample k replaced by the assumption. From m_virtual on, every reading the
+        # chord sees is the assumption's: G = f_virtual sum(K) there, no correlation.
+        m_virtual = n_known - self.j_back + i0 + K.size - 1
+        G = np.full(m.size, f_virtual * float(K.sum()))
+        G_dot = np.full(m.size, self.speed * f_virtual * float(dK.sum()))
+        near = m < m_virtual
+        if near.any():
+            mn = m[near]
+            lo = int(mn.min()) - i0 - (K.size - 1) + self.j_back
+            hi = int(mn.max()) - i0 + self.j_back
+            f = np.full(hi - lo + 1, f_virtual)
+            real = readings[lo:min(hi + 1, n_known)]
+            f[:real.size] = real
+            Gn, Gdn = np.empty(mn.size), np.empty(mn.size)
+            _correlate_at(f, K, dK, mn - int(mn.min()), Gn, Gdn)   # only the positions asked for
+            G[near], G_dot[near] = Gn, self.speed * Gdn
+        return G, G_dot
 
     def averages_at(self, readings: np.ndarray, k: int, t: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`averages` at arbitrary times ``t`` [s] (off the sample lattice)."""
@@ -187,6 +217,8 @@ class GustProbe:
         ut = self.speed * t
         j_lo = int(np.searchsorted(self.xi, ut.min() - self.chord - self.delta))
         j_hi = int(np.searchsorted(self.xi, ut.max() + self.delta, side="right"))
+        if j_lo >= n_known:             # the chord beyond every reading: the assumption alone
+            return np.full(t.size, float(f_virtual)), np.zeros(t.size)
         y = ut[:, None] - self.xi[None, j_lo:j_hi]                           # (times, readings)
         K, dK = hat_kernel(y, self.delta, self.chord)
         j = np.arange(j_lo, j_hi)

@@ -703,7 +703,7 @@ def _check_finite_run(t: np.ndarray, run: RK4Result) -> None:
         raise _diverged(float(t[-1]), f"the cost J = {run.cost} is not finite")
 
 
-def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[float], starts: Sequence[int],
+def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[float], starts: Sequence[int] | None,
                 commands: Sequence[float], *, keep: Sequence[bool] | None = None, store_stages: bool = False,
                 u_interpolation: str = "previous", actuator_tau: float | None = None, a0: float = 0.0
                 ) -> RK4Result:
@@ -720,9 +720,9 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[float], starts: Seque
         Integration grid, ``N`` steps.
     x0 : sequence of 3 floats
         Initial ``[theta, theta_dot, q]``.
-    starts : sequence of int
+    starts : sequence of int or None
         Node index where each held command starts, increasing, ``starts[0] == 0``; the last is
-        held to ``t_N``.
+        held to ``t_N``. ``None``: a command per step (``range(N)``, without building it).
     commands : sequence of float
         The commands [rad/s^2], one per sample (``"linear"``: one per node).
     keep : sequence of N+1 bool, optional
@@ -751,21 +751,25 @@ def rk4_sampled(plant: Plant, grid: TimeGrid, x0: Sequence[float], starts: Seque
         If a state, the lift or the cost becomes non-finite, or ``q`` leaves :data:`Q_LIMITS`.
     """
     n = grid.n_steps
-    s_arr = np.asarray(starts, dtype=int).reshape(-1)
-    if not s_arr.size or s_arr[0] != 0 or np.any(np.diff(s_arr) <= 0) or s_arr[-1] >= n:
-        raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
+    if starts is None:
+        n_samples = n
+    else:
+        s_arr = np.asarray(starts, dtype=int).reshape(-1)
+        if not s_arr.size or s_arr[0] != 0 or np.any(np.diff(s_arr) <= 0) or s_arr[-1] >= n:
+            raise ValueError(f"starts must increase from 0 and stay below the {n} steps of the grid")
+        n_samples = s_arr.size
     linear = check_choice("u_interpolation", u_interpolation, U_INTERPOLATIONS) == "linear"
     seq = np.asarray(commands, dtype=float).reshape(-1)
-    if linear and s_arr.size != n:
+    if linear and n_samples != n:
         raise ValueError("a linear control is a sequence of node values with one sample per step")
-    if seq.size != s_arr.size + linear:
+    if seq.size != n_samples + linear:
         raise ValueError(f"command must have one value per {'node' if linear else 'sample'} "
-                         f"({s_arr.size + linear}), got {seq.size}")
+                         f"({n_samples + linear}), got {seq.size}")
     run = HeldRun(plant, grid, check_state(x0), actuator_tau=actuator_tau, a0=a0, store_stages=store_stages)
     if linear:
         run.play(seq[:-1], seq[1:])
     else:
-        run.play(np.repeat(seq, np.diff(np.append(s_arr, n))))
+        run.play(seq if starts is None else np.repeat(seq, np.diff(np.append(s_arr, n))))
     result = run.result(keep, u_interpolation)
     t_rec = grid.t if keep is None else grid.t[np.append(np.asarray(keep, dtype=bool)[:n], True)]
     _check_finite_run(t_rec, result)
@@ -828,7 +832,7 @@ def rk4_run(plant: Plant, grid: TimeGrid, x0: Sequence[float], u_steps: Sequence
                                  f"shape ({n + linear},), got {u_arr.shape}")
             if not np.all(np.isfinite(u_arr)):
                 raise ValueError("u_steps must be finite")
-        return rk4_sampled(plant, grid, x0, range(n), u_arr, store_stages=store_stages,
+        return rk4_sampled(plant, grid, x0, None, u_arr, store_stages=store_stages,
                            u_interpolation=u_interpolation, actuator_tau=actuator_tau, a0=a0)
     if actuator_tau is not None:
         raise ValueError("an actuator lag needs held or linear commands: a continuous law evaluated at every "
@@ -998,6 +1002,6 @@ def _run_resolving_lag(plant: Plant, grid: TimeGrid, x0, control, u_interpolatio
     keep[start] = True
     x0 = tuple(check_state(x0).tolist())
     if linear:           # the same piecewise-linear command, at the finer nodes
-        return rk4_sampled(plant, fine, x0, range(fine.n_steps), np.interp(nodes, grid.t, u).tolist(),
+        return rk4_sampled(plant, fine, x0, None, np.interp(nodes, grid.t, u).tolist(),
                            keep=keep, u_interpolation="linear", actuator_tau=actuator_tau)
     return rk4_sampled(plant, fine, x0, start[:-1].tolist(), u.tolist(), keep=keep, actuator_tau=actuator_tau)

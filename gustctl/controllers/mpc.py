@@ -264,6 +264,8 @@ class MPCController(Controller):
         self.iterations_ = []
         self._last_k = self._prepared_k = -1
         self._forecasts = {}
+        self._windows = {}
+        self._gust_cache = [{} for _ in range(n_runs)]     # per run and phase: (G, G_dot, done) by sample
         self._last_u = np.zeros(n_runs)
         # The first plan is made before the encounter (the wing flies steadily towards the gust
         # with the controller running), from the reference and the readings before t0, so that the
@@ -280,11 +282,10 @@ class MPCController(Controller):
     def _grid(self, r: int, k: int, lattice: "_Lattice", lo: int, hi: int) -> TimeGrid:
         """The lattice's nodes ``lo..hi`` with run ``r``'s gust averages as known at sample ``k``."""
         pos = lattice.pos[lo:hi + 1]
-        mid = 0.5 * (pos[:-1] + pos[1:])
         t = self._times(pos)
-        G, Gd = self._averages(r, k, pos)
-        Gm, Gdm = self._averages(r, k, mid)
-        return TimeGrid(t, np.diff(t), G, Gd, Gm, Gdm)
+        G, Gd = self._averages(r, k, np.r_[pos, 0.5 * (pos[:-1] + pos[1:])])     # the nodes, then the midpoints
+        c = pos.size
+        return TimeGrid(t, np.diff(t), G[:c], Gd[:c], G[c:], Gd[c:])
 
     def _times(self, pos: np.ndarray) -> np.ndarray:
         """Times [s] of positions [sample periods from t0]; the last sample is cut at t_f."""
@@ -323,16 +324,29 @@ class MPCController(Controller):
         """``G``, ``G_dot`` at positions ``pos`` [sample periods] as a plan made after sample ``k`` by run
         ``r`` knows them (:meth:`_forecast`)."""
         probe, n = self.probe_, self.n_samples_
-        rd, k = self._forecast(r, k)
+        rd, k_f = self._forecast(r, k)
         G, Gd = np.empty(pos.size), np.empty(pos.size)
         m = np.floor(pos + 1e-9).astype(int)
         phase = np.round(pos - m, 9)
         on = m < n - 1
         for ph in np.unique(phase[on]):
-            sel = on & (phase == ph)
-            G[sel], Gd[sel] = probe.averages(rd, k, m[sel], float(ph))
+            sel = np.flatnonzero(on & (phase == ph))
+            ms, ph = m[sel], float(ph)
+            # Averages that read only the readings of samples up to k are final: kept for the run.
+            final = ms - probe.reading_lag(ph) <= k
+            cache = self._gust_cache[r].get(ph)
+            if cache is None:
+                cache = self._gust_cache[r][ph] = (np.empty(n), np.empty(n), np.zeros(n, bool))
+            Gc, Gdc, done = cache
+            new = ms[final & ~done[ms]]
+            if new.size:
+                Gc[new], Gdc[new] = probe.averages(rd, k_f, new, ph)
+                done[new] = True
+            G[sel[final]], Gd[sel[final]] = Gc[ms[final]], Gdc[ms[final]]
+            if not final.all():
+                G[sel[~final]], Gd[sel[~final]] = probe.averages(rd, k_f, ms[~final], ph)
         if not on.all():
-            G[~on], Gd[~on] = probe.averages_at(rd, k, self._times(pos[~on]))
+            G[~on], Gd[~on] = probe.averages_at(rd, k_f, self._times(pos[~on]))
         return G, Gd
 
     def _problem(self, r: int, k: int, lattice: "_Lattice", s0: int, s1: int, x0, terminal,
@@ -360,7 +374,15 @@ class MPCController(Controller):
         self.x_nom_[r, 0] = x0
         if W == 0:
             return
-        prob = self._problem(r, k, self.fine_, s0, s0 + W, x0, Terminal.free())
+        # The windows have one structure (W samples of S_f steps; the last sample's cut at t_f):
+        # made once per run and moved to each window's gust and state.
+        key = (W, s0 + W == self.n_samples_)
+        lat = self.fine_
+        template = self._windows.get(key)
+        if template is None:
+            prob = self._windows[key] = self._problem(r, k, lat, s0, s0 + W, x0, Terminal.free())
+        else:
+            prob = template.moved(self._grid(r, k, lat, lat.node_of(s0), lat.node_of(s0 + W)), x0)
         run = prob.rollout(np.asarray(u, float))
         S = self.substeps_
         X = np.asarray(prob.states(run), float)
@@ -496,7 +518,7 @@ class MPCController(Controller):
             # term pays only over many iterations).
             res = newton(prob, u0, tol=self.tol, active0=active, evaluate_last=first,
                          max_iter=self.max_iter_first if first else self.max_iter,
-                         hessian="auto" if first else "gauss-newton", start=x)
+                         hessian="auto" if first else "gauss-newton", start=x, optimality_test=first)
             u_new = np.asarray(res.u, float)
             if not np.all(np.isfinite(u_new)):
                 raise FloatingPointError("non-finite plan")
@@ -578,14 +600,19 @@ def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
     out = np.zeros((m, prob.nx + 1))
     if not st.supported:
         return out
-    data = st.assemble(d, 1e-8)
-    scale = float(np.max(np.abs(data[2]))) or 1.0
-    held = (active.state != 0) & ~prob.equality
-    fac = st.factor(data, np.where(held, 1e8 * scale, 0.0))
-    if fac is None:
-        return out
-    K, Acl, kap, G = fac["K"], fac["Acl"], fac["kap"], data[1]
-    n, M, me = st.n, st.M, st.Et.shape[1]
+    if st.settled is not None and st.settled[0] == active:
+        # The subproblem's own factorisation: its held control rows fix their stages exactly, its
+        # held terminal rows join the terminal equalities.
+        _, data, fac = st.settled
+    else:
+        data = st.assemble(d, 1e-8)
+        scale = float(np.max(np.abs(data[2]))) or 1.0
+        held = (active.state != 0) & ~prob.equality
+        fac = st.factor(data, np.where(held, 1e8 * scale, 0.0))
+        if fac is None:
+            return out
+    K, Acl, kap, G, Et = fac["K"], fac["Acl"], fac["kap"], data[1], fac["Et"]
+    n, M, me = st.n, st.M, Et.shape[1]
     out[:] = K[:m]
     if not me:
         return out
@@ -606,7 +633,7 @@ def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
         if j < last:
             Xi = Xi + Psi @ np.outer(G[j], kap[j])
             Psi = Psi @ Acl[j]
-        coupling = np.linalg.lstsq(st.Et.T @ Xi, st.Et.T @ Psi, rcond=1e-12)[0]
+        coupling = np.linalg.lstsq(Et.T @ Xi, Et.T @ Psi, rcond=1e-12)[0]
         out[j] = K[j] - kap[j] @ coupling
     return out
 

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Callable
 
 import numpy as np
@@ -21,7 +22,8 @@ DENSE_ROWS = 16
 
 @dataclass
 class Iterate:
-    """One evaluated control: the forward solve, derivatives, gradient, row values and stopping values."""
+    """One evaluated control: the forward solve, derivatives, gradient, row values and (computed when
+    first asked for: the projection costs about as much as a step) the stopping values."""
 
     u: np.ndarray
     run: RK4Result
@@ -30,11 +32,17 @@ class Iterate:
     grad: np.ndarray
     values: np.ndarray
     psi: np.ndarray
-    stop: dict[str, float]
+    problem: DiscreteProblem = field(repr=False)
+    tol: float = DEFAULT_TOL
 
     @property
     def cost(self) -> float:
         return float(self.run.cost)
+
+    @cached_property
+    def stop(self) -> dict[str, Any]:
+        """:func:`stopping_values` of this iterate (with its ``tol``)."""
+        return stopping_values(self.problem, self.u, self.grad, self.d, self.values, self.psi, self.tol)
 
 
 def evaluate(problem: DiscreteProblem, u: np.ndarray, run: RK4Result | None = None,
@@ -45,7 +53,7 @@ def evaluate(problem: DiscreteProblem, u: np.ndarray, run: RK4Result | None = No
     lam, grad = problem.costates(d)
     values = problem.row_values(u, run)
     psi = problem.psi(run)
-    return Iterate(u, run, d, lam, grad, values, psi, stopping_values(problem, u, grad, d, values, psi, tol))
+    return Iterate(u, run, d, lam, grad, values, psi, problem, tol)
 
 
 def _candidates(problem: DiscreteProblem, values: np.ndarray, tol: float) -> np.ndarray:

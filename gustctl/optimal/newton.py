@@ -16,7 +16,7 @@ __all__ = ["newton"]
 def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL, max_iter: int = 50,
            rtol: float = 1e-6, extra_iter: int = 5, mu0: float = 1e-8, mu_min: float = 1e-12, mu_max: float = 1e6,
            armijo: float = 1e-4, active0: ActiveSet | None = None, evaluate_last: bool = True,
-           hessian: str = "auto", start: Iterate | None = None) -> OptimalResult:
+           hessian: str = "auto", start: Iterate | None = None, optimality_test: bool = True) -> OptimalResult:
     """Gauss-Newton SQP with Levenberg regularisation, turning to Newton where the residual is large.
 
     Why this method: the cost is a sum of squares of the stage lift errors,
@@ -77,6 +77,12 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         The first iterate, already evaluated (:func:`~gustctl.optimal.iterate.evaluate` at ``u0``
         clipped, with this ``tol``): a caller that needed its derivatives anyway (a receding-horizon
         controller's feedback gain) saves the second evaluation.
+    optimality_test : bool
+        Whether to test the iterates for optimality (:func:`~gustctl.optimal.iterate.stopping_values`,
+        a projection of the gradient that costs about as much as a step). ``False``, for a real-time
+        iteration (a few steps from a warm start, with ``evaluate_last=False``), takes every allowed
+        step unless the iterate meets every row within ``tol`` and the step would lower the merit by at
+        most ``rtol J``; ``converged`` is then ``False`` and the history has no stopping values.
     evaluate_last : bool
         Whether to evaluate the iterate the last allowed step reaches (its derivatives and
         stopping values). A real-time iteration (``max_iter=1``, a receding-horizon
@@ -101,6 +107,9 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
     done = False
     met_since = None
     message = f"iteration limit {max_iter} reached"
+    if not optimality_test:
+        return _real_time(problem, x, mu, active, tol=tol, max_iter=max_iter, rtol=rtol, mu_min=mu_min,
+                          mu_max=mu_max, armijo=armijo, evaluate_last=evaluate_last)
     for it in range(max_iter + 1):
         if it == max_iter and not converged(x, tol):
             record(history, it, x, step=0.0, mu=mu, active_bounds=x.stop["active_bounds"])
@@ -155,6 +164,46 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         x = evaluate(problem, step[1], step[2], tol=tol)
     return OptimalResult(u=x.u, converged=done, iterations=len(history) - 1, history=history,
                          message=message, stopping={**x.stop, "tol": tol}, active_set=active)
+
+
+def _real_time(problem: DiscreteProblem, x: Iterate, mu: float, active: ActiveSet, *, tol: float, max_iter: int,
+               rtol: float, mu_min: float, mu_max: float, armijo: float, evaluate_last: bool
+               ) -> OptimalResult:
+    """:func:`newton` without the optimality test: up to ``max_iter`` Gauss-Newton steps, each taken
+    unless the rows are met and it would lower the merit by at most ``rtol J``."""
+    history: list[dict] = []
+    message = f"iteration limit {max_iter} reached (no optimality test)"
+    for it in range(max_iter):
+        step = None
+        for _attempt in range(4):
+            du, mult, active, mu = solve_subproblem(problem, x.d, x.u, x.values, mu, active)
+            if du is None or not np.all(np.isfinite(du)):
+                mu = min(mu * 100.0, mu_max)
+                active = ActiveSet.empty(problem)
+                continue
+            rho = 2.0 * float(np.max(np.abs(mult), initial=0.0)) + 1.0
+            violation = problem.violation(x.values)
+            slope = float(x.grad @ du) - rho * float(np.sum(violation))
+            if np.linalg.norm(violation) <= tol and -slope <= rtol * x.cost:
+                message = "the step would not change J (rows met)"
+                break
+            u_cur = x.u
+            step = backtrack(problem, x, lambda a: u_cur + a * du, alpha=1.0, slope=slope, rho=rho,
+                             armijo=armijo, halvings=12)
+            if step is not None:
+                break
+            mu = min(mu * 100.0, mu_max)
+        history.append({"iteration": it, "J": x.cost, "step": step[0] if step is not None else 0.0, "mu": mu})
+        if step is None:
+            break
+        mu = max(mu / 10.0, mu_min) if step[0] == 1.0 else min(mu * 10.0, mu_max)
+        if not evaluate_last and it + 1 == max_iter:
+            return OptimalResult(u=step[1], converged=False, iterations=len(history), history=history,
+                                 message=message + ", last iterate not evaluated", stopping={"tol": tol},
+                                 active_set=active)
+        x = evaluate(problem, step[1], step[2], tol=tol)
+    return OptimalResult(u=x.u, converged=False, iterations=len(history), history=history, message=message,
+                         stopping={"tol": tol}, active_set=active)
 
 
 def _no_feasible_gain(problem: DiscreteProblem, x, rtol: float) -> bool:

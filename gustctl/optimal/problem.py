@@ -40,6 +40,7 @@ co-states), :mod:`~gustctl.optimal.constraints` (the rows and the active set),
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -400,6 +401,32 @@ class DiscreteProblem:
         self._stages = None
         self._cone_duals = None          # the optimality test's last projection duals (a warm start)
         self._runs: list[tuple[bytes, RK4Result]] = []
+
+    def moved(self, grid: TimeGrid, x0: np.ndarray) -> "DiscreteProblem":
+        """The same problem (its rows, stage structure and quadrature weights) on ``grid``, a grid of
+        the same steps with other times and gust averages, from the initial state ``x0``: a
+        receding-horizon controller's next window without rebuilding what does not change.
+
+        Raises
+        ------
+        ValueError
+            If ``grid``'s steps differ from this problem's (beyond round-off), or ``x0`` is not
+            ``nx`` finite values.
+        """
+        dt = np.asarray(grid.dt, float)
+        if dt.shape != self.dt.shape or not np.allclose(dt, self.dt, rtol=1e-9, atol=0.0):
+            raise ValueError("moved: the grid's steps differ from the problem's")
+        x = np.array(x0, dtype=float).ravel()
+        if x.size == 3 and self.nx == 4:
+            x = np.r_[x, 0.0]
+        if x.shape != (self.nx,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"x0 must be {self.nx} finite values, got {x0!r}")
+        out = copy.copy(self)
+        out.grid, out.x0 = grid, x
+        out._G = np.column_stack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]])
+        out._G_dot = np.column_stack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]])
+        out._runs, out._cone_duals, out._stages, out._kkt, out._influence = [], None, None, None, None
+        return out
 
     def _stage_weights(self) -> None:
         """``sw`` (N, 2, 4): d (stage acceleration) / d (the step's two control inputs), and ``alpha``

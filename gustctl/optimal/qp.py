@@ -113,6 +113,7 @@ def _pdas_stages(problem: DiscreteProblem, stages, data, values, active: ActiveS
         change = st.row_values(X, v)
         new = active.update(values + change, mult, problem)
         if new == active:
+            st.settled = (active, data, fac)      # a caller's feedback gain reuses the factorisation
             return st.controls(X, v), mult, active, True
         active = new
     return st.controls(X, v), mult, active, False

@@ -30,6 +30,59 @@ __all__ = ["StageForm"]
 
 
 @compile_on_first_call
+def _map_rows(node, cx, wstep, wc, control_of_step, node_stage, linear, M, stage, coef) -> bool:
+    """Each row's stage (``-1``: none) and its coefficients on ``[X_j; v_j]`` (:class:`StageForm`):
+    held, ``u_j`` is the stage's control and ``u_(j-1)`` its state's last entry; linear, ``w_k`` is
+    stage ``k``'s state entry and ``w_(k+1)`` its control. Returns whether every row has a stage."""
+    nx = cx.shape[1]
+    n = nx + 1
+    all_ok = True
+    for r in range(node.size):
+        has_node = node[r] >= 0
+        ctrl0 = -1
+        ctrl1 = -1
+        used0 = wstep[r, 0] >= 0 and wc[r, 0] != 0.0
+        used1 = wstep[r, 1] >= 0 and wc[r, 1] != 0.0
+        if used0:
+            ctrl0 = control_of_step[wstep[r, 0]]
+        if used1:
+            ctrl1 = control_of_step[wstep[r, 1]]
+        if has_node:
+            j = node_stage[node[r]]
+            ok = j >= 0
+        elif used0 or used1:
+            if linear:
+                j = min(ctrl0 if used0 else 1 << 62, ctrl1 if used1 else 1 << 62)
+            else:
+                j = max(ctrl0, ctrl1)
+            ok = True
+        else:
+            j = -1
+            ok = False
+        if has_node and ok:
+            for a in range(nx):
+                coef[r, a] = cx[r, a]
+        for m in range(2):
+            u = (used0 if m == 0 else used1) and ok
+            if not u:
+                continue
+            c = ctrl0 if m == 0 else ctrl1
+            in_state = (c == j) if linear else (c == j - 1)
+            is_control = ((c == j + 1) if linear else (c == j)) and not in_state
+            if in_state:
+                coef[r, nx] += wc[r, m]
+            elif is_control:
+                coef[r, n] += wc[r, m]
+            else:
+                ok = False
+        if ok and j == M and coef[r, n] != 0.0:
+            ok = False
+        stage[r] = j if ok else -1
+        all_ok = all_ok and ok
+    return all_ok
+
+
+@compile_on_first_call
 def _assemble_held(A, B, r, Cx, Cu, Q, first, weight, mu, F, G, H, h):
     """Stage data of a held control: compose the RK4 steps of each sample (module notes); ``Q`` the
     steps' second-order terms (zeros for Gauss-Newton), mapped by ``z_k = (Phi X + Gam v, v, v)``."""
@@ -387,38 +440,23 @@ class StageForm:
             node_stage[first] = np.arange(M)
             node_stage[P.n] = M
             control_of_step = np.r_[P.j0, -1]
-        # Each row's stage and its coefficients on [X_j; v_j] (vectorised over the rows: a row
-        # reads at most one node and two step controls).
-        used = (R.wstep >= 0) & (R.wc != 0)                                   # (R, 2)
-        ctrl = np.where(used, control_of_step[np.maximum(R.wstep, 0)], -1)
-        has_node = R.node >= 0
-        j_node = node_stage[np.maximum(R.node, 0)]
-        if self.linear:
-            j_ctrl = np.min(np.where(used, ctrl, np.iinfo(np.int64).max), axis=1)
-        else:
-            j_ctrl = np.max(np.where(used, ctrl, -1), axis=1)
-        any_used = used.any(axis=1)
-        j = np.where(has_node, j_node, np.where(any_used, j_ctrl, -1))
-        ok = np.where(has_node, j_node >= 0, any_used)
+        # Each row's stage and its coefficients on [X_j; v_j] (a row reads at most one node and
+        # two step controls).
+        stage = np.empty(R.size, np.int64)
         coef = np.zeros((R.size, n + 1))
-        coef[has_node & ok, :nx] = R.cx[has_node & ok]
-        for m in range(2):
-            # held: u_j is the stage's control, u_(j-1) its state's last entry;
-            # linear: w_k is stage k's state entry, w_(k+1) its control.
-            c, w, u = ctrl[:, m], R.wc[:, m], used[:, m] & ok
-            in_state = (c == j) if self.linear else (c == j - 1)
-            is_control = ((c == j + 1) if self.linear else (c == j)) & ~in_state
-            coef[:, nx] += np.where(u & in_state, w, 0.0)
-            coef[:, n] += np.where(u & is_control, w, 0.0)
-            ok = ok & ~(u & ~in_state & ~is_control)
-        ok = ok & ~((j == M) & (coef[:, n] != 0))
-        stage = np.where(ok, j, -1)
+        ok = _map_rows(np.asarray(R.node, np.int64), np.ascontiguousarray(R.cx, dtype=float),
+                       np.ascontiguousarray(R.wstep, dtype=np.int64), np.ascontiguousarray(R.wc, dtype=float),
+                       np.asarray(control_of_step, np.int64), np.asarray(node_stage, np.int64), self.linear, M,
+                       stage, coef)
         eq = P.equality
-        self.supported = bool(ok.all() and np.all(stage[eq] == M))
-        self.stage = stage.astype(np.int64)
+        self.supported = bool(ok and np.all(stage[eq] == M))
+        self.stage = stage
         self.coef = coef
         self.eq = np.flatnonzero(eq)
         self.Et = np.ascontiguousarray(coef[self.eq, :n].T)          # (n, m_e)
+        #: The last settled stage-wise active set ``(active, data, factorisation)``
+        #: (:func:`gustctl.optimal.qp._pdas_stages`), or ``None``.
+        self.settled = None
 
     # ---- per subproblem -----------------------------------------------------------
     def assemble(self, d, mu: float, *, metric: bool = False, curvature: np.ndarray | None = None):
