@@ -283,7 +283,7 @@ class MPCController(Controller):
         """The lattice's nodes ``lo..hi`` with run ``r``'s gust averages as known at sample ``k``."""
         pos = lattice.pos[lo:hi + 1]
         t = self._times(pos)
-        G, Gd = self._averages(r, k, np.r_[pos, 0.5 * (pos[:-1] + pos[1:])])     # the nodes, then the midpoints
+        G, Gd = self._averages(r, k, np.concatenate((pos, 0.5 * (pos[:-1] + pos[1:]))))     # the nodes, then the midpoints
         c = pos.size
         return TimeGrid(t, np.diff(t), G[:c], Gd[:c], G[c:], Gd[c:])
 
@@ -449,7 +449,7 @@ class MPCController(Controller):
             x = self.estimators_[r].x
             if new_window:
                 W = min(n - k, M + d)
-                u = np.r_[u_app[r], in_flight[:, r], self.plan_[r, k + d + 1:k + W]][:W]
+                u = np.concatenate(([u_app[r]], in_flight[:, r], self.plan_[r, k + d + 1:k + W]))[:W]
                 self._window(r, k, k, x, u)
                 if k + W < n:
                     self._replan(r, k, k + W, self.x_nom_[r, W], float(u[-1]))
@@ -505,7 +505,7 @@ class MPCController(Controller):
         finite = np.isfinite(u0)
         if not finite.all():                    # the horizon moved on: extend with the last value
             u0[~finite] = u0[finite][-1] if finite.any() else 0.0
-        ends = np.r_[starts[1:], s1]
+        ends = np.append(starts[1:], s1)
         if not first and s1 == n and terminal.kind == "fixed" and starts.size < 2:
             return      # one held command cannot meet both end conditions: the plan made for them stands
         try:
@@ -541,9 +541,9 @@ class _Lattice:
         self.bounds = b = np.asarray(bounds, int)
         self.S = S = np.broadcast_to(np.asarray(S, int), (b.size - 1,)).copy()
         steps = np.repeat(np.arange(b.size - 1), S)
-        first = np.r_[0, np.cumsum(S)]
+        first = np.concatenate(([0], np.cumsum(S)))
         frac = (np.arange(steps.size) - first[steps]) / S[steps]
-        self.pos = np.r_[b[steps] + (b[steps + 1] - b[steps]) * frac, b[-1]].astype(float)
+        self.pos = np.append(b[steps] + (b[steps + 1] - b[steps]) * frac, b[-1]).astype(float)
         self.stage = steps
         self._first = first
 
@@ -555,7 +555,7 @@ class _Lattice:
         head = np.arange(s0, min(n, s0 + M))
         nxt = -(-(s0 + M) // M) * M
         tail = np.arange(nxt, n, M)
-        b = np.unique(np.r_[head, min(n, s0 + M), tail, n])
+        b = np.unique(np.concatenate((head, [min(n, s0 + M)], tail, [n])))
         S = np.where(np.diff(b) <= 1, S_f, S_c)
         return cls(b, S)
 

@@ -130,7 +130,7 @@ def _control_steps(problem: "DiscreteProblem") -> np.ndarray:
     control, the first step of its sample for a held one."""
     if problem.u_interpolation == "linear":
         return np.arange(problem.n + 1)
-    return np.flatnonzero(np.r_[True, np.diff(problem.j0) > 0])
+    return np.flatnonzero(np.concatenate(([True], problem.j0[1:] != problem.j0[:-1])))
 
 
 # ---------------------------------------------------------------------------

@@ -541,7 +541,7 @@ class DiscreteProblem:
         """``w``: the control seen at the start of each step, N + 1 values (for a held control
         the last, a placeholder, is 0)."""
         p = np.asarray(p, float)
-        return p if self.u_interpolation == "linear" else np.r_[p[self.j0], 0.0]
+        return p if self.u_interpolation == "linear" else np.append(p[self.j0], 0.0)
 
     def clip(self, p: np.ndarray) -> np.ndarray:
         """``p`` clipped to the actuator bound (unchanged without one)."""

@@ -423,7 +423,10 @@ class StageForm:
 
     def __init__(self, problem) -> None:
         P = problem
-        self.problem = P
+        # What the subproblems need of the problem (no reference back to it: the problem holds
+        # its stage form, and a cycle would wait for the garbage collector).
+        self.n_steps = P.n
+        self.weight = np.asarray(P.weight, float)
         nx = P.nx
         self.n = n = nx + 1
         self.linear = P.u_interpolation == "linear"
@@ -433,13 +436,13 @@ class StageForm:
             node_stage = np.arange(P.n + 1)
             control_of_step = np.arange(P.n + 1)
         else:
-            first = np.flatnonzero(np.r_[True, np.diff(P.j0) > 0])
-            self.first = np.r_[first, P.n].astype(np.int64)
+            first = np.flatnonzero(np.concatenate(([True], P.j0[1:] != P.j0[:-1])))
+            self.first = np.append(first, P.n).astype(np.int64)
             self.M = M = first.size
             node_stage = np.full(P.n + 1, -1)
             node_stage[first] = np.arange(M)
             node_stage[P.n] = M
-            control_of_step = np.r_[P.j0, -1]
+            control_of_step = np.append(P.j0, -1)
         # Each row's stage and its coefficients on [X_j; v_j] (a row reads at most one node and
         # two step controls).
         stage = np.empty(R.size, np.int64)
@@ -454,6 +457,7 @@ class StageForm:
         self.coef = coef
         self.eq = np.flatnonzero(eq)
         self.Et = np.ascontiguousarray(coef[self.eq, :n].T)          # (n, m_e)
+        self._no_curvature = None
         #: The last settled stage-wise active set ``(active, data, factorisation)``
         #: (:func:`gustctl.optimal.qp._pdas_stages`), or ``None``.
         self.settled = None
@@ -465,20 +469,24 @@ class StageForm:
         ``curvature``: the steps' second-order terms (:meth:`DiscreteProblem.curvature`), added to
         the Gauss-Newton Hessian. ``metric=True``: the Hessian is the control metric ``W`` alone
         (``mu`` ignored), the system of the gradient's projection (the optimality test)."""
-        P, M, n = self.problem, self.M, self.n
+        M, n = self.M, self.n
         F, G = np.zeros((M, n, n)), np.zeros((M, n))
         H, h = np.zeros((M, n + 1, n + 1)), np.zeros((M, n + 1))
         HM, hM = np.zeros((n, n)), np.zeros(n)
-        Q = np.zeros((P.n, n + 1, n + 1)) if curvature is None or metric else np.ascontiguousarray(curvature)
-        if self.linear:
-            _assemble_linear(d.A, d.B, d.r, d.Cx, d.Cu, Q, np.asarray(P.weight, float), float(mu), F, G, H, h, HM)
+        if curvature is None or metric:
+            if self._no_curvature is None:          # read only by the kernels
+                self._no_curvature = np.zeros((self.n_steps, n + 1, n + 1))
+            Q = self._no_curvature
         else:
-            _assemble_held(d.A, d.B, d.r, d.Cx, d.Cu, Q, self.first, np.asarray(P.weight, float), float(mu),
-                           F, G, H, h)
+            Q = np.ascontiguousarray(curvature)
+        if self.linear:
+            _assemble_linear(d.A, d.B, d.r, d.Cx, d.Cu, Q, self.weight, float(mu), F, G, H, h, HM)
+        else:
+            _assemble_held(d.A, d.B, d.r, d.Cx, d.Cu, Q, self.first, self.weight, float(mu), F, G, H, h)
         if metric:
             H[:] = 0.0
             HM[:] = 0.0
-            w = np.asarray(P.weight, float)
+            w = self.weight
             if self.linear:
                 H[:, n - 1, n - 1] = w[:-1]
                 HM[n - 1, n - 1] = w[-1]
@@ -503,8 +511,11 @@ class StageForm:
         c_j``) and the terminal rows ``Et`` (default the equalities) as :func:`_factor` takes them.
         Returns ``None`` if not convex."""
         F, G, H, h, HM, hM = data
-        Hb, HMb = H.copy(), HM.copy()
-        _add_rows(Hb, HMb, self.stage, self.coef, np.where(barrier > 0, barrier, 0.0), self.M)
+        if np.any(barrier > 0):
+            Hb, HMb = H.copy(), HM.copy()
+            _add_rows(Hb, HMb, self.stage, self.coef, np.where(barrier > 0, barrier, 0.0), self.M)
+        else:                           # the sweep reads H, HM only
+            Hb, HMb = H, HM
         M, n = self.M, self.n
         Et = self.Et if Et is None else Et
         me = Et.shape[1]
@@ -531,9 +542,12 @@ class StageForm:
         terminal rows ``E X_M = e`` (the factorisation's ``Et``) and the fixed stages' ``c``;
         returns ``(X, v, nu)`` (and keeps ``gp`` in ``fac`` for :meth:`multipliers`)."""
         F, G, H, h, HM, hM = data
-        hb, hMb = h.copy(), hM.copy()
-        _add_targets(hb, hMb, self.stage, self.coef, np.where(fac["barrier"] > 0, fac["barrier"], 0.0), target,
-                     self.M)
+        if np.any(fac["barrier"] > 0):
+            hb, hMb = h.copy(), hM.copy()
+            _add_targets(hb, hMb, self.stage, self.coef, np.where(fac["barrier"] > 0, fac["barrier"], 0.0), target,
+                         self.M)
+        else:
+            hb, hMb = h, hM
         M, n = self.M, self.n
         Et = fac["Et"]
         kff, gp, p0 = np.zeros(M), np.zeros(M), np.zeros(n)
