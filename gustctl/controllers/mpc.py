@@ -11,7 +11,7 @@ from ..errors import NumericalError
 from ..estimators import MAX_MODEL_STEP, MEASUREMENT_NOISE_FLOOR, ExtendedKalmanEstimator, check_estimator
 from ..preview import BEYOND, GustProbe
 from ..sensors import sample_instants
-from ..simulation import TimeGrid, lag_substeps
+from ..simulation import TimeGrid, compile_on_first_call, lag_substeps
 from ..validation import check_choice, check_integer, check_range
 from .base import Controller
 
@@ -312,9 +312,8 @@ class MPCController(Controller):
         k_f = min(n - 1, k + M + (M - 1) // 2)
         out = rd
         if k_f > k:
-            past = np.arange(-M, 1.0)                         # least-squares slope over M + 1 readings
-            f = rd[j - M:j + 1]
-            slope = float(np.dot(past - past.mean(), f - f.mean()) / np.dot(past - past.mean(), past - past.mean()))
+            past = np.arange(-M, 1.0) + 0.5 * M               # least-squares slope over M + 1 readings
+            slope = float(past @ rd[j - M:j + 1]) / float(past @ past)   # (past is centred)
             out = rd.copy()
             out[j + 1:j + 1 + k_f - k] = rd[j] + slope * np.arange(1, k_f - k + 1)
         self._forecasts[r] = (k, out, k_f)
@@ -389,7 +388,8 @@ class MPCController(Controller):
         self.x_nom_[r, 1:W + 1] = X[S::S]
         self.u_nom_[r, :W] = u
         d = prob.derivatives(run)
-        _transitions(d.A, d.B[:, 0], np.repeat(np.arange(W), S), self.phi_[r, :W], self.gam_[r, :W])
+        _transitions(d.A, np.ascontiguousarray(d.B[:, 0]), np.repeat(np.arange(W), S), self.phi_[r, :W],
+                     self.gam_[r, :W])
     # ---- the law: feedback on the sample path ---------------------------------------
     def _command(self, t, y):
         T, n = self.period_, self.n_samples_
@@ -540,10 +540,15 @@ class _Lattice:
     def __init__(self, bounds: np.ndarray, S) -> None:
         self.bounds = b = np.asarray(bounds, int)
         self.S = S = np.broadcast_to(np.asarray(S, int), (b.size - 1,)).copy()
-        steps = np.repeat(np.arange(b.size - 1), S)
-        first = np.concatenate(([0], np.cumsum(S)))
-        frac = (np.arange(steps.size) - first[steps]) / S[steps]
-        self.pos = np.append(b[steps] + (b[steps + 1] - b[steps]) * frac, b[-1]).astype(float)
+        if np.all(S == 1):                  # a step per stage (the common case: no sub-steps)
+            steps = np.arange(b.size - 1)
+            self.pos = b.astype(float)
+            first = np.arange(b.size)
+        else:
+            steps = np.repeat(np.arange(b.size - 1), S)
+            first = np.concatenate(([0], np.cumsum(S)))
+            frac = (np.arange(steps.size) - first[steps]) / S[steps]
+            self.pos = np.append(b[steps] + (b[steps + 1] - b[steps]) * frac, b[-1]).astype(float)
         self.stage = steps
         self._first = first
 
@@ -555,7 +560,8 @@ class _Lattice:
         head = np.arange(s0, min(n, s0 + M))
         nxt = -(-(s0 + M) // M) * M
         tail = np.arange(nxt, n, M)
-        b = np.unique(np.concatenate((head, [min(n, s0 + M)], tail, [n])))
+        b = np.concatenate((head, [min(n, s0 + M)], tail, [n]))       # non-decreasing
+        b = b[np.append(True, b[1:] != b[:-1])]
         S = np.where(np.diff(b) <= 1, S_f, S_c)
         return cls(b, S)
 
@@ -573,18 +579,35 @@ class _Lattice:
         return b[(b >= s0) & (b < s1)]
 
 
+@compile_on_first_call
 def _transitions(A, b, sample, phi, gam) -> None:
     """Compose the steps of each sample: ``phi[j]`` = d x_end / d x_start, ``gam[j]`` = d x_end / d u_j."""
     nx = A.shape[1]
     j_prev = -1
+    tmp = np.empty((nx, nx))
+    tg = np.empty(nx)
     for i in range(sample.size):
-        j = int(sample[i])
+        j = sample[i]
         if j != j_prev:
-            phi[j] = np.eye(nx)
-            gam[j] = 0.0
+            for a in range(nx):
+                gam[j, a] = 0.0
+                for c in range(nx):
+                    phi[j, a, c] = 1.0 if a == c else 0.0
             j_prev = j
-        phi[j] = A[i] @ phi[j]
-        gam[j] = A[i] @ gam[j] + b[i]
+        for a in range(nx):
+            v = b[i, a]
+            for c in range(nx):
+                v += A[i, a, c] * gam[j, c]
+            tg[a] = v
+            for e in range(nx):
+                w = 0.0
+                for c in range(nx):
+                    w += A[i, a, c] * phi[j, c, e]
+                tmp[a, e] = w
+        for a in range(nx):
+            gam[j, a] = tg[a]
+            for e in range(nx):
+                phi[j, a, e] = tmp[a, e]
 
 
 def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
@@ -629,12 +652,21 @@ def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
         Psi[:, i] = X[steps]
     Xi = np.zeros((n, me))
     _sensitivity(Acl[last:], G[last:], kap[last:], np.zeros((n, me)), Xi)
+    S, R = np.empty((last + 1, me, me)), np.empty((last + 1, me, n))
     for j in range(last, -1, -1):
         if j < last:
             Xi = Xi + Psi @ np.outer(G[j], kap[j])
             Psi = Psi @ Acl[j]
-        coupling = np.linalg.lstsq(Et.T @ Xi, Et.T @ Psi, rcond=1e-12)[0]
-        out[j] = K[j] - kap[j] @ coupling
+        S[j], R[j] = Et.T @ Xi, Et.T @ Psi
+    # The multipliers' response S_j^-1 R_j: one batched solve, least squares where S_j is singular.
+    well = np.linalg.cond(S) < 1e12
+    coupling = np.empty((last + 1, me, n))
+    if well.all():
+        coupling[:] = np.linalg.solve(S, R)
+    else:
+        for j in range(last + 1):
+            coupling[j] = np.linalg.lstsq(S[j], R[j], rcond=1e-12)[0]
+    out[:last + 1] = K[:last + 1] - np.einsum("je,jen->jn", kap[:last + 1], coupling)
     return out
 
 

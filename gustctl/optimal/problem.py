@@ -263,6 +263,28 @@ def _row_adjoints(A: np.ndarray, B: np.ndarray, nodes: np.ndarray, cx: np.ndarra
     return out
 
 
+@compile_on_first_call
+def _simple_rows(node, wstep, wc, control_of_step, simple, control, sign) -> None:
+    """Rows on one control value and no state (a bound on it): ``simple``, that control
+    (``control_of_step`` of the step the row reads; -1 for other rows) and the sign of its coefficient."""
+    last = control_of_step.size - 1
+    for r in range(node.size):
+        used = 0
+        m = -1
+        for i in range(2):
+            if wstep[r, i] >= 0 and wc[r, i] != 0.0:
+                used += 1
+                if m < 0:
+                    m = i
+        simple[r] = node[r] < 0 and used == 1
+        if simple[r]:
+            control[r] = control_of_step[min(wstep[r, m], last)]
+            sign[r] = 1.0 if wc[r, m] > 0 else -1.0
+        else:
+            control[r] = -1
+            sign[r] = 0.0
+
+
 # ---------------------------------------------------------------------------
 # The discrete problem
 # ---------------------------------------------------------------------------
@@ -414,7 +436,8 @@ class DiscreteProblem:
             ``nx`` finite values.
         """
         dt = np.asarray(grid.dt, float)
-        if dt.shape != self.dt.shape or not np.allclose(dt, self.dt, rtol=1e-9, atol=0.0):
+        if dt.shape != self.dt.shape or float(np.max(np.abs(dt - self.dt), initial=0.0)) > 1e-9 * float(
+                np.max(self.dt, initial=0.0)):
             raise ValueError("moved: the grid's steps differ from the problem's")
         x = np.array(x0, dtype=float).ravel()
         if x.size == 3 and self.nx == 4:
@@ -493,14 +516,13 @@ class DiscreteProblem:
         # Bounds on one control value (|u| <= u_max, the first rate row): the optimality test
         # projects them out by dropping their control.
         R = self.rows
-        n_w = np.count_nonzero((R.wstep >= 0) & (R.wc != 0), axis=1)
-        self.simple_row = (R.node < 0) & (n_w == 1)
-        m = np.argmax((R.wstep >= 0) & (R.wc != 0), axis=1)
-        step = R.wstep[np.arange(R.size), m]
-        coef = R.wc[np.arange(R.size), m]
-        control = step if self.u_interpolation == "linear" else self.j0[np.minimum(step, self.n - 1)]
-        self.simple_control = np.where(self.simple_row, control, -1)
-        self.simple_sign = np.where(self.simple_row, np.sign(coef), 0.0)
+        self.simple_row = np.empty(R.size, np.bool_)
+        self.simple_control = np.empty(R.size, np.int64)
+        self.simple_sign = np.empty(R.size)
+        j0 = np.arange(self.n + 1) if self.u_interpolation == "linear" else np.asarray(self.j0, np.int64)
+        _simple_rows(np.asarray(R.node, np.int64), np.ascontiguousarray(R.wstep, dtype=np.int64),
+                     np.ascontiguousarray(R.wc, dtype=float), j0, self.simple_row, self.simple_control,
+                     self.simple_sign)
 
     @property
     def check_nodes(self) -> np.ndarray:

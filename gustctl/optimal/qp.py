@@ -92,7 +92,8 @@ def _pdas_stages(problem: DiscreteProblem, stages, data, values, active: ActiveS
         ctrl = np.flatnonzero(held & ~eq & (st.stage < M))
         end = np.flatnonzero((held | eq) & (st.stage == M))
         j = st.stage[ctrl]
-        if np.unique(j).size != j.size:
+        js = np.sort(j)
+        if np.any(js[1:] == js[:-1]):                   # a stage holding two rows
             return None, None, active, False
         fixed = np.zeros(M, np.bool_)
         L, c = np.zeros((M, n)), np.zeros(M)
