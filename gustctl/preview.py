@@ -154,9 +154,9 @@ class GustProbe:
             return self.truth.copy()
         return self.truth + self.noise * rng.standard_normal(self.truth.size)
 
-    def _table(self, phase: float) -> tuple[int, np.ndarray, np.ndarray]:
+    def _table(self, phase: float) -> tuple[int, np.ndarray, np.ndarray, float, float]:
         """Kernel table of the evaluation times ``t0 + (m + phase) T``: the weight of reading
-        ``m - i`` is ``K[i - i0]`` (and ``K'`` for ``G_dot``)."""
+        ``m - i`` is ``K[i - i0]`` (and ``K'`` for ``G_dot``); the sums of ``K`` and ``K'``."""
         hit = self._tables.get(phase)
         if hit is None:
             # y = U t - xi_j = (i + phase) Delta - lead, non-zero for -Delta < y < c + Delta.
@@ -165,7 +165,7 @@ class GustProbe:
             i1 = int(math.ceil((self.lead + self.chord + self.delta) / self.delta - phase)) + 1
             i = np.arange(i0, i1 + 1)
             K, dK = hat_kernel((i + phase) * self.delta - self.lead, self.delta, self.chord)
-            hit = self._tables[phase] = (i0, K, dK)
+            hit = self._tables[phase] = (i0, K, dK, float(K.sum()), float(dK.sum()))
         return hit
 
     def reading_lag(self, phase: float = 0.0) -> int:
@@ -180,7 +180,7 @@ class GustProbe:
 
         Readings ``j <= k`` are used; beyond them the assumption ``beyond`` stands in.
         """
-        i0, K, dK = self._table(float(phase))
+        i0, K, dK, K_sum, dK_sum = self._table(float(phase))
         m = np.asarray(m, dtype=int)
         if m.size == 0:
             return np.zeros(0), np.zeros(0)
@@ -191,8 +191,8 @@ class GustProbe:
         # those after sample k replaced by the assumption. From m_virtual on, every reading the
         # chord sees is the assumption's: G = f_virtual sum(K) there, no correlation.
         m_virtual = n_known - self.j_back + i0 + K.size - 1
-        G = np.full(m.size, f_virtual * float(K.sum()))
-        G_dot = np.full(m.size, self.speed * f_virtual * float(dK.sum()))
+        G = np.full(m.size, f_virtual * K_sum)
+        G_dot = np.full(m.size, self.speed * f_virtual * dK_sum)
         near = m < m_virtual
         if near.any():
             mn = m[near]

@@ -473,15 +473,25 @@ class MPCController(Controller):
         probe's ``G`` at sample ``k``, and its exact Jacobian (the added mass feels a lag's ``a``)."""
         r, k, a = context["run"], context["k"], context["a"]
         x = np.asarray(x, float)
-        G, Gd = self.probe_.averages(self.readings_[r], k, np.array([k]))
-        h = self.plant_.terms(x[:3], a, G=G[0], G_dot=Gd[0])
-        jac = self.plant_.jacobians(x[:3], a, G=G[0], G_dot=Gd[0])
+        G, Gd = self._sample_gust(r, k)
+        h = self.plant_.terms(x[:3], a, G=G, G_dot=Gd)
+        jac = self.plant_.jacobians(x[:3], a, G=G, G_dot=Gd)
         H = np.zeros((3, self.nx_))
         H[0, :3] = jac.cl_x
         if self.nx_ == 4:
             H[0, 3] = float(jac.cl_u)
         H[1, 0] = H[2, 1] = 1.0
         return np.array([float(h.cl), x[0], x[1]]), H
+
+    def _sample_gust(self, r: int, k: int) -> tuple[float, float]:
+        """``G``, ``G_dot`` at sample ``k`` as run ``r``'s probe knows them then (the table of the plans
+        when it holds them: an average at a sample reads no later reading unless the probe is at the
+        leading edge)."""
+        cache = self._gust_cache[r].get(0.0)
+        if cache is not None and cache[2][k]:
+            return float(cache[0][k]), float(cache[1][k])
+        G, Gd = self.probe_.averages(self.readings_[r], k, np.array([k]))
+        return float(G[0]), float(Gd[0])
 
     def _replan(self, r: int, k: int, s0: int, x0: np.ndarray, u_prev: float = 0.0) -> None:
         """One plan of run ``r`` from state ``x0`` at sample ``s0`` with the gust known at sample ``k``
