@@ -169,7 +169,7 @@ class GustProbe:
         return hit
 
     def reading_lag(self, phase: float = 0.0) -> int:
-        """``G`` at ``t0 + (m + phase) T`` reads the readings of samples up to ``m - reading_lag(phase)``
+        """``G`` at ``t0 + (m + phase) T`` reads no reading of a sample after ``m - reading_lag(phase)``
         (an average that reads none after sample ``k`` is the same at every later sample)."""
         return self._table(float(phase))[0]
 

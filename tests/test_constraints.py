@@ -189,3 +189,68 @@ def test_cli_optimize_holds_the_envelope(tmp_path, capsys):
     assert max(abs(v) for v in d["theta_dot_samples"]) >= 0.6 * (1 - 1e-6)     # it binds
     assert main(["optimize", "--theta-max", "-1"]) == 2
     assert "--theta-max" in capsys.readouterr().err
+
+
+def test_a_moved_problem_is_the_problem_built_on_its_grid():
+    """DiscreteProblem.moved keeps the structure and takes another grid's gust and another initial
+    state: the same runs, derivatives and rows as the problem built there."""
+    from gustctl.simulation import TimeGrid
+
+    plant = g.case_plant(gust_ratio=1.25, gust_width=3.0)
+    other = g.case_plant(gust_ratio=0.6, gust_width=2.0)
+    grid, sample = sampled_grid(plant, g.time_grid(plant, 120), 50.0)
+    t = grid.t + 0.01                                     # other times, the same steps, another gust
+    grid2 = TimeGrid(t, grid.dt, *other.gust_averages(t), *other.gust_averages(0.5 * (t[:-1] + t[1:])))
+    kw = dict(u_interpolation="previous", sample=sample, terminal=Terminal.tolerance(1e-3), u_max=2.0,
+              constraints=[RateLimit(100.0, 0.2)])
+    x0 = np.asarray(plant.reference_state) + [0.01, -0.02, 0.003]
+    P = DiscreteProblem(plant, grid, **kw)
+    P.stages                                              # built, and not shared with the move
+    Q = P.moved(grid2, x0)
+    R = DiscreteProblem(plant, grid2, x0=x0, **kw)
+    u = 0.5 * np.sin(np.linspace(0, 5, P.n_controls))
+    a, b = evaluate(Q, u), evaluate(R, u)
+    assert a.cost == b.cost and np.array_equal(a.run.x, b.run.x) and np.array_equal(a.grad, b.grad)
+    assert np.array_equal(a.d.A, b.d.A) and np.array_equal(a.values, b.values)
+    assert Q.stages is not P.stages and Q.stages.settled is None
+    assert evaluate(P, u).cost != a.cost                  # the original keeps its own gust and state
+    with pytest.raises(ValueError, match="steps differ"):
+        P.moved(g.time_grid(plant, 200), x0)
+    with pytest.raises(ValueError, match="x0"):
+        P.moved(grid2, [0.0, np.nan, 0.0])
+
+
+def test_a_problem_is_freed_without_the_garbage_collector():
+    """No reference cycle through the stage form: a receding-horizon law makes a problem per plan,
+    and cycles left to the collector made its slowest preparations (a collection pause)."""
+    import gc
+    import weakref
+
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        P = problem("held", n=60, rate=20.0, u_max=1.0)
+        x = evaluate(P, np.zeros(P.n_controls))
+        P.stages.assemble(x.d, 1e-8)
+        ref = weakref.ref(P)
+        del P, x
+        assert ref() is None
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def test_a_real_time_iteration_takes_the_tested_iterations_step():
+    """newton(optimality_test=False) takes the step newton takes from the same iterate, and none
+    from an optimum."""
+    from gustctl.optimal.newton import newton
+
+    P = problem("held", n=120, rate=40.0, terminal=Terminal.fixed(), u_max=0.8)
+    u0 = 0.1 * np.cos(np.linspace(0, 3, P.n_controls))
+    tested = newton(P, u0, max_iter=1, evaluate_last=False, hessian="gauss-newton")
+    fast = newton(P, u0, max_iter=1, evaluate_last=False, hessian="gauss-newton", optimality_test=False)
+    assert np.array_equal(tested.u, fast.u) and not np.array_equal(fast.u, u0)
+    assert fast.stopping == {"tol": fast.stopping["tol"]} and not fast.converged
+    opt = newton(P, u0, tol=1e-12, rtol=1e-14, max_iter=60)
+    again = newton(P, opt.u, max_iter=1, evaluate_last=False, optimality_test=False, tol=1e-10)
+    assert np.abs(again.u - opt.u).max() < 1e-9 * np.abs(opt.u).max()

@@ -137,3 +137,33 @@ def test_a_user_estimator_is_used_and_the_built_in_one_is_its_model():
     assert "counting" in ctrl.spec()
     with pytest.raises(ValueError, match="estimator must be 'ekf' or a gustctl.estimators.Estimator"):
         MPCController(estimator="kalman")
+
+
+def test_a_plans_stages_are_never_shorter_than_the_plan_rate_allows():
+    """M = ceil(sample_rate / plan_rate): at 500 Hz a plan every 3 samples (6 ms: a plan costs what
+    one at 200 Hz does, and has at least its 5 ms), at 200 Hz and below every sample."""
+    plant = g.case_plant(1.0, 1.0)
+    grid = g.time_grid(plant, 300)
+    for rate, M in ((500.0, 3), (1000.0, 5), (200.0, 1), (100.0, 1), (250.0, 2)):
+        ctrl = MPCController(preview=1.0).setup(plant, grid, Sensors(sample_rate=rate), Actuator(u_max=2.0))
+        assert ctrl.plan_samples_ == M and ctrl.prepare_budget_s == pytest.approx(M / rate)
+
+
+def test_the_measurement_model_reads_the_gust_the_probe_knows():
+    """The EKF's measurement takes G at sample k from the plans' table when it is final there: the
+    probe's own average of the readings known at k, to round-off."""
+    plant = g.case_plant(1.0, 2.0)
+    grid = g.time_grid(plant, 300)
+    ctrl = MPCController(preview=1.5).setup(plant, grid, Sensors(sample_rate=250.0), Actuator(u_max=2.0))
+    ctrl.reset(1)
+    y = np.array([[plant.cl_ref, plant.params.theta_ref, 0.0]])
+    T = ctrl.period_
+    hits = 0
+    for k in range(40):
+        ctrl.command(k * T, y)
+        ctrl.prepare()
+        cache = ctrl._gust_cache[0].get(0.0)
+        hits += bool(cache is not None and cache[2][k])
+        G, Gd = ctrl.probe_.averages(ctrl.readings_[0], k, np.array([k]))
+        assert ctrl._sample_gust(0, k) == pytest.approx((G[0], Gd[0]), rel=1e-12, abs=1e-15)
+    assert hits >= 39                                    # the table held them

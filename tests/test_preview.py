@@ -134,3 +134,42 @@ def test_probe_settings_are_checked():
         GustProbe(plant.gust, c, U, preview=1.0, period=0.005, t0=0.0, n_samples=10, beyond="guess")
     with pytest.raises(ValueError, match="probe_noise"):
         GustProbe(plant.gust, c, U, preview=1.0, period=0.005, t0=0.0, n_samples=10, noise=-0.1)
+
+
+@pytest.mark.parametrize("beyond", ["hold", "zero"])
+def test_averages_at_sparse_positions_are_the_dense_correlation(beyond):
+    """Only the positions asked for are correlated (any order, repeats, beyond the probe's reach):
+    the values of the dense correlation of all the readings the chord sees there."""
+    plant = g.case_plant(gust_ratio=1.0, gust_width=3.0)
+    probe, T, n = _probe(plant, 500.0, preview=1.5, beyond=beyond, noise=0.05)
+    rd = probe.readings(np.random.default_rng(3))
+    k = 120
+    for phase in (0.0, 0.5):
+        i0, K, dK, _, _ = probe._table(phase)
+        m = np.array([n - 1, k, k + 7, k + 7, k + 400, k + 1000, k + 3, n // 2])
+        G, Gd = probe.averages(rd, k, m, phase)
+        n_known = k + 1 + probe.j_back
+        f = np.where(np.arange(rd.size) < n_known, rd, rd[n_known - 1] if beyond == "hold" else 0.0)
+        lo = -i0 - (K.size - 1) + probe.j_back           # the reading index of m = 0, tap K.size - 1
+        f = np.concatenate([f, np.full(K.size + 10, f[-1] if beyond == "hold" else 0.0)])
+        dense = np.convolve(f[lo:], K, "valid")
+        dense_dot = probe.speed * np.convolve(f[lo:], dK, "valid")
+        assert np.allclose(G, dense[m], rtol=0, atol=1e-13) and np.allclose(Gd, dense_dot[m], rtol=0, atol=1e-11)
+
+
+def test_an_average_reads_no_reading_after_its_reading_lag():
+    """G at sample m reads no reading of a sample after m - reading_lag: a later one changes nothing
+    (what lets a receding-horizon law keep the averages it has), those just before it do."""
+    plant = g.case_plant(gust_ratio=1.0, gust_width=3.0)
+    probe, T, n = _probe(plant, 200.0, preview=1.0)
+    rd = probe.readings()
+    for phase in (0.0, 0.5):
+        lag = probe.reading_lag(phase)
+        m = np.array([300])
+        k = n - 1
+        G = probe.averages(rd, k, m, phase)[0]
+        later, at = rd.copy(), rd.copy()
+        later[probe.j_back + m[0] - lag + 1:] += 1.0
+        at[probe.j_back + m[0] - lag - 3:probe.j_back + m[0] - lag + 1] += 1.0
+        assert probe.averages(later, k, m, phase)[0] == G
+        assert probe.averages(at, k, m, phase)[0] != G

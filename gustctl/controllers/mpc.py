@@ -49,8 +49,8 @@ class MPCController(Controller):
       About 0.2 ms, whatever the horizon.
     * the *preparation*, off it (:meth:`prepare`, which the closed loop calls after each command
       and times apart; on a rig it runs on a second core): the estimator's prediction to the next
-      sample, and every ``M`` samples (``plan_samples_``, ``M = floor(sample_rate / plan_rate)``,
-      at least 1) one Gauss-Newton iteration of the plan from the state predicted ``M`` samples
+      sample, and every ``M`` samples (``plan_samples_``, ``M = ceil(sample_rate / plan_rate)``:
+      a plan's stages are never shorter than ``1 / plan_rate``) one Gauss-Newton iteration of the plan from the state predicted ``M`` samples
       ahead, warm-started from the previous plan and its active set. It has ``M`` sample periods
       to finish (``prepare_budget_s``); the closed loop counts the ones that did not.
 
@@ -133,9 +133,9 @@ class MPCController(Controller):
         State estimator (class notes, "Estimator"): ``"ekf"`` (default) or a
         :class:`gustctl.estimators.Estimator` object (each run gets its own clone).
     plan_rate : float
-        Rate of the plan's lattice beyond its first ``M`` samples [Hz], > 0: a plan every
-        ``M = floor(sample_rate / plan_rate)`` samples (at least 1). Default 200. At or below
-        the sample rate of 200 Hz, a plan every sample.
+        Highest rate of the plan's lattice beyond its first ``M`` samples [Hz], > 0: a plan every
+        ``M = ceil(sample_rate / plan_rate)`` samples, its stages ``M`` samples long (at 500 Hz,
+        ``M = 3``: 6 ms). Default 200. At or below a sample rate of 200 Hz, a plan every sample.
 
     Attributes
     ----------
@@ -189,7 +189,7 @@ class MPCController(Controller):
                                 n_samples=n, beyond=self.beyond, noise=self.probe_noise)
         tau = self.actuator_.actuator_tau
         # The plan's lattice: M samples per plan step (a whole number, so plan nodes are instants).
-        M = max(1, int(math.floor(1.0 / (T * self.plan_rate) + 1e-9)))
+        M = max(1, int(math.ceil(1.0 / (T * self.plan_rate) - 1e-9)))
         self.plan_samples_ = M
         S_f = max(1, int(math.ceil(T / MAX_MODEL_STEP - 1e-9)))
         S_c = max(1, int(math.ceil(M * T / MAX_MODEL_STEP - 1e-9)))
@@ -298,7 +298,7 @@ class MPCController(Controller):
 
         The plan is first used ``M`` samples later (``plan_samples_``) and then for ``M`` samples;
         a re-solve at each of them would know the readings up to then. The plan forecasts the
-        readings up to the middle of its use, ``k + M + (M - 1) // 2``, on the line fitted to the last
+        readings up to the middle of its use (rounded up), ``k + M + M // 2``, on the line fitted to the last
         ``M + 1`` readings (the field is smooth over a few samples; a noisy probe's noise is
         averaged by the fit); beyond them ``beyond`` stands, as for every law with a preview."""
         rd, M, n = self.readings_[r], self.plan_samples_, self.n_samples_
@@ -309,7 +309,7 @@ class MPCController(Controller):
             return hit[1], hit[2]
         jb = self.probe_.j_back
         j = jb + k
-        k_f = min(n - 1, k + M + (M - 1) // 2)
+        k_f = min(n - 1, k + M + M // 2)
         out = rd
         if k_f > k:
             past = np.arange(-M, 1.0) + 0.5 * M               # least-squares slope over M + 1 readings
