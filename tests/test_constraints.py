@@ -254,3 +254,33 @@ def test_a_real_time_iteration_takes_the_tested_iterations_step():
     opt = newton(P, u0, tol=1e-12, rtol=1e-14, max_iter=60)
     again = newton(P, opt.u, max_iter=1, evaluate_last=False, optimality_test=False, tol=1e-10)
     assert np.abs(again.u - opt.u).max() < 1e-9 * np.abs(opt.u).max()
+
+
+def test_a_refactorisation_from_the_last_changed_stage_is_the_whole_sweep():
+    """StageForm.factor(previous=...) keeps the sweep above the last stage whose fixed control
+    changed (an active set's next pass): the same factorisation and solution as the whole sweep."""
+    P = problem("held", n=200, rate=50.0, terminal=Terminal.fixed(), u_max=0.5)
+    x = evaluate(P, 0.2 * np.sin(np.linspace(0, 4, P.n_controls)))
+    sf = P.stages
+    data = sf.assemble(x.d, 1e-8)
+    M, n = sf.M, sf.n
+    zero = np.zeros(P.rows.size)
+    fixed_a = np.zeros(M, bool)
+    fixed_a[[3, 4, 40]] = True
+    fixed_b = fixed_a.copy()
+    fixed_b[[10, 11]] = True
+    fixed_b[4] = False
+    L = np.zeros((M, n))
+    first = sf.factor(data, zero, fixed_a, L.copy())
+    whole = sf.factor(data, zero, fixed_b, L.copy())
+    kept = sf.factor(data, zero, fixed_b, L.copy(), previous=first)
+    for key in ("K", "Hvv", "Hbx", "gpi", "Acl", "kap", "P0", "Pi0", "S", "Ps", "Pis"):
+        assert np.array_equal(whole[key], kept[key]), key
+    c = np.where(fixed_b, 0.01, 0.0)
+    e = np.zeros(sf.Et.shape[1])
+    Xw, vw, nuw = sf.solve(data, whole, zero, e, c)
+    Xk, vk, nuk = sf.solve(data, kept, zero, e, c)
+    assert np.array_equal(vw, vk) and np.array_equal(nuw, nuk)
+    # A change of the terminal rows starts the sweep over.
+    again = sf.factor(data, zero, fixed_b, L.copy(), Et=sf.Et[:, :1], previous=first)
+    assert np.array_equal(again["K"], sf.factor(data, zero, fixed_b, L.copy(), Et=sf.Et[:, :1])["K"])

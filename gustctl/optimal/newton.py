@@ -82,7 +82,9 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
         a projection of the gradient that costs about as much as a step). ``False``, for a real-time
         iteration (a few steps from a warm start, with ``evaluate_last=False``), takes every allowed
         step unless the iterate meets every row within ``tol`` and the step would lower the merit by at
-        most ``rtol J``; ``converged`` is then ``False`` and the history has no stopping values.
+        most ``rtol J`` or is at round-off; a step the line search rejects is tried once more with a
+        larger Levenberg weight, then the iterate stands. ``converged`` is then ``False`` and the
+        history has no stopping values.
     evaluate_last : bool
         Whether to evaluate the iterate the last allowed step reaches (its derivatives and
         stopping values). A real-time iteration (``max_iter=1``, a receding-horizon
@@ -170,12 +172,14 @@ def _real_time(problem: DiscreteProblem, x: Iterate, mu: float, active: ActiveSe
                rtol: float, mu_min: float, mu_max: float, armijo: float, evaluate_last: bool
                ) -> OptimalResult:
     """:func:`newton` without the optimality test: up to ``max_iter`` Gauss-Newton steps, each taken
-    unless the rows are met and it would lower the merit by at most ``rtol J``."""
+    unless the rows are met and it would lower the merit by at most ``rtol J`` (or is at round-off);
+    a step the line search cannot take is tried once more with a larger Levenberg weight, then the
+    iterate stands (a real-time iteration has no time for more)."""
     history: list[dict] = []
     message = f"iteration limit {max_iter} reached (no optimality test)"
     for it in range(max_iter):
         step = None
-        for _attempt in range(4):
+        for _attempt in range(2):
             du, mult, active, mu = solve_subproblem(problem, x.d, x.u, x.values, mu, active)
             if du is None or not np.all(np.isfinite(du)):
                 mu = min(mu * 100.0, mu_max)
@@ -184,7 +188,8 @@ def _real_time(problem: DiscreteProblem, x: Iterate, mu: float, active: ActiveSe
             rho = 2.0 * float(np.max(np.abs(mult), initial=0.0)) + 1.0
             violation = problem.violation(x.values)
             slope = float(x.grad @ du) - rho * float(np.sum(violation))
-            if np.linalg.norm(violation) <= tol and -slope <= rtol * x.cost:
+            small = float(np.max(np.abs(du), initial=0.0)) <= 1e-12 * max(1.0, float(np.max(np.abs(x.u), initial=0.0)))
+            if np.linalg.norm(violation) <= tol and (-slope <= rtol * x.cost or small):
                 message = "the step would not change J (rows met)"
                 break
             u_cur = x.u

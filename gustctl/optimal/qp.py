@@ -84,6 +84,7 @@ def _pdas_stages(problem: DiscreteProblem, stages, data, values, active: ActiveS
     eq = problem.equality
     st, M, n = stages, stages.M, stages.n
     b = st.coef[:, n]
+    fac = None
     for _ in range(passes):
         held = active.state != 0
         with np.errstate(invalid="ignore"):
@@ -101,7 +102,7 @@ def _pdas_stages(problem: DiscreteProblem, stages, data, values, active: ActiveS
         L[j] = -st.coef[ctrl, :n] / b[ctrl, None]
         c[j] = gap[ctrl] / b[ctrl]
         Et = np.ascontiguousarray(st.coef[end, :n].T)
-        fac = st.factor(data, np.zeros(values.size), fixed, L, Et)
+        fac = st.factor(data, np.zeros(values.size), fixed, L, Et, previous=fac)   # the sweep above the changes kept
         if fac is None:
             return None, None, active, False
         try:

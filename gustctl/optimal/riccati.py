@@ -239,23 +239,30 @@ def _add_targets(h, hM, stage, coef, weight, target, M):
 
 
 @compile_on_first_call
-def _factor(F, G, H, HM, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0):
+def _factor(F, G, H, HM, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0, Ps, Pis, top):
     """Backward Riccati sweep: feedback ``K``, pivots ``Hvv``, closed loop ``Acl = F + G K`` and the
     terminal multipliers' columns ``kap``; ``P0``, ``Pi0`` the first stage's value function.
     A ``fixed`` stage's control is not chosen but given, ``v_j = L_j X_j + c_j`` (a held row of an
     active set): ``K_j = L_j``, ``kap_j = 0``. ``Hbx``, ``Hvv`` and ``gpi = G_j^T Pi_(j+1)`` are kept
-    for the linear sweep and the multipliers. Returns False if a free stage's pivot is not
-    positive (the subproblem is not convex there)."""
+    for the linear sweep and the multipliers, the value function ``Ps[j]``, ``Pis[j]`` of every stage
+    to restart from. The sweep runs from stage ``top`` down (``M - 1``: all of it; lower: the stages
+    above it are those of an earlier sweep, from ``Ps[top + 1]``, ``Pis[top + 1]``). Returns False if
+    a free stage's pivot is not positive (the subproblem is not convex there)."""
     M, n = G.shape
     me = Et.shape[1]
-    P = HM.copy()
-    Pi = Et.copy()
+    P = HM.copy() if top == M - 1 else Ps[top + 1].copy()
+    Pi = Et.copy() if top == M - 1 else Pis[top + 1].copy()
+    for a in range(n):
+        for b in range(n):
+            Ps[M, a, b] = HM[a, b]
+        for m in range(me):
+            Pis[M, a, m] = Et[a, m]
     FG = np.zeros((n, n + 1))
     PFG = np.zeros((n, n + 1))
     Hb = np.zeros((n + 1, n + 1))
     Pn = np.zeros((n, n))
     Pin = np.zeros((n, me))
-    for j in range(M - 1, -1, -1):
+    for j in range(top, -1, -1):
         for a in range(n):
             for b in range(n):
                 FG[a, b] = F[j, a, b]
@@ -316,8 +323,10 @@ def _factor(F, G, H, HM, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0):
         for a in range(n):
             for b in range(n):
                 P[a, b] = Pn[a, b]
+                Ps[j, a, b] = Pn[a, b]
             for m in range(me):
                 Pi[a, m] = Pin[a, m]
+                Pis[j, a, m] = Pin[a, m]
     for a in range(n):
         for b in range(n):
             P0[a, b] = P[a, b]
@@ -505,11 +514,13 @@ class StageForm:
         return np.r_[X[0, self.n - 1], v] if self.linear else v.copy()
 
     def factor(self, data, barrier: np.ndarray, fixed: np.ndarray | None = None, L: np.ndarray | None = None,
-               Et: np.ndarray | None = None):
+               Et: np.ndarray | None = None, previous: dict | None = None):
         """The Riccati factorisation of the stage data with ``barrier[i] a_i a_i^T`` added for each row
         (0: none; equalities are always held); the stages ``fixed`` (a held row's ``v_j = L_j X_j +
         c_j``) and the terminal rows ``Et`` (default the equalities) as :func:`_factor` takes them.
-        Returns ``None`` if not convex."""
+        ``previous``: a factorisation of the same ``data`` without barriers (an active set's last
+        pass), whose sweep is kept above the last stage where ``fixed``, ``L`` or the terminal rows
+        differ. Returns ``None`` if not convex."""
         F, G, H, h, HM, hM = data
         if np.any(barrier > 0):
             Hb, HMb = H.copy(), HM.copy()
@@ -521,10 +532,23 @@ class StageForm:
         me = Et.shape[1]
         fixed = np.zeros(M, np.bool_) if fixed is None else fixed
         L = np.zeros((M, n)) if L is None else L
-        K, Hvv, Acl = np.zeros((M, n)), np.zeros(M), np.zeros((M, n, n))
-        Hbx, gpi = np.zeros((M, n)), np.zeros((M, me))
-        kap, P0, Pi0 = np.zeros((M, me)), np.zeros((n, n)), np.zeros((n, me))
-        if not _factor(F, G, Hb, HMb, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0):
+        top = M - 1
+        if (previous is not None and not np.any(barrier > 0) and not np.any(previous["barrier"] > 0)
+                and previous["Et"].shape == Et.shape and np.array_equal(previous["Et"], Et)):
+            changed = np.flatnonzero((previous["fixed"] != fixed) | np.any(previous["L"] != L, axis=1))
+            top = int(changed[-1]) if changed.size else -1
+        if top < M - 1:
+            K, Hvv, Acl = previous["K"].copy(), previous["Hvv"].copy(), previous["Acl"].copy()
+            Hbx, gpi, kap = previous["Hbx"].copy(), previous["gpi"].copy(), previous["kap"].copy()
+            Ps, Pis = previous["Ps"].copy(), previous["Pis"].copy()
+            P0, Pi0 = previous["P0"].copy(), previous["Pi0"].copy()
+        else:
+            K, Hvv, Acl = np.zeros((M, n)), np.zeros(M), np.zeros((M, n, n))
+            Hbx, gpi = np.zeros((M, n)), np.zeros((M, me))
+            kap, P0, Pi0 = np.zeros((M, me)), np.zeros((n, n)), np.zeros((n, me))
+            Ps, Pis = np.zeros((M + 1, n, n)), np.zeros((M + 1, n, me))
+        if top >= 0 and not _factor(F, G, Hb, HMb, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0, Ps, Pis,
+                                    top):
             return None
         Xi0 = np.zeros((n, me))
         if self.linear:                                 # dw_0 is free: minimise the first value function
@@ -535,7 +559,7 @@ class StageForm:
         _sensitivity(Acl, G, kap, Xi0, XiM)
         S = Et.T @ XiM
         return {"K": K, "Hvv": Hvv, "Hbx": Hbx, "gpi": gpi, "Acl": Acl, "kap": kap, "P0": P0, "Pi0": Pi0,
-                "Xi0": Xi0, "S": S, "barrier": barrier, "fixed": fixed, "Et": Et}
+                "Xi0": Xi0, "S": S, "barrier": barrier, "fixed": fixed, "L": L, "Et": Et, "Ps": Ps, "Pis": Pis}
 
     def solve(self, data, fac, target: np.ndarray, e: np.ndarray, c: np.ndarray | None = None):
         """The stage trajectory for the rows' barrier targets ``target`` (``h -= barrier c a``), the
