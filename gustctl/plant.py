@@ -157,6 +157,17 @@ def make_jacobian_entries(equations, xp):
 #: The Jacobian entries on NumPy (:func:`make_jacobian_entries`).
 mgk_jacobian_entries = make_jacobian_entries(mgk_equations, np)
 
+_ENTRIES: dict[int, Any] = {id(np): mgk_jacobian_entries}
+
+
+def jacobian_entries_in(xp):
+    """:func:`make_jacobian_entries` for the namespace ``xp`` (``math``: Python floats, a few
+    microseconds a point, for a law evaluating the model at one state per sample), made once."""
+    ent = _ENTRIES.get(id(xp))
+    if ent is None:
+        ent = _ENTRIES[id(xp)] = make_jacobian_entries(equations_in(xp), xp)
+    return ent
+
 
 def mgk_jacobians(c: _Coefficients, theta, theta_dot, q, u, G, G_dot) -> MGKJacobians:
     """Analytic df/dx, df/du, dC_L/dx, dC_L/du (:func:`mgk_jacobian_entries` and the constant entries)."""

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..errors import NumericalError
 from ..estimators import MAX_MODEL_STEP, MEASUREMENT_NOISE_FLOOR, ExtendedKalmanEstimator, check_estimator
+from ..plant import equations_in, jacobian_entries_in
 from ..preview import BEYOND, GustProbe
 from ..sensors import sample_instants
 from ..simulation import TimeGrid, compile_on_first_call, lag_substeps
@@ -198,6 +199,7 @@ class MPCController(Controller):
             S_c = max(S_c, int(lag_substeps(np.array([M * T]), tau)[0]))
         self.substeps_, self.plan_substeps_ = S_f, S_c
         self.samples_, self.n_samples_, self.period_ = inst, n, T
+        self._t_first = float(inst[0])
         self.t0_, self.tf_ = t0, tf
         if self.horizon == "to_end":
             self.horizon_samples_ = n
@@ -394,7 +396,7 @@ class MPCController(Controller):
     def _command(self, t, y):
         T, n = self.period_, self.n_samples_
         # The sample the time falls in (the closed loop calls at the instants themselves).
-        k = int(np.clip(np.floor((t - self.samples_[0]) / T + 1e-6), 0, n - 1))
+        k = min(max(int(math.floor((t - self._t_first) / T + 1e-6)), 0), n - 1)
         if k < self._last_k:
             raise ValueError(f"mpc: t = {t!r} s is before the previous command's sample (reset() first)")
         if k == self._last_k:                        # again within the sample: its command
@@ -474,14 +476,16 @@ class MPCController(Controller):
         r, k, a = context["run"], context["k"], context["a"]
         x = np.asarray(x, float)
         G, Gd = self._sample_gust(r, k)
-        h = self.plant_.terms(x[:3], a, G=G, G_dot=Gd)
-        jac = self.plant_.jacobians(x[:3], a, G=G, G_dot=Gd)
+        c = self.plant_.coefficients
+        th, thd, q = float(x[0]), float(x[1]), float(x[2])
+        cl = equations_in(math)(c, th, thd, q, a, G, Gd)[3]          # the model on floats (plant.py)
+        cl0, cl1, cl2 = jacobian_entries_in(math)(c, th, thd, q, a, G, Gd)[3:]
         H = np.zeros((3, self.nx_))
-        H[0, :3] = jac.cl_x
+        H[0, :3] = cl0, cl1, cl2
         if self.nx_ == 4:
-            H[0, 3] = float(jac.cl_u)
+            H[0, 3] = c.D                            # dC_L/da: the added mass
         H[1, 0] = H[2, 1] = 1.0
-        return np.array([float(h.cl), x[0], x[1]]), H
+        return np.array([cl, th, thd]), H
 
     def _sample_gust(self, r: int, k: int) -> tuple[float, float]:
         """``G``, ``G_dot`` at sample ``k`` as run ``r``'s probe knows them then (the table of the plans
