@@ -45,7 +45,7 @@ import time
 import numpy as np
 
 from gustctl.controllers.base import Controller
-from gustctl.controllers.mpc import _MAX_MODEL_STEP
+from gustctl.estimators import MAX_MODEL_STEP as _MAX_MODEL_STEP
 from gustctl.plant import mgk_terms
 from gustctl.preview import GustProbe
 from gustctl.sensors import sample_instants
