@@ -47,13 +47,17 @@ class MPCController(Controller):
       corrected through its feedback gain ``K_k`` (the Riccati gain of the plan's Gauss-Newton
       subproblem, with the rows held at the plan stiff and the terminal multipliers' response;
       with a delay of ``d`` samples the deviation is carried to the sample the command acts at).
-      About 0.2 ms, whatever the horizon.
+      About 0.1 ms, whatever the horizon.
     * the *preparation*, off it (:meth:`prepare`, which the closed loop calls after each command
       and times apart; on a rig it runs on a second core): the estimator's prediction to the next
       sample, and every ``M`` samples (``plan_samples_``, ``M = ceil(sample_rate / plan_rate)``:
-      a plan's stages are never shorter than ``1 / plan_rate``) one Gauss-Newton iteration of the plan from the state predicted ``M`` samples
-      ahead, warm-started from the previous plan and its active set. It has ``M`` sample periods
-      to finish (``prepare_budget_s``); the closed loop counts the ones that did not.
+      a plan's stages are never shorter than ``1 / plan_rate``) one Gauss-Newton iteration of the
+      plan from the state predicted ``M`` samples ahead, warm-started from the previous plan and
+      its active set. It has ``M`` sample periods to finish (``prepare_budget_s``); the closed
+      loop counts the ones that did not. What does not change from plan to plan is kept: the
+      window's problem (made once per run, :meth:`~gustctl.optimal.DiscreteProblem.moved`), the
+      gust averages that read only readings already taken, the active set's factorisation above
+      the stages it changed (docs/problem.md, "MPC in real time").
 
     The plan's lattice: its first ``M`` samples one stage each (the samples it commands), then a
     stage every ``M`` samples (``plan_rate``, 200 Hz by default: the 200 Hz optimum is within
@@ -93,9 +97,10 @@ class MPCController(Controller):
 
     **Cost** (GR 1.25, W 3c, |u| <= 2, horizon to ``t_f``; a 2-core machine on which the previous
     full re-solve per command took 8.4 ms at 200 Hz; docs/problem.md, "MPC in real time"): a
-    command 0.2 ms median, 0.25-0.31 ms p99 at 200-1000 Hz; a preparation with a plan 4-5 ms,
-    every sample at 200 Hz and every fifth at 1 kHz, against a budget of ``M T`` = 5 ms.
-    ``benchmarks/bench_mpc.py`` measures both against peer MPC codes.
+    command 0.09-0.13 ms median, 0.16-0.21 ms p99 at 200-1000 Hz; a plan 2.9-3.5 ms mean (4.2-5 ms
+    the longest), every sample at 200 Hz, every third at 500 Hz and every fifth at 1 kHz,
+    against a budget of ``M T`` = 5-6 ms. ``benchmarks/bench_mpc.py`` measures both against peer
+    MPC codes.
 
     Parameters
     ----------
