@@ -184,7 +184,7 @@ def timing(ctx: FigureContext) -> list[FigureBlock]:
     ax.set_xscale("log")
     log_axis(ax.xaxis)
     ax.set_yticks(y)
-    ax.set_yticklabels([mpl_text(label(lab, 28)) for lab in labels])
+    ax.set_yticklabels([label(lab) for lab in labels])
     ax.set_ylim(-0.7, n - 0.3)
     ax.set_xlabel("wall time of one command [s]")
     ax.set_title("(a) command time: median, 99th percentile, max")
