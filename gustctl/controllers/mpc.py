@@ -290,7 +290,8 @@ class MPCController(Controller):
         """The lattice's nodes ``lo..hi`` with run ``r``'s gust averages as known at sample ``k``."""
         pos = lattice.pos[lo:hi + 1]
         t = self._times(pos)
-        G, Gd = self._averages(r, k, np.concatenate((pos, 0.5 * (pos[:-1] + pos[1:]))))     # the nodes, then the midpoints
+        # The nodes, then the midpoints, in one pass.
+        G, Gd = self._averages(r, k, np.concatenate((pos, 0.5 * (pos[:-1] + pos[1:]))))
         c = pos.size
         return TimeGrid(t, np.diff(t), G[:c], Gd[:c], G[c:], Gd[c:])
 

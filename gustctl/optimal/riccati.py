@@ -547,8 +547,9 @@ class StageForm:
             Hbx, gpi = np.zeros((M, n)), np.zeros((M, me))
             kap, P0, Pi0 = np.zeros((M, me)), np.zeros((n, n)), np.zeros((n, me))
             Ps, Pis = np.zeros((M + 1, n, n)), np.zeros((M + 1, n, me))
-        if top >= 0 and not _factor(F, G, Hb, HMb, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0, Pi0, Ps, Pis,
-                                    top):
+        # (top == -1 below M - 1: nothing changed, the previous sweep is the factorisation)
+        if (top >= 0 or top == M - 1) and not _factor(F, G, Hb, HMb, Et, fixed, L, K, Hvv, Hbx, gpi, Acl, kap, P0,
+                                                      Pi0, Ps, Pis, top):
             return None
         Xi0 = np.zeros((n, me))
         if self.linear:                                 # dw_0 is free: minimise the first value function
