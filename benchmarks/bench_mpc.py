@@ -34,12 +34,19 @@ The exit status is 0 when every run completed (a missed period is reported, not 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
 import warnings
 
-import numpy as np
+# One BLAS/OpenMP thread per process (unless the caller sets otherwise): on two cores the idle worker
+# threads a peer's IPOPT or LAPACK leaves spinning otherwise slow the law measured after it (the
+# gustctl baseline's commands took 0.44 ms after the peers, 0.13 ms alone).
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 from _common import ROOT  # noqa: F401  (puts the project on the path)
 
 import gustctl as g
