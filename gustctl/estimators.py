@@ -168,7 +168,36 @@ def _matrix(value, name: str) -> np.ndarray | None:
     return m
 
 
-class KalmanEstimator(Estimator):
+class _FilterpyEstimator(Estimator):
+    """What the filterpy-backed estimators share: the filter of the current run (``filter_``, made by
+    ``reset``) and the estimate, covariance and gain read from it."""
+
+    filter_ = None
+
+    def _filter(self):
+        if self.filter_ is None:
+            raise RuntimeError(f"estimator {self}: reset(x0, P0) first")
+        return self.filter_
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._filter().x[:, 0].copy()
+
+    @x.setter
+    def x(self, value) -> None:
+        self._filter().x = _column(value, "x").copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._filter().P
+
+    @property
+    def K(self) -> np.ndarray:
+        """The Kalman gain of the latest update, shape ``(n, m)``."""
+        return self._filter().K
+
+
+class KalmanEstimator(_FilterpyEstimator):
     """Linear discrete Kalman filter on :class:`filterpy.kalman.KalmanFilter`.
 
     ``x_k = F x_{k-1} + B u + noise (covariance Q)``, ``y_k = H x_k + noise (covariance R)``;
@@ -210,11 +239,6 @@ class KalmanEstimator(Estimator):
         kf.P = np.array(P0, dtype=float).reshape(n, n)
         self.filter_ = kf
 
-    def _kf(self):
-        if self.filter_ is None:
-            raise RuntimeError(f"estimator {self}: reset(x0, P0) first")
-        return self.filter_
-
     def _given(self, key: str, context: dict[str, Any]) -> np.ndarray:
         value = context.get(key)
         if value is None:
@@ -224,32 +248,14 @@ class KalmanEstimator(Estimator):
         return value
 
     def predict(self, u, **context: Any) -> None:
-        kf = self._kf()
+        kf = self._filter()
         F, B, Q = (self._given(k, context) for k in ("F", "B", "Q"))
         kf.predict(u=_column(u, "u"), B=B, F=F, Q=Q)
 
     def update(self, y, **context: Any) -> None:
-        kf = self._kf()
+        kf = self._filter()
         H, R = self._given("H", context), self._given("R", context)
         kf.update(_column(y, "y"), R=R, H=H)
-
-    @property
-    def x(self) -> np.ndarray:
-        return self._kf().x[:, 0].copy()
-
-    @x.setter
-    def x(self, value) -> None:
-        kf = self._kf()
-        kf.x = _column(value, "x").copy()
-
-    @property
-    def P(self) -> np.ndarray:
-        return self._kf().P
-
-    @property
-    def K(self) -> np.ndarray:
-        """The Kalman gain of the latest update, shape ``(n, m)``."""
-        return self._kf().K
 
 
 def _extended_filter_class():
@@ -269,7 +275,7 @@ def _extended_filter_class():
     return _ModelEKF
 
 
-class ExtendedKalmanEstimator(Estimator):
+class ExtendedKalmanEstimator(_FilterpyEstimator):
     """Extended Kalman filter on :class:`filterpy.kalman.ExtendedKalmanFilter`.
 
     The model is two callables of the estimate ``x`` (shape ``(n,)``), the command ``u`` and
@@ -330,13 +336,8 @@ class ExtendedKalmanEstimator(Estimator):
         self.filter_ = ekf
         self.u_ = 0.0
 
-    def _ekf(self):
-        if self.filter_ is None:
-            raise RuntimeError(f"estimator {self}: reset(x0, P0) first")
-        return self.filter_
-
     def predict(self, u, **context: Any) -> None:
-        ekf = self._ekf()
+        ekf = self._filter()
         Q = context.pop("Q", None)
         context.pop("F", None)           # a linear model's matrices: the callables know better
         context.pop("B", None)
@@ -347,7 +348,7 @@ class ExtendedKalmanEstimator(Estimator):
         self.u_ = u
 
     def update(self, y, **context: Any) -> None:
-        ekf = self._ekf()
+        ekf = self._filter()
         R = context.pop("R", None)
         context.pop("H", None)
         y_pred, H = self.measurement(self.x, self.u_, context)
@@ -355,23 +356,6 @@ class ExtendedKalmanEstimator(Estimator):
         H = np.asarray(H, dtype=float)
         ekf.update(_column(y, "y"), HJacobian=lambda _x: H, Hx=lambda _x: y_pred,
                    R=None if R is None else _matrix(R, "R"))
-
-    @property
-    def x(self) -> np.ndarray:
-        return self._ekf().x[:, 0].copy()
-
-    @x.setter
-    def x(self, value) -> None:
-        self._ekf().x = _column(value, "x").copy()
-
-    @property
-    def P(self) -> np.ndarray:
-        return self._ekf().P
-
-    @property
-    def K(self) -> np.ndarray:
-        """The Kalman gain of the latest update, shape ``(n, m)``."""
-        return self._ekf().K
 
 
 class MGKErrorModel:
