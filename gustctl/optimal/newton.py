@@ -127,9 +127,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
                 mu = min(mu * 100.0, mu_max)
                 active = ActiveSet.empty(problem)
                 continue
-            rho = 2.0 * float(np.max(np.abs(mult), initial=0.0)) + 1.0
-            # Directional derivative of the merit along the step (the constraints are linear in u).
-            slope = float(x.grad @ du) - rho * float(np.sum(problem.violation(x.values)))
+            rho, slope = _merit_slope(problem, x, du, mult)
             if converged(x, tol):
                 met_since = it if met_since is None else met_since
                 if -slope <= rtol * x.cost or it - met_since >= extra_iter:
@@ -156,7 +154,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
             else:
                 message = "line search found no decrease (round-off level)"
             break
-        mu = max(mu / 10.0, mu_min) if step[0] == 1.0 else min(mu * 10.0, mu_max)
+        mu = _next_mu(mu, step[0], mu_min, mu_max)
         if hessian == "auto" and not exact and x.cost - step[2].cost < 0.2 * x.cost and not converged(x, tol):
             exact = True                 # Gauss-Newton's progress is linear and slow: a large residual
         if not evaluate_last and it + 1 == max_iter:
@@ -185,11 +183,9 @@ def _real_time(problem: DiscreteProblem, x: Iterate, mu: float, active: ActiveSe
                 mu = min(mu * 100.0, mu_max)
                 active = ActiveSet.empty(problem)
                 continue
-            rho = 2.0 * float(np.max(np.abs(mult), initial=0.0)) + 1.0
-            violation = problem.violation(x.values)
-            slope = float(x.grad @ du) - rho * float(np.sum(violation))
+            rho, slope = _merit_slope(problem, x, du, mult)
             small = float(np.max(np.abs(du), initial=0.0)) <= 1e-12 * max(1.0, float(np.max(np.abs(x.u), initial=0.0)))
-            if np.linalg.norm(violation) <= tol and (-slope <= rtol * x.cost or small):
+            if np.linalg.norm(problem.violation(x.values)) <= tol and (-slope <= rtol * x.cost or small):
                 message = "the step would not change J (rows met)"
                 break
             u_cur = x.u
@@ -201,7 +197,7 @@ def _real_time(problem: DiscreteProblem, x: Iterate, mu: float, active: ActiveSe
         history.append({"iteration": it, "J": x.cost, "step": step[0] if step is not None else 0.0, "mu": mu})
         if step is None:
             break
-        mu = max(mu / 10.0, mu_min) if step[0] == 1.0 else min(mu * 10.0, mu_max)
+        mu = _next_mu(mu, step[0], mu_min, mu_max)
         if not evaluate_last and it + 1 == max_iter:
             return OptimalResult(u=step[1], converged=False, iterations=len(history), history=history,
                                  message=message + ", last iterate not evaluated", stopping={"tol": tol},
@@ -209,6 +205,19 @@ def _real_time(problem: DiscreteProblem, x: Iterate, mu: float, active: ActiveSe
         x = evaluate(problem, step[1], step[2], tol=tol)
     return OptimalResult(u=x.u, converged=False, iterations=len(history), history=history, message=message,
                          stopping={"tol": tol}, active_set=active)
+
+
+def _merit_slope(problem: DiscreteProblem, x: Iterate, du: np.ndarray, mult: np.ndarray) -> tuple[float, float]:
+    """The merit's penalty weight ``rho`` (above the multipliers) and its directional derivative along the
+    step ``du`` (the constraints are linear in u: the violation goes with the step)."""
+    rho = 2.0 * float(np.max(np.abs(mult), initial=0.0)) + 1.0
+    return rho, float(x.grad @ du) - rho * float(np.sum(problem.violation(x.values)))
+
+
+def _next_mu(mu: float, alpha: float, mu_min: float, mu_max: float) -> float:
+    """The Levenberg weight after a step of length ``alpha``: divided by 10 after a full step,
+    multiplied by 10 after a backtracked one."""
+    return max(mu / 10.0, mu_min) if alpha == 1.0 else min(mu * 10.0, mu_max)
 
 
 def _no_feasible_gain(problem: DiscreteProblem, x, rtol: float) -> bool:

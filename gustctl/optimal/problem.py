@@ -383,13 +383,7 @@ class DiscreteProblem:
         self.nx = nx = 3 if actuator_tau is None else 4
         #: ``E``: the constrained components of the state (theta, theta_dot) (paper Sec. III).
         self.E = np.eye(2, nx)
-        x_init = plant.reference_state if x0 is None else np.array(x0, dtype=float).ravel()
-        if x_init.size == 3 and nx == 4:
-            x_init = np.r_[x_init, 0.0]
-        if x_init.shape != (nx,) or not np.all(np.isfinite(x_init)):
-            raise ValueError(f"x0 must be {nx} finite values {'[theta, theta_dot, q, a]' if nx == 4 else '[theta, theta_dot, q]'}, "
-                             f"got {x0!r}")
-        self.x0 = x_init
+        self.x0 = self._initial_state(plant.reference_state if x0 is None else x0)
         self.target = plant.terminal_target
         n = self.n = grid.n_steps
         self.dt = np.asarray(grid.dt, dtype=float)
@@ -414,9 +408,7 @@ class DiscreteProblem:
         bound = [c for c in self.constraints if isinstance(c, ControlBound)]
         self.u_max = min(c.u_max for c in bound) if bound else None
         self._set_rows()
-        # Gust averages at the four stages of every step: nodes, midpoint, midpoint, next node.
-        self._G = np.column_stack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]])
-        self._G_dot = np.column_stack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]])
+        self._G, self._G_dot = self._stage_gusts(grid)
         self._sqrt_w = np.sqrt(self.dt[:, None] * _STAGE_WEIGHTS / 6.0)   # (N, 4)
         self._influence: np.ndarray | None = None
         self._kkt = None
@@ -439,17 +431,28 @@ class DiscreteProblem:
         if dt.shape != self.dt.shape or float(np.max(np.abs(dt - self.dt), initial=0.0)) > 1e-9 * float(
                 np.max(self.dt, initial=0.0)):
             raise ValueError("moved: the grid's steps differ from the problem's")
-        x = np.array(x0, dtype=float).ravel()
-        if x.size == 3 and self.nx == 4:
-            x = np.r_[x, 0.0]
-        if x.shape != (self.nx,) or not np.all(np.isfinite(x)):
-            raise ValueError(f"x0 must be {self.nx} finite values, got {x0!r}")
+        x = self._initial_state(x0)
         out = copy.copy(self)
         out.grid, out.x0 = grid, x
-        out._G = np.column_stack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]])
-        out._G_dot = np.column_stack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]])
+        out._G, out._G_dot = self._stage_gusts(grid)
         out._runs, out._cone_duals, out._stages, out._kkt, out._influence = [], None, None, None, None
         return out
+
+    def _initial_state(self, x0) -> np.ndarray:
+        """``x0`` checked: ``nx`` finite values (three with a lag: ``a = 0`` appended)."""
+        x = np.array(x0, dtype=float).ravel()
+        if x.size == 3 and self.nx == 4:
+            x = np.append(x, 0.0)
+        if x.shape != (self.nx,) or not np.all(np.isfinite(x)):
+            names = "[theta, theta_dot, q, a]" if self.nx == 4 else "[theta, theta_dot, q]"
+            raise ValueError(f"x0 must be {self.nx} finite values {names}, got {x0!r}")
+        return x
+
+    @staticmethod
+    def _stage_gusts(grid: TimeGrid) -> tuple[np.ndarray, np.ndarray]:
+        """Gust averages at the four RK4 stages of every step (node, midpoint, midpoint, next node)."""
+        return (np.column_stack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]]),
+                np.column_stack([grid.G_dot[:-1], grid.G_dot_mid, grid.G_dot_mid, grid.G_dot[1:]]))
 
     def _stage_weights(self) -> None:
         """``sw`` (N, 2, 4): d (stage acceleration) / d (the step's two control inputs), and ``alpha``
