@@ -43,6 +43,7 @@ import math
 import time
 
 import numpy as np
+from _common import casadi_rk4, rk4_stage_cost
 
 from gustctl.controllers.base import Controller
 from gustctl.estimators import MAX_MODEL_STEP as _MAX_MODEL_STEP
@@ -128,23 +129,12 @@ def casadi_step(plant, ca):
     (4, the Gauss-Newton residual: the stage cost is ``|r|^2 / 2``) and the stage cost itself
     (without the square root of ``h``, whose derivative a zero-length step makes infinite), on
     gustctl's own mGK equations bound to CasADi."""
-    c = plant.coefficients
     x, u, p = ca.SX.sym("x", 3), ca.SX.sym("u"), ca.SX.sym("p", NP)
     h = p[0]
     Gs, Gds = (p[1], p[2], p[2], p[3]), (p[4], p[5], p[5], p[6])
-
-    def f(xx, i):
-        r = mgk_terms(c, xx[0], xx[1], xx[2], u, Gs[i], Gds[i], xp=ca)
-        return ca.vertcat(r.theta_rate, r.theta_dot_rate, r.q_rate), r.cl - plant.cl_ref
-
-    k1, e1 = f(x, 0)
-    k2, e2 = f(x + h / 2 * k1, 1)
-    k3, e3 = f(x + h / 2 * k2, 2)
-    k4, e4 = f(x + h * k3, 3)
-    x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    r = ca.sqrt(h / 6) * ca.vertcat(e1, SQRT2 * e2, SQRT2 * e3, e4)
-    cost = h / 12 * (e1 ** 2 + 2 * e2 ** 2 + 2 * e3 ** 2 + e4 ** 2)
-    return x, u, p, x_next, r, cost
+    x_next, e = casadi_rk4(plant, ca, x, (u, u, u, u), Gs, Gds, h)
+    r = ca.sqrt(h / 6) * ca.vertcat(e[0], SQRT2 * e[1], SQRT2 * e[2], e[3])
+    return x, u, p, x_next, r, rk4_stage_cost(h, e)
 
 
 def has_compiler() -> bool:
@@ -507,7 +497,7 @@ class DoMPC(Controller):
         u = model.set_variable("_u", "u")
         names = ("h", "G0", "Gm", "G1", "Gd0", "Gdm", "Gd1")
         tv = [model.set_variable("_tvp", nm) for nm in names]
-        pad = model.set_variable("_tvp", "pad")
+        model.set_variable("_tvp", "pad")                # read back as model.tvp["pad"]
         step = ca.Function("step", [xs, us, ps], [x_next, cost])
         xn, J = step(ca.vertcat(th, thd, q), u, ca.vertcat(*tv))
         model.set_rhs("theta", xn[0])

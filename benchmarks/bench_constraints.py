@@ -28,12 +28,11 @@ import statistics
 import time
 
 import numpy as np
-from _common import median_time  # noqa: F401  (puts the project on the path)
+from _common import casadi_rk4, median_time, rk4_stage_cost  # noqa: F401  (also puts the project on the path)
 
 import gustctl as g
 from gustctl.optimal import DiscreteProblem, Envelope, RateLimit, Terminal, solve_optimal
 from gustctl.optimal.problem import sampled_grid
-from gustctl.plant import mgk_terms
 
 #: label -> solve_optimal keywords (the issue's reference values in the comments).
 PROBLEMS = {
@@ -63,7 +62,6 @@ def ipopt_build(plant, grid, sample, problem_kw):
     extra = ([Envelope(**env)] if env else []) + ([RateLimit(rate)] if rate else [])
     P = DiscreteProblem(plant, grid, u_interpolation="previous", sample=sample, terminal=term,
                         u_max=problem_kw.get("u_max"), constraints=extra, actuator_tau=tau)
-    c = plant.coefficients
     nx = 3 if tau is None else 4
     x, u, h = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("h")
     Gs, Gds = ca.SX.sym("G", 4), ca.SX.sym("Gd", 4)
@@ -73,18 +71,9 @@ def ipopt_build(plant, grid, sample, problem_kw):
         acc = (x[3], u + (x[3] - u) * ca.exp(-h / (2 * tau)), u + (x[3] - u) * ca.exp(-h / (2 * tau)),
                u + (x[3] - u) * ca.exp(-h / tau))
 
-    def f(xx, i):
-        r = mgk_terms(c, xx[0], xx[1], xx[2], acc[i], Gs[i], Gds[i], xp=ca)
-        return ca.vertcat(r.theta_rate, acc[i], r.q_rate), r.cl - plant.cl_ref
-
-    x3 = x[:3]
-    k1, e1 = f(x3, 0)
-    k2, e2 = f(x3 + h / 2 * k1, 1)
-    k3, e3 = f(x3 + h / 2 * k2, 2)
-    k4, e4 = f(x3 + h * k3, 3)
-    nxt = x3 + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    nxt, e = casadi_rk4(plant, ca, x[:3], acc, Gs, Gds, h)
     step = ca.Function("step", [x, u, h, Gs, Gds], [nxt if tau is None else ca.vertcat(nxt, acc[3]),
-                                                    h / 12 * (e1 ** 2 + 2 * e2 ** 2 + 2 * e3 ** 2 + e4 ** 2)])
+                                                    rk4_stage_cost(h, e)])
     n, m = grid.n_steps, int(sample[-1]) + 1
     X, U = ca.SX.sym("X", nx, n + 1), ca.SX.sym("U", 1, m)
     Gst = np.vstack([grid.G[:-1], grid.G_mid, grid.G_mid, grid.G[1:]])

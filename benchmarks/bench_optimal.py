@@ -31,11 +31,10 @@ import statistics
 import time
 
 import numpy as np
-from _common import median_time
+from _common import casadi_rk4, median_time, rk4_stage_cost
 
 import gustctl as g
 from gustctl.optimal import Terminal, solve_optimal
-from gustctl.plant import mgk_terms
 from gustctl.simulation import rk4_run, simulate, time_grid
 
 CASES = ([(gr, w, 0.25) for w in (1.0, 3.0, 5.0) for gr in (0.25, 0.5, 0.75, 1.0, 1.25)]
@@ -52,7 +51,6 @@ def casadi_build(plant, grid, *, terminal=None, u_max=None):
     import casadi as ca
 
     terminal = Terminal.fixed() if terminal is None else terminal
-    c = plant.coefficients
     x = ca.SX.sym("x", 3)
     u0 = ca.SX.sym("u0")
     u1 = ca.SX.sym("u1")
@@ -60,19 +58,8 @@ def casadi_build(plant, grid, *, terminal=None, u_max=None):
     Gs = ca.SX.sym("G", 4)
     Gds = ca.SX.sym("Gd", 4)
     um = 0.5 * (u0 + u1)
-    stage_u = (u0, um, um, u1)
-
-    def f(xx, i):
-        r = mgk_terms(c, xx[0], xx[1], xx[2], stage_u[i], Gs[i], Gds[i], xp=ca)
-        return ca.vertcat(r.theta_rate, r.theta_dot_rate, r.q_rate), r.cl - plant.cl_ref
-
-    k1, e1 = f(x, 0)
-    k2, e2 = f(x + h / 2 * k1, 1)
-    k3, e3 = f(x + h / 2 * k2, 2)
-    k4, e4 = f(x + h * k3, 3)
-    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    Jk = h / 12 * (e1 ** 2 + 2 * e2 ** 2 + 2 * e3 ** 2 + e4 ** 2)
-    step = ca.Function("step", [x, u0, u1, h, Gs, Gds], [xn, Jk])
+    xn, e = casadi_rk4(plant, ca, x, (u0, um, um, u1), Gs, Gds, h)
+    step = ca.Function("step", [x, u0, u1, h, Gs, Gds], [xn, rk4_stage_cost(h, e)])
     n = grid.n_steps
     X = ca.SX.sym("X", 3, n + 1)
     U = ca.SX.sym("U", 1, n + 1)
