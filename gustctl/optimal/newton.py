@@ -135,9 +135,7 @@ def newton(problem: DiscreteProblem, u0: np.ndarray, *, tol: float = DEFAULT_TOL
                 if hessian == "auto" and not exact:       # Gauss-Newton would crawl from here
                     exact, Q = True, problem.curvature(x.run, x.d, x.lam)
                     continue
-            u_cur = x.u
-            step = backtrack(problem, x, lambda a: u_cur + a * du, alpha=1.0, slope=slope, rho=rho,
-                             armijo=armijo, halvings=30)
+            step = _line_search(problem, x, du, slope, rho, armijo, halvings=30)
             if step is not None:
                 break
             mu = min(mu * 100.0, mu_max)
@@ -188,9 +186,7 @@ def _real_time(problem: DiscreteProblem, x: Iterate, mu: float, active: ActiveSe
             if np.linalg.norm(problem.violation(x.values)) <= tol and (-slope <= rtol * x.cost or small):
                 message = "the step would not change J (rows met)"
                 break
-            u_cur = x.u
-            step = backtrack(problem, x, lambda a: u_cur + a * du, alpha=1.0, slope=slope, rho=rho,
-                             armijo=armijo, halvings=12)
+            step = _line_search(problem, x, du, slope, rho, armijo, halvings=12)
             if step is not None:
                 break
             mu = min(mu * 100.0, mu_max)
@@ -212,6 +208,13 @@ def _merit_slope(problem: DiscreteProblem, x: Iterate, du: np.ndarray, mult: np.
     step ``du`` (the constraints are linear in u: the violation goes with the step)."""
     rho = 2.0 * float(np.max(np.abs(mult), initial=0.0)) + 1.0
     return rho, float(x.grad @ du) - rho * float(np.sum(problem.violation(x.values)))
+
+
+def _line_search(problem: DiscreteProblem, x: Iterate, du: np.ndarray, slope: float, rho: float, armijo: float,
+                 halvings: int):
+    """Armijo backtracking along ``du`` from ``x`` (:func:`~gustctl.optimal.iterate.backtrack`), full step first."""
+    return backtrack(problem, x, lambda a: x.u + a * du, alpha=1.0, slope=slope, rho=rho, armijo=armijo,
+                     halvings=halvings)
 
 
 def _next_mu(mu: float, alpha: float, mu_min: float, mu_max: float) -> float:
