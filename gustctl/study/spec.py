@@ -22,6 +22,8 @@ A study is a TOML file (see ``studies/*.toml``)::
                                         # "free" for none
     theta_max = 0.5                     # optional envelope, held at all times: |theta - theta_ref| <= [rad]
     theta_dot_max = 0.8                 # |theta_dot| <= [rad/s]
+    resolution = [5e-4, 5e-3]           # optional: what the rig resolves of theta [rad], theta_dot [rad/s];
+                                        # default each sensor's noise, 1 % of each limit if noise-free
 
     [[controllers]]                     # scored against the optimum (none and optimal always are)
     name = "proportional"               # a registered controller
@@ -72,7 +74,10 @@ of the study mismatches (the design value where a case does not).
 an optional pitch envelope. Every row is checked against it (``meets_requirement``) and scored
 against the *requirement optimum* of its case and hardware (``requirement_bound``, ``gap``); the
 ranking puts the rows that meet it first. A group's ``requirement = {...}`` replaces the keys it
-gives; ``theta_max = "none"`` removes a bound, ``terminal_tol = "free"`` the terminal box.
+gives; ``theta_max = "none"`` removes a bound, ``terminal_tol = "free"`` the terminal box. Each
+case judges it at the resolution of its hardware (:meth:`~gustctl.requirement.Requirement.at_resolution`:
+the noise of the pitch sensors, or 1 % of each limit on a noise-free rig, unless ``resolution`` says
+otherwise), so that no verdict turns on a miss the rig cannot measure.
 
 **Turbulence realisations.** A turbulent gust (``von-karman:...``, ``dryden:...``) written
 without ``seed=`` takes the case's seed: ``seeds = [0, 1, 2, 3]`` draws four realisations, each
@@ -843,7 +848,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
             cases.append(StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
                                    seed=seed, controllers=run_labels, hardware=hw,
                                    realisation="" if real == gname else real, truth=truth,
-                                   requirement=group_requirement))
+                                   requirement=group_requirement.at_resolution(hw)))
 
     rep = dict(ck.table("report", raw.get("report", {})))
     ck.unknown("report", rep, {"figures"})
