@@ -98,9 +98,11 @@ def _compute(kind: str, payload: dict[str, Any]):
 
         req = Requirement.from_mapping(payload["requirement"])
         env = req.envelope()
-        traj = _solve(truth, truth_grid, {**payload, "optimal": {**payload["optimal"], "method": "newton"}},
-                      req.terminal(), "requirement optimum", constraints=(env,) if env else (),
-                      options={"rtol": payload["rtol"]})
+        solve = {**payload, "optimal": {**payload["optimal"], "method": "newton"}}
+        res = _solve(truth, truth_grid, solve, req.terminal(), "requirement optimum", full=True,
+                     constraints=(env,) if env else (), options={"rtol": payload["rtol"]})
+        traj = res.trajectory
+        traj.meta["yardstick"] = _resolve(truth, truth_grid, solve, res, req, payload)
         traj.meta.update({**meta, **_truth_meta(plant, truth)})
         return traj
     if kind == "bound":
@@ -133,6 +135,77 @@ def _solve(plant, grid, payload: dict[str, Any], terminal, what: str, u0=None, *
                            f"{res.stopping}", res)
     res.trajectory.meta["solver"].update(wall_s=res.wall_s, stopping=res.stopping)
     return res if full else res.trajectory
+
+
+def _resolve(plant, grid, payload: dict[str, Any], first, requirement, task: dict[str, Any]) -> dict[str, Any]:
+    """The yardstick's discretisation error, and its value on a grid that resolves it (:mod:`.plan`
+    module notes, "Every yardstick resolved").
+
+    The same problem on the grid the solver integrates (the study's grid with a node at every
+    sample instant) with every step halved, again and again, each solve started from the last
+    one's control: while two successive values differ by more than :data:`~.plan.RESOLVE_TOL` of
+    the finer, the grid is halved again, up to :data:`~.plan.MAX_REFINEMENTS` halvings and
+    :data:`~.plan.MAX_RESOLVE_STEPS` steps. The value reported is the study grid's own if its
+    first halving moves it by at most that (it is then the exact bound of the runs, which share
+    its grid), else the finest; its error estimate is the last change, relative to it (for a
+    method of order 4 about 15 times the actual error of the finer value, so conservative).
+
+    Returns
+    -------
+    dict
+        ``steps`` (the integration steps of each solve), ``costs`` [s], ``bound`` [s] (the value a
+        gap divides by), ``error`` (its relative error estimate), ``resolved`` (``error`` within
+        the tolerance), ``tolerance``, ``floor`` [s] (``|J - bound|`` of the study grid's value
+        against the finest: the discretisation's absolute floor).
+    """
+    import math
+
+    import numpy as np
+
+    from ..hardware import Hardware
+    from ..optimal.problem import sampled_grid
+    from ..simulation import TimeGrid
+    from .plan import MAX_REFINEMENTS, MAX_RESOLVE_STEPS, RESOLVE_TOL
+    from .scoring import NO_GUST_COST
+
+    rate = Hardware.from_dict(payload["hardware"]).optimum_kwargs()["sample_rate"]
+    effective = sampled_grid(plant, grid, rate)[0] if rate is not None else grid
+    steps, costs = [effective.n_steps], [float(first.trajectory.cost)]
+    out = {"steps": steps, "costs": costs, "bound": costs[0], "error": math.nan, "resolved": False,
+           "tolerance": RESOLVE_TOL, "floor": math.nan}
+    if not costs[0] > NO_GUST_COST:            # no gust to alleviate: every value is round-off
+        return out
+    env = requirement.envelope()
+    u, nodes = first.u, effective.t
+    for level in range(1, MAX_REFINEMENTS + 1):
+        if 2 * (nodes.size - 1) > MAX_RESOLVE_STEPS:
+            break
+        fine = np.sort(np.concatenate([nodes, 0.5 * (nodes[:-1] + nodes[1:])]))
+        refined = TimeGrid.from_nodes(plant, fine)
+        # A sampled control is one value per sample whatever the grid; a piecewise-linear one is
+        # interpolated onto the new nodes (a start the solver refuses is dropped).
+        u0 = u if rate is not None else np.interp(fine, nodes, u) if np.size(u) == nodes.size else None
+        try:
+            res = _solve(plant, refined, payload, requirement.terminal(), f"requirement optimum ({refined.n_steps} "
+                         "steps, resolving it)", u0, full=True, constraints=(env,) if env else (),
+                         options={"rtol": task["rtol"]})
+        except ValueError:
+            if u0 is None:
+                raise
+            res = _solve(plant, refined, payload, requirement.terminal(), f"requirement optimum ({refined.n_steps} "
+                         "steps, resolving it)", full=True, constraints=(env,) if env else (),
+                         options={"rtol": task["rtol"]})
+        steps.append(refined.n_steps)
+        costs.append(float(res.trajectory.cost))
+        change = abs(costs[-2] - costs[-1]) / costs[-1] if costs[-1] > 0 else math.inf
+        u, nodes = res.u, fine
+        if change <= RESOLVE_TOL:
+            bound = costs[0] if level == 1 else costs[-1]
+            out.update(bound=bound, error=change, resolved=True)
+            break
+        out.update(bound=costs[-1], error=change)
+    out["floor"] = abs(costs[0] - costs[-1])
+    return out
 
 
 def _start(u0, plant, grid, payload: dict[str, Any]):

@@ -31,7 +31,18 @@ problem" and "The family of problems a bound needs"):
     (which moves when a command acts, not which held commands the actuator can apply: the
     problem without it is a relaxation, so still a bound). Solved with a relative tolerance of
     :data:`YARDSTICK_RTOL` on ``J`` (the stopping test alone leaves up to 1e-6 of ``J``).
-    Its trajectory is the ``optimal`` row of the case and hardware.
+    Its trajectory is the ``optimal`` row of the case and hardware. The requirement is judged at
+    its resolution (:meth:`~gustctl.requirement.Requirement.at_resolution`), so the yardstick's
+    terminal box and envelope are the requirement's widened by it: every run judged to meet the
+    requirement is a feasible point.
+
+    *Every yardstick resolved.* The task also solves the same problem on its grid with every step
+    halved, and again while that moves ``J`` by more than :data:`RESOLVE_TOL`
+    (``compute._resolve``): ``requirement_bound`` is the study grid's value when one halving moves
+    it by at most that (the exact bound of the runs, which share its grid), else the value on the
+    grid that resolves it, with its relative error estimate (``requirement_bound_error``) and the
+    study grid's absolute error (``discretisation_floor``). A row whose ``J`` is within 100 times
+    that floor is not resolved either (``resolved`` false): its own ``J`` is as uncertain.
 ``frontier``
     The tolerance family ``|theta(tf) - theta_ref| <= eps_theta`` (``theta_dot(tf)`` free)
     through the run's actuator (as ``requirement``), ``eps_theta``
@@ -65,11 +76,11 @@ from .identity import task_code
 from .spec import Study, StudyCase
 
 __all__ = ["Task", "ScoreRow", "plan_tasks", "bound_task", "requirement_task", "CACHE_SCHEMA", "TASK_KINDS", "FRONTIER_POINTS",
-           "YARDSTICK_RTOL"]
+           "YARDSTICK_RTOL", "RESOLVE_TOL", "MAX_REFINEMENTS", "MAX_RESOLVE_STEPS"]
 
 #: Part of every task key: bump it whenever a change to the numerics (grid, integrator,
 #: solvers, controllers) changes what a task computes, so that old caches are not reused.
-CACHE_SCHEMA = 7
+CACHE_SCHEMA = 8
 
 #: Task kinds, in the order they are run: optimum solves first (the slowest); ``bound``
 #: tasks are made from finished runs (:func:`bound_task`) and run after them.
@@ -81,6 +92,14 @@ YARDSTICK_RTOL = 1e-10
 
 #: Points of a frontier: ``eps_theta = 0``, then log-spaced up to the free end's error.
 FRONTIER_POINTS = 8
+
+#: A yardstick is resolved when halving every step of its grid moves it by at most this,
+#: relative (module notes): a gap is then known to 1 %.
+RESOLVE_TOL = 0.01
+
+#: Most halvings of a yardstick's grid, and most steps of the finest grid, when resolving it.
+MAX_REFINEMENTS = 6
+MAX_RESOLVE_STEPS = 262_144
 
 
 @dataclass(frozen=True)
