@@ -13,11 +13,12 @@ from typing import Any
 __all__ = ["load_results", "TEXT_COLUMNS", "INTEGER_COLUMNS", "BOOLEAN_COLUMNS"]
 
 #: Columns kept as text (pandas ``string``).
-TEXT_COLUMNS = ("group", "case", "gust", "hardware", "controller", "spec", "status")
+TEXT_COLUMNS = ("group", "case", "gust", "hardware", "controller", "spec", "status", "letters", "verdict_flip_to",
+                "requirement", "requirement_miss")
 #: Columns of whole numbers (pandas ``Int64``: a failed task's row leaves them empty).
 INTEGER_COLUMNS = ("delay_samples", "n_seeds", "rank")
 #: Columns of truth values (pandas ``boolean``).
-BOOLEAN_COLUMNS = ("meets_requirement",)
+BOOLEAN_COLUMNS = ("meets_requirement", "resolved")
 #: Columns with a word for "no number": ``sample_rate`` "continuous", ``u_max`` empty (unbounded).
 _SPECIAL = {"sample_rate": ("continuous",), "u_max": ("",)}
 _TRUE, _FALSE = {"True", "true", "1"}, {"False", "false", "0"}
@@ -58,19 +59,21 @@ def _kind(name: str, values: list[str]) -> str:
 def load_results(folder: str | Path):
     """The score table of a results folder, ``results.csv``, as a typed pandas DataFrame.
 
-    One row per case, hardware and controller (seeds aggregated: each metric is the mean over
-    the seeds, ``METRIC_std`` its standard deviation), then one row per failed task (its
+    One row per case, hardware and controller (seeds aggregated: each metric's definition over
+    seeds is its description, ``df.attrs["descriptions"]``; a mean has its standard deviation in
+    ``METRIC_std``, the ratios are formed from the means), then one row per failed task (its
     ``status`` says ``failed (...): error``). Columns, in the file's order:
 
-    * text (``string``): ``group``, ``case``, ``gust``, ``hardware``, ``controller``, ``spec``,
-      ``status``;
+    * text (``string``): ``group``, ``case``, ``gust``, ``hardware``, ``requirement``,
+      ``controller``, ``spec``, ``letters``, ``requirement_miss``, ``verdict_flip_to``, ``status``;
     * floats: ``gust_ratio`` [-], ``gust_width`` [chords], ``pitch_axis`` [chords], ``truth_NAME``
       (SI units), ``noise_cl`` [-], ``noise_theta`` [rad], ``noise_theta_dot`` [rad/s], every metric
-      and its ``_std`` (units in ``df.attrs["units"]``); ``sample_rate`` [Hz] with NaN for
+      and the ``_std`` of those that are means (units in ``df.attrs["units"]``); ``sample_rate`` [Hz] with NaN for
       continuous feedback and ``u_max`` [rad/s^2] with NaN for an unbounded actuator (the
       ``hardware`` text says so too);
     * whole numbers (``Int64``): ``delay_samples`` [samples], ``n_seeds``;
-    * truth values (``boolean``): ``meets_requirement``.
+    * truth values (``boolean``): ``meets_requirement``, ``resolved`` (the yardstick is resolved
+      in the discretisation and ``J`` is above 100 times its floor; empty for ``none``).
 
     A column this list does not name is typed by its values (numbers, truth values or text).
     ``df.attrs`` holds ``study`` (the study's name), ``units`` and ``descriptions`` (per metric,

@@ -51,7 +51,7 @@ def test_load_results_matches_results_csv(folder):
             elif isinstance(v, str):
                 assert v == text
             elif isinstance(v, (bool,)) or str(df[k].dtype) == "boolean":
-                assert v == (text == "True")
+                assert pd.isna(v) if text == "" else v == (text == "True"), (k, text, v)   # empty: not judged
             elif text in ("", "nan"):
                 assert pd.isna(v)
             else:

@@ -127,7 +127,8 @@ def test_a_loose_requirement_lets_lqr_win_and_a_tight_one_does_not(done):
     assert loose["LQR"]["rank"] == 1 and loose["LQR"]["cost"] < loose["TVLQR"]["cost"]
     assert not tight["LQR"]["meets_requirement"] and tight["TVLQR"]["meets_requirement"]
     assert tight["TVLQR"]["rank"] < tight["LQR"]["rank"]
-    assert tight["LQR"]["miss_terminal_theta"] == pytest.approx(abs(tight["LQR"]["terminal_theta_error"]) - 1e-3)
+    # judged at the noise-free rig's resolution, 1 % of the limit: the miss is beyond 1.01 mrad
+    assert tight["LQR"]["miss_terminal_theta"] == pytest.approx(abs(tight["LQR"]["terminal_theta_error"]) - 1.01e-3)
     assert "|θ(tf) − θref|" in tight["LQR"]["requirement_miss"]
 
 
@@ -137,10 +138,11 @@ def test_meets_requirement_agrees_with_the_terminal_errors_and_peaks(done):
         req = Requirement.from_mapping(r["requirement_settings"])
         te = (abs(r["terminal_theta_error"]), abs(r["terminal_theta_dot_error"]))
         ok = True
+        judged = req.judged_limits()                     # each limit plus the resolution of its quantity
         if req.terminal_tol is not None and r["n_seeds"] == 1:
-            ok &= te[0] <= req.terminal_tol[0] * (1 + 1e-9) and te[1] <= req.terminal_tol[1] * (1 + 1e-9)
+            ok &= te[0] <= judged["terminal_theta"] * (1 + 1e-9) and te[1] <= judged["terminal_theta_dot"] * (1 + 1e-9)
         if req.theta_dot_max is not None:
-            ok &= r["peak_theta_dot"] <= req.theta_dot_max * (1 + 1e-9) or r["n_seeds"] > 1
+            ok &= r["peak_theta_dot"] <= judged["theta_dot_max"] * (1 + 1e-9) or r["n_seeds"] > 1
         if r["n_seeds"] == 1:
             assert ok == r["meets_requirement"], r["controller"]
         assert (r["requirement_miss"] == "") == r["meets_requirement"]
@@ -150,13 +152,14 @@ def test_an_envelope_that_binds_is_met_by_the_yardstick_and_missed_by_the_runs_b
     study, res, out = done
     rows = _group(res, "envelope")
     opt = rows["optimal"]
-    assert opt["peak_theta_dot"] <= 0.5 * (1 + 1e-9) and opt["meets_requirement"]
+    limit = 0.5 * 1.01                               # judged at 1 % of the limit on a noise-free rig
+    assert opt["peak_theta_dot"] <= limit * (1 + 1e-9) and opt["meets_requirement"]
     traj = store.read_trajectory(out, opt["trajectories"][0])
-    assert np.max(np.abs(traj.theta_dot_samples)) <= 0.5 * (1 + 1e-9)
-    assert np.max(np.abs(traj.theta_dot_samples)) >= 0.5 * (1 - 1e-6)         # it binds
+    assert np.max(np.abs(traj.theta_dot_samples)) <= limit * (1 + 1e-9)
+    assert np.max(np.abs(traj.theta_dot_samples)) >= limit * (1 - 1e-6)         # it binds
     for r in rows.values():
-        if r["controller"] not in ("none", "optimal") and r["peak_theta_dot"] > 0.5 * (1 + 1e-9):
-            assert not r["meets_requirement"] and r["miss_theta_dot_max"] == pytest.approx(r["peak_theta_dot"] - 0.5)
+        if r["controller"] not in ("none", "optimal") and r["peak_theta_dot"] > limit * (1 + 1e-9):
+            assert not r["meets_requirement"] and r["miss_theta_dot_max"] == pytest.approx(r["peak_theta_dot"] - limit)
 
 
 def test_the_yardstick_agrees_with_an_independent_optimum_of_the_same_problem(done):
@@ -173,7 +176,7 @@ def test_the_yardstick_agrees_with_an_independent_optimum_of_the_same_problem(do
     grid, sample = sampled_grid(plant, g.time_grid(plant, study.steps), study.sample_rate)
     req = Requirement(theta_dot_max=0.5)
     P = DiscreteProblem(plant, grid, u_interpolation="previous", sample=sample, terminal=req.terminal(),
-                        constraints=[Envelope(theta_dot_max=0.5)])
+                        constraints=[Envelope(theta_dot_max=0.5 * 1.01)])     # widened by its resolution
     R, rows = P.rows, np.arange(P.rows.size)
     scale = 1.0 / opt["cost"]
     fun = lambda p: (lambda x: (x.cost * scale, x.grad * scale))(evaluate(P, p))  # noqa: E731
@@ -214,5 +217,7 @@ def test_rows_with_a_failed_seed_are_ranked_on_the_seeds_they_share():
 
     a = {"seeds": [0, 1, 2], "seed_costs": [1.0, 2.0, 3.0]}
     b = {"seeds": [0, 2], "seed_costs": [1.5, 3.5]}           # seed 1 failed for b
+    assert not beats(a, b) and not beats(b, a)                 # two seeds, log-ratios 0.41 and 0.15: p = 0.27
+    b = {"seeds": [0, 2], "seed_costs": [2.0, 6.0]}           # the same log-ratio on both shared seeds
     assert beats(a, b) and not beats(b, a)
     assert not beats({"seeds": [3], "seed_costs": [0.1]}, b)    # nothing in common: no row ahead

@@ -164,7 +164,9 @@ def test_score_metrics_against_closed_forms():
     # An envelope below the optimum's peak: missed, by exactly the excess, in its units.
     tight = Requirement(theta_dot_max=0.5 * s2["peak_theta_dot"])
     s4 = score(opt, opt, base, tight, yardstick=opt)
-    assert not s4["meets_requirement"] and s4["miss_theta_dot_max"] == pytest.approx(0.5 * s2["peak_theta_dot"])
+    # judged at 1 % of the limit (a noise-free rig's resolution): missed beyond 1.01 times the limit
+    assert not s4["meets_requirement"] and s4["miss_theta_dot_max"] == pytest.approx(0.495 * s2["peak_theta_dot"])
+    assert s4["violation"] == pytest.approx(0.99)                  # the miss as a fraction of its limit
     assert s4["miss_terminal_theta"] == 0.0 and "max |θ̇|" in s4["requirement_miss"]
     with pytest.raises(BoundBelowRun, match="meets the requirement"):   # feasible and below: a bug
         score(opt, opt, base, req, yardstick=base.__class__(**{**base.__dict__, "cost": 2 * opt.cost}))
@@ -209,7 +211,7 @@ def test_run_caches_resumes_and_scores(small, tmp_path):
     hi = rows[("GR0.5_W3c_xC0.25c_sine-squared", "P gain=500")]
     lo = rows[("GR0.5_W3c_xC0.25c_sine-squared", "P gain=10")]
     assert not hi["meets_requirement"] and hi["miss_terminal_theta"] > 0
-    assert hi["miss_terminal_theta"] == pytest.approx(abs(hi["terminal_theta_error"]) - 1e-3)
+    assert hi["miss_terminal_theta"] == pytest.approx(abs(hi["terminal_theta_error"]) - 1.01e-3)
     assert lo["meets_requirement"] and (lo["rank"], hi["rank"]) == (1, 2) and hi["cost"] < lo["cost"]
     data = json.loads((out / "results.json").read_text())
     assert data["format"] == store.FORMAT_VERSION

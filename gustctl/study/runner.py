@@ -39,7 +39,7 @@ from .identity import plugin_text, study_identities
 from .limits import DEFAULT_TASK_TIMEOUT_S, check_task_timeout
 from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
-from .scoring import METRICS, BoundBelowRun, aggregate, rank_rows, score
+from .scoring import AVERAGED, METRICS, BoundBelowRun, aggregate, rank_rows, score, verdict_tolerance
 from ..hardware import FIELD_NAMES
 from .spec import REFERENCE_HARDWARE, TRUTH_PREFIX, Study
 
@@ -253,8 +253,8 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     store.write_results(out, study=_study_record(study), run={**_provenance(study), "executor": name,
                         "jobs": jobs, "computed": result.computed, "cached": result.cached,
                         "task_timeout_s": how["timeout"], "wall_s": result.wall_s},
-                        metrics={k: {"description": d, "unit": u}
-                                                           for k, (d, u) in METRICS.items()},
+                        metrics={k: {"description": d, "unit": u, "averaged": k in AVERAGED}
+                                 for k, (d, u) in METRICS.items()},
                         rows=result.rows, failures=result.failures,
                         frontiers=_frontiers(rows, trajectories, study),
                         truth=[TRUTH_PREFIX + n for n in study.truth_parameters])
@@ -338,7 +338,8 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
                       "baseline": scs[0]["baseline"],
                       "bounds": bound_keys if any(b is not None for b in bound_keys) else [],
                       "yardsticks": [s["yardstick"] for s in scs] if scs[0]["yardstick"] is not None else [],
-                      "frontier": scs[0]["frontier"], "rank": None, "ties_with": [],
+                      "frontier": scs[0]["frontier"], "rank": None, "ties_with": [], "comparisons": [], "letters": "",
+                      "ahead_of": [], "verdict_flip_to": "",
                       "requirement_settings": scs[0]["requirement_settings"],
                       "bound_exact": None if scs[0]["bound"] is None else scs[0]["bound_exact"],   # null: references
                       "status": "ok"})
@@ -349,6 +350,7 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
                               []).append(entry)
     for members in ranked.values():
         rank_rows(members)
+        verdict_tolerance(members)
     return table, failures
 
 

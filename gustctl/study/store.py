@@ -94,7 +94,7 @@ import sys
 import threading
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator, TextIO
+from typing import Any, Iterable, Iterator, TextIO
 
 from ..hardware import FIELD_NAMES
 from ..fileio import OutputPathError, json_text, write_json_atomic, write_text_atomic
@@ -106,7 +106,7 @@ __all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJE
            "write_results", "read_results", "csv_columns", "csv_safe", "read_regular_file"]
 
 #: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
-FORMAT_VERSION = 7
+FORMAT_VERSION = 8
 
 STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
     "study.toml", "results.json", "results.csv", "trajectories", ".lock")
@@ -125,7 +125,8 @@ _MAX_FILE_BYTES = 1 << 30
 
 #: Columns of ``results.csv`` before the metrics, and after them.
 _CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", *FIELD_NAMES, "hardware",
-             "requirement", "controller", "spec", "n_seeds", "rank", "meets_requirement", "requirement_miss"]
+             "requirement", "controller", "spec", "n_seeds", "rank", "letters", "meets_requirement",
+             "requirement_miss", "resolved", "verdict_flip_to"]
 _CSV_TAIL = ["status"]
 
 _REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
@@ -138,10 +139,14 @@ class ResultsFormatError(ValueError):
     """A results folder, or a file in it, that is missing or not in the expected format."""
 
 
-def csv_columns(metrics: list[str], truth: list[str] | tuple[str, ...] = ()) -> list[str]:
-    """Columns of ``results.csv`` for these metrics (each with its ``_std``) and ``truth_NAME`` columns."""
+def csv_columns(metrics: list[str], truth: list[str] | tuple[str, ...] = (),
+                averaged: Iterable[str] | None = None) -> list[str]:
+    """Columns of ``results.csv`` for these metrics and ``truth_NAME`` columns: each metric of
+    ``averaged`` (a mean over seeds; default every metric) followed by its ``_std``."""
     at = _CSV_HEAD.index("gust") + 1
-    return [*_CSV_HEAD[:at], *truth, *_CSV_HEAD[at:], *[m for k in metrics for m in (k, k + "_std")], *_CSV_TAIL]
+    std = set(metrics if averaged is None else averaged)
+    return [*_CSV_HEAD[:at], *truth, *_CSV_HEAD[at:], *[m for k in metrics for m in ((k, k + "_std") if k in std else (k,))],
+            *_CSV_TAIL]
 
 
 def is_results_folder(folder: str | Path) -> bool:
@@ -453,7 +458,7 @@ def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, A
     write_json_atomic(out / RESULTS_JSON, {"format": FORMAT_VERSION, "study": study, "run": run,
                                            "metrics": metrics, "rows": rows, "failures": failures,
                                            "frontiers": list(frontiers or [])})
-    columns = csv_columns(list(metrics), truth)
+    columns = csv_columns(list(metrics), truth, [k for k, m in metrics.items() if m.get("averaged", True)])
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
