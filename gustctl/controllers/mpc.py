@@ -124,6 +124,12 @@ class MPCController(Controller):
     terminal_rate_tol : float
         Tolerance on the end pitch rate ``|theta_dot(t_f)|`` [rad/s], >= 0, with a
         ``terminal_tol`` above zero (a study's requirement box); 0 (the default) leaves it free.
+    terminal_backoff : float
+        Fraction of the box the plans keep clear of [-], >= 0 and <= 0.5: they plan to the inner
+        box, ``1 - terminal_backoff`` times ``terminal_tol`` and ``terminal_rate_tol``, so that the
+        run lands inside the box it was given although each plan starts from an estimate (through
+        a model mismatch, noise-free, the landing misses the planned box by up to 1e-3 of it).
+        Default 0.01; 0 plans to the box itself.
     max_iter : int
         Gauss-Newton iterations per sample after the first, >= 1. Default 1.
     max_iter_first : int
@@ -164,7 +170,8 @@ class MPCController(Controller):
 
     def __init__(self, *, preview: float = 1.0, horizon: Any = "to_end", probe_noise: float = 0.0,
                  beyond: str = "zero", terminal: str = "fixed", terminal_tol: float = 0.0,
-                 terminal_rate_tol: float = 0.0, max_iter: int = 1, max_iter_first: int = 50, model_noise: float = 1e-4,
+                 terminal_rate_tol: float = 0.0, terminal_backoff: float = 0.01, max_iter: int = 1,
+                 max_iter_first: int = 50, model_noise: float = 1e-4,
                  tol: float = 5e-8, plan_rate: float = 200.0, estimator: Any = "ekf") -> None:
         self.preview = check_range("preview", preview, ge=0, le=MAX_PREVIEW, unit="chords")
         self.horizon = _check_horizon(horizon)
@@ -173,6 +180,7 @@ class MPCController(Controller):
         self.terminal = check_choice("terminal", terminal, ("fixed", "free"))
         self.terminal_tol = check_range("terminal_tol", terminal_tol, ge=0, unit="rad")
         self.terminal_rate_tol = check_range("terminal_rate_tol", terminal_rate_tol, ge=0, unit="rad/s")
+        self.terminal_backoff = check_range("terminal_backoff", terminal_backoff, ge=0, le=0.5)
         self.max_iter = check_integer("max_iter", max_iter, ge=1)
         self.max_iter_first = check_integer("max_iter_first", max_iter_first, ge=1)
         self.model_noise = check_range("model_noise", model_noise, ge=0)
@@ -222,7 +230,8 @@ class MPCController(Controller):
         if self.terminal == "free":
             self.terminal_ = Terminal.free()
         elif self.terminal_tol > 0:
-            self.terminal_ = Terminal.tolerance(self.terminal_tol, self.terminal_rate_tol or None)
+            inner = 1.0 - self.terminal_backoff          # plan inside the box (terminal_backoff)
+            self.terminal_ = Terminal.tolerance(inner * self.terminal_tol, inner * self.terminal_rate_tol or None)
         else:
             self.terminal_ = Terminal.fixed()
         act = self.actuator_
