@@ -211,9 +211,12 @@ def test_reference_only_tables_are_not_marked_and_seeds_show_spread():
     (t,) = score_tables(_results([_row("none", cost=10.0), _row("optimal", cost=1.0)]))
     assert t.best == {}
     row = _row("P", cost=0.25, n_seeds=5)
-    row["cost_std"] = 0.0123
+    row["cost_std"], row["peak_u_std"] = 0.0123, 0.0456
+    row["cost_ci_lo"], row["cost_ci_hi"] = 0.2347, 0.2653
     (t,) = score_tables(_results([_row("none"), _row("optimal"), row]))
-    assert t.seeded and t.cell(2, "cost") == ("0.25", "± 0.012")
+    # J and the gap show their 95 % confidence interval; another mean its standard deviation
+    assert t.seeded and t.cell(2, "cost") == ("0.25", "[0.2347, 0.2653]")
+    assert t.cell(2, "peak_u") == ("0.1", "± 0.046") and t.cell(2, "gap") == ("2", None)
     assert format_value(float("nan")) == "—" and format_value(None) == "—" and format_value(3.14159e-7) == "3.142e-07"
 
 

@@ -179,7 +179,7 @@ def _controllers_table(rows: list[ControllerSettings], colors: dict[str, Any]) -
 
 def _summary(results: StudyResults, tables: list[ScoreTable]) -> str:
     """The opening section (left open for the leading figures): per case and hardware, the best controller."""
-    rows: list[SummaryRow] = summary_rows(tables)
+    rows: list[SummaryRow] = summary_rows(tables, results)
     out = ["<section id='summary'><h2>Summary</h2>", f"<p>{_e(default_sample_rate_text(results))}</p>"]
     if rows:
         shared = shared_requirement(rows)

@@ -339,7 +339,7 @@ def _summary(results: StudyResults, tables: list[ScoreTable]) -> "_Flow":
         flow.paragraph(" ".join(desc.split()), size=10)
     flow.heading("Summary", 12)
     flow.paragraph(default_sample_rate_text(results), size=9)
-    rows = summary_rows(tables)
+    rows = summary_rows(tables, results)
     if rows:
         shared = shared_requirement(rows)
         if shared:
@@ -350,7 +350,7 @@ def _summary(results: StudyResults, tables: list[ScoreTable]) -> "_Flow":
         flow.table([_Cell(h) for h in head], [[_Cell(x, bold=j == 2) for j, x in
                                                enumerate(summary_cells(r, shared_requirement=bool(shared)))]
                                               for r in rows],
-                   size=7, align=["left"] * len(SUMMARY_HEAD), max_widths=[2.0, 2.0, 1.3, 2.2, 2.2, 2.3])
+                   size=7, align=["left"] * len(SUMMARY_HEAD), max_widths=[1.5, 1.5, 1.1, 2.0, 2.0, 1.8, 2.1])
     elif any(not t.is_reference(i) for t in tables for i in range(len(t.rows))):
         flow.paragraph("No table ranks controllers: every compared row failed or lacks its requirement optimum "
                        "(see the failures).", size=9, color="#7a4f00")

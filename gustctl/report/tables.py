@@ -16,10 +16,11 @@ The ranking (``docs/problem.md``, "Scores: the requirement and its yardstick")
 Every row is scored against one yardstick per table, the requirement optimum
 ``requirement_bound``: ``gap = J / requirement_bound`` orders the rows exactly as ``J``
 does. The study's ``rank`` puts the rows that meet the requirement first (by ``J``; over
-seeds one row is ahead of another only if better on every seed or by a paired t-test at
-95 %), then those that miss it, which are shown on amber with what they miss. Rank 1 is
-bold on green. :func:`summary_rows` states per table the winner and the runner-up and
-what every other row misses.
+seeds one row is ahead of another only where a paired t-test on ``log J`` says so at 5 %
+after Holm's correction), then those that miss it, by how far they miss, which are shown on
+amber with what they miss. Rank 1 is bold on green. :func:`summary_rows` states per table the
+winner and the runner-up, what every other row misses, and what limits the verdict (the rig's
+resolution, the discretisation, the seeds) with the tolerance at which it would change.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ __all__ = ["Column", "ScoreTable", "SummaryRow", "SummaryEntry", "score_tables",
            "hardware_text", "setting", "default_sample_rate_text", "score_legend", "requirement_cell",
            "PARAMETER_UNITS", "RANKED_LEGEND_TEXT", "SUMMARY_HEAD", "HARDWARE_HEAD", "summary_cells",
            "TABLE_COLUMNS", "SUMMARY_LEGEND_TEXT", "shared_requirement", "ControllerSettings", "controller_settings",
-           "controller_defaults"]
+           "controller_defaults", "verdict_notes", "frontier_cost"]
 
 #: The metric columns a score table shows, in order (every metric is in results.csv): the rank
 #: and the requirement cell come first, written by the writers from :func:`requirement_cell`.
@@ -81,19 +82,30 @@ RANKED_LEGEND_TEXT = (
     "as rows. Every row divides by the same yardstick, Jreq: the optimum through that hardware's actuator on the "
     "wing that flew, subject to the requirement (the terminal box and any envelope); its own row is 'optimal'. "
     "So the gap J / Jreq orders the rows as J does, and is >= 1 for every row that meets the requirement. Rank: the "
-    "rows that meet the requirement first, by J (over seeds, ahead only if better on every seed or by a paired "
-    "t-test at 95 %; otherwise tied); rank 1 bold on green. Rows on amber miss the requirement (the requirement "
-    "column says by how much); a gap below 1 is bought by that miss. The end-state gap J / Jend is a diagnostic: "
+    "rows that meet the requirement first, by J (over seeds, ahead only where a paired t-test on log J rejects "
+    "equality at 5 % after Holm's correction over the table's pairs; one seed: where the J differ by more than "
+    "the discretisation floor; otherwise tied, = after the rank), then the rows that miss it, by how far they "
+    "miss (the worst part as a fraction of its limit; misses within the resolution of each other by J); rank 1 "
+    "bold on green. Letters after a rank (where the comparisons are not a plain order): rows that share a letter "
+    "are not separated. A requirement is judged at its resolution (the rig's measurement noise, or 1 % of each "
+    "limit on a noise-free rig): a run meets a part within its limit plus that resolution, and Jreq is the "
+    "optimum of that widened problem. Rows on amber miss the requirement (the requirement column says by how "
+    "much); a gap below 1 is bought by that miss. The end-state gap J / Jend is a diagnostic: "
     "the optimum ending exactly where the run ended, a denominator of its own per row, so it does not order "
     "controllers. J / J* (paper) is the cost over the paper's optimum (fixed end, unbounded, continuous time). "
-    "Rows over several noise seeds show the mean with ± one standard deviation below it.")
+    "Rows over several noise seeds show the mean, with its 95 % confidence interval below J and the gap (both "
+    "formed from the means over seeds: gap = mean J / mean Jreq) and ± one standard deviation below the other "
+    "means. † marks a row that is not resolved in the discretisation (its J within 100 times the floor of "
+    "Jreq, or Jreq known to worse than 1 %).")
 
 #: How to read the summary, plain text for both writers.
 SUMMARY_LEGEND_TEXT = (
     "Per case, hardware and requirement: the best controller among those that meet the requirement (rank 1; "
     "controllers the seeds do not separate share it) and the runner-up, each with J, the gap J / Jreq to the "
     "requirement optimum, the suppression 10 log10(J0/J), the terminal errors, max |u| and max |dθ/dt|; then what "
-    "every other controller misses.")
+    "every other controller misses; last, what limits the verdict: the tolerance on θ(tf) at which another "
+    "controller would win, the seeds (a paired t-test on log J, Holm-corrected) and the discretisation (the "
+    "error estimate of Jreq).")
 
 
 def score_legend(tables: list["ScoreTable"]) -> str:
@@ -210,11 +222,22 @@ class ScoreTable:
         return "".join(ch if ch.isalnum() else "-" for ch in f"{self.group}-{self.case}-{self.sensors}")
 
     def cell(self, i: int, key: str) -> tuple[str, str | None]:
-        """Text of a metric cell: ``(value, "± std" or None)``."""
+        """Text of a metric cell: ``(value, detail)``; over several seeds the detail is the 95 %
+        confidence interval ``"[lo, hi]"`` of ``cost`` and ``gap``, ``"± std"`` of another mean,
+        and None for a ratio formed from the means (its spread is the gap's interval)."""
         row = self.rows[i]
         main = format_value(row.get(key, math.nan))
-        std = _format_std(row.get(key + "_std", 0.0)) if row["n_seeds"] > 1 else None
-        return main, std
+        if row["n_seeds"] <= 1:
+            return main, None
+        if key in ("cost", "gap"):
+            lo, hi = row.get(key + "_ci_lo"), row.get(key + "_ci_hi")
+            if _finite(row, key + "_ci_lo") and _finite(row, key + "_ci_hi"):
+                return main, f"[{format_value(lo)}, {format_value(hi)}]"
+            return main, None
+        std = row.get(key + "_std")
+        if not isinstance(std, (int, float)) or not math.isfinite(std):
+            return main, None
+        return main, _format_std(std)
 
     @property
     def seeds_note(self) -> str:
@@ -228,16 +251,25 @@ class ScoreTable:
         return self.rows[i]["controller"] in REFERENCES
 
     def mark(self, i: int, key: str) -> str:
-        """A mark after a cell's value (none: the requirement cell says what a row misses)."""
-        return ""
+        """A mark after a cell's value: ``†`` on the gap of a row not resolved in the discretisation
+        (``resolved`` false); the requirement cell says what a row misses."""
+        return "†" if key == "gap" and self.rows[i].get("resolved") is False else ""
+
+    @property
+    def lettered(self) -> bool:
+        """Whether the rank cells show letters: some row shares letters with two rows that share none
+        (the comparisons are not a plain order of tiers)."""
+        return any(len(str(r.get("letters") or "")) > 1 for r in self.rows)
 
     def rank_text(self, i: int) -> str:
-        """The rank cell: ``1``, ``2=`` for a tie, ``—`` for the references."""
+        """The rank cell: ``1``, ``2=`` for a tie, ``1 ab`` where letters say more, ``—`` for the references."""
         row = self.rows[i]
         rank = row.get("rank")
         if rank is None or self.is_reference(i):
             return "—"
-        return f"{int(rank)}" + ("=" if row.get("ties_with") else "")
+        text = f"{int(rank)}" + ("=" if row.get("ties_with") else "")
+        letters = str(row.get("letters") or "")
+        return f"{text} {letters}" if self.lettered and letters else text
 
 
 # ---- hardware: every setting of a row's sensors and actuator -----------------------------------
@@ -382,6 +414,9 @@ class SummaryRow:
         Every other compared row, in rank order (what they miss, if they do).
     seeds : int
         Seeds per row (1: deterministic).
+    notes : list of str
+        What limits the verdict (:func:`verdict_notes`): the tolerance at which it would change,
+        the seeds, the discretisation.
     """
 
     group: str
@@ -393,6 +428,7 @@ class SummaryRow:
     runner_up: SummaryEntry | None
     others: list[SummaryEntry]
     seeds: int = 1
+    notes: tuple[str, ...] = ()
 
     @property
     def verdict(self) -> str:
@@ -406,8 +442,98 @@ class SummaryRow:
                 + (f" ({self.seeds} seeds)" if self.seeds > 1 else ""))
 
 
-def summary_rows(tables: list[ScoreTable]) -> list[SummaryRow]:
-    """Per ranked table (case, hardware, requirement): winner, runner-up and the others.
+def _rad(v: float) -> str:
+    """An angle for a sentence: ``1.07 mrad``, ``0.3 µrad``, ``0.064 rad``."""
+    a = abs(v)
+    if a == 0 or a >= 0.01:
+        return f"{v:.3g} rad"
+    if a >= 1e-5:
+        return f"{1e3 * v:.3g} mrad"
+    return f"{1e6 * v:.3g} µrad"
+
+
+def frontier_cost(frontier: dict[str, Any] | None, eps: float) -> float:
+    """``J*(eps)`` of a frontier (``|theta(tf) - theta_ref| <= eps``, ``theta_dot(tf)`` free) at
+    ``eps`` [rad], interpolated log-log between its points (linearly below its first positive
+    one); NaN without a frontier or beyond its points."""
+    if not frontier:
+        return math.nan
+    pts = sorted(zip((float(e) for e in frontier["eps_theta"]), (float(c) for c in frontier["cost"])))
+    if not pts or not pts[0][0] <= eps <= pts[-1][0]:
+        return pts[-1][1] if pts and eps >= pts[-1][0] else math.nan
+    for (e0, c0), (e1, c1) in zip(pts, pts[1:]):
+        if e0 <= eps <= e1:
+            if e0 > 0 and c0 > 0 and c1 > 0 and e1 > e0:
+                w = math.log(eps / e0) / math.log(e1 / e0)
+                return math.exp((1 - w) * math.log(c0) + w * math.log(c1))
+            return c0 + (c1 - c0) * (eps - e0) / (e1 - e0) if e1 > e0 else c0
+    return math.nan
+
+
+def verdict_notes(t: ScoreTable, winners: list[dict[str, Any]], compared: list[dict[str, Any]],
+                  frontier: dict[str, Any] | None = None) -> tuple[str, ...]:
+    """What limits the verdict of one table, in sentences (``docs/problem.md``, "A verdict survives
+    its resolution"): the tolerance on ``theta(tf)`` at which it would change (``verdict_tol_theta``,
+    with ``J*(eps)`` of the frontier there), the seeds (which tied rows they do not separate, and
+    how many would), and the discretisation (the yardstick's error estimate, the rows it does not
+    resolve). Without a winner, why none meets."""
+    notes: list[str] = []
+    ref = compared[0] if compared else {}
+    tol, to = ref.get("verdict_tol_theta"), str(ref.get("verdict_flip_to") or "")
+    by_label = {str(r["controller"]): r for r in compared}
+    if winners and to and _finite(ref, "verdict_tol_theta"):
+        w, f = winners[0], by_label.get(to, {})
+        ratio = float(w.get("cost", math.nan)) / float(f.get("cost", math.nan)) if _finite(f, "cost") else math.nan
+        j_eps = frontier_cost(frontier, float(tol))
+        notes.append(f"{to}, with {format_value(ratio)}x lower J, wins if the tolerance on |θ(tf) − θref| is at "
+                     f"least {_rad(float(tol))}" + (f" (J*(eps) there {format_value(j_eps)} s, θ̇(tf) free)"
+                                                     if math.isfinite(j_eps) else "") + ".")
+    elif winners and t.requirement and not t.requirement.startswith("free end"):
+        notes.append("No looser tolerance on θ(tf) alone changes the winner.")
+    elif not winners:
+        if to and _finite(ref, "verdict_tol_theta"):
+            notes.append(f"{to} would meet it with a tolerance on |θ(tf) − θref| of {_rad(float(tol))}.")
+        if any(g in str(ref.get("gust", "")) for g in ("von-karman", "dryden")) and t.requirement \
+                and not t.requirement.startswith("free end"):
+            notes.append("The turbulence still acts at t_f: the end state is judged while it drives the wing, so "
+                         "a law that holds the lift ends where the turbulence leaves it; a turbulent case's "
+                         "question is the lift (docs/problem.md, 'Turbulence and the requirement').")
+    seeds = max(int(r.get("n_seeds") or 1) for r in compared) if compared else 1
+    names = {str(w["controller"]) for w in winners}
+    if seeds > 1 and winners:
+        # the pairs that decide: the winners among themselves, and the first winner against the runner-up
+        meeting = [r for r in compared if r.get("meets_requirement") and str(r["controller"]) not in names]
+        runner = str(meeting[0]["controller"]) if meeting else None
+        for r in winners:
+            for c in r.get("comparisons") or []:
+                other = c.get("with")
+                if not ((other in names and str(r["controller"]) < other) or (r is winners[0] and other == runner)):
+                    continue
+                p = format_value(c.get("p_holm"))
+                if c.get("separated"):
+                    notes.append(f"Over {c['seeds']} seeds {r['controller']} is ahead of {other} at 5 % (paired "
+                                 f"t-test on log J, Holm-adjusted p = {p}).")
+                else:
+                    need = c.get("seeds_needed")
+                    notes.append(f"{c['seeds']} seeds do not separate {r['controller']} and {other} (paired t-test "
+                                 f"on log J, Holm-adjusted p = {p})" +
+                                 (f"; about {need} would, at the spread seen." if need else
+                                  "; no number of seeds would at the spread seen."))
+    errs = [float(r.get("requirement_bound_error")) for r in t.rows if _finite(r, "requirement_bound_error")]
+    if errs:
+        unresolved = [str(r["controller"]) for r in compared if r.get("resolved") is False]
+        text = f"Jreq known to {100 * max(errs):.2g} % (a halving of its grid)"
+        if max(errs) > 0.01:
+            text += ", not resolved: its gaps are uncertain by as much"
+        if unresolved:
+            text += f"; not resolved in the discretisation: {', '.join(unresolved)} (J within 100x its floor)"
+        notes.append(text + ".")
+    return tuple(notes)
+
+
+def summary_rows(tables: list[ScoreTable], results: StudyResults | None = None) -> list[SummaryRow]:
+    """Per ranked table (case, hardware, requirement): winner, runner-up, the others, and what
+    limits the verdict (:func:`verdict_notes`; with ``results``, the frontier's ``J*(eps)`` too).
 
     The case title names the group too when the study has several (a case may be run in more than one).
     """
@@ -427,11 +553,13 @@ def summary_rows(tables: list[ScoreTable]) -> list[SummaryRow]:
         runner = rest[0] if rest else None
         others = [r for r in compared if r not in winners and r is not runner]
         title = f"{t.group}: {t.title}" if several else t.title
+        frontier = results.frontier(t.case, str(compared[0].get("hardware_key"))) if results is not None else None
         out.append(SummaryRow(group=t.group, case=t.case, title=title, hardware=t.hardware or t.sensors,
                               requirement=t.requirement, winners=[SummaryEntry.of(r) for r in winners],
                               runner_up=None if runner is None else SummaryEntry.of(runner),
                               others=[SummaryEntry.of(r) for r in others],
-                              seeds=max(int(r.get("n_seeds") or 1) for r in compared)))
+                              seeds=max(int(r.get("n_seeds") or 1) for r in compared),
+                              notes=verdict_notes(t, winners, compared, frontier)))
     return out
 
 
@@ -444,7 +572,7 @@ def summary_cells(s: SummaryRow, *, shared_requirement: bool = False) -> list[st
     others = "; ".join(f"{o.label} {'misses: ' + o.miss if not o.meets else 'meets it, J ' + format_value(o.cost) + ' s'}"
                        for o in s.others) or "—"
     where = s.hardware if shared_requirement else f"{s.hardware}; requirement {s.requirement}"
-    return [s.title, where, s.verdict, best, runner, others]
+    return [s.title, where, s.verdict, best, runner, others, " ".join(s.notes) or "—"]
 
 
 def shared_requirement(rows: list[SummaryRow]) -> str:
@@ -454,7 +582,7 @@ def shared_requirement(rows: list[SummaryRow]) -> str:
 
 
 #: Column heads of :func:`summary_cells`.
-SUMMARY_HEAD = ["case", "hardware", "best", "its scores", "runner-up", "the others"]
+SUMMARY_HEAD = ["case", "hardware", "best", "its scores", "runner-up", "the others", "what limits the verdict"]
 
 
 def default_sample_rate_text(results: StudyResults) -> str:
@@ -580,8 +708,11 @@ def controller_settings(results: StudyResults) -> list[ControllerSettings]:
     """
     opt = results.study.get("optimal", {}) or {}
     refs = [("none", "none", "the wing holds θ = θ_ref (uncontrolled, cost J0)"),
-            ("optimal", "optimal", f"reference optimum J* ({opt.get('method', '?')}), "
-                                   "meets θ(tf) = θ_ref, θ̇(tf) = 0")]
+            ("optimal", "optimal", "in a table with controllers, the requirement optimum Jreq (newton): the best "
+                                   "any run through that table's actuator can do and still meet the requirement "
+                                   "at its resolution (it ends on the corner of the widened box); in a case "
+                                   f"without controllers, the paper's optimum J* ({opt.get('method', '?')}): "
+                                   "θ(tf) = θ_ref, θ̇(tf) = 0 exactly, unbounded, continuous time")]
     out = [ControllerSettings(lab, nm, text, text) for lab, nm, text in refs]
     for c in results.study.get("controllers", []):
         given = dict(c.get("settings") or {})
