@@ -47,7 +47,10 @@ Conventions (``docs/problem.md``, "Units and conventions"): convective time
 ``t* = U t / c`` on every time axis, the gust region shaded from ``t* = 0`` to
 ``W/c``, the trailing-edge exit ``t* = 1 + W/c`` dashed; one colour per controller
 across all figures (uncontrolled blue and optimal black as in the paper), one colour
-per gust ratio in the figures that compare gust ratios.
+per gust ratio in the figures that compare gust ratios. A run that misses its requirement is drawn
+with one marker in every figure of scores (:data:`layout.MISS_MARKER`, a filled cross in its entry's
+colour, explained in the legend and caption; no entry's own marker is a cross): its gap can fall below 1,
+bought by the miss. An open marker never means a miss (in ``versus:SETTING`` it is a fixed controller).
 """
 
 from __future__ import annotations

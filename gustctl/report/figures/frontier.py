@@ -6,9 +6,10 @@ with ``|theta(tf) - theta_ref| <= eps_theta``, eps log-spaced from 0 (the fixed 
 for continuous, unbounded hardware the paper's J*) to the free end's error. Drawn as
 J against the terminal error reached, log-log, with every controller's runs as
 points: a point on the curve is as good as any controller that lands there. The
-requirement's terminal tolerance is drawn as the edge of a shaded band (the runs beyond
-it miss the requirement, drawn as crosses), and the requirement optimum, the yardstick
-every row of the case and hardware divides by, as a diamond.
+requirement's terminal tolerance is drawn as the edge of a shaded band, the runs that miss the
+requirement (beyond it, or missing its rate or envelope) with the report's miss marker
+(:data:`~.layout.MISS_MARKER`), and the requirement optimum, the yardstick every row of the case and
+hardware divides by, as a diamond.
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ import numpy as np
 from ...study.spec import truth_text
 from ..results import REFERENCES
 from .context import FigureContext
-from .layout import (FigureBlock, MAX_PANELS, NONE_COLOR, OPTIMAL_COLOR, axes_grid, empty, grid_shape, label,
-                     legend_right, log_axis, mpl_text, new_figure, paged)
+from .layout import (MAX_PANELS, MISS_CAPTION, NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, grid_shape,
+                     label, legend_right, log_axis, miss_handle, misses, mpl_text, new_figure, paged, plot_misses)
 
 __all__ = ["frontier", "FRONTIER_COLOR"]
 
@@ -76,13 +77,14 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
                              title_lines=2 if any(case_of[f["case"]].truth for f in chunk) else 1)
         axes = axes_grid(fig, gs, nrows, ncols).ravel()
         handles: dict[str, Any] = {}
-        floor_used = False
+        floor_used = missed = False
         for k, (ax, f) in enumerate(zip(axes, chunk)):
             c = case_of[f["case"]]
             hw = str(f.get("hardware", ""))
             rows = runs.get((f["case"], f["hardware_key"]), [])
-            floor_used |= _panel(ctx, ax, f, rows, refs.get(f["case"], {}), handles,
-                                 yardsticks.get((f["case"], f["hardware_key"])))
+            on_floor, panel_missed = _panel(ctx, ax, f, rows, refs.get(f["case"], {}), handles,
+                                            yardsticks.get((f["case"], f["hardware_key"])))
+            floor_used, missed = floor_used or on_floor, missed or panel_missed
             row_i, col = divmod(k, ncols)
             ax.set_xlabel(_X_LABEL if row_i == nrows - 1 or k + ncols >= len(chunk) else "")
             ax.set_ylabel(_Y_LABEL if col == 0 else "")
@@ -102,10 +104,11 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
                   Line2D([], [], color=OPTIMAL_COLOR, ls="none", marker="D", ms=6, mfc="white",
                          label="requirement optimum $J_\\mathrm{req}$"),
                   Patch(fc=_MISS_COLOR, ec="none", label="beyond the requirement's\nterminal tolerance"),
-                  Line2D([], [], color="0.3", ls="none", marker="X", ms=6, label="a run that misses\nthe requirement"),
                   Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9, label="$J^*$ of the paper"),
                   Line2D([], [], color=NONE_COLOR, ls=":", lw=1.1, label="$J_0$ uncontrolled"),
                   Line2D([], [], color="0.5", ls="-.", lw=0.9, label="free-end error")]
+        if missed:
+            legend.append(miss_handle("a run that misses\nthe requirement"))
         legend += list(handles.values())
         legend_right(axes[ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
         caption = ("For each case and hardware, the optimal frontier J*(ε): the least cost of any control through "
@@ -114,20 +117,21 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
                    "the requirement's tolerance; the diamond is the requirement optimum J_req, the yardstick of every "
                    "controller of the panel (it meets the whole requirement, θ̇(tf) and any envelope included, so it "
                    "can lie above the frontier). Points: each controller's runs at the terminal error they reached "
-                   "and their cost J, the mean over seeds with error bars of one standard deviation for noisy rows; "
-                   "crosses: runs that miss the requirement (a cost below J_req is bought by that miss). Dashed: "
-                   "J* of the paper's problem; dotted: J0 of the uncontrolled wing. Log-log axes.")
+                   "and their cost J, the mean over seeds with error bars of one standard deviation for noisy rows. "
+                   + (MISS_CAPTION + " " if missed else "")
+                   + "Dashed: J* of the paper's problem; dotted: J0 of the uncontrolled wing. Log-log axes.")
         if floor_used:
             caption += (" Errors below the axis (zero to round-off, as at ε = 0) are drawn on its left edge, "
-                        "with open markers for runs.")
+                        "with open markers for runs that meet the requirement.")
         key, t = paged("frontier", title, n, len(chunks))
         blocks.append(FigureBlock(key, t, caption, fig, height, notes if n == 0 else []))
     return blocks
 
 
 def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, dict],
-           handles: dict[str, Any], yardstick: dict | None = None) -> bool:
-    """One case and hardware; returns whether some value sits on the axis floor."""
+           handles: dict[str, Any], yardstick: dict | None = None) -> tuple[bool, bool]:
+    """One case and hardware; returns whether some value sits on the axis floor, and whether some run
+    drawn misses the requirement."""
     from matplotlib.lines import Line2D
 
     cost = np.asarray(f.get("cost", []), float)
@@ -141,7 +145,7 @@ def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, di
     pts = [p for p in pts if math.isfinite(p[0]) and math.isfinite(p[2]) and p[2] > 0]
     xs = _positive(list(err) + [p[0] for p in pts] + [free])
     floor = (min(xs) / 4.0) if xs else 1e-8
-    floor_used = False
+    floor_used = missed = False
     ok = np.isfinite(cost) & np.isfinite(err) & (cost > 0)
     if ok.any():
         order = np.argsort(err[ok], kind="stable")
@@ -178,9 +182,12 @@ def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, di
         # Error bars on log axes: the lower arm stops short of zero.
         xerr = [[min(xe, 0.9 * xp)], [xe]] if xe > 0 and not on_floor else None
         yerr = [[min(ye, 0.9 * y)], [ye]] if ye > 0 else None
-        miss = r.get("meets_requirement") is False
-        ax.errorbar([xp], [y], xerr=xerr, yerr=yerr, color=color, marker="X" if miss else "o", ms=6 if miss else 5,
+        miss = misses(r)
+        missed |= miss
+        # A miss keeps its error bars; its point is the miss marker (drawn alone, on top).
+        ax.errorbar([xp], [y], xerr=xerr, yerr=yerr, color=color, marker="none" if miss else "o", ms=5,
                     capsize=2.5, lw=0.9, mfc="white" if on_floor else color, mec=color, ls="none", zorder=5)
+        plot_misses(ax, [xp], [y], [miss], color)
         handles.setdefault(lab, Line2D([], [], color=color, marker="o", ms=5, ls="none", label=label(lab)))
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -189,7 +196,7 @@ def _panel(ctx: FigureContext, ax, f: dict, rows: list[dict], refs: dict[str, di
     lo = floor / 1.6
     hi = max(xs) * 3.0 if xs else None
     ax.set_xlim(left=lo, right=hi)
-    return floor_used
+    return floor_used, missed
 
 
 _MISS_COLOR = "#f6ddd6"

@@ -28,7 +28,8 @@ __all__ = ["FigureBlock", "PAGE_SIZE", "MARGIN_X", "TITLE_HEIGHT", "FOOT_HEIGHT"
            "grid_shape", "content_bbox", "drawing_box", "extent", "fit", "overflow", "overlaps", "caption_lines",
            "text_width", "table_height", "TABLE_PITCH",
            "log_axis", "value_ticks", "thin_ticks", "decorate", "gust_handles", "ref_line", "legend_right",
-           "t_end", "clip_spikes", "empty", "paged"]
+           "t_end", "clip_spikes", "empty", "paged", "MISS_MARKER", "MISS_GID", "MISS_LABEL", "MISS_CAPTION", "misses",
+           "miss_style", "plot_misses", "miss_handle", "scored_line"]
 
 #: A4 landscape [in].
 PAGE_SIZE = (11.69, 8.27)
@@ -55,11 +56,24 @@ NONE_COLOR, OPTIMAL_COLOR = "#0072B2", "black"
 PALETTE = ("#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#882255", "#117733", "#999933",
            "#332288")
 #: Markers and dash patterns of controller entries, cycled with :data:`PALETTE` (entry ``i`` takes
-#: element ``i`` of each), so two entries of a figure differ in colour, marker and dashes.
-MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "h")
+#: element ``i`` of each), so two entries of a figure differ in colour, marker and dashes. Without
+#: :data:`MISS_MARKER` (and the thin ``x`` that looks like it): an entry's own marker never reads as a miss.
+MARKERS = ("o", "s", "^", "D", "v", "P", "<", ">", "h")
 DASHES = ("-", (0, (5, 1.5)), (0, (3, 1, 1, 1)), (0, (1, 1)), (0, (6, 1.5, 1, 1.5, 1, 1.5)), (0, (2, 1)))
 #: Panels per page in figures with one panel per case.
 MAX_PANELS = 12
+
+#: The one marker of a scored run that misses its requirement (``meets_requirement`` False), in every
+#: figure that draws scores: a filled cross in the colour of the run's entry (or line), drawn on top. A
+#: miss can score a gap J / J_req below 1 (it bought the saving by missing), so it must never pass for a
+#: plain point under the yardstick; no entry marker (:data:`MARKERS`) and no other artist uses it.
+MISS_MARKER = "X"
+#: The ``gid`` of every artist that draws miss points (tests find them by it).
+MISS_GID = "miss"
+#: The legend label of the miss marker, and the caption sentence of a figure that draws one.
+MISS_LABEL = "misses the requirement"
+MISS_CAPTION = ("✕: a run that misses the requirement (a gap J / J_req below 1, or a cost below J_req, is bought "
+                "by that miss).")
 
 
 @dataclass
@@ -455,6 +469,98 @@ def clip_spikes(ax, series: list[tuple[str, np.ndarray, np.ndarray]], what: str,
                        f"{what} = {y[k]:.4g} {unit} at t* = {t[k]:.3g}, on grid steps as short as "
                        f"Δt* = {steps.min():.1g}")
     return ("the axis is zoomed past isolated spikes (" + "; ".join(clipped) + ")") if clipped else None
+
+
+# ---- runs that miss the requirement ------------------------------------------------------------
+def misses(row: dict) -> bool:
+    """Whether a score row misses its requirement (False for rows that meet it and for references,
+    whose ``meets_requirement`` is None or absent)."""
+    return row.get("meets_requirement") is False
+
+
+def miss_style(color: Any, **kw: Any) -> dict[str, Any]:
+    """Keyword arguments of ``ax.plot`` for miss points in ``color``: :data:`MISS_MARKER` filled in the
+    colour, with a thin white edge that stands it off the line it sits on, above the other points.
+
+    Parameters
+    ----------
+    color : color
+        The colour of the run's entry (or of the line its points belong to).
+    **kw
+        Overrides (``ms``, ``zorder``, ...).
+    """
+    style = dict(color=color, ls="none", marker=MISS_MARKER, ms=8.0, mfc=color, mec="white", mew=0.7, zorder=7,
+                 gid=MISS_GID)
+    style.update(kw)
+    return style
+
+
+def plot_misses(ax, x, y, miss, color: Any, **kw: Any):
+    """Draw the points ``(x, y)`` flagged in ``miss`` with the miss style (:func:`miss_style`), on top.
+
+    The caller draws the other points with its own markers (and no marker at the missed ones), so a
+    miss shows one marker only.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    x, y : array_like
+        The points of one line or one run.
+    miss : array_like of bool
+        Which of them miss the requirement (:func:`misses` of their rows).
+    color : color
+        The line's (entry's) colour.
+    **kw
+        Overrides of :func:`miss_style`.
+
+    Returns
+    -------
+    matplotlib.lines.Line2D or None
+        The artist of the miss points (``gid`` :data:`MISS_GID`); None when no point misses.
+    """
+    miss = np.asarray(miss, bool)
+    if not miss.any():
+        return None
+    (line,) = ax.plot(np.asarray(x, float)[miss], np.asarray(y, float)[miss], **miss_style(color, **kw))
+    return line
+
+
+def scored_line(ax, x, y, miss, style: dict[str, Any], *, at=None, **kw: Any):
+    """One line of scores (``ax.errorbar``): its own marker at the points that meet the requirement,
+    the miss marker on top at those that miss (:func:`plot_misses`), never both at one point.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    x, y : array_like
+        The line's points.
+    miss : bool or array_like of bool
+        Which points miss the requirement (one flag for all of them, or one per point).
+    style : dict
+        The line's ``ax.plot`` style (:meth:`ControllerStyle.points`); its ``color`` colours the misses.
+    at : slice or array_like of int, optional
+        The points that carry a marker (default every one; a reference line staggers its markers).
+    **kw
+        Further ``ax.errorbar`` arguments (``yerr``, ``capsize``, ``lw``).
+
+    Returns
+    -------
+    matplotlib.lines.Line2D or None
+        The artist of the miss points (:func:`plot_misses`).
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    miss = np.broadcast_to(np.asarray(miss, bool), x.shape)
+    marked = np.zeros(x.shape, bool)
+    marked[slice(None) if at is None else at] = True
+    ax.errorbar(x, y, **{**style, **kw, "markevery": np.flatnonzero(marked & ~miss).tolist()})
+    return plot_misses(ax, x, y, marked & miss, style.get("color", "0.3"))
+
+
+def miss_handle(label: str = MISS_LABEL, color: Any = "0.3"):
+    """The legend entry of the miss marker (grey: the points take their entry's colour)."""
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], label=label, **miss_style(color, gid=None))
 
 
 def paged(key: str, title: str, n: int, pages: int) -> tuple[str, str]:

@@ -1,7 +1,8 @@
 """Noise figure: controllers scored against the level of C_L sensor noise.
 
 Rows of a noisy set-up hold the mean over its seeds; error bars are one standard
-deviation. The noise-free optimum is the yardstick (dashed).
+deviation. The noise-free optimum is the yardstick (dashed). A set-up that misses its requirement
+is the report's miss marker (:data:`~.layout.MISS_MARKER`) on its controller's line.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from ...hardware import FIELD_NAMES
 from ..results import REFERENCES
 from ..tables import setting
 from .context import FigureContext
-from .layout import (OPTIMAL_COLOR, FigureBlock, axes_grid, decorate, empty, gust_handles, label, legend_right,
-                     new_figure, ref_line, t_end, value_ticks)
+from .layout import (MISS_CAPTION, OPTIMAL_COLOR, FigureBlock, axes_grid, decorate, empty, gust_handles, label,
+                     legend_right, miss_handle, misses, new_figure, ref_line, scored_line, t_end, value_ticks)
 
 __all__ = ["noise"]
 
@@ -54,6 +55,7 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
     from matplotlib.lines import Line2D
 
     handles: dict[str, Any] = {}
+    missed = False
     for i, k in enumerate(keys):
         c = case_of[k[0]]
         per_ctrl = setups[k]
@@ -63,14 +65,15 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
         for ax, (m, ylabel) in zip(axes[i, :3], metrics):
             for lab in labels:
                 rs = sorted(per_ctrl.get(lab, []), key=lambda r: setting(r, "noise_cl"))
-                pts = [(setting(r, "noise_cl"), r[m], r.get(m + "_std", 0.0)) for r in rs
+                pts = [(setting(r, "noise_cl"), r[m], r.get(m + "_std", 0.0), misses(r)) for r in rs
                        if math.isfinite(r.get(m, math.nan))]
                 if not pts:
                     continue
-                x, y, e = (np.array(v) for v in zip(*pts))
+                x, y, e, miss = (np.array(v) for v in zip(*pts))
                 st = ctx.style(lab)
-                ax.errorbar(x, y, yerr=e, capsize=3, lw=1.3, **st.points(mfc="white", mew=1.2))
-                handles.setdefault(lab, st.handle(label(lab, 34), points=True, mfc="white", mew=1.2))
+                missed |= scored_line(ax, x, y, miss.astype(bool), st.points(), yerr=e, capsize=3,
+                                      lw=1.3) is not None
+                handles.setdefault(lab, st.handle(label(lab, 34), points=True))
             if m == "gap":                     # the requirement optimum scores 1
                 ax.axhline(1.0, color=OPTIMAL_COLOR, ls="--", lw=0.9)
             elif opt_row is not None and math.isfinite(opt_row.get(m, math.nan)):
@@ -105,12 +108,13 @@ def noise(ctx: FigureContext) -> list[FigureBlock]:
         seed = next((r["seeds"][0] for rs in per_ctrl.values() for r in rs if r.get("seeds")), 0)
         ax.set_title(f"lift at σ = {sigma:g} (seed {seed})")
     hs = list(handles.values()) + [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9,
-                                          label="optimum (noise-free)")] + gust_handles()
+                                          label="optimum (noise-free)")]
+    hs += ([miss_handle()] if missed else []) + gust_handles()
     legend_right(axes[0, 3], hs)
     first_txt = ("gap J / J_req (1 = the requirement optimum: the optimum through the run's actuator subject to "
                  "the requirement; dashed)")
     caption = ("Mean over the seeds with error bars of one standard deviation, against the standard deviation of "
                f"the C_L sensor noise: {first_txt}, peak lift error, "
-               "RMS pitch acceleration; dashed: the noise-free optimum. Right: the lift of each controller at the "
-               "highest noise level (true lift, not the measurement).")
+               "RMS pitch acceleration; dashed: the noise-free optimum." + (" " + MISS_CAPTION if missed else "")
+               + " Right: the lift of each controller at the highest noise level (true lift, not the measurement).")
     return [FigureBlock("noise", title, caption, fig, height, notes)]

@@ -1,7 +1,8 @@
 """Sweep figures: a controller setting swept against the optimum (paper Fig. 8 and beyond).
 
 A sweep is a ``[[controllers]]`` entry with a list-valued setting; its members share
-a sequential colour map, light to dark as the setting grows.
+a sequential colour map, light to dark as the setting grows. In the score panels a run that misses
+its requirement is the report's miss marker (:data:`~.layout.MISS_MARKER`) in its line's colour.
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ import numpy as np
 from ..results import REFERENCES
 from ..tables import setting
 from .context import FigureContext
-from .layout import (MARKERS, OPTIMAL_COLOR, FigureBlock, clip_spikes, decorate, empty, gust_handles, label,
-                     legend_right, log_axis, new_figure, ref_line, t_end)
+from .layout import (MARKERS, MISS_CAPTION, OPTIMAL_COLOR, FigureBlock, clip_spikes, decorate, empty, gust_handles,
+                     label, legend_right, log_axis, miss_handle, misses, new_figure, ref_line, scored_line, t_end)
 
 __all__ = ["gain_sweep", "sweeps", "traced_first", "MAX_TRACED", "WITHIN"]
 
@@ -138,7 +139,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         handles += [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=1.6, label="optimal")] + gust_handles()
         legend_right(last_ax, handles, title=label(group), ncol=1 if len(handles) <= 12 else 2)
 
-        # Summary panels: one line per case; open markers where a run misses the requirement.
+        # Summary panels: one line per case; the miss marker where a run misses the requirement.
         xs = [value[lab] for lab in labels]
         logx = min(xs) > 0 and max(xs) / min(xs) >= 10
         sc = [f"({letters[2 * nt + i]})" for i in range(3)]        # the score panels' letters
@@ -160,8 +161,7 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
             marker = MARKERS[ci % len(MARKERS)]
             lab_case = c.title.split(", x_C")[0] + ("" if not s[1] else f", σ = {s[1]:g}")
             for ax, (m, ylabel, logy) in zip(sum_axes, metrics):
-                pts = [(value[lab], rows[lab][m], rows[lab].get(m + "_std", 0.0),
-                        rows[lab].get("meets_requirement") is False)
+                pts = [(value[lab], rows[lab][m], rows[lab].get(m + "_std", 0.0), misses(rows[lab]))
                        for lab in labels if lab in rows and math.isfinite(rows[lab].get(m, math.nan))]
                 if not pts:
                     continue
@@ -169,16 +169,11 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
                 if logy:
                     keep = y > 0
                     x, y, e, flag = x[keep], y[keep], e[keep], flag[keep]
-                ax.plot(x, y, color=color, lw=1.2)
                 case_handles.setdefault(lab_case, Line2D([], [], color=color, lw=1.2, marker=marker, ms=4,
                                                          label=label(lab_case, 36)))
-                if np.any(e > 0):
-                    ax.errorbar(x, y, yerr=e, fmt="none", ecolor=color, capsize=2, lw=0.8)
-                hollow = flag.astype(bool)
-                ax.plot(x[~hollow], y[~hollow], marker, color=color, ms=4)
-                if np.any(hollow):
-                    flagged_any = True
-                    ax.plot(x[hollow], y[hollow], marker, mfc="white", mec=color, ms=5)
+                yerr = e if np.any(e > 0) else None
+                flagged_any |= scored_line(ax, x, y, flag.astype(bool), dict(color=color, marker=marker, ms=4),
+                                           yerr=yerr, ecolor=color, capsize=2, lw=1.2, elinewidth=0.8) is not None
         for ax, (m, ylabel, logy) in zip(sum_axes, metrics):
             if logx:
                 ax.set_xscale("log")
@@ -193,14 +188,12 @@ def gain_sweep(ctx: FigureContext) -> list[FigureBlock]:
         legend_handles = list(case_handles.values())
         legend_handles.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8, label="optimum"))
         if flagged_any:
-            legend_handles.append(Line2D([], [], ls="none", marker="o", mfc="white", mec="0.2",
-                                         label="misses the\nrequirement"))
+            legend_handles.append(miss_handle("misses the\nrequirement"))
         legend_right(sum_axes[2], legend_handles)
         scores = (f"{sc[0]}-{sc[2]} scores: the gap J / J_req (J_req: the requirement optimum through the run's "
                   "actuator, one per case and hardware), J / J* of the paper's problem (fixed terminal state, "
                   "unbounded, continuous: below 1 only by missing the fixed end; not a ranking) and the distance of u "
-                  "from the paper's optimal u*. Open markers: runs that miss the requirement (their gap may fall "
-                  "below 1: bought by the miss).")
+                  "from the paper's optimal u*." + (" " + MISS_CAPTION if flagged_any else ""))
         traces = (f"({letters[0]}) lift and ({letters[1]}) pitch acceleration" if nt == 1 else
                   f"({letters[0]})-({letters[nt - 1]}) lift and ({letters[nt]})-({letters[2 * nt - 1]}) pitch "
                   "acceleration, one column per case,")

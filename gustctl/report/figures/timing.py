@@ -170,8 +170,8 @@ def timing(ctx: FigureContext) -> list[FigureBlock]:
                 ax.plot([med, p99], [yi, yi], color=st.color, lw=1.6)
                 ax.plot([p99], [yi], marker="|", color=st.color, ms=10, mew=1.8)
             ax.plot([med], [yi], marker=st.marker, color=st.color, ms=7, ls="none")
-            if math.isfinite(mx):
-                ax.plot([mx], [yi], marker="x", color=st.color, ms=7, mew=1.6, ls="none")
+            if math.isfinite(mx):      # a star, not a cross: crosses are the report's misses (layout.MISS_MARKER)
+                ax.plot([mx], [yi], marker="*", color=st.color, ms=8, ls="none")
             lo.append(min(spread))
         for period in sorted(ct.periods):
             ax.plot([period, period], [yi - 0.38, yi + 0.38], color="black", lw=1.6)
@@ -196,7 +196,7 @@ def timing(ctx: FigureContext) -> list[FigureBlock]:
     handles = [Line2D([], [], color="0.3", marker="o", ls="none", ms=7, label="median (over runs' medians)"),
                Line2D([], [], color="0.3", lw=5, alpha=0.35, label="range of the runs' medians"),
                Line2D([], [], color="0.3", marker="|", ms=10, mew=1.8, lw=1.6, label="99th percentile"),
-               Line2D([], [], color="0.3", marker="x", ls="none", ms=7, mew=1.6, label="longest command"),
+               Line2D([], [], color="0.3", marker="*", ls="none", ms=8, label="longest command"),
                Line2D([], [], color="black", lw=1.6, label="sample period (deadline)")]
     legend_right(ax_late, handles)
     machine = machine_text(ctx.results.run)

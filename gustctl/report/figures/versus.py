@@ -8,8 +8,10 @@ every other axis (the truth columns among them): one column of panels per group 
 cost below), mean over seeds with error bars of one standard deviation. Along a case or truth
 axis there is one line per controller label; along a setting, one line per controller group
 that sweeps it (x the swept value), and the controllers that do not sweep it are drawn as
-horizontal reference lines in the same panels (same hardware, case and truth). Axis values that
-are not numbers (continuous sampling, an unbounded actuator) sit one step right of the largest
+horizontal reference lines in the same panels (same hardware, case and truth), with open markers. A
+run that misses its requirement is drawn with the report's miss marker (:data:`~.layout.MISS_MARKER`,
+on top of its line, in place of its own marker): its gap can fall below 1, bought by the miss. Axis
+values that are not numbers (continuous sampling, an unbounded actuator) sit one step right of the largest
 number, labelled so. Along a truth axis the design model's value is marked (dotted vertical),
 ``J*`` is the design model's optimum and ``J0`` the uncontrolled truth.
 """
@@ -29,8 +31,8 @@ from ...study.spec import TRUTH_PARAMETERS, TRUTH_PREFIX, VERSUS_AXES
 from ..results import REFERENCES
 from ..tables import setting
 from .context import FigureContext
-from .layout import (FigureBlock, NONE_COLOR, OPTIMAL_COLOR, axes_grid, empty, label, legend_right, log_axis, mpl_text,
-                     new_figure, paged)
+from .layout import (MISS_CAPTION, NONE_COLOR, OPTIMAL_COLOR, FigureBlock, axes_grid, empty, label, legend_right,
+                     log_axis, miss_handle, misses, mpl_text, new_figure, paged, scored_line)
 
 
 __all__ = ["versus", "versus_setting", "versus_builder", "VERSUS_AXES", "AXIS_LABELS", "TRUTH_LABELS", "MAX_GROUPS",
@@ -167,6 +169,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         ncols, height = len(page), 5.6
         fig, axes, titles = _page_figure(page, others, varying, height, legend=2.0)
         handles: dict[str, Any] = {}
+        missed = False
         for j, g in enumerate(page):
             per_ctrl = groups[g]
             all_x = sorted({_value(r, axis) for rs in per_ctrl.values() for r in rs},
@@ -174,16 +177,17 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
             place, ticks, logx = _positions(axis, all_x)
             for ax, metric in ((axes[0, j], gap_key), (axes[1, j], "cost")):
                 for lab, rs in per_ctrl.items():
-                    pts = sorted(((place(_value(r, axis)), r.get(metric, math.nan), r.get(metric + "_std") or 0.0)
-                                  for r in rs), key=lambda p: p[0])
+                    pts = sorted(((place(_value(r, axis)), r.get(metric, math.nan), r.get(metric + "_std") or 0.0,
+                                   misses(r)) for r in rs), key=lambda p: p[0])
                     pts = [p for p in pts if math.isfinite(p[1]) and p[1] > 0]
                     if not pts:
                         continue
-                    x, y, e = (np.array(v, float) for v in zip(*pts))
+                    x, y, e = (np.array(v, float) for v in list(zip(*pts))[:3])
                     st = ctx.style(lab)
                     yerr = np.vstack([np.minimum(e, 0.9 * y), e]) if np.any(e > 0) else None
-                    ax.errorbar(x, y, yerr=yerr, capsize=2.5, lw=1.3, **st.points(mfc="white", mew=1.2))
-                    handles.setdefault(lab, st.handle(label(lab, 34), points=True, mfc="white", mew=1.2))
+                    missed |= scored_line(ax, x, y, [p[3] for p in pts], st.points(), yerr=yerr, capsize=2.5,
+                                          lw=1.3) is not None
+                    handles.setdefault(lab, st.handle(label(lab, 34), points=True))
                 if metric == "cost" and with_refs:
                     _references(ax, axis, per_ctrl, refs, place)
                 elif metric == gap_key:
@@ -203,6 +207,8 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.8,
                              label="requirement optimum (gap 1)"))
+        if missed:
+            legend.append(miss_handle())
         if with_refs:
             legend += [Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=1.0, marker="s", ms=3,
                               label="$J^*$ of the paper" + (" (design)" if truth_axis else "")),
@@ -216,7 +222,7 @@ def versus(ctx: FigureContext, axis: str) -> list[FigureBlock]:
         caption = (f"Top: {what}; bottom: the cost J, both against the {axis.replace('_', ' ')}, one line per "
                    "controller setting, mean over seeds with error bars of one standard deviation. Columns: groups "
                    "of runs equal in every other axis" + (f" (all: {fixed_txt})" if fixed_txt else "") + "."
-                   + _noise_note(others, varying))
+                   + (" " + MISS_CAPTION if missed else "") + _noise_note(others, varying))
         if axis in _CASE_AXES:
             caption += " Bottom, also: J* of the paper's problem (dashed) and J0 of the uncontrolled wing (dotted)."
         if truth_axis:
@@ -431,6 +437,7 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
         ncols, height = len(page), 5.6
         fig, axes, titles = _page_figure(page, others, varying, height, legend=2.2)
         handles: dict[str, Any] = {}
+        missed = False
         for j, g in enumerate(page):
             p = panels[g]
             all_x = sorted({x for pts in p["lines"].values() for x, _ in pts})
@@ -442,26 +449,30 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                                      and positive[-1] / positive[0] >= 8) else None
             for ax, metric in ((axes[0, j], "gap"), (axes[1, j], "cost")):
                 for (group, rest), pts in p["lines"].items():
-                    data = sorted((x, r.get(metric, math.nan), r.get(metric + "_std") or 0.0) for x, r in pts)
+                    data = sorted(((x, r.get(metric, math.nan), r.get(metric + "_std") or 0.0, misses(r))
+                                   for x, r in pts), key=lambda d: d[0])
                     data = [d for d in data if math.isfinite(d[1]) and d[1] > 0]
                     if not data:
                         continue
-                    x, y, e = (np.array(v, float) for v in zip(*data))
+                    x, y, e = (np.array(v, float) for v in list(zip(*data))[:3])
                     st = ctx.group_styles.get(group) or ctx.style(pts[0][1]["controller"])
                     name = group + ("" if not rest else " " + " ".join(f"{k}={v}" for k, v in rest))
                     yerr = np.vstack([np.minimum(e, 0.9 * y), e]) if np.any(e > 0) else None
-                    ax.errorbar(x, y, yerr=yerr, capsize=2.5, lw=1.4, **st.points())
+                    missed |= scored_line(ax, x, y, [d[3] for d in data], st.points(), yerr=yerr, capsize=2.5,
+                                          lw=1.4) is not None
                     handles.setdefault(name, st.handle(label(f"{name}, {setting} swept", 40), points=True))
                 # Fixed controllers: horizontal lines, each with its own dashes and open markers at
-                # staggered swept values, so that two lines at the same height both show.
+                # staggered swept values, so that two lines at the same height both show; a fixed
+                # controller that misses carries the miss marker there instead.
                 xs_line = np.array([place(x) for x in all_x], float)
                 for k, (lab, r) in enumerate(p["flat"].items()):
                     y, e = r.get(metric, math.nan), r.get(metric + "_std") or 0.0
                     if not (math.isfinite(y) and y > 0):
                         continue
                     st = ctx.style(lab)
-                    ax.plot(xs_line, np.full(xs_line.size, y), lw=1.2, mfc="white", mew=1.1,
-                            **{**st.points(ms=5), "markevery": slice(k % 2, None, 2)})
+                    missed |= scored_line(ax, xs_line, np.full(xs_line.size, y), misses(r),
+                                          st.points(ms=5, mfc="white", mew=1.1), at=slice(k % 2, None, 2),
+                                          lw=1.2) is not None
                     if e > 0:
                         ax.axhspan(max(y - e, 0.1 * y), y + e, color=st.color, alpha=0.12, lw=0)
                     handles.setdefault("flat:" + lab, st.handle(label(f"{lab} (fixed)", 40), points=True,
@@ -483,6 +494,8 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
             axes[1, j].set_title("cost", fontsize=8.5)
         legend = list(handles.values())
         legend.append(Line2D([], [], color=OPTIMAL_COLOR, ls=":", lw=0.8, label="requirement optimum (gap 1)"))
+        if missed:
+            legend.append(miss_handle())
         legend_right(axes[0, ncols - 1], legend, ncol=1 if len(legend) <= 16 else 2)
         caption = (f"Top: the gap J / J_req (J_req: the optimum through the run's actuator subject to the "
                    "requirement, one per case and hardware); bottom: the cost J, both against the controller setting "
@@ -490,7 +503,9 @@ def versus_setting(ctx: FigureContext, setting: str) -> list[FigureBlock]:
                    "deviation), the controllers that do not as horizontal lines, each with its own dashes and open "
                    "markers (staggered, so that two at the same height both show; shaded: one standard "
                    "deviation). Columns: groups of runs equal in every case, truth and hardware axis"
-                   + (f" (all: {fixed_txt})" if fixed_txt else "") + "." + _noise_note(others, varying))
+                   + (f" (all: {fixed_txt})" if fixed_txt else "") + "."
+                   + (" " + MISS_CAPTION + " A fixed controller that misses carries it in place of its open "
+                      "markers." if missed else "") + _noise_note(others, varying))
         k, t = paged(key, title, n, len(pages))
         blocks.append(FigureBlock(k, t, caption, fig, height, notes if n == 0 else []))
     return blocks
