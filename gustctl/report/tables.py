@@ -485,7 +485,10 @@ def verdict_notes(t: ScoreTable, winners: list[dict[str, Any]], compared: list[d
         w, f = winners[0], by_label.get(to, {})
         ratio = float(w.get("cost", math.nan)) / float(f.get("cost", math.nan)) if _finite(f, "cost") else math.nan
         j_eps = frontier_cost(frontier, float(tol))
-        notes.append(f"{to}, with {format_value(ratio)}x lower J, wins if the tolerance on |θ(tf) − θref| is at "
+        wins = "wins" if ref.get("verdict_flip_ahead") else (
+            "ties for first (the seeds do not separate it)" if int(ref.get("n_seeds") or 1) > 1 else
+            "ties for first (within the discretisation floor)")
+        notes.append(f"{to}, with {format_value(ratio)}x lower J, {wins} if the tolerance on |θ(tf) − θref| is at "
                      f"least {_rad(float(tol))}" + (f" (J*(eps) there {format_value(j_eps)} s, θ̇(tf) free)"
                                                      if math.isfinite(j_eps) else "") + ".")
     elif winners and t.requirement and not t.requirement.startswith("free end"):
@@ -504,21 +507,22 @@ def verdict_notes(t: ScoreTable, winners: list[dict[str, Any]], compared: list[d
         # the pairs that decide: the winners among themselves, and the first winner against the runner-up
         meeting = [r for r in compared if r.get("meets_requirement") and str(r["controller"]) not in names]
         runner = str(meeting[0]["controller"]) if meeting else None
-        for r in winners:
-            for c in r.get("comparisons") or []:
-                other = c.get("with")
-                if not ((other in names and str(r["controller"]) < other) or (r is winners[0] and other == runner)):
-                    continue
+        tied = [c for r in winners for c in r.get("comparisons") or []
+                if c.get("with") in names and str(r["controller"]) < c["with"]]
+        if tied:
+            ps = [float(c["p_holm"]) for c in tied if c.get("p_holm") is not None]
+            needs = [c.get("seeds_needed") for c in tied]
+            p_text = (format_value(ps[0]) if len(ps) == 1 else f"{format_value(min(ps))} to {format_value(max(ps))}") \
+                if ps else "—"
+            need_text = ("; no number of seeds would at the spread seen" if not all(needs) else
+                         f"; about {max(needs)} would, at the spread seen")
+            notes.append(f"{tied[0]['seeds']} seeds do not separate {', '.join(str(w['controller']) for w in winners)} "
+                         f"(paired t-test on log J, Holm-adjusted p = {p_text}){need_text}.")
+        for c in (winners[0].get("comparisons") or []) if len(winners) == 1 else []:
+            if c.get("with") == runner:
                 p = format_value(c.get("p_holm"))
-                if c.get("separated"):
-                    notes.append(f"Over {c['seeds']} seeds {r['controller']} is ahead of {other} at 5 % (paired "
-                                 f"t-test on log J, Holm-adjusted p = {p}).")
-                else:
-                    need = c.get("seeds_needed")
-                    notes.append(f"{c['seeds']} seeds do not separate {r['controller']} and {other} (paired t-test "
-                                 f"on log J, Holm-adjusted p = {p})" +
-                                 (f"; about {need} would, at the spread seen." if need else
-                                  "; no number of seeds would at the spread seen."))
+                notes.append(f"Over {c['seeds']} seeds {winners[0]['controller']} is ahead of {runner} at 5 % "
+                             f"(paired t-test on log J, Holm-adjusted p = {p}).")
     errs = [float(r.get("requirement_bound_error")) for r in t.rows if _finite(r, "requirement_bound_error")]
     if errs:
         unresolved = [str(r["controller"]) for r in compared if r.get("resolved") is False]

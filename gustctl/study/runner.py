@@ -339,7 +339,7 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
                       "bounds": bound_keys if any(b is not None for b in bound_keys) else [],
                       "yardsticks": [s["yardstick"] for s in scs] if scs[0]["yardstick"] is not None else [],
                       "frontier": scs[0]["frontier"], "rank": None, "ties_with": [], "comparisons": [], "letters": "",
-                      "ahead_of": [], "verdict_flip_to": "",
+                      "ahead_of": [], "verdict_flip_to": "", "verdict_flip_ahead": None,
                       "requirement_settings": scs[0]["requirement_settings"],
                       "bound_exact": None if scs[0]["bound"] is None else scs[0]["bound_exact"],   # null: references
                       "status": "ok"})

@@ -114,8 +114,8 @@ METRICS: dict[str, tuple[str, str]] = {
     "needs_tol_theta_dot": ("the smallest tolerance on |theta_dot(tf)| this row would meet (as needs_tol_theta)",
                             "rad/s"),
     "verdict_tol_theta": ("the tolerance on |theta(tf) - theta_ref| from which the winner of this row's case, "
-                          "hardware and requirement would change (verdict_flip_to would win); null if none would",
-                          "rad"),
+                          "hardware and requirement would change (verdict_flip_to, with a lower J, would lead); null "
+                          "if none would", "rad"),
     **TIMING_METRICS,
 }
 
@@ -558,25 +558,30 @@ def _comparison(other: Mapping[str, Any], p: Mapping[str, Any]) -> dict[str, Any
 
 
 def verdict_tolerance(rows: list[dict[str, Any]]) -> None:
-    """Set ``verdict_tol_theta`` [rad] and ``verdict_flip_to`` on the ranked rows of one table: the
-    smallest tolerance on ``|theta(tf) - theta_ref|`` from which another row would win, and that
-    row (NaN and ``""`` if none would).
+    """Set ``verdict_tol_theta`` [rad], ``verdict_flip_to`` and ``verdict_flip_ahead`` on the ranked
+    rows of one table: the smallest tolerance on ``|theta(tf) - theta_ref|`` from which another row
+    would lead, that row (NaN and ``""`` if none would), and whether it would be ahead of every
+    winner or only tie with them (the seeds not separating them).
 
     From the rows' own terminal errors (``needs_tol_theta``, at the requirement's resolution): a
-    row that misses only its terminal pitch and is ahead of every winner on ``J``
-    (``ahead_of``, from :func:`rank_rows`'s comparisons) would win once the tolerance admits it;
-    the first such tolerance is where the verdict changes. Without a winner (no row meets), the
-    tolerance from which the first row would meet, and that row.
+    row that misses only its terminal pitch and has a lower ``J`` than every winner would lead
+    once the tolerance admits it (``ahead_of``, from :func:`rank_rows`'s comparisons, says whether
+    by a margin the seeds and the discretisation resolve); the first such tolerance is where the
+    verdict changes. Without a winner (no row meets), the tolerance from which the first row would
+    meet, and that row.
     """
     ranked = [r for r in rows if r.get("rank") is not None]
     winners = [r for r in ranked if r["rank"] == 1 and r["meets_requirement"]]
     others_met = [r for r in ranked if not r["meets_requirement"]
                   and all(not r.get(f"miss_{k}") for k in MISS_FIELDS if k != "terminal_theta")
                   and math.isfinite(float(r.get("needs_tol_theta", math.nan)))]
-    candidates = [r for r in others_met if all(str(w["controller"]) in r.get("ahead_of", ()) for w in winners)]
-    tol, to = math.nan, ""
+    # A row with a lower J than every winner takes the lead (or ties for it, where the seeds do not
+    # separate them: verdict_flip_ahead false) once the tolerance admits it.
+    candidates = [r for r in others_met if all(float(r["cost"]) < float(w["cost"]) for w in winners)]
+    tol, to, ahead = math.nan, "", False
     if candidates:
         best = min(candidates, key=lambda r: (float(r["needs_tol_theta"]), float(r["cost"])))
         tol, to = float(best["needs_tol_theta"]), str(best["controller"])
+        ahead = all(str(w["controller"]) in best.get("ahead_of", ()) for w in winners)
     for r in ranked:
-        r["verdict_tol_theta"], r["verdict_flip_to"] = tol, to
+        r["verdict_tol_theta"], r["verdict_flip_to"], r["verdict_flip_ahead"] = tol, to, ahead
