@@ -512,7 +512,7 @@ def verdict_notes(t: ScoreTable, winners: list[dict[str, Any]], compared: list[d
         if tied:
             ps = [float(c["p_holm"]) for c in tied if c.get("p_holm") is not None]
             needs = [c.get("seeds_needed") for c in tied]
-            p_text = (format_value(ps[0]) if len(ps) == 1 else f"{format_value(min(ps))} to {format_value(max(ps))}") \
+            p_text = (format_value(ps[0]) if len(set(ps)) == 1 else f"{format_value(min(ps))} to {format_value(max(ps))}") \
                 if ps else "—"
             need_text = ("; no number of seeds would at the spread seen" if not all(needs) else
                          f"; about {max(needs)} would, at the spread seen")
