@@ -221,3 +221,32 @@ def test_rows_with_a_failed_seed_are_ranked_on_the_seeds_they_share():
     b = {"seeds": [0, 2], "seed_costs": [2.0, 6.0]}           # the same log-ratio on both shared seeds
     assert beats(a, b) and not beats(b, a)
     assert not beats({"seeds": [3], "seed_costs": [0.1]}, b)    # nothing in common: no row ahead
+
+
+def test_every_ratio_of_a_row_is_recomputed_from_its_own_columns(done):
+    """results.csv as written: each ratio from the row's own means (issue #27: one consistent row),
+    J the mean of the row's seed costs, and a 95 % interval around it over seeds."""
+    import csv
+
+    study, res, out = done
+    with (out / "results.csv").open(newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["status"] == "ok"]
+    by_key = {(r["group"], r["case"], r["controller"]): r for r in res.rows}
+    f = lambda r, k: float(r[k]) if r[k] not in ("", "nan") else math.nan  # noqa: E731
+    checked = 0
+    for r in rows:
+        j, jreq, j0, jstar = f(r, "cost"), f(r, "requirement_bound"), f(r, "baseline_cost"), f(r, "paper_optimum_cost")
+        assert j == pytest.approx(np.mean(by_key[(r["group"], r["case"], r["controller"])]["seed_costs"]), rel=1e-12)
+        assert f(r, "suppression_db") == pytest.approx(10 * math.log10(j0 / j), rel=1e-12)
+        assert f(r, "cost_ratio_paper") == pytest.approx(j / jstar, rel=1e-12)
+        assert f(r, "efficiency") == pytest.approx((j0 - j) / (j0 - jstar), rel=1e-9)
+        if math.isfinite(jreq):
+            assert f(r, "gap") == pytest.approx(j / jreq, rel=1e-12)
+            checked += 1
+        if math.isfinite(f(r, "end_state_bound")):
+            assert f(r, "end_state_gap") == pytest.approx(j / f(r, "end_state_bound"), rel=1e-12)
+        if int(r["n_seeds"]) > 1:
+            assert f(r, "cost_ci_lo") < j < f(r, "cost_ci_hi") and f(r, "gap_ci_lo") < f(r, "gap") < f(r, "gap_ci_hi")
+        else:
+            assert math.isnan(f(r, "cost_ci_lo"))
+    assert checked >= 10 and any(int(r["n_seeds"]) == 3 for r in rows)

@@ -103,7 +103,7 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
                          label="$\\varepsilon = 0$: fixed end"),
                   Line2D([], [], color=OPTIMAL_COLOR, ls="none", marker="D", ms=6, mfc="white",
                          label="requirement optimum $J_\\mathrm{req}$"),
-                  Patch(fc=_MISS_COLOR, ec="none", label="beyond the requirement's\nterminal tolerance"),
+                  Patch(fc=_MISS_COLOR, ec="none", label="beyond the requirement's\ntolerance (+ resolution)"),
                   Line2D([], [], color=OPTIMAL_COLOR, ls="--", lw=0.9, label="$J^*$ of the paper"),
                   Line2D([], [], color=NONE_COLOR, ls=":", lw=1.1, label="$J_0$ uncontrolled"),
                   Line2D([], [], color="0.5", ls="-.", lw=0.9, label="free-end error")]
@@ -114,7 +114,7 @@ def frontier(ctx: FigureContext) -> list[FigureBlock]:
         caption = ("For each case and hardware, the optimal frontier J*(ε): the least cost of any control through "
                    "that actuator (sample rate, bound, rate limit, lag) that ends with |θ(tf) − θ_ref| ≤ ε, ε log-spaced from 0 "
                    "(star: the fixed end) to the error of the free end (dash-dotted). Shaded: terminal errors beyond "
-                   "the requirement's tolerance; the diamond is the requirement optimum J_req, the yardstick of every "
+                   "the requirement's tolerance plus its resolution (what a run must be within to meet it); the diamond is the requirement optimum J_req, the yardstick of every "
                    "controller of the panel (it meets the whole requirement, θ̇(tf) and any envelope included, so it "
                    "can lie above the frontier). Points: each controller's runs at the terminal error they reached "
                    "and their cost J, the mean over seeds with error bars of one standard deviation for noisy rows. "
@@ -203,11 +203,18 @@ _MISS_COLOR = "#f6ddd6"
 
 
 def _terminal_tol(row: dict) -> float | None:
-    """The requirement's ``|theta(tf) - theta_ref|`` tolerance [rad] of a row (None: free end or unknown)."""
-    tol = (row.get("requirement_settings") or {}).get("terminal_tol")
-    if isinstance(tol, (list, tuple)) and tol and tol[0] is not None and float(tol[0]) > 0:
+    """The ``|theta(tf) - theta_ref|`` a row's requirement is judged at [rad]: its tolerance plus the
+    resolution (None: free end or unknown)."""
+    from ...requirement import Requirement
+
+    settings = row.get("requirement_settings") or {}
+    tol = settings.get("terminal_tol")
+    if not (isinstance(tol, (list, tuple)) and tol and tol[0] is not None and float(tol[0]) > 0):
+        return None
+    try:
+        return float(Requirement.from_mapping(settings).judged_limits()["terminal_theta"])
+    except ValueError:                            # settings this gustctl cannot read: the bare tolerance
         return float(tol[0])
-    return None
 
 
 def _paper_cost(refs: dict[str, dict], rows: list[dict], yardstick: dict | None) -> float | None:
