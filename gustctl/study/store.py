@@ -40,23 +40,38 @@ the folder is replaced by the file gustctl writes (its target is left alone), an
   sensors and no actuator: ``"continuous"``, no bound, no rate limit, no delay, no lag,
   noise-free; the ``optimal`` row of a case with feedback rows is the requirement optimum through
   one hardware's actuator and carries that hardware;
-* the requirement: ``requirement``, the text of what every run of the case must achieve, and in
-  ``results.json`` also ``requirement_settings`` (``terminal_tol`` [rad, rad/s] or ``"free"``,
-  ``theta_max`` [rad], ``theta_dot_max`` [rad/s]; :class:`gustctl.requirement.Requirement`);
+* the requirement: ``requirement``, the text of what every run of the case must achieve and the
+  resolution it is judged at, and in ``results.json`` also ``requirement_settings``
+  (``terminal_tol`` [rad, rad/s] or ``"free"``, ``theta_max`` [rad], ``theta_dot_max`` [rad/s],
+  ``resolution`` [rad, rad/s] or null entries for 1 % of each limit;
+  :class:`gustctl.requirement.Requirement`);
 * the controller: ``controller`` (label), ``spec``, ``n_seeds``, ``seeds``;
 * the verdict: ``rank`` (1 = best among the controllers of its case, hardware and requirement; ties
-  share a rank; the rows that meet the requirement first; null for the references ``none`` and
-  ``optimal``), ``ties_with`` (``results.json`` only: the labels it ties with),
-  ``meets_requirement`` (every seed meets it) and ``requirement_miss`` (the worst miss in words);
-* every metric of ``metrics`` (:data:`gustctl.study.scoring.METRICS`) and its ``_std`` over
-  seeds (0 for one seed), among them ``cost`` [s], ``requirement_bound`` [s] (the requirement
-  optimum of the case and hardware; the ``optimal`` row is its trajectory, null for ``none``),
-  ``gap`` [-] (``cost / requirement_bound``), ``end_state_bound`` [s] and ``end_state_gap`` [-]
-  (the optimum ending where the run ended: a diagnostic), ``suppression_db`` [dB]
-  (``10 log10(J0 / J)``), ``cost_ratio_paper`` [-] (``J / J*`` of the paper's problem: fixed
+  share a rank, in tiers; the rows that meet the requirement first, then those that miss by how
+  far; null for the references ``none`` and ``optimal``), ``letters`` (the compact letter display
+  of the comparisons on ``J``: rows that share a letter are not separated), ``meets_requirement``
+  (every seed meets it at the requirement's resolution), ``requirement_miss`` (the worst miss in
+  words), ``resolved`` (the yardstick is resolved and ``J`` is above 100 times its floor; empty for
+  ``none``), ``verdict_flip_to`` (the row that would lead from ``verdict_tol_theta``); in
+  ``results.json`` only ``ties_with`` (the labels of its tier), ``comparisons`` (per other row: the
+  shared seeds, whether it is the lower and separated, the Holm-adjusted p-value, the seeds that
+  would separate a tie), ``ahead_of`` and ``verdict_flip_ahead``
+  (:func:`gustctl.study.scoring.rank_rows`, :func:`~gustctl.study.scoring.verdict_tolerance`);
+* every metric of ``metrics`` (:data:`gustctl.study.scoring.METRICS`, each with its definition
+  over seeds in its description), and the ``_std`` over seeds (0 for one seed) of those that are
+  means (``"averaged"`` in ``metrics``), among them ``cost`` [s] (the mean) with ``cost_ci_lo``,
+  ``cost_ci_hi`` (its 95 % interval), ``requirement_bound`` [s] (the requirement optimum of the case
+  and hardware, resolved; the ``optimal`` row is its trajectory on the study's grid, null for
+  ``none``) with ``requirement_bound_error`` and ``discretisation_floor``, ``gap`` [-] (``cost /
+  requirement_bound``) with ``gap_ci_lo``, ``gap_ci_hi``, ``end_state_bound`` [s] and
+  ``end_state_gap`` [-] (the optimum ending where the run ended: a diagnostic), ``baseline_cost``
+  and ``paper_optimum_cost`` [s] (J0, J*), ``suppression_db`` [dB] (``10 log10(baseline_cost /
+  cost)``), ``cost_ratio_paper`` [-] (``cost / paper_optimum_cost``, the paper's problem: fixed
   terminal state, unbounded, continuous-time optimum), ``peak_pitch`` [rad] and ``peak_theta_dot``
-  [rad/s] (at the points the requirement is checked), and ``miss_NAME`` (by how much each part of
-  the requirement is missed, the largest over seeds; :data:`gustctl.requirement.MISS_FIELDS`);
+  [rad/s] (at the points the requirement is checked), ``miss_NAME`` (by how much each part of the
+  requirement is missed beyond its resolution, the largest over seeds;
+  :data:`gustctl.requirement.MISS_FIELDS`), ``violation``, ``needs_tol_theta``,
+  ``needs_tol_theta_dot`` and ``verdict_tol_theta``;
   ``seed_costs`` (``results.json`` only: ``J`` per seed, in ``seeds`` order); ``bound_exact``
   (true for sampled runs; false in continuous mode, where the piecewise-linear optimum on the
   run's grid bounds the run only up to the discretisation error, so a gap slightly below 1 can
