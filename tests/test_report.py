@@ -389,8 +389,9 @@ def test_pdf_pages_numbers_scores_and_vector_figures(results_dir):
     for row in data["rows"]:
         for key in ("cost", "terminal_theta_error", "peak_u"):          # shown columns (the rest: results.csv)
             assert format_value(row[key]) in tables_text, (row["controller"], key)
-        if row["n_seeds"] > 1:
-            assert f"± {row['cost_std']:.2g}" in tables_text
+        if row["n_seeds"] > 1:         # J over seeds: its 95 % interval; another mean: ± its spread
+            assert f"[{format_value(row['cost_ci_lo'])}, {format_value(row['cost_ci_hi'])}]" in tables_text
+            assert f"± {row['peak_u_std']:.2g}" in tables_text
     assert "exploded" in tables_text
 
 

@@ -684,10 +684,10 @@ def test_every_run_is_at_least_its_matched_bound(hardware_run):
     yardsticks = {}
     for r in feedback:
         assert r["end_state_gap"] >= 1 - GAP_TOL, r
-        assert r["end_state_gap"] == pytest.approx(r["cost"] / r["end_state_bound"]) or r["n_seeds"] > 1
+        assert r["end_state_gap"] == pytest.approx(r["cost"] / r["end_state_bound"])      # means over seeds too
         # One requirement optimum per case and hardware, the same for every controller there.
         yardsticks.setdefault((r["case"], r["hardware"]), set()).add(r["requirement_bound"])
-        assert r["gap"] == pytest.approx(r["cost"] / r["requirement_bound"]) or r["n_seeds"] > 1
+        assert r["gap"] == pytest.approx(r["cost"] / r["requirement_bound"])
         if r["meets_requirement"]:
             assert r["gap"] >= 1 - GAP_TOL, r
         assert r["suppression_db"] > 0 and r["cost_ratio_paper"] > 0
@@ -697,13 +697,13 @@ def test_every_run_is_at_least_its_matched_bound(hardware_run):
                 assert np.max(np.abs(store.read_trajectory(out, key).u)) <= r["u_max"] * (1 + 1e-12)
     assert all(len(v) == 1 for v in yardsticks.values())
     noisy = next(r for r in feedback if r["noise_cl"] > 0)
-    assert noisy["n_seeds"] == 2 and len(set(noisy["bounds"])) == 2 and noisy["end_state_gap_std"] > 0
+    assert noisy["n_seeds"] == 2 and len(set(noisy["bounds"])) == 2 and noisy["end_state_bound_std"] > 0
     assert noisy["hardware"] == "50 Hz, noise_cl 0.01" and len(noisy["seed_costs"]) == 2
     data = store.read_results(out)
     header = (out / "results.csv").read_text().splitlines()[0].split(",")
     for col in ("sample_rate", "u_max", "delay_samples", "noise_cl", "noise_theta", "noise_theta_dot", "hardware",
                 "requirement", "rank", "meets_requirement", "requirement_miss", "requirement_bound", "gap",
-                "end_state_bound", "end_state_gap", "suppression_db", "cost_ratio_paper", "gap_std",
+                "end_state_bound", "end_state_gap", "suppression_db", "cost_ratio_paper", "gap_ci_lo", "cost_std",
                 "peak_theta_dot", "miss_terminal_theta"):
         assert col in header and col in data["rows"][-1]
     assert "noise" not in header and "cost_ratio" not in header and "optimality_gap" not in header
