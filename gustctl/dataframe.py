@@ -1,4 +1,5 @@
-"""A study's ``results.csv`` as a pandas DataFrame with typed columns (:func:`load_results`).
+"""A study's ``results.csv`` (and ``timing.csv``) as a pandas DataFrame with typed columns
+(:func:`load_results`).
 
 pandas is an optional dependency: ``pip install "gustctl[pandas]"``.
 """
@@ -6,9 +7,12 @@ pandas is an optional dependency: ``pip install "gustctl[pandas]"``.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 from typing import Any
+
+from .study.store import RESULTS_CSV, RESULTS_JSON, TIMING_CSV, csv_unguard
 
 __all__ = ["load_results", "TEXT_COLUMNS", "INTEGER_COLUMNS", "BOOLEAN_COLUMNS"]
 
@@ -56,7 +60,34 @@ def _kind(name: str, values: list[str]) -> str:
     return "float"
 
 
-def load_results(folder: str | Path):
+def _read_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    """The header and the lines of a CSV file as gustctl wrote it or a spreadsheet saved it again
+    (a UTF-8 byte-order mark, CRLF line ends; blank lines left out)."""
+    with path.open(newline="", encoding="utf-8-sig") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, [])
+        return header, [r for r in reader if r]
+
+
+def _with_timing(folder: Path, header: list[str], rows: list[list[str]]) -> tuple[list[str], list[list[str]]]:
+    """``results.csv``'s header and lines with the timing columns of ``timing.csv`` before ``status``,
+    matched on the identifying columns the two files share (a failed task's line, whose identity
+    may be a scored row's when only some of its seeds failed: empty cells)."""
+    t_header, t_rows = _read_csv(folder / TIMING_CSV)
+    ids = [c for c in t_header if c in header]
+    extra = [c for c in t_header if c not in header]
+    at_id, at_extra = [t_header.index(c) for c in ids], [t_header.index(c) for c in extra]
+    cell = (lambda r, j: r[j] if j < len(r) else "")
+    found = {tuple(cell(r, j) for j in at_id): [cell(r, j) for j in at_extra] for r in t_rows}
+    where = [header.index(c) for c in ids]
+    at = header.index("status") if "status" in header else len(header)
+    blank = [""] * len(extra)
+    merged = [[*r[:at], *(found.get(tuple(cell(r, j) for j in where), blank) if cell(r, at) in ("ok", "") else blank),
+               *r[at:]] for r in rows]
+    return [*header[:at], *extra, *header[at:]], merged
+
+
+def load_results(folder: str | Path, *, timing: bool = False):
     """The score table of a results folder, ``results.csv``, as a typed pandas DataFrame.
 
     One row per case, hardware and controller (seeds aggregated: each metric's definition over
@@ -76,13 +107,26 @@ def load_results(folder: str | Path):
       in the discretisation and ``J`` is above 100 times its floor; empty for ``none``).
 
     A column this list does not name is typed by its values (numbers, truth values or text).
-    ``df.attrs`` holds ``study`` (the study's name), ``units`` and ``descriptions`` (per metric,
-    from ``results.json``).
+    Text reads as the study wrote it: the ``'`` that guards a cell a spreadsheet would run as a
+    formula (:func:`gustctl.study.store.csv_safe`: a label ``-P`` is stored ``'-P``) is removed
+    again, from text columns only. A ``results.csv`` saved again by a spreadsheet (a UTF-8
+    byte-order mark, CRLF line ends) reads the same. ``df.attrs`` holds ``study`` (the study's
+    name), ``units`` and ``descriptions`` (per metric, from ``results.json``).
+
+    The machine's part of the results, the command times and deadline misses, is not in
+    ``results.csv`` (two runs of one study write it byte for byte alike) but in ``timing.csv``;
+    ``timing=True`` adds its columns, matched on each row's identifying columns and placed before
+    ``status``: ``command_median_s``, ``command_p99_s`` [s], ``deadline_misses``,
+    ``prepare_deadline_misses`` [commands], each a mean over seeds with its ``_std``
+    (:data:`gustctl.study.scoring.TIMING_METRICS`; NaN where nothing was timed, and for a failed
+    task's row), their units and descriptions in ``df.attrs`` too.
 
     Parameters
     ----------
     folder : path
         A results folder written by :func:`gustctl.study.run_study` (``gustctl run``).
+    timing : bool
+        Add the timing columns of ``timing.csv``.
 
     Returns
     -------
@@ -93,27 +137,27 @@ def load_results(folder: str | Path):
     ImportError
         Without pandas (the message says how to install it).
     FileNotFoundError
-        If the folder has no ``results.csv``.
+        If the folder has no ``results.csv`` (or, with ``timing``, no ``timing.csv``: a folder
+        written before gustctl kept the timing apart).
 
     Examples
     --------
     >>> import gustctl
     >>> df = gustctl.load_results("reports/gain_sweep")                      # doctest: +SKIP
     >>> df[df.controller.str.startswith("P")].plot(x="gust_ratio", y="gap")   # doctest: +SKIP
+    >>> gustctl.load_results("reports/gain_sweep", timing=True)[["controller", "command_median_s"]]  # doctest: +SKIP
     """
     pd = _pandas()
     folder = Path(folder)
-    path = folder / "results.csv"
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, [])
-        rows = list(reader)
+    header, rows = _read_csv(folder / RESULTS_CSV)
+    if timing:
+        header, rows = _with_timing(folder, header, rows)
     columns: dict[str, Any] = {}
     for j, name in enumerate(header):
         values = [r[j] if j < len(r) else "" for r in rows]
         kind = _kind(name, values)
         if kind == "text":
-            columns[name] = pd.array(values, dtype="string")
+            columns[name] = pd.array([csv_unguard(v) for v in values], dtype="string")
         elif kind == "bool":
             columns[name] = pd.array([None if v == "" else v in _TRUE for v in values], dtype="boolean")
         elif kind == "int":
@@ -124,10 +168,10 @@ def load_results(folder: str | Path):
     df = pd.DataFrame(columns, columns=header)
     df.attrs["study"] = folder.name
     try:
-        import json
-
-        data = json.loads((folder / "results.json").read_text(encoding="utf-8"))
-        metrics = data.get("metrics") or {}
+        data = json.loads((folder / RESULTS_JSON).read_text(encoding="utf-8"))
+        metrics = dict(data.get("metrics") or {})
+        if timing:
+            metrics.update(((data.get("run") or {}).get("timing") or {}).get("metrics") or {})
         df.attrs["study"] = str((data.get("study") or {}).get("name", folder.name))
         df.attrs["units"] = {k: str(v.get("unit", "")) for k, v in metrics.items() if isinstance(v, dict)}
         df.attrs["descriptions"] = {k: str(v.get("description", "")) for k, v in metrics.items()

@@ -10,10 +10,14 @@ a folder lands outside it; a path the user names to be written through (the CLI'
 is resolved first with :func:`resolve_output_path` (or ``follow_symlinks=True``). A target that
 exists but is not a regular file (a device such as ``/dev/full``, a FIFO, a folder) is refused
 with :class:`OutputPathError` instead of being replaced by a regular file.
+
+Every failure to write is one :class:`OutputPathError` line naming the file and what is wrong
+(:func:`write_error`): ``no space left on device writing <path>``, not the bare errno text.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -26,11 +30,26 @@ from typing import Any, Iterator
 import numpy as np
 
 __all__ = ["OutputPathError", "atomic_path", "write_text_atomic", "write_json_atomic", "json_text",
-           "jsonable", "resolve_output_path"]
+           "jsonable", "resolve_output_path", "write_error"]
 
 
 class OutputPathError(ValueError):
-    """A path cannot be written: not a regular file, its folder missing or not writable."""
+    """A path cannot be written: not a regular file, its folder missing or not writable, the disk full."""
+
+
+#: What an errno means for a file being written, where the system's words do not say it (the
+#: message then names the file first, what is wrong after it).
+_WRITE_ERRORS = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",
+                 errno.EFBIG: "file too large for its file system", errno.EROFS: "read-only file system"}
+
+
+def write_error(path: str | os.PathLike, exc: OSError) -> OutputPathError:
+    """The one-line error of a failed write of ``path``: ``no space left on device writing <path>``
+    (a full disk, a quota, a read-only file system), else ``cannot write <path>: <reason>``."""
+    what = _WRITE_ERRORS.get(exc.errno)
+    if what:
+        return OutputPathError(f"{what} writing {os.fspath(path)}")
+    return OutputPathError(f"cannot write {str(path)!r}: {exc.strerror or exc}")
 
 
 def _current_umask() -> int:
@@ -115,12 +134,19 @@ def atomic_path(path: str | os.PathLike, *, follow_symlinks: bool = False) -> It
     try:
         fd, tmp = tempfile.mkstemp(dir=real.parent, prefix=f".{real.name}.", suffix=".tmp")
     except OSError as exc:
-        raise OutputPathError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
+        raise write_error(path, exc) from None
     os.close(fd)
     try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, real)
+        try:
+            yield Path(tmp)
+            os.chmod(tmp, 0o666 & ~_UMASK)
+            os.replace(tmp, real)
+        except OSError as exc:
+            # A failure writing the temporary file (a full disk) is one about ``path``; an error
+            # about another file (one the caller reads) is the caller's, passed on as it is.
+            if exc.filename is not None and os.fspath(exc.filename) != tmp:
+                raise
+            raise write_error(path, exc) from None
     except BaseException:
         try:
             os.unlink(tmp)

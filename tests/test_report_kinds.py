@@ -1,7 +1,5 @@
 """The report's figure kinds margins, timing and spectra on a small turbulent study, in both formats."""
 
-import dataclasses
-import hashlib
 import json
 import shutil
 import textwrap
@@ -117,24 +115,22 @@ def test_html_and_pdf_show_every_kind(folder):
         assert needle in text
 
 
-def test_timing_reads_runs_stored_before_the_percentile_and_deadline(folder, tmp_path):
-    """Older trajectories have only command_median_s, command_max_s and samples: drawn, misses unknown
-    unless the longest command was within the period."""
+def test_timing_reads_runs_recorded_without_the_percentile_and_deadline(folder, tmp_path):
+    """Runs whose timing has only command_median_s, command_max_s and samples (results.json's
+    run.timing, where the figure reads it; no trajectory is needed): drawn, misses unknown unless
+    the longest command was within the period."""
     old = tmp_path / "old"
     shutil.copytree(folder, old)
-    for path in (old / "trajectories").glob("*.json"):
-        data = json.loads(path.read_text())
-        if data.get("timing"):
-            for k in ("command_p99_s", "sample_period_s", "deadline_misses"):
-                data["timing"].pop(k, None)
-            data.pop("checksum")                       # stored again as the store does: checksum first
-            body = json.dumps(data)
-            path.write_text('{"checksum": "' + hashlib.sha256(body.encode()).hexdigest() + '", ' + body[1:])
+    data = json.loads((old / "results.json").read_text())
+    for t in data["run"]["timing"]["runs"].values():
+        for k in ("command_p99_s", "sample_period_s", "deadline_misses"):
+            t.pop(k, None)
+    (old / "results.json").write_text(json.dumps(data))
+    shutil.rmtree(old / "trajectories")
     from gustctl.report.figures import STYLE, FigureContext
     from gustctl.report.figures.timing import controller_timing, timing
 
     results = load_results(old)
-    results = dataclasses.replace(results, missing={}, _trajectories={})
     with matplotlib.rc_context(STYLE):
         ctx = FigureContext(results)
         found = controller_timing(ctx, [])

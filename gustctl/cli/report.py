@@ -46,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     except (ReportError, OutputPathError) as exc:
         raise UsageError(str(exc)) from None
-    except OSError as exc:                      # e.g. the disk filled up while writing
-        raise UsageError(f"{args.results_dir}: cannot write the report: {exc.strerror or exc}") from None
+    except OSError as exc:     # the report's own files fail as OutputPathErrors naming them; this names what it can
+        raise UsageError(f"{exc.filename or args.results_dir}: cannot write the report: {exc.strerror or exc}") \
+            from None
     print(f"gustctl report: wrote {html_path} and {pdf_path} in {timings.get('total', 0.0):.1f} s")
     return 0

@@ -30,7 +30,8 @@ exit status:
   1    some study cases failed (listed on stderr, recorded in results.json)
   2    bad input: unknown study, invalid study file, bad option, --out not a folder or an
        existing folder that is not a gustctl results folder, unreachable scheduler, too many
-       tasks, an unknown --recompute label
+       tasks, an unknown --recompute label, a file that cannot be written (a full disk, a
+       .lock that is not gustctl's lock file), each named in one line
   3    numerical failure of the whole run: no case could be scored, every failure numerical
   130  interrupted (SIGINT or SIGTERM); finished tasks are saved, run again to resume
 """
@@ -97,8 +98,9 @@ def run(args: argparse.Namespace) -> int:
         return _list()
     if not args.study:
         raise UsageError("STUDY is required (a study file or a shipped study's name; see --list)")
-    # ValueError (a StudyError, a bad folder or scheduler, a report error) is exit 2 and SIGTERM
-    # an interrupt, as for every command (gustctl.cli.main).
+    # ValueError (a StudyError, a bad folder or scheduler, a report error, an OutputPathError naming
+    # the file that cannot be written or locked) is exit 2 and SIGTERM an interrupt, as for every
+    # command (gustctl.cli.main).
     if args.out is not None and not args.out.strip():
         raise UsageError("--out: expected a folder name, got ''")
     study = find_study(args.study, max_tasks=args.max_tasks)

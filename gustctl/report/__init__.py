@@ -181,13 +181,14 @@ def _html_and_pdf(parallel: bool, html_job, pdf_job, bar, timings: dict[str, flo
 
 
 #: ``results.json["run"]`` entries that change with how a run was made, not with what it found.
-_VOLATILE_RUN_KEYS = ("date", "wall_s", "computed", "cached", "executor", "jobs")
+_VOLATILE_RUN_KEYS = ("date", "wall_s", "computed", "cached", "executor", "jobs", "load_average")
 
 
 def _inputs_digest(out: Path) -> str:
     """SHA-256 of what a report shows: results.json without what changes on every re-run and is
     not the results (the date, the wall time, how many tasks were computed or cached, the
-    executor and its jobs), the trajectory files it draws, and the gustctl version."""
+    executor and its jobs, the machine's load), the trajectory files it draws, and the gustctl
+    version. The runs' timing (``run.timing``) is kept: it changes only with a run recomputed."""
     import hashlib
     import json
 

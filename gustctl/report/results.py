@@ -3,7 +3,9 @@
 A results folder written by :func:`gustctl.study.run_study` is read through
 :mod:`gustctl.study.store`, which owns its format: :func:`load_results` reads and
 checks ``results.json``; :meth:`StudyResults.trajectory` loads the stored
-trajectories lazily, each once, checking that each is the one its key names.
+trajectories lazily, each once, checking that each is the one its key names;
+:meth:`StudyResults.run_timing` gives a run's command times, which live in
+``results.json``'s ``run`` section (``run.timing.runs``), not in the rows.
 """
 
 from __future__ import annotations
@@ -166,6 +168,16 @@ class StudyResults:
                                              truth=tuple(sorted((str(k), float(v))
                                                                 for k, v in (row.get("truth") or {}).items())))
         return list(seen.values())
+
+    def run_timing(self, key: str) -> dict[str, Any] | None:
+        """The timing of the stored run ``key`` as measured on the machine that computed it
+        (``results.json`` ``run.timing.runs``: ``command_median_s``, ``command_p99_s``,
+        ``command_max_s``, ``sample_period_s`` [s], ``samples``, ``deadline_misses``, ``prepare_*``),
+        or None where none is recorded (a reference run, results written without timing)."""
+        timing = self.run.get("timing")
+        runs = timing.get("runs") if isinstance(timing, dict) else None
+        t = runs.get(key) if isinstance(runs, dict) else None
+        return t if isinstance(t, dict) else None
 
     def trajectory(self, key: str) -> Trajectory | None:
         """The stored trajectory of task ``key`` (checked), or None (and noted in ``missing``)."""

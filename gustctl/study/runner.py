@@ -39,7 +39,8 @@ from .identity import plugin_text, study_identities
 from .limits import DEFAULT_TASK_TIMEOUT_S, check_task_timeout
 from .plan import ScoreRow, Task, bound_task, plan_tasks
 from .progress import Progress
-from .scoring import AVERAGED, METRICS, BoundBelowRun, aggregate, rank_rows, score, verdict_tolerance
+from .scoring import (AVERAGED, METRICS, TIMING_METRICS, BoundBelowRun, aggregate, aggregate_timing, rank_rows,
+                      run_timing, score, verdict_tolerance)
 from ..hardware import FIELD_NAMES
 from .spec import REFERENCE_HARDWARE, TRUTH_PREFIX, Study
 
@@ -62,6 +63,11 @@ class StudyResult:
     recomputed : list of str
         Stored trajectories that were damaged or not their task's, and so were computed again.
     wall_s : float
+        The run's wall time [s].
+    timing : list of dict
+        One per row of ``rows``, in order: the machine's command times and deadline misses
+        (:data:`~gustctl.study.scoring.TIMING_METRICS`, means over seeds with ``_std``), the
+        columns of ``timing.csv``; kept out of the rows, which the machine does not change.
     """
 
     out_dir: Path
@@ -71,6 +77,7 @@ class StudyResult:
     cached: int
     wall_s: float
     recomputed: list[str] = field(default_factory=list)
+    timing: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -127,7 +134,7 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
     KeyboardInterrupt
         Passed on after the finished tasks are saved; a re-run resumes.
     """
-    t_start = time.perf_counter()
+    t_start, load_start = time.perf_counter(), _load_average()
     stream = stream or sys.stderr
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
@@ -144,7 +151,8 @@ def run_study(study: Study, out_dir: str | Path, *, jobs: int | None = None, exe
     out = store.prepare_folder(out_dir)
     with store.locked(out, stream=stream):
         return _run_locked(study, out, jobs, executor, scheduler, progress, stream, t_start,
-                           {"timeout": task_timeout, "force": bool(force), "recompute": chosen})
+                           {"timeout": task_timeout, "force": bool(force), "recompute": chosen,
+                            "load_start": load_start})
 
 
 def check_recompute(study: Study, labels: Iterable[str]) -> set[str]:
@@ -242,25 +250,35 @@ def _run_locked(study: Study, out: Path, jobs: int, executor: str, scheduler: st
     name = counts["executor"] if counts["computed"] else ("serial" if executor == "local" and jobs == 1
                                                            else executor)
 
-    table, failures = _score_rows(rows, trajectories, errors, bounds, study)
+    table, failures, timing = _score_rows(rows, trajectories, errors, bounds, study)
     result = StudyResult(out, table, failures, computed=counts["computed"],
                          cached=len(all_tasks) - counts["computed"], wall_s=time.perf_counter() - t_start,
-                         recomputed=recomputed)
+                         recomputed=recomputed, timing=timing)
     # The study beside its results, written with them (not before the run: a run stopped midway
     # leaves the previous study.toml with the previous results.json).
     if study.text is not None:
         store.write_study_file(out, study.text)
+    # Every run's timing as measured where it was computed (a cached run: when it was), by key; in
+    # the run section, with the rest the machine decides (store module notes).
+    runs = {k: trajectories[k].timing for r in table for k in r["trajectories"] if trajectories[k].timing}
     store.write_results(out, study=_study_record(study), run={**_provenance(study), "executor": name,
                         "jobs": jobs, "computed": result.computed, "cached": result.cached,
-                        "task_timeout_s": how["timeout"], "wall_s": result.wall_s},
-                        metrics={k: {"description": d, "unit": u, "averaged": k in AVERAGED}
-                                 for k, (d, u) in METRICS.items()},
-                        rows=result.rows, failures=result.failures,
+                        "task_timeout_s": how["timeout"], "wall_s": result.wall_s,
+                        "load_average": {"start": how["load_start"], "end": _load_average()}},
+                        metrics=_metric_records(METRICS, AVERAGED), rows=result.rows, failures=result.failures,
                         frontiers=_frontiers(rows, trajectories, study),
-                        truth=[TRUTH_PREFIX + n for n in study.truth_parameters])
+                        truth=[TRUTH_PREFIX + n for n in study.truth_parameters],
+                        timing=timing, timing_metrics=_metric_records(TIMING_METRICS, TIMING_METRICS),
+                        run_timing=runs)
     store.remove_stale(out, {t.key for t in all_tasks})
     result.wall_s = time.perf_counter() - t_start
     return result
+
+
+def _metric_records(metrics: dict[str, tuple[str, str]], averaged: Iterable[str]) -> dict[str, dict[str, Any]]:
+    """``results.json``'s description of metric columns: ``{name: {"description", "unit", "averaged"}}``."""
+    means = set(averaged)
+    return {k: {"description": d, "unit": u, "averaged": k in means} for k, (d, u) in metrics.items()}
 
 
 def _identity(row: ScoreRow, study: Study) -> dict[str, Any]:
@@ -288,6 +306,9 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
 
     A run below a bound it is feasible for (:class:`~gustctl.study.scoring.BoundBelowRun`) is
     never scored: it is a failure of the row, with the numbers in its error.
+
+    Returns the score rows, the failures, and per row its timing
+    (:func:`~gustctl.study.scoring.aggregate_timing`), apart from the row.
     """
     groups: dict[tuple, list[dict[str, Any]]] = {}
     failures: list[dict[str, Any]] = []
@@ -328,9 +349,10 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
             {**sc, "seed": row.case.seed, "trajectory": row.task, "optimum": row.optimum,
              "baseline": row.baseline, "bound": k_bound, "frontier": row.frontier, "yardstick": row.yardstick,
              "reference": row.is_reference, "requirement_settings": row.case.requirement.to_dict(),
-             "bound_exact": exact})
-    table = []
+             "bound_exact": exact, "timing": run_timing(trajectories[row.task])})
+    table, timing = [], []
     for key, scs in groups.items():
+        timing.append(aggregate_timing(s["timing"] for s in scs))
         bound_keys = [s["bound"] for s in scs]
         ident = _thaw(key)
         table.append({**ident, **aggregate(scs), "seeds": [s["seed"] for s in scs],
@@ -351,7 +373,7 @@ def _score_rows(rows: list[ScoreRow], trajectories: dict[str, Trajectory], error
     for members in ranked.values():
         rank_rows(members)
         verdict_tolerance(members)
-    return table, failures
+    return table, failures, timing
 
 
 def _freeze(ident: dict[str, Any]) -> tuple:
@@ -390,6 +412,15 @@ def _study_record(study: Study) -> dict[str, Any]:
             "figures": list(study.figures), "source": study.raw, "task_timeout": study.task_timeout,
             "controllers": [{"label": c.label, "name": c.name, "settings": c.settings,
                              "sweep": c.sweep, "group": c.group} for c in study.controllers]}
+
+
+def _load_average() -> list[float] | None:
+    """The machine's load average over 1, 5 and 15 minutes (None where the system has none): what
+    else ran there while the run's commands were timed."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
 
 
 def _provenance(study: Study) -> dict[str, Any]:

@@ -41,8 +41,9 @@ import numpy as np
 from ..requirement import MISS_FIELDS, Requirement
 from ..trajectory import Trajectory
 
-__all__ = ["METRICS", "AVERAGED", "score", "aggregate", "rank_rows", "beats", "compare_rows", "verdict_tolerance",
-           "GAP_TOL", "BoundBelowRun", "SIGNIFICANCE", "FLOOR_FACTOR", "seeds_needed"]
+__all__ = ["METRICS", "AVERAGED", "TIMING_METRICS", "score", "aggregate", "run_timing", "aggregate_timing",
+           "rank_rows", "beats", "compare_rows", "verdict_tolerance", "GAP_TOL", "BoundBelowRun", "SIGNIFICANCE",
+           "FLOOR_FACTOR", "seeds_needed"]
 
 #: Relative slack of a bound: the solver stops within it of the optimum, so a run that meets the
 #: requirement with ``gap < 1 - GAP_TOL`` (or any run with ``end_state_gap`` below it) is a bug.
@@ -57,7 +58,9 @@ SIGNIFICANCE = 0.05
 FLOOR_FACTOR = 100.0
 
 #: The run's computation on the machine that ran it (``Trajectory.timing``): they differ between
-#: two runs of one study, so compare results without them. NaN for a law with no commands timed.
+#: two runs of one study, so they are no metric of the score rows (:data:`METRICS`) but the columns
+#: of ``timing.csv`` (:func:`run_timing`, :func:`aggregate_timing`; :mod:`gustctl.study.store`),
+#: each a mean over seeds with its ``_std``. NaN for a law with no commands timed.
 TIMING_METRICS: dict[str, tuple[str, str]] = {
     "command_median_s": ("median wall time of a command on the sample path (the machine's)", "s"),
     "command_p99_s": ("99th percentile of the command time (the machine's)", "s"),
@@ -116,13 +119,12 @@ METRICS: dict[str, tuple[str, str]] = {
     "verdict_tol_theta": ("the tolerance on |theta(tf) - theta_ref| from which the winner of this row's case, "
                           "hardware and requirement would change (verdict_flip_to, with a lower J, would lead); null "
                           "if none would", "rad"),
-    **TIMING_METRICS,
 }
 
 #: The metrics that are means over seeds (each with its ``_std``, the sample standard deviation).
 AVERAGED = ("cost", "requirement_bound", "end_state_bound", "baseline_cost", "paper_optimum_cost",
             "terminal_theta_error", "terminal_theta_dot_error", "peak_u", "peak_pitch", "peak_theta_dot",
-            "peak_lift_error", "rms_u", "u_distance", *TIMING_METRICS)
+            "peak_lift_error", "rms_u", "u_distance")
 
 #: The metrics that are the largest over seeds (the worst seed decides).
 _LARGEST = ("requirement_bound_error", "discretisation_floor", *(f"miss_{k}" for k in MISS_FIELDS), "violation",
@@ -247,7 +249,6 @@ def score(traj: Trajectory, optimum: Trajectory, baseline: Trajectory, requireme
         "needs_tol_theta": needs["terminal_theta"],
         "needs_tol_theta_dot": needs["terminal_theta_dot"],
         "verdict_tol_theta": math.nan,
-        **_timing(traj),
         "meets_requirement": check.meets,
         "requirement_miss": check.worst,
         "violation_resolution": _violation_resolution(requirement, check),
@@ -266,8 +267,9 @@ def _violation_resolution(requirement: Requirement, check) -> float:
     return requirement.slack(worst, limit) / limit if limit else 0.0
 
 
-def _timing(traj: Trajectory) -> dict[str, float]:
-    """:data:`TIMING_METRICS` of a run (NaN where its timing has no such number)."""
+def run_timing(traj: Trajectory) -> dict[str, float]:
+    """:data:`TIMING_METRICS` of a run, from its ``timing`` [s, commands] (NaN where it has no such
+    number: a reference run, a continuous loop's deadline misses)."""
     t = getattr(traj, "timing", None) or {}
     out = {}
     for k in TIMING_METRICS:
@@ -275,6 +277,25 @@ def _timing(traj: Trajectory) -> dict[str, float]:
         out[k] = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
     return out
 
+
+def _mean_and_std(out: dict[str, Any], key: str, vals: np.ndarray) -> None:
+    """``out[key]``, the mean of ``vals`` over seeds, and ``out[key + "_std"]``, their sample
+    standard deviation (0 for one seed)."""
+    n = vals.size
+    out[key] = float(np.mean(vals))
+    out[key + "_std"] = float(np.std(vals, ddof=1)) if n > 1 else 0.0
+
+
+def aggregate_timing(timings: Iterable[Mapping[str, Any]]) -> dict[str, float]:
+    """One row's timing from its seeds' (:func:`run_timing`): the mean over seeds of each metric of
+    :data:`TIMING_METRICS` and its ``_std``, as :func:`aggregate` does for :data:`AVERAGED`."""
+    rows = list(timings)
+    if not rows:
+        raise ValueError("nothing to aggregate")
+    out: dict[str, float] = {}
+    for k in TIMING_METRICS:
+        _mean_and_std(out, k, np.array([r.get(k, math.nan) for r in rows], dtype=float))
+    return out
 
 
 def _t_quantile(n: int) -> float:
@@ -307,8 +328,7 @@ def aggregate(scores: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     for k in METRICS:
         vals = col[k]
         if k in AVERAGED:
-            out[k] = float(np.mean(vals))
-            out[k + "_std"] = float(np.std(vals, ddof=1)) if n > 1 else 0.0
+            _mean_and_std(out, k, vals)
         elif k in _LARGEST:
             finite = vals[~np.isnan(vals)]
             out[k] = float(np.max(finite)) if finite.size else math.nan

@@ -5,9 +5,18 @@ One study run writes one folder::
     gustctl-results         the marker: this folder is gustctl's to rewrite (see below)
     study.toml              the study as given
     trajectories/KEY.json   one trajectory per task, with its ``task_key`` and a checksum (the cache)
-    results.json            study, run provenance, metrics, score rows, failures
+    results.json            study, run provenance (and timing), metrics, score rows, failures
     results.csv             the score table
+    timing.csv              the machine's command times and deadline misses, per score row
     .lock                   held while a run writes the folder (and draws its report)
+
+**What is reproducible.** ``results.csv``, ``study.toml`` and ``results.json`` outside its ``run``
+section are a function of the study file and the code alone: a clean run, a run resumed after
+SIGKILL or SIGTERM, a run on Dask and a run that waited for another on the lock write them byte
+for byte alike. What depends on the machine (command and preparation times, deadline misses,
+the machine's load, dates, wall times, the executor) lives in ``timing.csv`` and in
+``results.json``'s ``run`` section only. (A stored trajectory, the cache, keeps the timing of the
+computation that made it: a resumed run takes it from there.)
 
 **What gustctl may touch.** A folder is a results folder if it holds the marker
 :data:`MARKER_FILE` (or, written by an older gustctl, a ``results.json`` that says so); an existing
@@ -19,7 +28,14 @@ the folder is replaced by the file gustctl writes (its target is left alone), an
 ``trajectories/`` that is a symlink is refused.
 
 ``results.json`` holds ``format``, ``study``, ``run``, ``metrics``, ``rows``,
-``failures`` and ``frontiers``. Each row (also a line of ``results.csv``) names
+``failures`` and ``frontiers``. ``run`` is the provenance (gustctl's version and code, the
+machine, the date, the executor, jobs, tasks computed and cached, ``wall_s`` [s],
+``load_average``: the machine's 1, 5 and 15 minute load averages at the ``start`` and the ``end``)
+and ``timing``: ``{"file": "timing.csv", "metrics": {name: {"description", "unit", "averaged"}},
+"runs": {KEY: timing}}``, the ``timing`` of every stored feedback run by its trajectory key, as
+:attr:`gustctl.trajectory.Trajectory.timing` holds it (``command_median_s``, ``command_p99_s``,
+``command_max_s``, ``sample_period_s`` [s], ``samples``, ``deadline_misses``, the ``prepare_*``
+numbers of a law that works off the sample path). Each row (also a line of ``results.csv``) names
 
 * the case: ``group``, ``case``, ``gust_ratio``, ``gust_width`` [c], ``pitch_axis`` [c], ``gust``
   (the profile as the study wrote it: a turbulent gust whose realisation the seeds draw has no
@@ -79,6 +95,18 @@ the folder is replaced by the file gustctl writes (its target is left alone), an
 * ``trajectories``, ``bounds`` (end-state bounds per seed), ``yardsticks`` (requirement optima per
   seed), ``optimum`` (the paper's), ``baseline``: trajectory keys; ``status``.
 
+``timing.csv`` has one line per score row, in the rows' order (a failed task has none): the
+row's identifying columns (:func:`id_columns`: ``group`` to ``spec``, as in ``results.csv``), then
+each metric of :data:`gustctl.study.scoring.TIMING_METRICS` and its ``_std`` over seeds
+(``command_median_s`` and ``command_p99_s`` [s], ``deadline_misses`` and
+``prepare_deadline_misses`` [commands]: means over the row's seeds, NaN where no command was
+timed or no deadline applies: the references, a continuous loop, a law that prepares nothing).
+
+Text cells of both CSV files that a spreadsheet would run as a formula (``=``, ``+``, ``-``, ``@``,
+tab or carriage return first) are written with a leading ``'``, and so is a cell that already
+starts with quotes before one of those (so that reading undoes the guard exactly:
+:func:`csv_safe`, :func:`csv_unguard`).
+
 ``frontiers`` is a list with one entry per case and hardware of the feedback
 rows: ``{"case", "hardware", "hardware_key", the hardware fields, "eps_theta": [rad], "cost": [s],
 "theta_error": [rad, |theta(tf) - theta_ref| reached], "free_theta_error": rad, "task"}``,
@@ -115,16 +143,18 @@ from ..hardware import FIELD_NAMES
 from ..fileio import OutputPathError, json_text, write_json_atomic, write_text_atomic
 from ..trajectory import Trajectory
 
-__all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TRAJECTORIES", "LOCK_FILE",
-           "MARKER_FILE", "ResultsFormatError", "prepare_folder", "is_results_folder", "locked", "trajectory_path",
-           "trajectory_text", "write_trajectory", "read_trajectory", "remove_stale", "write_study_file",
-           "write_results", "read_results", "csv_columns", "csv_safe", "read_regular_file"]
+__all__ = ["FORMAT_VERSION", "STUDY_FILE", "RESULTS_JSON", "RESULTS_CSV", "TIMING_CSV", "TRAJECTORIES",
+           "LOCK_FILE", "MARKER_FILE", "ResultsFormatError", "prepare_folder", "is_results_folder", "locked",
+           "trajectory_path", "trajectory_text", "write_trajectory", "read_trajectory", "remove_stale",
+           "write_study_file", "write_results", "read_results", "csv_columns", "id_columns", "timing_columns",
+           "csv_safe", "csv_unguard", "read_regular_file"]
 
 #: Version of the folder format, stored in ``results.json``; bump it when the layout changes.
-FORMAT_VERSION = 8
+#: 9: the timing left ``results.csv`` and the rows for ``timing.csv`` and ``run.timing``.
+FORMAT_VERSION = 9
 
-STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TRAJECTORIES, LOCK_FILE = (
-    "study.toml", "results.json", "results.csv", "trajectories", ".lock")
+STUDY_FILE, RESULTS_JSON, RESULTS_CSV, TIMING_CSV, TRAJECTORIES, LOCK_FILE = (
+    "study.toml", "results.json", "results.csv", "timing.csv", "trajectories", ".lock")
 #: The file that makes a folder a gustctl results folder (see the module notes).
 MARKER_FILE = "gustctl-results"
 _SUFFIX = ".json"
@@ -132,16 +162,17 @@ _SUFFIX = ".json"
 #: files of its atomic writes (:func:`gustctl.fileio.atomic_path`): the only names it deletes.
 _KEY_FILE = re.compile(r"^[0-9a-f]{16}\.json$")
 _KEY_TMP = re.compile(r"^\.[0-9a-f]{16}\.json\..+\.tmp$")
-_ROOT_TMP = re.compile(r"^\.(?:study\.toml|results\.json|results\.csv|gustctl-results)\..+\.tmp$")
+_ROOT_TMP = re.compile(r"^\.(?:study\.toml|results\.json|results\.csv|timing\.csv|gustctl-results)\..+\.tmp$")
 #: A stored trajectory starts with its checksum: ``{"checksum": "<sha256 of the rest>", ...``.
 _CHECKSUM_HEAD = b'{"checksum": "'
 #: Largest stored file read back [bytes]: a trajectory of MAX_STEPS nodes is about 200 MB.
 _MAX_FILE_BYTES = 1 << 30
 
-#: Columns of ``results.csv`` before the metrics, and after them.
-_CSV_HEAD = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", *FIELD_NAMES, "hardware",
-             "requirement", "controller", "spec", "n_seeds", "rank", "letters", "meets_requirement",
-             "requirement_miss", "resolved", "verdict_flip_to"]
+#: Columns of ``results.csv`` that tell its rows apart (the ``truth_NAME`` columns go after ``gust``),
+#: then the verdict before the metrics, and after them.
+_CSV_ID = ["group", "case", "gust_ratio", "gust_width", "pitch_axis", "gust", *FIELD_NAMES, "hardware",
+           "requirement", "controller", "spec"]
+_CSV_VERDICT = ["n_seeds", "rank", "letters", "meets_requirement", "requirement_miss", "resolved", "verdict_flip_to"]
 _CSV_TAIL = ["status"]
 
 _REQUIRED = {"study": dict, "run": dict, "metrics": dict, "rows": list, "failures": list}
@@ -154,14 +185,32 @@ class ResultsFormatError(ValueError):
     """A results folder, or a file in it, that is missing or not in the expected format."""
 
 
+def id_columns(truth: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """The columns that tell the rows of ``results.csv`` and ``timing.csv`` apart, with these
+    ``truth_NAME`` columns (after ``gust``): ``group`` to ``spec``."""
+    at = _CSV_ID.index("gust") + 1
+    return [*_CSV_ID[:at], *truth, *_CSV_ID[at:]]
+
+
+def _metric_columns(metrics: Iterable[str], averaged: Iterable[str] | None) -> list[str]:
+    """Each metric, followed by its ``_std`` if it is one of ``averaged`` (default: every metric)."""
+    metrics = list(metrics)
+    std = set(metrics if averaged is None else averaged)
+    return [m for k in metrics for m in ((k, k + "_std") if k in std else (k,))]
+
+
 def csv_columns(metrics: list[str], truth: list[str] | tuple[str, ...] = (),
                 averaged: Iterable[str] | None = None) -> list[str]:
     """Columns of ``results.csv`` for these metrics and ``truth_NAME`` columns: each metric of
     ``averaged`` (a mean over seeds; default every metric) followed by its ``_std``."""
-    at = _CSV_HEAD.index("gust") + 1
-    std = set(metrics if averaged is None else averaged)
-    return [*_CSV_HEAD[:at], *truth, *_CSV_HEAD[at:], *[m for k in metrics for m in ((k, k + "_std") if k in std else (k,))],
-            *_CSV_TAIL]
+    return [*id_columns(truth), *_CSV_VERDICT, *_metric_columns(metrics, averaged), *_CSV_TAIL]
+
+
+def timing_columns(metrics: Iterable[str], truth: list[str] | tuple[str, ...] = (),
+                   averaged: Iterable[str] | None = None) -> list[str]:
+    """Columns of ``timing.csv``: the identifying columns of ``results.csv`` (:func:`id_columns`),
+    then these timing metrics, each of ``averaged`` (default every one) followed by its ``_std``."""
+    return [*id_columns(truth), *_metric_columns(metrics, averaged)]
 
 
 def is_results_folder(folder: str | Path) -> bool:
@@ -231,16 +280,40 @@ def _held() -> dict[str, int]:
     return _LOCAL.held
 
 
+def _not_the_lock(path: Path, kind: str) -> OutputPathError:
+    """The refusal of something at the lock file's path that gustctl did not make and does not remove."""
+    return OutputPathError(f"{path}: is {kind}, not gustctl's lock file; remove it")
+
+
 def _open_lock(path: Path) -> int:
-    """Open (create) the lock file without following a symlink: a symlink there is replaced."""
-    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC
+    """Open (create) the lock file without following a symlink: a symlink there is replaced.
+
+    Raises
+    ------
+    OutputPathError
+        One line naming ``path`` and what is wrong: a folder, a FIFO, a socket or a device where
+        the lock file goes (not gustctl's to remove), or a lock file that cannot be opened.
+    """
+    # O_NONBLOCK: a FIFO at the path must be refused, not waited on.
+    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK
     try:
-        return os.open(path, flags, 0o666)
+        try:
+            fd = os.open(path, flags, 0o666)
+        except OSError as exc:
+            if exc.errno != errno.ELOOP:
+                raise
+            os.unlink(path)                            # a symlink named .lock: ours to replace
+            fd = os.open(path, flags, 0o666)
+    except IsADirectoryError:
+        raise _not_the_lock(path, "a folder") from None
     except OSError as exc:
-        if exc.errno != errno.ELOOP:
-            raise
-    os.unlink(path)                                    # a symlink named .lock: ours to replace
-    return os.open(path, flags, 0o666)
+        raise OutputPathError(f"{path}: cannot open gustctl's lock file: {exc.strerror or exc}") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        raise _not_the_lock(path, "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
+                            else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
+    return fd
 
 
 @contextmanager
@@ -253,6 +326,11 @@ def locked(folder: str | Path, *, stream: TextIO | None = None, shared: bool = F
     command line holds it over the run and the report, and the run takes it again.
     ``shared``: a reader's lock (``gustctl report``), held by any number of readers at once
     and never together with a run's.
+
+    Raises
+    ------
+    OutputPathError
+        Naming ``.lock`` and what is wrong (:func:`_open_lock`; a file system that cannot lock).
     """
     key, held = os.path.realpath(folder), _held()
     if key in held:
@@ -263,18 +341,18 @@ def locked(folder: str | Path, *, stream: TextIO | None = None, shared: bool = F
             held[key] -= 1
         return
     path = Path(folder) / LOCK_FILE
-    try:
-        fd = _open_lock(path)
-    except OSError as exc:
-        raise OutputPathError(f"cannot write results to {str(folder)!r}: {exc.strerror or exc}") from None
+    fd = _open_lock(path)
     mode = fcntl.LOCK_SH if shared else fcntl.LOCK_EX
     try:
         try:
-            fcntl.flock(fd, mode | fcntl.LOCK_NB)
-        except BlockingIOError:
-            print(f"gustctl: {folder} is being written by another run; waiting for it to finish",
-                  file=stream or sys.stderr, flush=True)
-            fcntl.flock(fd, mode)
+            try:
+                fcntl.flock(fd, mode | fcntl.LOCK_NB)
+            except BlockingIOError:
+                print(f"gustctl: {folder} is being written by another run; waiting for it to finish",
+                      file=stream or sys.stderr, flush=True)
+                fcntl.flock(fd, mode)
+        except OSError as exc:                         # a file system without locks (some network mounts)
+            raise OutputPathError(f"{path}: cannot lock gustctl's lock file: {exc.strerror or exc}") from None
         held[key] = 1
         try:
             yield
@@ -463,38 +541,89 @@ def write_study_file(folder: str | Path, text: str) -> None:
     write_text_atomic(Path(folder) / STUDY_FILE, text)
 
 
-def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, Any],
-                  metrics: dict[str, dict[str, str]], rows: list[dict[str, Any]],
-                  failures: list[dict[str, Any]], frontiers: list[dict[str, Any]] | None = None,
-                  truth: list[str] | tuple[str, ...] = ()) -> None:
-    """Write ``results.json`` (with :data:`FORMAT_VERSION`) and ``results.csv`` (``truth``: its
-    ``truth_NAME`` columns, after ``gust``)."""
-    out = Path(folder)
-    write_json_atomic(out / RESULTS_JSON, {"format": FORMAT_VERSION, "study": study, "run": run,
-                                           "metrics": metrics, "rows": rows, "failures": failures,
-                                           "frontiers": list(frontiers or [])})
-    columns = csv_columns(list(metrics), truth, [k for k, m in metrics.items() if m.get("averaged", True)])
+def _averaged(metrics: dict[str, dict[str, Any]]) -> list[str]:
+    return [k for k, m in metrics.items() if m.get("averaged", True)]
+
+
+def _csv_text(columns: list[str], lines: Iterable[dict[str, Any]]) -> str:
+    """CSV text of ``lines`` under ``columns`` (None as an empty cell, text cells guarded:
+    :func:`csv_safe`), LF line ends."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
-    for row in rows:
-        w.writerow({k: csv_safe("" if row.get(k) is None else row.get(k)) for k in columns})
-    for f in failures:
-        w.writerow({**{k: csv_safe(f.get(k, "")) for k in columns},
-                    "status": csv_safe(f"failed ({f['failed']}): {f['error']}")})
-    write_text_atomic(out / RESULTS_CSV, buf.getvalue())
+    for line in lines:
+        w.writerow({k: csv_safe("" if line.get(k) is None else line.get(k)) for k in columns})
+    return buf.getvalue()
 
 
-#: First characters that make a spreadsheet read a text cell as a formula.
-_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+def write_results(folder: str | Path, *, study: dict[str, Any], run: dict[str, Any],
+                  metrics: dict[str, dict[str, str]], rows: list[dict[str, Any]],
+                  failures: list[dict[str, Any]], frontiers: list[dict[str, Any]] | None = None,
+                  truth: list[str] | tuple[str, ...] = (), timing: list[dict[str, Any]] | None = None,
+                  timing_metrics: dict[str, dict[str, Any]] | None = None,
+                  run_timing: dict[str, dict[str, Any]] | None = None) -> None:
+    """Write ``results.json`` (with :data:`FORMAT_VERSION`), ``results.csv`` and ``timing.csv``
+    (module notes).
+
+    Parameters
+    ----------
+    folder : path
+    study, run, metrics, rows, failures, frontiers
+        The sections of ``results.json``; ``rows`` (and ``metrics``) without timing.
+    truth : sequence of str
+        The ``truth_NAME`` columns of both CSV files, after ``gust``.
+    timing : list of dict, optional
+        One per row of ``rows``, in order: its timing metrics (``timing_metrics``, means over seeds,
+        with ``_std``), the columns of ``timing.csv`` after the row's identifying ones. Default none
+        (empty cells).
+    timing_metrics : dict, optional
+        Timing metric name -> ``{"description", "unit", "averaged"}``, in column order (``run.timing.metrics``).
+    run_timing : dict, optional
+        Trajectory key -> that run's ``Trajectory.timing`` [s, counts] (``run.timing.runs``).
+    """
+    if timing is not None and len(timing) != len(rows):
+        raise ValueError(f"timing: {len(timing)} entries for {len(rows)} rows; give one per row")
+    out = Path(folder)
+    timing_metrics = dict(timing_metrics or {})
+    run = {**run, "timing": {"file": TIMING_CSV, "metrics": timing_metrics, "runs": dict(run_timing or {})}}
+    write_json_atomic(out / RESULTS_JSON, {"format": FORMAT_VERSION, "study": study, "run": run,
+                                           "metrics": metrics, "rows": rows, "failures": failures,
+                                           "frontiers": list(frontiers or [])})
+    failed = ({**f, "status": f"failed ({f['failed']}): {f['error']}"} for f in failures)
+    write_text_atomic(out / RESULTS_CSV, _csv_text(csv_columns(list(metrics), truth, _averaged(metrics)),
+                                                   [*rows, *failed]))
+    ids = id_columns(truth)
+    lines = [{**{k: row.get(k) for k in ids}, **(timing[i] if timing is not None else {})}
+             for i, row in enumerate(rows)]
+    write_text_atomic(out / TIMING_CSV, _csv_text(timing_columns(timing_metrics, truth, _averaged(timing_metrics)),
+                                                  lines))
+
+
+#: A text cell that a spreadsheet would run as a formula (``=``, ``+``, ``-``, ``@``, tab or carriage
+#: return first), after any quotes: what :func:`csv_safe` guards.
+_GUARDED = re.compile(r"'*[=+\-@\t\r]")
 
 
 def csv_safe(value: Any) -> Any:
     """A text cell that a spreadsheet would run as a formula (``=``, ``+``, ``-``, ``@``, tab or
-    carriage return first) with a leading ``'``, so it stays text; numbers are unchanged."""
-    if isinstance(value, str) and value.startswith(_FORMULA_START):
+    carriage return first) with a leading ``'``, so it stays text; numbers are unchanged.
+
+    A cell that starts with quotes before one of those characters (``'=P``) gets one more too, so
+    that every guarded cell is one leading quote more than what was written, and
+    :func:`csv_unguard` undoes the guard exactly.
+    """
+    if isinstance(value, str) and _GUARDED.match(value):
         return "'" + value
     return value
+
+
+def csv_unguard(text: str) -> str:
+    """A text cell of ``results.csv`` or ``timing.csv`` as it was before :func:`csv_safe`: the one
+    leading ``'`` the guard adds before quotes and a formula character removed, anything else as it
+    is (``'-P`` -> ``-P``, ``''=P`` -> ``'=P``, ``'P`` -> ``'P``)."""
+    if text.startswith("'") and _GUARDED.match(text, 1):
+        return text[1:]
+    return text
 
 
 def _wrong_format(file: Path, found: Any) -> None:
@@ -543,6 +672,9 @@ def read_results(folder: str | Path) -> dict[str, Any]:
             raise ResultsFormatError(f"{file}: rows[{i}]: missing {', '.join(missing)}")
     if data.get("format") != FORMAT_VERSION:
         _wrong_format(file, data.get("format"))
+    timing = data["run"].get("timing", {})
+    if not (isinstance(timing, dict) and all(isinstance(timing.get(k, {}), dict) for k in ("metrics", "runs"))):
+        raise ResultsFormatError(f"{file}: run.timing: expected a table with tables metrics and runs")
     if not isinstance(data.get("frontiers"), list):
         raise ResultsFormatError(f"{file}: frontiers: missing or not a list")
     for i, fr in enumerate(data["frontiers"]):

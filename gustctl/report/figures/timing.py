@@ -1,14 +1,18 @@
 """Timing figure: each controller's time per command against its sample period, on the machine that ran it.
 
-Every stored run of a feedback controller carries ``timing`` (:func:`gustctl.closedloop`): the
+Every run of a feedback controller records its ``timing`` (:func:`gustctl.closedloop`): the
 median, 99th percentile and maximum wall time of one ``command()`` call, the calls measured, the
-sample period and ``deadline_misses`` (calls longer than one period). The figure shows, per
+sample period and ``deadline_misses`` (calls longer than one period). The study keeps it in
+``results.json``'s ``run`` section, by trajectory key (:meth:`~gustctl.report.results.StudyResults.run_timing`;
+the rows and ``results.csv`` carry none, so that they do not change with the machine), and the
+figure reads it from there, without loading a trajectory. The figure shows, per
 controller label, the spread of those over its runs against the sample period, and counts the
 runs that missed a deadline; it names the machine (``results.json`` ``run.machine``) and which
 controllers kept to real time there: a law that prepares off the sample path (``mpc``) must also
-keep its preparations within their budget (``prepare_p99_s`` against ``prepare_budget_s``). Runs stored before the percentile and the deadline were
-recorded are read too: the missing numbers are left out, and a run whose longest command is within
-its period counts as on time.
+keep its preparations within their budget (``prepare_p99_s`` against ``prepare_budget_s``). Runs
+recorded without the percentile and the deadline (an older law's, a plugin's) are read too: the
+missing numbers are left out, and a run whose longest command is within its period counts as on
+time.
 """
 
 from __future__ import annotations
@@ -80,8 +84,11 @@ def _num(v: Any) -> float:
 
 
 def controller_timing(ctx: FigureContext, notes: list[str]) -> dict[str, ControllerTiming]:
-    """The timing of every feedback label, in study order, from every stored run (all seeds)."""
+    """The timing of every feedback label, in study order, from every run's record (all seeds;
+    ``results.json`` ``run.timing.runs``, :meth:`~gustctl.report.results.StudyResults.run_timing`).
+    Runs without a record are counted in a line of ``notes``, per label."""
     out: dict[str, ControllerTiming] = {}
+    unrecorded: dict[str, int] = {}
     for row in ctx.results.rows:
         lab = row["controller"]
         if lab in REFERENCES:
@@ -89,9 +96,9 @@ def controller_timing(ctx: FigureContext, notes: list[str]) -> dict[str, Control
         ct = out.setdefault(lab, ControllerTiming(lab))
         rate = setting(row, "sample_rate")
         for key in row.get("trajectories") or []:
-            tr = ctx.traj(key, notes)
-            t = getattr(tr, "timing", None) if tr is not None else None
-            if not isinstance(t, dict):
+            t = ctx.results.run_timing(key)
+            if t is None:
+                unrecorded[lab] = unrecorded.get(lab, 0) + 1
                 continue
             med, p99, mx = (_num(t.get(k)) for k in ("command_median_s", "command_p99_s", "command_max_s"))
             period = _num(t.get("sample_period_s"))
@@ -121,6 +128,9 @@ def controller_timing(ctx: FigureContext, notes: list[str]) -> dict[str, Control
                     continue
             ct.late_commands += int(misses)
             ct.late_runs += int(misses) > 0
+    if unrecorded:
+        notes.append("no timing recorded for " + ", ".join(f"{n} run{'s' if n != 1 else ''} of {lab}"
+                                                         for lab, n in unrecorded.items()))
     return {k: v for k, v in out.items() if v.runs}
 
 
