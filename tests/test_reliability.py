@@ -358,11 +358,16 @@ def test_an_edited_plugin_is_recomputed_and_recorded(tmp_path, monkeypatch):
 
 
 def test_the_code_hash_ignores_where_the_code_is_written(tmp_path, monkeypatch):
-    (tmp_path / "law_module.py").write_text("\n\n" + PLUGIN_SOURCE.format(gain=1.0))
-    monkeypatch.syspath_prepend(str(tmp_path))
-    import law_module
+    codes = []
+    for folder in ("a", "b"):                  # one module installed in two places (its files are hashed)
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "law_module.py").write_text(PLUGIN_SOURCE.format(gain=1.0))
+        monkeypatch.syspath_prepend(str(tmp_path / folder))
+        monkeypatch.delitem(sys.modules, "law_module", raising=False)
+        import law_module
 
-    assert registry.controller_identity(law_module.Law)["code"] == registry.controller_identity(_law(1.0))["code"]
+        codes.append(registry.controller_identity(law_module.Law)["code"])
+    assert codes[0] == codes[1]
     assert registry.controller_identity(_law(1.0))["code"] != registry.controller_identity(_law(3.0))["code"]
 
 

@@ -8,27 +8,35 @@ A third-party package makes a controller available by subclassing
 
 The entry-point name is the registry name. Plugins are loaded on first use of the registry; a
 plugin that fails to import, is not a ``Controller`` subclass, or would shadow a built-in is
-skipped with a :class:`PluginLoadWarning` naming it, and listed by :func:`load_errors`; the
-other controllers stay available. The warning is one line, given once per process (the command
-line prints it as ``gustctl: warning: ...``). Setting the environment variable
-``GUSTCTL_DISABLE_PLUGIN_AUTOLOAD=1`` turns entry-point loading off (built-ins and controllers
-added with :func:`register_controller` remain).
+skipped and listed by :func:`load_errors`; the other controllers stay available. The failure is
+reported once per process, in one line (the command line prints it as ``gustctl: warning: ...``):
+by a :class:`PluginLoadWarning` naming it, or, when the plugin itself is asked for
+(:func:`get_controller`), by the ``ValueError`` that refuses the name, with no warning besides. A
+worker process started by :mod:`multiprocessing` leaves the warning to its parent, which loads
+the same plugins, so that a command warns once however many processes it forks. Setting the
+environment variable ``GUSTCTL_DISABLE_PLUGIN_AUTOLOAD=1`` turns entry-point loading off
+(built-ins and controllers added with :func:`register_controller` remain).
 
 :func:`controller_identity` names the code behind a controller (for a plugin: its module, its
-distribution and version, and a hash of its code), which the study cache keys results on.
+distribution and version, and a hash of its code and of every source file of its distribution
+or top-level package), which the study cache keys results on.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
+import importlib.util
 import inspect
 import math
+import multiprocessing
 import os
 import re
 import sys
 import types
 import warnings
+from pathlib import Path
 from typing import Any
 
 from .base import Controller
@@ -60,6 +68,9 @@ class PluginLoadWarning(RuntimeWarning):
 
 _plugins: dict[str, type[Controller]] | None = None
 _errors: dict[str, str] = {}
+#: The one-line warning of each plugin that failed to load, and those already reported.
+_load_warnings: dict[str, str] = {}
+_reported: set[str] = set()
 _registered: dict[str, type[Controller]] = {}
 #: The distribution (name, version) each entry-point plugin came from.
 _dists: dict[str, tuple[str, str]] = {}
@@ -75,6 +86,7 @@ def _load_plugins() -> dict[str, type[Controller]]:
         return _plugins
     plugins: dict[str, type[Controller]] = {}
     _errors.clear()
+    _load_warnings.clear()
     _dists.clear()
     if not _autoload_disabled():
         for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
@@ -95,8 +107,8 @@ def _load_plugins() -> dict[str, type[Controller]]:
                 where = f" (from {dist.name})" if dist is not None and getattr(dist, "name", None) else ""
                 msg = " ".join(f"{type(exc).__name__}: {exc}".split())
                 _errors[ep.name] = f"{ep.value}{where}: {msg}"
-                warnings.warn(f"controller plugin {ep.name!r}{where} failed to load: {msg}; it is skipped "
-                              "(gustctl controllers lists it)", PluginLoadWarning, stacklevel=3)
+                _load_warnings[ep.name] = (f"controller plugin {ep.name!r}{where} failed to load: {msg}; "
+                                           "it is skipped (gustctl controllers lists it)")
                 continue
             plugins[ep.name] = obj
             dist = getattr(ep, "dist", None)
@@ -106,6 +118,32 @@ def _load_plugins() -> dict[str, type[Controller]]:
     return plugins
 
 
+def _report_load_errors(asked: str | None = None) -> None:
+    """Warn, once per process, of each plugin that failed to load.
+
+    Parameters
+    ----------
+    asked : str, optional
+        The name a caller asked for: if that plugin failed to load, the caller's error names it,
+        and a warning as well would say it twice.
+    """
+    if asked in _errors:
+        _reported.add(asked)
+    if multiprocessing.parent_process() is not None:
+        return                  # a worker (the report's PDF child, a pool's): its parent warns
+    for name, text in _load_warnings.items():
+        if name not in _reported:
+            _reported.add(name)
+            warnings.warn(text, PluginLoadWarning, stacklevel=4)
+
+
+def _controllers(asked: str | None = None) -> dict[str, type[Controller]]:
+    """The registry table, its load failures reported (see :func:`_report_load_errors`)."""
+    plugins = _load_plugins()
+    _report_load_errors(asked)
+    return {**BUILTINS, **plugins, **_registered}
+
+
 def _raised_by_plugin(exc: BaseException) -> bool:
     """Whether a KeyboardInterrupt was raised by code (not by Ctrl-C): the command line's SIGINT
     handler marks the interrupts it raises."""
@@ -113,10 +151,19 @@ def _raised_by_plugin(exc: BaseException) -> bool:
 
 
 def reload_plugins() -> dict[str, str]:
-    """Scan the entry points again (e.g. after installing a plugin); returns :func:`load_errors`."""
+    """Scan the entry points again (e.g. after installing or editing a plugin); returns
+    :func:`load_errors`, and warns again of each plugin that fails to load.
+
+    The per-process caches of :func:`controller_identity` are emptied too: a source file added
+    to a plugin since its identity was first computed is seen from now on.
+    """
     global _plugins
     _plugins = None
-    _load_plugins()
+    _reported.clear()
+    for cached in (_installed_as, _top_levels, _found, _source_files):
+        cached.cache_clear()
+    _digests.clear()
+    _controllers()
     return load_errors()
 
 
@@ -141,13 +188,14 @@ def register_controller(cls: type[Controller], name: str | None = None) -> type[
 
 def available_controllers() -> dict[str, type[Controller]]:
     """All controllers: ``{name: class}``, built-ins first, then plugins, then registered ones."""
-    return {**BUILTINS, **_load_plugins(), **_registered}
+    return _controllers()
 
 
 def get_controller(name: str) -> type[Controller]:
-    """The controller class registered under ``name``; ``ValueError`` lists the valid names."""
-    table = available_controllers()
+    """The controller class registered under ``name``; ``ValueError`` lists the valid names (and,
+    for a plugin that failed to load, why: then that plugin is not warned of as well)."""
     key = str(name).strip().lower()
+    table = _controllers(asked=key)
     if key not in table:
         hint = ""
         if key in _errors:
@@ -316,34 +364,39 @@ def _namespace(cls: type) -> dict[str, Any]:
     return vars(module) if module is not None else {}
 
 
-def _code_hash(cls: type) -> str:
-    """SHA-256 (16 hex digits) of the code of the module that defines ``cls`` (its functions,
-    classes and simple constants) and of the other loaded modules of its package."""
-    h = hashlib.sha256()
+def _hash_loaded_code(h, cls: type) -> None:
+    """Feed into ``h`` the loaded code of the namespace ``cls`` was defined in (its module's, or a
+    notebook's or ``exec``'s globals): its functions, classes and simple constants.
+
+    That is the only identity of a class with no source file, and it tells a module re-imported
+    in a session (whose law the workers forked from it run) from the same file before. Other
+    modules are left to their files: which of them are loaded changes while a task runs (one
+    imported inside ``_setup``), and a task's key must come out the same in the worker that
+    stores its result.
+    """
     seen: set[int] = set()
-    spaces = [_namespace(cls)]
-    package = cls.__module__.partition(".")[0]
-    if "." in cls.__module__:
-        spaces += [vars(m) for n, m in sorted(sys.modules.items())
-                   if m is not None and n.startswith(package + ".") and n != cls.__module__]
-    for space in spaces:
-        for key in sorted(space):
-            obj = space[key]
-            if key.startswith("__") or inspect.ismodule(obj):
-                continue
-            if inspect.isfunction(obj) or inspect.isclass(obj):
-                if getattr(obj, "__module__", None) != space.get("__name__", cls.__module__):
-                    continue                      # imported from elsewhere (gustctl's own: keyed by its source)
-                _hash_object(h, key, obj, seen)
-            elif isinstance(obj, _SIMPLE + (tuple, list, dict, set, frozenset)):
-                _hash_object(h, key, obj, seen)
-    return h.hexdigest()[:16]
+    space = _namespace(cls)
+    for key in sorted(space):
+        obj = space[key]
+        if key.startswith("__") or inspect.ismodule(obj):
+            continue
+        if inspect.isfunction(obj) or inspect.isclass(obj):
+            if getattr(obj, "__module__", None) != space.get("__name__", cls.__module__):
+                continue                          # imported from elsewhere (gustctl's own: keyed by its source)
+            _hash_object(h, key, obj, seen)
+        elif isinstance(obj, _SIMPLE + (tuple, list, dict, set, frozenset)):
+            _hash_object(h, key, obj, seen)
 
 
-def _distribution(name: str, cls: type) -> tuple[str | None, str | None]:
-    if name in _dists:
-        return _dists[name]
-    top = cls.__module__.partition(".")[0]
+# What follows is cached per process, so that the thousands of tasks of a study cost one search
+# of the plugin's files and one stat call per file each; reload_plugins() empties the caches.
+#: SHA-256 of each source file read, with the (size, mtime) it had: an edited file is read again.
+_digests: dict[str, tuple[tuple[int, int], bytes]] = {}
+
+
+@functools.lru_cache(maxsize=None)
+def _installed_as(top: str) -> tuple[str | None, str | None]:
+    """The distribution (name, version) that installs the top-level module ``top``, if any."""
     try:
         dists = importlib.metadata.packages_distributions().get(top) or []
         if dists:
@@ -353,17 +406,112 @@ def _distribution(name: str, cls: type) -> tuple[str | None, str | None]:
     return None, None
 
 
+@functools.lru_cache(maxsize=None)
+def _top_levels(dist: str) -> tuple[str, ...]:
+    """The top-level modules the distribution ``dist`` installs: those its ``top_level.txt``
+    declares and the first part of every ``.py`` file its ``RECORD`` lists (an editable install
+    lists only its path hook, and declares its packages)."""
+    try:
+        meta = importlib.metadata.distribution(dist)
+        names = set((meta.read_text("top_level.txt") or "").split())
+        names.update(f.parts[0] if len(f.parts) > 1 else f.stem for f in meta.files or () if f.suffix == ".py")
+    except Exception:  # noqa: BLE001 - unreadable metadata: the class's own package is still hashed
+        return ()
+    return tuple(sorted(n for n in names if n.isidentifier()))
+
+
+@functools.lru_cache(maxsize=None)
+def _found(top: str) -> tuple[tuple[str, ...], str | None]:
+    """Where importing ``top`` would find it (package folders, file), without importing it."""
+    try:
+        spec = importlib.util.find_spec(top)
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None:
+        return (), None
+    return tuple(spec.submodule_search_locations or ()), spec.origin
+
+
+def _location(top: str) -> tuple[tuple[str, ...], str | None]:
+    """The folders (a package's ``__path__``) and the file (its ``__file__``) of the top-level
+    module ``top``: where it was loaded from, else where it would be."""
+    module = sys.modules.get(top)
+    if module is None:
+        return _found(top)
+    return tuple(getattr(module, "__path__", None) or ()), getattr(module, "__file__", None)
+
+
+@functools.lru_cache(maxsize=None)
+def _source_files(folders: tuple[str, ...], file: str | None) -> tuple[tuple[str, str], ...]:
+    """``(path relative to the folder it is imported from, path)`` of every ``.py`` file under a
+    package's folders, imported or not, or of a single-file module; sorted."""
+    found: list[tuple[str, str]] = []
+    for folder in folders:
+        base = Path(folder).parent
+        for where, subdirs, names in os.walk(folder):      # symlinked folders are not followed: no loops
+            subdirs[:] = [d for d in subdirs if d != "__pycache__"]
+            found += [(path.relative_to(base).as_posix(), str(path))
+                      for path in (Path(where, n) for n in names if n.endswith(".py"))]
+    if not folders and file and file.endswith(".py") and os.path.isfile(file):
+        found.append((Path(file).name, file))
+    return tuple(sorted(found))
+
+
+def _file_digest(path: str) -> bytes:
+    """SHA-256 of a file's bytes, read again only when its size or modification time changed."""
+    try:
+        st = os.stat(path)
+        stamp = (st.st_size, st.st_mtime_ns)
+        cached = _digests.get(path)
+        if cached is None or cached[0] != stamp:
+            cached = _digests[path] = (stamp, hashlib.sha256(Path(path).read_bytes()).digest())
+        return cached[1]
+    except OSError:                               # deleted since it was found: that is a change too
+        return b"missing"
+
+
+def _code_hash(cls: type, dist: str | None) -> str:
+    """SHA-256 (16 hex digits) of the code of a controller class.
+
+    It covers the loaded code (:func:`_hash_loaded_code`) and, by path and content, every source
+    file of the class's top-level package (or single-file module) and of the other top-level
+    modules of its distribution ``dist``, whether imported yet or not (a module a law imports
+    inside ``_setup`` runs only in the worker), so that an edit anywhere in them changes it.
+    Paths are relative to the folder on ``sys.path``: where the plugin is installed does not count.
+    """
+    h = hashlib.sha256()
+    _hash_loaded_code(h, cls)
+    tops = {cls.__module__.partition(".")[0], *(_top_levels(dist) if dist else ())}
+    for top in sorted(tops):
+        for rel, path in _source_files(*_location(top)):
+            h.update(rel.encode() + b"\0" + _file_digest(path) + b"\0")
+    return h.hexdigest()[:16]
+
+
+def _distribution(name: str, cls: type) -> tuple[str | None, str | None]:
+    if name in _dists:
+        return _dists[name]
+    return _installed_as(cls.__module__.partition(".")[0])
+
+
 def controller_identity(cls: type[Controller]) -> dict[str, Any]:
-    """What code a controller runs: ``{"name", "builtin": True}`` for gustctl's own (keyed by
-    gustctl's source), else ``{"name", "module", "class", "distribution", "version", "code"}``
-    with ``code`` a hash of its module's code (functions, classes, constants; not file names or
-    line numbers), so that an edited plugin gets a new identity."""
+    """What code a controller runs.
+
+    Returns
+    -------
+    dict
+        ``{"name", "builtin": True}`` for gustctl's own (keyed by gustctl's source), else
+        ``{"name", "module", "class", "distribution", "version", "code"}`` with ``code`` a hash of
+        the class's loaded code and of every source file of its distribution or top-level
+        package (:func:`_code_hash`), so that an edited plugin gets a new identity however it is
+        registered and whenever its modules are imported.
+    """
     name = next((n for n, c in available_controllers().items() if c is cls), cls.name)
     if BUILTINS.get(name) is cls:
         return {"name": name, "builtin": True}
     dist, version = _distribution(name, cls)
     return {"name": name, "module": cls.__module__, "class": cls.__qualname__, "distribution": dist,
-            "version": version, "code": _code_hash(cls)}
+            "version": version, "code": _code_hash(cls, dist)}
 
 
 def describe_plugin(cls: type[Controller]) -> str:

@@ -6,11 +6,14 @@ A stored result is reused only if the code that made it is the code that would m
   define them (:func:`gustctl_source_hash`: the model, gusts, simulation, optimum, controllers,
   closed loop and :mod:`.compute`; not the command line, the reports or the study file parser,
   which decide what is computed, not how);
-* a controller plugin by a hash of its code (:func:`gustctl.controllers.registry.controller_identity`:
-  the functions, classes and constants of the module that defines it, and of the other loaded
-  modules of its package), so an edited law is recomputed. Its distribution's name and version
-  are recorded with the results (:func:`study_identities`), not keyed: two installs of the same
-  code compute the same numbers.
+* a controller plugin by a hash of its code (:func:`gustctl.controllers.registry.controller_identity`):
+  every ``.py`` file of its top-level package (or single-file module) and of the other
+  top-level modules its distribution installs, by path inside them and content, imported yet or
+  not, and the loaded code of the namespace that defines the class (all the identity a class
+  defined in a notebook has). An edit anywhere in the plugin is recomputed, however it is
+  registered and wherever it is installed.
+  Its distribution's name and version are recorded with the results
+  (:func:`study_identities`), not keyed: two installs of the same code compute the same numbers.
 """
 
 from __future__ import annotations
