@@ -578,9 +578,9 @@ def test_signal_midway_saves_what_finished_and_resumes(tmp_path, slow_env, sig, 
     if sig != signal.SIGINT:
         return                              # resuming is the same whichever signal stopped the run
     # The re-run computes only the rest, and matches a clean run (both here: same task keys).
-    namespace = {}
-    exec(SLOW_PLUGIN, namespace)
-    monkeypatch.setitem(registry._registered, "slow", namespace["Slow"])
+    # The same plugin module the subprocess ran (a plugin's identity is its files, by path and content).
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    monkeypatch.setitem(registry._registered, "slow", __import__("gustctl_slow_plugin").Slow)
     resumed = run_study(load_study(study), out, jobs=2)
     clean = run_study(load_study(study), tmp_path / "clean", jobs=2)
     assert resumed.ok and resumed.computed == 17 - saved and resumed.cached == saved

@@ -24,13 +24,22 @@ local
 dask
     A Dask ``LocalCluster``, or an existing scheduler given by its address (one that does not
     answer as a Dask scheduler within :data:`CONNECT_TIMEOUT_S` is refused). A task past its
-    time limit fails and its worker is restarted; if no worker is left for
-    :data:`NO_WORKER_GRACE_S`, the remaining tasks fail with that message.
+    time limit fails and its worker is restarted. A cluster that goes away mid-run ends the run
+    with :class:`ClusterLost` (one line): the scheduler's connection lost, or no worker left for
+    :data:`NO_WORKER_GRACE_S` (a LocalCluster's worker that its nanny is restarting is not
+    gone). What finished is stored, so a re-run resumes. distributed's and tornado's own
+    logging is kept off stderr for the run (:func:`quiet_dask_logs`): what went wrong is the
+    one line.
+
+A time limit of any size is kept without a traceback: one too small for the task to start
+fails the task with the same reason (``time limit of ... s reached``), and the rest go on.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import logging
 import multiprocessing
 import re
 import signal
@@ -46,23 +55,32 @@ from .compute import execute_task, failed_result
 from .limits import DEFAULT_TASK_TIMEOUT_S, MAX_TASK_TIMEOUT_S, check_task_timeout
 from .plan import Task
 
-__all__ = ["EXECUTORS", "ExecutorError", "run_serial", "run_pool", "run_dask", "check_scheduler_address",
-           "check_task_timeout", "CONNECT_TIMEOUT_S", "DEFAULT_TASK_TIMEOUT_S", "MAX_TASK_TIMEOUT_S",
-           "NO_WORKER_GRACE_S"]
+__all__ = ["EXECUTORS", "ExecutorError", "ClusterLost", "run_serial", "run_pool", "run_dask",
+           "check_scheduler_address", "check_task_timeout", "quiet_dask_logs", "CONNECT_TIMEOUT_S",
+           "DEFAULT_TASK_TIMEOUT_S", "MAX_TASK_TIMEOUT_S", "NO_WORKER_GRACE_S"]
 
 OnResult = Callable[[Task, dict[str, Any]], None]
 Compute = Callable[[str, dict[str, Any]], dict[str, Any]]
 
 #: How long to try reaching an existing Dask scheduler before giving up [s].
 CONNECT_TIMEOUT_S = 3.0
-#: How long a Dask run waits with no worker connected before failing what is left [s].
-NO_WORKER_GRACE_S = 30.0
+#: How long a Dask run waits with no worker connected before it stops [s]: the connect timeout,
+#: since a cluster without workers is one that cannot be reached for work.
+NO_WORKER_GRACE_S = CONNECT_TIMEOUT_S
+#: How often a Dask run looks at its cluster (finished tasks, time limits, workers left) [s].
+_DASK_POLL_S = 0.25
+#: The loggers of distributed and what it runs on, kept off stderr during a Dask run.
+_DASK_LOGGERS = ("distributed", "tornado")
 
 _ADDRESS = re.compile(r"^(?:(?:tcp|tls|ucx|ws|wss)://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):\d{1,5}$")
 
 
 class ExecutorError(ValueError):
     """An executor cannot be used as asked (bad scheduler address, unreachable scheduler, dask missing)."""
+
+
+class ClusterLost(ExecutorError):
+    """The Dask cluster went away mid-run (its scheduler, or every worker); finished tasks are stored."""
 
 
 def check_scheduler_address(address: str) -> str:
@@ -73,9 +91,9 @@ def check_scheduler_address(address: str) -> str:
 
 
 def _timed_out(timeout: float) -> dict[str, Any]:
-    return failed_result(f"TaskTimeout: still running after the task time limit of {timeout:g} s; it was "
-                         "stopped (raise the limit with task_timeout in the study or --task-timeout)",
-                         wall_s=timeout)
+    """The failed result of a task stopped by its time limit (also one that never got to start)."""
+    return failed_result(f"TaskTimeout: time limit of {timeout:g} s reached; the task was stopped (raise the "
+                         "limit with task_timeout in the study or --task-timeout)", wall_s=timeout)
 
 
 def _guarded(compute: Compute, kind: str, payload: dict[str, Any]) -> dict[str, Any]:
@@ -100,22 +118,38 @@ class _Expired(BaseException):
 
 
 def _in_process(compute: Compute, task: Task, timeout: float | None) -> dict[str, Any]:
-    """Compute in this process, stopped by SIGALRM after ``timeout`` (main thread only)."""
+    """Compute in this process, stopped by SIGALRM after ``timeout`` (main thread only).
+
+    The timer's handler raises only while ``armed``, which is set inside the ``try`` and cleared
+    first thing in its ``finally``: the signal may arrive at any instant, even before the task
+    starts (a limit of 1e-30 s) or while the timer is being disarmed, and it is then always
+    inside the ``try`` that turns it into the task's failure, never a traceback. ITIMER_REAL is
+    one-shot, so once fired it cannot fire again; a signal that arrives after ``armed`` is
+    cleared (the task finished in time) is ignored.
+    """
     use_timer = timeout is not None and threading.current_thread() is threading.main_thread()
     if not use_timer:
         return compute(task.kind, task.payload)
+    armed = False
 
     def expire(signum, frame):
-        raise _Expired
+        nonlocal armed
+        if armed:
+            armed = False
+            raise _Expired
 
     previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, timeout)
     try:
-        return compute(task.kind, task.payload)
+        try:
+            armed = True
+            signal.setitimer(signal.ITIMER_REAL, timeout)
+            return compute(task.kind, task.payload)
+        finally:
+            armed = False
+            signal.setitimer(signal.ITIMER_REAL, 0)
     except _Expired:
         return _timed_out(timeout)
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
 
 
@@ -322,76 +356,151 @@ def _executing(dask_worker) -> list[str]:
         return []
 
 
+@contextlib.contextmanager
+def quiet_dask_logs():
+    """Keep the logging of distributed and tornado (:data:`_DASK_LOGGERS`) off stderr while the block runs.
+
+    distributed logs to stderr from its own threads (a lost scheduler is some thirty lines of
+    tracebacks); a run says what went wrong in one line of its own instead. Each of these loggers
+    gets a ``NullHandler`` and does not propagate, so that nothing reaches the root logger or
+    :data:`logging.lastResort`; a child logger with handlers of its own loses them and passes its
+    records up to its silenced parent. All is restored after the block. Enter it after
+    distributed is imported (the import installs its handlers).
+    """
+    saved: list[tuple[logging.Logger, list[logging.Handler], bool]] = []
+    prefixes = tuple(f"{name}." for name in _DASK_LOGGERS)
+    children = [lg for name, lg in list(logging.Logger.manager.loggerDict.items())
+                if name.startswith(prefixes) and isinstance(lg, logging.Logger) and lg.handlers]
+    for logger in [*map(logging.getLogger, _DASK_LOGGERS), *children]:
+        saved.append((logger, logger.handlers[:], logger.propagate))
+        top = logger.name in _DASK_LOGGERS
+        logger.handlers = [logging.NullHandler()] if top else []
+        logger.propagate = not top           # a child passes its records to its silenced parent
+    try:
+        yield
+    finally:
+        for logger, handlers, propagate in reversed(saved):
+            logger.handlers, logger.propagate = handlers, propagate
+
+
+def _nannies_alive(cluster) -> bool:
+    """Whether a LocalCluster of ours still has a worker's nanny running (it restarts a worker
+    that died, so no worker connected for a moment is not a cluster without workers)."""
+    if cluster is None:
+        return False
+    alive = {"created", "init", "starting", "running", "paused"}
+    return any(getattr(getattr(w, "status", None), "name", "") in alive for w in dict(cluster.workers).values())
+
+
 def run_dask(tasks: list[Task], on_result: OnResult, *, jobs: int, scheduler: str | None = None,
              compute: Compute = execute_task, timeout: float | None = None, **_: Any) -> None:
-    """Compute the tasks on Dask: a LocalCluster of ``jobs`` workers, or the given scheduler."""
+    """Compute the tasks on Dask: a LocalCluster of ``jobs`` workers, or the given scheduler.
+
+    Raises
+    ------
+    ExecutorError
+        dask.distributed missing, or a scheduler that cannot be reached.
+    ClusterLost
+        The scheduler's connection was lost mid-run, or no worker was left for
+        :data:`NO_WORKER_GRACE_S`; the tasks that finished were passed to ``on_result``.
+    """
     try:
-        from distributed import Client, LocalCluster, wait
+        from distributed import Client, LocalCluster
     except ImportError:  # pragma: no cover - dask is an optional extra
         raise ExecutorError("the dask executor needs dask.distributed: pip install 'gustctl[dask]'") from None
-    cluster = None
-    if scheduler:
-        client = _connect(check_scheduler_address(scheduler))
-    else:
-        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
-    try:
-        futures = {client.submit(_guarded, compute, t.kind, t.payload, key=f"gustctl-{t.key}", pure=False): t
-                   for t in tasks}
-        by_key = {f.key: f for f in futures}
-        pending = set(futures)
-        started: dict[str, float] = {}
-        no_workers_since: float | None = None
+    with quiet_dask_logs():
+        cluster = None
+        if scheduler:
+            address = check_scheduler_address(scheduler)
+            client, where = _connect(address), f"the Dask scheduler at {address}"
+        else:
+            # The workers' own processes log at CRITICAL only: they write to this process's stderr.
+            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=logging.CRITICAL)
+            client, where = Client(cluster), "the Dask LocalCluster"
         try:
-            while pending:
+            _run_on_dask(client, cluster, where, tasks, on_result, compute, timeout)
+        finally:
+            # A client or cluster whose scheduler is gone may fail to close: the run's own error stands.
+            with contextlib.suppress(Exception):
+                client.close()
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close()
+
+
+def _run_on_dask(client, cluster, where: str, tasks: list[Task], on_result: OnResult, compute: Compute,
+                 timeout: float | None) -> None:
+    """Submit the tasks and pass each result on as it comes; every :data:`_DASK_POLL_S` look at the
+    cluster: the scheduler's connection, the workers left, the tasks past their time limit."""
+    from distributed import wait
+
+    futures = {client.submit(_guarded, compute, t.kind, t.payload, key=f"gustctl-{t.key}", pure=False): t
+               for t in tasks}
+    by_key = {f.key: f for f in futures}
+    pending = set(futures)
+    started: dict[str, float] = {}
+    alone_since: float | None = None            # when no worker was first seen connected
+
+    def lost(why: str) -> ClusterLost:
+        return ClusterLost(f"{where} {why}, {len(pending)} of {len(futures)} tasks unfinished; the finished ones "
+                           "are saved: run again to resume")
+
+    def connected() -> None:
+        # distributed cancels every future of a client that lost its scheduler: the work is gone.
+        if client.status != "running" or any(f.cancelled() for f in pending):
+            raise lost("is gone: the connection to it was lost mid-run")
+
+    try:
+        while pending:
+            try:
+                wait(pending, timeout=_DASK_POLL_S, return_when="FIRST_COMPLETED")
+            except Exception:  # noqa: BLE001 - a timeout, or futures cancelled with the scheduler's connection
+                pass
+            connected()
+            for fut in [f for f in pending if f.done()]:
+                pending.discard(fut)
                 try:
-                    done, pending = wait(pending, timeout=1.0, return_when="FIRST_COMPLETED")
-                except TimeoutError:                # nothing finished this second
-                    done = set()
-                for fut in done:
-                    try:
-                        result = fut.result()
-                    except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the task killed its workers
-                        result = failed_result(" ".join(f"{type(exc).__name__}: {exc}".split()))
-                    on_result(futures[fut], result)
-                if not pending:
-                    break
-                now = time.monotonic()
-                try:
-                    running = client.run(_executing) if timeout is not None else {}
-                    workers = client.scheduler_info().get("workers", {})
-                except Exception:  # noqa: BLE001 - a worker going away mid-call: look again next second
-                    continue
-                if not workers:
-                    no_workers_since = no_workers_since or now
-                    if now - no_workers_since > NO_WORKER_GRACE_S:
-                        for fut in list(pending):
-                            on_result(futures[fut], failed_result(
-                                f"NoWorkers: no Dask worker was connected for {NO_WORKER_GRACE_S:g} s; "
-                                "the task could not run"))
-                        client.cancel(list(pending))
-                        pending = set()
-                    continue
-                no_workers_since = None
-                for address, keys in running.items():
-                    for key in keys:
-                        started.setdefault(key, now)
-                        fut = by_key.get(key)
-                        if fut in pending and now - started[key] > timeout:
-                            pending.discard(fut)
-                            client.cancel([fut])
-                            on_result(futures[fut], _timed_out(timeout))
-                            try:                  # the task's thread cannot be stopped: its process can
-                                client.restart_workers([address], timeout=30)
-                            except Exception:  # noqa: BLE001 - a worker without a nanny keeps running
-                                pass
-        except BaseException:
-            client.cancel(list(futures))
-            raise
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+                    result = fut.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the task killed its workers
+                    result = failed_result(" ".join(f"{type(exc).__name__}: {exc}".split()))
+                on_result(futures[fut], result)
+            if not pending:
+                break
+            now = time.monotonic()
+            try:
+                workers = client.scheduler_info().get("workers", {})    # maybe a few: empty only if none is left
+            except Exception:  # noqa: BLE001 - the scheduler going away mid-call: connected() says so
+                connected()
+                continue
+            if not workers and not _nannies_alive(cluster):
+                alone_since = now if alone_since is None else alone_since
+                if now - alone_since > NO_WORKER_GRACE_S:
+                    raise lost(f"has no worker left (none connected for {NO_WORKER_GRACE_S:g} s)")
+                continue
+            alone_since = None
+            if timeout is None:
+                continue
+            try:
+                running = client.run(_executing)
+            except Exception:  # noqa: BLE001 - a worker going away mid-call: look again next time
+                continue
+            for address, keys in running.items():
+                for key in keys:
+                    started.setdefault(key, now)
+                    fut = by_key.get(key)
+                    if fut in pending and now - started[key] > timeout:
+                        pending.discard(fut)
+                        client.cancel([fut])
+                        on_result(futures[fut], _timed_out(timeout))
+                        try:                  # the task's thread cannot be stopped: its process can
+                            client.restart_workers([address], timeout=30)
+                        except Exception:  # noqa: BLE001 - a worker without a nanny keeps running
+                            pass
+    except BaseException:
+        with contextlib.suppress(Exception):
+            client.cancel(list(pending))
+        raise
 
 
 #: Executor name -> function.

@@ -2,7 +2,9 @@
 
 The time limit of one task: a study's ``task_timeout``, ``gustctl run --task-timeout S``, or
 :data:`DEFAULT_TASK_TIMEOUT_S`; a task still running after it is stopped and recorded as failed
-(:mod:`.executors`).
+(:mod:`.executors`). Any limit the check accepts is kept without a traceback: one too small for
+a task even to start (``1e-30``) fails every task with the same reason, ``time limit of ... s
+reached``, and the run goes on to the next.
 """
 
 from __future__ import annotations

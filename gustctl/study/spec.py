@@ -43,7 +43,7 @@ A study is a TOML file (see ``studies/*.toml``)::
     sample_rate = [500.0, 1000.0]       # Hz or "continuous"; default the study's sample_rate
     u_max = [2.0]                       # actuator bound |u| <= u_max [rad/s^2]; omitted: unbounded
     delay_samples = 0                   # actuator delay [samples]
-    seeds = [0]                         # noise seeds, distinct (several: mean and spread are reported); also
+    seeds = [0]                         # noise seeds (several: mean and spread are reported); also
                                         # the realisation of a turbulent gust given without seed=
     truth = { tau1 = [0.30, 0.38] }     # optional: the wing that flies differs from the design model
     requirement = { theta_dot_max = 1.0 }   # optional: this group's requirement (keys not given: the study's)
@@ -55,6 +55,22 @@ A study is a TOML file (see ``studies/*.toml``)::
 
 ``noise_cl``, ``sample_rate``, ``u_max`` and ``delay_samples`` take a scalar or a list; every
 list expands (a Cartesian product with the gust grid and the seeds).
+
+**No list holds a value twice.** Each value of a grid list (``gust_ratios``, ``gust_widths``,
+``pitch_axes``, ``gusts``, every hardware key, each ``truth`` list, ``seeds``) is one grid point,
+and each value of a swept controller setting one controller: a repeat would be counted twice
+(two "seeds" of one run). A group's ``controllers`` and ``report.figures`` list each label and
+figure once too. Values are compared as what they mean: ``200`` and ``200.0`` are one sample rate,
+``"continuous"`` is one whatever its case, ``"top-hat:edge=0.3"`` and ``"top-hat: edge=0.30"`` are
+one gust. A repeat is refused at load by one check (``_Checker.distinct``), naming the key, the
+value and, if written differently, the one it repeats. Two ``[[cases]]`` groups of one label may
+not share a case that a controller runs in both (it would be scored twice in one row).
+
+**Labels.** An entry's ``label`` (default its ``name``) labels its runs; a sweep labels each value
+``"P gain=10"``, a number to 6 significant digits or to as many more as its sweep needs to read
+apart (``gain=1000000``, ``gain=1000001``). Labels must be unique across the study, and ``none``
+and ``optimal`` are the reference rows'; a collision is refused naming both entries (and the
+swept values) it comes from.
 
 **Model mismatch** (``truth``, ``docs/problem.md``, "Hardware and model mismatch"). Every
 controller is designed on the case's model (the preset with ``[overrides]`` and the case's pitch
@@ -94,14 +110,15 @@ the file, the key and what was expected. Every value is checked there by the obj
 it in the run (the gust, the plant and its preset, the time grid and RK4's stability limit, the
 sensors, the actuator, the closed loop's sample-count limit, the controller's own settings), so
 a study that loads does not fail later, task by task, on a value it holds. The file itself is
-limited: a regular file (a FIFO or device is refused without being read) of at most
+limited: UTF-8 text (a UTF-8 byte-order mark, which some editors write, is skipped; one of UTF-16
+or UTF-32 is named), a regular file (a FIFO or device is refused without being read) of at most
 :data:`MAX_STUDY_BYTES` bytes, whose arrays and tables nest at most :data:`MAX_NESTING` deep and
 whose keys have at most :data:`MAX_KEY_PARTS` dotted parts.
 """
 
 from __future__ import annotations
 
-import collections
+import codecs
 import itertools
 import math
 import re
@@ -146,6 +163,18 @@ _OPTIMAL_KEYS = {"method", "tol", "max_iter"}
 _MAX_ITER = 100_000
 #: Combinations of swept controller settings checked at load (each swept value is always checked).
 _COMBOS_CHECKED = 64
+#: Why a value of a list may appear once, by kind of list (the end of the message refusing a repeat).
+_GRID_POINT = "each value is one grid point; a repeat would be counted twice"
+_SEED = "each seed is one realisation; a repeat would be counted twice"
+_SWEPT = "each value is one controller of the sweep; a repeat would be counted twice"
+_LABEL = "each label is one controller to run; list it once"
+_UNIQUE_LABEL = ("labels must be unique, and an entry without one is labelled by its name: give each "
+                 "[[controllers]] entry a label of its own")
+_SHARED_CASE = ("two [[cases]] groups of one label score a case they share twice: give them distinct labels, "
+                "or leave the case out of one")
+_FIGURE = "each figure is drawn once; list it once"
+#: The rows every case has, by label: no controller entry may take their labels.
+_REFERENCE_ROWS = {"none": "the uncontrolled wing", "optimal": "the optimum"}
 #: Keys that were renamed: old name -> new name (the old one is refused, naming the new one).
 _RENAMED_CASE_KEYS = {"noise": "noise_cl"}
 
@@ -370,7 +399,36 @@ class _Checker:
         self.source = source
 
     def fail(self, key: str, expected: str, got: Any) -> None:
-        raise StudyError(f"{self.source}: {key}: expected {expected}, got {got!r}")
+        raise StudyError(f"{self.source}: {key or 'the study'}: expected {expected}, got {got!r}")
+
+    def distinct(self, key: str, raw: Any, values: list[Any] | None = None, why: str = _GRID_POINT) -> None:
+        """Refuse a list that holds a value twice (the one check of every list of a study).
+
+        ``raw`` is the list as written (a value that is not a list has nothing to repeat), ``values``
+        what each item means once read (default ``raw`` itself: a sample rate as a number or
+        ``"continuous"``, a gust as its profile and options). Values equal as numbers are one value
+        (200 and 200.0); a boolean is not a number here. ``why`` ends the message.
+        """
+        if isinstance(raw, list):
+            self.distinct_items([(f"{key}[{j}]", x) for j, x in enumerate(raw)],
+                                raw if values is None else values, why)
+
+    def distinct_items(self, items: list[tuple[str, Any]], values: list[Any], why: str = _GRID_POINT, *,
+                       name_first: bool = False) -> None:
+        """:meth:`distinct` for items named one by one, ``(key, value as written)``, with what each
+        means; the message names the first of the two when ``name_first`` or when they are written
+        differently (``200`` and ``200.0``)."""
+        seen: dict[Any, int] = {}
+        for j, ((key, shown), value) in enumerate(zip(items, values)):
+            same = ("bool", value) if isinstance(value, bool) else \
+                ("number", value) if isinstance(value, (int, float)) else ("other", value)
+            i = seen.setdefault(same, j)
+            if i != j:
+                first_key, first = items[i]
+                written_alike = type(first) is type(shown) and first == shown
+                also = "" if written_alike and not name_first else \
+                    f"the same as {first_key}{'' if written_alike else f', {first!r}'}: "
+                raise StudyError(f"{self.source}: {key}: {shown!r} is repeated ({also}{why})")
 
     def owner(self, key: str, check, *args, **kwargs) -> Any:
         """Call the owner of a value (the check the run applies); its ValueError names ``key``."""
@@ -398,19 +456,23 @@ class _Checker:
             self.fail(key, "a non-empty string", v)
         return v
 
-    def number_list(self, key: str, v: Any, **bounds) -> list[float]:
-        if not isinstance(v, list):
-            v = [v]
-        if not v:
+    def number_list(self, key: str, v: Any, why: str = _GRID_POINT, **bounds) -> list[float]:
+        """A value or a non-empty list of numbers, none repeated (:meth:`distinct`)."""
+        items = v if isinstance(v, list) else [v]
+        if not items:
             self.fail(key, "a non-empty list of numbers", v)
-        return [self.number(f"{key}[{i}]", x, **bounds) for i, x in enumerate(v)]
+        out = [self.number(f"{key}[{i}]", x, **bounds) for i, x in enumerate(items)]
+        self.distinct(key, v, out, why)
+        return out
 
-    def string_list(self, key: str, v: Any) -> list[str]:
-        if not isinstance(v, list):
-            v = [v]
-        if not v:
+    def string_list(self, key: str, v: Any, why: str = _GRID_POINT) -> list[str]:
+        """A string or a non-empty list of strings, none repeated (:meth:`distinct`)."""
+        items = v if isinstance(v, list) else [v]
+        if not items:
             self.fail(key, "a non-empty list of strings", v)
-        return [self.string(f"{key}[{i}]", x) for i, x in enumerate(v)]
+        out = [self.string(f"{key}[{i}]", x) for i, x in enumerate(items)]
+        self.distinct(key, v, out, why)
+        return out
 
     def table(self, key: str, v: Any) -> dict:
         if not isinstance(v, dict):
@@ -422,6 +484,18 @@ class _Checker:
         if extra:
             raise StudyError(f"{self.source}: {key}{'.' if key else ''}{extra[0]}: unknown key; "
                              f"expected one of {', '.join(sorted(allowed))}")
+
+
+def _setting_texts(values: list[Any]) -> list[str]:
+    """How each value of a swept setting reads in its label: a number to 6 significant digits, or
+    to as many more (up to 17) as it takes for the sweep's values to read differently
+    (``gain = [1000000, 1000001]``: ``gain=1000000``, ``gain=1000001``, not ``gain=1e+06`` twice)."""
+    for digits in range(6, 18):
+        texts = [f"{v:.{digits}g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else f"{v}"
+                 for v in values]
+        if len(set(texts)) == len(texts):
+            break
+    return texts
 
 
 def _hardware(ck: _Checker, key: str, grp: dict[str, Any], default_rate: Any) -> list[Hardware]:
@@ -450,7 +524,8 @@ def _hardware(ck: _Checker, key: str, grp: dict[str, Any], default_rate: Any) ->
             if v is not None:
                 ck.owner(kj, check_input_number, f.name, v)
             out.append(ck.owner(kj, f.check, v))
-        values.append(list(dict.fromkeys(out)))
+        ck.distinct(k, raw, out)
+        values.append(out)
     combos = []
     for combo in itertools.product(*values):
         combos.append(ck.owner(key, Hardware, **dict(zip(HARDWARE_NAMES, combo))))
@@ -471,6 +546,7 @@ def _sample_rates(ck: _Checker, key: str, v: Any) -> list[float | str]:
             ck.fail(k, f'a sample rate > 0 [Hz] or "{CONTINUOUS}"', x)
         else:
             out.append(float(x))
+    ck.distinct(key, v, out)
     return out
 
 
@@ -510,16 +586,22 @@ def load_study(path: str | Path | Traversable, *, max_tasks: int | None = MAX_TA
     ------
     StudyError
         If the file is missing, not a regular file (a folder, FIFO or device is not read), not
-        UTF-8 text, larger than :data:`MAX_STUDY_BYTES`, nested deeper than :data:`MAX_NESTING`
-        or with keys of more than :data:`MAX_KEY_PARTS` parts, not valid TOML, or fails validation.
+        UTF-8 text (a UTF-8 byte-order mark is skipped; one of UTF-16 or UTF-32 is named), larger
+        than :data:`MAX_STUDY_BYTES`, nested deeper than :data:`MAX_NESTING` or with keys of more
+        than :data:`MAX_KEY_PARTS` parts, not valid TOML, or fails validation.
     """
     if isinstance(path, str):
         path = Path(path)
     data = _read_study_bytes(path)
+    if data.startswith(codecs.BOM_UTF8):     # some editors start UTF-8 with one; TOML has no place for it
+        data = data[len(codecs.BOM_UTF8):]
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise StudyError(f"{path}: not a text (UTF-8) study file: undecodable byte at offset {exc.start}") from None
+        bom = next((name for mark, name in _BYTE_ORDER_MARKS if data.startswith(mark)), None)
+        why = f"it starts with the byte-order mark of {bom}; save it as UTF-8" if bom else \
+            f"undecodable byte at offset {exc.start}"
+        raise StudyError(f"{path}: not a text (UTF-8) study file: {why}") from None
     _check_structure(text, str(path))
     try:
         raw = tomllib.loads(text)
@@ -529,6 +611,11 @@ def load_study(path: str | Path | Traversable, *, max_tasks: int | None = MAX_TA
         raise StudyError(f"{path}: nested too deeply (at most {MAX_NESTING} levels)") from None
     return parse_study(raw, source=str(path), path=path if isinstance(path, Path) else None, text=text,
                        max_tasks=max_tasks)
+
+
+#: Byte-order marks of the encodings a study file is not in (UTF-32's first: it begins as UTF-16's).
+_BYTE_ORDER_MARKS = ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"),
+                     (codecs.BOM_UTF16_LE, "UTF-16"), (codecs.BOM_UTF16_BE, "UTF-16"))
 
 
 def _read_study_bytes(path: Path | Traversable) -> bytes:
@@ -639,7 +726,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     ``text`` is the file's content (stored with the results); ``max_tasks`` as for
     :func:`load_study`: the limit is checked before the grids are expanded.
     """
-    from ..controllers.registry import available_controllers
+    from ..controllers.registry import available_controllers, get_controller, load_errors
     from ..gusts import GUSTS, make_gust, parse_gust_spec
     from ..optimal import METHODS
     from ..params import PRESETS, preset
@@ -669,7 +756,10 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
     default_axis = ck.number("overrides.pitch_axis", overrides.pop("pitch_axis")) \
         if "pitch_axis" in overrides else 0.25
     steps = ck.owner("steps", check_steps, ck.integer("steps", raw.get("steps", 1000), ge=2), "steps")
-    (default_rate,) = _sample_rates(ck, "sample_rate", [raw.get("sample_rate", DEFAULT_SAMPLE_RATE)])
+    if isinstance(raw.get("sample_rate"), list):            # a list of rates is a grid: a group's
+        ck.fail("sample_rate", 'one sample rate > 0 [Hz] or "continuous", the default of every group (a list '
+                "of them goes in a [[cases]] group)", raw["sample_rate"])
+    (default_rate,) = _sample_rates(ck, "sample_rate", raw.get("sample_rate", DEFAULT_SAMPLE_RATE))
     task_timeout = None
     if "task_timeout" in raw:
         v = raw["task_timeout"]
@@ -689,9 +779,9 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         ck.integer("optimal.max_iter", optimal["max_iter"], ge=1)
         ck.owner("optimal.max_iter", check_integer, "max_iter", optimal["max_iter"], ge=1, le=_MAX_ITER)
 
-    registry = available_controllers()
     controllers: list[ControllerEntry] = []
     combos_checked: list[str] = []
+    label_items: list[tuple[str, str]] = []         # (where each label comes from, the label)
     entries = raw.get("controllers", [])
     if not isinstance(entries, list):
         ck.fail("controllers", "an array of tables [[controllers]]", entries)
@@ -699,11 +789,18 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         key = f"controllers[{i}]"
         ck.table(key, entry)
         if "name" not in entry:
-            raise StudyError(f"{source}: {key}.name: missing; expected one of {', '.join(sorted(registry))}")
+            raise StudyError(f"{source}: {key}.name: missing; expected one of "
+                             f"{', '.join(sorted(available_controllers()))}")
         cname = ck.string(f"{key}.name", entry["name"])
-        if cname not in registry:
-            ck.fail(f"{key}.name", f"a registered controller ({', '.join(sorted(registry))})", cname)
-        cls = registry[cname]
+        try:            # by name first: a plugin that failed to load is then named once, here
+            cls = get_controller(cname)
+        except ValueError:
+            cls = None
+        registry = available_controllers()
+        if cls is None or cname not in registry:         # names are exact here (get_controller folds case)
+            why = load_errors().get(cname.strip().lower())
+            ck.fail(f"{key}.name", f"a registered controller ({', '.join(sorted(registry))})"
+                    + (f"; plugin {cname!r} failed to load: {why}" if why else ""), cname)
         settings = {k: v for k, v in entry.items() if k not in ("name", "label")}
         valid = set(cls.setting_names())
         for k in settings:
@@ -722,6 +819,7 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         for k, v in swept.items():
             if not v:
                 ck.fail(f"{key}.{k}", "a non-empty list (a sweep)", v)
+            ck.distinct(f"{key}.{k}", v, why=_SWEPT)
         n_combos = math.prod(len(v) for v in swept.values())
         if max_tasks is not None and len(controllers) + n_combos > max_tasks:
             raise StudyError(f"{source}: {key}: the sweep has {len(controllers) + n_combos} controller settings, "
@@ -731,12 +829,13 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
             for j, x in enumerate(v):
                 _build(ck, f"{key}.{k}[{j}]", "invalid setting", cls,
                        {**{f: w[0] for f, w in swept.items()}, **fixed, k: x})
-        combos = itertools.product(*swept.values()) if swept else [()]
-        for combo in combos:
-            sweep = dict(zip(swept, combo))
-            label = group_label if not sweep else group_label + " " + " ".join(
-                f"{k}={v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else f"{k}={v}"
-                for k, v in sweep.items())
+        texts = {k: _setting_texts(v) for k, v in swept.items()}
+        origin = f"{key}.label" if "label" in entry else f"{key}.name"      # unlabelled: its name labels it
+        for combo in itertools.product(*(range(len(v)) for v in swept.values())):
+            sweep = {k: swept[k][j] for k, j in zip(swept, combo)}
+            words = " ".join(f"{k}={texts[k][j]}" for k, j in zip(swept, combo))
+            label = f"{group_label} {words}" if sweep else group_label
+            label_items.append((f"{origin} with {words}" if sweep else origin, label))
             spec = ControllerEntry(label=label, name=cname, settings={**fixed, **sweep}, sweep=sweep,
                                   group=group_label)
             if len(combos_checked) < _COMBOS_CHECKED:     # each value was checked above; combinations, a few
@@ -744,15 +843,11 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 _build(ck, key, "invalid settings", cls, spec.settings)
             controllers.append(spec)
     labels = [c.label for c in controllers]
-    counts = collections.Counter(labels)
-    dup = sorted(x for x, k in counts.items() if k > 1)
-    if dup:
-        raise StudyError(f"{source}: controllers: labels must be unique, {dup[0]!r} appears twice "
-                         "(give each entry a distinct label)")
-    reserved = {"none", "optimal"} & set(labels)
-    if reserved:
-        raise StudyError(f"{source}: controllers: {sorted(reserved)[0]!r} is always computed as the baseline; "
-                         "do not list it (or give it another label)")
+    ck.distinct_items(label_items, labels, _UNIQUE_LABEL, name_first=True)
+    for where, label in label_items:
+        if label in _REFERENCE_ROWS:
+            raise StudyError(f"{source}: {where}: label {label!r} names a reference row ({_REFERENCE_ROWS[label]}), "
+                             "always computed; do not list it, or give the entry another label")
 
     groups = raw.get("cases")
     if not isinstance(groups, list) or not groups:
@@ -775,9 +870,11 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         widths = ck.number_list(f"{key}.gust_widths", grp.get("gust_widths", [3.0]), gt=0)
         axes = ck.number_list(f"{key}.pitch_axes", grp.get("pitch_axes", [default_axis]))
         gusts = ck.string_list(f"{key}.gusts", grp.get("gusts", ["sine-squared"]))
+        profiles = []                     # each gust as read: "top-hat:edge=0.3" and "top-hat: edge=0.30" are one
         for j, gname in enumerate(gusts):
             try:
                 profile, options = parse_gust_spec(gname)
+                profiles.append((profile, tuple(sorted(options.items()))))
                 for name_, value in options.items():   # a number in the spec is a number of the study
                     if isinstance(value, (int, float)) and not isinstance(value, bool):
                         check_input_number(name_, value)
@@ -786,16 +883,14 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
                 ck.fail(f"{key}.gusts[{j}]", f"a gust profile with options ({exc})", gname)
             if profile == "none":
                 ck.fail(f"{key}.gusts[{j}]", f"one of {', '.join(k for k in GUSTS if k != 'none')}", gname)
+        ck.distinct(f"{key}.gusts", grp.get("gusts"), profiles)
         hardware = _hardware(ck, key, grp, default_rate)
         seeds_raw = grp.get("seeds", [0])
         seeds_raw = seeds_raw if isinstance(seeds_raw, list) else [seeds_raw]
         if not seeds_raw:
             ck.fail(f"{key}.seeds", "a non-empty list of integers >= 0", seeds_raw)
         seeds = [ck.integer(f"{key}.seeds[{j}]", s) for j, s in enumerate(seeds_raw)]
-        for j, sd in enumerate(seeds):
-            if sd in seeds[:j]:
-                ck.fail(f"{key}.seeds[{j}]", "distinct seeds (each seed is one realisation; a repeated one "
-                        "would be counted twice)", sd)
+        ck.distinct(f"{key}.seeds", seeds_raw, seeds, _SEED)
         truths = _truths(ck, f"{key}.truth", grp.get("truth", {}))
         group_requirement = _requirement(ck, f"{key}.requirement", grp["requirement"], requirement) \
             if "requirement" in grp else requirement
@@ -805,18 +900,18 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         elif chosen == []:
             run_labels = ()              # only the references: uncontrolled and optimal
         else:
-            chosen = ck.string_list(f"{key}.controllers", chosen)
+            chosen = ck.string_list(f"{key}.controllers", chosen, _LABEL)
             for j, lab in enumerate(chosen):
                 if lab not in known:
                     ck.fail(f"{key}.controllers[{j}]", f"a controller label ({', '.join(labels) or 'none defined'})",
                             lab)
             run_labels = tuple(c.label for c in controllers if c.label in chosen or c.group in chosen)
-        for xc in axes:
+        for j, xc in enumerate(axes):
             if xc not in checked_axes:
                 try:
                     preset(preset_name, **{**overrides, "pitch_axis": xc})
                 except ValueError as exc:
-                    raise StudyError(f"{source}: {key}.pitch_axes: {exc}") from None
+                    raise StudyError(f"{source}: {key}.pitch_axes[{j}]: {exc}") from None
                 checked_axes.add(xc)
             design = preset(preset_name, **{**overrides, "pitch_axis": xc})
             for pname, value in sorted({item for truth in truths for item in truth}):
@@ -839,22 +934,30 @@ def parse_study(raw: dict[str, Any], *, source: str = "<study>", path: Path | No
         raise StudyError(f"{source}: cases: the study has up to {task_bound} tasks, above the limit of "
                          f"{max_tasks}; shrink the grid or raise the limit (gustctl run --max-tasks N)")
     mismatched: set[str] = set()
-    for (glabel, grs, widths, axes, gusts, seeds, hardware, run_labels, truths,
-         group_requirement) in grids:
+    group_labels = [g[0] for g in grids]
+    runs: list[tuple[str, str]] = []              # the runs of groups that share a label: none may repeat
+    run_ids: list[tuple] = []
+    for i, (glabel, grs, widths, axes, gusts, seeds, hardware, run_labels, truths,
+            group_requirement) in enumerate(grids):
+        shared = group_labels.count(glabel) > 1
         for gr, w, xc, gname, truth, hw, seed in itertools.product(grs, widths, axes, gusts, truths, hardware,
                                                                   seeds):
             real = realised_gust(gname, seed)
             mismatched.update(n for n, _ in truth)
-            cases.append(StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname,
-                                   seed=seed, controllers=run_labels, hardware=hw,
-                                   realisation="" if real == gname else real, truth=truth,
-                                   requirement=group_requirement.at_resolution(hw)))
+            case = StudyCase(group=glabel, gust_ratio=gr, gust_width=w, pitch_axis=xc, gust=gname, seed=seed,
+                             controllers=run_labels, hardware=hw, realisation="" if real == gname else real,
+                             truth=truth, requirement=group_requirement.at_resolution(hw))
+            cases.append(case)
+            for label in run_labels if shared else ():
+                runs.append((f"cases[{i}]", f"{case.case_id}, {hw.label()}, seed {seed}: {label}"))
+                run_ids.append((glabel, case.case_id, hw.key, seed, case.requirement.key, label))
+    ck.distinct_items(runs, run_ids, _SHARED_CASE, name_first=True)
 
     rep = dict(ck.table("report", raw.get("report", {})))
     ck.unknown("report", rep, {"figures"})
     figures = rep.get("figures", ["lift"])
     if figures != []:                              # [] asks for no figures
-        figures = ck.string_list("report.figures", figures)
+        figures = ck.string_list("report.figures", figures, _FIGURE)
     swept = sorted({k for c in controllers for k in c.sweep})
     for j, fig in enumerate(figures):
         if fig.startswith("versus:"):
