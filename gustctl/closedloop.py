@@ -64,10 +64,10 @@ from .simulation import (DEFAULT_STEPS, MAX_STEPS, Q_LIMITS, HeldRun, RK4Result,
                          check_state, compile_on_first_call, lag_substeps, make_trajectory, rk4_run, run_meta, subdivided_nodes,
                          time_grid)
 from .trajectory import Trajectory
-from .validation import check_choice, check_integer, check_sample_count
+from .validation import ceil_counts, check_choice, check_integer, check_sample_count
 
 __all__ = ["Sensors", "Actuator", "simulate_closed_loop", "truth_overrides", "simulate_batch", "BatchResult",
-           "ClosedLoopDiverged", "loop_mode", "MODES", "U_LIMIT", "THETA_LIMIT", "MAX_BATCH_NODES"]
+           "ClosedLoopDiverged", "loop_mode", "check_limits", "MODES", "U_LIMIT", "THETA_LIMIT", "MAX_BATCH_NODES"]
 
 #: A command beyond this magnitude [rad/s^2] is a divergence (the optimum needs ~10).
 U_LIMIT = 1e5
@@ -244,6 +244,20 @@ def _check_run(mode: str, grid: TimeGrid, sensors: Sensors, actuator: Actuator, 
         check_lag_steps(actuator.actuator_tau, grid.dt)
 
 
+def check_limits(controller: Controller | type, grid: TimeGrid, sensors: Sensors | None = None,
+                 actuator: Actuator | None = None, substeps: int | None = None) -> None:
+    """The size limits a run of ``controller`` on ``grid`` with this hardware must keep, checked
+    before anything is set up or integrated: the sub-step cap, the sample count of the sample rate
+    (:func:`~gustctl.validation.check_sample_count`) and the lag's steps
+    (:func:`~gustctl.simulation.check_lag_steps`). ``ValueError`` whose message starts with the
+    name of the value it refuses (``sample_rate``, ``actuator_tau``, ``substeps``), so that a
+    command line can name its option."""
+    sensors = sensors if sensors is not None else Sensors()
+    actuator = _check_actuator(actuator)
+    mode = loop_mode(controller, sensors, actuator)
+    _check_run(mode, grid, sensors, actuator, _check_substeps(substeps))
+
+
 def _set_up(controller: Controller, plant: Plant, grid: TimeGrid, sensors: Sensors, actuator: Actuator) -> None:
     """Set ``controller`` up for this case unless it already is, for this plant, grid, sensors and
     actuator (its design, timed by :meth:`~gustctl.controllers.Controller.setup` as
@@ -268,15 +282,12 @@ def _plan_run(plant: Plant, mode: str, grid: TimeGrid, sensors: Sensors, actuato
     if mode == "continuous":
         if substeps is None:
             rate = float(closed_loop_rate or 0.0)
-            with np.errstate(all="ignore"):
-                need = np.maximum(1.0, np.ceil(grid.dt * rate / STIFF_STEP - 1e-9))
-            total = float(np.sum(need))
-            if not total <= MAX_STEPS:          # also NaN or inf
-                raise ValueError(
-                    f"controller {spec!r} makes the continuous loop stiff (fastest closed-loop rate {rate:.3g} /s): "
-                    f"RK4 would need {total:.3g} integration steps, more than the cap of {MAX_STEPS}; give "
-                    f"the sensors a sample rate (e.g. sample_rate = {DEFAULT_SAMPLE_RATE:g} Hz) or lower the gain")
-            n_sub = need.astype(int)
+            with np.errstate(all="ignore"):     # an overflowing rate is a count beyond the cap
+                need = grid.dt * rate / STIFF_STEP - 1e-9
+            n_sub = ceil_counts(need, MAX_STEPS, lambda total: (
+                f"controller {spec!r} makes the continuous loop stiff (fastest closed-loop rate {rate:.3g} /s): "
+                f"RK4 would need {total:.3g} integration steps, more than the cap of {MAX_STEPS}; give "
+                f"the sensors a sample rate (e.g. sample_rate = {DEFAULT_SAMPLE_RATE:g} Hz) or lower the gain"))
         else:
             n_sub = substeps
         fine, out = _internal_grid(run_plant, run_grid, n_sub)
@@ -558,6 +569,7 @@ def _run_sampled(controller: Controller, plan: _RunPlan, x0: np.ndarray, seeds: 
                 flag(bad, tt[k], f"u = {u[i]:.3g} rad/s^2, theta = {th[i]:.3g} rad, theta_dot = {thd[i]:.3g} "
                                  f"rad/s, q = {q[i]:.3g} (sample {j + 1} of {n_s})")
                 alive &= ~bad
+                line.live[:] = alive                    # the controller's commands for them are ignored
                 all_alive = False
                 dead_at[bad] = k
                 state[bad, :4] = (*x0, 0.0)             # the run stops; its arrays are NaN from here

@@ -48,12 +48,15 @@ import numpy as np
 
 from .gusts import GustProfile
 from .simulation import compile_on_first_call
-from .validation import check_choice, check_range
+from .validation import ceil_count, check_choice, check_integer, check_range
 
-__all__ = ["GustProbe", "BEYOND", "hat_kernel"]
+__all__ = ["GustProbe", "BEYOND", "hat_kernel", "MAX_READINGS"]
 
 #: What the estimate assumes beyond the probe (module notes).
 BEYOND = ("hold", "zero")
+#: Most readings one probe tabulates (those before ``t0`` that cover the preview and the chord,
+#: and one per sample): 16 MB per run, and more than any run of the closed loop samples.
+MAX_READINGS = 2 * 10 ** 6
 
 
 def _primitives(x: np.ndarray, chord: float) -> tuple[np.ndarray, np.ndarray]:
@@ -134,11 +137,19 @@ class GustProbe:
         self.beyond = check_choice("beyond", beyond, BEYOND)
         self.noise = check_range("probe_noise", noise, ge=0, unit="m/s")
         self.t0 = float(t0)
+        n_samples = check_integer("n_samples", n_samples, ge=0, le=MAX_READINGS)
         self.delta = self.speed * self.period                     # probe spacing [m]
         self.lead = self.preview * self.chord                     # probe ahead of the LE [m]
-        # Readings j = -j_back .. n_samples - 1: enough before t0 to cover the chord at t0.
-        self.j_back = int(math.ceil((self.lead + self.chord) / self.delta)) + 4
-        j = np.arange(-self.j_back, int(n_samples))
+        # Readings j = -j_back .. n_samples - 1: enough before t0 to cover the chord at t0. The
+        # count is checked as a float, before the table is allocated.
+        room = MAX_READINGS - n_samples - 4
+        self.j_back = ceil_count(
+            (self.lead + self.chord) / self.delta, room,
+            lambda: f"preview = {self.preview:g} chords at a sample period of {self.period:g} s needs "
+                    f"{(self.lead + self.chord) / self.delta + 4 + n_samples:.4g} probe readings, more than the cap of "
+                    f"{MAX_READINGS}; use preview <= {max(0.0, room * self.delta / self.chord - 1):.4g} chords at this "
+                    f"rate, or a lower sample rate", lo=0) + 4
+        j = np.arange(-self.j_back, n_samples)
         self.xi = self.speed * (self.t0 + j * self.period) + self.lead
         self.truth = np.asarray(gust.air_velocity(self.xi, self.chord, self.speed), float)
         self._tables: dict[float, tuple[int, np.ndarray, np.ndarray]] = {}

@@ -26,10 +26,11 @@ from typing import Any
 
 import numpy as np
 
+from .simulation import MAX_STEPS
 from .validation import check_integer, check_range
 
 __all__ = ["Sensors", "Actuator", "ActuatorLine", "sample_instants", "DEFAULT_SAMPLE_RATE", "CONTINUOUS",
-           "MAX_DELAY_SAMPLES"]
+           "MAX_DELAY_SAMPLES", "MAX_SAMPLES"]
 
 #: Sample rate [Hz] of every sampled run that names none: 1 ms between samples, as a
 #: typical wind-tunnel balance and servo loop, and independent of the simulation grid.
@@ -38,6 +39,9 @@ DEFAULT_SAMPLE_RATE = 1000.0
 CONTINUOUS = "continuous"
 #: Longest actuator delay [samples] accepted.
 MAX_DELAY_SAMPLES = 10_000
+#: Most sample instants of one horizon (:func:`sample_instants`): a run integrates at least one step
+#: per sample, and no run more than :data:`gustctl.simulation.MAX_STEPS`.
+MAX_SAMPLES = MAX_STEPS
 
 
 def sample_instants(t0: float, tf: float, period: float) -> np.ndarray:
@@ -46,9 +50,20 @@ def sample_instants(t0: float, tf: float, period: float) -> np.ndarray:
     The one definition shared by the closed loop (when it reads the sensors), the controllers
     that plan per sample (``tvlqr``) and the sampled optimal-control problem (the matched bound),
     so all three see the same instants. A sample at ``tf`` would command nothing and is left out.
+
+    Raises
+    ------
+    ValueError
+        When the horizon holds more than :data:`MAX_SAMPLES` periods (the count is compared as a
+        float, before it becomes an array length), naming the period and the highest usable rate.
     """
     span = tf - t0
-    instants = t0 + period * np.arange(int(np.floor(span / period + 1e-9)) + 1)
+    with np.errstate(over="ignore"):
+        periods = span / period + 1e-9
+    if not periods <= MAX_SAMPLES:                  # also NaN, or a quotient beyond the float range
+        raise ValueError(f"a sample period of {period:g} s gives {periods:.6g} samples on the {span:.6g} s horizon, "
+                         f"more than the cap of {MAX_SAMPLES}; use a sample rate <= {MAX_SAMPLES / span:.6g} Hz")
+    instants = t0 + period * np.arange(int(np.floor(periods)) + 1)
     return instants[instants < tf - 1e-9 * span]
 
 
@@ -268,7 +283,10 @@ class ActuatorLine:
       (the lag's output; equal to :attr:`applied` without a lag). The loop sets it from the
       integrated run before it calls the controller;
     * :meth:`in_flight`: the commands computed but not yet applied, as the actuator will apply
-      them (for a controller that predicts over its delay).
+      them (for a controller that predicts over its delay);
+    * :attr:`live`: which runs still fly, shape ``(n_runs,)`` bool: the closed loop clears a run's
+      entry when it stops it (a run of a batch flagged as diverged), whose commands from then on
+      are ignored (``Controller.command`` checks only the live runs' commands).
 
     A controller driven by hand (no loop) makes its own line at ``reset`` and pushes its
     commands itself; :attr:`a` then follows the lag's exact response to the held commands.
@@ -284,6 +302,7 @@ class ActuatorLine:
         self._next = 0
         self.applied = np.zeros(n_runs)
         self.a = np.zeros(n_runs)
+        self.live = np.ones(n_runs, bool)
         self.saturated = 0
         self.rate_limited = 0
 

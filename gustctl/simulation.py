@@ -43,7 +43,7 @@ import numpy as np
 from .errors import SimulationDiverged
 from .plant import MGKTerms, Plant, equations_in, make_equations, mgk_equations, mgk_terms
 from .trajectory import Trajectory
-from .validation import check_choice, check_integer, check_range
+from .validation import ceil_counts, check_choice, check_integer, check_range
 
 __all__ = ["TimeGrid", "time_grid", "simulate", "rk4_run", "rk4_sampled", "rk4_held_step", "rk4_linear_step",
            "HeldRun", "make_step", "held_step", "held_input", "make_stage_accelerations", "stage_accelerations",
@@ -248,6 +248,8 @@ def time_grid(plant: Plant, n_steps: int = DEFAULT_STEPS, t0: float | None = Non
     t0 = h0 if t0 is None else check_range("t0", t0)
     tf = h1 if tf is None else check_range("tf", tf, gt=t0)
     span = tf - t0
+    if not math.isfinite(span):
+        raise ValueError(f"the horizon [t0, tf] = [{t0:g}, {tf:g}] s is longer than a float can hold")
     events = (plant.gust.event_times(plant.params.chord, plant.params.speed) if spacing != "uniform"
               else np.empty(0))
     inner = [e for e in np.sort(events) if t0 + 1e-9 * span < e < tf - 1e-9 * span]
@@ -419,23 +421,40 @@ def rk4_linear_step(c, th, thd, q, u0, u1, h, G0, Gd0, Gm, Gdm, G1, Gd1, cl_ref,
 
 def lag_substeps(dt: np.ndarray, actuator_tau: float | None) -> np.ndarray:
     """Equal sub-steps per step of length ``dt`` [s] so that none is longer than
-    :data:`LAG_STEP_FRACTION` of the lag ``actuator_tau`` [s] (ones without a lag)."""
+    :data:`LAG_STEP_FRACTION` of the lag ``actuator_tau`` [s] (ones without a lag).
+
+    Raises
+    ------
+    ValueError
+        When the sub-steps together exceed :data:`MAX_STEPS` (:func:`check_lag_steps`' message, with
+        the shortest lag the grid can take): the counts are compared as floats before they are cast,
+        so a lag of any length is refused by its count, never wrapped into a small one.
+    """
     dt = np.asarray(dt, dtype=float)
     if actuator_tau is None:
         return np.ones(dt.size, dtype=int)
-    return np.maximum(1, np.ceil(dt / (LAG_STEP_FRACTION * actuator_tau) - 1e-9)).astype(int)
+    tau = check_range("actuator_tau", actuator_tau, gt=0, unit="s")
+    with np.errstate(over="ignore"):            # a quotient beyond the float range is a count beyond the cap
+        need = dt / (LAG_STEP_FRACTION * tau) - 1e-9
+    return ceil_counts(need, MAX_STEPS, lambda total: _lag_refusal(tau, dt, total))
+
+
+def _lag_refusal(actuator_tau: float, dt: np.ndarray, total: float) -> str:
+    """Why a lag needs too many integration steps on steps ``dt`` [s], and the shortest it may be:
+    ``sum ceil(dt / (f tau)) <= span / (f tau) + N``, so ``tau >= span / (f (MAX_STEPS - N))`` fits."""
+    span, n = float(np.sum(dt)), dt.size
+    least = span / (LAG_STEP_FRACTION * (MAX_STEPS - n)) if n < MAX_STEPS else math.inf
+    return (f"actuator_tau = {actuator_tau:g} s needs integration steps of at most {LAG_STEP_FRACTION:g} tau: "
+            f"{total:.6g} on this {span:.4g} s horizon, more than the cap of {MAX_STEPS}; use actuator_tau >= "
+            f"{least:.3g} s on these {n} steps, or leave the lag out (one this short against the grid step "
+            "is no lag)")
 
 
 def check_lag_steps(actuator_tau: float, dt: np.ndarray) -> int:
     """The integration steps a lag ``actuator_tau`` [s] needs on steps ``dt`` [s] (:func:`lag_substeps`);
-    ``ValueError`` naming it when they exceed :data:`MAX_STEPS` (the closed loop and the optimum refuse
-    such a lag; a study refuses it on load)."""
-    total = int(lag_substeps(dt, actuator_tau).sum())
-    if total > MAX_STEPS:
-        raise ValueError(f"actuator_tau = {actuator_tau:g} s needs integration steps of at most "
-                         f"{LAG_STEP_FRACTION:g} tau: {total}, more than the cap of {MAX_STEPS}; a lag this "
-                         "short against the grid step is no lag (leave it out)")
-    return total
+    ``ValueError`` naming it, the cap :data:`MAX_STEPS` and the shortest usable lag when they exceed the
+    cap (the closed loop and the optimum refuse such a lag; a study refuses it on load)."""
+    return int(lag_substeps(dt, actuator_tau).sum())
 
 
 def subdivided_nodes(t: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

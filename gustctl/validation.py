@@ -18,13 +18,17 @@ failure modes (a diverging run, an unreachable tolerance) can still be asked for
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable
+import operator
+from typing import Any, Callable, Iterable
+
+import numpy as np
 
 __all__ = ["check_finite", "check_range", "check_integer", "check_choice", "check_bool", "check_sample_count",
-           "check_input_number", "MAX_MAGNITUDE", "MIN_MAGNITUDE", "MAX_INT"]
+           "check_input_number", "ceil_count", "ceil_counts", "MAX_MAGNITUDE", "MIN_MAGNITUDE", "MAX_INT"]
 
 #: Integers above this are refused by :func:`check_integer` unless a tighter ``le`` is given:
-#: beyond it a count cannot be anything but a typo (and would exhaust memory or loop for ever).
+#: beyond it a count cannot be anything but a typo (and would exhaust memory or loop for ever),
+#: and a seed or count is no longer exact once it passes through a float (JSON, a CSV column).
 MAX_INT = 2 ** 53
 #: Largest magnitude of a number a user may give (module notes).
 MAX_MAGNITUDE = 1e30
@@ -90,13 +94,17 @@ def check_range(name: str, value: Any, *, gt: float | None = None, ge: float | N
 
 def check_integer(name: str, value: Any, *, ge: int | None = None, le: int | None = None,
                   error: type[Exception] = ValueError) -> int:
-    """Validate an integer (``3``, ``3.0`` or ``"3"``; not ``True``, ``2.5`` or ``1e30``).
+    """Validate an integer (``3``, ``3.0``, ``numpy.int64(3)`` or ``"3"``; not ``True``, ``2.5`` or
+    ``1e30``).
 
-    Values above :data:`MAX_INT` are refused even without ``le``.
+    An integer (a Python or NumPy one, or the text of one) is taken exactly, never through a
+    float; a float must be integral. Values above :data:`MAX_INT` (``2**53``) are refused even
+    without ``le``, and the message says so (``"seed must be an integer >= 0, got
+    '9007199254740993': above the largest accepted integer, 2**53 = 9007199254740992"``).
     """
     text = _bounds_text(None, ge, None, le, "")
     msg = f"{name} must be an integer{' ' + text if text else ''}, got {value!r}"
-    if isinstance(value, bool):
+    if isinstance(value, (bool, np.bool_)):
         raise error(msg)
     if isinstance(value, str):
         value = value.strip()
@@ -106,6 +114,11 @@ def check_integer(name: str, value: Any, *, ge: int | None = None, le: int | Non
             pass
     if isinstance(value, int):
         n = value
+    elif hasattr(value, "__index__") and not isinstance(value, float):     # numpy integers: exactly
+        try:
+            n = operator.index(value)
+        except TypeError:
+            raise error(msg) from None
     else:
         try:
             x = float(value)
@@ -114,8 +127,11 @@ def check_integer(name: str, value: Any, *, ge: int | None = None, le: int | Non
         if not (math.isfinite(x) and x.is_integer()):
             raise error(msg)
         n = int(x)
-    if abs(n) > MAX_INT or (ge is not None and n < ge) or (le is not None and n > le):
+    if (ge is not None and n < ge) or (le is not None and n > le):
         raise error(msg)
+    if abs(n) > MAX_INT:
+        side = "above the largest" if n > 0 else "below the smallest"
+        raise error(f"{msg}: {side} accepted integer, {'-' if n < 0 else ''}2**53 = {'-' if n < 0 else ''}{MAX_INT}")
     return n
 
 
@@ -150,13 +166,45 @@ def check_sample_count(name: str, rate: float, span: float, n_steps: int, max_st
     ``max_steps`` integration steps (the sample instants are nodes of the grid). Returns ``rate``.
 
     The one statement of the closed loop's limits on the sample rate, so that a study file is
-    refused at load by the same rule a run applies.
+    refused at load by the same rule a run applies. The sample count is compared as a float, so
+    that a rate of any magnitude is refused by its count, never cast.
     """
-    if rate * span < 1.0 - 1e-12:
+    samples = rate * span
+    if not samples >= 1.0 - 1e-12:               # also NaN
         raise error(f"{name} must be >= {1.0 / span:.6g} Hz (one sample period within the "
                     f"{span:.6g} s horizon), got {rate!r}")
-    if rate * span + n_steps * substeps > max_steps:
+    if not samples + n_steps * substeps <= max_steps:
         most = (max_steps - n_steps * substeps) / span
-        raise error(f"{name} = {rate:g} Hz gives {int(rate * span)} samples on the {span:.6g} s "
+        raise error(f"{name} = {rate:g} Hz gives {samples:.6g} samples on the {span:.6g} s "
                     f"horizon, more integration steps than the cap of {max_steps}; use {name} <= {most:.4g} Hz")
     return rate
+
+
+def ceil_count(x: float, cap: int, refusal: str | Callable[[], str], *, lo: int = 1,
+               error: type[Exception] = ValueError) -> int:
+    """``max(lo, ceil(x))`` as an int, computed only once the float ``x`` is known to be a number
+    at most ``cap``; otherwise ``error(refusal)``.
+
+    The one way a count (steps, sub-steps, samples, a buffer's length) is derived from a user's
+    float: the comparison is made on the float quotient *before* any cast, so that a quotient that
+    overflows, is NaN or is merely beyond the cap is refused with a message naming the setting,
+    its value and its cap or usable range (``refusal``, or a callable that makes it, so that the
+    message is only formatted when it is needed), never wrapped, negative or a NumPy cast warning.
+    """
+    x = float(x)
+    if not x <= cap:                        # also NaN
+        raise error(refusal() if callable(refusal) else refusal)
+    return lo if x <= lo else int(math.ceil(x))
+
+
+def ceil_counts(x: Any, cap: int, refusal: str | Callable[[float], str], *, lo: int = 1,
+                error: type[Exception] = ValueError) -> np.ndarray:
+    """:func:`ceil_count` of every element of ``x``, whose counts may together be at most ``cap``:
+    ``max(lo, ceil(x))`` as an integer array, their sum checked as a float before the cast.
+    ``refusal`` may be a callable of that sum (``inf`` or ``nan`` for an overflowing quotient)."""
+    counts = np.maximum(float(lo), np.ceil(np.asarray(x, dtype=float)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = float(np.sum(counts))       # exact while below 2**53; inf or nan for a quotient that overflowed
+    if not total <= cap:
+        raise error(refusal(total) if callable(refusal) else refusal)
+    return counts.astype(np.int64)

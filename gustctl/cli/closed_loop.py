@@ -7,13 +7,13 @@ import argparse
 import warnings
 from typing import Any
 
-from ..closedloop import simulate_closed_loop
+from ..closedloop import check_limits, simulate_closed_loop
 from ..controllers import make_controller
 from ..controllers.registry import BUILTINS, describe_plugin, parse_controller_spec
 from ..errors import NumericalError
 from ..params import TRUTH_PARAMETERS
 from ..plant import Plant
-from ..hardware import FIELDS, Hardware, add_arguments, from_arguments
+from ..hardware import FIELD_NAMES, FIELDS, Hardware, add_arguments, from_arguments
 from ..sensors import Actuator, Sensors
 from ..simulation import TimeGrid, simulate
 from ..validation import check_input_number, check_range
@@ -131,6 +131,13 @@ def simulate_with_controller(plant, grid, args: argparse.Namespace, meta: dict[s
                                   "truth": {"overrides": parse_truth(args.truth), "params": truth.params.to_dict()}})
     sensors = sensors_from_args(args)
     actuator = actuator_from_args(args)
+    try:            # a hardware value the run cannot hold is a bad option, named as such
+        check_limits(controller, grid, sensors, actuator)
+    except ValueError as exc:
+        name = str(exc).split(" ", 1)[0]
+        if name in FIELD_NAMES:
+            raise UsageError(f"--{name.replace('_', '-')}: {exc}") from None
+        raise UsageError(f"--controller {args.controller}: {exc}") from None
     plugin = type(controller) is not BUILTINS.get(controller.name)
     try:
         with warnings.catch_warnings():

@@ -76,7 +76,11 @@ def add_parser(sub) -> None:
                    help="stopping tolerance on the terminal violation and the projected gradient "
                    "I_JJ - I_psiJ I_psipsi^-1 I_psiJ")
     p.add_argument("--max-iter", type=integer(ge=1), default=None, metavar="N",
-                   help="iteration limit (default: 50 for newton, 2000 for bryson-ho)")
+                   help="iteration limit (default: 50 for newton, 2000 for bryson-ho); for newton the fast "
+                   "method's, after which the robust one goes on (see --no-fallback)")
+    p.add_argument("--no-fallback", dest="fallback", action="store_false",
+                   help="newton: stop at --max-iter instead of going on with the robust method (Newton with the "
+                   "full Hessian, then from a feasible point) when the fast one stops short (by default it goes on)")
     p.add_argument("--json", metavar="PATH",
                    help="write the optimal trajectory and a 'solver' object as one JSON object to PATH")
     p.set_defaults(func=run)
@@ -92,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         res = solve_optimal(plant, grid, method=args.method, tol=args.tol, max_iter=args.max_iter,
                             terminal=terminal, u_max=args.u_max, sample_rate=args.sample_rate,
-                            envelope={"theta_max": args.theta_max, "theta_dot_max": args.theta_dot_max})
+                            envelope={"theta_max": args.theta_max, "theta_dot_max": args.theta_dot_max},
+                            fallback=args.fallback)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     traj = res.trajectory
@@ -104,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
         print_summary(traj, f"gustctl optimize: GR {plant.gust.gust_ratio:g}, W {args.gust_width:g}c, "
                       f"x_C {args.pitch_axis:g}c, {plant.gust.name}, {traj.n_steps} steps, "
                       f"u {traj.u_interpolation}", file=sys.stdout)
-        print(f"  solver         {res.method}: {res.iterations} iterations, "
+        via = f", then {res.fallback}" if res.fallback else ""
+        print(f"  solver         {res.method}{via}: {res.iterations} iterations, "
               f"{'NOT converged' if not res.converged else 'converged' if res.message == 'stopping test met' else 'converged (' + res.message + ')'}, {res.wall_s:.3g} s, "
               f"terminal violation {res.stopping['psi_norm']:.2e}, projected gradient "
               f"{res.stopping['projected_gradient']:.2e} (tol {args.tol:g}), "

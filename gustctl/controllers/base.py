@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import math
 import re
 import time
 from typing import Any, ClassVar, NamedTuple
@@ -22,6 +23,12 @@ SENSOR_NAMES = ("cl", "theta", "theta_dot")
 
 class ControllerError(RuntimeError):
     """A controller was misused (e.g. commanded before ``setup``) or returned a bad command."""
+
+
+def _short(value: Any) -> str:
+    """A value for a message: its repr, cut to 80 characters."""
+    text = repr(value.item() if isinstance(value, np.generic) else value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 class SettingInfo(NamedTuple):
@@ -110,7 +117,8 @@ class Controller:
        says) seen through its lag (equal to it without one). Both are read from the run's
        :class:`~gustctl.sensors.ActuatorLine`, ``self.actuator_line_``, the one object that
        applies the commands (also :meth:`~gustctl.sensors.ActuatorLine.in_flight`, the commands
-       not yet applied). Return the new commands, shape ``(n_runs,)`` [rad/s^2]; the actuator
+       not yet applied). Return the new commands, shape ``(n_runs,)`` [rad/s^2], real and finite
+       (:meth:`command` refuses anything else with a ``ControllerError``); the actuator
        delays, rate-limits and saturates them, the law need not. The law never sees the true state, the time of gust
        entry or the gust itself.
     6. Optionally, a continuous (every Runge-Kutta stage, noise-free) mode: set
@@ -343,18 +351,28 @@ class Controller:
         ndarray, shape (n_runs,)
             Pitch acceleration the law commands [rad/s^2]. The actuator applies it delayed,
             rate-limited and saturated (``actuator_``, through ``actuator_line_``).
+
+        Raises
+        ------
+        ControllerError
+            When the law returns anything but ``n_runs`` real numbers, finite for every live run
+            whose measurements are finite (a complex value, text, the wrong shape, NaN from finite
+            measurements): the one check of a law's commands (:meth:`_checked_commands`), the same
+            for ``gustctl simulate``, a study's tasks and a caller by hand, naming the controller,
+            the sample and the value.
         """
         self._require_setup()
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"controller {self.name!r}: the sample time must be finite, got {t!r}")
         y = np.asarray(y, dtype=float)
         if y.ndim == 1:
             y = y[None, :]
         if y.shape != (self.n_runs_, 3):
             raise ValueError(f"controller {self.name!r}: measurements must have shape "
                              f"({self.n_runs_}, 3) [C_L, theta, theta_dot], got {y.shape}")
-        u = np.asarray(self._command(float(t), y), dtype=float).reshape(-1)
-        if u.shape != (self.n_runs_,):
-            raise ControllerError(f"controller {self.name!r} returned shape {u.shape}, "
-                                  f"expected ({self.n_runs_},)")
+        u = self._checked_commands(self._command(t, y), t, (self.n_runs_,),
+                                   np.isfinite(y).all(axis=1) & self.actuator_line_.live)
         if self._owns_line:
             self.actuator_line_.push(u)
             self.actuator_line_.advance()
@@ -366,19 +384,82 @@ class Controller:
             raise ControllerError(f"controller {self.name!r} has no continuous mode; "
                                   "give the sensors a sample rate")
         self._require_setup()
-        return float(self._command_continuous(t, cl_free, theta, theta_dot))
+        finite = math.isfinite(cl_free) and math.isfinite(theta) and math.isfinite(theta_dot)
+        return self._checked_commands(self._command_continuous(t, cl_free, theta, theta_dot), t, (), finite)
 
     def plan(self) -> np.ndarray:
         """The open-loop plan on the setup grid, shape ``(N,)`` [rad/s^2] (``open_loop`` only)."""
         if not self.open_loop:
             raise ControllerError(f"controller {self.name!r} is a feedback law, it has no plan")
         self._require_setup()
-        u = np.asarray(self._plan(), dtype=float)
         n = self.grid_.n_steps
-        if u.shape != (n,) or not np.all(np.isfinite(u)):
-            raise ControllerError(f"controller {self.name!r}: plan must be {n} finite values, "
-                                  f"got shape {u.shape}")
-        return u
+        return self._checked_commands(self._plan(), None, (n,), True, what="plan")
+
+    def _checked_commands(self, raw: Any, t: float | None, shape: tuple, finite_in: Any, *,
+                          what: str = "command") -> Any:
+        """The law's output as commands [rad/s^2]: real numbers, of ``shape``, and finite wherever its
+        inputs were (``finite_in``, per run; a run whose measurements are already non-finite has
+        diverged, which the closed loop reports as such). The one check of every command a law
+        returns, sampled (:meth:`command`), continuous (:meth:`command_continuous`) or planned
+        (:meth:`plan`), whoever drives it (the closed loop of ``gustctl simulate``, a study's task,
+        a caller by hand): a violation is a :class:`ControllerError` naming the controller, the
+        sample (its index and time ``t`` [s]) and the bad value, never a value cast silently (a
+        complex command's imaginary part dropped, a string parsed).
+
+        Returns ``raw`` as a float array of ``shape`` (a float for ``shape == ()``), bitwise the
+        values returned."""
+        if not shape and type(raw) is float:                  # the continuous laws' own type: nothing to convert
+            if math.isfinite(raw) or not finite_in:
+                return raw
+            raise ControllerError(f"controller {self.name!r} returned a non-finite command "
+                                  f"{self._sample_text(t, None, what)}: {raw!r}")
+
+        def refuse(why: str, value: Any, index: int | None = None) -> ControllerError:
+            return ControllerError(f"controller {self.name!r} returned {why} {self._sample_text(t, index, what)}: "
+                                   f"{_short(value)}")
+
+        arr = raw if type(raw) is np.ndarray else None
+        if arr is None or arr.dtype.kind not in "fiu":
+            try:
+                arr = np.asarray(raw)
+                if arr.dtype.kind == "O":          # a list of Python numbers, or of anything else
+                    arr = np.asarray(raw, dtype=float)
+            except Exception:  # noqa: BLE001 - whatever the law returned, it is named, not raised through
+                raise refuse("a value that is not real numbers", raw) from None
+            if arr.dtype.kind == "c":
+                flat = np.ravel(arr)
+                bad = np.flatnonzero(flat.imag != 0)
+                i = int(bad[0]) if bad.size else 0
+                raise refuse("a complex command", flat[i] if flat.size else arr, i if shape else None)
+            if arr.dtype.kind not in "fiu":
+                raise refuse(f"a value of type {arr.dtype}, not real numbers", raw)
+        u = np.asarray(arr, dtype=float)
+        u = u.reshape(-1) if shape else (u.reshape(()) if u.size == 1 else u)
+        if u.shape != shape:
+            if what == "plan":
+                raise ControllerError(f"controller {self.name!r}: plan must be {shape[0]} finite values, "
+                                      f"got shape {np.shape(arr)}")
+            raise ControllerError(f"controller {self.name!r} returned shape {u.shape}, expected {shape}")
+        bad = ~np.isfinite(u) & finite_in
+        if bad.any():
+            i = int(np.flatnonzero(np.ravel(bad))[0])
+            raise refuse("a non-finite command", np.ravel(u)[i], i if shape else None)
+        return u if shape else float(u)
+
+    def _sample_text(self, t: float | None, index: int | None, what: str) -> str:
+        """``"at sample 3 (t = 0.015 s), run 1"``: where a bad command came from."""
+        if what == "plan":
+            return "in its plan" + ("" if index is None else f" at step {index}")
+        parts = []
+        sensors, grid = getattr(self, "sensors_", None), getattr(self, "grid_", None)
+        period = None if sensors is None else sensors.sample_period
+        if period is not None and grid is not None:
+            parts.append(f"at sample {int(round((t - float(grid.t[0])) / period))} (t = {t:.6g} s)")
+        else:
+            parts.append(f"at t = {t:.6g} s")
+        if index is not None and getattr(self, "n_runs_", 1) > 1:
+            parts.append(f"run {index}")
+        return ", ".join(parts)
 
     def prepare(self) -> None:
         """Work off the sample path; the default does nothing.

@@ -12,19 +12,26 @@ from ..estimators import MAX_MODEL_STEP, MEASUREMENT_NOISE_FLOOR, ExtendedKalman
 from ..plant import equations_in, jacobian_entries_in
 from ..preview import BEYOND, GustProbe
 from ..sensors import sample_instants
-from ..simulation import TimeGrid, compile_on_first_call, lag_substeps
-from ..validation import check_choice, check_integer, check_range
+from ..simulation import MAX_STEPS, TimeGrid, compile_on_first_call, lag_substeps
+from ..validation import ceil_count, check_choice, check_integer, check_range
 from .base import Controller
 
 __all__ = ["MPCController"]
 
 #: Longest preview [chords] accepted (the encounter is a few chords long).
 MAX_PREVIEW = 1000.0
+#: Largest probe noise [m/s] accepted: beyond about 1e9 m/s the estimator's update is singular to
+#: working precision (a LinAlgWarning in every run, not a result); 1e6 already makes every run diverge.
+MAX_PROBE_NOISE = 1e6
 #: Most model steps of all the solves of one run (the receding horizons summed): about 10 minutes
 #: of commands on a 2-core machine (3.5 us per model step and sample measured at 1000 Hz).
 MAX_MODEL_WORK = 2e8
 #: A sample's own work (the feedback, the estimator's update and prediction) in model steps' time.
 _SAMPLE_WORK = 60
+#: Probe readings one model step's time correlates (the chord averages of the probe's estimate, a
+#: correlation as long as the chord holds readings, 1.7 ns per reading and sample measured at 20 and
+#: 250 kHz): the sample path's work grows with the rate beyond the model's.
+_READINGS_PER_STEP = 2000
 #: Second word of the probe noise's seed: ``default_rng([seed, _PROBE_STREAM])``.
 _PROBE_STREAM = 0x9E0B
 
@@ -110,7 +117,7 @@ class MPCController(Controller):
         Prediction horizon [chords], > 0 (the distance flown in it, ``U H / c``), or ``"to_end"``
         (up to ``t_f``: the default).
     probe_noise : float
-        Standard deviation of the probe's readings [m/s], >= 0. Default 0. Run ``i`` draws it
+        Standard deviation of the probe's readings [m/s], >= 0 and <= 1e6. Default 0. Run ``i`` draws it
         from ``numpy.random.default_rng([seed_i, 0x9E0B])`` (its noise seed, ``run_seeds_``).
     beyond : {"hold", "zero"}
         What the law assumes beyond the probe. Default ``"zero"`` (no gust beyond it; "hold" assumes
@@ -148,6 +155,8 @@ class MPCController(Controller):
         Highest rate of the plan's lattice beyond its first ``M`` samples [Hz], > 0: a plan every
         ``M = ceil(sample_rate / plan_rate)`` samples, its stages ``M`` samples long (at 500 Hz,
         ``M = 3``: 6 ms). Default 200. At or below a sample rate of 200 Hz, a plan every sample.
+        A rate below one plan per run (``M`` beyond the run's samples) is one plan for the
+        encounter, made before it from the readings then known, followed through its feedback gains.
 
     Attributes
     ----------
@@ -156,7 +165,8 @@ class MPCController(Controller):
     fallbacks_ : int
         Plans whose solve failed numerically (the rest of the previous plan kept instead).
     plan_samples_ : int
-        ``M``: samples per plan (and per preparation budget).
+        ``M``: samples per plan (and per preparation budget); at most the run's samples plus the
+        probe's readings before ``t0`` (every larger ``M`` is one plan for the encounter).
     estimators_ : list of gustctl.estimators.Estimator
         One estimator per run of the current batch (made by ``reset``).
     iterations_ : list of int
@@ -175,7 +185,7 @@ class MPCController(Controller):
                  tol: float = 5e-8, plan_rate: float = 200.0, estimator: Any = "ekf") -> None:
         self.preview = check_range("preview", preview, ge=0, le=MAX_PREVIEW, unit="chords")
         self.horizon = _check_horizon(horizon)
-        self.probe_noise = check_range("probe_noise", probe_noise, ge=0, unit="m/s")
+        self.probe_noise = check_range("probe_noise", probe_noise, ge=0, le=MAX_PROBE_NOISE, unit="m/s")
         self.beyond = check_choice("beyond", beyond, BEYOND)
         self.terminal = check_choice("terminal", terminal, ("fixed", "free"))
         self.terminal_tol = check_range("terminal_tol", terminal_tol, ge=0, unit="rad")
@@ -202,31 +212,40 @@ class MPCController(Controller):
         self.probe_ = GustProbe(plant.gust, p.chord, p.speed, preview=self.preview, period=T, t0=t0,
                                 n_samples=n, beyond=self.beyond, noise=self.probe_noise)
         tau = self.actuator_.actuator_tau
+        # Every count below is taken from its float quotient only once that is known to be within
+        # its cap (gustctl.validation.ceil_count), so no setting of any magnitude is cast out of range.
         # The plan's lattice: M samples per plan step (a whole number, so plan nodes are instants).
-        M = max(1, int(math.ceil(1.0 / (T * self.plan_rate) - 1e-9)))
+        # From n + j_back samples on (more than a run has, and more than its readings before the
+        # first plan) every M behaves alike: one plan for the encounter, made before it.
+        most = n + self.probe_.j_back
+        quotient = 1.0 / (T * self.plan_rate) - 1e-9
+        M = ceil_count(quotient, most, "") if quotient <= most else most
         self.plan_samples_ = M
-        S_f = max(1, int(math.ceil(T / MAX_MODEL_STEP - 1e-9)))
-        S_c = max(1, int(math.ceil(M * T / MAX_MODEL_STEP - 1e-9)))
+        steps = lambda span, what: ceil_count(  # noqa: E731
+            span / MAX_MODEL_STEP - 1e-9, MAX_STEPS,
+            lambda: f"mpc: {what} of {span:g} s needs {span / MAX_MODEL_STEP:.4g} model steps of at most "
+                    f"{MAX_MODEL_STEP:g} s, more than the cap of {MAX_STEPS}")
+        S_f = steps(T, "a sample period")
+        S_c = steps(min(M, n) * T, "a plan step")     # (a plan for the encounter has no coarse stage)
         if tau is not None:                   # resolve the lag as the simulation does
             S_f = max(S_f, int(lag_substeps(np.array([T]), tau)[0]))
-            S_c = max(S_c, int(lag_substeps(np.array([M * T]), tau)[0]))
+            S_c = max(S_c, int(lag_substeps(np.array([min(M, n) * T]), tau)[0]))
         self.substeps_, self.plan_substeps_ = S_f, S_c
         self.samples_, self.n_samples_, self.period_ = inst, n, T
         self._t_first = float(inst[0])
         self.t0_, self.tf_ = t0, tf
         if self.horizon == "to_end":
             self.horizon_samples_ = n
-        else:
-            self.horizon_samples_ = max(1, int(math.ceil(self.horizon * p.chord / p.speed / T - 1e-9)))
+        else:           # a horizon beyond the run is the run's
+            reach = self.horizon * p.chord / p.speed / T - 1e-9
+            self.horizon_samples_ = ceil_count(reach, n, "") if reach <= n else n
         h = min(self.horizon_samples_, n)
-        # Model steps of a run: its plans (one every M samples over the horizon's plan steps) and
-        # the sample path and predictions (about _SAMPLE_WORK model steps' time per sample).
-        work = (h * (n - h) + h * (h + 1) / 2) * S_c / M ** 2 + n * (S_f + _SAMPLE_WORK)
+        work = _model_work(n, h, M, S_f, S_c, p.chord / (p.speed * T))
         if work > MAX_MODEL_WORK:
-            raise ValueError(f"mpc: {n} samples with a horizon of {h} samples (a plan every {M} samples, "
-                             f"{S_c} model steps per plan step) make {work:.3g} model steps per run, more than "
-                             f"the cap of {MAX_MODEL_WORK:.0e} (hours); lower the sample rate or plan_rate, or "
-                             "shorten the horizon")
+            raise ValueError(f"mpc: sample_rate = {1.0 / T:g} Hz gives {n} samples; with a horizon of {h} samples "
+                             f"(a plan every {M} samples, {S_c} model steps per plan step) they make {work:.3g} model "
+                             f"steps per run, more than the cap of {MAX_MODEL_WORK:.0e} (hours); lower the sample "
+                             "rate or plan_rate, or shorten the horizon")
         if self.terminal == "free":
             self.terminal_ = Terminal.free()
         elif self.terminal_tol > 0:
@@ -270,7 +289,7 @@ class MPCController(Controller):
         self.gain_ = np.zeros((n_runs, n, nx))              # its feedback gain per sample [rad/s^2 per state]
         # The current window (the samples since the last plan was made and those it predicted
         # through): from sample w0_[r], its predicted states, commands and their transitions.
-        W = self.plan_samples_ + self.delay_ + 1
+        W = min(self.plan_samples_ + self.delay_, n) + 1         # a window never holds more than the run
         self.w0_ = np.zeros(n_runs, int)
         self.x_nom_ = np.full((n_runs, W + 1, nx), np.nan)
         self.u_nom_ = np.zeros((n_runs, W))
@@ -329,8 +348,11 @@ class MPCController(Controller):
         k_f = min(n - 1, k + M + M // 2)
         out = rd
         if k_f > k:
-            past = np.arange(-M, 1.0) + 0.5 * M               # least-squares slope over M + 1 readings
-            slope = float(past @ rd[j - M:j + 1]) / float(past @ past)   # (past is centred)
+            # Least-squares slope over the last M + 1 readings (past is centred), or all there are
+            # when a plan spans more samples than have been read (a plan rate below the run's).
+            L = min(M, j)
+            past = np.arange(-L, 1.0) + 0.5 * L
+            slope = float(past @ rd[j - L:j + 1]) / float(past @ past)
             out = rd.copy()
             out[j + 1:j + 1 + k_f - k] = rd[j] + slope * np.arange(1, k_f - k + 1)
         self._forecasts[r] = (k, out, k_f)
@@ -411,7 +433,8 @@ class MPCController(Controller):
     def _command(self, t, y):
         T, n = self.period_, self.n_samples_
         # The sample the time falls in (the closed loop calls at the instants themselves).
-        k = min(max(int(math.floor((t - self._t_first) / T + 1e-6)), 0), n - 1)
+        at = (t - self._t_first) / T + 1e-6          # compared before it is cast: any finite t is a sample
+        k = 0 if not at > 0 else (n - 1 if at >= n - 1 else int(math.floor(at)))
         if k < self._last_k:
             raise ValueError(f"mpc: t = {t!r} s is before the previous command's sample (reset() first)")
         if k == self._last_k:                        # again within the sample: its command
@@ -697,6 +720,16 @@ def _feedback_gains(prob, d, active, m: int) -> np.ndarray:
             coupling[j] = np.linalg.lstsq(S[j], R[j], rcond=1e-12)[0]
     out[:last + 1] = K[:last + 1] - np.einsum("je,jen->jn", kap[:last + 1], coupling)
     return out
+
+
+def _model_work(n: int, h: int, M: int, S_f: int, S_c: int, chord_periods: float) -> float:
+    """Model steps of one run [model steps' time], as a float (no count is cast): its plans, one every
+    ``M`` of the ``n`` samples over the horizon's ``h`` samples (``S_c`` steps per plan step), and each
+    sample's own work: its ``S_f`` steps, the feedback and the estimator (:data:`_SAMPLE_WORK`) and the
+    probe's chord averages (a correlation over ``chord_periods + 5`` readings, the chord's length in
+    probe spacings: :data:`_READINGS_PER_STEP`)."""
+    plans = (h * (n - h) + h * (h + 1) / 2) * S_c / M ** 2
+    return plans + n * (S_f + _SAMPLE_WORK + (chord_periods + 5.0) / _READINGS_PER_STEP)
 
 
 def _check_horizon(horizon: Any) -> Any:

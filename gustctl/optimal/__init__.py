@@ -38,9 +38,10 @@ from .constraints import ControlBound, Envelope, RateLimit, Terminal
 from .newton import newton
 from .problem import DEFAULT_TOL, DiscreteProblem, sampled_grid
 from .result import OptimalResult
+from .robust import Infeasible, solve_robustly
 
 __all__ = ["solve_optimal", "OptimalResult", "DiscreteProblem", "Terminal", "Envelope", "RateLimit", "ControlBound",
-           "METHODS", "DEFAULT_TOL", "Solver", "make_terminal", "make_envelope"]
+           "METHODS", "DEFAULT_TOL", "Solver", "make_terminal", "make_envelope", "Infeasible"]
 
 #: A solver: ``(problem, u0, *, tol, max_iter) -> OptimalResult``.
 Solver = Callable[..., OptimalResult]
@@ -107,7 +108,8 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
                   u0: np.ndarray | None = None, terminal: str | Terminal = "fixed", u_max: float | None = None,
                   u_rate_max: float | None = None, envelope: Envelope | dict | None = None,
                   constraints: tuple = (), sample_rate: float | None = None, actuator_tau: float | None = None,
-                  u_interpolation: str | None = None, options: dict[str, Any] | None = None) -> OptimalResult:
+                  u_interpolation: str | None = None, options: dict[str, Any] | None = None,
+                  fallback: bool = True) -> OptimalResult:
     """Optimal pitch acceleration for a gust encounter (``docs/problem.md``, Section IV and
     "The family of problems a bound needs").
 
@@ -159,6 +161,12 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
     options : dict, optional
         Further keyword options of the solver (e.g. ``{"rtol": 1e-10}`` for
         :func:`~gustctl.optimal.newton.newton`), as ``scipy.optimize.minimize`` takes them.
+    fallback : bool
+        With ``method="newton"``: when the fast solve stops short (its ``max_iter``, or a line
+        search at round-off), decide feasibility and go on with the robust method
+        (:func:`~gustctl.optimal.robust.solve_robustly`: Newton with the full Hessian from the last
+        iterate, then from a feasible point, :data:`~gustctl.optimal.robust.ROBUST_MAX_ITER`
+        iterations each). Default ``True``; ``False`` returns the fast solve as it stopped.
 
     Returns
     -------
@@ -166,12 +174,16 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
         With ``trajectory`` (the control simulated on the problem's grid, its
         ``u_interpolation`` declared; with a ``sample_rate`` also the sampled record
         ``t_samples``, ``u_samples``, ``theta_samples``, ``theta_dot_samples``), ``method``
-        and ``wall_s`` set.
+        and ``wall_s`` set; ``fallback`` and ``stages`` say whether the robust method finished it.
 
     Raises
     ------
     ValueError
         On a bad argument, naming it.
+    Infeasible
+        (a ``ValueError``) When no control meets every row (the terminal set, the bound, the rate
+        limit, the envelope together), after a fast solve that did not converge: its message
+        starts ``"infeasible: "`` and names the constraint families in conflict.
     """
     if not isinstance(plant, Plant):
         raise ValueError(f"plant must be a gustctl Plant, got {type(plant).__name__}")
@@ -219,6 +231,9 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
             raise ValueError(f"u0 must be {n} finite values (one per control), got shape {u_init.shape}")
     t0 = time.perf_counter()
     res = solver(problem, u_init, tol=tol, max_iter=int(max_iter), **(options or {}))
+    if (fallback and solver is newton and isinstance(res, OptimalResult) and not res.converged
+            and (options or {}).get("optimality_test", True)):
+        res = solve_robustly(problem, res, u_init, tol=tol, options=options)
     wall = time.perf_counter() - t0
     if not isinstance(res, OptimalResult):
         raise TypeError(f"solver {name!r} must return an OptimalResult, got {type(res).__name__}")
@@ -229,7 +244,8 @@ def solve_optimal(plant: Plant, grid: TimeGrid | None = None, *, n_steps: int = 
                     "u_rate_max": u_rate_max, "actuator_tau": problem.actuator_tau,
                     "envelope": env.settings() if env else None,
                     "terminal": term.settings(), "constraints": [c.name for c in problem.constraints]}
-    solver_meta = {"method": name, "iterations": int(res.iterations), "converged": bool(res.converged), "tol": tol}
+    solver_meta = {"method": name, "iterations": int(res.iterations), "converged": bool(res.converged), "tol": tol,
+                   **({"fallback": res.fallback} if res.fallback else {})}
     run = problem.rollout(res.u)
     samples = {}
     if sample is not None:         # a sampled actuator: the record of a sampled run (instants, commands, states)

@@ -41,7 +41,6 @@ co-states), :mod:`~gustctl.optimal.constraints` (the rows and the active set),
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -51,7 +50,7 @@ from ..plant import Plant, make_equations, make_jacobian_entries, mgk_equations,
 from ..simulation import (RK4Result, TimeGrid, code_hash, compile_on_first_call, held_step, jitable, rk4_run,
                           stage_accelerations)
 from ..sensors import sample_instants
-from ..validation import check_range
+from ..validation import ceil_count, check_range
 from .constraints import ControlBound, Rows, Terminal, stack_rows
 from .kkt import KKTSystem
 from .riccati import StageForm
@@ -60,6 +59,10 @@ __all__ = ["DiscreteProblem", "Terminal", "StepDerivatives", "sampled_grid", "DE
 
 #: The paper's stopping tolerance for Alg. I (on |psi| and on I_JJ - I_psiJ I_psipsi^-1 I_psiJ).
 DEFAULT_TOL = 5e-8
+
+#: Most samples of a sampled optimum (:func:`sampled_grid`): its banded systems and active sets grow
+#: with them, and beyond this a solve takes hours.
+MAX_OPTIMUM_SAMPLES = 200_000
 
 #: RK4 stage weights of the cost quadrature ``h/6 (e1^2 + 2 e2^2 + 2 e3^2 + e4^2) / 2``.
 _STAGE_WEIGHTS = np.array([1.0, 2.0, 2.0, 1.0])
@@ -85,9 +88,10 @@ def sampled_grid(plant: Plant, grid: TimeGrid, sample_rate: float) -> tuple[Time
     t = grid.t
     t0, tf = float(t[0]), float(t[-1])
     period = 1.0 / rate
-    n_samples = int(math.ceil((tf - t0) / period - 1e-9))
-    if n_samples > 200_000:
-        raise ValueError(f"sample_rate {rate:g} Hz gives {n_samples} samples on the horizon; at most 200000")
+    # The count checked as a float before it is cast (a rate of 1e30 Hz is refused, not cast).
+    ceil_count((tf - t0) / period - 1e-9, MAX_OPTIMUM_SAMPLES,
+               lambda: f"sample_rate {rate:g} Hz gives {(tf - t0) * rate:.6g} samples on the {tf - t0:.6g} s horizon; "
+                       f"at most {MAX_OPTIMUM_SAMPLES} (use sample_rate <= {MAX_OPTIMUM_SAMPLES / (tf - t0):.6g} Hz)")
     instants = sample_instants(t0, tf, period)          # the closed loop's instants, exactly
     n_samples = instants.size
     step = np.interp(t, 0.5 * (t[:-1] + t[1:]), grid.dt)

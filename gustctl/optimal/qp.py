@@ -168,12 +168,13 @@ def row_scale(problem: DiscreteProblem, values: np.ndarray) -> np.ndarray:
 def interior_point(backend, lb: np.ndarray, ub: np.ndarray, eq: np.ndarray, S: np.ndarray, n_controls: int,
                    warm: tuple | None = None, tol: float = 1e-12):
     """:func:`_interior_point`, with an overflow or a division by zero on the way (a barrier system
-    that blew up: slacks or multipliers at the ends of the float range) a failure to converge,
-    ``None``, not a floating-point warning."""
+    that blew up: slacks or multipliers at the ends of the float range) or a singular system (the
+    terminal equalities with every control held at a bound that cannot reach them) a failure to
+    converge, ``None``, not a floating-point warning or a ``LinAlgError``."""
     try:
         with np.errstate(over="raise", divide="raise", invalid="raise"):
             return _interior_point(backend, lb, ub, eq, S, n_controls, warm, tol)
-    except FloatingPointError:
+    except (FloatingPointError, np.linalg.LinAlgError):
         return None
 
 

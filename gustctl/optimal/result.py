@@ -44,6 +44,14 @@ class OptimalResult:
         Wall-clock time of the solve [s].
     active_set : ActiveSet or None
         The last subproblem's active set, for warm starts (``newton`` only).
+    fallback : str
+        The robust method that produced ``u`` when the fast one stopped short
+        (:mod:`gustctl.optimal.robust`: ``"newton-exact (continued from the last iterate)"`` or
+        ``"... (restarted from a feasible point)"``); ``""`` when the solver named by ``method``
+        did (the common case).
+    stages : list of dict
+        With a fallback, every stage tried in order: ``method``, ``iterations``, ``converged``,
+        ``message`` (the fast stage first); empty otherwise. ``iterations`` counts every stage's.
     """
 
     u: np.ndarray
@@ -56,6 +64,8 @@ class OptimalResult:
     method: str = ""
     wall_s: float = math.nan
     active_set: Any = None
+    fallback: str = ""
+    stages: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def cost(self) -> float:
@@ -70,12 +80,17 @@ class OptimalResult:
         return 0.5 * (u[:-1] + u[1:]) if self.trajectory.u_interpolation == "linear" else u[:-1]
 
     def solver_info(self) -> dict[str, Any]:
-        """JSON-ready summary: method, iterations, converged, message, wall_s, cost, stopping values."""
-        return {"method": self.method, "iterations": int(self.iterations), "converged": bool(self.converged),
-                "message": self.message, "wall_s": float(self.wall_s), "cost": self.cost,
-                **{k: (int(v) if isinstance(v, (int, np.integer)) else float(v)) for k, v in self.stopping.items()}}
+        """JSON-ready summary: method, ``fallback`` (the robust method that produced the result, or
+        ``None``), iterations, converged, message, wall_s, cost, stopping values, and with a fallback
+        ``stages`` (each stage's method, iterations, convergence and message)."""
+        return {"method": self.method, "fallback": self.fallback or None, "iterations": int(self.iterations),
+                "converged": bool(self.converged), "message": self.message, "wall_s": float(self.wall_s),
+                "cost": self.cost,
+                **{k: (int(v) if isinstance(v, (int, np.integer)) else float(v)) for k, v in self.stopping.items()},
+                **({"stages": [dict(s) for s in self.stages]} if self.stages else {})}
 
     def __repr__(self) -> str:
         state = "converged" if self.converged else "NOT converged"
-        return (f"OptimalResult({self.method or '?'}: J = {self.cost:.6e} s, {state} in "
+        via = f" via {self.fallback.split(' (')[0]}" if self.fallback else ""
+        return (f"OptimalResult({self.method or '?'}{via}: J = {self.cost:.6e} s, {state} in "
                 f"{self.iterations} iterations, {self.u.size} controls)")
