@@ -386,3 +386,21 @@ def test_a_continuous_or_planned_command_meets_the_same_check(case):
 
     with pytest.raises(ControllerError, match=r"returned a complex command in its plan at step \d+"):
         g.simulate_closed_loop(plant, Plan(), grid)
+
+
+def test_lqr_weights_beyond_what_the_riccati_equation_solves_are_refused_with_their_range():
+    """q_cl 1e20 or r 1e12 (against the other defaults), a disturbance timescale of 1e4 s, a gust
+    intensity of 1e30 failed in every task's design; their limits are where the design still runs."""
+    from gustctl.controllers import LQRController, TVLQRController
+
+    for cls in (LQRController, TVLQRController):
+        for key, bad, words in (("q_cl", 1e20, "<= 1e\\+12"), ("r", 1e12, "<= 1e\\+08"),
+                                ("disturbance_timescale", 1e4, "<= 1000"), ("gust_intensity", 1e30, "<= 1e\\+06"),
+                                ("q_theta_dot", 1e30, "<= 1e\\+12")):
+            with pytest.raises(ValueError, match=f"{key}.*{words}"):
+                cls(**{key: bad})
+    plant = g.case_plant(1.25, 3.0, 0.25)
+    grid = g.time_grid(plant, 200)
+    for spec in ("lqr:q_cl=1e12", "tvlqr:r=1e8", "lqr:disturbance_timescale=1000", "tvlqr:gust_intensity=1e6"):
+        traj = g.simulate_closed_loop(plant, spec, grid, sensors=g.Sensors(sample_rate=1000.0))
+        assert np.isfinite(traj.cost), spec            # at its limit the design still runs

@@ -109,25 +109,30 @@ class LQRController(Controller):
     Parameters
     ----------
     q_cl : float
-        Weight on the lift error squared [1/(C_L)^2], > 0. Default 1e5.
+        Weight on the lift error squared [1/(C_L)^2], > 0 and <= 1e12. Default 1e5.
     q_theta : float
-        Weight on the pitch error squared [1/rad^2], >= 0. Default 1.
+        Weight on the pitch error squared [1/rad^2], >= 0 and <= 1e12. Default 1.
     q_theta_dot : float
-        Weight on the pitch rate squared [s^2/rad^2], >= 0. Default 0.1.
+        Weight on the pitch rate squared [s^2/rad^2], >= 0 and <= 1e12. Default 0.1.
     r : float
-        Weight on the pitch acceleration squared [s^4/rad^2], > 0. Default 1.
+        Weight on the pitch acceleration squared [s^4/rad^2], > 0 and <= 1e8. Default 1. (The
+        bounds are where the Riccati equation still has a finite solution on the preset's cases:
+        q_cl 1e20 or r 1e12 against the other defaults leave none.)
     disturbance : {"ramp", "walk"}
         Gust-disturbance model of the estimator. Default ``"ramp"``.
     gust_intensity : float
-        Intensity of the disturbance random walk [m/s^2.5 for "ramp", m/s^1.5 for "walk"], > 0:
+        Intensity of the disturbance random walk [m/s^2.5 for "ramp", m/s^1.5 for "walk"], > 0 and
+        <= 1e6:
         of ``G_dot`` for ``"ramp"``, of ``G`` for ``"walk"``. Default 0.1: the trade-off between
         following the gust (larger) and rejecting lift-sensor noise (smaller); tuned on
         GR = 0.5, W = 3c with ``noise_cl = 0.01`` (see ``studies/noise.toml``).
     model_noise : float
-        Process-noise intensity on the plant states (model error) [state units/s^0.5], >= 0.
-        Default 1e-4.
+        Process-noise intensity on the plant states (model error) [state units/s^0.5], >= 0 and
+        <= 1e6. Default 1e-4.
     disturbance_timescale : float
-        Decay time [s] of the disturbance in the regulator design only, > 0. Default 5.
+        Decay time [s] of the disturbance in the regulator design only, > 0 and <= 1000. Default 5.
+        (Longer is an undamped random walk, which no gain stabilises: the Riccati equation has no
+        finite solution from 1e4 s at 1 kHz.)
     estimator : {"kalman", "ekf"} or Estimator
         State estimator (class notes, "Estimator"): a name or a
         :class:`gustctl.estimators.Estimator` object. Default ``"kalman"``.
@@ -159,15 +164,15 @@ class LQRController(Controller):
                  r: float = 1.0, disturbance: str = "ramp", gust_intensity: float = 0.1,
                  model_noise: float = 1e-4, disturbance_timescale: float = 5.0,
                  estimator: Any = "kalman") -> None:
-        self.q_cl = check_range("q_cl", q_cl, gt=0)
-        self.q_theta = check_range("q_theta", q_theta, ge=0)
-        self.q_theta_dot = check_range("q_theta_dot", q_theta_dot, ge=0)
-        self.r = check_range("r", r, gt=0)
+        self.q_cl = check_range("q_cl", q_cl, gt=0, le=1e12)
+        self.q_theta = check_range("q_theta", q_theta, ge=0, le=1e12)
+        self.q_theta_dot = check_range("q_theta_dot", q_theta_dot, ge=0, le=1e12)
+        self.r = check_range("r", r, gt=0, le=1e8)
         self.disturbance = check_choice("disturbance", disturbance, DISTURBANCES)
-        self.gust_intensity = check_range("gust_intensity", gust_intensity, gt=0)
-        self.model_noise = check_range("model_noise", model_noise, ge=0)
+        self.gust_intensity = check_range("gust_intensity", gust_intensity, gt=0, le=1e6)
+        self.model_noise = check_range("model_noise", model_noise, ge=0, le=1e6)
         self.disturbance_timescale = check_range("disturbance_timescale", disturbance_timescale,
-                                                 gt=0, unit="s")
+                                                 gt=0, le=1000.0, unit="s")
         self.estimator = check_estimator(estimator)
 
     # ---- design ------------------------------------------------------------------

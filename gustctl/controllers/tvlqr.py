@@ -63,23 +63,24 @@ class TVLQRController(LQRController):
     Parameters
     ----------
     q_cl : float
-        Weight on the lift error squared [1/(C_L)^2], > 0. Default 1e5.
+        Weight on the lift error squared [1/(C_L)^2], > 0 and <= 1e12 (as ``lqr``). Default 1e5.
     q_theta : float
-        Weight on the pitch error squared [1/rad^2], >= 0. Default 1.
+        Weight on the pitch error squared [1/rad^2], >= 0 and <= 1e12. Default 1.
     q_theta_dot : float
-        Weight on the pitch rate squared [s^2/rad^2], >= 0. Default 0.1.
+        Weight on the pitch rate squared [s^2/rad^2], >= 0 and <= 1e12. Default 0.1.
     r : float
-        Weight on the pitch acceleration squared [s^4/rad^2], > 0. Default 1.
+        Weight on the pitch acceleration squared [s^4/rad^2], > 0 and <= 1e8. Default 1.
     disturbance : {"ramp", "walk"}
         Gust-disturbance model of the estimator (as ``lqr``). Default ``"ramp"``.
     gust_intensity : float
-        Intensity of the disturbance random walk [m/s^2.5 for "ramp", m/s^1.5 for "walk"], > 0
-        (as ``lqr``). Default 0.1.
+        Intensity of the disturbance random walk [m/s^2.5 for "ramp", m/s^1.5 for "walk"], > 0 and
+        <= 1e6 (as ``lqr``). Default 0.1.
     model_noise : float
-        Process-noise intensity on the plant states [state units/s^0.5], >= 0 (as ``lqr``).
-        Default 1e-4.
+        Process-noise intensity on the plant states [state units/s^0.5], >= 0 and <= 1e6 (as
+        ``lqr``). Default 1e-4.
     disturbance_timescale : float
-        Decay time [s] of the disturbance in the regulator design only, > 0 (as ``lqr``). Default 5.
+        Decay time [s] of the disturbance in the regulator design only, > 0 and <= 1000 (as
+        ``lqr``). Default 0.3.
     terminal_tol : float
         Tolerance on the terminal pitch error ``|theta(tf) - theta_ref|`` [rad], > 0. Default 1e-4.
     terminal_rate_tol : float
