@@ -450,8 +450,10 @@ def test_a_huge_grid_is_refused_before_any_case_is_built(monkeypatch):
     from gustctl.study import spec
 
     built = []
-    real = spec.StudyCase
-    monkeypatch.setattr(spec, "StudyCase", lambda *a, **k: built.append(1) or real(*a, **k))
+    from gustctl.study import expand
+
+    real = expand.StudyCase
+    monkeypatch.setattr(expand, "StudyCase", lambda *a, **k: built.append(1) or real(*a, **k))
     raw = {"name": "huge", "controllers": [{"name": "proportional", "gain": [1.0, 2.0, 3.0]}],
            "cases": [{"gust_ratios": [0.1 + i / 1000 for i in range(1000)], "gust_widths": [1.0 + i for i in range(60)],
                       "noise_cl": [0.0, 0.01, 0.02], "seeds": [0, 1]}]}

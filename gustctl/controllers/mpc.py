@@ -23,9 +23,10 @@ MAX_PREVIEW = 1000.0
 #: Largest probe noise [m/s] accepted: beyond about 1e9 m/s the estimator's update is singular to
 #: working precision (a LinAlgWarning in every run, not a result); 1e6 already makes every run diverge.
 MAX_PROBE_NOISE = 1e6
-#: Most model steps of all the solves of one run (the receding horizons summed): about 10 minutes
-#: of commands on a 2-core machine (3.5 us per model step and sample measured at 1000 Hz).
-MAX_MODEL_WORK = 2e8
+#: Most model steps of all the solves of one run (the receding horizons summed, the sample path's
+#: work included): about 5 minutes of one run on a 2-core machine (3.5 us per model step and sample
+#: measured at 1000 Hz; 250 kHz, 1.2e8 steps, took 7 min), beyond which a run is a mistake.
+MAX_MODEL_WORK = 1e8
 #: A sample's own work (the feedback, the estimator's update and prediction) in model steps' time.
 _SAMPLE_WORK = 60
 #: Probe readings one model step's time correlates (the chord averages of the probe's estimate, a

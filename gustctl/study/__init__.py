@@ -3,7 +3,17 @@
 Modules
 -------
 spec
-    Study files (:func:`load_study`, :class:`Study`, :class:`StudyCase`, :class:`ControllerEntry`).
+    Study files: :func:`load_study`, :func:`parse_study` (the format, in its docstring), from
+values
+    the value types (:class:`Study`, :class:`StudyCase`, :class:`ControllerEntry`), read by
+source
+    the file's bytes and tomllib's output within the nesting limits, checked against
+schema
+    the one table of every key (kind, bounds, default, whether it sweeps) and its validator, then by
+owners
+    each value's owner (the gust, the plant, the grid, the hardware, each controller), and expanded by
+expand
+    into cases and controller entries (grids, sweeps, the task bound).
 catalog
     The shipped studies, by name (:func:`find_study`, :func:`shipped_studies`).
 plan

@@ -29,7 +29,8 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 #: Source that does not change what a task computes: presentation, I/O and orchestration.
 _NOT_COMPUTATION = ("cli/", "report/", "plotting.py", "__main__.py", "study/__init__.py", "study/catalog.py",
                     "study/executors.py", "study/identity.py", "study/progress.py", "study/runner.py",
-                    "study/scoring.py", "study/spec.py", "study/store.py")
+                    "study/scoring.py", "study/spec.py", "study/store.py", "study/values.py", "study/source.py",
+                    "study/schema.py", "study/owners.py", "study/expand.py")
 
 
 @functools.lru_cache(maxsize=1)
