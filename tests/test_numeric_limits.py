@@ -273,9 +273,12 @@ def test_mpc_counts_the_probe_in_its_work_and_a_study_runs_a_tiny_plan_rate(tmp_
     from gustctl.controllers.mpc import MAX_MODEL_WORK, _model_work
 
     # 250 kHz on the 3.91 s horizon: 977500 samples, the chord 125000 probe spacings long (measured:
-    # 7 min for the run, the estimate's 1.2e8 model steps at 3.5 us each); within the cap.
+    # 7 min for the run, the estimate's 1.2e8 model steps at 3.5 us each); beyond the cap (5 min).
     work = _model_work(977500, 977500, 1250, 1, 1, 125000.0)
-    assert 1.1e8 < work < 1.3e8 < MAX_MODEL_WORK
+    assert MAX_MODEL_WORK < 1.1e8 < work < 1.3e8
+    plant = g.case_plant(1.25, 3.0, 0.25)
+    with pytest.raises(ValueError, match=r"mpc: sample_rate = 250000 Hz .* more than the cap of 1e\+08"):
+        g.simulate_closed_loop(plant, "mpc", g.time_grid(plant, 200), sensors=g.Sensors(sample_rate=2.5e5))
     assert _model_work(3910, 3910, 5, 1, 1, 500.0) == pytest.approx(3910 * 3911 / 2 / 25 + 3910 * 61.25, rel=1e-3)
     with pytest.raises(StudyError, match=r"controllers\[0\]: invalid settings for .mpc.: "
                                          r"probe_noise must be >= 0 and <= 1e\+06 m/s"):
